@@ -6,15 +6,15 @@ message and exits with status 2; a traceback means a bug.
 
 from __future__ import annotations
 
-import functools
+import importlib
 import logging
 import sys
 from pathlib import Path
-from typing import Callable, Optional
+from typing import Optional
 
 import typer
 
-from lemo_phys.errors import LemoError
+from lemo_phys.clitools import user_errors
 from lemo_phys.utils.logs import setup_logging
 
 app = typer.Typer(
@@ -25,19 +25,7 @@ app = typer.Typer(
 log = logging.getLogger("lemo_phys")
 
 
-def _user_errors(fn: Callable) -> Callable:
-    @functools.wraps(fn)
-    def wrapper(*args, **kwargs):
-        try:
-            return fn(*args, **kwargs)
-        except LemoError as exc:
-            typer.secho(f"error: {exc}", fg=typer.colors.RED, err=True)
-            raise typer.Exit(2) from None
-        except KeyboardInterrupt:
-            typer.secho("interrupted; finished outputs are kept and a rerun resumes", err=True)
-            raise typer.Exit(130) from None
-
-    return wrapper
+_user_errors = user_errors
 
 
 @app.callback()
@@ -177,6 +165,18 @@ def demo(
     typer.echo("demo outputs:")
     for label, path in outputs.items():
         typer.echo(f"  {label:<28} {path}")
+
+
+# Commands owned by each stage of the data flow live next to their code; each module
+# has ``register(app)`` that adds its commands (see lemo_phys/clitools.py).
+COMMAND_MODULES: tuple[str, ...] = (
+    "lemo_phys.priors.commands",
+    "lemo_phys.fit.commands",
+    "lemo_phys.physics.commands",
+    "lemo_phys.retarget.commands",
+)
+for _name in COMMAND_MODULES:
+    importlib.import_module(_name).register(app)
 
 
 def run() -> None:  # pragma: no cover - console entry
