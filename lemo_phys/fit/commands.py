@@ -1,11 +1,86 @@
-"""CLI commands of this stage; ``lemo_phys.cli`` calls :func:`register`."""
+"""CLI commands of the fit: ``fit`` and ``eval``; ``lemo_phys.cli`` calls :func:`register`."""
 
 from __future__ import annotations
 
+import logging
+from pathlib import Path
+from typing import Optional
+
 import typer
 
-from lemo_phys.clitools import user_errors  # noqa: F401  (used by the commands below)
+from lemo_phys.clitools import user_errors
+from lemo_phys.errors import InputError
+
+log = logging.getLogger("lemo_phys")
+
+
+def _parse_stages(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(s) for s in text.replace(" ", "").split(",") if s)
+    except ValueError:
+        raise InputError(f"--stages must be a comma-separated list like 1,2,3, got {text!r}") from None
 
 
 def register(app: typer.Typer) -> None:
-    """Add this stage's commands to ``app``."""
+    """Add ``fit`` and ``eval`` to ``app``."""
+
+    @app.command("fit")
+    @user_errors
+    def fit(
+        rec: Path = typer.Argument(..., help="Recording folder <root>/recordings/<name> (PROX layout)."),
+        out: Path = typer.Option(..., "--out", help="Output folder: stage1.npz, stage2.npz, stage3.npz, fit.json."),
+        scene: Optional[Path] = typer.Option(None, "--scene", help="Scene mesh (PLY/OBJ). Default: <root>/scenes/<Scene>.ply if present, else the ground plane."),
+        no_scene: bool = typer.Option(False, "--no-scene", help="Fit against the ground plane z = 0 only."),
+        stages: str = typer.Option("1,2,3", "--stages", help="Stages to run: 1, 1,2 or 1,2,3."),
+        body_model: str = typer.Option("anny", "--body-model", help="Body model: anny or smplx."),
+        smooth: str = typer.Option("latent", "--smooth", help="Stage 2/3 smoothness term: latent (LEMO), l2_velocity, l2_acceleration, dct, none."),
+        no_friction: bool = typer.Option(False, "--no-friction", help="Drop the contact friction term."),
+        rgb_only: bool = typer.Option(False, "--rgb-only", help="Do not use depth (E_D off)."),
+    ) -> None:
+        """Fit the body model to a recording with LEMO's three stages (resumable)."""
+        from lemo_phys.fit.observations import ObservationConfig
+        from lemo_phys.fit.observations import split_recording_path
+        from lemo_phys.fit.pipeline import FitConfig, fit_recording
+
+        if smooth not in ("latent", "l2_velocity", "l2_acceleration", "dct", "none"):
+            raise InputError(f"--smooth must be latent, l2_velocity, l2_acceleration, dct or none, got {smooth!r}")
+        root, name = split_recording_path(rec)
+        if no_scene:
+            scene = None
+        elif scene is None:
+            from lemo_phys.io.prox import scene_from_recording
+
+            candidate = root / "scenes" / f"{scene_from_recording(name)}.ply"
+            scene = candidate if candidate.is_file() else None
+        elif not scene.is_file():
+            raise InputError(f"{scene}: scene mesh not found")
+        cfg = FitConfig(stages=_parse_stages(stages), smooth=smooth, friction=not no_friction,  # type: ignore[arg-type]
+                        observations=ObservationConfig(use_depth=not rgb_only))  # fmt: skip
+        record = fit_recording(rec, out, scene, config=cfg, body_model=body_model)
+        for stage, info in record["stages"].items():
+            if "seconds" in info:
+                typer.echo(f"stage {stage}: {info['seconds']:.1f} s -> {out / info['file']}")
+            else:
+                typer.echo(f"stage {stage}: already done")
+        typer.echo(f"fit record: {out / 'fit.json'}")
+
+    @app.command("eval")
+    @user_errors
+    def evaluate(
+        fit_dir: Path = typer.Argument(..., help="A `lemo-phys fit` output folder."),
+        gt: Optional[Path] = typer.Option(None, "--gt", help="The recording folder (its gt.npz gives ground truth when synthetic)."),
+        scene: Optional[Path] = typer.Option(None, "--scene", help="Scene mesh for the non-collision score."),
+        out: Optional[Path] = typer.Option(None, "--out", help="metrics.json path (default FIT_DIR/metrics.json)."),
+    ) -> None:
+        """Metrics of each fitted stage: 2DJE, MPJPE, PVE, PSKL, skating, non-collision, acceleration."""
+        from lemo_phys.body import load_body_model
+        from lemo_phys.fit.evaluate import evaluate_fit, markdown_table, write_metrics
+        from lemo_phys.fit.scene_field import load_scene_field
+
+        if not fit_dir.is_dir():
+            raise InputError(f"{fit_dir}: fit output folder not found")
+        sdf = load_scene_field(scene) if scene is not None else None
+        metrics = evaluate_fit(fit_dir, gt, sdf, load_body_model("anny"))
+        path = write_metrics(metrics, out or fit_dir / "metrics.json")
+        typer.echo(markdown_table(metrics))
+        typer.echo(f"metrics: {path}")

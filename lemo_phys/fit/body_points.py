@@ -1,0 +1,195 @@
+"""Which body points the fit evaluates, and how they meet the camera.
+
+The fit never skins the whole mesh inside its optimisation loop: it evaluates one vertex
+subset (:class:`FitPoints`) holding an even surface sample (depth and collision terms),
+the BODY_25 vertex keypoints, the contact vertices (feet soles and gluteus) and the LEMO
+markers. Visibility (which vertices face the camera and are not hidden) is computed from
+the full mesh without gradients, a few times per fit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from lemo_phys.body.markers import SSM2_67, SSM2_81
+from lemo_phys.body.model import BodyModel, BodyOutput, BodyParams
+from lemo_phys.io.camera import CameraIntrinsics, KinectCalibration, invert_rigid
+from lemo_phys.io.keypoints import BODY25_NAMES
+from lemo_phys.synth.body25 import body25_sources
+
+#: BODY_25 weights of the reprojection term (PROX: 1 for body joints; face points lower)
+BODY25_WEIGHTS: dict[str, float] = {"Nose": 0.5, "REye": 0.3, "LEye": 0.3, "REar": 0.3, "LEar": 0.3}
+
+
+@dataclass
+class FitPoints:
+    """Index bookkeeping of the evaluated vertex subset.
+
+    Attributes:
+        ids: ``(P,)`` body-model vertex ids evaluated in the loop.
+        surface: ``(S,)`` positions in ``ids`` of the surface sample.
+        keypoint: ``(11,)`` positions in ``ids`` of the BODY_25 vertex keypoints.
+        contact: ``(C,)`` positions in ``ids`` of the contact vertices (soles + gluteus).
+        contact_is_foot: ``(C,)`` bool, sole vertices among ``contact``.
+        markers: ``(81,)`` positions in ``ids`` of the SSM2_81 markers.
+        is_joint, joint_index: BODY_25 sources (see :func:`body25_sources`).
+        weights: ``(25,)`` BODY_25 weights.
+    """
+
+    ids: torch.Tensor
+    surface: torch.Tensor
+    keypoint: torch.Tensor
+    contact: torch.Tensor
+    contact_is_foot: torch.Tensor
+    markers: torch.Tensor
+    is_joint: np.ndarray
+    joint_index: np.ndarray
+    weights: torch.Tensor
+
+    @property
+    def markers67(self) -> torch.Tensor:
+        """``(67,)`` positions in ``ids`` of the SSM2_67 markers (the infiller's set)."""
+        return self.markers[[SSM2_81.index(n) for n in SSM2_67]]
+
+
+def contact_vertex_sets(model: BodyModel) -> tuple[np.ndarray, np.ndarray]:
+    """``(feet, gluteus)`` contact-vertex ids of ``model`` (Anny sets or SMPL-X-style)."""
+    if model.name == "anny":
+        from lemo_phys.body.markers import anny_contact_sets
+
+        sets = anny_contact_sets()
+        feet = np.unique(np.concatenate([sets["left_sole"], sets["right_sole"]]))
+        return feet, np.asarray(sets["gluteus"], dtype=np.int64)
+    from lemo_phys.io.motion import sole_vertex_ids
+
+    return np.asarray(sole_vertex_ids(model), dtype=np.int64), np.zeros(0, dtype=np.int64)
+
+
+def make_fit_points(model: BodyModel, surface_stride: int = 12) -> FitPoints:
+    """The vertex subset for ``model``: every ``surface_stride``-th vertex plus keypoint,
+    contact and marker vertices (duplicates shared)."""
+    is_joint, joint_index, vertex_id = body25_sources(model)
+    kp_ids = vertex_id[~is_joint]
+    feet, glut = contact_vertex_sets(model)
+    marker_ids = np.asarray(model.marker_vertex_ids(SSM2_81), dtype=np.int64)
+    surface_ids = np.arange(0, model.num_vertices, surface_stride, dtype=np.int64)
+    groups = [surface_ids, kp_ids, feet, glut, marker_ids]
+    ids, inverse = np.unique(np.concatenate(groups), return_inverse=True)
+    bounds = np.cumsum([0] + [len(g) for g in groups])
+    pos = [torch.as_tensor(inverse[a:b], dtype=torch.long) for a, b in zip(bounds[:-1], bounds[1:])]
+    weights = torch.tensor([BODY25_WEIGHTS.get(n, 1.0) for n in BODY25_NAMES], dtype=torch.float32)
+    return FitPoints(
+        ids=torch.as_tensor(ids, dtype=torch.long), surface=pos[0], keypoint=pos[1],
+        contact=torch.cat([pos[2], pos[3]]),
+        contact_is_foot=torch.cat([torch.ones(len(feet), dtype=torch.bool), torch.zeros(len(glut), dtype=torch.bool)]),
+        markers=pos[4], is_joint=is_joint, joint_index=joint_index, weights=weights,
+    )  # fmt: skip
+
+
+def body25_points(out: BodyOutput, pts: FitPoints) -> torch.Tensor:
+    """``(T, 25, 3)`` BODY_25 keypoint positions from a forward pass over ``pts.ids``."""
+    T = out.joints.shape[0]
+    kp = out.joints.new_empty((T, 25, 3))
+    kp[:, pts.is_joint] = out.joints[:, pts.joint_index[pts.is_joint]]
+    kp[:, ~pts.is_joint] = out.vertices[:, pts.keypoint]
+    return kp
+
+
+class CameraProjector:
+    """World points -> colour-camera pixels, torch, differentiable.
+
+    Args:
+        intrinsics: the colour camera (with its distortion).
+        T_world_camera: ``(4, 4)`` colour camera -> world.
+    """
+
+    def __init__(self, intrinsics: CameraIntrinsics, T_world_camera: np.ndarray, dtype: torch.dtype = torch.float32):
+        T_camera_world = invert_rigid(np.asarray(T_world_camera, dtype=np.float64))
+        self.intrinsics = intrinsics
+        self.R_camera_world = torch.as_tensor(T_camera_world[:3, :3], dtype=dtype)
+        self.t_camera_world = torch.as_tensor(T_camera_world[:3, 3], dtype=dtype)
+        self.p_camera_in_world = torch.tensor(np.asarray(T_world_camera)[:3, 3], dtype=dtype)
+
+    def to_camera(self, p_world: torch.Tensor) -> torch.Tensor:
+        """``(..., 3)`` world -> colour-camera frame, metres."""
+        return p_world @ self.R_camera_world.T + self.t_camera_world
+
+    def project(self, p_world: torch.Tensor) -> torch.Tensor:
+        """``(..., 3)`` world points -> ``(..., 2)`` pixels."""
+        return self.intrinsics.project_torch(self.to_camera(p_world), min_z=0.05)
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """``(T, V, 3)`` unit area-weighted vertex normals of ``vertices (T, V, 3)``."""
+    from scipy.sparse import csr_matrix
+
+    v = np.asarray(vertices, dtype=np.float32)
+    T, V = v.shape[:2]
+    F = len(faces)
+    incidence = csr_matrix((np.ones(3 * F, np.float32), (faces.T.reshape(-1), np.tile(np.arange(F), 3))), shape=(V, F))
+    tri = v[:, faces]  # (T, F, 3, 3)
+    fn = np.cross(tri[:, :, 1] - tri[:, :, 0], tri[:, :, 2] - tri[:, :, 0])  # (T, F, 3)
+    n = (incidence @ fn.transpose(1, 0, 2).reshape(F, T * 3)).reshape(V, T, 3).transpose(1, 0, 2)
+    return n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
+
+
+def depth_hidden(
+    p_world: np.ndarray,
+    depth: np.ndarray,
+    calibration: KinectCalibration,
+    T_world_camera: np.ndarray,
+    margin_m: float = 0.1,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Which points something nearer hides, as seen by the depth camera.
+
+    Args:
+        p_world: ``(T, P, 3)`` world points, metres.
+        depth: ``(T, H_d, W_d)`` depth images, metres, 0 = no reading.
+        calibration: the Kinect calibration (depth intrinsics and the depth -> colour extrinsic).
+        T_world_camera: ``(4, 4)`` colour camera -> world.
+        margin_m: a point is hidden when the measured depth is nearer by more than this (LEMO: 0.1 m).
+
+    Returns:
+        ``hidden (T, P)`` bool and ``measured (T, P)`` bool (a depth reading exists at the pixel).
+    """
+    T_depth_world = invert_rigid(np.asarray(calibration.T_color_depth)) @ invert_rigid(np.asarray(T_world_camera))
+    p = np.asarray(p_world, dtype=np.float64)
+    p_depth = p @ T_depth_world[:3, :3].T + T_depth_world[:3, 3]
+    uv = calibration.depth.project(p_depth)
+    h, w = depth.shape[1:]
+    ok = np.isfinite(uv).all(-1)
+    u = np.where(ok, np.round(uv[..., 0]), -1).astype(np.int64)
+    v = np.where(ok, np.round(uv[..., 1]), -1).astype(np.int64)
+    inside = ok & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    t_idx = np.broadcast_to(np.arange(p.shape[0])[:, None], u.shape)
+    d = np.zeros(u.shape, np.float32)
+    d[inside] = depth[t_idx[inside], v[inside], u[inside]]
+    measured = inside & (d > 0)
+    hidden = measured & (d < p_depth[..., 2] - margin_m)
+    return hidden, measured
+
+
+def in_person_mask(p_world: np.ndarray, masks: np.ndarray, downsample: int, projector: CameraProjector) -> np.ndarray:
+    """``(T, P)`` bool: the point projects onto the (downsampled) person mask of its frame."""
+    with torch.no_grad():
+        uv = projector.project(torch.as_tensor(np.asarray(p_world), dtype=torch.float32)).numpy()
+    h, w = masks.shape[1:]
+    u = np.floor(uv[..., 0] / downsample).astype(np.int64)
+    v = np.floor(uv[..., 1] / downsample).astype(np.int64)
+    inside = np.isfinite(uv).all(-1) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    t_idx = np.broadcast_to(np.arange(uv.shape[0])[:, None], u.shape)
+    out = np.zeros(u.shape, bool)
+    out[inside] = masks[t_idx[inside], v[inside], u[inside]]
+    return out
+
+
+def full_vertices(model: BodyModel, params: BodyParams, chunk: int = 128) -> np.ndarray:
+    """``(T, V, 3)`` all vertices without gradients (chunked), float32."""
+    out = []
+    with torch.no_grad():
+        for s in range(0, params.num_frames, chunk):
+            out.append(model(params.slice(s, s + chunk).detach()).vertices.float().numpy())
+    return np.concatenate(out)

@@ -1,0 +1,248 @@
+"""``lemo-phys fit``: the three LEMO stages on one PROX-layout recording.
+
+Outputs in ``out``:
+
+* ``stage1.npz``, ``stage2.npz``, ``stage3.npz``: AMASS-style motion (world frame, z-up,
+  metres, axis-angle; see :mod:`lemo_phys.io.amass`) with ``joints (T, 22, 3)``,
+  ``markers (T, 81, 3)``, ``contacts (T, 4)`` (LEMO's rule on the fitted markers) and extras
+  ``frame_names``, ``stage``, ``fit_config`` (JSON), and for Stage 3 ``marker_occluded
+  (T, 81)`` (occlusion seen in the recording) and ``infill_contacts (T, 4)``.
+* ``fit.json``: timings per stage, the configuration and the final energy terms.
+* ``.windows/``: finished windows of each stage (a rerun resumes from them; a changed
+  configuration invalidates them).
+
+A stage whose output exists with the same configuration is not refitted.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from lemo_phys.body.model import BodyModel, BodyParams
+from lemo_phys.errors import InputError
+from lemo_phys.fit.observations import ObservationConfig, Observations, load_observations
+from lemo_phys.fit.problem import FitProblem, Priors
+from lemo_phys.fit.scene_field import SceneField, load_scene_field
+from lemo_phys.fit.stage1 import Stage1Config, fit_stage1
+from lemo_phys.fit.stage3 import InfillProvider, Stage3Config
+from lemo_phys.fit.temporal import SmoothTerm, TemporalConfig, WindowStore, fit_temporal
+from lemo_phys.fit.windows import Window, make_windows
+from lemo_phys.io.amass import AmassMotion, read_amass, write_motion_npz
+from lemo_phys.io.motion import body_motion
+from lemo_phys.utils.atomic import json_default, write_json, write_npz
+from lemo_phys.utils.hashing import hash_arrays
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    """Everything that decides a fit's result (hashed for resuming).
+
+    Attributes:
+        stages: which stages to run (a later stage needs the earlier ones).
+        observations: what is read from the recording.
+        stage1, stage2, stage3: per-stage settings.
+        smooth: Stage 2/3 smoothness term (``latent`` = LEMO; baselines ``l2_velocity``,
+            ``l2_acceleration``, ``dct``).
+        friction: Stage 2/3 friction term on/off.
+        seed: torch seed.
+    """
+
+    stages: tuple[int, ...] = (1, 2, 3)
+    observations: ObservationConfig = field(default_factory=ObservationConfig)
+    stage1: Stage1Config = field(default_factory=Stage1Config)
+    stage2: TemporalConfig = field(default_factory=TemporalConfig)
+    stage3: TemporalConfig = field(default_factory=lambda: TemporalConfig(iterations=30, init_sigma_frames=0.0))
+    stage3_infill: Stage3Config = field(default_factory=Stage3Config)
+    smooth: SmoothTerm = "latent"
+    friction: bool = True
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        stages = tuple(sorted(set(self.stages)))
+        if not stages or not set(stages) <= {1, 2, 3} or stages != tuple(range(1, stages[-1] + 1)):
+            raise InputError(f"stages must be 1, 1,2 or 1,2,3, got {','.join(map(str, self.stages))}")
+        object.__setattr__(self, "stages", stages)
+
+    def temporal(self, stage: int) -> TemporalConfig:
+        base = self.stage2 if stage == 2 else self.stage3
+        from dataclasses import replace
+
+        return replace(base, smooth=self.smooth, friction=self.friction)
+
+    def key(self, stage: int, body: str, scene: str) -> str:
+        parts = {"body": body, "scene": scene, "obs": asdict(self.observations), "stage1": asdict(self.stage1), "seed": self.seed}
+        if stage >= 2:
+            parts["stage2"] = asdict(self.temporal(2))
+        if stage >= 3:
+            parts["stage3"] = asdict(self.temporal(3))
+            parts["infill"] = asdict(self.stage3_infill)
+        return hash_arrays([], json.dumps(parts, sort_keys=True, default=json_default))[:16]
+
+
+def _stage_file(out: Path, stage: int) -> Path:
+    return out / f"stage{stage}.npz"
+
+
+def _params_arrays(p: BodyParams) -> dict[str, np.ndarray]:
+    return {k: v for k, v in p.numpy().items()}
+
+
+def _params_from(arrays) -> BodyParams:
+    return BodyParams(*(torch.as_tensor(np.asarray(arrays[k]), dtype=torch.float32) for k in ("global_orient", "transl", "body_pose", "betas")))
+
+
+def _window_store(folder: Path, key: str) -> WindowStore:
+    folder.mkdir(parents=True, exist_ok=True)
+
+    def store(w: Window, params: BodyParams | None) -> BodyParams | None:
+        path = folder / f"w{w.index:03d}_{w.start}_{w.stop}_{key}.npz"
+        if params is not None:
+            write_npz(path, _params_arrays(params))
+            return params
+        if path.is_file():
+            with np.load(path) as data:
+                log.info("resuming: window %d (frames %d-%d) already fitted", w.index, w.start, w.stop - 1)
+                return _params_from(data)
+        return None
+
+    return store
+
+
+def _motion(model: BodyModel, params: BodyParams, obs: Observations, stage: int, cfg_json: str, extras: dict | None = None) -> AmassMotion:
+    base = body_motion(model, params, obs.fps)
+    ex = {
+        "frame_names": np.array(obs.frame_names),
+        "stage": np.array(stage),
+        "fit_config": np.array(cfg_json),
+        "recording": np.array(obs.name),
+        **(extras or {}),
+    }
+    from dataclasses import replace
+
+    return replace(base, extras=ex, source=f"stage{stage}")
+
+
+def load_stage_params(path: Path, model: BodyModel) -> BodyParams:
+    """Body parameters of a written stage file."""
+    m = read_amass(path)
+    T = m.n_frames
+    return BodyParams(
+        torch.as_tensor(m.root_orient, dtype=torch.float32), torch.as_tensor(m.trans, dtype=torch.float32),
+        torch.as_tensor(m.poses.reshape(T, -1, 3), dtype=torch.float32), torch.as_tensor(m.betas, dtype=torch.float32).reshape(1, -1),
+    )  # fmt: skip
+
+
+def fit_recording(
+    rec: str | Path,
+    out: str | Path,
+    scene: str | Path | None = None,
+    *,
+    config: FitConfig = FitConfig(),
+    body_model: str = "anny",
+    model: BodyModel | None = None,
+    scene_field: SceneField | None = None,
+) -> dict:
+    """Run the configured stages on ``rec`` and write the outputs (see module docstring).
+
+    Args:
+        rec: recording folder ``<root>/recordings/<name>``.
+        out: output folder (created).
+        scene: scene mesh (PLY/OBJ/...); None = ground plane z = 0 only (a warning is logged).
+        config: fit settings.
+        body_model: ``anny`` or ``smplx`` (ignored when ``model`` is given).
+        model: an already constructed body model.
+        scene_field: an already built SDF (else built from ``scene``, cached).
+
+    Returns:
+        The ``fit.json`` record.
+    """
+    torch.manual_seed(config.seed)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    if model is None:
+        from lemo_phys.body import load_body_model
+
+        model = load_body_model(body_model)
+    t0 = time.perf_counter()
+    obs = load_observations(rec, config.observations)
+    t_read = time.perf_counter() - t0
+    field_ = scene_field if scene_field is not None else load_scene_field(scene)
+    scene_id = str(Path(scene).resolve()) if scene is not None else "ground-plane"
+    from lemo_phys.priors.pose_prior import PosePrior
+
+    priors = Priors(pose=PosePrior.load())
+    if config.stages[-1] >= 2 and config.smooth == "latent":
+        from lemo_phys.priors.smoothness import SmoothnessPrior
+
+        priors.smooth = SmoothnessPrior.load()
+    problem = FitProblem(model, obs, field_, priors)
+    record: dict = {"recording": obs.name, "frames": obs.num_frames, "fps": obs.fps, "body_model": model.name,
+                    "scene": scene_id, "read_seconds": t_read, "stages": {}}  # fmt: skip
+    params: BodyParams | None = None
+    for stage in config.stages:
+        key = config.key(stage, model.name, scene_id)
+        path = _stage_file(out, stage)
+        if path.is_file():
+            with np.load(path) as data:
+                same = "fit_key" in data.files and str(data["fit_key"]) == key
+            if same:
+                log.info("%s: stage %d already done (%s)", obs.name, stage, path)
+                params = load_stage_params(path, model)
+                record["stages"][str(stage)] = {"resumed": True}
+                continue
+        t1 = time.perf_counter()
+        extras: dict[str, np.ndarray] = {"fit_key": np.array(key)}
+        if stage == 1:
+            params = _fit_stage1_windows(problem, config, _window_store(out / ".windows" / "stage1", key))
+        elif stage == 2:
+            params = fit_temporal(problem, params, config.temporal(2), "stage 2", store=_window_store(out / ".windows" / "stage2", key))
+        else:
+            provider = InfillProvider(problem, config.stage3_infill)
+            params = fit_temporal(problem, params, config.temporal(3), "stage 3", infill=provider, store=_window_store(out / ".windows" / "stage3", key))
+            extras["marker_occluded"] = provider.occluded_all
+        seconds = time.perf_counter() - t1
+        cfg_json = json.dumps(asdict(config), default=json_default, sort_keys=True)
+        motion = _motion(model, params, obs, stage, cfg_json, extras)
+        write_motion_npz(path, motion)
+        with torch.no_grad():
+            _, terms = problem.energy(params, config.temporal(2).resolved_weights() if stage > 1 else config.stage1.schedule[-1])
+        record["stages"][str(stage)] = {"seconds": seconds, "file": path.name, "final_terms": terms}
+        log.info("%s: stage %d done in %.1f s -> %s", obs.name, stage, seconds, path)
+    record["total_seconds"] = time.perf_counter() - t0
+    write_json(out / "fit.json", record)
+    return record
+
+
+def _fit_stage1_windows(problem: FitProblem, config: FitConfig, store: WindowStore) -> BodyParams:
+    """Stage 1 over windows of ``stage2.window`` frames (bounded memory); the shape of the
+    recording is the mean of the windows' shapes (LEMO freezes the mean of Stage 1)."""
+    from lemo_phys.fit.problem import FitProblem as _FP
+
+    obs = problem.obs
+    T = obs.num_frames
+    size = config.stage2.window
+    windows = [Window(k, s, min(T, s + size), 0) for k, s in enumerate(range(0, T, size))]
+    parts: list[BodyParams] = []
+    betas = None
+    for w in windows:
+        saved = store(w, None)
+        if saved is None:
+            sub = _FP(problem.model, obs.slice(w.start, w.stop), problem.scene, problem.priors)
+            saved = fit_stage1(sub, config.stage1, betas=betas)
+            store(w, saved)
+        betas = saved.betas
+        parts.append(saved)
+    mean_betas = torch.stack([p.betas.reshape(-1) for p in parts]).mean(0, keepdim=True)
+    return BodyParams(
+        torch.cat([p.global_orient for p in parts]), torch.cat([p.transl for p in parts]),
+        torch.cat([p.body_pose for p in parts]), mean_betas,
+    )  # fmt: skip

@@ -1,0 +1,258 @@
+"""One fitting problem: body model + observations + scene, and every energy term on it.
+
+:class:`FitProblem` evaluates the body once per energy call over the fit's vertex subset
+(:mod:`lemo_phys.fit.body_points`) and returns each term separately, so the stages only
+choose weights. Visibility of the depth-term vertices is refreshed without gradients by
+:meth:`FitProblem.refresh_visibility`.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+import torch
+
+from lemo_phys.body.model import BodyModel, BodyOutput, BodyParams
+from lemo_phys.fit import energies as E
+from lemo_phys.fit.body_points import (
+    CameraProjector,
+    FitPoints,
+    body25_points,
+    depth_hidden,
+    full_vertices,
+    make_fit_points,
+    vertex_normals,
+)
+from lemo_phys.fit.observations import Observations
+from lemo_phys.fit.scene_field import SceneField
+
+log = logging.getLogger(__name__)
+
+#: the latent smoothness prior needs windows of at least this many frames (shorter: term off)
+MIN_SMOOTH_FRAMES = 10
+
+
+@dataclass
+class Weights:
+    """Weights of the energy terms (0 switches a term off). Units of each term in
+    :mod:`lemo_phys.fit.energies`; all per-frame terms are averaged over frames.
+
+    Attributes:
+        joints: E_J, 2D keypoints (pixels^2).
+        depth: E_D, point cloud <-> visible body (m^2).
+        pose: E_prior, the learned pose prior.
+        bend: elbow/knee bending prior.
+        shape: shape prior on betas.
+        contact: E_contact, contact vertices onto nearby compatible scene surfaces.
+        collision: E_coll, SDF penetration (m, summed over vertices).
+        smooth: E_smooth, latent smoothness prior (LEMO's Stage 2).
+        l2_velocity, l2_acceleration, dct: baseline smoothness terms instead of E_smooth.
+        fric_normal, fric_tangent: E_fric (Eq. 5).
+        infill, infill_contact: E_infill (Eq. 8).
+        anchor: keep frames close to a given reference (window overlaps), m^2.
+    """
+
+    joints: float = 1.0
+    depth: float = 0.0
+    pose: float = 0.0
+    bend: float = 0.0
+    shape: float = 0.0
+    contact: float = 0.0
+    collision: float = 0.0
+    smooth: float = 0.0
+    l2_velocity: float = 0.0
+    l2_acceleration: float = 0.0
+    dct: float = 0.0
+    fric_normal: float = 0.0
+    fric_tangent: float = 0.0
+    infill: float = 0.0
+    infill_contact: float = 0.0
+    anchor: float = 0.0
+
+    def scaled(self, **factors: float) -> "Weights":
+        """A copy with the named weights replaced."""
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        values.update(factors)
+        return Weights(**values)
+
+
+@dataclass
+class InfillTargets:
+    """Stage 3's targets: infilled markers where the recording hides them, and contacts.
+
+    Attributes:
+        markers67: ``(T, 67, 3)`` infilled world markers, metres.
+        occluded: ``(T, 67)`` bool, markers the scene hides from the camera.
+        contacts: ``(T, 4)`` predicted foot contacts [L heel, R heel, L toe, R toe].
+        speed_mps: foot speed tolerated in frames with contact (LEMO: 0.1 m/s).
+    """
+
+    markers67: torch.Tensor
+    occluded: torch.Tensor
+    contacts: torch.Tensor
+    speed_mps: float = 0.1
+
+
+@dataclass
+class Priors:
+    """The learned priors the energy uses (loaded once)."""
+
+    pose: object | None = None  # lemo_phys.priors.pose_prior.PosePrior
+    smooth: object | None = None  # lemo_phys.priors.smoothness.SmoothnessPrior
+
+
+@dataclass
+class FitProblem:
+    """Energy terms of one recording.
+
+    Args:
+        model: the body model.
+        obs: the recording's observations.
+        scene: SDF or ground plane.
+        priors: learned priors.
+        contact_distance_m: E_contact acts on contact vertices within this distance (PROX: 0.05... we use 0.05).
+        contact_normal_cos: ... whose vertex normal opposes the scene normal by at least this cosine (45 deg).
+        friction_distance_m: E_fric contact threshold (LEMO: 0.01 m).
+    """
+
+    model: BodyModel
+    obs: Observations
+    scene: SceneField
+    priors: Priors
+    contact_distance_m: float = 0.05
+    contact_normal_cos: float = 0.7071
+    friction_distance_m: float = 0.01
+    points: FitPoints = field(init=False)
+    projector: CameraProjector = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.points = make_fit_points(self.model)
+        self.projector = CameraProjector(self.obs.calibration.color, self.obs.T_world_camera)
+        self.keypoints = torch.as_tensor(self.obs.keypoints, dtype=torch.float32)
+        valid = torch.as_tensor(self.obs.valid)
+        self.keypoints[~valid, :, 2] = 0.0
+        self.points_world = torch.as_tensor(self.obs.points_in_world(), dtype=torch.float32)
+        self.points_valid = torch.as_tensor(self.obs.points_valid)
+        T, S = self.obs.num_frames, len(self.points.surface)
+        self.visible = torch.zeros(T, S, dtype=torch.bool)
+        self._compact_visible()
+        self.contact_normals = torch.zeros(T, len(self.points.contact), 3)
+        self.faces = np.asarray(self.model.faces, dtype=np.int64)
+
+    def _compact_visible(self) -> None:
+        """Per-frame indices of the visible surface vertices, padded: ``vis_idx (T, M)``."""
+        counts = self.visible.sum(1)
+        m = max(1, int(counts.max()))
+        order = torch.argsort((~self.visible).to(torch.int8), dim=1, stable=True)[:, :m]
+        self.vis_idx = order
+        self.vis_valid = torch.arange(m)[None, :] < counts[:, None]
+
+    # ------------------------------------------------------------------ evaluation
+    def forward(self, params: BodyParams) -> BodyOutput:
+        return self.model(params, vertex_ids=self.points.ids)
+
+    def refresh_visibility(self, params: BodyParams, frames: slice = slice(None)) -> None:
+        """Recompute (no gradients) which surface vertices the camera sees and the contact
+        vertices' normals, from the full mesh at ``params`` (frames ``frames`` of the problem)."""
+        verts = full_vertices(self.model, params)
+        normals = vertex_normals(verts, self.faces)
+        ids = self.points.ids.numpy()
+        surf = ids[self.points.surface.numpy()]
+        v_s, n_s = verts[:, surf], normals[:, surf]
+        to_cam = self.projector.p_camera_in_world.numpy()[None, None] - v_s
+        facing = (n_s * to_cam).sum(-1) > 0
+        if self.obs.depth is not None:
+            hidden, measured = depth_hidden(v_s, self.obs.depth[frames], self.obs.calibration, self.obs.T_world_camera)
+            vis = facing & measured & ~hidden
+        else:
+            vis = facing
+        self.visible[frames] = torch.as_tensor(vis)
+        self._compact_visible()
+        cont = ids[self.points.contact.numpy()]
+        self.contact_normals[frames] = torch.as_tensor(normals[:, cont])
+
+    def energy(
+        self,
+        params: BodyParams,
+        w: Weights,
+        frames: slice = slice(None),
+        infill: InfillTargets | None = None,
+        anchor: tuple[torch.Tensor, torch.Tensor] | None = None,
+    ) -> tuple[torch.Tensor, dict[str, float]]:
+        """Weighted total and each unweighted term (floats) for frames ``frames`` of the problem.
+
+        ``params`` holds exactly those frames. ``anchor = (reference joints (T, 22, 3), frame
+        weights (T,))`` keeps joints near a reference (window overlaps).
+        """
+        out = self.forward(params)
+        T = params.num_frames
+        total = out.joints.new_zeros(())
+        terms: dict[str, float] = {}
+
+        def add(name: str, weight: float, value: torch.Tensor) -> None:
+            nonlocal total
+            total = total + weight * value
+            terms[name] = float(value.detach())
+
+        kp = body25_points(out, self.points)
+        if w.joints:
+            uv = self.projector.project(kp)
+            add("joints", w.joints, E.keypoint_energy(uv, self.keypoints[frames], self.points.weights).mean())
+        if w.depth and self.obs.has_depth:
+            verts = out.vertices[:, self.points.surface]
+            idx = self.vis_idx[frames]
+            verts = torch.gather(verts, 1, idx[..., None].expand(-1, -1, 3))
+            add("depth", w.depth, E.depth_energy(verts, self.vis_valid[frames], self.points_world[frames], self.points_valid[frames]).mean())
+        if w.pose or w.bend:
+            prior = self.priors.pose
+            if w.pose:
+                add("pose", w.pose, prior.energy(params.body_pose).mean())
+            if w.bend:
+                add("bend", w.bend, prior.bending_prior(params.body_pose).mean())
+        if w.shape:
+            add("shape", w.shape, self.priors.pose.shape_prior(params.betas).mean())
+        need_sdf = w.collision or w.contact or w.fric_normal or w.fric_tangent
+        if need_sdf:
+            surf = out.vertices[:, self.points.surface]
+            cont = out.vertices[:, self.points.contact]
+            sdf_s, _ = self.scene.query(surf)
+            sdf_c, n_c = self.scene.query(cont)
+            if w.collision:
+                add("collision", w.collision, (E.penetration_energy(sdf_s) + E.penetration_energy(sdf_c)).mean())
+            if w.contact:
+                compatible = (self.contact_normals[frames] * n_c.detach()).sum(-1) < -self.contact_normal_cos
+                active = (sdf_c.detach().abs() < self.contact_distance_m) & compatible
+                add("contact", w.contact, E.contact_energy(sdf_c, active).mean())
+            if w.fric_normal or w.fric_tangent:
+                in_contact = sdf_c.detach() < self.friction_distance_m
+                fn, ft = E.friction_energy(cont, in_contact, n_c.detach(), self.obs.fps)
+                add("fric_normal", w.fric_normal, fn)
+                add("fric_tangent", w.fric_tangent, ft)
+        markers = out.vertices[:, self.points.markers]
+        if w.smooth and T >= MIN_SMOOTH_FRAMES:
+            add("smooth", w.smooth, self.priors.smooth.energy(markers[None]))
+        if w.l2_velocity:
+            add("l2_velocity", w.l2_velocity, E.velocity_energy(out.joints, self.obs.fps))
+        if w.l2_acceleration:
+            add("l2_acceleration", w.l2_acceleration, E.acceleration_energy(out.joints, self.obs.fps))
+        if w.dct:
+            add("dct", w.dct, E.dct_energy(out.joints))
+        if infill is not None and (w.infill or w.infill_contact):
+            m67 = out.vertices[:, self.points.markers67]
+            occ = infill.occluded.to(m67.dtype)
+            l1 = ((m67 - infill.markers67).abs().sum(-1) * occ).sum() / occ.sum().clamp_min(1.0)
+            add("infill", w.infill, l1)
+            from lemo_phys.body.markers import FOOT_CONTACT_MARKERS, SSM2_67
+
+            foot = m67[:, [SSM2_67.index(n) for n in FOOT_CONTACT_MARKERS]]
+            if T > 1:
+                speed = ((foot[1:] - foot[:-1]) * self.obs.fps).norm(dim=-1)
+                c = infill.contacts[:-1].to(speed.dtype)
+                add("infill_contact", w.infill_contact, (torch.relu(speed - infill.speed_mps) * c).sum() / c.sum().clamp_min(1.0))
+        if anchor is not None and w.anchor:
+            ref, fw = anchor
+            add("anchor", w.anchor, ((out.joints - ref).square().sum(-1).mean(-1) * fw).sum() / fw.sum().clamp_min(1.0))
+        terms["total"] = float(total.detach())
+        return total, terms

@@ -1,0 +1,82 @@
+"""LEMO Stage 1: per-frame PROX fitting, batched over the frames of a window.
+
+E_PROX = E_J + lambda_D E_D + E_prior (pose, bending, shape) + lambda_contact E_contact
++ lambda_coll E_coll. Frames are independent except for the shape (one ``betas`` for the
+recording). Schedule (PROX-like): a root-only phase on torso keypoints and depth, then
+weight stages with decreasing prior weights; visibility refreshed before each stage.
+Windows of ``window`` frames are fitted in turn, each warm-started from the previous
+window's last frame (poses) and its own torso initialisation (root).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import torch
+
+from lemo_phys.body.model import BodyParams
+from lemo_phys.fit.init import InitConfig, initialise_root
+from lemo_phys.fit.optim import minimise
+from lemo_phys.fit.problem import FitProblem, Weights
+
+log = logging.getLogger(__name__)
+
+
+def _stage1_schedule() -> tuple[Weights, ...]:
+    base = Weights(joints=1.0, depth=1e6, contact=0.0, collision=0.0)
+    return (
+        base.scaled(pose=20.0, bend=50.0, shape=100.0),
+        base.scaled(pose=5.0, bend=20.0, shape=30.0, collision=200.0, contact=1e3),
+        base.scaled(pose=1.0, bend=10.0, shape=10.0, collision=1000.0, contact=1e4),
+    )
+
+
+@dataclass(frozen=True)
+class Stage1Config:
+    """Stage-1 settings.
+
+    Attributes:
+        root_iterations: L-BFGS iterations of the root-only phase.
+        iterations: L-BFGS iterations per weight stage.
+        schedule: weights of each stage (PROX anneals the priors down and the scene terms up).
+        root_weights: weights of the root-only phase (torso keypoints and depth).
+        init: initialisation settings.
+    """
+
+    root_iterations: int = 20
+    iterations: int = 40
+    schedule: tuple[Weights, ...] = field(default_factory=_stage1_schedule)
+    root_weights: Weights = field(default_factory=lambda: Weights(joints=1.0, depth=1e6))
+    init: InitConfig = field(default_factory=InitConfig)
+
+
+def fit_stage1(problem: FitProblem, config: Stage1Config = Stage1Config(), betas: torch.Tensor | None = None) -> BodyParams:
+    """Stage 1 over all frames of ``problem``; returns detached parameters (shared betas)."""
+    model = problem.model
+    betas0 = (model.default_betas() if betas is None else betas).reshape(1, -1).float().clone()
+    params = initialise_root(model, problem.obs, betas0, config.init)
+    go, tr, bp, be = params.global_orient.clone(), params.transl.clone(), params.body_pose.clone(), betas0
+    name = problem.obs.name
+
+    def current() -> BodyParams:
+        return BodyParams(go, tr, bp, be)
+
+    problem.refresh_visibility(current().detach())
+    torso = torch.zeros_like(problem.points.weights)
+    from lemo_phys.fit.init import TORSO_KEYPOINTS
+    from lemo_phys.io.keypoints import BODY25_NAMES
+
+    for n in TORSO_KEYPOINTS:
+        torso[BODY25_NAMES.index(n)] = 1.0
+    saved = problem.points.weights
+    problem.points.weights = torso
+    try:
+        minimise([go, tr], lambda: problem.energy(current(), config.root_weights), config.root_iterations, f"{name} stage 1 root")
+    finally:
+        problem.points.weights = saved
+    for k, w in enumerate(config.schedule):
+        problem.refresh_visibility(current().detach())
+        terms = minimise([go, tr, bp, be], lambda: problem.energy(current(), w), config.iterations, f"{name} stage 1.{k}")
+        log.info("%s stage 1.%d: %s", name, k, {a: f"{b:.4g}" for a, b in terms.items()})
+    return current().detach()

@@ -1,0 +1,90 @@
+"""LEMO Stage 3 (Alg. 2): occlusion-robust motion with the contact-aware infiller.
+
+Marker visibility comes from the recording, never from ground truth: a marker of the
+current body estimate is *occluded by the scene* when the measured depth at its pixel is
+nearer than the marker by more than ``margin_m`` (LEMO: 0.1 m) and that pixel is not on the
+person mask (so the body's own parts do not count as occluders). Per window, the infiller
+is fine-tuned on the visible markers of this sequence (self-supervised), predicts the
+hidden markers X-hat and the foot contacts C-hat once, and the temporal fit then adds
+E_infill (Eq. 8): L1 between X-hat and the body's markers on occluded markers, and foot
+speed above 0.1 m/s penalised in frames with predicted contact.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from lemo_phys.body.markers import SSM2_67, SSM2_81
+from lemo_phys.body.model import BodyParams
+from lemo_phys.fit.body_points import depth_hidden, in_person_mask
+from lemo_phys.fit.problem import FitProblem, InfillTargets
+from lemo_phys.fit.windows import Window
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Stage3Config:
+    """Stage-3 settings.
+
+    Attributes:
+        margin_m: depth margin of the occlusion test (LEMO: 0.1 m).
+        finetune_steps, finetune_lr: per-instance fine-tuning of the infiller (LEMO: 60, 3e-6).
+        contact_speed_mps: foot speed tolerated in predicted contact (LEMO: 0.1 m/s).
+        infiller: weights file (None = the shipped ``priors/infill_v1.pt``).
+    """
+
+    margin_m: float = 0.1
+    finetune_steps: int = 60
+    finetune_lr: float = 3e-6
+    contact_speed_mps: float = 0.1
+    infiller: str | None = None
+
+
+def marker_occlusion(problem: FitProblem, markers81: np.ndarray, frames: slice = slice(None), margin_m: float = 0.1) -> np.ndarray:
+    """``(T, 81)`` bool: markers the scene hides from the camera (from the recording's
+    depth and person masks). Without depth images nothing is marked occluded."""
+    obs = problem.obs
+    if obs.depth is None:
+        return np.zeros(markers81.shape[:2], bool)
+    hidden, _ = depth_hidden(markers81, obs.depth[frames], obs.calibration, obs.T_world_camera, margin_m)
+    on_person = in_person_mask(markers81, obs.masks[frames], obs.mask_downsample, problem.projector)
+    return hidden & ~on_person
+
+
+class InfillProvider:
+    """Per-window infill targets for :func:`lemo_phys.fit.temporal.fit_temporal`."""
+
+    def __init__(self, problem: FitProblem, config: Stage3Config = Stage3Config()):
+        from lemo_phys.priors.infill import MotionInfiller
+
+        self.problem = problem
+        self.config = config
+        self.infiller = MotionInfiller.load(config.infiller)
+        self.stats: list[dict] = []
+        self.occluded_all = np.zeros((problem.obs.num_frames, 81), bool)
+
+    def __call__(self, w: Window, params: BodyParams) -> InfillTargets:
+        with torch.no_grad():
+            out = self.problem.model(params, return_vertices=False, markers=SSM2_81)
+        m81 = out.markers.double().numpy()
+        sl = slice(w.start, w.stop)
+        occ81 = marker_occlusion(self.problem, m81, sl, self.config.margin_m)
+        self.occluded_all[sl] = occ81
+        idx67 = [SSM2_81.index(n) for n in SSM2_67]
+        m67, occ67 = m81[:, idx67], occ81[:, idx67]
+        res = self.infiller.infill(
+            m67, ~occ67, finetune_steps=self.config.finetune_steps, finetune_lr=self.config.finetune_lr
+        )
+        self.stats.append({"window": w.index, "occluded_fraction": float(occ67.mean())})
+        log.info("%s stage 3 window %d: %.1f%% of markers occluded", self.problem.obs.name, w.index, 100 * occ67.mean())
+        return InfillTargets(
+            markers67=torch.as_tensor(np.asarray(res.markers), dtype=torch.float32),
+            occluded=torch.as_tensor(occ67),
+            contacts=torch.as_tensor(np.asarray(res.contacts)),
+            speed_mps=self.config.contact_speed_mps,
+        )

@@ -1,0 +1,155 @@
+"""LEMO Stages 2 and 3: the temporal fit over sliding windows (Alg. 1 and 2).
+
+Stage 2 minimises E_J + E_prior + E_coll (E_contact and E_D removed) + E_smooth (the frozen
+smoothness encoder) + E_fric per window, shape fixed. Stage 3 adds E_infill (Eq. 8) from
+:mod:`lemo_phys.fit.stage3`. Baselines swap E_smooth for an L2 velocity, L2 acceleration
+or DCT term (``smooth=``), or drop E_fric (``friction=False``).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from lemo_phys.body.model import BodyParams
+from lemo_phys.fit.optim import minimise
+from lemo_phys.fit.problem import FitProblem, InfillTargets, Weights
+from lemo_phys.fit.windows import Window, anchor_weights, blend_into, make_windows
+
+log = logging.getLogger(__name__)
+
+SmoothTerm = Literal["latent", "l2_velocity", "l2_acceleration", "dct", "none"]
+
+#: weight of each baseline smoothness term (chosen so each smooths about as much as E_smooth)
+SMOOTH_WEIGHTS: dict[str, float] = {"latent": 2e4, "l2_velocity": 20.0, "l2_acceleration": 0.05, "dct": 2e4, "none": 0.0}
+
+
+def _stage2_weights() -> Weights:
+    return Weights(joints=1.0, pose=1.0, bend=10.0, collision=1000.0, fric_normal=2000.0, fric_tangent=2000.0, anchor=1e5)
+
+
+@dataclass(frozen=True)
+class TemporalConfig:
+    """Stage 2/3 settings.
+
+    Attributes:
+        window, stride: window length and stride, frames (LEMO: 100, 70).
+        iterations: L-BFGS iterations per window.
+        init_sigma_frames: Gaussian low-pass (frames) of the starting motion (see
+            :func:`smooth_params`; 0 = start from the previous stage as is).
+        smooth: which smoothness term (``latent`` = LEMO's learned prior).
+        smooth_weight: its weight (None = :data:`SMOOTH_WEIGHTS` of the term).
+        friction: include E_fric.
+        weights: the other weights (the smoothness and friction entries are set from above).
+    """
+
+    window: int = 100
+    stride: int = 70
+    iterations: int = 30
+    init_sigma_frames: float = 1.5
+    smooth: SmoothTerm = "latent"
+    smooth_weight: float | None = None
+    friction: bool = True
+    weights: Weights = field(default_factory=_stage2_weights)
+
+    def resolved_weights(self) -> Weights:
+        ws = self.smooth_weight if self.smooth_weight is not None else SMOOTH_WEIGHTS[self.smooth]
+        w = self.weights.scaled(smooth=0.0, l2_velocity=0.0, l2_acceleration=0.0, dct=0.0)
+        if self.smooth != "none":
+            w = w.scaled(**{"smooth" if self.smooth == "latent" else self.smooth: ws})
+        if not self.friction:
+            w = w.scaled(fric_normal=0.0, fric_tangent=0.0)
+        return w
+
+
+def smooth_params(params: BodyParams, sigma_frames: float) -> BodyParams:
+    """Gaussian low-pass over time of ``params`` (rotations as sign-continuous unit
+    quaternions, renormalised; translations linearly): the temporal stages' starting point.
+
+    Stage 1 fits frames independently, so its jitter is far from the smooth optimum; starting
+    the windowed optimisation from a low-passed copy lets a few L-BFGS iterations reach it.
+    ``sigma_frames <= 0`` returns a copy.
+    """
+    from scipy.ndimage import gaussian_filter1d
+
+    from lemo_phys.body.rotations import axis_angle_to_quat_wxyz, quat_wxyz_to_axis_angle
+
+    if sigma_frames <= 0 or params.num_frames < 3:
+        return BodyParams(params.global_orient.clone(), params.transl.clone(), params.body_pose.clone(), params.betas.clone())
+
+    def rot(aa: torch.Tensor) -> torch.Tensor:
+        q = axis_angle_to_quat_wxyz(aa.double()).numpy()  # (T, ..., 4)
+        flip = np.cumprod(np.where((q[1:] * q[:-1]).sum(-1) < 0, -1.0, 1.0), axis=0)
+        q[1:] *= flip[..., None]
+        q = gaussian_filter1d(q, sigma_frames, axis=0, mode="nearest")
+        q /= np.linalg.norm(q, axis=-1, keepdims=True)
+        return quat_wxyz_to_axis_angle(torch.as_tensor(q)).to(aa.dtype)
+
+    tr = torch.as_tensor(gaussian_filter1d(params.transl.double().numpy(), sigma_frames, axis=0, mode="nearest"), dtype=params.transl.dtype)
+    return BodyParams(rot(params.global_orient), tr, rot(params.body_pose), params.betas.clone())
+
+
+WindowStore = Callable[[Window, BodyParams | None], BodyParams | None]
+"""``store(window, None)`` returns a saved result or None; ``store(window, params)`` saves one."""
+
+
+def fit_temporal(
+    problem: FitProblem,
+    init: BodyParams,
+    config: TemporalConfig,
+    what: str,
+    infill: Callable[[Window, BodyParams], InfillTargets] | None = None,
+    store: WindowStore | None = None,
+) -> BodyParams:
+    """Fit all windows in order; returns the blended sequence (detached).
+
+    Args:
+        problem: the recording's energy terms.
+        init: ``(T frames)`` starting parameters (Stage 1, or Stage 2 for Stage 3).
+        config: settings.
+        what: stage name for progress and messages.
+        infill: Stage 3 only: the window's infill targets given its starting parameters.
+        store: optional per-window persistence (resume).
+    """
+    weights = config.resolved_weights()
+    init = smooth_params(init, config.init_sigma_frames)
+    T = init.num_frames
+    windows = make_windows(T, config.window, config.stride)
+    result = BodyParams(init.global_orient.clone(), init.transl.clone(), init.body_pose.clone(), init.betas.clone())
+    betas = init.betas.reshape(1, -1).clone()
+    for w in tqdm(windows, desc=f"{problem.obs.name} {what}", unit="window", disable=None, leave=False):
+        saved = store(w, None) if store is not None else None
+        if saved is not None:
+            blend_into(result, saved, w)
+            continue
+        sl = slice(w.start, w.stop)
+        go = init.global_orient[sl].clone()
+        tr = init.transl[sl].clone()
+        bp = init.body_pose[sl].clone()
+        anchor = None
+        if w.overlap:
+            n = w.overlap
+            go[:n], tr[:n], bp[:n] = result.global_orient[w.start : w.start + n], result.transl[w.start : w.start + n], result.body_pose[w.start : w.start + n]
+            with torch.no_grad():
+                ref = problem.model(BodyParams(go, tr, bp, betas), return_vertices=False).joints
+            anchor = (ref, anchor_weights(w))
+
+        def current() -> BodyParams:
+            return BodyParams(go, tr, bp, betas)
+
+        targets = infill(w, current().detach()) if infill is not None else None
+        if weights.depth or weights.contact:
+            problem.refresh_visibility(current().detach(), sl)
+        terms = minimise([go, tr, bp], lambda: problem.energy(current(), weights, frames=sl, infill=targets, anchor=anchor), config.iterations, f"{problem.obs.name} {what} window {w.index}")
+        log.info("%s %s window %d (frames %d-%d): %s", problem.obs.name, what, w.index, w.start, w.stop - 1, {a: f"{b:.4g}" for a, b in terms.items()})
+        params = current().detach()
+        if store is not None:
+            store(w, params)
+        blend_into(result, params, w)
+    return BodyParams(result.global_orient, result.transl, result.body_pose, betas)

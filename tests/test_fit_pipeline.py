@@ -1,0 +1,149 @@
+"""End-to-end tests of the three-stage fit on a tiny synthetic recording (no external data)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from lemo_phys.errors import InputError
+from lemo_phys.fit.observations import load_observations
+from lemo_phys.fit.pipeline import FitConfig, fit_recording
+from lemo_phys.fit.stage1 import Stage1Config
+from lemo_phys.fit.temporal import TemporalConfig
+from lemo_phys.paths import PRIORS_DIR
+
+N_FRAMES = 16
+REC = "SynDemo_s02_01"
+
+
+@pytest.fixture(scope="module")
+def tiny_rec(tmp_path_factory, anny_model) -> Path:
+    from lemo_phys.scene import load_demo_scene
+    from lemo_phys.synth.motion import synthetic_walk
+    from lemo_phys.synth.recording import synthesize_recording
+    from lemo_phys.synth.testing import small_calibration
+
+    root = tmp_path_factory.mktemp("fit_rec")
+    walk = synthetic_walk(anny_model, N_FRAMES, speed_mps=0.8)
+    synthesize_recording(walk, load_demo_scene(), root, REC, seed=5, calibration=small_calibration(), body_model=anny_model, progress=False)
+    return root / "recordings" / REC
+
+
+def quick_config(stages=(1, 2), **kw) -> FitConfig:
+    return FitConfig(
+        stages=stages,
+        stage1=Stage1Config(root_iterations=8, iterations=8),
+        stage2=TemporalConfig(window=10, stride=6, iterations=6),
+        stage3=TemporalConfig(window=10, stride=6, iterations=4),
+        **kw,
+    )
+
+
+def _mpjpe(path: Path, rec: Path) -> float:
+    from lemo_phys.synth.recording import load_gt
+
+    with np.load(path) as d:
+        j = d["joints"]
+    return float(np.linalg.norm(j - load_gt(rec)["joints"], axis=-1).mean())
+
+
+def test_observations_read_from_recording(tiny_rec):
+    obs = load_observations(tiny_rec)
+    assert obs.num_frames == N_FRAMES
+    assert obs.keypoints.shape == (N_FRAMES, 25, 3)
+    assert obs.points_valid.any(1).all()  # the person is seen in depth in every frame
+    assert obs.masks is not None and obs.masks.any()
+
+
+def test_stages_1_2_write_outputs_and_resume(tiny_rec, tmp_path, anny_model, caplog):
+    scene = tiny_rec.parent.parent / "scenes" / "SynDemo.ply"
+    out = tmp_path / "fit"
+    cfg = quick_config()
+    rec = fit_recording(tiny_rec, out, scene, config=cfg, model=anny_model)
+    for s in (1, 2):
+        assert (out / f"stage{s}.npz").is_file()
+        with np.load(out / f"stage{s}.npz") as d:
+            assert d["joints"].shape == (N_FRAMES, 22, 3)
+            assert d["markers"].shape == (N_FRAMES, 81, 3)
+            assert d["contacts"].shape == (N_FRAMES, 4)
+            conv = json.loads(str(d["conventions"]))
+            assert conv["up"] == "z" and conv["units"] == "metres" and conv["quaternion_order"] == "wxyz"
+            assert int(d["stage"]) == s
+    e1 = _mpjpe(out / "stage1.npz", tiny_rec)
+    e2 = _mpjpe(out / "stage2.npz", tiny_rec)
+    # a few iterations only: far from converged, but clearly fitted (rest pose at the
+    # torso initialisation is ~0.15 m off) and Stage 2 does not wreck Stage 1
+    assert e1 < 0.20, e1
+    assert e2 < e1 + 0.03, (e1, e2)
+    assert rec["stages"]["1"]["seconds"] > 0
+    # a rerun resumes: nothing refitted
+    caplog.set_level("INFO")
+    rec2 = fit_recording(tiny_rec, out, scene, config=cfg, model=anny_model)
+    assert rec2["stages"]["1"] == {"resumed": True} and rec2["stages"]["2"] == {"resumed": True}
+    # a changed Stage 2 setting refits Stage 2 only
+    cfg3 = dataclasses.replace(cfg, smooth="l2_velocity")
+    rec3 = fit_recording(tiny_rec, out, scene, config=cfg3, model=anny_model)
+    assert rec3["stages"]["1"] == {"resumed": True} and "seconds" in rec3["stages"]["2"]
+
+
+def test_interrupted_stage_resumes_from_finished_windows(tiny_rec, tmp_path, anny_model):
+    scene = tiny_rec.parent.parent / "scenes" / "SynDemo.ply"
+    out = tmp_path / "fit"
+    cfg = quick_config()
+    fit_recording(tiny_rec, out, scene, config=cfg, model=anny_model)
+    ref = np.load(out / "stage2.npz")["poses"]
+    # simulate a crash after the first Stage-2 window: drop the stage file and the 2nd window
+    (out / "stage2.npz").unlink()
+    windows = sorted((out / ".windows" / "stage2").glob("w*.npz"))
+    assert len(windows) == 2
+    windows[1].unlink()
+    fit_recording(tiny_rec, out, scene, config=cfg, model=anny_model)
+    np.testing.assert_allclose(np.load(out / "stage2.npz")["poses"], ref, atol=1e-5)
+
+
+def test_ground_plane_and_rgb_only_modes(tiny_rec, tmp_path, anny_model, caplog):
+    from lemo_phys.fit.observations import ObservationConfig
+
+    caplog.set_level("WARNING")
+    cfg = quick_config(stages=(1,), observations=ObservationConfig(use_depth=False))
+    fit_recording(tiny_rec, tmp_path / "fit", None, config=cfg, model=anny_model)
+    assert (tmp_path / "fit" / "stage1.npz").is_file()
+    assert any("ground plane" in r.message for r in caplog.records)
+    assert _mpjpe(tmp_path / "fit" / "stage1.npz", tiny_rec) < 0.35
+
+
+@pytest.mark.skipif(not (PRIORS_DIR / "infill_v1.pt").is_file(), reason="the motion infiller weights priors/infill_v1.pt are not shipped")
+def test_stage3_uses_recording_occlusion(tiny_rec, tmp_path, anny_model):
+    scene = tiny_rec.parent.parent / "scenes" / "SynDemo.ply"
+    out = tmp_path / "fit"
+    fit_recording(tiny_rec, out, scene, config=quick_config(stages=(1, 2, 3)), model=anny_model)
+    with np.load(out / "stage3.npz") as d:
+        assert d["marker_occluded"].shape == (N_FRAMES, 81)
+    assert _mpjpe(out / "stage3.npz", tiny_rec) < 0.25
+
+
+def test_bad_stage_lists_are_rejected():
+    with pytest.raises(InputError, match="stages"):
+        FitConfig(stages=(2, 3))
+    with pytest.raises(InputError, match="stages"):
+        FitConfig(stages=(1, 4))
+
+
+def test_cli_fit_errors_are_one_line(tmp_path):
+    from lemo_phys.cli import app
+
+    runner = CliRunner()
+    res = runner.invoke(app, ["fit", str(tmp_path / "nope"), "--out", str(tmp_path / "o")])
+    assert res.exit_code == 2
+    assert "recording folder not found" in res.output
+    (tmp_path / "recordings" / "X_1_1").mkdir(parents=True)
+    res = runner.invoke(app, ["fit", str(tmp_path / "recordings" / "X_1_1"), "--out", str(tmp_path / "o"), "--stages", "1,x"])
+    assert res.exit_code == 2
+    res = runner.invoke(app, ["fit", str(tmp_path / "recordings" / "X_1_1"), "--out", str(tmp_path / "o"), "--smooth", "bogus"])
+    assert res.exit_code == 2 and "--smooth" in res.output
