@@ -58,6 +58,29 @@ def demo_recording(motion) -> tuple[Path, str]:
     return root, DEMO_RECORDING
 
 
+def _demo_fit(model, rec_dir: Path, out: Path, outputs: dict) -> dict:
+    """LEMO's three stages on the demo recording, an overlay sheet and the metrics table."""
+    from lemo_phys.fit.evaluate import evaluate_fit, markdown_table, write_metrics
+    from lemo_phys.fit.pipeline import FitConfig, fit_recording
+    from lemo_phys.fit.scene_field import load_scene_field
+    from lemo_phys.report.overlay import overlay_sheet_png
+    from lemo_phys.scene import DEMO_SCENE_PLY
+
+    fit_dir = out / "fit"
+    sdf = load_scene_field(DEMO_SCENE_PLY)
+    record = fit_recording(rec_dir, fit_dir, DEMO_SCENE_PLY, config=FitConfig(stages=(1, 2, 3)), model=model, scene_field=sdf)
+    stages = {f"stage {k}": fit_dir / f"stage{k}.npz" for k in (1, 2, 3)}
+    for label, path in stages.items():
+        outputs[f"fit {label} (AMASS-style npz)"] = path
+    outputs["fit overlay per stage (PNG)"] = overlay_sheet_png(rec_dir, stages, out / "fit_overlay.png", model)
+    metrics = evaluate_fit(fit_dir, rec_dir, sdf, model)
+    outputs["fit metrics (JSON)"] = write_metrics(metrics, fit_dir / "metrics.json")
+    table = markdown_table(metrics)
+    outputs["fit metrics table (markdown)"] = atomic.write_text(fit_dir / "metrics.md", table + "\n")
+    log.info("fit metrics:\n%s", table)
+    return {"seconds": {k: v.get("seconds") for k, v in record["stages"].items()}, "metrics": metrics["stages"]}
+
+
 def run_demo(out: Path, body_model: str = "anny") -> dict[str, Path]:
     """Run the demo into ``out``; returns a label -> path map of what was written."""
     from lemo_phys.body import load_body_model
@@ -86,8 +109,10 @@ def run_demo(out: Path, body_model: str = "anny") -> dict[str, Path]:
     outputs["body + markers figure (PNG)"] = render_body_markers_png(model, out / "body_markers.png")
     outputs["fitted frame figure (PNG)"] = render_body_markers_png(model, out / "demo_frame.png", params=params, frame=T // 2, labels=False)
     rec_root, rec_name = demo_recording(motion)
-    outputs["synthetic recording (PROX layout)"] = rec_root / "recordings" / rec_name
+    rec_dir = rec_root / "recordings" / rec_name
+    outputs["synthetic recording (PROX layout)"] = rec_dir
     outputs["recording contact sheet (PNG)"] = contact_sheet_png(rec_root, rec_name, out / "recording_contact_sheet.png")
+    fit_info = _demo_fit(model, rec_dir, out, outputs)
     outputs["summary (JSON)"] = atomic.write_json(
         out / "summary.json",
         {
@@ -97,6 +122,7 @@ def run_demo(out: Path, body_model: str = "anny") -> dict[str, Path]:
             "fit_mean_joint_error_m": fit.mean_error_m,
             "fit_max_joint_error_m": fit.max_error_m,
             "contact_fraction": {n: float(contacts[:, i].mean()) for i, n in enumerate(FOOT_CONTACT_MARKERS)},
+            "fit": fit_info,
             "seconds": time.perf_counter() - t0,
             "conventions": {"up": "z", "units": "metres", "quaternion_order": "wxyz", "rotation": "axis-angle"},
         },

@@ -32,7 +32,7 @@ VARIANTS = {  # row name -> (smooth term, friction)
     "L2-V": ("l2_velocity", False),
     "Ours-SP": ("latent", False),
 }
-ROW_ORDER = ["Stage 1", "DCT", "L2-A", "L2-V", "Ours-SP", "S2", "S3"]
+ROW_ORDER = ["Stage 1", "DCT", "L2-A", "L2-V", "Ours-SP", "S2", "S3", "gt"]
 
 
 def main() -> None:
@@ -42,12 +42,13 @@ def main() -> None:
     ap.add_argument("--recordings", default=None, help="comma-separated names (default: all)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--no-variants", action="store_true", help="only LEMO's stages")
+    ap.add_argument("--no-stage3", action="store_true", help="skip Stage 3 (e.g. without infiller weights)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     torch.set_num_threads(args.threads)
 
     from lemo_phys.body import load_body_model
-    from lemo_phys.fit.evaluate import evaluate_fit, markdown_table
+    from lemo_phys.fit.evaluate import EvalConfig, evaluate_fit, markdown_table
     from lemo_phys.fit.pipeline import FitConfig, fit_recording
     from lemo_phys.fit.scene_field import load_scene_field
     from lemo_phys.io.prox import scene_from_recording
@@ -67,9 +68,13 @@ def main() -> None:
         base = args.out / rec.name
         rows: dict[str, dict] = {}
         ours = base / "ours"
-        fit_recording(rec, ours, scene_path, config=FitConfig(stages=(1, 2, 3)), model=model, scene_field=sdf)
-        ev = evaluate_fit(ours, rec, sdf, model)
-        rows["Stage 1"], rows["S2"], rows["S3"] = ev["stages"]["stage1"], ev["stages"]["stage2"], ev["stages"]["stage3"]
+        stages = (1, 2) if args.no_stage3 else (1, 2, 3)
+        fit_recording(rec, ours, scene_path, config=FitConfig(stages=stages), model=model, scene_field=sdf)
+        ev = evaluate_fit(ours, rec, sdf, model, EvalConfig(files=tuple(f"stage{s}.npz" for s in stages)))
+        rows["Stage 1"], rows["S2"] = ev["stages"]["stage1"], ev["stages"]["stage2"]
+        if "stage3" in ev["stages"]:
+            rows["S3"] = ev["stages"]["stage3"]
+        rows["gt"] = ev["stages"]["gt"]
         if not args.no_variants:
             for row, (smooth, friction) in VARIANTS.items():
                 d = base / row.lower().replace("-", "_")
@@ -77,7 +82,7 @@ def main() -> None:
                 if not (d / "stage1.npz").is_file():
                     shutil.copy2(ours / "stage1.npz", d / "stage1.npz")
                 fit_recording(rec, d, scene_path, config=FitConfig(stages=(1, 2), smooth=smooth, friction=friction), model=model, scene_field=sdf)
-                rows[row] = evaluate_fit(d, rec, sdf, model)["stages"]["stage2"]
+                rows[row] = evaluate_fit(d, rec, sdf, model, EvalConfig(files=("stage2.npz",), include_gt=False))["stages"]["stage2"]
         per_rec[rec.name] = rows
         print(f"\n## {rec.name}\n" + markdown_table([{"name": k, **rows[k]} for k in ROW_ORDER if k in rows]), flush=True)
     # mean over recordings

@@ -40,7 +40,7 @@ def quick_config(stages=(1, 2), **kw) -> FitConfig:
         stages=stages,
         stage1=Stage1Config(root_iterations=8, iterations=8),
         stage2=TemporalConfig(window=10, stride=6, iterations=6),
-        stage3=TemporalConfig(window=10, stride=6, iterations=4),
+        stage3=TemporalConfig(window=16, stride=10, iterations=4, init_sigma_frames=0.0),
         **kw,
     )
 

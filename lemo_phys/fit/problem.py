@@ -52,6 +52,8 @@ class Weights:
         fric_normal, fric_tangent: E_fric (Eq. 5).
         infill, infill_contact: E_infill (Eq. 8).
         anchor: keep frames close to a given reference (window overlaps), m^2.
+        depth_anchor: keep the pelvis' distance from the camera near a reference (Stages 2/3,
+            which have no depth term: 2D keypoints alone let the body drift along the rays), m^2.
     """
 
     joints: float = 1.0
@@ -70,6 +72,7 @@ class Weights:
     infill: float = 0.0
     infill_contact: float = 0.0
     anchor: float = 0.0
+    depth_anchor: float = 0.0
 
     def scaled(self, **factors: float) -> "Weights":
         """A copy with the named weights replaced."""
@@ -140,6 +143,29 @@ class FitProblem:
         self._compact_visible()
         self.contact_normals = torch.zeros(T, len(self.points.contact), 3)
         self.faces = np.asarray(self.model.faces, dtype=np.int64)
+        #: ``(T,)`` reference pelvis camera depth (m) for the ``depth_anchor`` term
+        self.depth_reference: torch.Tensor | None = None
+        #: ``(T, C)`` contact flags of E_fric, fixed per window (None: from the current iterate)
+        self.friction_contacts: torch.Tensor | None = None
+
+    def set_friction_contacts(self, params: BodyParams, frames: slice = slice(None)) -> None:
+        """Fix E_fric's contact flags (SDF < ``friction_distance_m``) at ``params``: a mask
+        that moves with the iterate makes the energy discontinuous, which stalls L-BFGS's
+        line search."""
+        if self.friction_contacts is None:
+            self.friction_contacts = torch.zeros(self.obs.num_frames, len(self.points.contact), dtype=torch.bool)
+        with torch.no_grad():
+            cont = self.forward(params).vertices[:, self.points.contact]
+            sdf, _ = self.scene.query(cont)
+            self.friction_contacts[frames] = sdf < self.friction_distance_m
+
+    def set_depth_reference(self, params: BodyParams, frames: slice = slice(None)) -> None:
+        """Use the pelvis camera depth of ``params`` (frames ``frames``) as the depth anchor."""
+        if self.depth_reference is None:
+            self.depth_reference = torch.zeros(self.obs.num_frames)
+        with torch.no_grad():
+            pelvis = self.model(params, return_vertices=False).joints[:, 0]
+            self.depth_reference[frames] = self.projector.to_camera(pelvis)[:, 2]
 
     def _compact_visible(self) -> None:
         """Per-frame indices of the visible surface vertices, padded: ``vis_idx (T, M)``."""
@@ -226,7 +252,7 @@ class FitProblem:
                 active = (sdf_c.detach().abs() < self.contact_distance_m) & compatible
                 add("contact", w.contact, E.contact_energy(sdf_c, active).mean())
             if w.fric_normal or w.fric_tangent:
-                in_contact = sdf_c.detach() < self.friction_distance_m
+                in_contact = self.friction_contacts[frames] if self.friction_contacts is not None else sdf_c.detach() < self.friction_distance_m
                 fn, ft = E.friction_energy(cont, in_contact, n_c.detach(), self.obs.fps)
                 add("fric_normal", w.fric_normal, fn)
                 add("fric_tangent", w.fric_tangent, ft)
@@ -251,6 +277,9 @@ class FitProblem:
                 speed = ((foot[1:] - foot[:-1]) * self.obs.fps).norm(dim=-1)
                 c = infill.contacts[:-1].to(speed.dtype)
                 add("infill_contact", w.infill_contact, (torch.relu(speed - infill.speed_mps) * c).sum() / c.sum().clamp_min(1.0))
+        if w.depth_anchor and self.depth_reference is not None:
+            z = self.projector.to_camera(out.joints[:, 0])[:, 2]
+            add("depth_anchor", w.depth_anchor, (z - self.depth_reference[frames]).square().mean())
         if anchor is not None and w.anchor:
             ref, fw = anchor
             add("anchor", w.anchor, ((out.joints - ref).square().sum(-1).mean(-1) * fw).sum() / fw.sum().clamp_min(1.0))

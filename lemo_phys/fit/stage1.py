@@ -24,7 +24,7 @@ log = logging.getLogger(__name__)
 
 
 def _stage1_schedule() -> tuple[Weights, ...]:
-    base = Weights(joints=1.0, depth=1e6, contact=0.0, collision=0.0)
+    base = Weights(joints=1.0, depth=2e5, contact=0.0, collision=0.0)
     return (
         base.scaled(pose=20.0, bend=50.0, shape=100.0),
         base.scaled(pose=5.0, bend=20.0, shape=30.0, collision=200.0, contact=1e3),
@@ -47,7 +47,7 @@ class Stage1Config:
     root_iterations: int = 20
     iterations: int = 40
     schedule: tuple[Weights, ...] = field(default_factory=_stage1_schedule)
-    root_weights: Weights = field(default_factory=lambda: Weights(joints=1.0, depth=1e6))
+    root_weights: Weights = field(default_factory=lambda: Weights(joints=1.0, depth=2e5))
     init: InitConfig = field(default_factory=InitConfig)
 
 

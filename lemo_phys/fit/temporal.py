@@ -27,11 +27,15 @@ log = logging.getLogger(__name__)
 SmoothTerm = Literal["latent", "l2_velocity", "l2_acceleration", "dct", "none"]
 
 #: weight of each baseline smoothness term (chosen so each smooths about as much as E_smooth)
-SMOOTH_WEIGHTS: dict[str, float] = {"latent": 2e4, "l2_velocity": 20.0, "l2_acceleration": 0.05, "dct": 2e4, "none": 0.0}
+SMOOTH_WEIGHTS: dict[str, float] = {"latent": 2e3, "l2_velocity": 200.0, "l2_acceleration": 2.0, "dct": 2e4, "none": 0.0}
+
+#: with ``smooth="latent"``, the weight of an added L2 acceleration floor on the joints (see
+#: docs/fit.md: our CPU-trained smoothness prior alone does not remove per-frame jitter)
+LATENT_ACCELERATION_FLOOR = 2.0
 
 
 def _stage2_weights() -> Weights:
-    return Weights(joints=1.0, pose=1.0, bend=10.0, collision=1000.0, fric_normal=2000.0, fric_tangent=2000.0, anchor=1e5)
+    return Weights(joints=1.0, pose=1.0, bend=10.0, collision=1000.0, fric_normal=2000.0, fric_tangent=2000.0, anchor=1e5, depth_anchor=3e5)
 
 
 @dataclass(frozen=True)
@@ -45,6 +49,8 @@ class TemporalConfig:
             :func:`smooth_params`; 0 = start from the previous stage as is).
         smooth: which smoothness term (``latent`` = LEMO's learned prior).
         smooth_weight: its weight (None = :data:`SMOOTH_WEIGHTS` of the term).
+        latent_acceleration: with ``smooth="latent"``, weight of the L2 acceleration floor
+            (:data:`LATENT_ACCELERATION_FLOOR`; 0 = the learned prior alone, as LEMO).
         friction: include E_fric.
         weights: the other weights (the smoothness and friction entries are set from above).
     """
@@ -55,14 +61,17 @@ class TemporalConfig:
     init_sigma_frames: float = 1.5
     smooth: SmoothTerm = "latent"
     smooth_weight: float | None = None
+    latent_acceleration: float = LATENT_ACCELERATION_FLOOR
     friction: bool = True
     weights: Weights = field(default_factory=_stage2_weights)
 
     def resolved_weights(self) -> Weights:
         ws = self.smooth_weight if self.smooth_weight is not None else SMOOTH_WEIGHTS[self.smooth]
         w = self.weights.scaled(smooth=0.0, l2_velocity=0.0, l2_acceleration=0.0, dct=0.0)
-        if self.smooth != "none":
-            w = w.scaled(**{"smooth" if self.smooth == "latent" else self.smooth: ws})
+        if self.smooth == "latent":
+            w = w.scaled(smooth=ws, l2_acceleration=self.latent_acceleration)
+        elif self.smooth != "none":
+            w = w.scaled(**{self.smooth: ws})
         if not self.friction:
             w = w.scaled(fric_normal=0.0, fric_tangent=0.0)
         return w
@@ -119,6 +128,7 @@ def fit_temporal(
     """
     weights = config.resolved_weights()
     init = smooth_params(init, config.init_sigma_frames)
+    problem.set_depth_reference(init)
     T = init.num_frames
     windows = make_windows(T, config.window, config.stride)
     result = BodyParams(init.global_orient.clone(), init.transl.clone(), init.body_pose.clone(), init.betas.clone())
@@ -146,6 +156,8 @@ def fit_temporal(
         targets = infill(w, current().detach()) if infill is not None else None
         if weights.depth or weights.contact:
             problem.refresh_visibility(current().detach(), sl)
+        if weights.fric_normal or weights.fric_tangent:
+            problem.set_friction_contacts(current().detach(), sl)
         terms = minimise([go, tr, bp], lambda: problem.energy(current(), weights, frames=sl, infill=targets, anchor=anchor), config.iterations, f"{problem.obs.name} {what} window {w.index}")
         log.info("%s %s window %d (frames %d-%d): %s", problem.obs.name, what, w.index, w.start, w.stop - 1, {a: f"{b:.4g}" for a, b in terms.items()})
         params = current().detach()

@@ -1,0 +1,97 @@
+"""Fitted bodies drawn over the recording's colour frames: one row per stage, one column
+per frame (a PNG contact sheet), to see at a glance how each stage matches the images.
+
+The body is drawn as its projected skeleton (canonical joints) over a sparse cloud of
+projected surface vertices, coloured by stage; the OpenPose keypoints are drawn as small
+white dots.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from lemo_phys.body.model import CANONICAL_PARENTS, BodyModel
+from lemo_phys.errors import InputError
+from lemo_phys.utils.atomic import write_bytes
+
+#: BGR colour per stage row
+STAGE_COLOURS: tuple[tuple[int, int, int], ...] = ((60, 60, 230), (40, 180, 240), (70, 200, 70), (230, 120, 40), (200, 80, 200))
+
+
+def overlay_sheet_png(
+    rec: str | Path,
+    motions: Mapping[str, str | Path],
+    out_png: str | Path,
+    model: BodyModel,
+    frames: Sequence[int] | int = 4,
+    panel_width: int = 360,
+    vertex_stride: int = 20,
+) -> Path:
+    """Write the sheet.
+
+    Args:
+        rec: recording folder ``<root>/recordings/<name>``.
+        motions: row label -> AMASS-style npz (e.g. ``{"stage 1": ".../stage1.npz"}``), world frame.
+        out_png: output file.
+        model: the body model of the motions.
+        frames: frame indices, or how many evenly spaced frames.
+        panel_width: width of each panel, pixels.
+        vertex_stride: every n-th vertex is drawn.
+    """
+    from lemo_phys.fit.body_points import CameraProjector
+    from lemo_phys.fit.observations import split_recording_path
+    from lemo_phys.io.amass import read_amass
+    from lemo_phys.io.prox import ProxRecording
+    from lemo_phys.synth.motion import motion_params
+
+    if not motions:
+        raise InputError("overlay sheet needs at least one motion")
+    root, name = split_recording_path(rec)
+    recording = ProxRecording.open(root, name)
+    T = recording.num_frames
+    idx = list(np.linspace(0, T - 1, frames).round().astype(int)) if isinstance(frames, int) else list(frames)
+    projector = CameraProjector(recording.calibration.color, recording.T_world_camera)
+    keypoints = recording.load_all_keypoints()
+    images = [recording.read_color(i) for i in idx]
+    h0, w0 = images[0].shape[:2]
+    scale = panel_width / w0
+    ph = int(round(h0 * scale))
+    ids = torch.arange(0, model.num_vertices, vertex_stride)
+    rows = []
+    for r, (label, path) in enumerate(motions.items()):
+        motion = read_amass(path)
+        if motion.n_frames != T:
+            raise InputError(f"{path}: {motion.n_frames} frames, the recording has {T}")
+        params = motion_params(motion, model)
+        sel = params.slice(0, T)
+        colour = STAGE_COLOURS[r % len(STAGE_COLOURS)]
+        panels = []
+        with torch.no_grad():
+            for k, i in enumerate(idx):
+                out = model(sel.slice(i, i + 1), vertex_ids=ids)
+                uv_v = projector.project(out.vertices[0]).numpy() * scale
+                uv_j = projector.project(out.joints[0]).numpy() * scale
+                img = cv2.resize(cv2.cvtColor(images[k], cv2.COLOR_RGB2BGR), (panel_width, ph), interpolation=cv2.INTER_AREA)
+                for u, v in uv_v[np.isfinite(uv_v).all(1)]:
+                    cv2.circle(img, (int(u), int(v)), 1, colour, -1, cv2.LINE_AA)
+                for j, p in enumerate(CANONICAL_PARENTS):
+                    if p >= 0 and np.isfinite(uv_j[[j, p]]).all():
+                        cv2.line(img, tuple(int(x) for x in uv_j[j]), tuple(int(x) for x in uv_j[p]), (255, 255, 255), 2, cv2.LINE_AA)
+                        cv2.line(img, tuple(int(x) for x in uv_j[j]), tuple(int(x) for x in uv_j[p]), colour, 1, cv2.LINE_AA)
+                for u, v, c in keypoints[i]:
+                    if c > 0:
+                        cv2.circle(img, (int(u * scale), int(v * scale)), 2, (255, 255, 255), -1, cv2.LINE_AA)
+                cv2.putText(img, f"{label}  frame {i}", (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 3, cv2.LINE_AA)
+                cv2.putText(img, f"{label}  frame {i}", (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
+                panels.append(img)
+        rows.append(np.concatenate(panels, axis=1))
+    sheet = np.concatenate(rows, axis=0)
+    ok, buf = cv2.imencode(".png", sheet)
+    if not ok:  # pragma: no cover - cv2 failure
+        raise InputError(f"could not encode {out_png}")
+    return write_bytes(out_png, buf.tobytes())
