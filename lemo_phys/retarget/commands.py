@@ -2,10 +2,121 @@
 
 from __future__ import annotations
 
+import logging
+from pathlib import Path
+
 import typer
 
-from lemo_phys.clitools import user_errors  # noqa: F401  (used by the commands below)
+from lemo_phys.clitools import user_errors
+
+log = logging.getLogger(__name__)
+
+
+def _parse_frames(frames: str | None):
+    from lemo_phys.errors import InputError
+
+    if not frames:
+        return None
+    try:
+        a, b = frames.split(":")
+        return slice(int(a) if a else None, int(b) if b else None)
+    except ValueError:
+        raise InputError(f"--frames must look like START:STOP (e.g. 0:120), got {frames!r}") from None
+
+
+def run_retarget(
+    motion_path: Path,
+    robot: str,
+    out: Path,
+    robot_path: Path | None = None,
+    scene: Path | None = None,
+    frames: str | None = None,
+    video: bool = True,
+    baseline: bool = False,
+    video_stride: int = 3,
+    physics_report: bool = True,
+) -> dict:
+    """Retarget ``motion_path`` and write every output into ``out``; returns the checks dict."""
+    from lemo_phys.io.amass import read_amass
+    from lemo_phys.retarget.checks import robot_checks
+    from lemo_phys.retarget.export import write_csv, write_gmr_pickle, write_robot_npz, write_scene_xml
+    from lemo_phys.retarget.pipeline import RetargetConfig, retarget_motion
+    from lemo_phys.retarget.robots import load_robot
+    from lemo_phys.utils.atomic import write_json
+
+    motion = read_amass(motion_path)
+    rob = load_robot(robot, robot_path)
+    cfg = RetargetConfig.baseline() if baseline else RetargetConfig()
+    result = retarget_motion(motion, rob, scene, cfg, frames=_parse_frames(frames))
+    out.mkdir(parents=True, exist_ok=True)
+    write_robot_npz(out / "robot_motion.npz", result)
+    write_gmr_pickle(out / "robot_motion.pkl", result)
+    write_csv(out / "robot_motion.csv", result)
+    write_scene_xml(out / "robot_scene.xml", result)
+    checks = robot_checks(result)
+    checks["inputs"] = {"motion": str(motion_path), "robot": rob.config.name, "mjcf": str(rob.config.mjcf_path), "scene": str(scene) if scene else None, "method": "baseline" if baseline else "contact+scene-aware", "decomposition": result.world.decomposition}
+    checks["timings_s"] = result.timings
+    if physics_report:
+        _physics_report(result, out, checks)
+    write_json(out / "robot_checks.json", checks)
+    if video:
+        from lemo_phys.retarget.pipeline import human_joints
+        from lemo_phys.retarget.render import render_side_by_side
+
+        joints = human_joints(motion)
+        sl = _parse_frames(frames)
+        if sl is not None:
+            joints = joints[sl]
+        render_side_by_side(out / "retarget.mp4", result.world.model, result.qpos, joints, result.fps, stride=video_stride, titles=("human", rob.config.name))
+    return checks
+
+
+def _physics_report(result, out: Path, checks: dict) -> None:
+    """The shared physics checks + HTML report (``lemo_phys.physics.checks``), when available."""
+    try:
+        from lemo_phys.physics.checks import CheckConfig, check_motion
+        from lemo_phys.report.physics_report import write_report
+    except ImportError:
+        log.info("physics checks/report package not available; wrote robot checks only")
+        return
+    order = {c: result.contact_points.get(c) for c in result.contact_names}
+    sites = [result.robot.config.frame(k).site for k in order.values() if k]
+    claimed = result.contacts[:, [i for i, c in enumerate(result.contact_names) if order.get(c)]]
+    try:
+        res = check_motion(result.world.model, result.qpos, result.fps, CheckConfig(), contact_sites=sites, claimed_contacts=claimed, name=result.robot.config.name)
+        write_report({result.robot.config.name: res}, out)
+        checks["physics_summary"] = res.summary
+    except Exception as exc:  # the shared checks are another package's responsibility
+        log.warning("physics report failed (%s: %s); robot checks are still written", type(exc).__name__, exc)
+        checks["physics_report_error"] = f"{type(exc).__name__}: {exc}"
 
 
 def register(app: typer.Typer) -> None:
     """Add this stage's commands to ``app``."""
+
+    @app.command("retarget")
+    @user_errors
+    def retarget(
+        motion: Path = typer.Argument(..., help="AMASS-style motion .npz (ours, genuine AMASS, a fit stage's output)."),
+        robot: str = typer.Option("cmu_humanoid", "--robot", help="g1 | t1 | cmu_humanoid | PATH.yaml (robot mapping)."),
+        out: Path = typer.Option(Path("retarget-output"), "--out", help="Output folder."),
+        robot_path: Path = typer.Option(None, "--robot-path", help="Folder holding third-party robot MJCFs (default $LEMO_PHYS_ROBOTS, then ../shared/robots)."),
+        scene: Path = typer.Option(None, "--scene", help="Scene .ply (with its .json) the motion was captured in; default a floor at z=0."),
+        frames: str = typer.Option(None, "--frames", help="START:STOP frame range."),
+        no_video: bool = typer.Option(False, "--no-video", help="Skip the side-by-side MP4."),
+        baseline: bool = typer.Option(False, "--baseline", help="Plain per-frame IK without contact/scene handling (for comparison)."),
+        video_stride: int = typer.Option(3, "--video-stride", min=1, help="Render every N-th frame."),
+        physics_report: bool = typer.Option(True, "--physics-report/--no-physics-report", help="Also run the shared physics checks (lemo_phys.physics.checks) on the robot motion and write report.html."),
+    ) -> None:
+        """Retarget a body-model motion to a humanoid robot (contact- and scene-aware IK with mink).
+
+        Writes robot_motion.npz (qpos, root quaternion WXYZ), robot_motion.pkl (GMR layout,
+        root_rot XYZW), robot_motion.csv (Unitree layout, quaternion XYZW), robot_scene.xml,
+        robot_checks.json, report.html (shared physics checks) and retarget.mp4.
+        """
+        checks = run_retarget(motion, robot, out, robot_path, scene, frames, not no_video, baseline, video_stride, physics_report)
+        s = checks["summary"]
+        typer.echo(
+            f"{checks['robot']}: {s['frames']} frames, IK {s['ik_frames_per_s']:.0f} frames/s, joint-limit violations {s['joint_limit_violations']}, "
+            f"foot slide {100 * s['foot_slide_mean_m_s']:.2f} cm/s, scene penetration max {100 * s['scene_penetration_max_m']:.2f} cm -> {out}"
+        )

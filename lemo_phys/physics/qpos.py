@@ -1,0 +1,132 @@
+"""Exact mapping between body-model motion and the MJCF humanoid's ``qpos``.
+
+Layout of ``qpos (T, nq)`` (see :meth:`Humanoid.qpos_layout`): columns 0:3 the pelvis
+joint's world position in metres (``transl + j_root_rest``), 3:7 the root orientation as a
+**wxyz** quaternion, then per non-root part in MuJoCo's tree order
+(:attr:`Humanoid.qpos_slices`): ball joints a wxyz quaternion of the local rotation, hinge3
+joints the intrinsic X-Y-Z Euler angles in radians. The local rotation is the body model's
+``body_pose`` rotation (relative to the parent, world-aligned rest axes), so
+``mj_kinematics`` on this qpos puts every MuJoCo body origin on the body model's joint
+(tested to < 1 mm).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from scipy.spatial.transform import Rotation
+
+from lemo_phys.body.model import BodyModel, BodyParams
+from lemo_phys.errors import InputError
+from lemo_phys.io.amass import AmassMotion
+from lemo_phys.physics.humanoid import Humanoid, JointLimitReport, joint_limit_violations  # noqa: F401 (re-exported)
+
+__all__ = [
+    "JointLimitReport", "joint_limit_violations", "motion_to_qpos", "params_to_qpos", "qpos_to_motion", "qpos_to_params",
+]
+
+
+def _check_motion(humanoid: Humanoid, motion: AmassMotion) -> np.ndarray:
+    """``(T, 21, 3)`` poses of ``motion`` in the humanoid's part order."""
+    if motion.body_model != humanoid.body_model:
+        raise InputError(
+            f"motion was fitted with the {motion.body_model!r} body model but the humanoid is built from "
+            f"{humanoid.body_model!r}; rebuild the humanoid with build_humanoid(<{motion.body_model} model>, motion.betas)"
+        )
+    betas = np.asarray(motion.betas, dtype=np.float64).reshape(-1)
+    if betas.shape != humanoid.betas.shape or not np.allclose(betas, humanoid.betas, atol=1e-6):
+        raise InputError("motion betas differ from the humanoid's: build the humanoid with the motion's betas")
+    names = tuple(motion.joint_names)
+    missing = [n for n in humanoid.actuated_parts if n not in names]
+    if missing:
+        raise InputError(f"motion has no rotation for joints {missing}")
+    T = motion.n_frames
+    poses = np.asarray(motion.poses, dtype=np.float64).reshape(T, len(names), 3)
+    return poses[:, [names.index(n) for n in humanoid.actuated_parts]]
+
+
+def params_to_qpos(humanoid: Humanoid, root_orient: np.ndarray, transl: np.ndarray, body_pose: np.ndarray) -> np.ndarray:
+    """``(T, nq)`` qpos from body-model parameters.
+
+    Args:
+        humanoid: the target humanoid (its rest pelvis position turns ``transl`` into the
+            root position).
+        root_orient: ``(T, 3)`` axis-angle radians, world axes.
+        transl: ``(T, 3)`` metres (SMPL convention: root joint = ``transl + j_root_rest``).
+        body_pose: ``(T, 21, 3)`` axis-angle radians, in :attr:`Humanoid.actuated_parts` order.
+    """
+    root_orient = np.asarray(root_orient, dtype=np.float64).reshape(-1, 3)
+    T = root_orient.shape[0]
+    transl = np.asarray(transl, dtype=np.float64).reshape(T, 3)
+    body_pose = np.asarray(body_pose, dtype=np.float64).reshape(T, len(humanoid.actuated_parts), 3)
+    qpos = np.zeros((T, humanoid.nq))
+    qpos[:, 0:3] = transl + humanoid.rest_joints[0]
+    qpos[:, 3:7] = Rotation.from_rotvec(root_orient).as_quat()[:, [3, 0, 1, 2]]  # xyzw -> wxyz
+    for j, name in enumerate(humanoid.actuated_parts):
+        rot = Rotation.from_rotvec(body_pose[:, j])
+        if humanoid.config.joints == "ball":
+            qpos[:, humanoid.qpos_slices[name]] = rot.as_quat()[:, [3, 0, 1, 2]]
+        else:
+            qpos[:, humanoid.qpos_slices[name]] = rot.as_euler("XYZ")
+    return qpos
+
+
+def motion_to_qpos(humanoid: Humanoid, motion: AmassMotion, body: BodyModel | None = None) -> np.ndarray:
+    """``(T, nq)`` qpos of ``motion`` (root xyz metres, root quat wxyz, then per joint:
+    ball -> wxyz quaternion, hinge3 -> 3 angles in radians).
+
+    ``body`` (optional) is only checked for consistency with the humanoid's backend.
+    Raises :class:`InputError` when the motion's body model or betas differ from the humanoid's.
+    """
+    if body is not None and body.name != humanoid.body_model:
+        raise InputError(f"body model {body.name!r} differs from the humanoid's {humanoid.body_model!r}")
+    poses = _check_motion(humanoid, motion)
+    return params_to_qpos(humanoid, motion.root_orient, motion.trans, poses)
+
+
+def qpos_to_params(humanoid: Humanoid, qpos: np.ndarray, dtype: torch.dtype = torch.float32) -> BodyParams:
+    """Inverse of :func:`params_to_qpos`: :class:`BodyParams` of ``qpos (T, nq)``
+    (``body_pose (T, 21, 3)`` in the body model's joint order, betas the humanoid's)."""
+    pos, quat = humanoid.root_pose(qpos)
+    norm = np.linalg.norm(quat, axis=1, keepdims=True)
+    if np.any(norm < 1e-9):
+        raise InputError("qpos has a zero root quaternion")
+    root = Rotation.from_quat(quat[:, [1, 2, 3, 0]] / norm).as_rotvec()
+    R = humanoid.local_rotations(qpos)
+    T, J = R.shape[:2]
+    pose = Rotation.from_matrix(R.reshape(-1, 3, 3)).as_rotvec().reshape(T, J, 3)
+    transl = pos - humanoid.rest_joints[0]
+    return BodyParams(
+        torch.as_tensor(root, dtype=dtype),
+        torch.as_tensor(transl, dtype=dtype),
+        torch.as_tensor(pose, dtype=dtype),
+        torch.as_tensor(humanoid.betas[None], dtype=dtype),
+    )
+
+
+def qpos_to_motion(humanoid: Humanoid, qpos: np.ndarray, fps: float, body: BodyModel | None = None, floor_z: float = 0.0) -> AmassMotion:
+    """:class:`AmassMotion` of ``qpos (T, nq)`` at ``fps`` frames per second.
+
+    With ``body`` the record is complete (joints, 81 markers, foot contacts via
+    :func:`lemo_phys.io.motion.body_motion`, floor at ``floor_z`` metres); without it only the
+    parameters are filled.
+    """
+    params = qpos_to_params(humanoid, qpos, dtype=torch.float64 if body is None else getattr(body, "dtype", torch.float32))
+    if body is not None:
+        if body.name != humanoid.body_model:
+            raise InputError(f"body model {body.name!r} differs from the humanoid's {humanoid.body_model!r}")
+        from lemo_phys.io.motion import body_motion
+
+        return body_motion(body, params, fps, floor_z=floor_z)
+    p = params.numpy()
+    T = params.num_frames
+    return AmassMotion(
+        trans=p["transl"].astype(np.float64),
+        root_orient=p["global_orient"].astype(np.float64),
+        poses=p["body_pose"].reshape(T, -1).astype(np.float64),
+        betas=humanoid.betas.copy(),
+        fps=float(fps),
+        gender="neutral",
+        body_model=humanoid.body_model,
+        joint_names=tuple(humanoid.actuated_parts),
+    )

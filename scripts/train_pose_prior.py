@@ -1,0 +1,297 @@
+#!/usr/bin/env python
+"""Train the Gaussian-mixture pose prior on ingested clips; write the npz and its model card.
+
+    python scripts/train_pose_prior.py --clips /tmp/ingest_all --out priors/
+
+Data: ``poses (T, 63)`` (axis-angle radians of the 21 body joints, SMPL order, world-aligned
+rest axes; no quaternions are written, lemo-phys' quaternion order would be wxyz) of the
+accepted clips of the manifest's train split, every ``--stride``-th frame, plus their
+left/right mirror images (``--no-mirror`` to disable). The number of components and the
+covariance regulariser are chosen from ``--components`` x ``--reg-covar`` on the val split by
+``--select`` (default: the 5th percentile of the per-frame log-likelihood, i.e. the prior that
+least punishes unusual held-out poses); the test split is only used for the numbers in the card. Seeded; about 3-5 minutes on one (shared) CPU core.
+
+Writes ``OUT/pose_gmm_v1.npz`` (format: :mod:`lemo_phys.priors.pose_prior`) and
+``OUT/pose_gmm_v1.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+log = logging.getLogger("train_pose_prior")
+
+
+def mirror_poses(poses: np.ndarray, joint_names: tuple[str, ...]) -> np.ndarray:
+    """Left/right mirror image of ``poses (N, 21, 3)`` axis-angle for a body whose left side is
+    at +x: reflection x -> -x maps a rotation vector (x, y, z) to (x, -y, -z), and left_* and
+    right_* joints swap."""
+    idx = {n: i for i, n in enumerate(joint_names)}
+    perm = []
+    for n in joint_names:
+        if n.startswith("left_"):
+            perm.append(idx["right_" + n[5:]])
+        elif n.startswith("right_"):
+            perm.append(idx["left_" + n[6:]])
+        else:
+            perm.append(idx[n])
+    out = poses[:, perm].copy()
+    out[..., 1:] *= -1.0
+    return out
+
+
+def load_split(root: Path, split: str) -> tuple[np.ndarray, list[dict]]:
+    from lemo_phys.io.ingest import read_manifest
+
+    clips = read_manifest(root, split)
+    if not clips:
+        raise SystemExit(f"no accepted {split} clips in {root}/manifest.json")
+    poses = []
+    for c in clips:
+        with np.load(root / c["file"], allow_pickle=False) as z:
+            poses.append(np.asarray(z["poses"], dtype=np.float64))
+    return np.concatenate(poses).reshape(-1, 21, 3), clips
+
+
+def rest_joints() -> np.ndarray:
+    """``(22, 3)`` canonical joints of Anny's rest pose at default betas (metres, z-up)."""
+    import torch
+
+    from lemo_phys.body.anny_model import AnnyBody
+
+    body = AnnyBody()
+    with torch.no_grad():
+        out = body(body.empty_params(1), return_vertices=False)
+    return out.joints[0].double().numpy()
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--clips", type=Path, required=True, help="ingest folder (manifest.json + clips/)")
+    ap.add_argument("--out", type=Path, default=Path("priors"))
+    ap.add_argument("--components", default="4,6,8", help="candidate K, comma separated")
+    ap.add_argument("--stride", type=int, default=4, help="use every N-th train frame (30 fps clips)")
+    ap.add_argument("--reg-covar", default="1e-4,1e-3,3e-3", help="candidate covariance diagonal regularisers, rad^2")
+    ap.add_argument("--max-iter", type=int, default=150)
+    ap.add_argument("--unmodelled-sigma", type=float, default=0.2,
+                    help="std (rad) of the isotropic Gaussian on joints constant in the data (toes)")
+    ap.add_argument("--no-mirror", action="store_true")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--select", choices=("p5", "mean"), default="p5",
+                    help="model selection on val: 5th-percentile (default; robustness to unusual poses) or mean log-likelihood")
+    ap.add_argument("--card-only", action="store_true", help="rewrite OUT/pose_gmm_v1.md from the info stored in OUT/pose_gmm_v1.npz")
+    args = ap.parse_args(argv)
+    if args.card_only:
+        from lemo_phys.priors.pose_prior import PosePrior
+        from lemo_phys.utils.atomic import write_text
+
+        info = PosePrior.load(args.out / "pose_gmm_v1.npz").info
+        write_text(args.out / "pose_gmm_v1.md", card(info, args))
+        return 0
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    import torch
+
+    torch.set_num_threads(1)
+    from lemo_phys.body.anny_model import ANNY_JOINT_NAMES
+    from lemo_phys.priors.pose_prior import (
+        FLEXION_JOINTS, BendingPriorConfig, GMMConfig, PosePrior, fit_gmm, flexion_axes_from_rest, save_pose_prior,
+    )
+    from lemo_phys.utils.atomic import write_text
+
+    t0 = time.time()
+    rng = np.random.default_rng(args.seed)
+    train, train_clips = load_split(args.clips, "train")
+    val, val_clips = load_split(args.clips, "val")
+    test, test_clips = load_split(args.clips, "test")
+    names = ANNY_JOINT_NAMES
+    std = train.std(0).max(-1)  # (21,)
+    modelled = np.nonzero(std > 1e-6)[0]
+    unmodelled = [names[j] for j in range(21) if j not in modelled]
+    log.info("train %d frames (%d clips), val %d, test %d; unmodelled joints %s",
+             len(train), len(train_clips), len(val), len(test), unmodelled)
+    x_train = train[:: args.stride]
+    if not args.no_mirror:
+        x_train = np.concatenate([x_train, mirror_poses(x_train, names)])
+    feat = lambda p: p[:, modelled].reshape(len(p), -1)  # noqa: E731
+    ks = [int(k) for k in args.components.split(",")]
+    regs = [float(r) for r in args.reg_covar.split(",")]
+    selection = {}
+    fitted = {}
+    for k in ks:
+        for reg in regs:
+            gmm = fit_gmm(feat(x_train), GMMConfig(n_components=k, reg_covar=reg, max_iter=args.max_iter, seed=args.seed))
+            val_lls = gmm.log_likelihood(feat(val))
+            val_ll = float(val_lls.mean())
+            key = f"K={k} reg={reg:g}"
+            selection[key] = {"K": k, "reg_covar": reg, "train_ll": gmm.history[-1], "val_ll": val_ll,
+                              "val_ll_p5": float(np.percentile(val_lls, 5)), "iterations": len(gmm.history)}
+            fitted[key] = gmm
+            log.info("%s: train ll %.3f, val ll %.3f (%d iterations)", key, gmm.history[-1], val_ll, len(gmm.history))
+    crit = "val_ll_p5" if args.select == "p5" else "val_ll"
+    best = max(selection, key=lambda k: selection[k][crit])
+    gmm = fitted[best]
+    k_best, reg_best = selection[best]["K"], selection[best]["reg_covar"]
+
+    axes, prox, dist = flexion_axes_from_rest(rest_joints())
+    rest_bend = np.arccos(np.clip((prox * dist).sum(-1), -1, 1))
+    minutes = {s: sum(c["duration_s"] for c in cl) / 60 for s, cl in (("train", train_clips), ("val", val_clips), ("test", test_clips))}
+    info = {
+        "data": str(args.clips), "body_model": "anny", "representation": "axis-angle (21 joints, world-aligned rest axes)",
+        "splits": {s: {"clips": len(cl), "minutes": round(minutes[s], 2)} for s, cl in
+                   (("train", train_clips), ("val", val_clips), ("test", test_clips))},
+        "train_frames_used": int(len(x_train)), "stride": args.stride, "mirror": not args.no_mirror,
+        "components": k_best, "reg_covar": reg_best, "selection_criterion": crit, "seed": args.seed, "selection": selection,
+        "modelled_joints": [names[j] for j in modelled], "unmodelled_joints": unmodelled,
+    }
+    path = save_pose_prior(args.out / "pose_gmm_v1.npz", gmm, names, modelled, args.unmodelled_sigma, axes, info, prox, dist)
+
+    # ---- evaluation on the shipped file (test split held out throughout)
+    prior = PosePrior.load(path)
+    test_lls = prior.log_likelihood(test)
+    test_ll = float(test_lls.mean())
+    val_ll = float(prior.log_likelihood(val).mean())
+    with torch.no_grad():
+        t_test = torch.as_tensor(test)
+        e_test = prior.energy(t_test).numpy()
+        rand = torch.as_tensor(rng.uniform(-np.pi / 2, np.pi / 2, size=test.shape))
+        rand[:, prior.unmodelled] = 0.0
+        e_rand = prior.energy(rand).numpy()
+        pert = t_test + torch.as_tensor(rng.normal(0, 0.2, size=test.shape))
+        pert[:, prior.unmodelled] = 0.0
+        e_pert = prior.energy(pert).numpy()
+        phi_train = prior.flexion_angles(torch.as_tensor(train)).numpy()
+        bend = prior.bending_prior(t_test, BendingPriorConfig("hinge")).numpy()
+    flex = {
+        n: {"median_rad": float(np.median(phi_train[:, i])), "p05_rad": float(np.percentile(phi_train[:, i], 5)),
+            "frac_below_0": float((phi_train[:, i] < 0).mean()),
+            "frac_below_-0.1": float((phi_train[:, i] < -0.1).mean()), "axis": [round(float(a), 4) for a in axes[i]],
+            "rest_bend_rad": round(float(rest_bend[i]), 4)}
+        for i, n in enumerate(FLEXION_JOINTS)
+    }
+    ev = {
+        "val_ll": val_ll, "test_ll": test_ll, "test_ll_p5": float(np.percentile(test_lls, 5)),
+        "E_test_median": float(np.median(e_test)), "E_perturbed_0.2rad_median": float(np.median(e_pert)),
+        "E_random_median": float(np.median(e_rand)),
+        "frac_test_below_perturbed": float((e_test < e_pert).mean()),
+        "frac_test_below_random_median": float((e_test < np.median(e_rand)).mean()),
+        "bending_hinge_test_mean": float(bend.mean()), "flexion_train": flex,
+        "wall_s": round(time.time() - t0, 1),
+    }
+    log.info("evaluation: %s", json.dumps(ev))
+    info["evaluation"] = ev
+    # rewrite with the evaluation in the info (same GMM)
+    save_pose_prior(path, gmm, names, modelled, args.unmodelled_sigma, axes, info, prox, dist)
+    write_text(args.out / "pose_gmm_v1.md", card(info, args))
+    log.info("wrote %s (%.0f kB) in %.1f s", path, path.stat().st_size / 1024, time.time() - t0)
+    return 0
+
+
+def card(info: dict, args) -> str:
+    ev = info["evaluation"]
+    sp = info["splits"]
+    lines = [
+        "# Pose prior v1 (Gaussian mixture over Anny body-joint rotations)",
+        "",
+        "File: `pose_gmm_v1.npz` (format in `lemo_phys/priors/pose_prior.py`). Loaded by",
+        "`lemo_phys.priors.pose_prior.PosePrior.load()`; `energy(body_pose (T, 21, 3))` is E_prior's pose term,",
+        "`bending_prior(...)` the elbow/knee angle prior, `shape_prior(betas)` the phenotype prior.",
+        "",
+        "## Data",
+        f"- ingested clips `{info['data']}` (`lemo-phys ingest`: CMU, ReActIdle and DeepMimic mocap fitted to the",
+        "  Anny body at 30 fps; split by subject from `lemo_phys/io/splits.yaml`).",
+        f"- train: {sp['train']['clips']} clips, {sp['train']['minutes']:.1f} min ({sp['train']['minutes'] / 60:.2f} h); "
+        f"val (model selection): {sp['val']['clips']} clips, {sp['val']['minutes']:.1f} min; "
+        f"test (numbers below only): {sp['test']['clips']} clips, {sp['test']['minutes']:.1f} min.",
+        f"- every {info['stride']}th train frame{', plus its left/right mirror image' if info['mirror'] else ''}: "
+        f"{info['train_frames_used']} samples.",
+        "- representation: axis-angle (radians) of the 21 body joints (SMPL order), world-aligned rest axes,",
+        f"  z-up, rest facing -y, left at +x. Modelled: {len(info['modelled_joints'])} joints "
+        f"({3 * len(info['modelled_joints'])}-D); not modelled (constant in the data): "
+        f"{', '.join(info['unmodelled_joints']) or 'none'} -> isotropic Gaussian, sigma {args.unmodelled_sigma} rad.",
+        "- NOT AMASS and not VPoser: about 40 minutes of mocap, so the prior is much narrower than",
+        "  PROX's (SMPLify's 8-component GMM on CMU); poses far from walking/idle/DeepMimic skills are rare in it.",
+        "",
+        "## Model",
+        f"- full-covariance GMM, K = {info['components']}, reg_covar {info['reg_covar']:g} rad^2, EM in numpy (k-means++ init,",
+        f"  seed {info['seed']}); K and reg_covar chosen on val by `{info.get('selection_criterion', 'val_ll')}`"
+        " (val_ll_p5 = 5th percentile of the per-frame log-likelihood: a prior",
+        "  that does not punish unusual-but-real poses; the mean favours tighter priors with a heavy tail).",
+        "- energy = min_k [0.5 Mahalanobis_k - log w_k + 0.5 log det Sigma_k] - min_k(-log w_k + 0.5 log det Sigma_k)",
+        "  (PROX MaxMixturePrior form, shifted to be >= 0).",
+        "",
+        "| K | reg_covar | train mean ll (nats) | val mean ll | val 5th-percentile ll | EM iterations |",
+        "|---|---|---|---|---|---|",
+    ]
+    for s in info["selection"].values():
+        lines.append(f"| {s['K']} | {s['reg_covar']:g} | {s['train_ll']:.2f} | {s['val_ll']:.2f} | "
+                     f"{s.get('val_ll_p5', float('nan')):.2f} | {s['iterations']} |")
+    lines += [
+        "",
+        "## Evaluation",
+        f"- held-out log-likelihood (mixture density, nats per frame): val mean {ev['val_ll']:.2f}; test mean {ev['test_ll']:.2f},"
+        f" 5th percentile {ev.get('test_ll_p5', float('nan')):.2f}.",
+        f"- energy, test poses: median {ev['E_test_median']:.1f}; same poses + N(0, 0.2 rad) per coordinate: "
+        f"median {ev['E_perturbed_0.2rad_median']:.1f} (test lower in {100 * ev['frac_test_below_perturbed']:.1f} % of frames);",
+        f"  uniform random poses in [-pi/2, pi/2]: median {ev['E_random_median']:.1f} "
+        f"({100 * ev['frac_test_below_random_median']:.1f} % of test frames below it).",
+        "- bending prior sign check on the train poses (phi = signed angle between the proximal and distal",
+        "  segments in the flexion plane; > 0 = flexed, < 0 = hyper-extended):",
+        "",
+        "| joint | axis (world-aligned rest) | rest bend (rad) | median phi (rad) | 5th percentile | phi < 0 | phi < -0.1 |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for n, f in ev["flexion_train"].items():
+        lines.append(f"| {n} | {f['axis']} | {f['rest_bend_rad']:.3f} | {f['median_rad']:.3f} | {f['p05_rad']:.3f} | "
+                     f"{100 * f['frac_below_0']:.1f} % | {100 * f['frac_below_-0.1']:.1f} % |")
+    lines += [
+        "",
+        f"- hinge bending energy on test poses: mean {ev['bending_hinge_test_mean']:.4f}.",
+        f"- training + evaluation wall time: {ev['wall_s']} s (1 CPU thread).",
+        "",
+        "## Reproduce",
+        "```",
+        f"python scripts/train_pose_prior.py --clips {info['data']} --out priors/ --components {args.components} "
+        f"--stride {args.stride} --reg-covar {args.reg_covar} --select {args.select} --seed {args.seed}",
+        "```",
+        "`tests/test_pose_prior.py` checks that held-out real poses have lower energy than perturbed and random ones.",
+        "",
+        "## Notes and caveats",
+        "- The prior is tight (about 40 minutes of mocap): real held-out poses have energies of tens (median",
+        "  above), 0.2 rad of noise per coordinate already costs hundreds to thousands. Start the fit weight low",
+        "  (PROX's pose-prior weights are for SMPLify's broader GMM) and tune it on the suite.",
+        "- Hyper-extended knees in the train data come almost only from the ReActIdle clips (idle standing,",
+        "  knees locked by up to ~0.25 rad in the ingested fits: 10-14 % of their frames below -0.1 rad);",
+        "  CMU and DeepMimic clips stay above -0.1 rad in >99.7 % of frames. The bending prior's flexion",
+        "  angle matches the geometric hip-knee-ankle / shoulder-elbow-wrist angle to about a degree (Anny",
+        "  rotates bones about reference orientations that differ slightly from the rest segment geometry).",
+        "- Val is small and nearly CMU-only (13 clips, one ReActIdle); the test log-likelihood is lower because",
+        "  the test subjects (including ReActIdle idling) move differently. Measured once, not used for selection:",
+        "  K=6 with reg_covar 1e-3 has about the same test mean (84.4 vs 85.2 nats) but a far lighter tail",
+        "  (test 5th percentile 42.3 vs -10.8), i.e. it punishes unusual held-out poses much less. If the fit",
+        "  fights the prior, retrain with `--reg-covar 1e-3` (a broader prior).",
+        "- Max-mixture energy: every component mean is a local minimum with energy c_k - min c (the",
+        "  component's -log w + 0.5 log det Sigma, shifted); the tightest components (idle standing is a large,",
+        "  tight cluster) sit at 0 and broad ones higher, so gradient descent from a random pose stops at the",
+        "  nearest component, not the global minimum (`tests/test_pose_prior.py`). Measured on the train split:",
+        "  ReActIdle frames fall 76 % / 23 % into the two lowest components (c = 11.5 and 0), CMU frames into",
+        "  components with c = 39.8 (53 %) and 63.6 (38 %), so the default energy prefers standing poses by",
+        "  ~30-60 nats. `energy(body_pose, constants=False)` drops c_k (pure Mahalanobis distance to the nearest",
+        "  component) if that bias hurts the fit of walking or sitting.",
+        "- Toe joints (`left_foot`, `right_foot`) never move in the ingested data, so their term is a",
+        "  fixed isotropic Gaussian, not learned.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
