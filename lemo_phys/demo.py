@@ -81,6 +81,35 @@ def _demo_fit(model, rec_dir: Path, out: Path, outputs: dict) -> dict:
     return {"seconds": {k: v.get("seconds") for k, v in record["stages"].items()}, "metrics": metrics["stages"]}
 
 
+def demo_robot() -> str:
+    """Unitree G1 when its files are available (``../shared/robots``), else the dm_control CMU humanoid."""
+    from lemo_phys.errors import LemoError
+    from lemo_phys.retarget.robots import load_robot
+
+    try:
+        load_robot("g1")
+    except LemoError as exc:
+        log.info("retargeting the demo to the CMU humanoid (%s)", exc)
+        return "cmu_humanoid"
+    return "g1"
+
+
+def _demo_retarget(out: Path, outputs: dict) -> dict:
+    """Retarget the Stage-3 motion, captured in the demo room, to a robot in that room."""
+    from lemo_phys.retarget.commands import run_retarget
+    from lemo_phys.scene import DEMO_SCENE_PLY
+
+    robot = demo_robot()
+    rdir = out / "retarget"
+    checks = run_retarget(out / "fit" / "stage3.npz", robot, rdir, scene=DEMO_SCENE_PLY)
+    for label, name in (("robot motion (npz, root quat wxyz)", "robot_motion.npz"), ("robot motion (GMR pickle, xyzw)", "robot_motion.pkl"),
+                        ("robot motion (CSV)", "robot_motion.csv"), ("robot in scene (MJCF)", "robot_scene.xml"),
+                        ("robot physics report (HTML)", "report.html"), ("human + robot video (MP4)", "retarget.mp4")):
+        if (rdir / name).is_file():
+            outputs[label] = rdir / name
+    return {"robot": robot, "checks": checks}
+
+
 def run_demo(out: Path, body_model: str = "anny") -> dict[str, Path]:
     """Run the demo into ``out``; returns a label -> path map of what was written."""
     from lemo_phys.body import load_body_model
@@ -113,6 +142,7 @@ def run_demo(out: Path, body_model: str = "anny") -> dict[str, Path]:
     outputs["synthetic recording (PROX layout)"] = rec_dir
     outputs["recording contact sheet (PNG)"] = contact_sheet_png(rec_root, rec_name, out / "recording_contact_sheet.png")
     fit_info = _demo_fit(model, rec_dir, out, outputs)
+    retarget_info = _demo_retarget(out, outputs)
     outputs["summary (JSON)"] = atomic.write_json(
         out / "summary.json",
         {
@@ -123,6 +153,7 @@ def run_demo(out: Path, body_model: str = "anny") -> dict[str, Path]:
             "fit_max_joint_error_m": fit.max_error_m,
             "contact_fraction": {n: float(contacts[:, i].mean()) for i, n in enumerate(FOOT_CONTACT_MARKERS)},
             "fit": fit_info,
+            "retarget": retarget_info,
             "seconds": time.perf_counter() - t0,
             "conventions": {"up": "z", "units": "metres", "quaternion_order": "wxyz", "rotation": "axis-angle"},
         },

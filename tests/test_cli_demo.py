@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 from PIL import Image
 from typer.testing import CliRunner
 
@@ -16,7 +17,7 @@ from lemo_phys.io.amass import read_amass
 def test_help_lists_commands() -> None:
     res = CliRunner().invoke(app, ["--help"])
     assert res.exit_code == 0
-    for cmd in ("ingest", "demo", "body-figure", "synth", "synth-suite"):
+    for cmd in ("ingest", "demo", "body-figure", "synth", "synth-suite", "fit", "eval", "export-mjcf", "retarget", "physics", "train-priors"):
         assert cmd in res.output
 
 
@@ -25,32 +26,75 @@ def test_smplx_without_files_is_a_clear_error(tmp_path: Path) -> None:
     assert res.exit_code == 2 and "SMPLX_NEUTRAL.npz" in res.output and "Traceback" not in res.output
 
 
-def test_demo_end_to_end(anny_model, tmp_path: Path, monkeypatch) -> None:
-    monkeypatch.setenv("LEMO_PHYS_CACHE", str(tmp_path / "cache"))
-    res = CliRunner().invoke(app, ["demo", "--out", str(tmp_path)])
+@pytest.fixture(scope="module")
+def demo_run(anny_model, tmp_path_factory):
+    """One demo run (recording, three fit stages, retargeting) shared by the tests below."""
+    tmp = tmp_path_factory.mktemp("demo")
+    mp = pytest.MonkeyPatch()
+    mp.setenv("LEMO_PHYS_CACHE", str(tmp / "cache"))
+    try:
+        res = CliRunner().invoke(app, ["demo", "--out", str(tmp / "out")])
+    finally:
+        mp.undo()
+    return tmp, res
+
+
+def test_demo_end_to_end(demo_run) -> None:
+    tmp, res = demo_run
     assert res.exit_code == 0, res.output
-    summary = json.loads((tmp_path / "summary.json").read_text())
+    out = tmp / "out"
+    summary = json.loads((out / "summary.json").read_text())
     assert summary["fit_mean_joint_error_m"] < 0.04
-    motion = read_amass(tmp_path / "demo_walk.npz")
+    motion = read_amass(out / "demo_walk.npz")
     assert motion.markers.shape[1:] == (81, 3)
     # walking: each foot is in contact for part of the clip, not always and not never
     for i in range(4):
         assert 0.05 < motion.contacts[:, i].mean() < 0.95
-    img = np.asarray(Image.open(tmp_path / "body_markers.png").convert("RGB"), dtype=np.float32)
+    img = np.asarray(Image.open(out / "body_markers.png").convert("RGB"), dtype=np.float32)
     assert img.shape[0] > 200 and img.std() > 10  # not blank
 
 
-def test_demo_writes_recording_and_sheet(anny_model, tmp_path: Path, monkeypatch) -> None:
-    monkeypatch.setenv("LEMO_PHYS_CACHE", str(tmp_path / "cache"))
-    res = CliRunner().invoke(app, ["demo", "--out", str(tmp_path / "out")])
+def test_demo_writes_recording_and_sheet(demo_run) -> None:
+    tmp, res = demo_run
     assert res.exit_code == 0, res.output
-    rec = tmp_path / "cache" / "demo" / "prox" / "recordings" / "SynDemo00_00001_01"
+    rec = tmp / "cache" / "demo" / "prox" / "recordings" / "SynDemo00_00001_01"
     assert (rec / "gt.npz").is_file() and len(list((rec / "Depth").glob("*.png"))) == 79
-    assert (tmp_path / "out" / "recording_contact_sheet.png").is_file()
-    # a second run reuses the cached recording
+    assert (tmp / "out" / "recording_contact_sheet.png").is_file()
+
+
+def test_demo_recording_is_reused(demo_run, monkeypatch) -> None:
+    from lemo_phys.demo import DEMO_RECORDING, demo_recording
+
+    tmp, _ = demo_run
+    monkeypatch.setenv("LEMO_PHYS_CACHE", str(tmp / "cache"))
+    rec = tmp / "cache" / "demo" / "prox" / "recordings" / DEMO_RECORDING
     mtime = (rec / "gt.npz").stat().st_mtime_ns
-    assert CliRunner().invoke(app, ["demo", "--out", str(tmp_path / "out2")]).exit_code == 0
-    assert (rec / "gt.npz").stat().st_mtime_ns == mtime
+    root, name = demo_recording(None)  # cached: the motion is not even looked at
+    assert name == DEMO_RECORDING and (rec / "gt.npz").stat().st_mtime_ns == mtime
+
+
+def test_demo_fits_three_stages(demo_run) -> None:
+    tmp, res = demo_run
+    assert res.exit_code == 0, res.output
+    out = tmp / "out"
+    metrics = json.loads((out / "fit" / "metrics.json").read_text())["stages"]
+    for stage in ("stage1", "stage2", "stage3"):
+        assert (out / "fit" / f"{stage}.npz").is_file()
+        assert metrics[stage]["MPJPE_m"] < 0.12, (stage, metrics[stage]["MPJPE_m"])
+    # the temporal stages remove Stage 1's frame-to-frame jitter
+    assert metrics["stage3"]["mean_accel_m_s2"] < 0.5 * metrics["stage1"]["mean_accel_m_s2"]
+    sheet = np.asarray(Image.open(out / "fit_overlay.png").convert("RGB"), dtype=np.float32)
+    assert sheet.shape[0] > 3 * 150 and sheet.std() > 10
+
+
+def test_demo_retargets_to_a_robot(demo_run) -> None:
+    tmp, res = demo_run
+    assert res.exit_code == 0, res.output
+    rdir = tmp / "out" / "retarget"
+    for name in ("robot_motion.npz", "robot_motion.pkl", "robot_motion.csv", "robot_scene.xml"):
+        assert (rdir / name).is_file(), name
+    summary = json.loads((tmp / "out" / "summary.json").read_text())
+    assert summary["retarget"]["robot"] in ("g1", "cmu_humanoid")
 
 
 def test_synth_cli_bad_input(tmp_path: Path) -> None:

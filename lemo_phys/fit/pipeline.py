@@ -180,6 +180,13 @@ def fit_recording(
     from lemo_phys.priors.pose_prior import PosePrior
 
     priors = Priors(pose=PosePrior.load())
+    if priors.pose.body_model != model.name:
+        from lemo_phys.errors import MissingModelFilesError
+
+        raise MissingModelFilesError(
+            f"the shipped pose prior was learned for the {priors.pose.body_model!r} body model, not {model.name!r}: "
+            f"ingest mocap with --body-model {model.name} and train one with scripts/train_pose_prior.py"
+        )
     if config.stages[-1] >= 2 and config.smooth == "latent":
         from lemo_phys.priors.smoothness import SmoothnessPrior
 

@@ -29,7 +29,7 @@ def overlay_sheet_png(
     out_png: str | Path,
     model: BodyModel,
     frames: Sequence[int] | int = 4,
-    panel_width: int = 360,
+    panel_width: int = 200,
     vertex_stride: int = 20,
 ) -> Path:
     """Write the sheet.
@@ -59,8 +59,25 @@ def overlay_sheet_png(
     keypoints = recording.load_all_keypoints()
     images = [recording.read_color(i) for i in idx]
     h0, w0 = images[0].shape[:2]
-    scale = panel_width / w0
-    ph = int(round(h0 * scale))
+    # crop every panel to the person: a box of fixed size (3:4, from the largest keypoint box of
+    # the shown frames) centred on that frame's keypoints
+    boxes = []
+    for i in idx:
+        k = keypoints[i][keypoints[i][:, 2] > 0]
+        boxes.append((k[:, 0].min(), k[:, 1].min(), k[:, 0].max(), k[:, 1].max()) if len(k) else (0, 0, w0, h0))
+    boxes_a = np.asarray(boxes, dtype=np.float64)
+    bh = min(h0, 1.3 * max((boxes_a[:, 3] - boxes_a[:, 1]).max(), 1.33 * (boxes_a[:, 2] - boxes_a[:, 0]).max()) + 40)
+    bw = min(w0, 0.75 * bh)
+    offsets = []
+    crops = []
+    for im, (a, b, c, d) in zip(images, boxes_a):
+        x0 = int(np.clip((a + c) / 2 - bw / 2, 0, w0 - bw))
+        y0 = int(np.clip((b + d) / 2 - bh / 2, 0, h0 - bh))
+        offsets.append(np.array([x0, y0], dtype=np.float64))
+        crops.append(im[y0 : y0 + int(bh), x0 : x0 + int(bw)])
+    images = crops
+    scale = panel_width / int(bw)
+    ph = int(round(int(bh) * scale))
     ids = torch.arange(0, model.num_vertices, vertex_stride)
     rows = []
     for r, (label, path) in enumerate(motions.items()):
@@ -74,8 +91,9 @@ def overlay_sheet_png(
         with torch.no_grad():
             for k, i in enumerate(idx):
                 out = model(sel.slice(i, i + 1), vertex_ids=ids)
-                uv_v = projector.project(out.vertices[0]).numpy() * scale
-                uv_j = projector.project(out.joints[0]).numpy() * scale
+                offset = offsets[k]
+                uv_v = (projector.project(out.vertices[0]).numpy() - offset) * scale
+                uv_j = (projector.project(out.joints[0]).numpy() - offset) * scale
                 img = cv2.resize(cv2.cvtColor(images[k], cv2.COLOR_RGB2BGR), (panel_width, ph), interpolation=cv2.INTER_AREA)
                 for u, v in uv_v[np.isfinite(uv_v).all(1)]:
                     cv2.circle(img, (int(u), int(v)), 1, colour, -1, cv2.LINE_AA)
@@ -85,9 +103,9 @@ def overlay_sheet_png(
                         cv2.line(img, tuple(int(x) for x in uv_j[j]), tuple(int(x) for x in uv_j[p]), colour, 1, cv2.LINE_AA)
                 for u, v, c in keypoints[i]:
                     if c > 0:
-                        cv2.circle(img, (int(u * scale), int(v * scale)), 2, (255, 255, 255), -1, cv2.LINE_AA)
-                cv2.putText(img, f"{label}  frame {i}", (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 3, cv2.LINE_AA)
-                cv2.putText(img, f"{label}  frame {i}", (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
+                        cv2.circle(img, (int((u - offset[0]) * scale), int((v - offset[1]) * scale)), 2, (255, 255, 255), -1, cv2.LINE_AA)
+                cv2.putText(img, f"{label}  frame {i}", (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 3, cv2.LINE_AA)
+                cv2.putText(img, f"{label}  frame {i}", (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
                 panels.append(img)
         rows.append(np.concatenate(panels, axis=1))
     sheet = np.concatenate(rows, axis=0)
