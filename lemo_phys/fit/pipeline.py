@@ -240,12 +240,16 @@ def _fit_stage1_windows(problem: FitProblem, config: FitConfig, store: WindowSto
     windows = [Window(k, s, min(T, s + size), 0) for k, s in enumerate(range(0, T, size))]
     parts: list[BodyParams] = []
     betas = None
-    for w in windows:
+    from tqdm import tqdm
+
+    pose = None
+    for w in tqdm(windows, desc=f"{obs.name} stage 1", unit="window", disable=None, leave=False):
         saved = store(w, None)
         if saved is None:
             sub = _FP(problem.model, obs.slice(w.start, w.stop), problem.scene, problem.priors)
-            saved = fit_stage1(sub, config.stage1, betas=betas)
+            saved = fit_stage1(sub, config.stage1, betas=betas, pose_init=pose)
             store(w, saved)
+        pose = saved.body_pose[-1]
         betas = saved.betas
         parts.append(saved)
     mean_betas = torch.stack([p.betas.reshape(-1) for p in parts]).mean(0, keepdim=True)

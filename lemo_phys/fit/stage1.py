@@ -51,11 +51,24 @@ class Stage1Config:
     init: InitConfig = field(default_factory=InitConfig)
 
 
-def fit_stage1(problem: FitProblem, config: Stage1Config = Stage1Config(), betas: torch.Tensor | None = None) -> BodyParams:
-    """Stage 1 over all frames of ``problem``; returns detached parameters (shared betas)."""
+def fit_stage1(
+    problem: FitProblem,
+    config: Stage1Config = Stage1Config(),
+    betas: torch.Tensor | None = None,
+    pose_init: torch.Tensor | None = None,
+) -> BodyParams:
+    """Stage 1 over all frames of ``problem``; returns detached parameters (shared betas).
+
+    Args:
+        betas: starting shape (default: the model's average).
+        pose_init: ``(21, 3)`` starting body pose of every frame (warm start from the previous
+            window's last frame; default: rest pose).
+    """
     model = problem.model
     betas0 = (model.default_betas() if betas is None else betas).reshape(1, -1).float().clone()
     params = initialise_root(model, problem.obs, betas0, config.init)
+    if pose_init is not None:
+        params.body_pose = pose_init.reshape(1, -1, 3).expand_as(params.body_pose).clone().float()
     go, tr, bp, be = params.global_orient.clone(), params.transl.clone(), params.body_pose.clone(), betas0
     name = problem.obs.name
 
