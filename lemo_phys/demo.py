@@ -81,6 +81,20 @@ def _demo_fit(model, rec_dir: Path, out: Path, outputs: dict) -> dict:
     return {"seconds": {k: v.get("seconds") for k, v in record["stages"].items()}, "metrics": metrics["stages"]}
 
 
+def _demo_physics(rec_dir: Path, out: Path, outputs: dict) -> dict:
+    """MuJoCo checks of the three stages and the ground truth side by side, Stage 3 refined."""
+    from lemo_phys.physics.pipeline import run_physics
+    from lemo_phys.scene import DEMO_SCENE_PLY
+
+    fit_dir = out / "fit"
+    res = run_physics([fit_dir / f"stage{k}.npz" for k in (1, 2, 3)], DEMO_SCENE_PLY, out / "physics", refine=True, recording=rec_dir)
+    outputs["physics report (HTML)"] = out / "physics" / "report.html"
+    outputs["physics report (JSON)"] = out / "physics" / "report.json"
+    if (out / "physics" / "refined.npz").is_file():
+        outputs["physically refined motion (npz)"] = out / "physics" / "refined.npz"
+    return {"passed": res["passed"], "refinement": (res.get("refinement") or {}).get("before_after")}
+
+
 def demo_robot() -> str:
     """Unitree G1 when its files are available (``../shared/robots``), else the dm_control CMU humanoid."""
     from lemo_phys.errors import LemoError
@@ -142,6 +156,7 @@ def run_demo(out: Path, body_model: str = "anny") -> dict[str, Path]:
     outputs["synthetic recording (PROX layout)"] = rec_dir
     outputs["recording contact sheet (PNG)"] = contact_sheet_png(rec_root, rec_name, out / "recording_contact_sheet.png")
     fit_info = _demo_fit(model, rec_dir, out, outputs)
+    physics_info = _demo_physics(rec_dir, out, outputs)
     retarget_info = _demo_retarget(out, outputs)
     outputs["summary (JSON)"] = atomic.write_json(
         out / "summary.json",
@@ -153,6 +168,7 @@ def run_demo(out: Path, body_model: str = "anny") -> dict[str, Path]:
             "fit_max_joint_error_m": fit.max_error_m,
             "contact_fraction": {n: float(contacts[:, i].mean()) for i, n in enumerate(FOOT_CONTACT_MARKERS)},
             "fit": fit_info,
+            "physics": physics_info,
             "retarget": retarget_info,
             "seconds": time.perf_counter() - t0,
             "conventions": {"up": "z", "units": "metres", "quaternion_order": "wxyz", "rotation": "axis-angle"},

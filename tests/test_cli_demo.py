@@ -87,6 +87,17 @@ def test_demo_fits_three_stages(demo_run) -> None:
     assert sheet.shape[0] > 3 * 150 and sheet.std() > 10
 
 
+def test_demo_physics_report_compares_stages(demo_run) -> None:
+    tmp, res = demo_run
+    assert res.exit_code == 0, res.output
+    report = json.loads((tmp / "out" / "physics" / "report.json").read_text())
+    text = json.dumps(report)
+    for name in ("stage1", "stage2", "stage3", "refined", "ground_truth"):
+        assert name in text, name
+    html = (tmp / "out" / "physics" / "report.html").read_text()
+    assert "<svg" in html or "data:image/png;base64" in html
+
+
 def test_demo_retargets_to_a_robot(demo_run) -> None:
     tmp, res = demo_run
     assert res.exit_code == 0, res.output

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import typer
 
 from lemo_phys.clitools import user_errors  # noqa: F401  (used by the commands below)
@@ -9,3 +11,49 @@ from lemo_phys.clitools import user_errors  # noqa: F401  (used by the commands 
 
 def register(app: typer.Typer) -> None:
     """Add this stage's commands to ``app``."""
+
+    @app.command("export-mjcf")
+    @user_errors
+    def export_mjcf_cmd(
+        motion: Path = typer.Argument(..., help="Motion .npz (AMASS-style, lemo-phys or genuine AMASS); its body_model and betas build the humanoid."),
+        scene: Path = typer.Option(None, "--scene", help="Scene mesh (.ply with its .json sidecar, or any mesh); omitted: a floor plane at z = 0."),
+        out: Path = typer.Option(..., "--out", help="Output folder: humanoid.xml, scene.xml, assets/*.stl, motion_qpos.npz."),
+        geometry: str = typer.Option("primitives", "--geometry", help="Humanoid collision geometry: primitives (capsules/boxes) | hulls (per-part convex hulls)."),
+        joints: str = typer.Option("ball", "--joints", help="Humanoid joints: ball (qpos quaternion wxyz per joint) | hinge3 (3 hinge angles, radians)."),
+        model_path: Path = typer.Option(None, "--model-path", help="Folder with SMPL-X model files (only for SMPL-X motions)."),
+        threshold: float = typer.Option(0.05, "--threshold", help="CoACD concavity threshold of the scene's convex decomposition."),
+    ) -> None:
+        """MJCF humanoid + convex-decomposed scene + the motion as MuJoCo qpos (root quaternion wxyz)."""
+        from lemo_phys.physics.world import export_mjcf
+
+        res = export_mjcf(motion, out, scene, geometry=geometry, joints=joints, model_path=model_path, threshold=threshold)
+        typer.echo(
+            f"wrote {res['humanoid_xml']}, {res['scene_xml']} and {res['qpos_npz']} "
+            f"({res['frames']} frames, humanoid {res['mass_kg']:.1f} kg, {res['hulls']} scene hulls)"
+        )
+
+    @app.command("physics")
+    @user_errors
+    def physics_cmd(
+        motions: list[Path] = typer.Argument(..., help="Motion .npz file(s) (AMASS-style); several are compared side by side."),
+        scene: Path = typer.Option(None, "--scene", help="Scene mesh (.ply with its .json sidecar, or any mesh); omitted: floor only (or the recording's scene)."),
+        out: Path = typer.Option(..., "--out", help="Output folder: report.json, report.html (+ refined.npz)."),
+        refine: bool = typer.Option(False, "--refine", help="Refine the last motion against the scene and re-check it."),
+        recording: Path = typer.Option(None, "--recording", help="Synthetic PROX-layout recording: adds its gt.npz as 'ground_truth' (and its scene)."),
+        mu: float = typer.Option(0.8, "--mu", help="Friction coefficient of the contact cones."),
+        simulate: bool = typer.Option(True, "--simulate/--no-simulate", help="Run the PD-tracking simulation check."),
+        frames: int = typer.Option(6, "--frames", help="Rendered frames per motion in the report (0: none)."),
+        iterations: int = typer.Option(None, "--iterations", help="Refinement iterations (default: RefineConfig)."),
+    ) -> None:
+        """Physics checks (penetration, ghost force, skating, floating, balance, tracking) -> report.json + report.html."""
+        import json
+
+        from lemo_phys.physics.pipeline import run_physics
+        from lemo_phys.utils.atomic import json_default
+
+        res = run_physics(motions, scene, out, refine=refine, recording=recording, mu=mu, simulate=simulate,
+                          frames_to_render=frames, refine_iterations=iterations)
+        typer.echo(f"wrote {res['report_json']} and {res['report_html']}")
+        if res["refined"] is not None:
+            typer.echo(f"wrote {res['refined']}")
+        typer.echo(json.dumps(res["passed"], default=json_default))

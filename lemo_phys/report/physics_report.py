@@ -1,0 +1,317 @@
+"""Plausibility report of physics checks: ``report.json`` + a self-contained ``report.html``.
+
+:func:`write_report` takes one or more :class:`~lemo_phys.physics.checks.CheckResult`
+(e.g. ``{"stage1": r1, "stage3": r3, "refined": r4}``) and writes
+
+* ``report.json``: conventions (z-up, metres, seconds, quaternion order wxyz), and per
+  motion: thresholds, pass/fail per check, summary metrics, per-frame series, details
+  (penetration by part / scene geom, normal force by part, solver); with several motions
+  a ``comparison`` table (metric -> value per motion);
+* ``report.html``: one file, no network: inline CSS, plots as inline SVG (matplotlib),
+  rendered frames as base64 PNG (MuJoCo offscreen, contacts drawn), a summary table, a
+  side-by-side comparison when several motions are given, and a small inline script
+  (sortable tables) that logs ``lemo-phys report ready: errors=N`` to the console, N
+  counting script/resource errors on the page (the browser test reads it).
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import logging
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+
+from lemo_phys.physics.checks import CONVENTIONS, CheckResult
+from lemo_phys.report.frames import pick_frames, render_frames, strip_png
+from lemo_phys.report.plots import PLOTS, plot_svg
+from lemo_phys.utils.atomic import write_json, write_text
+
+log = logging.getLogger(__name__)
+
+#: (summary key, label, scale, unit, lower is better) shown in the summary/comparison tables
+METRICS: tuple[tuple[str, str, float, str, bool], ...] = (
+    ("mean_penetration_m", "mean penetration", 1000.0, "mm", True),
+    ("max_penetration_m", "max penetration", 1000.0, "mm", True),
+    ("median_ghost_force", "median ghost force", 1.0, "m g", True),
+    ("p95_ghost_force", "95th pct ghost force", 1.0, "m g", True),
+    ("median_ghost_torque_m", "median ghost torque", 1.0, "m g * m", True),
+    ("mean_ls_cone_violation", "LS friction-cone violation", 1.0, "m g", True),
+    ("mean_ls_negative_normal", "LS negative normal force", 1.0, "m g", True),
+    ("skating_ratio", "skating frames", 100.0, "%", True),
+    ("mean_slide_speed_ms", "mean foot speed in contact", 1.0, "m/s", True),
+    ("floating_ratio", "floating claimed contacts", 100.0, "%", True),
+    ("unsupported_ratio", "unsupported frames", 100.0, "%", True),
+    ("unbalanced_ratio", "unbalanced quasi-static frames", 100.0, "%", True),
+    ("mean_tracking_error_m", "PD tracking error", 1000.0, "mm", True),
+    ("time_to_fall_s", "time to fall", 1.0, "s", False),
+    ("mass_kg", "mass", 1.0, "kg", False),
+)
+
+CSS = """
+body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:24px;color:#222;background:#fafafa}
+h1{font-size:22px;margin:0 0 4px}h2{font-size:17px;margin:28px 0 8px;border-bottom:1px solid #ddd;padding-bottom:4px}
+h3{font-size:14px;margin:16px 0 6px}.note{color:#666;font-size:12px}
+table{border-collapse:collapse;font-size:12px;margin:6px 0 12px;background:#fff}
+th,td{border:1px solid #ccc;padding:3px 8px;text-align:right}th{background:#eee;cursor:pointer}
+td.l,th.l{text-align:left}.pass{background:#d6f5d6;color:#135d13;font-weight:600}
+.fail{background:#f8d4d4;color:#8a1111;font-weight:600}.best{font-weight:700;text-decoration:underline}
+.plot{background:#fff;border:1px solid #ddd;margin:6px 0;display:inline-block}
+img.strip{max-width:100%;border:1px solid #ccc;background:#fff}
+"""
+
+SCRIPT = """
+(function(){
+  var errors = 0;
+  window.addEventListener('error', function(){ errors += 1; }, true);
+  function sortTable(table, col){
+    var body = table.tBodies[0]; if(!body) return;
+    var rows = Array.prototype.slice.call(body.rows);
+    var asc = table.getAttribute('data-sort') !== col + 'a';
+    rows.sort(function(a, b){
+      var x = a.cells[col].getAttribute('data-v') || a.cells[col].textContent;
+      var y = b.cells[col].getAttribute('data-v') || b.cells[col].textContent;
+      var nx = parseFloat(x), ny = parseFloat(y);
+      var c = (!isNaN(nx) && !isNaN(ny)) ? nx - ny : String(x).localeCompare(String(y));
+      return asc ? c : -c;
+    });
+    rows.forEach(function(r){ body.appendChild(r); });
+    table.setAttribute('data-sort', col + (asc ? 'a' : 'd'));
+  }
+  document.querySelectorAll('table.sortable').forEach(function(t){
+    Array.prototype.forEach.call(t.tHead.rows[0].cells, function(th, i){
+      th.addEventListener('click', function(){ sortTable(t, i); });
+    });
+  });
+  window.addEventListener('load', function(){
+    var imgs = document.querySelectorAll('img');
+    Array.prototype.forEach.call(imgs, function(im){ if(!im.complete || im.naturalWidth === 0){ errors += 1; } });
+    console.log('lemo-phys report ready: motions=' + document.querySelectorAll('section.motion').length + ' errors=' + errors);
+  });
+})();
+"""
+
+
+def _fmt(value: Any, scale: float = 1.0) -> str:
+    if value is None:
+        return "–"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    v = float(value) * scale
+    if not math.isfinite(v):
+        return "–"
+    return f"{v:.3g}" if abs(v) < 1000 else f"{v:.0f}"
+
+
+def comparison_table(results: Mapping[str, CheckResult]) -> dict[str, dict[str, Any]]:
+    """``{metric: {motion: value}}`` of :data:`METRICS` present in any result (raw units)."""
+    table: dict[str, dict[str, Any]] = {}
+    for key, *_ in METRICS:
+        row = {name: r.summary.get(key) for name, r in results.items()}
+        if any(v is not None for v in row.values()):
+            table[key] = row
+    return table
+
+
+def _summary_html(results: Mapping[str, CheckResult]) -> str:
+    checks = [c for c in ("penetration", "ghost_force", "skating", "floating", "balance", "tracking")
+              if any(c in r.passed for r in results.values())]
+    head = "".join(f"<th>{html.escape(c)}</th>" for c in checks)
+    rows = []
+    for name, r in results.items():
+        cells = []
+        for c in checks:
+            if c not in r.passed:
+                cells.append("<td>–</td>")
+            else:
+                ok = r.passed[c]
+                cells.append(f'<td class="{"pass" if ok else "fail"}" data-v="{int(ok)}">{"PASS" if ok else "FAIL"}</td>')
+        rows.append(
+            f'<tr><td class="l">{html.escape(name)}</td><td>{r.n_frames}</td><td>{_fmt(r.fps)}</td>{"".join(cells)}</tr>'
+        )
+    return (
+        '<table class="sortable"><thead><tr><th class="l">motion</th><th>frames</th><th>fps</th>'
+        f"{head}</tr></thead><tbody>{''.join(rows)}</tbody></table>"
+    )
+
+
+def _metrics_html(results: Mapping[str, CheckResult]) -> str:
+    names = list(results)
+    head = "".join(f"<th>{html.escape(n)}</th>" for n in names)
+    rows = []
+    for key, label, scale, unit, lower in METRICS:
+        vals = [results[n].summary.get(key) for n in names]
+        if all(v is None for v in vals):
+            continue
+        finite = [float(v) for v in vals if v is not None and math.isfinite(float(v))]
+        best = (min(finite) if lower else max(finite)) if len(finite) > 1 and len(set(finite)) > 1 else None
+        cells = []
+        for v in vals:
+            cls = ' class="best"' if best is not None and v is not None and float(v) == best else ""
+            cells.append(f'<td{cls} data-v="{_fmt(v, scale)}">{_fmt(v, scale)}</td>')
+        rows.append(f'<tr><td class="l">{html.escape(label)}</td><td class="l">{unit}</td>{"".join(cells)}</tr>')
+    return (
+        f'<table class="sortable"><thead><tr><th class="l">metric</th><th class="l">unit</th>{head}</tr></thead>'
+        f"<tbody>{''.join(rows)}</tbody></table>"
+    )
+
+
+def _thresholds_html(thresholds: Mapping[str, Any]) -> str:
+    rows = "".join(f'<tr><td class="l">{html.escape(k)}</td><td>{html.escape(str(v))}</td></tr>' for k, v in thresholds.items())
+    return f'<table><thead><tr><th class="l">setting</th><th>value</th></tr></thead><tbody>{rows}</tbody></table>'
+
+
+def _table_html(title: str, table: Mapping[str, Mapping[str, Any]]) -> str:
+    if not table:
+        return f'<p class="note">{html.escape(title)}: none</p>'
+    rows = "".join(
+        f'<tr><td class="l">{html.escape(k)}</td><td>{v["frames"]}</td><td>{_fmt(v["max_depth_m"], 1000)}</td></tr>'
+        for k, v in sorted(table.items(), key=lambda kv: -kv[1]["max_depth_m"])
+    )
+    return (
+        f'<h3>{html.escape(title)}</h3><table class="sortable"><thead><tr><th class="l">name</th><th>frames</th>'
+        f"<th>max depth [mm]</th></tr></thead><tbody>{rows}</tbody></table>"
+    )
+
+
+def _frames_html(name: str, r: CheckResult, frames_to_render: int | Sequence[int]) -> str:
+    if r.model is None or r.qpos is None:
+        return '<p class="note">no model attached to this result: frames not rendered</p>'
+    if isinstance(frames_to_render, int):
+        if frames_to_render <= 0:
+            return ""
+        frames = pick_frames(r.n_frames, frames_to_render, r.series)
+    else:
+        frames = sorted({int(f) for f in frames_to_render if 0 <= int(f) < r.n_frames})
+    if not frames:
+        return ""
+    try:
+        weight = float(r.summary.get("mass_kg", 0.0)) * 9.81 or None
+        images = render_frames(r.model, r.qpos, frames, r.contacts, weight=weight)
+    except Exception as exc:  # noqa: BLE001 - offscreen GL may be missing; the report still has everything else
+        log.warning("could not render frames of %s (%s: %s); set MUJOCO_GL=egl", name, type(exc).__name__, exc)
+        return f'<p class="note">frames not rendered: {html.escape(type(exc).__name__)}: {html.escape(str(exc))}</p>'
+    png = strip_png(images, [f"t={f / r.fps:.2f}s (#{f})" for f in frames])
+    b64 = base64.b64encode(png).decode("ascii")
+    return (
+        f'<img class="strip" alt="frames of {html.escape(name)}" src="data:image/png;base64,{b64}">'
+        '<p class="note">green: contacts within the margin; red: penetrating contacts; orange: QP contact '
+        "forces (1 m = body weight).</p>"
+    )
+
+
+def _refinement_html(ref: Mapping[str, Any] | None) -> str:
+    if not ref or "before_after" not in ref:
+        return ""
+    labels = {k: (label, scale, unit) for k, label, scale, unit, _ in METRICS}
+    rows = []
+    for key, v in ref["before_after"].items():
+        label, scale, unit = labels.get(key, (key, 1.0, ""))
+        rows.append(f'<tr><td class="l">{html.escape(label)}</td><td class="l">{unit}</td><td>{_fmt(v.get("before"), scale)}</td><td>{_fmt(v.get("after"), scale)}</td></tr>')
+    disp = _fmt(ref.get("mean_joint_displacement_m"), 1000)
+    return (
+        f'<h2>Refinement of {html.escape(str(ref.get("input", "")))}</h2>'
+        f'<p class="note">mean joint displacement from the input {disp} mm (max {_fmt(ref.get("max_joint_displacement_m"), 1000)} mm), '
+        f'{_fmt(ref.get("seconds"))} s.</p>'
+        '<table><thead><tr><th class="l">metric</th><th class="l">unit</th><th>before</th><th>after</th></tr></thead>'
+        f"<tbody>{''.join(rows)}</tbody></table>"
+    )
+
+
+def render_html(
+    results: Mapping[str, CheckResult],
+    frames_to_render: int | Sequence[int] = 6,
+    title: str = "Physics plausibility report",
+    extra: Mapping[str, Any] | None = None,
+) -> str:
+    """The report page as one HTML string (see module doc)."""
+    runs = {n: (r.series["time_s"], r.series, r.thresholds) for n, r in results.items()}
+    plots = []
+    for spec in PLOTS:
+        svg = plot_svg(spec, runs)
+        if svg is not None:
+            plots.append(f'<div class="plot" id="plot-{spec.key}">{svg}</div>')
+    first = next(iter(results.values()))
+    sections = []
+    for name, r in results.items():
+        sections.append(
+            f'<section class="motion" id="motion-{html.escape(name)}"><h2>Motion: {html.escape(name)}</h2>'
+            f'<p class="note">{r.n_frames} frames at {_fmt(r.fps)} fps, mass {_fmt(r.summary.get("mass_kg"))} kg, '
+            f'QP {html.escape(str(r.details.get("qp", {})))}, checks took {_fmt(r.summary.get("seconds_total"))} s.</p>'
+            f"{_frames_html(name, r, frames_to_render)}"
+            f'{_table_html("Penetration by body part", r.details.get("penetration_by_part", {}))}'
+            f'{_table_html("Penetration by scene geom", r.details.get("penetration_by_scene_geom", {}))}'
+            "</section>"
+        )
+    conv = ", ".join(f"{k}: {v}" for k, v in CONVENTIONS.items())
+    compare = (
+        f"<h2>Side-by-side comparison</h2>{_metrics_html(results)}" if len(results) > 1 else f"<h2>Metrics</h2>{_metrics_html(results)}"
+    )
+    return (
+        '<!DOCTYPE html><html lang="en"><head><meta charset="utf-8">'
+        f"<title>{html.escape(title)}</title><style>{CSS}</style></head><body>"
+        f"<h1>{html.escape(title)}</h1><p class=\"note\">lemo-phys physics checks. Conventions: {html.escape(conv)}.</p>"
+        f"<h2>Summary</h2>{_summary_html(results)}{compare}"
+        f"{_refinement_html((extra or {}).get('refinement'))}"
+        f"<h2>Time series</h2>{''.join(plots)}"
+        f"{''.join(sections)}"
+        f"<h2>Thresholds</h2>{_thresholds_html(first.thresholds)}"
+        f"<script>{SCRIPT}</script></body></html>"
+    )
+
+
+def write_report(
+    results: Mapping[str, CheckResult] | CheckResult,
+    out_dir: str | Path,
+    *,
+    frames_to_render: int | Sequence[int] = 6,
+    title: str = "Physics plausibility report",
+    extra: Mapping[str, Any] | None = None,
+) -> tuple[Path, Path]:
+    """Write ``out_dir/report.json`` and ``out_dir/report.html`` (atomically).
+
+    Args:
+        results: ``{label: CheckResult}`` (one or several motions; order kept) or one result.
+        out_dir: output folder (created).
+        frames_to_render: number of frames spread over each motion (the worst penetration
+            frame included), or explicit frame indices; 0 renders none.
+        title: page title.
+        extra: more JSON-able data stored under ``"extra"`` in report.json (e.g. the
+            refinement's before/after table).
+
+    Returns:
+        (path of report.json, path of report.html).
+    """
+    if isinstance(results, CheckResult):
+        results = {results.name: results}
+    if not results:
+        raise ValueError("write_report needs at least one CheckResult")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    doc: dict[str, Any] = {
+        "generator": "lemo-phys physics checks",
+        "conventions": CONVENTIONS,
+        "motions": {name: r.to_json() for name, r in results.items()},
+        "passed": {name: r.ok for name, r in results.items()},
+    }
+    if len(results) > 1:
+        doc["comparison"] = comparison_table(results)
+    if extra:
+        doc["extra"] = dict(extra)
+    json_path = write_json(out / "report.json", doc)
+    html_path = write_text(out / "report.html", render_html(results, frames_to_render, title, extra))
+    log.info("wrote %s and %s", json_path, html_path)
+    return json_path, html_path
+
+
+def load_report(path: str | Path) -> dict[str, Any]:
+    """Read a report.json back (plain JSON)."""
+    import json
+
+    return json.loads(Path(path).read_text(encoding="utf-8"))
+
+
+__all__ = ["METRICS", "comparison_table", "load_report", "render_html", "write_report"]
