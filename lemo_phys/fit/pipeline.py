@@ -41,6 +41,16 @@ from lemo_phys.utils.hashing import hash_arrays
 
 log = logging.getLogger(__name__)
 
+#: bumped when the fitting code changes results, so older stage files are not resumed
+FIT_ALGO_VERSION = 3
+
+
+def _stage3_weights():
+    from lemo_phys.fit.temporal import _stage2_weights
+
+    # E_infill (Eq. 8): L1 (m) on occluded markers; foot speed above 0.1 m/s in predicted contact (m/s)
+    return _stage2_weights().scaled(infill=2e4, infill_contact=500.0)
+
 
 @dataclass(frozen=True)
 class FitConfig:
@@ -60,7 +70,7 @@ class FitConfig:
     observations: ObservationConfig = field(default_factory=ObservationConfig)
     stage1: Stage1Config = field(default_factory=Stage1Config)
     stage2: TemporalConfig = field(default_factory=TemporalConfig)
-    stage3: TemporalConfig = field(default_factory=lambda: TemporalConfig(iterations=30, init_sigma_frames=0.0))
+    stage3: TemporalConfig = field(default_factory=lambda: TemporalConfig(iterations=30, init_sigma_frames=0.0, weights=_stage3_weights()))
     stage3_infill: Stage3Config = field(default_factory=Stage3Config)
     smooth: SmoothTerm = "latent"
     friction: bool = True
@@ -79,7 +89,7 @@ class FitConfig:
         return replace(base, smooth=self.smooth, friction=self.friction)
 
     def key(self, stage: int, body: str, scene: str) -> str:
-        parts = {"body": body, "scene": scene, "obs": asdict(self.observations), "stage1": asdict(self.stage1), "seed": self.seed}
+        parts = {"version": FIT_ALGO_VERSION, "body": body, "scene": scene, "obs": asdict(self.observations), "stage1": asdict(self.stage1), "seed": self.seed}
         if stage >= 2:
             parts["stage2"] = asdict(self.temporal(2))
         if stage >= 3:
