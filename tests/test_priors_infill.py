@@ -1,17 +1,23 @@
-"""LEMO motion infiller: shapes, masks, input construction, inference API."""
+"""LEMO motion infiller: shapes, masks, input construction, loss, inference API, shipped weights."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from lemo_phys.body.markers import SSM2_67
 from lemo_phys.errors import InputError, MissingModelFilesError
 from lemo_phys.priors.canonical import FOOT_IDX_67
 from lemo_phys.priors.infill import (
     DEFAULT_WEIGHTS,
     IDX_67_IN_81,
+    LEG_MARKERS,
+    LOWER_BODY_MARKERS,
     InfillAE,
+    InfillTCN,
     MotionInfiller,
     build_input,
     compute_infill_stats,
@@ -19,11 +25,14 @@ from lemo_phys.priors.infill import (
     fill_linear,
     infill_loss,
     lower_body_mask,
+    lower_body_markers_mask,
     random_marker_mask,
     target_rows,
 )
 
 from tests.test_priors_canonical import _motion
+
+HELDOUT = Path(__file__).parent / "data" / "priors_cmu07_05_window.npz"
 
 
 @pytest.fixture(scope="module")
@@ -31,16 +40,40 @@ def motion():
     return _motion(5, t=64, m=67).float()
 
 
-def test_network_shapes(motion) -> None:
+def heldout_markers67() -> np.ndarray:
+    """(120, 67, 3) metres: CMU 07_05 (test split) on the Anny body, see tests/data/*.md."""
+    return np.load(HELDOUT)["markers81"].astype(np.float32)[:, IDX_67_IN_81]
+
+
+def test_networks_start_as_identity() -> None:
     torch.manual_seed(0)
-    net = InfillAE()
-    x = torch.randn(2, 4, 208, 120)
-    assert net.encode(x).shape == (2, 256, 7, 5)
-    y = net(x)
-    assert y.shape == (2, 1, 208, 120)
-    torch.testing.assert_close(y, x[:, :1])  # zero-initialised residual: starts as the identity
-    loss, parts = infill_loss(y, torch.rand(2, 208, 120).round())
-    assert set(parts) == {"l1", "l1_dt", "bce"} and torch.isfinite(loss)
+    x = torch.randn(2, 5, 208, 120)
+    tcn = InfillTCN()
+    torch.testing.assert_close(tcn(x), x[:, :1])  # zero-initialised residual head
+    ae = InfillAE()  # LEMO's 2-D autoencoder layout (kept for reference / old weights)
+    assert ae.encode(x).shape == (2, 128, 7, 5)
+    torch.testing.assert_close(ae(x), x[:, :1])
+    nc = InfillTCN(5, 204)  # contact-free variant
+    assert nc(torch.randn(1, 5, 204, 40)).shape == (1, 1, 204, 40)
+    with pytest.raises(InputError):
+        tcn(torch.randn(1, 4, 208, 40))
+
+
+def test_loss_weights_hidden_entries() -> None:
+    torch.manual_seed(0)
+    target = torch.rand(2, 208, 30).round()
+    pred = target[:, None].clone()
+    vis = torch.ones(2, 208, 30, dtype=torch.bool)
+    vis[:, 10:20, 5:15] = False
+    pred[:, 0, 10:20, 5:15] += 0.5  # error only on hidden entries
+    loss, parts = infill_loss(pred, target, vis)
+    assert {"l1", "l1_dt", "l1_hidden", "se_hidden", "se_dt_hidden", "bce"} <= set(parts)
+    assert parts["l1_hidden"] == pytest.approx(0.5) and parts["se_hidden"] == pytest.approx(0.25)
+    loss_all, _ = infill_loss(pred, target)  # LEMO's all-entry loss sees a diluted error
+    assert float(loss) > float(loss_all)
+    pred.requires_grad_(True)
+    infill_loss(pred, target, vis)[0].backward()
+    assert pred.grad[:, 0, 10:20, 5:15].abs().sum() > 0
 
 
 def test_masks() -> None:
@@ -53,6 +86,11 @@ def test_masks() -> None:
     for _ in range(20):
         v = lower_body_mask(rng, m)
         assert v.shape == (50, 67) and v[:, -5:].all()  # head markers (high up) stay visible
+    names = {SSM2_67[i] for i in np.concatenate([LEG_MARKERS["L"], LEG_MARKERS["R"]])}
+    assert "LHEE" in names and "LCHEECK" not in names and len(names) == 16
+    assert "LCHEECK" not in LOWER_BODY_MARKERS and {"LTHI", "RKNE", "RTOE"} <= set(LOWER_BODY_MARKERS)
+    v = lower_body_markers_mask(m)
+    assert (~v).sum(1).tolist() == [22] * 50
 
 
 def test_fill_linear_interpolates_hidden_frames() -> None:
@@ -71,47 +109,64 @@ def test_input_and_decode_round_trip(motion) -> None:
     vis = np.ones((1, 64, 67), bool)
     vis[0, 10:30, FOOT_IDX_67[0]] = False
     inp = build_input(motion.numpy(), vis, contacts.numpy(), stats)
-    assert inp.x.shape == (1, 4, 208, 64) and inp.visible_rows.shape == (1, 208, 64)
+    assert inp.x.shape == (1, 5, 208, 64) and inp.visible_rows.shape == (1, 208, 64)
     assert (inp.x[0, 0, 204, 10:30] == 0.5).all()  # hidden foot -> unknown contact
     assert not inp.visible_rows[0, 204, 10:30].any()
+    torch.testing.assert_close(inp.x[:, 4], inp.visible_rows.float())  # visibility channel
     tgt = target_rows(motion, contacts, stats)
     assert tgt.shape == (1, 208, 64)
     glob, prob = decode(tgt[:, None], inp, stats)
     torch.testing.assert_close(glob, motion, atol=1e-4, rtol=0)
     assert prob.shape == (1, 64, 4)
+    c = np.full((1, 64, 4), np.nan, np.float32)  # NaN = unknown contacts
+    assert not build_input(motion.numpy(), vis, c, stats).visible_rows[0, 204:].any()
+    nc = build_input(motion.numpy(), vis, None, stats, contact_rows=False)
+    assert nc.x.shape == (1, 5, 204, 64)
+    assert decode(target_rows(motion, contacts, stats, contact_rows=False)[:, None], nc, stats)[1] is None
 
 
 def test_infill_api_runs_and_validates(motion) -> None:
     torch.manual_seed(0)
     stats = compute_infill_stats([motion])
-    inf = MotionInfiller(InfillAE(), stats)
+    inf = MotionInfiller(InfillTCN(), stats, {"arch": "tcn"})
     m = motion[0].numpy().copy()
     vis = np.ones(m.shape[:2], bool)
     vis[20:40, :10] = False
     m[~vis] = np.nan
     res = inf.infill(m, vis, finetune_steps=2)
     assert res.markers.shape == (64, 67, 3) and res.contact_prob.shape == (64, 4)
-    assert np.isfinite(res.markers).all()
+    assert np.isfinite(res.markers).all() and res.contacts.dtype == bool
     np.testing.assert_allclose(res.markers[vis], motion[0].numpy()[vis], atol=5e-3)
-    with pytest.raises(InputError):
+    with pytest.raises(InputError, match="16 frames"):
         inf.infill(m[:5], vis[:5])
+    with pytest.raises(InputError, match="visible"):
+        inf.infill(m[:, :60], vis[:, :60])
+    with pytest.raises(InputError, match="no marker is visible"):
+        inf.infill(m, np.zeros_like(vis))
+    nc = MotionInfiller(InfillTCN(5, 204), stats, {"arch": "tcn", "contact_rows": False})
+    r = nc.infill(m, vis, finetune_steps=0)  # contact-free: LEMO's rule on the infilled feet
+    assert set(np.unique(r.contact_prob)) <= {0.0, 1.0}
 
 
 def test_missing_weights_message(tmp_path) -> None:
-    with pytest.raises(MissingModelFilesError, match="train_priors.py"):
+    with pytest.raises(MissingModelFilesError, match="train-priors"):
         MotionInfiller.load(tmp_path / "nope.pt")
 
 
 @pytest.mark.skipif(not DEFAULT_WEIGHTS.is_file(), reason="shipped infiller weights not present")
-def test_shipped_infiller_beats_linear_interpolation(anny_model) -> None:
-    from tests.test_priors_smoothness import _anny_walk
-
+@pytest.mark.parametrize("setting", ["feet_2s", "lower_body_all_frames"])
+def test_shipped_infiller_beats_linear_interpolation_on_heldout_clip(setting) -> None:
     inf = MotionInfiller.load()
-    m = _anny_walk(anny_model)[0][:, IDX_67_IN_81].numpy()
-    vis = np.ones(m.shape[:2], bool)
-    vis[30:90, np.r_[FOOT_IDX_67]] = False  # heels and toes hidden for two seconds
+    assert DEFAULT_WEIGHTS.stat().st_size < 5e6 and inf.config["arch"] == "tcn"
+    m = heldout_markers67()
+    if setting == "feet_2s":
+        vis = np.ones(m.shape[:2], bool)
+        vis[30:90, np.concatenate([LEG_MARKERS["L"], LEG_MARKERS["R"]])] = False  # shanks + feet, 2 s
+    else:
+        vis = lower_body_markers_mask(m)  # legs never seen: interpolation falls back to the mean pose
     res = inf.infill(m, vis, finetune_steps=0)
-    inp = build_input(m[None], vis[None], None, inf.stats)
+    inp = inf.prepare(m, vis)
     lin = decode(inp.x[:, :1], inp, inf.stats)[0][0].numpy()
     err = lambda a: np.linalg.norm(a - m, axis=-1)[~vis].mean()  # noqa: E731
-    assert err(res.markers) < err(lin)
+    assert err(res.markers) < 0.9 * err(lin)
+    np.testing.assert_allclose(res.markers[vis], m[vis], atol=0.03)  # visible markers stay put

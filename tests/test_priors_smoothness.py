@@ -73,3 +73,20 @@ def test_shipped_weights_prefer_smooth_motion(anny_model) -> None:
     with torch.no_grad():
         e_s, e_j = float(prior.energy(smooth)), float(prior.energy(jitter))
     assert e_s < e_j
+
+
+@pytest.mark.skipif(not DEFAULT_WEIGHTS.is_file(), reason="shipped smoothness weights not present")
+def test_shipped_weights_prefer_real_heldout_clip_over_jittered() -> None:
+    """CMU 07_05 (test split, never seen in training): clean < 2 cm jittered, three noise draws."""
+    import numpy as np
+    from pathlib import Path
+
+    m = np.load(Path(__file__).parent / "data" / "priors_cmu07_05_window.npz")["markers81"].astype(np.float32)
+    clean = torch.from_numpy(m)[None]
+    prior = SmoothnessPrior.load()
+    with torch.no_grad():
+        e_clean = float(prior.energy(clean))
+        for seed in range(3):
+            g = torch.Generator().manual_seed(seed)
+            assert e_clean < float(prior.energy(clean + 0.02 * torch.randn(clean.shape, generator=g)))
+        assert prior.energy(clean, window=60) > 0  # sliding windows on a real clip

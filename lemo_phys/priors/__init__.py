@@ -7,7 +7,9 @@
   per-instance fine-tuning; ``MotionInfiller.load().infill(markers67, visible)`` returns the
   infilled world markers ``(T, 67, 3)`` and contact probabilities ``(T, 4)``.
 * :mod:`~lemo_phys.priors.canonical` -- the representations both networks read.
-* :mod:`~lemo_phys.priors.train` -- training (``scripts/train_priors.py``).
+* :mod:`~lemo_phys.priors.train` -- training (``lemo-phys train-priors``, ``scripts/train_priors.py``).
+* :mod:`~lemo_phys.priors.evaluate` -- evaluation, model cards and LEMO's Table 3
+  (``scripts/eval_priors.py``); :mod:`~lemo_phys.priors.marker_fit` fits the body to markers.
 
 Weights ship in ``priors/`` at the repository root (see the model cards there and
 ``docs/priors.md``). Modules are imported lazily so ``import lemo_phys.priors`` stays cheap.

@@ -1,31 +1,41 @@
 """LEMO's contact-aware motion infiller (Sec. 3.4, Eq. 6-8).
 
-Input map ``(B, 4, 208, T)``: channel 0 rows = pelvis + 67 markers in the per-frame local
+Input map ``(B, 5, 208, T)``: channel 0 rows = pelvis + 67 markers in the per-frame local
 frame (204 rows, normalised: per-row mean, one scalar std) then the 4 foot-contact rows
 [LHEE, RHEE, LTOE, RTOE]; channels 1-3 = root floor velocity (x, y) and yaw rate (each
-divided by a per-channel std) broadcast over the 208 rows. See
-:mod:`lemo_phys.priors.canonical` for the local representation.
+divided by a per-channel std) broadcast over the 208 rows; channel 4 = visibility (1 where
+the channel-0 entry is observed, 0 where it is hidden; **deviation** from LEMO's 4 channels:
+without it the network cannot tell an interpolated entry from an observed one). See
+:mod:`lemo_phys.priors.canonical` for the local representation. The contact-free baseline
+(``contact_rows=False``, in the spirit of Kaufmann et al. 2020) has 204 rows and no BCE term.
 
 Network: reflect padding (8, 8) in time and (1, 1) in rows (-> 210 x (T+16)); encoder 5
 blocks conv3x3-LeakyReLU(0.2)-conv3x3-LeakyReLU-MaxPool(3, stride 2, pad 1), channels
-4-32-64-128-256-256 (210 x 136 -> 7 x 5 for T = 120); decoder of stride-2 transposed convs
+5-16-32-64-128-128 (210 x 136 -> 7 x 5 for T = 120); decoder of stride-2 transposed convs
 mirroring it, a final conv to 1 channel, cropped back to 208 x T: 204 body rows (normalised
-local markers) and 4 contact logits.
+local markers) and 4 contact logits. **Deviation:** LEMO's widths are 32-64-128-256-256
+(4.7 M parameters, 4x slower per step); we halve them (1.18 M parameters, stored as
+float16, 2.4 MB) to fit a one-CPU-thread training budget.
 
 Occlusion handling (deviation from LEMO, which zeroes occluded entries): occluded marker
 coordinates are first filled by linear interpolation in time from the frames where that
 marker is visible (markers never visible in the window get the normalised mean, i.e. 0, as
-in LEMO); occluded contact rows are set to 0.5 (unknown). The network predicts a residual on
-top of channel 0, so an untrained network returns the interpolation.
+in LEMO); occluded or unknown contact rows are set to 0.5. The network predicts a residual
+on top of channel 0, so an untrained network returns the interpolation.
 
 Masks for training (:func:`random_marker_mask`, :func:`lower_body_mask`): 1-6 random
-markers hidden in all frames for the first ``early_epochs`` epochs; afterwards mostly
+markers hidden in all frames for the first ``early_epochs`` epochs; afterwards 80 %
 realistic lower-body occlusions (markers below a random height 0.15-0.6 m, or the shank and
-foot markers of one or both legs, over a random frame span of 30-100 % of the window).
+foot markers of one or both legs, over a random frame span of 30-100 % of the window) and
+20 % random markers. Contacts of the visible feet are given as input in half the windows.
 
-Loss: 10 * L1(body) + 10 * L1(time-difference of body) + 1 * BCE(contacts) on all entries.
+Loss (:func:`infill_loss`): 10 * L1(body) + 10 * L1(time-difference of body) + 1 * BCE(contacts)
+on all entries, as in LEMO, **plus** 10 * the mean squared errors of positions and time
+differences over the hidden body entries only (see :func:`infill_loss` for why).
 Per-instance fine-tuning (Eq. 7): ``finetune_steps`` (60) Adam steps at ``finetune_lr``
 (3e-6) of L1 on the visible body entries, on a copy of the network.
+
+Quaternions: none are used here (headings are yaw angles about world z).
 """
 
 from __future__ import annotations
@@ -45,18 +55,24 @@ from lemo_phys.priors.smoothness import init_leaky
 from lemo_phys.priors.canonical import FOOT_IDX_67, N_LOCAL_BODY, NormStats, to_global, to_local
 
 PAD_T, PAD_M = 8, 1
-CHANNELS = (4, 32, 64, 128, 256, 256)
+#: encoder widths; ``CHANNELS[0]`` = 5 input channels: 0 = rows, 1-3 = root velocities,
+#: 4 = visibility (1 observed / 0 hidden; a deviation from LEMO's 4 channels)
+CHANNELS = (5, 16, 32, 64, 128, 128)
+FPS = 30.0
 DEFAULT_WEIGHTS = Path(__file__).resolve().parents[2] / "priors" / "infill_v1.pt"
 TRAIN_HINT = (
-    "train it with `python scripts/train_priors.py --data INGEST_DIR --out priors --model infill`, "
-    "or pass path= to an existing infill_v1.pt"
+    "train it with `lemo-phys train-priors --data INGEST_DIR --out priors --model infill` "
+    "(or scripts/train_priors.py), or pass path= to an existing infill_v1.pt"
 )
 IDX_67_IN_81 = np.array([SSM2_81.index(n) for n in SSM2_67])
 _LEG_PARTS = ("ANK", "HEE", "TOE", "MT1", "MT5", "TIB", "KNE", "KNI")
 LEG_MARKERS = {
-    side: np.array([i for i, n in enumerate(SSM2_67) if n[0] == side and any(p in n for p in _LEG_PARTS)])
+    side: np.array([i for i, n in enumerate(SSM2_67) if n[0] == side and n[1:] in _LEG_PARTS])
     for side in "LR"
 }
+
+#: lower-body markers (thighs, knees, shanks, feet) hidden in every frame by the Table-3 evaluation
+LOWER_BODY_MARKERS = tuple(n for n in SSM2_67 if n[0] in "LR" and n[1:] in _LEG_PARTS + ("THI", "FTHI", "FTHIIN"))
 
 
 def _block(cin, cout):
@@ -64,6 +80,12 @@ def _block(cin, cout):
 
 
 class InfillAE(nn.Module):
+    """Convolutional autoencoder ``(B, C, R, T) -> (B, 1, R, T)`` predicting a residual on channel 0.
+
+    ``channels[0]`` is the number of input channels (5, or LEMO's 4 without the visibility
+    channel); ``R`` is 208 rows (204 body + 4 contact) or 204 for the contact-free variant.
+    """
+
     def __init__(self, channels: tuple[int, ...] = CHANNELS):
         super().__init__()
         self.channels = tuple(channels)
@@ -72,32 +94,80 @@ class InfillAE(nn.Module):
             enc += _block(cin, cout) + [nn.MaxPool2d(3, stride=2, padding=1)]
         self.encoder = nn.Sequential(*enc)
         rev = list(channels[::-1])
-        rev[-1] = 32
+        rev[-1] = channels[1]
         dec = []
         for cin, cout in zip(rev[:-1], rev[1:]):
             dec += [nn.ConvTranspose2d(cin, cin, 3, stride=2, padding=1, output_padding=1), nn.LeakyReLU(0.2),
                     nn.Conv2d(cin, cout, 3, 1, 1), nn.LeakyReLU(0.2)]
-        dec += [nn.Conv2d(32, 1, 3, 1, 1)]
+        dec += [nn.Conv2d(channels[1], 1, 3, 1, 1)]
         self.decoder = nn.Sequential(*dec)
         init_leaky(self)
         nn.init.zeros_(self.decoder[-1].weight)
         nn.init.zeros_(self.decoder[-1].bias)
 
     def encode(self, x: torch.Tensor) -> torch.Tensor:
-        """``(B, 4, R, T)`` -> latent (``(B, 256, 7, 5)`` for R = 208, T = 120)."""
+        """``(B, C, R, T)`` -> latent (``(B, 128, 7, 5)`` for R = 208, T = 120)."""
         return self.encoder(F.pad(x, (PAD_T, PAD_T, PAD_M, PAD_M), mode="reflect"))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """``(B, 4, R, T)`` -> ``(B, 1, R, T)``: channel 0 plus the predicted residual."""
+        """``(B, C, R, T)`` -> ``(B, 1, R, T)``: channel 0 plus the predicted residual."""
         y = self.decoder(self.encode(x))
         r, t = x.shape[2], x.shape[3]
         return x[:, :1] + y[:, :, PAD_M : PAD_M + r, PAD_T : PAD_T + t]
 
 
+class InfillTCN(nn.Module):
+    """Temporal convolutional infiller ``(B, C, R, T) -> (B, 1, R, T)`` (the default, ``arch="tcn"``).
+
+    The input map is read as ``C * R`` feature channels over time: a Conv1d (kernel 3) to
+    ``width`` features, ``len(dilations)`` residual blocks LeakyReLU(0.2)-Conv1d(kernel 3,
+    dilation d) with d = 1, 2, 4, 8, 16, 32 (receptive field +-127 frames, the whole 120-frame
+    window), LeakyReLU, and a zero-initialised 1x1 Conv1d to ``R`` residuals added to
+    channel 0. **Deviation** from LEMO's 2-D conv autoencoder over the marker x time map
+    (:class:`InfillAE`): that one, at half or full width, did not move off the
+    interpolation in 50-100 steps on one CPU thread (every output row only sees markers
+    that are far apart in the row order through the 7 x 5 bottleneck); here every layer sees
+    all markers."""
+
+    def __init__(self, in_channels: int = 5, rows: int = N_LOCAL_BODY + 4, width: int = 192,
+                 dilations: tuple[int, ...] = (1, 2, 4, 8, 16, 32)):
+        super().__init__()
+        self.channels = (in_channels,)
+        self.rows, self.width, self.dilations = rows, width, tuple(dilations)
+        self.inp = nn.Conv1d(in_channels * rows, width, 3, padding=1)
+        self.blocks = nn.ModuleList(nn.Conv1d(width, width, 3, padding=d, dilation=d) for d in self.dilations)
+        self.out = nn.Conv1d(width, rows, 1)
+        init_leaky(self)
+        for blk in self.blocks:  # residual branches start small so the stack starts near identity
+            blk.weight.data.mul_(0.5)
+        nn.init.zeros_(self.out.weight)
+        nn.init.zeros_(self.out.bias)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """``(B, C, R, T)`` -> ``(B, 1, R, T)``: channel 0 plus the predicted residual."""
+        b, c, r, t = x.shape
+        if r != self.rows or c != self.channels[0]:
+            raise InputError(f"infiller input must be (B, {self.channels[0]}, {self.rows}, T), got {tuple(x.shape)}")
+        h = self.inp(x.reshape(b, c * r, t))
+        for blk in self.blocks:
+            h = h + blk(F.leaky_relu(h, 0.2))
+        return x[:, :1] + self.out(F.leaky_relu(h, 0.2))[:, None]
+
+
+def make_network(config: dict) -> nn.Module:
+    """The infiller network described by a weights file's ``config``."""
+    if config.get("arch", "lemo2d") == "tcn":
+        return InfillTCN(int(config["channels"][0]), N_LOCAL_BODY + (4 if config.get("contact_rows", True) else 0),
+                         int(config.get("width", 192)), tuple(config.get("dilations", (1, 2, 4, 8, 16, 32))))
+    return InfillAE(tuple(config.get("channels", CHANNELS)))
+
+
 @dataclass
 class InfillStats:
-    body: NormStats  # 204-dim mean + scalar std of local body rows
-    vel_std: torch.Tensor  # (3,)
+    """Normalisation of the infiller input (train split)."""
+
+    body: NormStats  #: 204-dim mean + scalar std (metres) of the local body rows
+    vel_std: torch.Tensor  #: (3,) std of root vx, vy (m / frame) and yaw rate (rad / frame)
 
     def to_dict(self):
         return {"body": self.body.to_dict(), "vel_std": self.vel_std.float()}
@@ -108,6 +178,7 @@ class InfillStats:
 
 
 def compute_infill_stats(markers67: list[torch.Tensor]) -> InfillStats:
+    """Stats of world marker windows ``(B, T, 67, 3)`` metres (a list of batches)."""
     bodies, vels = [], []
     for m in markers67:
         lm = to_local(m)
@@ -129,7 +200,11 @@ def random_marker_mask(rng: np.random.Generator, t: int, lo: int = 1, hi: int = 
 
 
 def lower_body_mask(rng: np.random.Generator, markers67: np.ndarray) -> np.ndarray:
-    """Visible ``(T, 67)`` bool: a realistic lower-body occlusion over a random frame span."""
+    """Visible ``(T, 67)`` bool: a realistic lower-body occlusion over a random frame span.
+
+    Half the time the markers below a random height (0.15-0.6 m, ``markers67 (T, 67, 3)``
+    world z-up metres), otherwise the shank/foot markers of one or both legs; the span
+    covers 30-100 % of the window."""
     t = markers67.shape[0]
     vis = np.ones((t, len(SSM2_67)), bool)
     span = int(rng.integers(max(1, int(0.3 * t)), t + 1))
@@ -141,6 +216,23 @@ def lower_body_mask(rng: np.random.Generator, markers67: np.ndarray) -> np.ndarr
         legs = [LEG_MARKERS["L"], LEG_MARKERS["R"]][int(rng.integers(0, 2))] if rng.random() < 0.5 else \
             np.concatenate([LEG_MARKERS["L"], LEG_MARKERS["R"]])
         vis[s : s + span, legs] = False
+    return vis
+
+
+def lower_body_all_frames_mask(markers67: np.ndarray) -> np.ndarray:
+    """Visible ``(T, 67)`` bool with the shank and foot markers of both legs
+    (:data:`LEG_MARKERS`: ANK, HEE, TOE, MT1, MT5, TIB, KNE, KNI) hidden in every frame
+    (the evaluation setting of LEMO's Table 3)."""
+    vis = np.ones(markers67.shape[:2], bool)
+    vis[:, np.concatenate([LEG_MARKERS["L"], LEG_MARKERS["R"]])] = False
+    return vis
+
+
+def lower_body_markers_mask(markers67: np.ndarray) -> np.ndarray:
+    """Visible ``(T, 67)`` bool with :data:`LOWER_BODY_MARKERS` hidden in every frame (LEMO's
+    Table-3 setting: the legs are never observed)."""
+    vis = np.ones(np.shape(markers67)[:2], bool)
+    vis[:, [SSM2_67.index(n) for n in LOWER_BODY_MARKERS]] = False
     return vis
 
 
@@ -163,14 +255,21 @@ def fill_linear(markers67: np.ndarray, visible: np.ndarray) -> tuple[np.ndarray,
 
 @dataclass
 class InfillInput:
-    x: torch.Tensor  # (B, 4, 208, T)
-    visible_rows: torch.Tensor  # (B, 208, T) bool: observed entries of channel 0
-    vel: torch.Tensor  # (B, T, 3) raw
-    anchor: torch.Tensor  # (B, 3)
+    x: torch.Tensor  #: (B, C, R, T) network input
+    visible_rows: torch.Tensor  #: (B, R, T) bool: observed entries of channel 0
+    vel: torch.Tensor  #: (B, T, 3) raw root velocities (m / frame, rad / frame)
+    anchor: torch.Tensor  #: (B, 3) root x, y (m) and yaw (rad) of frame 0
 
 
-def build_input(markers67: np.ndarray, visible: np.ndarray, contacts: np.ndarray | None, stats: InfillStats) -> InfillInput:
-    """Batch ``markers67 (B, T, 67, 3)``, ``visible (B, T, 67)``, ``contacts (B, T, 4)`` -> input."""
+def build_input(markers67: np.ndarray, visible: np.ndarray, contacts: np.ndarray | None, stats: InfillStats,
+                visibility_channel: bool = True, contact_rows: bool = True) -> InfillInput:
+    """Batch ``markers67 (B, T, 67, 3)`` world metres, ``visible (B, T, 67)`` bool and observed
+    ``contacts (B, T, 4)`` in {0, 1} (NaN = unknown; None = all unknown) -> network input.
+
+    Channel 0: normalised local body rows (hidden markers linearly interpolated) then, with
+    ``contact_rows``, the 4 contact rows (0.5 where unknown or the foot marker is hidden);
+    channels 1-3: root velocities / ``stats.vel_std`` broadcast over the rows; channel 4
+    (``visibility_channel``): 1 where the channel-0 entry is observed, else 0."""
     b, t = markers67.shape[:2]
     filled, nevers = zip(*[fill_linear(markers67[i], visible[i]) for i in range(b)])
     filled = torch.from_numpy(np.stack(filled))
@@ -180,90 +279,157 @@ def build_input(markers67: np.ndarray, visible: np.ndarray, contacts: np.ndarray
     for i, never in enumerate(nevers):
         cols = np.repeat(np.concatenate([[False], never]), 3)
         body[i][:, torch.from_numpy(cols)] = 0.0
-    c = np.full((b, t, 4), 0.5, np.float32) if contacts is None else np.asarray(contacts, np.float32).copy()
-    foot_vis = visible[:, :, list(FOOT_IDX_67)]
-    c = np.where(foot_vis, c, 0.5).astype(np.float32)
-    vis_c = foot_vis & (contacts is not None)
-    rows = torch.cat([body, torch.from_numpy(c)], -1).transpose(1, 2)  # (B, 208, T)
-    velc = (lm.vel / stats.vel_std).transpose(1, 2)[:, :, None].expand(b, 3, rows.shape[1], t)
-    x = torch.cat([rows[:, None], velc], 1).float().contiguous()
-    vis_rows = torch.from_numpy(np.concatenate([vis_body, vis_c], 2)).transpose(1, 2)
+    parts, vis_parts = [body], [vis_body]
+    if contact_rows:
+        c = np.full((b, t, 4), np.nan, np.float32) if contacts is None else np.asarray(contacts, np.float32)
+        vis_c = visible[:, :, list(FOOT_IDX_67)] & np.isfinite(c)
+        parts.append(torch.from_numpy(np.where(vis_c, c, 0.5).astype(np.float32)))
+        vis_parts.append(vis_c)
+    rows = torch.cat(parts, -1).transpose(1, 2).float()  # (B, R, T)
+    vis_rows = torch.from_numpy(np.concatenate(vis_parts, 2)).transpose(1, 2)
+    velc = (lm.vel / stats.vel_std).transpose(1, 2)[:, :, None].expand(b, 3, rows.shape[1], t).float()
+    chans = [rows[:, None], velc] + ([vis_rows[:, None].float()] if visibility_channel else [])
+    x = torch.cat(chans, 1).contiguous()
     return InfillInput(x, vis_rows, lm.vel, lm.anchor)
 
 
-def target_rows(markers67: torch.Tensor, contacts: torch.Tensor, stats: InfillStats) -> torch.Tensor:
+def target_rows(markers67: torch.Tensor, contacts: torch.Tensor, stats: InfillStats, contact_rows: bool = True) -> torch.Tensor:
+    """Ground-truth rows ``(B, R, T)`` of world markers ``(B, T, 67, 3)`` and contacts ``(B, T, 4)``."""
     lm = to_local(markers67)
     body = (lm.body - stats.body.mean) / stats.body.std
-    return torch.cat([body, contacts.float()], -1).transpose(1, 2)  # (B, 208, T)
+    rows = torch.cat([body, contacts.float()], -1) if contact_rows else body
+    return rows.transpose(1, 2).float()
 
 
-def infill_loss(pred: torch.Tensor, target: torch.Tensor) -> tuple[torch.Tensor, dict]:
-    """``pred (B, 1, 208, T)`` (body normalised + contact logits) vs ``target (B, 208, T)``."""
+def infill_loss(pred: torch.Tensor, target: torch.Tensor, visible_rows: torch.Tensor | None = None,
+                w_hidden: float = 1.0) -> tuple[torch.Tensor, dict]:
+    """``pred (B, 1, R, T)`` (body normalised, then contact logits if R = 208) vs ``target (B, R, T)``.
+
+    ``10 (L1 + L1_dt) + 10 w_hidden (SE_hidden + SE_dt_hidden) + BCE(contacts)``: LEMO's L1
+    terms on all entries plus the mean *squared* errors of positions and time differences
+    over the hidden body entries only (``visible_rows (B, R, T)``). Why (the v0 infiller did
+    not learn): the copied visible entries dominate an all-entry loss, and an L1 loss on a
+    zero-initialised residual is stuck -- the sign gradients of the ~10^5 entries cancel and
+    Adam only jitters the weights (tested: 30 steps on one batch, hidden error unchanged with
+    L1 at lr 1e-3 and 3e-3, falling with the squared error)."""
     p, nb = pred[:, 0], N_LOCAL_BODY
-    l1 = (p[:, :nb] - target[:, :nb]).abs().mean()
-    dt = ((p[:, :nb, 1:] - p[:, :nb, :-1]) - (target[:, :nb, 1:] - target[:, :nb, :-1])).abs().mean()
-    bce = F.binary_cross_entropy_with_logits(p[:, nb:], target[:, nb:])
-    return 10 * l1 + 10 * dt + bce, {"l1": float(l1.detach()), "l1_dt": float(dt.detach()), "bce": float(bce.detach())}
+    e = p[:, :nb] - target[:, :nb]
+    de = (p[:, :nb, 1:] - p[:, :nb, :-1]) - (target[:, :nb, 1:] - target[:, :nb, :-1])
+    l1, dt = e.abs().mean(), de.abs().mean()
+    parts = {"l1": float(l1.detach()), "l1_dt": float(dt.detach())}
+    loss = 10 * l1 + 10 * dt
+    if visible_rows is not None and w_hidden > 0:
+        hid = (~visible_rows[:, :nb]).float()
+        hid_dt = torch.maximum(hid[..., 1:], hid[..., :-1])
+        n_h, n_hdt = hid.sum().clamp_min(1.0), hid_dt.sum().clamp_min(1.0)
+        se_h = (e**2 * hid).sum() / n_h
+        se_dt_h = (de**2 * hid_dt).sum() / n_hdt
+        loss = loss + 10 * w_hidden * (se_h + se_dt_h)
+        parts.update(l1_hidden=float((e.detach().abs() * hid).sum() / n_h), se_hidden=float(se_h.detach()),
+                     se_dt_hidden=float(se_dt_h.detach()))
+    if p.shape[1] > nb:
+        bce = F.binary_cross_entropy_with_logits(p[:, nb:], target[:, nb:])
+        loss = loss + bce
+        parts["bce"] = float(bce.detach())
+    return loss, parts
 
 
-def decode(pred: torch.Tensor, inp: InfillInput, stats: InfillStats) -> tuple[torch.Tensor, torch.Tensor]:
-    """Network output -> global markers ``(B, T, 67, 3)`` and contact probabilities ``(B, T, 4)``."""
+def decode(pred: torch.Tensor, inp: InfillInput, stats: InfillStats) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Network output -> global markers ``(B, T, 67, 3)`` metres and contact probabilities
+    ``(B, T, 4)`` (None for the contact-free variant)."""
     p = pred[:, 0].transpose(1, 2)
     body = p[..., :N_LOCAL_BODY] * stats.body.std + stats.body.mean
     glob = to_global(body, inp.vel, inp.anchor)[:, :, 1:]
-    return glob, torch.sigmoid(p[..., N_LOCAL_BODY:])
+    prob = torch.sigmoid(p[..., N_LOCAL_BODY:]) if p.shape[-1] > N_LOCAL_BODY else None
+    return glob, prob
 
 
 @dataclass
 class InfillResult:
-    markers: np.ndarray  # (T, 67, 3) world
-    contact_prob: np.ndarray  # (T, 4) [LHEE, RHEE, LTOE, RTOE]
+    markers: np.ndarray  #: (T, 67, 3) world z-up metres
+    contact_prob: np.ndarray  #: (T, 4) [LHEE, RHEE, LTOE, RTOE]
 
     @property
     def contacts(self) -> np.ndarray:
+        """``(T, 4)`` bool: ``contact_prob > 0.5``."""
         return self.contact_prob > 0.5
 
 
+def heuristic_contacts(markers67: np.ndarray, fps: float = FPS) -> np.ndarray:
+    """LEMO's rule (:func:`lemo_phys.body.contacts.foot_contact_labels`) on the foot markers
+    of ``markers67 (T, 67, 3)`` -> ``(T, 4)`` bool [LHEE, RHEE, LTOE, RTOE]."""
+    from lemo_phys.body.contacts import foot_contact_labels
+
+    return foot_contact_labels(np.asarray(markers67)[:, list(FOOT_IDX_67)], fps)
+
+
 class MotionInfiller:
-    def __init__(self, model: InfillAE, stats: InfillStats, config: dict | None = None):
+    """Trained infiller + its normalisation; :meth:`infill` is the inference API."""
+
+    def __init__(self, model: nn.Module, stats: InfillStats, config: dict | None = None):
         self.model, self.stats, self.config = model.eval(), stats, dict(config or {})
+        self.visibility_channel = bool(self.config.get("visibility_channel", model.channels[0] == 5))
+        self.contact_rows = bool(self.config.get("contact_rows", True))
 
     @classmethod
     def load(cls, path: str | Path | None = None) -> "MotionInfiller":
+        """Load ``priors/infill_v1.pt`` (default) or ``path``; raises MissingModelFilesError if absent."""
         path = Path(path) if path is not None else DEFAULT_WEIGHTS
         if not path.is_file():
             raise MissingModelFilesError(f"infiller weights not found at {path}: {TRAIN_HINT}")
         ck = torch.load(path, map_location="cpu", weights_only=True)
         if tuple(ck.get("marker_names", ())) != SSM2_67:
             raise InputError(f"{path}: marker_names do not match SSM2_67")
-        model = InfillAE(tuple(ck["config"].get("channels", CHANNELS)))
-        model.load_state_dict(ck["state_dict"])
+        model = make_network(ck["config"])
+        model.load_state_dict({k: v.float() for k, v in ck["state_dict"].items()})  # stored as float16
         return cls(model, InfillStats.from_dict(ck["norm"]), ck["config"])
 
-    def infill(self, markers67, visible, contacts=None, finetune_steps: int = 60, finetune_lr: float = 3e-6) -> InfillResult:
-        """Infill one window: ``markers67 (T, 67, 3)`` world (hidden entries may be NaN),
-        ``visible (T, 67)`` bool, optional observed ``contacts (T, 4)``. Any ``T >= 16``
-        is processed as one window (the network is fully convolutional; trained on 120)."""
+    def prepare(self, markers67, visible, contacts=None) -> InfillInput:
+        """Validate one window and build the network input (see :meth:`infill`)."""
         m = np.asarray(markers67, np.float32)
         vis = np.asarray(visible, bool)
         if m.ndim != 3 or m.shape[1:] != (67, 3) or vis.shape != m.shape[:2]:
             raise InputError(f"markers67 must be (T, 67, 3) with visible (T, 67), got {m.shape}, {vis.shape}")
         if m.shape[0] < 16:
             raise InputError(f"infiller needs at least 16 frames, got {m.shape[0]}")
+        if contacts is not None and np.shape(contacts) != (m.shape[0], 4):
+            raise InputError(f"contacts must be (T, 4) = ({m.shape[0]}, 4), got {np.shape(contacts)}")
         vis = vis & np.isfinite(m).all(-1)
         if not vis.any(0).any():
-            raise InputError("no marker is visible")
+            raise InputError("no marker is visible: the infiller needs some observed markers")
         m = np.where(vis[..., None], m, 0.0).astype(np.float32)
-        inp = build_input(m[None], vis[None], None if contacts is None else np.asarray(contacts)[None], self.stats)
+        return build_input(m[None], vis[None], None if contacts is None else np.asarray(contacts, np.float32)[None],
+                           self.stats, self.visibility_channel, self.contact_rows)
+
+    def infill(self, markers67, visible, contacts=None, finetune_steps: int = 60, finetune_lr: float = 3e-6,
+               keep_visible: bool = True) -> InfillResult:
+        """Infill one window: ``markers67 (T, 67, 3)`` world z-up metres (hidden entries may be
+        NaN), ``visible (T, 67)`` bool, optional observed ``contacts (T, 4)`` in {0, 1} (NaN =
+        unknown). Any ``T >= 16`` is processed as one window (fully convolutional; trained on
+        120 frames at 30 fps). ``finetune_steps`` Adam steps at ``finetune_lr`` of per-instance
+        fine-tuning (Eq. 7) on a copy of the network; 0 disables it.
+        ``keep_visible`` (default): the visible markers are returned as observed and only the
+        hidden ones come from the network (the v1 network moves some visible markers, e.g. a
+        swinging wrist, by up to ~0.4 m when the legs are hidden; observations are better).
+
+        Returns infilled world markers ``(T, 67, 3)`` and contact probabilities ``(T, 4)``
+        [LHEE, RHEE, LTOE, RTOE]; the contact-free variant returns LEMO's heuristic rule on
+        the infilled foot markers (0 or 1)."""
+        inp = self.prepare(markers67, visible, contacts)
         net = self.model
         if finetune_steps > 0:
             net = finetune(self.model, inp, finetune_steps, finetune_lr)
         with torch.no_grad():
             glob, prob = decode(net(inp.x), inp, self.stats)
-        return InfillResult(glob[0].numpy(), prob[0].numpy())
+        markers = glob[0].numpy()
+        if keep_visible:
+            vis = inp.visible_rows[0, 3 : N_LOCAL_BODY].reshape(67, 3, -1)[:, 0].T.numpy()  # (T, 67)
+            markers = np.where(vis[..., None], np.asarray(markers67, np.float32), markers)
+        prob = prob[0].numpy() if prob is not None else heuristic_contacts(markers).astype(np.float32)
+        return InfillResult(markers, prob)
 
 
-def finetune(model: InfillAE, inp: InfillInput, steps: int = 60, lr: float = 3e-6) -> InfillAE:
+def finetune(model: nn.Module, inp: InfillInput, steps: int = 60, lr: float = 3e-6) -> InfillAE:
     """Per-instance self-supervised fine-tuning (L1 on the visible body entries) of a copy."""
     net = copy.deepcopy(model).train()
     opt = torch.optim.Adam(net.parameters(), lr=lr)
@@ -282,22 +448,43 @@ def finetune(model: InfillAE, inp: InfillInput, steps: int = 60, lr: float = 3e-
 
 
 class InfillTask:
+    """Training task for :func:`lemo_phys.priors.train.run_training`.
+
+    ``cfg.extra`` keys (defaults): ``early_epochs`` (0) epochs of random-marker masks only;
+    ``contact_rows`` (True; False = the contact-free baseline); ``p_contacts_given`` (0.5)
+    chance that a window's visible-foot contacts are given as input; ``w_hidden`` (1.0)
+    weight of the hidden-entry loss terms; ``channels`` (:data:`CHANNELS`)."""
+
     name = "infill"
 
     def build(self, cfg, train):
         self.cfg = cfg
-        self.early = int(cfg.extra.get("early_epochs", 5))
+        ex = cfg.extra
+        self.early = int(ex.get("early_epochs", 0))
+        self.contact_rows = bool(ex.get("contact_rows", True))
+        self.p_contacts = float(ex.get("p_contacts_given", 0.5))
+        self.w_hidden = float(ex.get("w_hidden", 1.0))
+        self.channels = tuple(ex.get("channels", CHANNELS))
+        self.arch = str(ex.get("arch", "tcn"))
+        self.width = int(ex.get("width", 192))
+        if not self.contact_rows:
+            self.name = "infill_nocontact"
         wins = [torch.from_numpy(m[s : s + cfg.window][:, IDX_67_IN_81]) for m in train.markers
                 for s in range(0, len(m) - cfg.window + 1, 60)]
         self.stats = compute_infill_stats([torch.stack(wins[i : i + 256]) for i in range(0, len(wins), 256)])
-        self.model = InfillAE()
+        self.model = make_network(self.net_config())
         self.opt = torch.optim.Adam(self.model.parameters(), lr=cfg.lr)
         return self.model, self.opt
 
-    def masks(self, m67: np.ndarray, epoch: int, rng: np.random.Generator) -> np.ndarray:
+    def net_config(self) -> dict:
+        return {"arch": self.arch, "channels": self.channels, "contact_rows": self.contact_rows, "width": self.width,
+                "dilations": (1, 2, 4, 8, 16, 32)}
+
+    def masks(self, m67: np.ndarray, epoch: int | None, rng: np.random.Generator) -> np.ndarray:
+        """``epoch=None`` (validation): the post-curriculum mix, so val losses are comparable."""
         out = []
         for i in range(m67.shape[0]):
-            if epoch <= self.early or rng.random() < 0.2:
+            if (epoch is not None and epoch <= self.early) or rng.random() < 0.2:
                 out.append(random_marker_mask(rng, m67.shape[1]))
             else:
                 out.append(lower_body_mask(rng, m67[i]))
@@ -306,41 +493,25 @@ class InfillTask:
     def loss(self, xb, cb, epoch, rng):
         m67 = xb[:, :, IDX_67_IN_81]
         vis = self.masks(m67.numpy(), epoch, rng)
-        inp = build_input(m67.numpy(), vis, cb.numpy(), self.stats)
-        return infill_loss(self.model(inp.x), target_rows(m67, cb, self.stats))
+        c_in = cb.numpy().astype(np.float32).copy()
+        c_in[rng.random(len(c_in)) >= self.p_contacts] = np.nan  # contacts unknown for this window
+        inp = build_input(m67.numpy(), vis, c_in, self.stats, self.channels[0] == 5, self.contact_rows)
+        dev = getattr(self, "device", torch.device("cpu"))
+        x, vis_rows = inp.x.to(dev), inp.visible_rows.to(dev)
+        target = target_rows(m67, cb, self.stats, self.contact_rows).to(dev)
+        loss, parts = infill_loss(self.model(x), target, vis_rows, self.w_hidden)
+        with torch.no_grad():  # what the linear interpolation scores on the same hidden entries
+            hid = (~vis_rows[:, :N_LOCAL_BODY]).float()
+            e = (x[:, 0, :N_LOCAL_BODY] - target[:, :N_LOCAL_BODY]).abs()
+            parts["l1_hidden_linear"] = float((e * hid).sum() / hid.sum().clamp_min(1.0))
+        return loss, parts
 
     def payload(self):
-        return {"state_dict": self.model.state_dict(), "norm": self.stats.to_dict(),
-                "config": {"channels": CHANNELS, "window": self.cfg.window, "fps": 30.0, "pad_t": PAD_T,
-                           "pad_m": PAD_M, "early_epochs": self.early, "finetune_steps": 60, "finetune_lr": 3e-6},
+        return {"state_dict": {k: v.half().cpu() for k, v in self.model.state_dict().items()},
+                "norm": self.stats.to_dict(),
+                "config": {**self.net_config(), "window": self.cfg.window, "fps": FPS, "pad_t": PAD_T,
+                           "pad_m": PAD_M, "early_epochs": self.early, "finetune_steps": 60, "finetune_lr": 3e-6,
+                           "visibility_channel": self.channels[0] == 5, "contact_rows": self.contact_rows,
+                           "p_contacts_given": self.p_contacts, "w_hidden": self.w_hidden,
+                           "weights_dtype": "float16"},
                 "marker_names": SSM2_67}
-
-
-def evaluate_infill(weights: Path, data: Path, n: int = 24, seed: int = 0, finetune_steps: int = 0) -> dict:
-    """Mean error (m) on hidden markers of val windows with lower-body masks: infiller vs the
-    linear-interpolation input it starts from; contact accuracy on hidden feet."""
-    from lemo_phys.priors.train import WindowSampler, load_clips
-
-    inf = MotionInfiller.load(weights)
-    val = load_clips(data, "val")
-    xb, cb = WindowSampler(val, 120, 10, seed, augment=False).batch(n)
-    rng = np.random.default_rng(seed)
-    m67 = xb[:, :, IDX_67_IN_81].numpy()
-    err_net, err_lin, acc = [], [], []
-    for i in range(n):
-        vis = lower_body_mask(rng, m67[i])
-        if vis.all():
-            continue
-        res = inf.infill(m67[i], vis, finetune_steps=finetune_steps)
-        inp = build_input(m67[i][None], vis[None], None, inf.stats)
-        lin, _ = decode(inp.x[:, :1], inp, inf.stats)
-        hid = ~vis
-        err_net.append(np.linalg.norm(res.markers - m67[i], axis=-1)[hid].mean())
-        err_lin.append(np.linalg.norm(lin[0].numpy() - m67[i], axis=-1)[hid].mean())
-        fh = hid[:, list(FOOT_IDX_67)]
-        if fh.any():
-            acc.append(float((res.contacts == (cb[i].numpy() > 0.5))[fh].mean()))
-    return {"windows": len(err_net), "finetune_steps": finetune_steps,
-            "hidden_marker_err_infill_m": float(np.mean(err_net)),
-            "hidden_marker_err_linear_m": float(np.mean(err_lin)),
-            "hidden_foot_contact_acc": float(np.mean(acc)) if acc else float("nan")}

@@ -34,7 +34,8 @@ PAD_T, PAD_M = 8, 1
 CHANNELS = (1, 32, 64, 64, 64, 64)
 DEFAULT_WEIGHTS = Path(__file__).resolve().parents[2] / "priors" / "smoothness_v1.pt"
 TRAIN_HINT = (
-    "train it with `python scripts/train_priors.py --data INGEST_DIR --out priors --model smoothness` "
+    "train it with `lemo-phys train-priors --data INGEST_DIR --out priors --model smoothness` "
+    "(or scripts/train_priors.py) "
     "(INGEST_DIR from `lemo-phys ingest`), or pass path= to an existing smoothness_v1.pt"
 )
 

@@ -15,7 +15,13 @@ about z; the priors' representations are heading-invariant, so this only exercis
 Checkpoints (model, optimiser, epoch, history, RNG state) are written atomically after
 every epoch to ``OUT/<model>_ckpt.pt`` and resumed from if present; training stops after
 ``epochs`` or ``minutes`` of wall time, whichever comes first. Final weights go to
-``OUT/<model>_v1.pt`` with the loss curve ``OUT/<model>_v1_loss.png``.
+``OUT/<model>_v1.pt`` with the loss curve ``OUT/<model>_v1_loss.png``. The shipped weights
+are those of the epoch with the lowest val loss (the val windows and masks are fixed, so
+val losses are comparable across epochs). Optional: a cosine learning-rate decay over the
+budget (``lr_min_frac``), sources left out (``exclude_sources``) and source-balanced window
+sampling (``balance_sources``). Runs on a GPU when ``torch.cuda.is_available()``, else on
+``threads`` CPU threads. :func:`train_and_document` adds the evaluation and the model card
+(``lemo-phys train-priors``).
 """
 
 from __future__ import annotations
@@ -64,14 +70,18 @@ class Clips:
     contacts: list[np.ndarray]  # (T, 4) float32
     names: list[str]
     minutes: float
+    sources: list[str] = field(default_factory=list)  #: manifest source folder of each clip (cmu, reactidle, ...)
 
 
-def load_clips(root: str | Path, split: str) -> Clips:
+def load_clips(root: str | Path, split: str, exclude_sources: tuple[str, ...] = ()) -> Clips:
+    """Accepted clips of ``split`` (markers ``(T, 81, 3)`` world z-up metres, contacts ``(T, 4)``),
+    without those whose manifest ``source`` starts with one of ``exclude_sources`` (e.g. "deepmimic")."""
     root = Path(root)
-    entries = read_manifest(root, split=split)
+    entries = [e for e in read_manifest(root, split=split) if e["source"].split("/")[0] not in exclude_sources]
     if not entries:
-        raise InputError(f"{root}: no accepted clips in split {split!r}")
-    mk, ct, names = [], [], []
+        raise InputError(f"{root}: no accepted clips in split {split!r}" +
+                         (f" (excluding sources {list(exclude_sources)})" if exclude_sources else ""))
+    mk, ct, names, sources = [], [], [], []
     for e in entries:
         m = read_amass(root / e["file"])
         if m.markers is None or tuple(m.marker_names) != SSM2_81:
@@ -82,13 +92,19 @@ def load_clips(root: str | Path, split: str) -> Clips:
         c = m.contacts if m.contacts is not None else np.zeros((m.n_frames, 4), bool)
         ct.append(c.astype(np.float32))
         names.append(e["clip"])
-    return Clips(mk, ct, names, sum(len(m) for m in mk) / 30.0 / 60.0)
+        sources.append(e["source"].split("/")[0])
+    return Clips(mk, ct, names, sum(len(m) for m in mk) / 30.0 / 60.0, sources)
 
 
 class WindowSampler:
-    """Random (augmented) windows of ``length`` frames from clips."""
+    """Random (augmented) windows of ``length`` frames from clips.
 
-    def __init__(self, clips: Clips, length: int, stride: int, seed: int, augment: bool):
+    ``balance_sources``: draw windows so that every manifest source (cmu, reactidle, ...)
+    is equally likely, instead of in proportion to its number of windows (the long
+    ReActIdle recordings would otherwise give ~70 % of the windows)."""
+
+    def __init__(self, clips: Clips, length: int, stride: int, seed: int, augment: bool,
+                 balance_sources: bool = False):
         self.clips, self.length, self.augment = clips, length, augment
         self.need = int(math.ceil((length - 1) * (1.2 if augment else 1.0))) + 1
         self.index = [
@@ -97,6 +113,12 @@ class WindowSampler:
         if not self.index:
             raise InputError(f"no clip is long enough for {self.need}-frame windows")
         self.rng = np.random.default_rng(seed)
+        self.p = None
+        if balance_sources and clips.sources:
+            src = np.array([clips.sources[c] for c, _ in self.index])
+            counts = {k: int((src == k).sum()) for k in set(src)}
+            w = np.array([1.0 / counts[k] for k in src])
+            self.p = w / w.sum()
 
     def window(self, c: int, s: int, speed: float = 1.0, mirror: bool = False, yaw: float = 0.0):
         m, k = self.clips.markers[c], self.clips.contacts[c]
@@ -116,7 +138,9 @@ class WindowSampler:
 
     def batch(self, n: int) -> tuple[torch.Tensor, torch.Tensor]:
         out_m, out_c = [], []
-        for j in self.rng.integers(0, len(self.index), n):
+        picks = self.rng.choice(len(self.index), n, p=self.p) if self.p is not None else \
+            self.rng.integers(0, len(self.index), n)
+        for j in picks:
             c, s = self.index[j]
             if self.augment:
                 speed = float(self.rng.uniform(0.8, 1.2))
@@ -143,8 +167,14 @@ class TrainConfig:
     steps_per_epoch: int = 25
     minutes: float = 20.0
     val_windows: int = 48
+    #: learning rate follows a cosine from ``lr`` down to ``lr * lr_min_frac`` over the run
+    #: (progress = the larger of elapsed / minutes and epoch / epochs); 1.0 keeps it constant
+    lr_min_frac: float = 1.0
     seed: int = 0
     threads: int = 1
+    #: manifest sources left out of training (the infiller skips DeepMimic's acrobatics by default)
+    exclude_sources: tuple[str, ...] = ()
+    balance_sources: bool = False  #: train and val windows equally from each source (see WindowSampler)
     extra: dict = field(default_factory=dict)
 
 
@@ -193,24 +223,33 @@ def run_training(task: _Task, cfg: TrainConfig, data: Path, out: Path, log=print
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
     t_start = time.monotonic()
-    train, val = load_clips(data, "train"), load_clips(data, "val")
+    train = load_clips(data, "train", tuple(cfg.exclude_sources))
+    val = load_clips(data, "val")
     log(f"train {len(train.names)} clips {train.minutes:.1f} min; val {len(val.names)} clips {val.minutes:.1f} min")
+    device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    task.device = device
     model, opt = task.build(cfg, train)
-    sampler = WindowSampler(train, cfg.train_window, cfg.stride, cfg.seed, augment=True)
-    vs = WindowSampler(val, cfg.train_window, cfg.stride, cfg.seed + 1, augment=False)
+    model.to(device)  # in place: the optimiser keeps the same parameters
+    log(f"device {device}")
+    sampler = WindowSampler(train, cfg.train_window, cfg.stride, cfg.seed, augment=True,
+                            balance_sources=cfg.balance_sources)
+    vs = WindowSampler(val, cfg.train_window, cfg.stride, cfg.seed + 1, augment=False,
+                       balance_sources=cfg.balance_sources)
     val_batch = vs.batch(cfg.val_windows)
     ckpt_path = out / f"{task.name}_ckpt.pt"
     history: list[dict] = []
     epoch0, elapsed0 = 0, 0.0
+    best_state, best_val, best_epoch = None, math.inf, 0
     rng = np.random.default_rng(cfg.seed + 2)
     if ckpt_path.is_file():
-        ck = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+        ck = torch.load(ckpt_path, map_location=device, weights_only=False)
         model.load_state_dict(ck["state_dict"])
         opt.load_state_dict(ck["optim"])
         history, epoch0, elapsed0 = ck["history"], ck["epoch"], ck["elapsed_s"]
+        best_state, best_val, best_epoch = ck.get("best_state"), ck.get("best_val", math.inf), ck.get("best_epoch", 0)
         sampler.rng.bit_generator.state = ck["sampler_rng"]
         rng.bit_generator.state = ck["mask_rng"]
-        torch.set_rng_state(ck["torch_rng"])
+        torch.set_rng_state(ck["torch_rng"].cpu())
         log(f"resumed from {ckpt_path} at epoch {epoch0}")
     budget = cfg.minutes * 60.0
     epoch = epoch0
@@ -220,6 +259,10 @@ def run_training(task: _Task, cfg: TrainConfig, data: Path, out: Path, log=print
             break
         model.train()
         tot = 0.0
+        progress = min(1.0, max((time.monotonic() - t_start) / max(budget, 1e-9), (epoch - 1) / cfg.epochs))
+        lr_now = cfg.lr * (cfg.lr_min_frac + (1 - cfg.lr_min_frac) * 0.5 * (1 + math.cos(math.pi * progress)))
+        for g in opt.param_groups:
+            g["lr"] = lr_now
         bar = tqdm(range(cfg.steps_per_epoch), desc=f"{task.name} ep {epoch}", leave=False, mininterval=5)
         for _ in bar:
             xb, cb = sampler.batch(cfg.batch)
@@ -231,20 +274,26 @@ def run_training(task: _Task, cfg: TrainConfig, data: Path, out: Path, log=print
             bar.set_postfix(loss=f"{float(loss.detach()):.4f}")
         model.eval()
         with torch.no_grad():
-            vrng = np.random.default_rng(cfg.seed + 3)
-            vloss, vparts = task.loss(*val_batch, epoch, vrng)
-        rec = {"epoch": epoch, "train": tot / cfg.steps_per_epoch, "val": float(vloss),
+            vrng = np.random.default_rng(cfg.seed + 3)  # the same val masks every epoch
+            vloss, vparts = task.loss(*val_batch, None, vrng)
+        rec = {"epoch": epoch, "train": tot / cfg.steps_per_epoch, "val": float(vloss), "lr": lr_now,
                **{f"val_{k}": v for k, v in vparts.items()},
                "elapsed_s": elapsed0 + time.monotonic() - t_start}
         history.append(rec)
+        if rec["val"] < best_val:
+            best_val, best_epoch = rec["val"], epoch
+            best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
         log(f"{task.name} epoch {epoch}: train {rec['train']:.5f} val {rec['val']:.5f} "
             + " ".join(f"{k}={v:.5f}" for k, v in vparts.items()) + f" ({rec['elapsed_s']:.0f} s)")
         _save_torch({"state_dict": model.state_dict(), "optim": opt.state_dict(), "history": history,
                      "epoch": epoch, "elapsed_s": rec["elapsed_s"], "sampler_rng": sampler.rng.bit_generator.state,
                      "mask_rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
+                     "best_state": best_state, "best_val": best_val, "best_epoch": best_epoch,
                      "config": asdict(cfg)}, ckpt_path)
+    if best_state is not None:  # model selection on the val split
+        model.load_state_dict(best_state)
     payload = task.payload()
-    payload.update({"history": history, "train_config": asdict(cfg),
+    payload.update({"history": history, "selected_epoch": best_epoch, "train_config": asdict(cfg),
                     "data": {"root": str(data), "train_clips": len(train.names), "train_minutes": train.minutes,
                              "val_clips": len(val.names), "val_minutes": val.minutes}})
     _save_torch(payload, out / f"{task.name}_v1.pt")
@@ -274,13 +323,14 @@ class SmoothnessTask(_Task):
         from lemo_phys.priors.canonical import smooth_features
         from lemo_phys.priors.smoothness import smoothness_loss
 
-        loss, parts = smoothness_loss(self.model, smooth_features(xb, self.stats), self.cfg.alpha_s)
+        dev = getattr(self, "device", torch.device("cpu"))
+        loss, parts = smoothness_loss(self.model, smooth_features(xb.to(dev), self.stats), self.cfg.alpha_s)
         return loss, parts
 
     def payload(self):
         from lemo_phys.priors.smoothness import CHANNELS
 
-        return {"state_dict": self.model.state_dict(), "norm": self.stats.to_dict(),
+        return {"state_dict": {k: v.cpu() for k, v in self.model.state_dict().items()}, "norm": self.stats.to_dict(),
                 "config": {"channels": CHANNELS, "alpha_s": self.cfg.alpha_s, "window": self.cfg.window,
                            "fps": 30.0, "pad_t": 8, "pad_m": 1,
                            "hips": "left=mean(LFWT,LBWT), right=mean(RFWT,RBWT)"},
@@ -295,3 +345,73 @@ def make_task(name: str) -> _Task:
 
         return InfillTask()
     raise InputError(f"unknown model {name!r} (smoothness|infill)")
+
+
+#: per-model defaults of :func:`train_and_document` (see docs/priors.md)
+MODEL_DEFAULTS = {
+    "smoothness": {"train_window": 40, "batch": 8, "lr": 3e-4, "steps_per_epoch": 25, "lr_min_frac": 1.0,
+                   "exclude_sources": (), "balance_sources": False},
+    "infill": {"train_window": 120, "batch": 8, "lr": 3e-4, "steps_per_epoch": 50, "lr_min_frac": 0.1,
+               "exclude_sources": ("deepmimic",), "balance_sources": True},
+}
+
+
+def check_data(data: Path) -> None:
+    """Raise :class:`InputError` unless ``data`` has a manifest with clips in train and val."""
+    data = Path(data)
+    if not data.is_dir():
+        raise InputError(f"{data} is not a folder: pass the output folder of `lemo-phys ingest` as --data")
+    for split in ("train", "val"):
+        if not read_manifest(data, split=split):
+            raise InputError(f"{data}/manifest.json has no accepted clips in the {split!r} split: "
+                             "ingest more mocap or check lemo_phys/io/splits.yaml")
+
+
+def train_and_document(name: str, data: Path, out: Path, minutes: float = 20.0, epochs: int = 1000, seed: int = 0,
+                       threads: int = 1, lr: float | None = None, batch: int | None = None,
+                       steps_per_epoch: int | None = None, contact_rows: bool = True, card_only: bool = False,
+                       log=None) -> dict:
+    """Train one prior (``"smoothness"`` or ``"infill"``) on ``data`` and write to ``out``:
+    ``<model>_v1.pt``, ``<model>_v1_loss.png`` and the model card ``<model>_v1.md`` with
+    evaluation numbers on the val split (the contact-free infiller baseline,
+    ``contact_rows=False``, is ``infill_nocontact_v1.*``). Returns the paths and evaluation."""
+    import logging
+
+    from lemo_phys.priors.evaluate import eval_smoothness, evaluate_infill, model_card
+    from lemo_phys.utils.atomic import write_text
+
+    logger = logging.getLogger(__name__)
+    log = log or logger.info
+    if name not in MODEL_DEFAULTS:
+        raise InputError(f"unknown model {name!r} (smoothness|infill)")
+    data, out = Path(data), Path(out)
+    check_data(data)
+    out.mkdir(parents=True, exist_ok=True)
+    d = MODEL_DEFAULTS[name]
+    cfg = TrainConfig(model=name, epochs=epochs, minutes=minutes, seed=seed, threads=threads,
+                      train_window=d["train_window"], batch=batch or d["batch"], lr=lr or d["lr"],
+                      steps_per_epoch=steps_per_epoch or d["steps_per_epoch"], lr_min_frac=d["lr_min_frac"],
+                      exclude_sources=d["exclude_sources"], balance_sources=d["balance_sources"])
+    if name == "infill" and not contact_rows:
+        cfg.extra["contact_rows"] = False
+    task = make_task(name)
+    fname = name if contact_rows else f"{name}_nocontact"
+    weights = out / f"{fname}_v1.pt"
+    t0 = time.monotonic()
+    if card_only:
+        if not weights.is_file():
+            raise InputError(f"{weights} not found: train first (without --card-only)")
+        payload = torch.load(weights, map_location="cpu", weights_only=True)
+        wall = payload["history"][-1]["elapsed_s"] / 60 if payload["history"] else 0.0
+    else:
+        payload = run_training(task, cfg, data, out, log=log)
+        wall = (time.monotonic() - t0) / 60
+    torch.set_num_threads(threads)
+    if name == "smoothness":
+        ev: dict | list[dict] = eval_smoothness(weights, data)
+    else:
+        ev = [evaluate_infill(weights, data, mask="lower_body"), evaluate_infill(weights, data, mask="legs_all_frames")]
+    log(f"{fname} evaluation: {ev}")
+    card = out / f"{fname}_v1.md"
+    write_text(card, model_card(fname, payload, ev, wall))
+    return {"weights": weights, "card": card, "loss_png": out / f"{fname}_v1_loss.png", "evaluation": ev}
