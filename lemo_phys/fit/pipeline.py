@@ -178,13 +178,13 @@ def fit_recording(
     torch.manual_seed(config.seed)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    obs = load_observations(rec, config.observations)  # first: a bad recording fails before the model loads
+    t_read = time.perf_counter() - t0
     if model is None:
         from lemo_phys.body import load_body_model
 
         model = load_body_model(body_model)
-    t0 = time.perf_counter()
-    obs = load_observations(rec, config.observations)
-    t_read = time.perf_counter() - t0
     field_ = scene_field if scene_field is not None else load_scene_field(scene)
     scene_id = str(Path(scene).resolve()) if scene is not None else "ground-plane"
     from lemo_phys.priors.pose_prior import PosePrior

@@ -238,6 +238,11 @@ class AmassMotion:
 def _load_npz(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
     """All arrays of an ``.npz`` (read eagerly); truncated/corrupt archives -> :class:`InputError`."""
     try:
+        with open(path, "rb") as fh:
+            magic = fh.read(6)
+        if not magic.startswith((b"PK", b"\x93NUMPY")):
+            what = "an empty file" if not magic else "not a zip archive"
+            raise InputError(f"{path}: not a readable .npz archive ({what}; truncated, corrupt or another format?)")
         npz = np.load(path, allow_pickle=False)
         if not isinstance(npz, np.lib.npyio.NpzFile):
             raise InputError(f"{path}: is a single .npy array, not an .npz archive")
@@ -417,20 +422,49 @@ def _read_amass_smplx(arrays: Mapping[str, np.ndarray], where: str) -> AmassMoti
     )
 
 
+#: a root further than this from the origin (metres) means the file is not in metres
+MAX_TRANS_M = 100.0
+
+
+def check_metres(motion: AmassMotion, where: str = "", max_trans_m: float = MAX_TRANS_M) -> AmassMotion:
+    """Raise :class:`InputError` when ``motion.trans`` ``(T, 3)`` is clearly not metres (a
+    root more than ``max_trans_m`` metres from the origin, e.g. a millimetre file); else
+    return ``motion``. For commands that put the body into a scene."""
+    far = float(np.abs(motion.trans).max())
+    if far > max_trans_m:
+        raise InputError(
+            f"{where or motion.source}: key 'trans' reaches {far:.0f} m from the origin; motion files are in metres "
+            "(millimetres or centimetres? divide trans by 1000 or 100)"
+        )
+    return motion
+
+
+def _warn_if_not_metres(motion: AmassMotion, where: str) -> AmassMotion:
+    far = float(np.abs(motion.trans).max())
+    if far > MAX_TRANS_M:
+        log.warning(
+            "%s: key 'trans' reaches %.0f m from the origin; motion files are in metres "
+            "(millimetres or centimetres? divide trans by 1000 or 100)", where, far,
+        )
+    return motion
+
+
 def read_amass(path: str | os.PathLike[str]) -> AmassMotion:
     """Read an AMASS (SMPL-H or SMPL-X layout) or lemo-phys motion ``.npz``.
 
     Raises :class:`InputError` naming the file (and key) for a missing, truncated or
     corrupt archive, missing keys, wrong shapes, non-finite values or inconsistent T.
+    Values are returned exactly as stored; a ``trans`` more than :data:`MAX_TRANS_M` metres
+    from the origin (a millimetre file?) logs a warning -- :func:`check_metres` makes it an error.
     """
     where = str(path)
     arrays = _load_npz(path)
     if "body_model" in arrays and "conventions" in arrays:
-        return _read_ours(arrays, where)
+        return _warn_if_not_metres(_read_ours(arrays, where), where)
     if "surface_model_type" in arrays or "pose_body" in arrays or "root_orient" in arrays:
-        return _read_amass_smplx(arrays, where)
+        return _warn_if_not_metres(_read_amass_smplx(arrays, where), where)
     if "poses" in arrays:
-        return _read_amass_smplh(arrays, where)
+        return _warn_if_not_metres(_read_amass_smplh(arrays, where), where)
     raise InputError(
         f"{where}: neither an AMASS nor a lemo-phys motion file (no 'poses', 'pose_body' or 'body_model' key); "
         f"keys present: {', '.join(sorted(arrays)) or '(none)'}"
@@ -477,6 +511,8 @@ def write_motion_npz(path: str | os.PathLike[str], motion: AmassMotion) -> Path:
 
 __all__ = [
     "AmassMotion",
+    "MAX_TRANS_M",
+    "check_metres",
     "CONVENTIONS_FIXED",
     "SMPLH_JOINT_NAMES",
     "SMPLX_JOINT_NAMES",

@@ -208,8 +208,12 @@ def _rot_z(angle_rad: np.ndarray) -> np.ndarray:
 
 
 def _unit_quaternions(q_wxyz: np.ndarray, joint: str, path: str) -> tuple[np.ndarray, np.ndarray]:
-    """Normalised ``(T, 4)`` quaternions and their original norms ``(T,)``; a zero one is an error."""
-    norm = np.linalg.norm(q_wxyz, axis=1)
+    """Normalised ``(T, 4)`` wxyz quaternions and their original norms ``(T,)``; a zero or overflowing one is an error."""
+    with np.errstate(over="ignore"):
+        norm = np.linalg.norm(q_wxyz, axis=1)
+    if not np.isfinite(norm).all():  # e.g. a 1e300 component: normalising would give a zero quaternion
+        frame = int(np.argmax(~np.isfinite(norm)))
+        raise InputError(f"{path}: frame {frame}: quaternion of joint '{joint}' is too large to normalise ({q_wxyz[frame].tolist()})")
     if (norm < 1e-8).any():
         frame = int(np.argmax(norm < 1e-8))
         raise InputError(f"{path}: frame {frame}: quaternion of joint '{joint}' is zero")

@@ -182,11 +182,16 @@ def mirror(image: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(image[:, ::-1])
 
 
+#: a camera further than this from the scene origin (metres) means a unit mistake in cam2world
+MAX_CAMERA_DISTANCE_M = 100.0
+
+
 def read_cam2world(path: str | os.PathLike[str]) -> np.ndarray:
     """Read ``cam2world/<Scene>.json`` (a 4x4 nested list) as ``T_world_camera`` ``(4, 4)``.
 
     Raises:
-        InputError: missing file, malformed JSON, wrong shape, NaN or not a rigid transform.
+        InputError: missing file, malformed JSON, wrong shape, NaN, not a rigid transform, or
+            a camera more than :data:`MAX_CAMERA_DISTANCE_M` from the origin (wrong units).
     """
     path = Path(path)
     if not path.is_file():
@@ -201,7 +206,14 @@ def read_cam2world(path: str | os.PathLike[str]) -> np.ndarray:
         raise InputError(f"{path}: cam2world must be a 4x4 numeric matrix (nested list)") from None
     if shape != (4, 4):
         raise InputError(f"{path}: cam2world must be a 4x4 matrix, got shape {shape}")
-    return check_rigid_transform(data, f"{path}: cam2world")
+    T_world_camera = check_rigid_transform(data, f"{path}: cam2world")
+    distance_m = float(np.linalg.norm(T_world_camera[:3, 3]))
+    if distance_m > MAX_CAMERA_DISTANCE_M:
+        raise InputError(
+            f"{path}: cam2world puts the camera {distance_m:.0f} m from the scene origin; PROX cam2world "
+            f"translations are metres (millimetres or centimetres? divide the last column by 1000 or 100)"
+        )
+    return T_world_camera
 
 
 def _decode(path: Path, flags: int, what: str) -> np.ndarray:

@@ -234,7 +234,9 @@ def run_physics(
     if not motion_paths:
         raise InputError("give at least one motion .npz file")
     paths = [Path(p) for p in motion_paths]
-    motions = [read_amass(p) for p in paths]
+    from lemo_phys.io.amass import check_metres
+
+    motions = [check_metres(read_amass(p), str(p)) for p in paths]
     for m in motions:
         validate_motion(m)
     labels = _labels(paths)

@@ -149,7 +149,9 @@ def export_mjcf(
     from lemo_phys.physics.scene import decompose_scene
     from lemo_phys.utils.atomic import write_npz, write_text
 
-    motion = read_amass(motion_path)
+    from lemo_phys.io.amass import check_metres
+
+    motion = check_metres(read_amass(motion_path), str(motion_path))
     kwargs = {} if model_path is None else {"model_path": model_path}
     body = load_body_model(motion.body_model, **kwargs)
     humanoid = build_humanoid(body, motion.betas, HumanoidConfig(geometry=geometry, joints=joints))  # type: ignore[arg-type]

@@ -44,7 +44,9 @@ def run_retarget(
     from lemo_phys.retarget.robots import load_robot
     from lemo_phys.utils.atomic import write_json
 
-    motion = read_amass(motion_path)
+    from lemo_phys.io.amass import check_metres
+
+    motion = check_metres(read_amass(motion_path), str(motion_path))
     rob = load_robot(robot, robot_path)
     cfg = RetargetConfig.baseline() if baseline else RetargetConfig()
     result = retarget_motion(motion, rob, scene, cfg, frames=_parse_frames(frames))
