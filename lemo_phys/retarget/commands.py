@@ -74,23 +74,16 @@ def run_retarget(
 
 
 def _physics_report(result, out: Path, checks: dict) -> None:
-    """The shared physics checks + HTML report (``lemo_phys.physics.checks``), when available."""
-    try:
-        from lemo_phys.physics.checks import CheckConfig, check_motion
-        from lemo_phys.report.physics_report import write_report
-    except ImportError:
-        log.info("physics checks/report package not available; wrote robot checks only")
-        return
+    """The shared physics checks + HTML report (``lemo_phys.physics.checks``) of the robot motion."""
+    from lemo_phys.physics.checks import CheckConfig, check_motion
+    from lemo_phys.report.physics_report import write_report
+
     order = {c: result.contact_points.get(c) for c in result.contact_names}
     sites = [result.robot.config.frame(k).site for k in order.values() if k]
     claimed = result.contacts[:, [i for i, c in enumerate(result.contact_names) if order.get(c)]]
-    try:
-        res = check_motion(result.world.model, result.qpos, result.fps, CheckConfig(), contact_sites=sites, claimed_contacts=claimed, name=result.robot.config.name)
-        write_report({result.robot.config.name: res}, out)
-        checks["physics_summary"] = res.summary
-    except Exception as exc:  # the shared checks are another package's responsibility
-        log.warning("physics report failed (%s: %s); robot checks are still written", type(exc).__name__, exc)
-        checks["physics_report_error"] = f"{type(exc).__name__}: {exc}"
+    res = check_motion(result.world.model, result.qpos, result.fps, CheckConfig(), contact_sites=sites, claimed_contacts=claimed, name=result.robot.config.name)
+    write_report({result.robot.config.name: res}, out)
+    checks["physics_summary"] = res.summary
 
 
 def register(app: typer.Typer) -> None:
