@@ -19,7 +19,7 @@ from __future__ import annotations
 import json
 import logging
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -33,7 +33,7 @@ from lemo_phys.fit.scene_field import SceneField, load_scene_field
 from lemo_phys.fit.stage1 import Stage1Config, fit_stage1
 from lemo_phys.fit.stage3 import InfillProvider, Stage3Config
 from lemo_phys.fit.temporal import SmoothTerm, TemporalConfig, WindowStore, fit_temporal
-from lemo_phys.fit.windows import Window, make_windows
+from lemo_phys.fit.windows import Window
 from lemo_phys.io.amass import AmassMotion, read_amass, write_motion_npz
 from lemo_phys.io.motion import body_motion
 from lemo_phys.utils.atomic import json_default, write_json, write_npz
@@ -84,8 +84,6 @@ class FitConfig:
 
     def temporal(self, stage: int) -> TemporalConfig:
         base = self.stage2 if stage == 2 else self.stage3
-        from dataclasses import replace
-
         return replace(base, smooth=self.smooth, friction=self.friction)
 
     def key(self, stage: int, body: str, scene: str) -> str:
@@ -102,10 +100,6 @@ def _stage_file(out: Path, stage: int) -> Path:
     return out / f"stage{stage}.npz"
 
 
-def _params_arrays(p: BodyParams) -> dict[str, np.ndarray]:
-    return {k: v for k, v in p.numpy().items()}
-
-
 def _params_from(arrays) -> BodyParams:
     return BodyParams(*(torch.as_tensor(np.asarray(arrays[k]), dtype=torch.float32) for k in ("global_orient", "transl", "body_pose", "betas")))
 
@@ -116,7 +110,7 @@ def _window_store(folder: Path, key: str) -> WindowStore:
     def store(w: Window, params: BodyParams | None) -> BodyParams | None:
         path = folder / f"w{w.index:03d}_{w.start}_{w.stop}_{key}.npz"
         if params is not None:
-            write_npz(path, _params_arrays(params))
+            write_npz(path, params.numpy())
             return params
         if path.is_file():
             with np.load(path) as data:
@@ -136,19 +130,14 @@ def _motion(model: BodyModel, params: BodyParams, obs: Observations, stage: int,
         "recording": np.array(obs.name),
         **(extras or {}),
     }
-    from dataclasses import replace
-
     return replace(base, extras=ex, source=f"stage{stage}")
 
 
 def load_stage_params(path: Path, model: BodyModel) -> BodyParams:
     """Body parameters of a written stage file."""
-    m = read_amass(path)
-    T = m.n_frames
-    return BodyParams(
-        torch.as_tensor(m.root_orient, dtype=torch.float32), torch.as_tensor(m.trans, dtype=torch.float32),
-        torch.as_tensor(m.poses.reshape(T, -1, 3), dtype=torch.float32), torch.as_tensor(m.betas, dtype=torch.float32).reshape(1, -1),
-    )  # fmt: skip
+    from lemo_phys.synth.motion import motion_params
+
+    return motion_params(read_amass(path), model)
 
 
 def fit_recording(
@@ -230,8 +219,8 @@ def fit_recording(
         cfg_json = json.dumps(asdict(config), default=json_default, sort_keys=True)
         motion = _motion(model, params, obs, stage, cfg_json, extras)
         write_motion_npz(path, motion)
-        with torch.no_grad():
-            _, terms = problem.energy(params, config.temporal(2).resolved_weights() if stage > 1 else config.stage1.schedule[-1])
+        weights = config.temporal(2).resolved_weights() if stage > 1 else config.stage1.schedule[-1]
+        terms = _final_terms(problem, params, weights, config.stage2.window)
         record["stages"][str(stage)] = {"seconds": seconds, "file": path.name, "final_terms": terms}
         log.info("%s: stage %d done in %.1f s -> %s", obs.name, stage, seconds, path)
     record["total_seconds"] = time.perf_counter() - t0
@@ -239,11 +228,25 @@ def fit_recording(
     return record
 
 
+def _final_terms(problem: FitProblem, params: BodyParams, weights, window: int) -> dict[str, float]:
+    """Unweighted energy terms of the result, for ``fit.json``: the mean over consecutive
+    chunks of ``window`` frames (bounded memory). The depth and contact terms are left out:
+    they need per-window visibility state that only exists while a window is fitted."""
+    weights = weights.scaled(depth=0.0, contact=0.0)
+    sums: dict[str, float] = {}
+    chunks = range(0, params.num_frames, window)
+    with torch.no_grad():
+        for start in chunks:
+            stop = min(params.num_frames, start + window)
+            _, terms = problem.energy(params.slice(start, stop), weights, frames=slice(start, stop))
+            for k, v in terms.items():
+                sums[k] = sums.get(k, 0.0) + v
+    return {k: v / len(chunks) for k, v in sums.items()}
+
+
 def _fit_stage1_windows(problem: FitProblem, config: FitConfig, store: WindowStore) -> BodyParams:
     """Stage 1 over windows of ``stage2.window`` frames (bounded memory); the shape of the
     recording is the mean of the windows' shapes (LEMO freezes the mean of Stage 1)."""
-    from lemo_phys.fit.problem import FitProblem as _FP
-
     obs = problem.obs
     T = obs.num_frames
     size = config.stage2.window
@@ -256,7 +259,7 @@ def _fit_stage1_windows(problem: FitProblem, config: FitConfig, store: WindowSto
     for w in tqdm(windows, desc=f"{obs.name} stage 1", unit="window", disable=None, leave=False):
         saved = store(w, None)
         if saved is None:
-            sub = _FP(problem.model, obs.slice(w.start, w.stop), problem.scene, problem.priors)
+            sub = FitProblem(problem.model, obs.slice(w.start, w.stop), problem.scene, problem.priors)
             saved = fit_stage1(sub, config.stage1, betas=betas, pose_init=pose)
             store(w, saved)
         pose = saved.body_pose[-1]

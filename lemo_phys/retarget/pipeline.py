@@ -115,18 +115,13 @@ def human_joints(motion: AmassMotion, body=None) -> np.ndarray:
     import torch
 
     from lemo_phys.body import load_body_model
-    from lemo_phys.body.model import BodyParams
+    from lemo_phys.synth.motion import motion_params
 
     log.info("motion has no joint positions; computing them with the %s body model", motion.body_model)
     if body is None:
         body = load_body_model(motion.body_model or "anny")
     T = len(motion.trans)
-    params = BodyParams(
-        betas=torch.as_tensor(motion.betas[None, : body.num_betas], dtype=torch.float32),
-        global_orient=torch.as_tensor(motion.root_orient, dtype=torch.float32),
-        body_pose=torch.as_tensor(motion.poses.reshape(T, -1, 3)[:, : body.num_joints], dtype=torch.float32),
-        transl=torch.as_tensor(motion.trans, dtype=torch.float32),
-    )
+    params = motion_params(motion, body)
     out = []
     with torch.no_grad():
         for s in range(0, T, 256):
