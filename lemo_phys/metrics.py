@@ -396,11 +396,17 @@ class PSKLReference:
         })
 
 
-def pskl(motion_feats: np.ndarray, reference: np.ndarray, config: PSKLConfig | None = None) -> tuple[float, float]:
-    """PSKL of a motion against a reference spectrum, both directions, averaged over features.
+def pskl(
+    motion_feats: np.ndarray | Sequence[np.ndarray], reference: np.ndarray, config: PSKLConfig | None = None
+) -> tuple[float, float]:
+    """PSKL of a motion (or of a set of motions) against a reference spectrum, both
+    directions, averaged over features.
 
     Args:
-        motion_feats: ``(T, F)`` or ``(T, K, 3)`` world positions (metres) at ``config.fps``.
+        motion_feats: ``(T, F)`` or ``(T, K, 3)`` world positions (metres) at ``config.fps``, or a
+            list of such sequences: the set-level PSKL of the common implementation, with the
+            power summed over all sequences before normalising (a single short sequence's
+            spectrum is a noisy estimate; LEMO's Table 1 is over all PROX sequences at once).
         reference: ``(nfreq, F)`` normalised reference spectrum (e.g. ``PSKLReference.joints``).
         config: must be the reference's (``PSKLReference.config``).
 
@@ -409,7 +415,8 @@ def pskl(motion_feats: np.ndarray, reference: np.ndarray, config: PSKLConfig | N
         (LEMO's (P, A) and (A, P) columns).
     """
     cfg = config or PSKLConfig()
-    p = power_spectrum(np.asarray(motion_feats), cfg)
+    seqs = motion_feats if isinstance(motion_feats, (list, tuple)) else np.asarray(motion_feats)
+    p = power_spectrum(seqs, cfg)
     ref = np.asarray(reference, dtype=np.float64)
     if ref.shape != p.shape:
         raise InputError(

@@ -8,7 +8,10 @@ recording: LEMO's stages 1, 2, 3 (rows Stage 1, S2, S3), and Stage 1 followed by
 temporal stage with another smoothness term and no friction (rows DCT, L2-A, L2-V and
 Ours-SP = Stage 1 + the learned smoothness prior only). Every fit is resumable, so a rerun
 only evaluates. Metrics (``lemo_phys.fit.evaluate``) are averaged over recordings (mean of
-per-recording values); seconds are per stage.
+per-recording values), except PSKL in the mean table: it is the set-level PSKL of the common
+implementation (power summed over all recordings, then normalised; LEMO's Table 1 scores all
+PROX sequences at once). The mean of per-recording PSKL is kept in the JSON as
+``PSKL_*_recmean``. Seconds are per stage.
 
 Writes ``DIR/bench_fit.json`` and ``DIR/bench_fit.md`` and prints the table.
 """
@@ -16,7 +19,6 @@ Writes ``DIR/bench_fit.json`` and ``DIR/bench_fit.md`` and prints the table.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import platform
 import shutil
@@ -33,6 +35,18 @@ VARIANTS = {  # row name -> (smooth term, friction)
     "Ours-SP": ("latent", False),
 }
 ROW_ORDER = ["Stage 1", "DCT", "L2-A", "L2-V", "Ours-SP", "S2", "S3", "gt"]
+
+
+def set_level_pskl(features: list[tuple[np.ndarray, np.ndarray]], reference, row: dict) -> dict[str, float]:
+    """Set-level PSKL-J / PSKL-M of one table row over all recordings (see the module doc); the
+    row's per-recording means move to ``PSKL_*_recmean``."""
+    from lemo_phys.metrics import pskl
+
+    out = {f"{k}_recmean": row[k] for k in ("PSKL_J_PA", "PSKL_J_AP", "PSKL_M_PA", "PSKL_M_AP") if k in row}
+    if features:
+        out["PSKL_J_PA"], out["PSKL_J_AP"] = pskl([j for j, _ in features], reference.joints, reference.config)
+        out["PSKL_M_PA"], out["PSKL_M_AP"] = pskl([m for _, m in features], reference.markers, reference.config)
+    return out
 
 
 def main() -> None:
@@ -52,6 +66,7 @@ def main() -> None:
     from lemo_phys.fit.pipeline import FitConfig, fit_recording
     from lemo_phys.fit.scene_field import load_scene_field
     from lemo_phys.io.prox import scene_from_recording
+    from lemo_phys.metrics import PSKLReference
     from lemo_phys.utils.atomic import write_json, write_text
 
     recs = sorted(p for p in (args.suite / "recordings").iterdir() if (p / "gt.npz").is_file())
@@ -61,12 +76,15 @@ def main() -> None:
     if not recs:
         raise SystemExit(f"no recordings with gt.npz under {args.suite / 'recordings'}")
     model = load_body_model("anny")
+    reference = PSKLReference.load()
     per_rec: dict[str, dict[str, dict]] = {}
+    features: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}  # row -> per recording (joints, markers)
     for rec in recs:
         scene_path = args.suite / "scenes" / f"{scene_from_recording(rec.name)}.ply"
         sdf = load_scene_field(scene_path)
         base = args.out / rec.name
         rows: dict[str, dict] = {}
+        files: dict[str, Path] = {"gt": rec / "gt.npz"}
         ours = base / "ours"
         stages = (1, 2) if args.no_stage3 else (1, 2, 3)
         fit_recording(rec, ours, scene_path, config=FitConfig(stages=stages), model=model, scene_field=sdf)
@@ -75,6 +93,7 @@ def main() -> None:
         if "stage3" in ev["stages"]:
             rows["S3"] = ev["stages"]["stage3"]
         rows["gt"] = ev["stages"]["gt"]
+        files.update({"Stage 1": ours / "stage1.npz", "S2": ours / "stage2.npz", "S3": ours / "stage3.npz"})
         if not args.no_variants:
             for row, (smooth, friction) in VARIANTS.items():
                 d = base / row.lower().replace("-", "_")
@@ -83,7 +102,12 @@ def main() -> None:
                     shutil.copy2(ours / "stage1.npz", d / "stage1.npz")
                 fit_recording(rec, d, scene_path, config=FitConfig(stages=(1, 2), smooth=smooth, friction=friction), model=model, scene_field=sdf)
                 rows[row] = evaluate_fit(d, rec, sdf, model, EvalConfig(files=("stage2.npz",), include_gt=False))["stages"]["stage2"]
+                files[row] = d / "stage2.npz"
         per_rec[rec.name] = rows
+        for row, path in files.items():
+            if row in rows:
+                with np.load(path) as z:
+                    features.setdefault(row, []).append((z["joints"].astype(np.float64), z["markers"].astype(np.float64)))
         print(f"\n## {rec.name}\n" + markdown_table([{"name": k, **rows[k]} for k in ROW_ORDER if k in rows]), flush=True)
     # mean over recordings
     mean_rows = []
@@ -92,12 +116,14 @@ def main() -> None:
         if not present:
             continue
         keys = sorted({k for p in present for k, v in p.items() if isinstance(v, (int, float))})
-        mean_rows.append({"name": name, **{k: float(np.nanmean([p.get(k, np.nan) for p in present])) for k in keys}})
+        row = {"name": name, **{k: float(np.nanmean([p.get(k, np.nan) for p in present])) for k in keys}}
+        row.update(set_level_pskl(features.get(name, []), reference, row))
+        mean_rows.append(row)
     table = markdown_table(mean_rows)
     machine = f"{platform.machine()} {platform.processor() or ''} {torch.get_num_threads()} torch thread(s), {len(recs)} recording(s)"
     write_json(args.out / "bench_fit.json", {"machine": machine, "recordings": list(per_rec), "per_recording": per_rec, "mean": mean_rows, "date": time.strftime("%Y-%m-%d %H:%M")})
     write_text(args.out / "bench_fit.md", f"# bench_fit ({machine})\n\n{table}\n")
-    print(f"\n## mean over {len(recs)} recordings ({machine})\n{table}")
+    print(f"\n## mean over {len(recs)} recordings, PSKL set-level ({machine})\n{table}")
 
 
 if __name__ == "__main__":

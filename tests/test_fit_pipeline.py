@@ -147,3 +147,99 @@ def test_cli_fit_errors_are_one_line(tmp_path):
     assert res.exit_code == 2
     res = runner.invoke(app, ["fit", str(tmp_path / "recordings" / "X_1_1"), "--out", str(tmp_path / "o"), "--smooth", "bogus"])
     assert res.exit_code == 2 and "--smooth" in res.output
+
+
+def _problem_and_truth(tiny_rec, model):
+    from lemo_phys.fit.problem import FitProblem, Priors
+    from lemo_phys.fit.scene_field import GroundPlane
+    from lemo_phys.priors.pose_prior import PosePrior
+    from lemo_phys.synth.motion import motion_params
+    from lemo_phys.io.amass import read_amass
+
+    obs = load_observations(tiny_rec)
+    problem = FitProblem(model, obs, GroundPlane(0.0), Priors(pose=PosePrior.load()))
+    truth = motion_params(read_amass(tiny_rec / "gt.npz"), model)
+    return problem, truth
+
+
+def test_start_pose_choice_prefers_the_pose_the_keypoints_show(tiny_rec, anny_model):
+    from lemo_phys.body.model import BodyParams
+    from lemo_phys.fit.init import choose_start_poses
+
+    problem, truth = _problem_and_truth(tiny_rec, anny_model)
+    T = truth.num_frames
+    start = BodyParams(truth.global_orient, truth.transl, torch.zeros_like(truth.body_pose), truth.betas)
+    wrong = torch.zeros(21, 3)
+    wrong[[0, 1], 0] = 1.6  # both hips bent 90 deg: a sitting pose the walk never shows
+    wrong[[3, 4], 0] = -1.6
+    cands = np.stack([wrong.numpy(), truth.body_pose[5].numpy()])
+    chosen, idx = choose_start_poses(problem, start, cands)
+    assert chosen.shape == (T, 21, 3) and idx.shape == (T,)
+    assert idx[5] == 2  # the true pose of frame 5 beats the rest pose and the sit
+    torch.testing.assert_close(chosen[5], truth.body_pose[5])
+    assert not np.any(idx == 1)
+    same, idx0 = choose_start_poses(problem, start, None)
+    assert (idx0 == 0).all() and torch.equal(same, start.body_pose)
+
+
+def test_shipped_start_pose_bank_and_clustering():
+    from lemo_phys.errors import MissingModelFilesError
+    from lemo_phys.priors.start_poses import CLUSTER_JOINTS, StartPoses, cluster_start_poses
+
+    bank = StartPoses.load()
+    assert bank.poses.shape[1:] == (21, 3) and bank.body_model == "anny"
+    assert bank.weights.sum() == pytest.approx(1.0)
+    names = list(bank.joint_names)
+    knee = np.degrees(np.linalg.norm(bank.poses[:, names.index("left_knee")], axis=-1))
+    assert knee.min() < 20 and knee.max() > 60  # standing and deeply bent poses are both in it
+    with pytest.raises(MissingModelFilesError, match="train_start_poses"):
+        StartPoses.load("/nonexistent/pose_init.npz")
+    # k-means recovers well-separated clusters of the lower body
+    rng = np.random.default_rng(0)
+    centres = np.zeros((3, 21, 3))
+    idx = [names.index(n) for n in CLUSTER_JOINTS]
+    centres[1, idx[:2], 0], centres[2, idx[:4], 0] = 1.2, -0.8
+    poses = np.concatenate([c + rng.normal(0, 0.02, (50, 21, 3)) for c in centres])
+    got, frac = cluster_start_poses(poses, tuple(names), 3, seed=1)
+    err = np.abs(got[:, None] - centres[None]).max((-1, -2))  # (3 got, 3 true)
+    assert (err.min(1) < 0.05).all() and np.allclose(frac, 1 / 3)
+    with pytest.raises(InputError, match="at least"):
+        cluster_start_poses(poses[:2], tuple(names), 3)
+
+
+def test_friction_contact_set_leaves_out_moving_vertices(tiny_rec, anny_model):
+    problem, truth = _problem_and_truth(tiny_rec, anny_model)
+    problem.friction_speed_mps = float("inf")
+    problem.set_friction_contacts(truth)
+    near = problem.friction_contacts.clone()
+    problem.friction_speed_mps = 0.1
+    problem.set_friction_contacts(truth)
+    gated = problem.friction_contacts
+    assert near.any() and gated.any() and not torch.equal(near, gated)  # the walk's swinging foot is dropped
+    assert not (gated & ~near).any()
+    with torch.no_grad():
+        cont = problem.forward(truth).vertices[:, problem.points.contact]
+    speed = (cont[1:] - cont[:-1]).norm(dim=-1) * problem.obs.fps
+    assert (speed[gated[:-1]] < 0.1).all() and (speed[(near & ~gated)[:-1]] >= 0.1).all()
+
+
+@pytest.mark.parametrize("precondition", [1.0, 0.1])
+def test_temporal_fit_lowers_the_energy_with_and_without_dct_preconditioning(tiny_rec, anny_model, precondition):
+    from lemo_phys.fit.temporal import fit_temporal, smooth_params
+
+    problem, truth = _problem_and_truth(tiny_rec, anny_model)
+    noisy = dataclasses.replace(truth, body_pose=truth.body_pose + 0.05 * torch.randn(truth.body_pose.shape, generator=torch.Generator().manual_seed(0)))
+    cfg = TemporalConfig(window=N_FRAMES, stride=N_FRAMES, iterations=5, init_sigma_frames=0.0, smooth="l2_acceleration",
+                         friction=False, dct_preconditioning=precondition)  # fmt: skip
+    w = cfg.resolved_weights()
+    assert w.dct == 0 and w.l2_acceleration > 0  # a baseline keeps its single term
+    lat = TemporalConfig().resolved_weights()
+    assert lat.smooth > 0 and lat.dct > 0 and lat.l2_acceleration > 0  # the learned prior comes with its floors
+    problem.set_depth_reference(noisy)
+    with torch.no_grad():
+        before, _ = problem.energy(noisy, w)
+    out = fit_temporal(problem, noisy, cfg, "test")
+    with torch.no_grad():
+        after, _ = problem.energy(out, w)
+    assert torch.isfinite(out.body_pose).all() and float(after) < 0.9 * float(before)
+    assert smooth_params(out, 0.0).body_pose.shape == truth.body_pose.shape

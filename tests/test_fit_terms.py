@@ -144,3 +144,28 @@ def test_kabsch_recovers_rigid_motion(seed):
     R, tr = kabsch(p, p @ q.T + t)
     np.testing.assert_allclose(R, q, atol=1e-8)
     np.testing.assert_allclose(tr, t, atol=1e-8)
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(4, 40), st.floats(0.01, 0.9))
+def test_window_variables_are_an_invertible_change_of_variables(n, precondition):
+    """DCT-basis offsets start at the window's values and can reach any other trajectory."""
+    from lemo_phys.fit.temporal import window_variables
+
+    g = torch.Generator().manual_seed(n)
+    go, tr, bp = torch.randn(n, 3, generator=g), torch.randn(n, 3, generator=g), torch.randn(n, 21, 3, generator=g)
+    betas = torch.zeros(1, 4)
+    (zg, zt, zb), current = window_variables(go.clone(), tr.clone(), bp.clone(), betas, precondition)
+    assert zg.shape == go.shape and zb.shape == bp.shape and float(zb.abs().sum()) == 0.0
+    torch.testing.assert_close(current().body_pose, bp)
+    target = torch.randn(n, 21, 3, generator=g, dtype=torch.float64)
+    from lemo_phys.fit.energies import DCT_KEEP, dct_basis
+
+    scale = torch.ones(n, dtype=torch.float64)
+    scale[max(1, int(round(DCT_KEEP * n))) :] = precondition
+    synth = dct_basis(n, torch.float64).T * scale
+    with torch.no_grad():
+        zb.copy_(torch.linalg.solve(synth, (target - bp.double()).reshape(n, -1)).reshape(n, 21, 3).float())
+    torch.testing.assert_close(current().body_pose.double(), target, atol=1e-4, rtol=1e-4)
+    (vg, _, _), plain = window_variables(go, tr, bp, betas, 1.0)
+    assert vg is go and plain().global_orient is go

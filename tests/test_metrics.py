@@ -166,6 +166,23 @@ def test_pskl_definition():
         M.power_spectrum(np.full((10, 3), np.nan), cfg)
 
 
+def test_pskl_set_level_pools_power():
+    """A list of motions is scored by their summed power (the common implementation), which is
+    a lower-variance estimate than the mean of per-sequence scores of the same process."""
+    rng = np.random.default_rng(1)
+    cfg = M.PSKLConfig()
+    seqs = [_smooth_motion(rng, T=90) + rng.normal(0, 1e-3, (90, 12)) for _ in range(6)]
+    ref = M.power_spectrum([_smooth_motion(rng, T=90) + rng.normal(0, 1e-3, (90, 12)) for _ in range(40)], cfg)
+    pooled = M.pskl(seqs, ref, cfg)
+    np.testing.assert_allclose(pooled, M.pskl(tuple(seqs), ref, cfg))
+    manual = M.normalise_power(sum(M.power_sum(s, cfg) for s in seqs), cfg.eps)
+    assert pooled[0] == pytest.approx(float(M.kl_per_feature(manual, ref).mean()))
+    per_seq = np.mean([M.pskl(s, ref, cfg) for s in seqs], axis=0)
+    assert pooled[0] < per_seq[0] and pooled[1] < per_seq[1]
+    with pytest.raises(InputError):
+        M.pskl([], ref, cfg)
+
+
 def test_shipped_reference_and_real_clip():
     ref = M.PSKLReference.load()
     assert ref.joints.shape == (ref.config.window // 2 + 1, 66)

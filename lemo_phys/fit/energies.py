@@ -150,7 +150,12 @@ def dct_basis(n: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
     return basis
 
 
-def dct_energy(x: torch.Tensor, keep: float = 0.25) -> torch.Tensor:
+#: fraction of the DCT frequencies of a window that :func:`dct_energy` leaves free (0.25 of
+#: a window's DCT-II frequencies = below fps / 8, 3.75 Hz at 30 fps)
+DCT_KEEP = 0.25
+
+
+def dct_energy(x: torch.Tensor, keep: float = DCT_KEEP) -> torch.Tensor:
     """DCT baseline: mean squared high-frequency DCT coefficient of ``x (T, ...)`` over time.
 
     Coefficients above the lowest ``keep`` fraction of frequencies are penalised

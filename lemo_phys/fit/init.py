@@ -134,3 +134,46 @@ def initialise_root(model: BodyModel, obs: Observations, betas: torch.Tensor, cf
     params.transl = torch.as_tensor(transl, dtype=torch.float32)
     log.info("%s: root initialised from the torso in %d of %d frames", obs.name, len(have), T)
     return params
+
+
+def choose_start_poses(problem, params: BodyParams, candidates: np.ndarray | None, chunk: int = 4) -> tuple[torch.Tensor, np.ndarray]:
+    """Per frame, the start body pose whose BODY_25 keypoints reproject best.
+
+    Candidates are ``params.body_pose`` itself (the warm start, index 0) and each pose of
+    ``candidates (K, 21, 3)`` (the shipped start-pose bank,
+    :mod:`lemo_phys.priors.start_poses`), all with the frame's fitted root. The score is E_J
+    (robust 2D reprojection with confidences) of each frame.
+
+    Args:
+        problem: the window's :class:`lemo_phys.fit.problem.FitProblem`.
+        params: ``(T frames)`` parameters after the root-only phase.
+        candidates: ``(K, 21, 3)`` axis-angle radians, or None (keeps the warm start).
+        chunk: candidates posed per forward pass (bounded memory).
+
+    Returns:
+        ``(T, 21, 3)`` chosen body poses and ``(T,)`` chosen index (0 = warm start, k = bank pose k-1).
+    """
+    from lemo_phys.fit import energies as E
+    from lemo_phys.fit.body_points import body25_points
+
+    pose0 = params.body_pose.detach()
+    T = pose0.shape[0]
+    if candidates is None or len(candidates) == 0:
+        return pose0.clone(), np.zeros(T, dtype=np.int64)
+    cand = torch.as_tensor(np.asarray(candidates), dtype=pose0.dtype)
+    poses = [pose0] + [c.expand_as(pose0) for c in cand]
+    scores = []
+    with torch.no_grad():
+        for s in range(0, len(poses), chunk):
+            group = poses[s : s + chunk]
+            n = len(group)
+            batch = BodyParams(
+                params.global_orient.detach().repeat(n, 1), params.transl.detach().repeat(n, 1),
+                torch.cat(group), params.betas.detach(),
+            )  # fmt: skip
+            uv = problem.projector.project(body25_points(problem.forward(batch), problem.points))
+            kp = problem.keypoints.repeat(n, 1, 1)
+            scores.append(E.keypoint_energy(uv, kp, problem.points.weights).reshape(n, T))
+    best = torch.cat(scores).argmin(0)  # (T,)
+    chosen = torch.stack(poses)[best, torch.arange(T)]
+    return chosen.clone(), best.numpy()

@@ -42,14 +42,16 @@ from lemo_phys.utils.hashing import hash_arrays
 log = logging.getLogger(__name__)
 
 #: bumped when the fitting code changes results, so older stage files are not resumed
-FIT_ALGO_VERSION = 3
+FIT_ALGO_VERSION = 4
 
 
 def _stage3_weights():
     from lemo_phys.fit.temporal import _stage2_weights
 
-    # E_infill (Eq. 8): L1 (m) on occluded markers; foot speed above 0.1 m/s in predicted contact (m/s)
-    return _stage2_weights().scaled(infill=2e4, infill_contact=500.0)
+    # E_infill (Eq. 8): L1 (m) on occluded markers; foot speed above 0.1 m/s in predicted contact (m/s).
+    # Chosen on the benchmark (docs/fit.md): a larger L1 weight pulls occluded joints onto the
+    # infiller's less accurate markers; a larger contact weight holds mispredicted feet.
+    return _stage2_weights().scaled(infill=500.0, infill_contact=1500.0)
 
 
 @dataclass(frozen=True)

@@ -118,6 +118,15 @@ class FitProblem:
         contact_distance_m: E_contact acts on contact vertices within this distance (PROX: 0.05... we use 0.05).
         contact_normal_cos: ... whose vertex normal opposes the scene normal by at least this cosine (45 deg).
         friction_distance_m: E_fric contact threshold (LEMO: 0.01 m).
+        friction_speed_mps: E_fric's contact set also needs the vertex to move slower than
+            this (m/s) in the motion the set is taken from, measured over ``friction_speed_span``
+            frames either side (so per-frame jitter of a planted foot does not count as motion):
+            a foot that is lifting or swinging near the floor is not held (LEMO's rule is
+            distance only; with a contact set fixed per window, distance alone freezes swinging
+            feet; inf = off).
+        friction_speed_span: half-width (frames) of a centred difference for that speed
+            (0 = the forward difference E_fric itself uses; wider spans let swinging feet
+            through on the walk of the benchmark).
     """
 
     model: BodyModel
@@ -127,6 +136,8 @@ class FitProblem:
     contact_distance_m: float = 0.05
     contact_normal_cos: float = 0.7071
     friction_distance_m: float = 0.01
+    friction_speed_mps: float = 0.1
+    friction_speed_span: int = 0
     points: FitPoints = field(init=False)
     projector: CameraProjector = field(init=False)
 
@@ -149,15 +160,23 @@ class FitProblem:
         self.friction_contacts: torch.Tensor | None = None
 
     def set_friction_contacts(self, params: BodyParams, frames: slice = slice(None)) -> None:
-        """Fix E_fric's contact flags (SDF < ``friction_distance_m``) at ``params``: a mask
-        that moves with the iterate makes the energy discontinuous, which stalls L-BFGS's
-        line search."""
+        """Fix E_fric's contact flags at ``params``: SDF < ``friction_distance_m`` and speed <
+        ``friction_speed_mps``. A mask that moves with the iterate makes the energy
+        discontinuous, which stalls L-BFGS's line search."""
         if self.friction_contacts is None:
             self.friction_contacts = torch.zeros(self.obs.num_frames, len(self.points.contact), dtype=torch.bool)
         with torch.no_grad():
             cont = self.forward(params).vertices[:, self.points.contact]
             sdf, _ = self.scene.query(cont)
-            self.friction_contacts[frames] = sdf < self.friction_distance_m
+            flags = sdf < self.friction_distance_m
+            T = cont.shape[0]
+            if np.isfinite(self.friction_speed_mps) and T > 1:
+                t = torch.arange(T)
+                k = self.friction_speed_span
+                lo, hi = (t - k).clamp(min=0), (t + max(k, 1)).clamp(max=T - 1)  # k = 0: forward difference, as E_fric
+                speed = (cont[hi] - cont[lo]).norm(dim=-1) * self.obs.fps / (hi - lo).clamp(min=1)[:, None]
+                flags &= speed < self.friction_speed_mps
+            self.friction_contacts[frames] = flags
 
     def set_depth_reference(self, params: BodyParams, frames: slice = slice(None)) -> None:
         """Use the pelvis camera depth of ``params`` (frames ``frames``) as the depth anchor."""

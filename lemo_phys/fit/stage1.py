@@ -10,13 +10,14 @@ window's last frame (poses) and its own torso initialisation (root).
 
 from __future__ import annotations
 
+import functools
 import logging
 from dataclasses import dataclass, field
 
 import torch
 
 from lemo_phys.body.model import BodyParams
-from lemo_phys.fit.init import InitConfig, initialise_root
+from lemo_phys.fit.init import InitConfig, choose_start_poses, initialise_root
 from lemo_phys.fit.optim import minimise
 from lemo_phys.fit.problem import FitProblem, Weights
 
@@ -42,6 +43,9 @@ class Stage1Config:
         schedule: weights of each stage (PROX anneals the priors down and the scene terms up).
         root_weights: weights of the root-only phase (torso keypoints and depth).
         init: initialisation settings.
+        start_poses: after the root-only phase, start each frame from the best of its warm
+            start and the shipped start-pose bank (:func:`lemo_phys.fit.init.choose_start_poses`);
+            without it Stage 1 does not reach sitting poses.
     """
 
     root_iterations: int = 20
@@ -49,6 +53,17 @@ class Stage1Config:
     schedule: tuple[Weights, ...] = field(default_factory=_stage1_schedule)
     root_weights: Weights = field(default_factory=lambda: Weights(joints=1.0, depth=2e5))
     init: InitConfig = field(default_factory=InitConfig)
+    start_poses: bool = True
+
+
+@functools.lru_cache(maxsize=4)
+def _start_poses(body_model: str):
+    from lemo_phys.priors.start_poses import load_start_poses_for
+
+    bank = load_start_poses_for(body_model)
+    if bank is None:
+        log.warning("the start-pose bank is not for the %r body model: Stage 1 starts from its warm start only", body_model)
+    return bank
 
 
 def fit_stage1(
@@ -88,6 +103,13 @@ def fit_stage1(
         minimise([go, tr], lambda: problem.energy(current(), config.root_weights), config.root_iterations, f"{name} stage 1 root")
     finally:
         problem.points.weights = saved
+    if config.start_poses:
+        bank = _start_poses(model.name)
+        if bank is not None:
+            with torch.no_grad():
+                chosen, idx = choose_start_poses(problem, current().detach(), bank)
+                bp.copy_(chosen)
+            log.info("%s stage 1: start poses from the bank in %d of %d frames", name, int((idx > 0).sum()), len(idx))
     for k, w in enumerate(config.schedule):
         problem.refresh_visibility(current().detach())
         terms = minimise([go, tr, bp, be], lambda: problem.energy(current(), w), config.iterations, f"{name} stage 1.{k}")

@@ -33,13 +33,15 @@ class Stage3Config:
 
     Attributes:
         margin_m: depth margin of the occlusion test (LEMO: 0.1 m).
-        finetune_steps, finetune_lr: per-instance fine-tuning of the infiller (LEMO: 60, 3e-6).
+        finetune_steps, finetune_lr: per-instance fine-tuning of the infiller (LEMO: 60 steps at
+            3e-6; default 0: on the benchmark and in the infiller's Table 3 it made the shipped
+            infiller slightly worse, see docs/fit.md).
         contact_speed_mps: foot speed tolerated in predicted contact (LEMO: 0.1 m/s).
         infiller: weights file (None = the shipped ``priors/infill_v1.pt``).
     """
 
     margin_m: float = 0.1
-    finetune_steps: int = 60
+    finetune_steps: int = 0
     finetune_lr: float = 3e-6
     contact_speed_mps: float = 0.1
     infiller: str | None = None

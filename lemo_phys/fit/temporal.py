@@ -18,6 +18,7 @@ import torch
 from tqdm import tqdm
 
 from lemo_phys.body.model import BodyParams
+from lemo_phys.fit.energies import DCT_KEEP, dct_basis
 from lemo_phys.fit.optim import minimise
 from lemo_phys.fit.problem import FitProblem, InfillTargets, Weights
 from lemo_phys.fit.windows import Window, anchor_weights, blend_into, make_windows
@@ -31,7 +32,11 @@ SMOOTH_WEIGHTS: dict[str, float] = {"latent": 2e3, "l2_velocity": 200.0, "l2_acc
 
 #: with ``smooth="latent"``, the weight of an added L2 acceleration floor on the joints (see
 #: docs/fit.md: our CPU-trained smoothness prior alone does not remove per-frame jitter)
-LATENT_ACCELERATION_FLOOR = 2.0
+LATENT_ACCELERATION_FLOOR = 4.0
+
+
+#: weight of the DCT high-frequency floor added to the smoothness term (see docs/fit.md)
+HIGH_FREQUENCY_FLOOR = 2e5
 
 
 def _stage2_weights() -> Weights:
@@ -51,7 +56,19 @@ class TemporalConfig:
         smooth_weight: its weight (None = :data:`SMOOTH_WEIGHTS` of the term).
         latent_acceleration: with ``smooth="latent"``, weight of the L2 acceleration floor
             (:data:`LATENT_ACCELERATION_FLOOR`; 0 = the learned prior alone, as LEMO).
+        high_frequency_floor: with ``smooth="latent"``, weight of a DCT high-frequency floor
+            (:func:`energies.dct_energy`, :data:`HIGH_FREQUENCY_FLOOR`); 0 = off. The baselines
+            keep their single term, as in LEMO's Table 1.
+        dct_preconditioning: solve for offsets from the window's start in the DCT basis over
+            time, with the frequencies that :func:`energies.dct_energy` penalises scaled by this
+            factor (1 = plain per-frame variables). It changes the conditioning, not the energy:
+            a stiff high-frequency term otherwise leaves L-BFGS far from the minimum after
+            ``iterations`` (see docs/fit.md).
         friction: include E_fric.
+        friction_warmup_iterations: with E_fric, L-BFGS iterations of a first pass without it;
+            E_fric's contact set (fixed per window) is then taken from that pass's result
+            instead of from the starting motion, so a foot that Stage 1 put on the floor in the
+            wrong place is not held there (0 = contacts from the start, then ``iterations``).
         weights: the other weights (the smoothness and friction entries are set from above).
     """
 
@@ -62,14 +79,17 @@ class TemporalConfig:
     smooth: SmoothTerm = "latent"
     smooth_weight: float | None = None
     latent_acceleration: float = LATENT_ACCELERATION_FLOOR
+    high_frequency_floor: float = HIGH_FREQUENCY_FLOOR
+    dct_preconditioning: float = 0.1
     friction: bool = True
+    friction_warmup_iterations: int = 15
     weights: Weights = field(default_factory=_stage2_weights)
 
     def resolved_weights(self) -> Weights:
         ws = self.smooth_weight if self.smooth_weight is not None else SMOOTH_WEIGHTS[self.smooth]
         w = self.weights.scaled(smooth=0.0, l2_velocity=0.0, l2_acceleration=0.0, dct=0.0)
         if self.smooth == "latent":
-            w = w.scaled(smooth=ws, l2_acceleration=self.latent_acceleration)
+            w = w.scaled(smooth=ws, l2_acceleration=self.latent_acceleration, dct=self.high_frequency_floor)
         elif self.smooth != "none":
             w = w.scaled(**{self.smooth: ws})
         if not self.friction:
@@ -102,6 +122,34 @@ def smooth_params(params: BodyParams, sigma_frames: float) -> BodyParams:
 
     tr = torch.as_tensor(gaussian_filter1d(params.transl.double().numpy(), sigma_frames, axis=0, mode="nearest"), dtype=params.transl.dtype)
     return BodyParams(rot(params.global_orient), tr, rot(params.body_pose), params.betas.clone())
+
+
+def window_variables(
+    go: torch.Tensor, tr: torch.Tensor, bp: torch.Tensor, betas: torch.Tensor, precondition: float
+) -> tuple[tuple[torch.Tensor, torch.Tensor, torch.Tensor], Callable[[], BodyParams]]:
+    """The optimisation variables of one window and the function that maps them to body
+    parameters.
+
+    With ``precondition == 1`` the variables are ``go (n, 3)``, ``tr (n, 3)``, ``bp (n, J, 3)``
+    themselves. Otherwise they are offsets from those starting values in the orthonormal DCT
+    basis over the window's ``n`` frames, ``x = x0 + B^T S z``, where ``S`` scales the
+    frequencies :func:`energies.dct_energy` penalises by ``precondition``. This is a linear
+    change of variables: the energy and its minimum are unchanged, and the stiff high
+    frequencies get smaller steps.
+    """
+    n = go.shape[0]
+    if precondition == 1.0 or n < 4:
+        return (go, tr, bp), lambda: BodyParams(go, tr, bp, betas)
+    go0, tr0, bp0 = go.detach(), tr.detach(), bp.detach()
+    scale = torch.ones(n, dtype=go0.dtype)
+    scale[max(1, int(round(DCT_KEEP * n))) :] = precondition
+    synth = dct_basis(n, go0.dtype).T * scale  # (n frames, n frequencies)
+    z = (torch.zeros_like(go0), torch.zeros_like(tr0), torch.zeros_like(bp0))
+
+    def offset(x0: torch.Tensor, zi: torch.Tensor) -> torch.Tensor:
+        return x0 + (synth @ zi.reshape(n, -1)).reshape(x0.shape)
+
+    return z, lambda: BodyParams(offset(go0, z[0]), offset(tr0, z[1]), offset(bp0, z[2]), betas)
 
 
 WindowStore = Callable[[Window, BodyParams | None], BodyParams | None]
@@ -150,15 +198,18 @@ def fit_temporal(
                 ref = problem.model(BodyParams(go, tr, bp, betas), return_vertices=False).joints
             anchor = (ref, anchor_weights(w))
 
-        def current() -> BodyParams:
-            return BodyParams(go, tr, bp, betas)
+        (go, tr, bp), current = window_variables(go, tr, bp, betas, config.dct_preconditioning)
 
         targets = infill(w, current().detach()) if infill is not None else None
         if weights.depth or weights.contact:
             problem.refresh_visibility(current().detach(), sl)
+        label = f"{problem.obs.name} {what} window {w.index}"
         if weights.fric_normal or weights.fric_tangent:
+            if config.friction_warmup_iterations > 0:
+                no_fric = weights.scaled(fric_normal=0.0, fric_tangent=0.0)
+                minimise([go, tr, bp], lambda: problem.energy(current(), no_fric, frames=sl, infill=targets, anchor=anchor), config.friction_warmup_iterations, f"{label} (before friction)")
             problem.set_friction_contacts(current().detach(), sl)
-        terms = minimise([go, tr, bp], lambda: problem.energy(current(), weights, frames=sl, infill=targets, anchor=anchor), config.iterations, f"{problem.obs.name} {what} window {w.index}")
+        terms = minimise([go, tr, bp], lambda: problem.energy(current(), weights, frames=sl, infill=targets, anchor=anchor), config.iterations, label)
         log.info("%s %s window %d (frames %d-%d): %s", problem.obs.name, what, w.index, w.start, w.stop - 1, {a: f"{b:.4g}" for a, b in terms.items()})
         params = current().detach()
         if store is not None:
