@@ -13,7 +13,31 @@ from pathlib import Path
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 REPO_DIR = PACKAGE_DIR.parent
-PRIORS_DIR = REPO_DIR / "priors"
+
+
+def find_priors_dir() -> Path:
+    """The folder of the shipped priors (trained weights and their model cards).
+
+    In order: ``$LEMO_PHYS_PRIORS``; ``priors/`` beside the package (a source checkout or an
+    editable install); ``<data prefix>/share/lemo-phys/priors`` where a built wheel installs
+    it (the environment's prefix, then the user base for ``pip install --user``). When none
+    exists, the checkout path is returned, so that a missing file is reported with the path
+    a source checkout would use.
+    """
+    import site
+    import sysconfig
+
+    env = os.environ.get("LEMO_PHYS_PRIORS")
+    if env:
+        return Path(env)
+    candidates = [REPO_DIR / "priors", Path(sysconfig.get_path("data")) / "share" / "lemo-phys" / "priors"]
+    user_base = site.getuserbase()
+    if user_base:
+        candidates.append(Path(user_base) / "share" / "lemo-phys" / "priors")
+    return next((c for c in candidates if c.is_dir()), candidates[0])
+
+
+PRIORS_DIR = find_priors_dir()
 MJCF_DIR = REPO_DIR / "mjcf"
 PACKAGE_DATA_DIR = PACKAGE_DIR / "data"
 
