@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import shutil
 import subprocess
 import sys
@@ -31,7 +32,7 @@ def test_priors_dir_order(tmp_path, monkeypatch):
 @pytest.mark.slow
 def test_wheel_ships_every_prior(tmp_path):
     try:
-        import setuptools  # noqa: F401
+        importlib.import_module("setuptools")
     except ImportError:
         pytest.skip("setuptools is not installed (needed to build the wheel)")
     src = tmp_path / "src"  # build from a copy: setuptools writes build/ and *.egg-info next to the sources

@@ -15,7 +15,8 @@ from typer.testing import CliRunner
 from lemo_phys.errors import InputError
 from lemo_phys.io.amass import motion_arrays, read_amass, write_motion_npz
 from lemo_phys.io.motion import body_motion, put_on_floor
-from lemo_phys.physics.refine import RefineConfig, motion_params, refine_motion
+from lemo_phys.physics.refine import RefineConfig, refine_motion
+from lemo_phys.synth.motion import motion_params
 
 FPS = 30.0
 

@@ -54,6 +54,7 @@ from lemo_phys.body.model import BodyModel, BodyOutput, BodyParams
 from lemo_phys.errors import InputError
 from lemo_phys.io.amass import AmassMotion
 from lemo_phys.physics.checks import support_distance
+from lemo_phys.synth.motion import motion_params
 
 log = logging.getLogger(__name__)
 
@@ -154,27 +155,6 @@ def _contact_labels(motion: AmassMotion, low: np.ndarray, cent: np.ndarray, cfg:
         names = tuple(motion.contact_names)
         labels |= np.stack([motion.contacts[:, names.index(n)] for n in FOOT_CONTACT_MARKERS], axis=1).astype(bool)
     return labels
-
-
-def motion_params(motion: AmassMotion, body: BodyModel, dtype: torch.dtype = torch.float32) -> BodyParams:
-    """:class:`BodyParams` of an :class:`AmassMotion` (joint order checked against ``body``)."""
-    if motion.body_model != body.name:
-        raise InputError(f"motion was fitted with {motion.body_model!r} but the body model is {body.name!r}")
-    names = tuple(motion.joint_names)
-    missing = [n for n in body.joint_names if n not in names]
-    if missing:
-        raise InputError(f"{motion.source or 'motion'}: no rotation for joints {missing}")
-    T = motion.n_frames
-    poses = np.asarray(motion.poses, dtype=np.float64).reshape(T, len(names), 3)[:, [names.index(n) for n in body.joint_names]]
-    betas = np.asarray(motion.betas, dtype=np.float64).reshape(1, -1)
-    if betas.shape[1] != body.num_betas:
-        raise InputError(f"motion has {betas.shape[1]} betas, the {body.name} model needs {body.num_betas}")
-    return BodyParams(
-        torch.as_tensor(motion.root_orient, dtype=dtype),
-        torch.as_tensor(motion.trans, dtype=dtype),
-        torch.as_tensor(poses, dtype=dtype),
-        torch.as_tensor(betas, dtype=dtype),
-    )
 
 
 def _patches(body: BodyModel) -> list[np.ndarray]:

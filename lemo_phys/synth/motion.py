@@ -23,23 +23,31 @@ _J = {n: i for i, n in enumerate(CANONICAL_JOINTS)}
 FOOT_JOINTS: tuple[str, ...] = ("left_ankle", "right_ankle", "left_foot", "right_foot")
 
 
-def motion_params(motion: AmassMotion, model: BodyModel) -> BodyParams:
-    """Body-model parameters of ``motion`` (float32 tensors); InputError if they do not fit ``model``."""
+def motion_params(motion: AmassMotion, model: BodyModel, dtype: torch.dtype = torch.float32) -> BodyParams:
+    """Body-model parameters of ``motion``; InputError if they do not fit ``model``.
+
+    The motion's joints are matched to the model's by name (a file may list them in another
+    order, or carry extra joints); every model joint needs a rotation.
+    """
+    what = motion.source or "motion"
     if motion.body_model != model.name:
-        raise InputError(f"{motion.source or 'motion'}: body model is {motion.body_model!r}, expected {model.name!r}")
-    if tuple(motion.joint_names) != tuple(model.joint_names):
-        raise InputError(
-            f"{motion.source or 'motion'}: joint names do not match the {model.name} model's "
-            f"({len(motion.joint_names)} vs {model.num_joints} joints)"
-        )
-    if motion.betas.shape[0] != model.num_betas:
-        raise InputError(f"{motion.source or 'motion'}: {motion.betas.shape[0]} betas, the {model.name} model needs {model.num_betas}")
+        raise InputError(f"{what}: body model is {motion.body_model!r}, expected {model.name!r}")
+    names = tuple(motion.joint_names)
+    missing = [n for n in model.joint_names if n not in names]
+    if missing:
+        raise InputError(f"{what}: no rotation for the {model.name} model's joints {missing}")
+    betas = np.asarray(motion.betas, dtype=np.float64).reshape(-1)
+    if betas.shape[0] != model.num_betas:
+        raise InputError(f"{what}: {betas.shape[0]} betas, the {model.name} model needs {model.num_betas}")
     T = motion.n_frames
+    poses = np.asarray(motion.poses, dtype=np.float64).reshape(T, len(names), 3)
+    if names != tuple(model.joint_names):
+        poses = poses[:, [names.index(n) for n in model.joint_names]]
     return BodyParams(
-        torch.as_tensor(motion.root_orient, dtype=torch.float32),
-        torch.as_tensor(motion.trans, dtype=torch.float32),
-        torch.as_tensor(motion.poses.reshape(T, model.num_joints, 3), dtype=torch.float32),
-        torch.as_tensor(motion.betas[None], dtype=torch.float32),
+        torch.as_tensor(np.asarray(motion.root_orient), dtype=dtype),
+        torch.as_tensor(np.asarray(motion.trans), dtype=dtype),
+        torch.as_tensor(poses, dtype=dtype),
+        torch.as_tensor(betas[None], dtype=dtype),
     )
 
 
