@@ -208,19 +208,24 @@ def test_shipped_start_pose_bank_and_clustering():
 
 
 def test_friction_contact_set_leaves_out_moving_vertices(tiny_rec, anny_model):
+    from lemo_phys.body.model import BodyParams
+
     problem, truth = _problem_and_truth(tiny_rec, anny_model)
+    T, half = truth.num_frames, truth.num_frames // 2
+    # one standing frame held still, then the whole body sliding at 0.15 m/s
+    rep = lambda x: x[:1].expand(T, *x.shape[1:]).clone()  # noqa: E731
+    tr = rep(truth.transl)
+    tr[half:, 0] += 0.15 / problem.obs.fps * torch.arange(1, T - half + 1)
+    params = BodyParams(rep(truth.global_orient), tr, rep(truth.body_pose), truth.betas)
     problem.friction_speed_mps = float("inf")
-    problem.set_friction_contacts(truth)
+    problem.set_friction_contacts(params)
     near = problem.friction_contacts.clone()
     problem.friction_speed_mps = 0.1
-    problem.set_friction_contacts(truth)
+    problem.set_friction_contacts(params)
     gated = problem.friction_contacts
-    assert near.any() and gated.any() and not torch.equal(near, gated)  # the walk's swinging foot is dropped
-    assert not (gated & ~near).any()
-    with torch.no_grad():
-        cont = problem.forward(truth).vertices[:, problem.points.contact]
-    speed = (cont[1:] - cont[:-1]).norm(dim=-1) * problem.obs.fps
-    assert (speed[gated[:-1]] < 0.1).all() and (speed[(near & ~gated)[:-1]] >= 0.1).all()
+    assert near[0].any() and torch.equal(near[0], near[1])  # the same vertices touch the floor in every frame
+    assert torch.equal(gated[: half - 1], near[: half - 1])  # still: kept
+    assert not gated[half - 1 :].any()  # sliding (from the step into frame `half`): left out
 
 
 @pytest.mark.parametrize("precondition", [1.0, 0.1])

@@ -119,14 +119,10 @@ class FitProblem:
         contact_normal_cos: ... whose vertex normal opposes the scene normal by at least this cosine (45 deg).
         friction_distance_m: E_fric contact threshold (LEMO: 0.01 m).
         friction_speed_mps: E_fric's contact set also needs the vertex to move slower than
-            this (m/s) in the motion the set is taken from, measured over ``friction_speed_span``
-            frames either side (so per-frame jitter of a planted foot does not count as motion):
+            this (m/s, the forward difference E_fric uses) in the motion the set is taken from:
             a foot that is lifting or swinging near the floor is not held (LEMO's rule is
             distance only; with a contact set fixed per window, distance alone freezes swinging
             feet; inf = off).
-        friction_speed_span: half-width (frames) of a centred difference for that speed
-            (0 = the forward difference E_fric itself uses; wider spans let swinging feet
-            through on the walk of the benchmark).
     """
 
     model: BodyModel
@@ -137,7 +133,6 @@ class FitProblem:
     contact_normal_cos: float = 0.7071
     friction_distance_m: float = 0.01
     friction_speed_mps: float = 0.1
-    friction_speed_span: int = 0
     points: FitPoints = field(init=False)
     projector: CameraProjector = field(init=False)
 
@@ -169,12 +164,9 @@ class FitProblem:
             cont = self.forward(params).vertices[:, self.points.contact]
             sdf, _ = self.scene.query(cont)
             flags = sdf < self.friction_distance_m
-            T = cont.shape[0]
-            if np.isfinite(self.friction_speed_mps) and T > 1:
-                t = torch.arange(T)
-                k = self.friction_speed_span
-                lo, hi = (t - k).clamp(min=0), (t + max(k, 1)).clamp(max=T - 1)  # k = 0: forward difference, as E_fric
-                speed = (cont[hi] - cont[lo]).norm(dim=-1) * self.obs.fps / (hi - lo).clamp(min=1)[:, None]
+            if np.isfinite(self.friction_speed_mps) and cont.shape[0] > 1:
+                speed = (cont[1:] - cont[:-1]).norm(dim=-1) * self.obs.fps
+                speed = torch.cat([speed, speed[-1:]])  # frame t: x_{t+1} - x_t, as E_fric; the last repeats
                 flags &= speed < self.friction_speed_mps
             self.friction_contacts[frames] = flags
 
