@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import torch
 
@@ -11,6 +13,25 @@ from lemo_phys.body.model import CANONICAL_JOINTS, BodyModel, BodyParams
 from lemo_phys.io.amass import AmassMotion
 
 CHUNK_FRAMES = 512
+
+
+def params_motion(
+    params: BodyParams, fps: float, body_model: str, joint_names: tuple[str, ...], gender: str = "neutral"
+) -> AmassMotion:
+    """The parameter-only AMASS-style record of ``params`` (no joints, markers or contacts):
+    ``body_pose`` in ``joint_names`` order, the first row of ``params.betas``."""
+    p = params.numpy()
+    T = params.num_frames
+    return AmassMotion(
+        trans=p["transl"].astype(np.float64),
+        root_orient=p["global_orient"].astype(np.float64),
+        poses=p["body_pose"].reshape(T, -1).astype(np.float64),
+        betas=p["betas"][0].astype(np.float64),
+        fps=float(fps),
+        gender=gender,
+        body_model=body_model,
+        joint_names=tuple(joint_names),
+    )
 
 
 def body_motion(model: BodyModel, params: BodyParams, fps: float, floor_z: float = 0.0, gender: str = "neutral") -> AmassMotion:
@@ -27,17 +48,8 @@ def body_motion(model: BodyModel, params: BodyParams, fps: float, floor_z: float
             joints.append(out.joints.numpy())
     markers_np = np.concatenate(markers)
     foot = markers_np[:, [SSM2_81.index(n) for n in FOOT_CONTACT_MARKERS]]
-    p = params.numpy()
-    T = params.num_frames
-    return AmassMotion(
-        trans=p["transl"].astype(np.float64),
-        root_orient=p["global_orient"].astype(np.float64),
-        poses=p["body_pose"].reshape(T, -1).astype(np.float64),
-        betas=p["betas"][0].astype(np.float64),
-        fps=float(fps),
-        gender=gender,
-        body_model=model.name,
-        joint_names=tuple(model.joint_names),
+    return replace(
+        params_motion(params, fps, model.name, tuple(model.joint_names), gender),
         markers=markers_np.astype(np.float32),
         marker_names=tuple(SSM2_81),
         joints=np.concatenate(joints).astype(np.float32),

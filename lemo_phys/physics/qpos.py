@@ -118,15 +118,6 @@ def qpos_to_motion(humanoid: Humanoid, qpos: np.ndarray, fps: float, body: BodyM
         from lemo_phys.io.motion import body_motion
 
         return body_motion(body, params, fps, floor_z=floor_z)
-    p = params.numpy()
-    T = params.num_frames
-    return AmassMotion(
-        trans=p["transl"].astype(np.float64),
-        root_orient=p["global_orient"].astype(np.float64),
-        poses=p["body_pose"].reshape(T, -1).astype(np.float64),
-        betas=humanoid.betas.copy(),
-        fps=float(fps),
-        gender="neutral",
-        body_model=humanoid.body_model,
-        joint_names=tuple(humanoid.actuated_parts),
-    )
+    from lemo_phys.io.motion import params_motion
+
+    return params_motion(params, fps, humanoid.body_model, tuple(humanoid.actuated_parts))
