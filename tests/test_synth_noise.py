@@ -13,7 +13,15 @@ from hypothesis.extra.numpy import arrays
 from lemo_phys.errors import InputError
 from lemo_phys.io.prox import DEPTH_UNITS_PER_METRE, MAX_DEPTH_M
 from lemo_phys.synth.body25 import BODY25_LR_PAIRS
-from lemo_phys.synth.noise import NoiseConfig, apply_depth_noise, apply_keypoint_noise, edge_mask, quantize_depth
+from lemo_phys.synth.noise import (
+    DRIFT_COMPONENTS,
+    NoiseConfig,
+    apply_depth_noise,
+    apply_keypoint_noise,
+    edge_mask,
+    keypoint_drift,
+    quantize_depth,
+)
 
 depth_maps = arrays(
     np.float32,
@@ -113,6 +121,34 @@ def test_keypoint_noise():
     assert s_a
     for a, b in BODY25_LR_PAIRS:
         np.testing.assert_array_equal(kp_a[a], exact[b])
+
+
+def test_hidden_keypoint_drift_is_slow_bounded_and_frame_independent():
+    cfg = NoiseConfig()
+    frames = np.arange(3000)
+    d = keypoint_drift(cfg, 7, 25, frames)  # (T, K, 2) px
+    assert d.shape == (3000, 25, 2)
+    assert np.abs(d).max() <= np.sqrt(2 * DRIFT_COMPONENTS) * cfg.kp_drift_occluded_px + 1e-9
+    assert np.std(d) == pytest.approx(cfg.kp_drift_occluded_px, rel=0.2)
+    # correlated in time: the frame-to-frame change is a small fraction of the offset
+    assert np.std(np.diff(d, axis=0)) < 0.25 * np.std(d)  # white noise: sqrt(2)
+    # the value at a frame does not depend on the other frames asked for; another seed differs
+    np.testing.assert_allclose(keypoint_drift(cfg, 7, 25, np.array([1234]))[0], d[1234])
+    assert not np.allclose(keypoint_drift(cfg, 8, 25, frames), d)
+    assert not np.any(keypoint_drift(NoiseConfig.none(), 7, 25, frames))
+    # applied to hidden keypoints only: visible ones keep their white noise
+    uv = np.full((25, 2), 200.0)
+    occluded = np.zeros(25, bool)
+    occluded[:5] = True
+    quiet = dataclasses.replace(cfg, kp_sigma_px=0.0, kp_sigma_occluded_px=0.0, kp_dropout_occluded=0.0,
+                                kp_dropout_visible=0.0, lr_swap_prob=0.0)
+    kp, _ = apply_keypoint_noise(uv, np.ones(25, bool), occluded, quiet, 7, 1234)
+    np.testing.assert_allclose(kp[:5, :2] - uv[:5], d[1234, :5])
+    np.testing.assert_array_equal(kp[5:, :2], uv[5:])
+    with pytest.raises(InputError):
+        NoiseConfig(kp_drift_period_s=(0.0, 1.0))
+    with pytest.raises(InputError):
+        NoiseConfig(kp_drift_occluded_px=-1.0)
 
 
 def test_config_validation():

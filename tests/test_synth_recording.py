@@ -22,7 +22,7 @@ from lemo_phys.io.prox import ProxRecording
 from lemo_phys.scene import load_demo_scene
 from lemo_phys.scene.scene import Scene
 from lemo_phys.synth.camera_rig import CameraConfig, look_at
-from lemo_phys.synth.noise import NoiseConfig
+from lemo_phys.synth.noise import DRIFT_COMPONENTS, NoiseConfig
 from lemo_phys.synth.placement import Placement
 from lemo_phys.synth.recording import gt_vertices, load_gt, synthesize_recording
 from lemo_phys.synth.render import CameraView, SceneRenderer
@@ -129,8 +129,10 @@ def test_keypoints_match_gt_projections(demo_rec):
         det = kps[i, :, 2] > 0
         assert det.sum() >= 15
         err = np.linalg.norm(kps[i, det, :2] - gt["keypoints_gt"][i, det], axis=1)
-        sigma = np.where(gt["keypoint_occluded"][i, det], noise.kp_sigma_occluded_px, noise.kp_sigma_px)
-        assert (err < 5.0 * sigma).all()
+        occ = gt["keypoint_occluded"][i, det]
+        sigma = np.where(occ, noise.kp_sigma_occluded_px, noise.kp_sigma_px)
+        drift_bound = np.sqrt(2 * DRIFT_COMPONENTS) * noise.kp_drift_occluded_px * np.sqrt(2)  # per axis, both axes
+        assert (err < 5.0 * sigma + np.where(occ, drift_bound, 0.0)).all()
         # undetected keypoints follow OpenPose's convention
         assert np.all(kps[i, ~det] == 0)
 

@@ -22,7 +22,13 @@ takes them for the person (genuine Kinect recordings have such ghost points). Th
 removed unless ``registration_ghosts`` is True.
 
 Keypoints (BODY_25 pixels of the colour image): Gaussian pixel noise of ``kp_sigma_px``
-(``kp_sigma_occluded_px`` for joints the scene hides), confidences drawn uniformly from
+(``kp_sigma_occluded_px`` for joints the scene hides), plus, for hidden joints, a slowly
+drifting offset of ``kp_drift_occluded_px`` (standard deviation per axis) -- OpenPose still
+places a hidden joint, at a plausible but wrong spot, and neighbouring frames look alike, so
+the error is correlated in time rather than white (the offset is a sum of
+:data:`DRIFT_COMPONENTS` sinusoids per keypoint and axis with periods drawn from
+``kp_drift_period_s`` and random phases, fixed per recording seed, so a frame's value still
+depends only on its index), confidences drawn uniformly from
 ``kp_conf_visible`` or ``kp_conf_occluded``, dropouts (confidence 0, x = y = 0, OpenPose's
 "not detected") with ``kp_dropout_visible`` / ``kp_dropout_occluded``, keypoints outside the
 image are never detected, and with probability ``lr_swap_prob`` per frame all left/right
@@ -45,6 +51,9 @@ from lemo_phys.io.prox import DEPTH_UNITS_PER_METRE, MAX_DEPTH_M
 
 STREAM_DEPTH = 1
 STREAM_KEYPOINTS = 2
+STREAM_DRIFT = 3
+#: sinusoids summed per keypoint and axis for the hidden-joint drift
+DRIFT_COMPONENTS = 3
 
 
 @dataclass(frozen=True)
@@ -60,6 +69,8 @@ class NoiseConfig:
     max_range_m: float = 8.0
     kp_sigma_px: float = 4.0
     kp_sigma_occluded_px: float = 8.0
+    kp_drift_occluded_px: float = 30.0
+    kp_drift_period_s: tuple[float, float] = (1.0, 4.0)
     kp_conf_visible: tuple[float, float] = (0.6, 0.95)
     kp_conf_occluded: tuple[float, float] = (0.05, 0.4)
     kp_dropout_visible: float = 0.01
@@ -68,7 +79,8 @@ class NoiseConfig:
     registration_ghosts: bool = False
 
     def __post_init__(self) -> None:
-        for name in ("depth_sigma_1m_m", "depth_sigma_quadratic_m", "edge_relative", "kp_sigma_px", "kp_sigma_occluded_px"):
+        for name in ("depth_sigma_1m_m", "depth_sigma_quadratic_m", "edge_relative", "kp_sigma_px", "kp_sigma_occluded_px",
+                     "kp_drift_occluded_px"):
             if not getattr(self, name) >= 0:
                 raise InputError(f"noise setting {name} must be >= 0, got {getattr(self, name)!r}")
         for name in ("dropout_prob", "kp_dropout_visible", "kp_dropout_occluded", "lr_swap_prob"):
@@ -78,6 +90,9 @@ class NoiseConfig:
             lo, hi = getattr(self, name)
             if not 0 <= lo <= hi <= 1:
                 raise InputError(f"noise setting {name} must be (low, high) within [0, 1], got {(lo, hi)}")
+        lo, hi = self.kp_drift_period_s
+        if not 0 < lo <= hi:
+            raise InputError(f"noise setting kp_drift_period_s must be (low, high) with 0 < low <= high seconds, got {(lo, hi)}")
         if not 0 <= self.min_range_m < self.max_range_m:
             raise InputError(f"need 0 <= min_range_m < max_range_m, got {self.min_range_m}, {self.max_range_m}")
         if self.edge_dilate_px < 0:
@@ -89,7 +104,8 @@ class NoiseConfig:
         removing them would change the depth); exact keypoints with confidence 1."""
         return cls(
             depth_sigma_1m_m=0.0, depth_sigma_quadratic_m=0.0, edge_relative=0.0, dropout_prob=0.0, min_range_m=0.0,
-            max_range_m=MAX_DEPTH_M, kp_sigma_px=0.0, kp_sigma_occluded_px=0.0, kp_conf_visible=(1.0, 1.0),
+            max_range_m=MAX_DEPTH_M, kp_sigma_px=0.0, kp_sigma_occluded_px=0.0, kp_drift_occluded_px=0.0,
+            kp_conf_visible=(1.0, 1.0),
             kp_conf_occluded=(1.0, 1.0), kp_dropout_visible=0.0, kp_dropout_occluded=0.0, lr_swap_prob=0.0,
             registration_ghosts=True,
         )  # fmt: skip
@@ -145,6 +161,26 @@ def apply_depth_noise(depth_m: np.ndarray, config: NoiseConfig, seed: int, frame
     return quantize_depth(out)
 
 
+def keypoint_drift(config: NoiseConfig, seed: int, num_keypoints: int, frames: np.ndarray, fps: float = 30.0) -> np.ndarray:
+    """``(len(frames), K, 2)`` pixels: the slowly drifting offset of hidden keypoints at the
+    given frame indices (zero-mean, standard deviation ``kp_drift_occluded_px`` per axis).
+
+    Each keypoint and axis sums :data:`DRIFT_COMPONENTS` cosines with periods uniform in
+    ``kp_drift_period_s`` and uniform phases, scaled by ``sqrt(2 / DRIFT_COMPONENTS)`` (so
+    the magnitude per axis never exceeds ``sqrt(2 DRIFT_COMPONENTS)`` standard deviations).
+    The frequencies and phases come from the recording seed alone, so the value at a frame
+    does not depend on which other frames are generated."""
+    t = np.asarray(frames, dtype=np.float64).reshape(-1) / fps
+    if config.kp_drift_occluded_px == 0:
+        return np.zeros((t.size, num_keypoints, 2))
+    rng = np.random.default_rng([int(seed), STREAM_DRIFT])
+    lo, hi = config.kp_drift_period_s
+    period = rng.uniform(lo, hi, (num_keypoints, 2, DRIFT_COMPONENTS))
+    phase = rng.uniform(0.0, 2 * np.pi, (num_keypoints, 2, DRIFT_COMPONENTS))
+    waves = np.cos(2 * np.pi * t[:, None, None, None] / period + phase)
+    return config.kp_drift_occluded_px * np.sqrt(2.0 / DRIFT_COMPONENTS) * waves.sum(-1)
+
+
 def apply_keypoint_noise(
     uv: np.ndarray,
     in_view: np.ndarray,
@@ -153,6 +189,7 @@ def apply_keypoint_noise(
     seed: int,
     frame: int,
     lr_pairs: tuple[tuple[int, int], ...] = (),
+    fps: float = 30.0,
 ) -> tuple[np.ndarray, bool]:
     """Noisy OpenPose keypoints ``(K, 3)`` (x px, y px, confidence) and whether L/R were swapped.
 
@@ -161,11 +198,13 @@ def apply_keypoint_noise(
         in_view: ``(K,)`` inside the image and in front of the camera.
         occluded: ``(K,)`` hidden by the scene (LEMO's rule).
         lr_pairs: index pairs exchanged by a left/right swap.
+        fps: frame rate (the drift of hidden keypoints is defined in seconds).
     """
     rng = frame_rng(seed, STREAM_KEYPOINTS, frame)
     K = uv.shape[0]
     sigma = np.where(occluded, config.kp_sigma_occluded_px, config.kp_sigma_px)
     noise = rng.standard_normal((K, 2)) * sigma[:, None]
+    noise[occluded] += keypoint_drift(config, seed, K, np.array([frame]), fps)[0][occluded]
     lo = np.where(occluded, config.kp_conf_occluded[0], config.kp_conf_visible[0])
     hi = np.where(occluded, config.kp_conf_occluded[1], config.kp_conf_visible[1])
     conf = lo + (hi - lo) * rng.random(K)
@@ -188,5 +227,6 @@ __all__ = [
     "apply_keypoint_noise",
     "edge_mask",
     "frame_rng",
+    "keypoint_drift",
     "quantize_depth",
 ]

@@ -318,7 +318,8 @@ def synthesize_recording(
                 if vertex_occlusion:
                     vert_bits.append(np.packbits(renderer.point_visibility(verts[k]).occluded))
                 kp_body, swapped[i] = apply_keypoint_noise(
-                    vis.uv[n_m + n_j :], vis.in_view[n_m + n_j :], vis.occluded[n_m + n_j :], noise, seed, i, BODY25_LR_PAIRS
+                    vis.uv[n_m + n_j :], vis.in_view[n_m + n_j :], vis.occluded[n_m + n_j :], noise, seed, i, BODY25_LR_PAIRS,
+                    motion.fps,
                 )
                 clean = frame.depth
                 if not noise.registration_ghosts and frame.depth_ghost.any():

@@ -50,7 +50,8 @@ from lemo_phys.utils import atomic
 
 log = logging.getLogger(__name__)
 
-SUITE_VERSION = 1
+#: 2: hidden keypoints drift slowly (NoiseConfig.kp_drift_occluded_px); 1: white keypoint noise only
+SUITE_VERSION = 2
 SPLIT_ORDER: tuple[str, ...] = ("test", "val", "train")
 #: the primitive room of the suite (seeded, so identical everywhere)
 ROOM_SEED = 11
