@@ -248,3 +248,24 @@ def test_temporal_fit_lowers_the_energy_with_and_without_dct_preconditioning(tin
         after, _ = problem.energy(out, w)
     assert torch.isfinite(out.body_pose).all() and float(after) < 0.9 * float(before)
     assert smooth_params(out, 0.0).body_pose.shape == truth.body_pose.shape
+
+
+def test_fit_key_follows_the_prior_files_contents(tmp_path):
+    import os
+
+    from lemo_phys.fit.stage3 import Stage3Config
+
+    src = (PRIORS_DIR / "infill_v1.pt").read_bytes()
+    path = tmp_path / "infill.pt"
+    key = lambda stage=3: FitConfig(stage3_infill=Stage3Config(infiller=str(path))).key(stage, "anny", "scene")  # noqa: E731
+    path.write_bytes(src)
+    k3, k2 = key(), key(2)
+    path.write_bytes(src[:-1] + bytes([src[-1] ^ 1]))  # "retrained" under the same name
+    os.utime(path, ns=(1, 1))
+    assert key() != k3 and key(2) == k2  # Stage 2 does not read the infiller
+    path.write_bytes(src)
+    assert key() == k3
+    files = FitConfig().prior_files(3)
+    assert {f.name for f in files} == {"pose_gmm_v1.npz", "pose_init_v1.npz", "smoothness_v1.pt", "infill_v1.pt"}
+    assert all(f.is_file() for f in files)
+    assert "smoothness_v1.pt" not in {f.name for f in FitConfig(smooth="dct").prior_files(3)}

@@ -141,6 +141,18 @@ def test_sit_placement_on_seat(anny_model, room):
     np.testing.assert_allclose(face, seat_frame(room, chair).front, atol=1e-3)
 
 
+def test_strict_seat_refuses_a_seat_of_the_wrong_height(anny_model, room):
+    motion = _crouch(anny_model)
+    loose = place_motion(motion, room, anny_model, PlacementConfig(mode="sit", target="chair_0"), seed=0)
+    gap = abs(loose.info["seat_mismatch_m"])
+    ok = place_motion(motion, room, anny_model, PlacementConfig(mode="sit", target="chair_0", strict_seat=True,
+                                                               max_seat_mismatch_m=gap + 0.01), seed=0)
+    assert ok.target == "chair_0"
+    with pytest.raises(InputError, match="no seat matches"):
+        place_motion(motion, room, anny_model, PlacementConfig(mode="sit", target="chair_0", strict_seat=True,
+                                                               max_seat_mismatch_m=gap * 0.5), seed=0)
+
+
 def test_auto_mode_and_statistics(anny_model, walk):
     stats = motion_statistics(pose_motion(anny_model, motion_params(walk, anny_model))[0], walk.fps)
     assert classify_motion(stats) == "walk"

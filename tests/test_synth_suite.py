@@ -85,10 +85,13 @@ def test_suite_end_to_end(tmp_path, clips_root, anny_model):
     )
     path = synthesize_suite(
         clips_root, tmp_path, seed=0, entries=entries, progress=False, attempts=3, body_model=anny_model,
-        calibration=small_calibration(),
-    )  # fmt: skip
+        calibration=small_calibration(), min_gt_noncoll=0.8,
+    )  # fmt: skip  (the synthetic crouch sinks ~13 % of its vertices into the chair: let it through here)
     suite = json.loads(path.read_text())
     recs = {r["category"]: r for r in suite["recordings"]}
+    assert suite["gt_soundness_gate"]["min_non_collision"] == 0.8
+    for r in suite["recordings"]:
+        assert r["gt_soundness"]["non_collision"] >= 0.8 and r["gt_soundness"]["supported"] >= 0.95
     assert set(recs) == {"walk", "sit", "idle"}
     assert recs["walk"]["source_clip"] == "synwalk/walk_01" and recs["walk"]["split_used"] == "test"
     assert recs["idle"]["source_clip"] == "synidle/idle_01" and not recs["idle"]["fallback"]
@@ -106,6 +109,21 @@ def test_suite_end_to_end(tmp_path, clips_root, anny_model):
         assert (tmp_path / r["contact_sheet"]).is_file()
     # recordings with different cameras have different scene names (cam2world is per scene)
     assert len({r["scene_name"] for r in suite["recordings"]}) == len(suite["recordings"])
+
+
+def test_suite_refuses_unsound_ground_truth(tmp_path, clips_root, anny_model):
+    path = synthesize_suite(
+        clips_root, tmp_path, seed=0, entries=(SuiteEntry("sit", "primitive", "none", 100), SuiteEntry("walk", "demo", "none", 100)),
+        progress=False, attempts=1, body_model=anny_model, calibration=small_calibration(), contact_sheets=False,
+    )  # fmt: skip
+    suite = json.loads(path.read_text())
+    assert [r["category"] for r in suite["recordings"]] == ["walk"]
+    assert suite["recordings"][0]["gt_soundness"]["non_collision"] >= 0.97
+    (skip,) = suite["skipped"]
+    assert skip["category"] == "sit" and "not physically sound" in skip["reason"]
+    # the refused recording's files are gone
+    names = {p.name for p in (tmp_path / "recordings").iterdir()}
+    assert names == {suite["recordings"][0]["name"]}
 
 
 def test_suite_without_manifest(tmp_path):

@@ -16,6 +16,8 @@ A stage whose output exists with the same configuration is not refitted.
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import json
 import logging
 import time
@@ -88,14 +90,44 @@ class FitConfig:
         base = self.stage2 if stage == 2 else self.stage3
         return replace(base, smooth=self.smooth, friction=self.friction)
 
+    def prior_files(self, stage: int) -> list[Path]:
+        """The learned-prior files whose contents decide stage ``stage``'s result (and the
+        earlier stages'): retrained weights under the same name must not resume old fits."""
+        from lemo_phys.priors.infill import DEFAULT_WEIGHTS as INFILL
+        from lemo_phys.priors.pose_prior import DEFAULT_POSE_PRIOR
+        from lemo_phys.priors.smoothness import DEFAULT_WEIGHTS as SMOOTH
+        from lemo_phys.priors.start_poses import DEFAULT_START_POSES
+
+        files = [DEFAULT_POSE_PRIOR] + ([DEFAULT_START_POSES] if self.stage1.start_poses else [])
+        if stage >= 2 and self.smooth == "latent":
+            files.append(SMOOTH)
+        if stage >= 3:
+            files.append(Path(self.stage3_infill.infiller) if self.stage3_infill.infiller else INFILL)
+        return files
+
     def key(self, stage: int, body: str, scene: str) -> str:
         parts = {"version": FIT_ALGO_VERSION, "body": body, "scene": scene, "obs": asdict(self.observations), "stage1": asdict(self.stage1), "seed": self.seed}
+        parts["priors"] = [_file_digest(p) for p in self.prior_files(stage)]
         if stage >= 2:
             parts["stage2"] = asdict(self.temporal(2))
         if stage >= 3:
             parts["stage3"] = asdict(self.temporal(3))
             parts["infill"] = asdict(self.stage3_infill)
         return hash_arrays([], json.dumps(parts, sort_keys=True, default=json_default))[:16]
+
+
+@functools.lru_cache(maxsize=32)
+def _digest_cached(path: str, size: int, mtime_ns: int) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+
+
+def _file_digest(path: Path) -> str:
+    """Content digest of a prior file ("missing" if absent: loading it then fails with its own message)."""
+    try:
+        st = Path(path).stat()
+    except FileNotFoundError:
+        return "missing"
+    return _digest_cached(str(Path(path).resolve()), st.st_size, st.st_mtime_ns)
 
 
 def _stage_file(out: Path, stage: int) -> Path:

@@ -90,12 +90,15 @@ class InfillTargets:
         occluded: ``(T, 67)`` bool, markers the scene hides from the camera.
         contacts: ``(T, 4)`` predicted foot contacts [L heel, R heel, L toe, R toe].
         speed_mps: foot speed tolerated in frames with contact (LEMO: 0.1 m/s).
+        keypoint_scale: optional ``(T, 25)`` factors on the BODY_25 confidences in E_J (Stage 3
+            lowers those of keypoints the scene hides, whose detections are guesses; None = 1).
     """
 
     markers67: torch.Tensor
     occluded: torch.Tensor
     contacts: torch.Tensor
     speed_mps: float = 0.1
+    keypoint_scale: torch.Tensor | None = None
 
 
 @dataclass
@@ -236,7 +239,10 @@ class FitProblem:
         kp = body25_points(out, self.points)
         if w.joints:
             uv = self.projector.project(kp)
-            add("joints", w.joints, E.keypoint_energy(uv, self.keypoints[frames], self.points.weights).mean())
+            observed = self.keypoints[frames]
+            if infill is not None and infill.keypoint_scale is not None:
+                observed = torch.cat([observed[..., :2], observed[..., 2:] * infill.keypoint_scale[..., None]], -1)
+            add("joints", w.joints, E.keypoint_energy(uv, observed, self.points.weights).mean())
         if w.depth and self.obs.has_depth:
             verts = out.vertices[:, self.points.surface]
             idx = self.vis_idx[frames]

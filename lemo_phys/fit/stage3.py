@@ -20,7 +20,7 @@ import torch
 
 from lemo_phys.body.markers import SSM2_67, SSM2_81
 from lemo_phys.body.model import BodyParams
-from lemo_phys.fit.body_points import depth_hidden, in_person_mask
+from lemo_phys.fit.body_points import body25_points, depth_hidden, in_person_mask
 from lemo_phys.fit.problem import FitProblem, InfillTargets
 from lemo_phys.fit.windows import Window
 
@@ -38,6 +38,10 @@ class Stage3Config:
             infiller slightly worse, see docs/fit.md).
         contact_speed_mps: foot speed tolerated in predicted contact (LEMO: 0.1 m/s).
         infiller: weights file (None = the shipped ``priors/infill_v1.pt``).
+        occluded_keypoint_weight: factor on the E_J confidence of BODY_25 keypoints the scene
+            hides (the same depth test as the markers, on the Stage-2 body); 1 = LEMO, which
+            keeps them. A detector's guess at a hidden joint is biased in a way that persists
+            over frames; in Stage 3 the infilled markers speak for those joints instead.
     """
 
     margin_m: float = 0.1
@@ -45,11 +49,13 @@ class Stage3Config:
     finetune_lr: float = 3e-6
     contact_speed_mps: float = 0.1
     infiller: str | None = None
+    occluded_keypoint_weight: float = 1.0
 
 
 def marker_occlusion(problem: FitProblem, markers81: np.ndarray, frames: slice = slice(None), margin_m: float = 0.1) -> np.ndarray:
-    """``(T, 81)`` bool: markers the scene hides from the camera (from the recording's
-    depth and person masks). Without depth images nothing is marked occluded."""
+    """``(T, P)`` bool: body points ``(T, P, 3)`` world metres (the 81 markers, or BODY_25
+    keypoints) the scene hides from the camera (from the recording's depth and person masks).
+    Without depth images nothing is marked occluded."""
     obs = problem.obs
     if obs.depth is None:
         return np.zeros(markers81.shape[:2], bool)
@@ -82,6 +88,12 @@ class InfillProvider:
         res = self.infiller.infill(
             m67, ~occ67, finetune_steps=self.config.finetune_steps, finetune_lr=self.config.finetune_lr
         )
+        kp_scale = None
+        if self.config.occluded_keypoint_weight != 1.0:
+            with torch.no_grad():
+                kp = body25_points(self.problem.forward(params), self.problem.points).double().numpy()
+            kp_occ = marker_occlusion(self.problem, kp, sl, self.config.margin_m)
+            kp_scale = torch.as_tensor(np.where(kp_occ, self.config.occluded_keypoint_weight, 1.0), dtype=torch.float32)
         self.stats.append({"window": w.index, "occluded_fraction": float(occ67.mean())})
         log.info("%s stage 3 window %d: %.1f%% of markers occluded", self.problem.obs.name, w.index, 100 * occ67.mean())
         return InfillTargets(
@@ -89,4 +101,5 @@ class InfillProvider:
             occluded=torch.as_tensor(occ67),
             contacts=torch.as_tensor(np.asarray(res.contacts)),
             speed_mps=self.config.contact_speed_mps,
+            keypoint_scale=kp_scale,
         )

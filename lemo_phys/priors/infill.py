@@ -53,13 +53,14 @@ from lemo_phys.body.markers import SSM2_67, SSM2_81
 from lemo_phys.errors import InputError, MissingModelFilesError
 from lemo_phys.priors.smoothness import init_leaky
 from lemo_phys.priors.canonical import FOOT_IDX_67, N_LOCAL_BODY, NormStats, to_global, to_local
+from lemo_phys.paths import PRIORS_DIR
 
 PAD_T, PAD_M = 8, 1
 #: encoder widths; ``CHANNELS[0]`` = 5 input channels: 0 = rows, 1-3 = root velocities,
 #: 4 = visibility (1 observed / 0 hidden; a deviation from LEMO's 4 channels)
 CHANNELS = (5, 16, 32, 64, 128, 128)
 FPS = 30.0
-DEFAULT_WEIGHTS = Path(__file__).resolve().parents[2] / "priors" / "infill_v1.pt"
+DEFAULT_WEIGHTS = PRIORS_DIR / "infill_v1.pt"
 TRAIN_HINT = (
     "train it with `lemo-phys train-priors --data INGEST_DIR --out priors --model infill` "
     "(or scripts/train_priors.py), or pass path= to an existing infill_v1.pt"

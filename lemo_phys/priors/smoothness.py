@@ -29,10 +29,11 @@ import torch.nn.functional as F
 from lemo_phys.body.markers import SSM2_81
 from lemo_phys.errors import InputError, MissingModelFilesError
 from lemo_phys.priors.canonical import NormStats, smooth_features
+from lemo_phys.paths import PRIORS_DIR
 
 PAD_T, PAD_M = 8, 1
 CHANNELS = (1, 32, 64, 64, 64, 64)
-DEFAULT_WEIGHTS = Path(__file__).resolve().parents[2] / "priors" / "smoothness_v1.pt"
+DEFAULT_WEIGHTS = PRIORS_DIR / "smoothness_v1.pt"
 TRAIN_HINT = (
     "train it with `lemo-phys train-priors --data INGEST_DIR --out priors --model smoothness` "
     "(or scripts/train_priors.py) "

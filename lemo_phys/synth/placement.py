@@ -81,7 +81,12 @@ class PlacementConfig:
         stand_gap_m: (min, max) gap between the body and the furniture box in ``stand``.
         seat_back_offset_m: seat contact centroid distance from the seat's back edge.
         max_seat_mismatch_m: a larger gap between the clip's sitting height and the seat is
-            logged as a warning (the feet then float or sink by that much).
+            logged as a warning (the feet then float or sink by that much), or refused with
+            ``strict_seat``.
+        strict_seat: raise :class:`InputError` instead of warning when no seat matches the
+            clip's sitting height (the benchmark suite then tries its next clip window: a
+            ground truth whose feet float or whose legs pass through the furniture is no
+            reference for a scene-aware fit).
         max_floor_offset_m: refuse clips whose floor is farther than this from z = 0.
         yaw, translation: a fixed placement (radians, (3,) metres); skips the search.
     """
@@ -95,6 +100,7 @@ class PlacementConfig:
     stand_gap_m: tuple[float, float] = (0.05, 0.3)
     seat_back_offset_m: float = 0.2
     max_seat_mismatch_m: float = 0.15
+    strict_seat: bool = False
     max_floor_offset_m: float = 0.15
     yaw: float | None = None
     translation: tuple[float, float, float] | None = None
@@ -399,6 +405,11 @@ def _place_sit(
     assert best is not None
     pl = best[1]
     if abs(pl.info["seat_mismatch_m"]) > config.max_seat_mismatch_m:
+        if config.strict_seat:
+            raise InputError(
+                f"no seat matches the clip's sitting height: {pl.target}'s seat is {abs(pl.info['seat_mismatch_m']):.2f} m "
+                f"off (more than max_seat_mismatch_m = {config.max_seat_mismatch_m:.2f} m); use another clip or seat"
+            )
         log.warning(
             "no seat matches the clip's sitting height: %s's seat is %.2f m off (the feet %s the floor by that much)",
             pl.target, abs(pl.info["seat_mismatch_m"]), "float above" if pl.info["seat_mismatch_m"] > 0 else "sink into",

@@ -18,6 +18,13 @@ sit      pelvis drop >= 0.3 m, lowest pelvis <= 0.7 m with the feet on the floor
 idle     median root speed <= 0.15 m/s, pelvis drop < 0.15 m, extent < 0.5 m (slowest)
 =======  ================================================================================
 
+A recording is kept only when its ground truth is physically sound in its scene
+(:func:`gt_soundness`): at least :data:`MIN_GT_NONCOLL` of the body's vertices outside the
+scene, and some vertex within :data:`SUPPORT_M` of a scene surface in at least
+:data:`MIN_GT_SUPPORTED` of the frames (a clip hanging from playground bars, or sitting at a
+height no seat of the room has, is no reference for a scene-aware fit); otherwise the next
+candidate window is tried.
+
 Windows come from the ``test`` split; a category the test split lacks is taken from
 ``val``, then ``train`` (logged, and recorded as ``split_used``/``fallback`` in
 ``suite.json``). Entries of the same category use different clips where possible.
@@ -50,9 +57,16 @@ from lemo_phys.utils import atomic
 
 log = logging.getLogger(__name__)
 
-#: 2: hidden keypoints drift slowly (NoiseConfig.kp_drift_occluded_px); 1: white keypoint noise only
+#: 2: hidden keypoints drift slowly (NoiseConfig.kp_drift_occluded_px) and sitting clips must
+#: match their seat's height (PlacementConfig.strict_seat); 1: white keypoint noise only
 SUITE_VERSION = 2
 SPLIT_ORDER: tuple[str, ...] = ("test", "val", "train")
+#: ground-truth soundness gate (:func:`gt_soundness`): least fraction of vertices outside the scene
+MIN_GT_NONCOLL = 0.97
+#: ... least fraction of frames with the body supported (a vertex within SUPPORT_M of a surface)
+MIN_GT_SUPPORTED = 0.95
+#: ... metres (the suite's mocap feet hover up to ~0.1 m: the clips' floor estimate is per clip)
+SUPPORT_M = 0.12
 #: the primitive room of the suite (seeded, so identical everywhere)
 ROOM_SEED = 11
 ROOM_SIZE = (6.0, 5.0)
@@ -184,6 +198,29 @@ def _safe(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9]", "", text) or "x"
 
 
+def gt_soundness(rec_dir: str | Path, scene_mesh: str | Path, model: BodyModel, vertex_stride: int = 10) -> dict[str, float]:
+    """How physically sound a recording's ground truth is in its scene.
+
+    Returns ``non_collision`` (fraction of body vertices with scene SDF >= 0, all frames) and
+    ``supported`` (fraction of frames in which some vertex, of every ``vertex_stride``-th, is
+    within :data:`SUPPORT_M` of a scene surface or inside it)."""
+    from lemo_phys.fit.scene_field import load_scene_field
+    from lemo_phys.metrics import non_collision
+    from lemo_phys.synth.recording import gt_vertices
+
+    field = load_scene_field(scene_mesh)
+    verts = gt_vertices(rec_dir, body_model=model)
+    d, _ = field.query_numpy(verts[:, ::vertex_stride])
+    return {"non_collision": float(non_collision(verts, field)), "supported": float((d.min(axis=1) < SUPPORT_M).mean())}
+
+
+def _remove_recording(out_root: Path, rec_name: str) -> None:
+    import shutil
+
+    for sub in ("recordings", "keypoints"):
+        shutil.rmtree(out_root / sub / rec_name, ignore_errors=True)
+
+
 def synthesize_suite(
     clips_root: str | Path,
     out_root: str | Path,
@@ -195,6 +232,8 @@ def synthesize_suite(
     attempts: int = 6,
     body_model: BodyModel | None = None,
     calibration: KinectCalibration | None = None,
+    min_gt_noncoll: float = MIN_GT_NONCOLL,
+    min_gt_supported: float = MIN_GT_SUPPORTED,
 ) -> Path:
     """Write the benchmark suite (see the module docstring) into ``out_root``.
 
@@ -209,6 +248,8 @@ def synthesize_suite(
         attempts: placement/camera tries per recording to meet its occlusion level.
         body_model: the clips' body model (loaded from the manifest when None).
         calibration: Kinect calibration (default: the nominal Kinect v2 at full size).
+        min_gt_noncoll, min_gt_supported: the ground-truth soundness gate (see the module
+            docstring; 0 and 0 keep every recording).
 
     Returns:
         The path of ``suite.json``.
@@ -248,7 +289,7 @@ def synthesize_suite(
         scene = rooms[entry.room]
         scene_name = f"Syn{'Demo' if entry.room == 'demo' else 'Room'}{k + 1:02d}"
         mode = {"walk": "walk", "turn": "walk", "sit": "sit", "idle": "stand"}[entry.category]
-        placement = PlacementConfig(mode=mode, target=_target_label(scene, entry.target))  # type: ignore[arg-type]
+        placement = PlacementConfig(mode=mode, target=_target_label(scene, entry.target), strict_seat=True)  # type: ignore[arg-type]
         camera = CameraConfig(occlusion=entry.occlusion)  # type: ignore[arg-type]
         rec_seed = seed + 101 * k
         rec_dir = None
@@ -266,6 +307,15 @@ def synthesize_suite(
                     body_model=model, progress=progress, overwrite=True, attempts=attempts, source=source,
                     calibration=calibration,
                 )  # fmt: skip
+                sound = gt_soundness(rec_dir, out_root / "scenes" / f"{scene_name}.ply", model)
+                if sound["non_collision"] < min_gt_noncoll or sound["supported"] < min_gt_supported:
+                    _remove_recording(out_root, rec_name)
+                    rec_dir = None
+                    raise InputError(
+                        f"ground truth not physically sound in the scene: {100 * sound['non_collision']:.1f} % of vertices "
+                        f"outside it (need {100 * min_gt_noncoll:.0f} %), supported in {100 * sound['supported']:.0f} % of "
+                        f"frames (need {100 * min_gt_supported:.0f} %)"
+                    )
                 break
             except InputError as exc:
                 log.warning("suite: entry %d (%s) could not use %s frames %d-%d: %s", k, entry.category, chosen.clip, chosen.start, chosen.stop, exc)
@@ -300,6 +350,7 @@ def synthesize_suite(
             "occlusion_requested": entry.occlusion, "occlusion_achieved": achieved,
             "placement": gt["placement_json"], "camera": {k2: v for k2, v in cam.items() if k2 != "config"},
             "seed": rec_seed, "contact_sheet": None if sheet is None else str(sheet.relative_to(out_root)),
+            "gt_soundness": sound,
         })  # fmt: skip
     if not records:
         raise InputError(f"no recording could be made from the clips in {clips_root}: no clip window qualifies for any suite entry")
@@ -314,6 +365,7 @@ def synthesize_suite(
         },
         "entries": [asdict(e) for e in entries],
         "noise": noise.to_json(),
+        "gt_soundness_gate": {"min_non_collision": min_gt_noncoll, "min_supported": min_gt_supported, "support_m": SUPPORT_M},
         "recordings": records,
         "fallbacks": fallbacks,
         "skipped": skipped,
@@ -323,4 +375,7 @@ def synthesize_suite(
     return path
 
 
-__all__ = ["CATEGORIES", "SUITE", "SuiteEntry", "Window", "find_windows", "suite_room", "synthesize_suite", "window_score"]
+__all__ = [
+    "CATEGORIES", "SUITE", "SuiteEntry", "Window", "find_windows", "gt_soundness", "suite_room", "synthesize_suite",
+    "window_score",
+]  # fmt: skip
