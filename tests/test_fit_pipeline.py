@@ -269,3 +269,33 @@ def test_fit_key_follows_the_prior_files_contents(tmp_path):
     assert {f.name for f in files} == {"pose_gmm_v1.npz", "pose_init_v1.npz", "smoothness_v1.pt", "infill_v1.pt"}
     assert all(f.is_file() for f in files)
     assert "smoothness_v1.pt" not in {f.name for f in FitConfig(smooth="dct").prior_files(3)}
+
+
+def test_stage3_keypoint_scale_weighs_e_j(tiny_rec, anny_model):
+    from lemo_phys.body.model import BodyParams
+    from lemo_phys.fit.problem import FitProblem, InfillTargets, Priors, Weights
+    from lemo_phys.fit.scene_field import GroundPlane
+    from lemo_phys.fit.stage3 import InfillProvider, Stage3Config
+    from lemo_phys.fit.windows import Window
+
+    obs = load_observations(tiny_rec)
+    problem = FitProblem(anny_model, obs, GroundPlane(0.0), Priors())
+    T = obs.num_frames
+    from lemo_phys.synth.recording import load_gt
+
+    trans = torch.as_tensor(load_gt(tiny_rec)["trans"], dtype=torch.float32)
+    params = BodyParams(torch.zeros(T, 3), trans, torch.zeros(T, anny_model.num_joints, 3), torch.zeros(1, anny_model.num_betas))
+    targets = lambda scale: InfillTargets(torch.zeros(T, 67, 3), torch.zeros(T, 67, dtype=torch.bool),  # noqa: E731
+                                          torch.zeros(T, 4, dtype=torch.bool), keypoint_scale=scale)
+    w = Weights(joints=1.0)
+    base = problem.energy(params, w)[1]["joints"]
+    assert base > 0
+    assert problem.energy(params, w, infill=targets(torch.ones(T, 25)))[1]["joints"] == pytest.approx(base)
+    assert problem.energy(params, w, infill=targets(torch.zeros(T, 25)))[1]["joints"] == 0.0
+    half = problem.energy(params, w, infill=targets(torch.full((T, 25), 0.5)))[1]["joints"]
+    assert 0 < half < base
+    # the provider lowers only keypoints the recording's depth says are hidden
+    prov = InfillProvider(problem, Stage3Config(occluded_keypoint_weight=0.1))
+    out = prov(Window(0, 0, T, 0), params)
+    assert set(np.unique(out.keypoint_scale.numpy())) <= {np.float32(0.1), np.float32(1.0)}
+    assert InfillProvider(problem, Stage3Config())(Window(0, 0, T, 0), params).keypoint_scale is None
