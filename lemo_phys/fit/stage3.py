@@ -41,7 +41,8 @@ class Stage3Config:
         occluded_keypoint_weight: factor on the E_J confidence of BODY_25 keypoints the scene
             hides (the same depth test as the markers, on the Stage-2 body); 1 = LEMO, which
             keeps them. A detector's guess at a hidden joint is biased in a way that persists
-            over frames; in Stage 3 the infilled markers speak for those joints instead.
+            over frames, and lowering it lets the infilled markers speak for those joints; on
+            our suite 0.3 made the occluded joints worse (docs/fit.md), so it stays off.
     """
 
     margin_m: float = 0.1

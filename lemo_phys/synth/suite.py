@@ -57,8 +57,9 @@ from lemo_phys.utils import atomic
 
 log = logging.getLogger(__name__)
 
-#: 2: hidden keypoints drift slowly (NoiseConfig.kp_drift_occluded_px) and sitting clips must
-#: match their seat's height (PlacementConfig.strict_seat); 1: white keypoint noise only
+#: 2: hidden keypoints drift slowly (NoiseConfig.kp_drift_occluded_px), sitting clips must match
+#: their seat's height (PlacementConfig.strict_seat) and the ground truth must pass gt_soundness;
+#: 1: white keypoint noise only, no soundness gate
 SUITE_VERSION = 2
 SPLIT_ORDER: tuple[str, ...] = ("test", "val", "train")
 #: ground-truth soundness gate (:func:`gt_soundness`): least fraction of vertices outside the scene
