@@ -53,15 +53,15 @@ class Stage3Config:
     occluded_keypoint_weight: float = 1.0
 
 
-def marker_occlusion(problem: FitProblem, markers81: np.ndarray, frames: slice = slice(None), margin_m: float = 0.1) -> np.ndarray:
+def marker_occlusion(problem: FitProblem, points: np.ndarray, frames: slice = slice(None), margin_m: float = 0.1) -> np.ndarray:
     """``(T, P)`` bool: body points ``(T, P, 3)`` world metres (the 81 markers, or BODY_25
     keypoints) the scene hides from the camera (from the recording's depth and person masks).
     Without depth images nothing is marked occluded."""
     obs = problem.obs
     if obs.depth is None:
-        return np.zeros(markers81.shape[:2], bool)
-    hidden, _ = depth_hidden(markers81, obs.depth[frames], obs.calibration, obs.T_world_camera, margin_m)
-    on_person = in_person_mask(markers81, obs.masks[frames], obs.mask_downsample, problem.projector)
+        return np.zeros(points.shape[:2], bool)
+    hidden, _ = depth_hidden(points, obs.depth[frames], obs.calibration, obs.T_world_camera, margin_m)
+    on_person = in_person_mask(points, obs.masks[frames], obs.mask_downsample, problem.projector)
     return hidden & ~on_person
 
 

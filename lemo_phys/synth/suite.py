@@ -206,13 +206,17 @@ def gt_soundness(rec_dir: str | Path, scene_mesh: str | Path, model: BodyModel, 
     ``supported`` (fraction of frames in which some vertex, of every ``vertex_stride``-th, is
     within :data:`SUPPORT_M` of a scene surface or inside it)."""
     from lemo_phys.fit.scene_field import load_scene_field
-    from lemo_phys.metrics import non_collision
     from lemo_phys.synth.recording import gt_vertices
 
     field = load_scene_field(scene_mesh)
     verts = gt_vertices(rec_dir, body_model=model)
-    d, _ = field.query_numpy(verts[:, ::vertex_stride])
-    return {"non_collision": float(non_collision(verts, field)), "supported": float((d.min(axis=1) < SUPPORT_M).mean())}
+    free, nearest = [], []
+    for s in range(0, verts.shape[0], 16):  # one SDF query per chunk of frames serves both scores
+        d, _ = field.query_numpy(verts[s : s + 16])
+        free.append((d >= 0).mean(axis=1))
+        nearest.append(d[:, ::vertex_stride].min(axis=1))
+    return {"non_collision": float(np.concatenate(free).mean()),
+            "supported": float((np.concatenate(nearest) < SUPPORT_M).mean())}
 
 
 def _remove_recording(out_root: Path, rec_name: str) -> None:
