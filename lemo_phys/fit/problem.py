@@ -92,6 +92,9 @@ class InfillTargets:
         speed_mps: foot speed tolerated in frames with contact (LEMO: 0.1 m/s).
         keypoint_scale: optional ``(T, 25)`` factors on the BODY_25 confidences in E_J (Stage 3
             lowers those of keypoints the scene hides, whose detections are guesses; None = 1).
+        hold_distance_m: if set, the sole vertices of a foot in predicted contact that are
+            within this distance (m) of the scene join E_fric's contact set whatever their speed
+            (see :meth:`FitProblem.set_friction_contacts`); None = E_fric's own rule only.
     """
 
     markers67: torch.Tensor
@@ -99,6 +102,7 @@ class InfillTargets:
     contacts: torch.Tensor
     speed_mps: float = 0.1
     keypoint_scale: torch.Tensor | None = None
+    hold_distance_m: float | None = None
 
 
 @dataclass
@@ -157,21 +161,50 @@ class FitProblem:
         #: ``(T, C)`` contact flags of E_fric, fixed per window (None: from the current iterate)
         self.friction_contacts: torch.Tensor | None = None
 
-    def set_friction_contacts(self, params: BodyParams, frames: slice = slice(None)) -> None:
+    def set_friction_contacts(
+        self, params: BodyParams, frames: slice = slice(None), held: torch.Tensor | None = None, held_distance_m: float = 0.03
+    ) -> None:
         """Fix E_fric's contact flags at ``params``: SDF < ``friction_distance_m`` and speed <
         ``friction_speed_mps``. A mask that moves with the iterate makes the energy
-        discontinuous, which stalls L-BFGS's line search."""
+        discontinuous, which stalls L-BFGS's line search.
+
+        Args:
+            params: the motion of ``frames`` the flags are taken from.
+            frames: which frames of the recording.
+            held: optional ``(n, 4)`` bool foot contacts [L heel, R heel, L toe, R toe] (Stage 3's
+                predicted contacts): a sole vertex within ``held_distance_m`` of the scene
+                whose nearest of those four markers is in contact is flagged even when it moves
+                faster than ``friction_speed_mps`` or hovers above ``friction_distance_m``. A
+                planted foot whose 2D evidence is hidden and drifts jitters above the speed gate
+                and off the floor, which would otherwise leave it free to slide.
+            held_distance_m: metres, see ``held``.
+        """
         if self.friction_contacts is None:
             self.friction_contacts = torch.zeros(self.obs.num_frames, len(self.points.contact), dtype=torch.bool)
         with torch.no_grad():
-            cont = self.forward(params).vertices[:, self.points.contact]
+            out = self.forward(params)
+            cont = out.vertices[:, self.points.contact]
             sdf, _ = self.scene.query(cont)
             flags = sdf < self.friction_distance_m
             if np.isfinite(self.friction_speed_mps) and cont.shape[0] > 1:
                 speed = (cont[1:] - cont[:-1]).norm(dim=-1) * self.obs.fps
                 speed = torch.cat([speed, speed[-1:]])  # frame t: x_{t+1} - x_t, as E_fric; the last repeats
                 flags &= speed < self.friction_speed_mps
+            if held is not None:
+                flags |= self.foot_contact_flags(out, held) & (sdf < held_distance_m)
             self.friction_contacts[frames] = flags
+
+    def foot_contact_flags(self, out: BodyOutput, contacts: torch.Tensor) -> torch.Tensor:
+        """``(n, C)`` bool: per contact vertex, the contact label ``contacts (n, 4)`` [L heel,
+        R heel, L toe, R toe] of the nearest of those four markers (in the first frame of
+        ``out``, vertices of :meth:`forward`); gluteus vertices are never flagged."""
+        from lemo_phys.body.markers import FOOT_CONTACT_MARKERS, SSM2_81
+
+        foot_markers = self.points.markers[[SSM2_81.index(n) for n in FOOT_CONTACT_MARKERS]]
+        p_contact = out.vertices[0, self.points.contact]  # (C, 3)
+        p_marker = out.vertices[0, foot_markers]  # (4, 3)
+        channel = torch.cdist(p_contact, p_marker).argmin(dim=1)  # (C,)
+        return contacts.to(torch.bool)[:, channel] & self.points.contact_is_foot[None, :]
 
     def set_depth_reference(self, params: BodyParams, frames: slice = slice(None)) -> None:
         """Use the pelvis camera depth of ``params`` (frames ``frames``) as the depth anchor."""

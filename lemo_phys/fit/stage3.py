@@ -43,6 +43,10 @@ class Stage3Config:
             keeps them. A detector's guess at a hidden joint is biased in a way that persists
             over frames, and lowering it lets the infilled markers speak for those joints; on
             our suite 0.3 made the occluded joints worse (docs/fit.md), so it stays off.
+        hold_distance_m: E_fric also holds the sole vertices of a foot the infiller predicts in
+            contact when they are within this distance (m) of the scene, whatever their speed in
+            the starting motion (:meth:`FitProblem.set_friction_contacts`; not in LEMO, whose
+            E_fric contact set is by distance only); None = off.
     """
 
     margin_m: float = 0.1
@@ -51,6 +55,7 @@ class Stage3Config:
     contact_speed_mps: float = 0.1
     infiller: str | None = None
     occluded_keypoint_weight: float = 1.0
+    hold_distance_m: float | None = 0.03
 
 
 def marker_occlusion(problem: FitProblem, points: np.ndarray, frames: slice = slice(None), margin_m: float = 0.1) -> np.ndarray:
@@ -103,4 +108,5 @@ class InfillProvider:
             contacts=torch.as_tensor(np.asarray(res.contacts)),
             speed_mps=self.config.contact_speed_mps,
             keypoint_scale=kp_scale,
+            hold_distance_m=self.config.hold_distance_m,
         )
