@@ -234,6 +234,10 @@ def test_friction_contact_set_leaves_out_moving_vertices(tiny_rec, anny_model):
     with torch.no_grad():
         flags = problem.foot_contact_flags(problem.forward(params), held)
     assert flags[0].any() and not flags[:, ~problem.points.contact_is_foot].any()
+    with torch.no_grad():  # the infiller's probabilities: in contact above 0.5
+        out = problem.forward(params)
+        assert torch.equal(problem.foot_contact_flags(out, held * 0.6), flags)
+        assert not problem.foot_contact_flags(out, held * 0.4).any()
     assert torch.equal(kept, near & (gated | flags))  # only near-floor vertices, only the right foot's
     assert kept[half:].any() and not (kept[half:] & ~flags[half:]).any()
     problem.set_friction_contacts(params, held=~held, held_distance_m=0.01)  # the left foot, off the floor: nothing added

@@ -195,16 +195,18 @@ class FitProblem:
             self.friction_contacts[frames] = flags
 
     def foot_contact_flags(self, out: BodyOutput, contacts: torch.Tensor) -> torch.Tensor:
-        """``(n, C)`` bool: per contact vertex, the contact label ``contacts (n, 4)`` [L heel,
-        R heel, L toe, R toe] of the nearest of those four markers (in the first frame of
-        ``out``, vertices of :meth:`forward`); gluteus vertices are never flagged."""
+        """``(n, C)`` bool: per contact vertex, whether ``contacts (n, 4)`` [L heel, R heel,
+        L toe, R toe] (bool, or probabilities: in contact above 0.5) has the nearest of those
+        four markers (in the first frame of ``out``, vertices of :meth:`forward`) in contact;
+        gluteus vertices are never flagged."""
         from lemo_phys.body.markers import FOOT_CONTACT_MARKERS, SSM2_81
 
         foot_markers = self.points.markers[[SSM2_81.index(n) for n in FOOT_CONTACT_MARKERS]]
         p_contact = out.vertices[0, self.points.contact]  # (C, 3)
         p_marker = out.vertices[0, foot_markers]  # (4, 3)
         channel = torch.cdist(p_contact, p_marker).argmin(dim=1)  # (C,)
-        return contacts.to(torch.bool)[:, channel] & self.points.contact_is_foot[None, :]
+        in_contact = contacts if contacts.dtype == torch.bool else contacts > 0.5
+        return in_contact[:, channel] & self.points.contact_is_foot[None, :]
 
     def set_depth_reference(self, params: BodyParams, frames: slice = slice(None)) -> None:
         """Use the pelvis camera depth of ``params`` (frames ``frames``) as the depth anchor."""
