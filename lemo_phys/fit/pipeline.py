@@ -56,6 +56,12 @@ def _stage3_weights():
     return _stage2_weights().scaled(infill=500.0, infill_contact=1500.0)
 
 
+#: Stage 3's DCT high-frequency floor (Stage 2: :data:`lemo_phys.fit.temporal.HIGH_FREQUENCY_FLOOR`,
+#: 2e5). Chosen on the v2 benchmark (docs/fit.md): Stage 3 starts from Stage 2 and kept its excess
+#: acceleration power at 4-11 Hz; 6e5 lowered PSKL-J (P,A) 0.933 -> 0.805 with MPJPE 40.0 -> 40.5 mm.
+STAGE3_HIGH_FREQUENCY_FLOOR = 6e5
+
+
 @dataclass(frozen=True)
 class FitConfig:
     """Everything that decides a fit's result (hashed for resuming).
@@ -74,7 +80,7 @@ class FitConfig:
     observations: ObservationConfig = field(default_factory=ObservationConfig)
     stage1: Stage1Config = field(default_factory=Stage1Config)
     stage2: TemporalConfig = field(default_factory=TemporalConfig)
-    stage3: TemporalConfig = field(default_factory=lambda: TemporalConfig(iterations=30, init_sigma_frames=0.0, weights=_stage3_weights()))
+    stage3: TemporalConfig = field(default_factory=lambda: TemporalConfig(iterations=30, init_sigma_frames=0.0, high_frequency_floor=STAGE3_HIGH_FREQUENCY_FLOOR, weights=_stage3_weights()))
     stage3_infill: Stage3Config = field(default_factory=Stage3Config)
     smooth: SmoothTerm = "latent"
     friction: bool = True

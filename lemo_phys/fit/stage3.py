@@ -7,7 +7,9 @@ person mask (so the body's own parts do not count as occluders). Per window, the
 is fine-tuned on the visible markers of this sequence (self-supervised), predicts the
 hidden markers X-hat and the foot contacts C-hat once, and the temporal fit then adds
 E_infill (Eq. 8): L1 between X-hat and the body's markers on occluded markers, and foot
-speed above 0.1 m/s penalised in frames with predicted contact.
+speed above 0.1 m/s penalised in frames with predicted contact. Not in LEMO: E_fric's contact
+set also holds the soles of feet predicted in contact (``Stage3Config.hold_distance_m``), and
+Stage 3 has a stiffer high-frequency floor than Stage 2 (docs/fit.md).
 """
 
 from __future__ import annotations

@@ -1,0 +1,101 @@
+#!/usr/bin/env python
+"""Rerun Stage 3 alone, from a benchmark's saved Stage 2, with other Stage-3 settings.
+
+    python scripts/sweep_stage3.py --suite SUITE_ROOT --bench BENCH_DIR --out DIR \\
+        [--hold-distance 0.03 | --no-hold] [--dct-floor 6e5] [--infill 500] [--infill-contact 1500] ...
+
+``BENCH_DIR`` is a ``scripts/bench_fit.py`` output (``BENCH_DIR/REC/ours/stage{1,2}.npz``). Per
+recording, Stages 1 and 2 are copied into ``DIR/REC`` and Stage 3 is fitted with the given
+settings (the rest are :class:`lemo_phys.fit.pipeline.FitConfig`'s defaults), then evaluated
+against ``gt.npz``. Prints one markdown row of means over the recordings -- MPJPE and occluded
+MPJPE (mm), skating, NonColl, and set-level PSKL-J (P,A) as in ``bench_fit.py`` -- and writes
+``DIR/sweep.json``. This is how the Stage-3 tables in docs/fit.md were measured.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import shutil
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+
+def main() -> None:
+    from lemo_phys.fit.pipeline import FitConfig, STAGE3_HIGH_FREQUENCY_FLOOR
+
+    base = FitConfig()
+    w3 = base.stage3.weights
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--suite", type=Path, required=True)
+    ap.add_argument("--bench", type=Path, required=True, help="bench_fit.py output with REC/ours/stage2.npz")
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--recordings", default=None, help="comma-separated names (default: all in BENCH_DIR)")
+    ap.add_argument("--hold-distance", type=float, default=base.stage3_infill.hold_distance_m, help="m")
+    ap.add_argument("--no-hold", action="store_true", help="hold_distance_m = None (LEMO's E_fric set)")
+    ap.add_argument("--dct-floor", type=float, default=STAGE3_HIGH_FREQUENCY_FLOOR)
+    ap.add_argument("--acceleration-floor", type=float, default=base.stage3.latent_acceleration)
+    ap.add_argument("--infill", type=float, default=w3.infill)
+    ap.add_argument("--infill-contact", type=float, default=w3.infill_contact)
+    ap.add_argument("--fric-tangent", type=float, default=w3.fric_tangent)
+    ap.add_argument("--contact-speed", type=float, default=base.stage3_infill.contact_speed_mps, help="m/s")
+    ap.add_argument("--occluded-keypoint-weight", type=float, default=base.stage3_infill.occluded_keypoint_weight)
+    ap.add_argument("--threads", type=int, default=1)
+    args = ap.parse_args()
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    torch.set_num_threads(args.threads)
+
+    from lemo_phys.body import load_body_model
+    from lemo_phys.errors import InputError
+    from lemo_phys.fit.evaluate import EvalConfig, evaluate_fit
+    from lemo_phys.fit.pipeline import fit_recording
+    from lemo_phys.fit.scene_field import load_scene_field
+    from lemo_phys.metrics import PSKLReference, pskl
+    from lemo_phys.utils.atomic import write_json
+
+    names = args.recordings.split(",") if args.recordings else sorted(p.parent.parent.name for p in args.bench.glob("*/ours/stage2.npz"))
+    if not names:
+        raise SystemExit(f"no REC/ours/stage2.npz under {args.bench}: run scripts/bench_fit.py first")
+    cfg = replace(
+        base,
+        stage3=replace(base.stage3, high_frequency_floor=args.dct_floor, latent_acceleration=args.acceleration_floor,
+                       weights=w3.scaled(infill=args.infill, infill_contact=args.infill_contact, fric_tangent=args.fric_tangent)),
+        stage3_infill=replace(base.stage3_infill, hold_distance_m=None if args.no_hold else args.hold_distance,
+                              contact_speed_mps=args.contact_speed, occluded_keypoint_weight=args.occluded_keypoint_weight),
+    )  # fmt: skip
+    model = load_body_model("anny")
+    reference = PSKLReference.load()
+    per, joints = {}, []
+    for name in names:
+        rec = args.suite / "recordings" / name
+        scene = args.suite / "scenes" / f"{name.split('_')[0]}.ply"
+        if not (rec / "gt.npz").is_file() or not scene.is_file():
+            raise SystemExit(f"{name}: {rec / 'gt.npz'} or {scene} missing: --suite must be the suite --bench was run on")
+        out = args.out / name
+        out.mkdir(parents=True, exist_ok=True)
+        for s in (1, 2):
+            if not (out / f"stage{s}.npz").exists():
+                shutil.copy(args.bench / name / "ours" / f"stage{s}.npz", out / f"stage{s}.npz")
+        sdf = load_scene_field(scene)
+        try:
+            fit_recording(rec, out, scene, config=cfg, model=model, scene_field=sdf)
+        except InputError as e:
+            raise SystemExit(f"{name}: {e}") from None
+        ev = evaluate_fit(out, rec, sdf, model, EvalConfig(files=("stage3.npz",)))
+        per[name] = ev["stages"]["stage3"]
+        joints.append(np.load(out / "stage3.npz")["joints"])
+    mean = {k: float(np.nanmean([per[n][k] for n in names])) for k in ("MPJPE_m", "MPJPE_occluded_m", "skating_ratio", "NonColl")}
+    mean["PSKL_J_PA"], mean["PSKL_J_AP"] = pskl(joints, reference.joints, reference.config)
+    settings = {k: v for k, v in vars(args).items() if k not in ("suite", "bench", "out", "recordings", "threads")}
+    write_json(args.out / "sweep.json", {"settings": settings, "recordings": names, "mean": mean, "per_recording": per})
+    print("| settings | MPJPE mm | occl. MPJPE mm | skating | NonColl | PSKL-J (P,A) |")
+    print("|---|---|---|---|---|---|")
+    print(f"| {settings} | {1000 * mean['MPJPE_m']:.1f} | {1000 * mean['MPJPE_occluded_m']:.1f} | "
+          f"{mean['skating_ratio']:.4f} | {mean['NonColl']:.4f} | {mean['PSKL_J_PA']:.3f} |")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
