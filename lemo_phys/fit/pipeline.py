@@ -51,9 +51,11 @@ def _stage3_weights():
     from lemo_phys.fit.temporal import _stage2_weights
 
     # E_infill (Eq. 8): L1 (m) on occluded markers; foot speed above 0.1 m/s in predicted contact (m/s).
-    # Chosen on the benchmark (docs/fit.md): a larger L1 weight pulls occluded joints onto the
-    # infiller's less accurate markers; a larger contact weight holds mispredicted feet.
-    return _stage2_weights().scaled(infill=500.0, infill_contact=1500.0)
+    # Chosen on the benchmark (docs/fit.md): with window-level visibility (Stage3Config.
+    # window_hidden_fraction) the infilled markers are good enough for L1 2000 (500 before);
+    # 4000 pulled the idle recording's joints onto them too hard; a larger contact weight holds
+    # mispredicted feet.
+    return _stage2_weights().scaled(infill=2000.0, infill_contact=1500.0)
 
 
 #: Stage 3's DCT high-frequency floor (Stage 2: :data:`lemo_phys.fit.temporal.HIGH_FREQUENCY_FLOOR`,

@@ -8,8 +8,10 @@ is fine-tuned on the visible markers of this sequence (self-supervised), predict
 hidden markers X-hat and the foot contacts C-hat once, and the temporal fit then adds
 E_infill (Eq. 8): L1 between X-hat and the body's markers on occluded markers, and foot
 speed above 0.1 m/s penalised in frames with predicted contact. Not in LEMO: E_fric's contact
-set also holds the soles of feet predicted in contact (``Stage3Config.hold_distance_m``), and
-Stage 3 has a stiffer high-frequency floor than Stage 2 (docs/fit.md).
+set also holds the soles of feet predicted in contact (``Stage3Config.hold_distance_m``), a
+marker hidden in more than a tenth of a window is hidden in all of it
+(``Stage3Config.window_hidden_fraction``), and Stage 3 has a stiffer high-frequency floor than
+Stage 2 (docs/fit.md).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import torch
 
 from lemo_phys.body.markers import SSM2_67, SSM2_81
 from lemo_phys.body.model import BodyParams
+from lemo_phys.errors import InputError
 from lemo_phys.fit.body_points import body25_points, depth_hidden, in_person_mask
 from lemo_phys.fit.problem import FitProblem, InfillTargets
 from lemo_phys.fit.windows import Window
@@ -49,6 +52,11 @@ class Stage3Config:
             contact when they are within this distance (m) of the scene, whatever their speed in
             the starting motion (:meth:`FitProblem.set_friction_contacts`; not in LEMO, whose
             E_fric contact set is by distance only); None = off.
+        window_hidden_fraction: a marker the depth test hides in more than this fraction of a
+            window's frames counts as hidden in all of them, both for the infiller's input and
+            for E_infill's L1 (:func:`window_unobserved`; not in LEMO); None = per frame, as LEMO.
+            On the benchmark the infiller's error on the hidden markers, fed Stage 2's body, fell
+            from 16.0 to 8.4 cm (SynDemo07) and 19.8 to 12.9 cm (SynRoom02) with 0.1.
     """
 
     margin_m: float = 0.1
@@ -58,6 +66,13 @@ class Stage3Config:
     infiller: str | None = None
     occluded_keypoint_weight: float = 1.0
     hold_distance_m: float | None = 0.03
+    window_hidden_fraction: float | None = 0.1
+
+    def __post_init__(self) -> None:
+        if self.window_hidden_fraction is not None and not 0.0 <= self.window_hidden_fraction < 1.0:
+            raise InputError(f"window_hidden_fraction must be in [0, 1) or None, got {self.window_hidden_fraction}")
+        if self.hold_distance_m is not None and not self.hold_distance_m > 0:
+            raise InputError(f"hold_distance_m must be > 0 m or None, got {self.hold_distance_m}")
 
 
 def marker_occlusion(problem: FitProblem, points: np.ndarray, frames: slice = slice(None), margin_m: float = 0.1) -> np.ndarray:
@@ -70,6 +85,21 @@ def marker_occlusion(problem: FitProblem, points: np.ndarray, frames: slice = sl
     hidden, _ = depth_hidden(points, obs.depth[frames], obs.calibration, obs.T_world_camera, margin_m)
     on_person = in_person_mask(points, obs.masks[frames], obs.mask_downsample, problem.projector)
     return hidden & ~on_person
+
+
+def window_unobserved(occluded: np.ndarray, fraction: float | None) -> np.ndarray:
+    """``(T, M)`` bool: ``occluded (T, M)`` plus, for every marker occluded in more than
+    ``fraction`` of the window's T frames, all its frames (None = ``occluded`` unchanged).
+
+    Visibility is tested on the current estimate, so a marker near an occluder's edge flickers:
+    in the frames where the test calls it visible, its position is the estimate's (fitted to
+    the same weak evidence), and the infiller takes it as an observation."""
+    occ = np.asarray(occluded, bool)
+    if fraction is None:
+        return occ.copy()
+    if not 0.0 <= fraction < 1.0:
+        raise InputError(f"window_hidden_fraction must be in [0, 1), got {fraction}")
+    return occ | (occ.mean(0, keepdims=True) > fraction)
 
 
 class InfillProvider:
@@ -93,8 +123,9 @@ class InfillProvider:
         self.occluded_all[sl] = occ81
         idx67 = [SSM2_81.index(n) for n in SSM2_67]
         m67, occ67 = m81[:, idx67], occ81[:, idx67]
+        unobserved = window_unobserved(occ67, self.config.window_hidden_fraction)
         res = self.infiller.infill(
-            m67, ~occ67, finetune_steps=self.config.finetune_steps, finetune_lr=self.config.finetune_lr
+            m67, ~unobserved, finetune_steps=self.config.finetune_steps, finetune_lr=self.config.finetune_lr
         )
         kp_scale = None
         if self.config.occluded_keypoint_weight != 1.0:
@@ -102,11 +133,12 @@ class InfillProvider:
                 kp = body25_points(self.problem.forward(params), self.problem.points).double().numpy()
             kp_occ = marker_occlusion(self.problem, kp, sl, self.config.margin_m)
             kp_scale = torch.as_tensor(np.where(kp_occ, self.config.occluded_keypoint_weight, 1.0), dtype=torch.float32)
-        self.stats.append({"window": w.index, "occluded_fraction": float(occ67.mean())})
-        log.info("%s stage 3 window %d: %.1f%% of markers occluded", self.problem.obs.name, w.index, 100 * occ67.mean())
+        self.stats.append({"window": w.index, "occluded_fraction": float(occ67.mean()), "infilled_fraction": float(unobserved.mean())})
+        log.info("%s stage 3 window %d: %.1f%% of markers occluded, %.1f%% infilled", self.problem.obs.name, w.index,
+                 100 * occ67.mean(), 100 * unobserved.mean())  # fmt: skip
         return InfillTargets(
             markers67=torch.as_tensor(np.asarray(res.markers), dtype=torch.float32),
-            occluded=torch.as_tensor(occ67),
+            occluded=torch.as_tensor(unobserved),
             contacts=torch.as_tensor(np.asarray(res.contacts)),
             speed_mps=self.config.contact_speed_mps,
             keypoint_scale=kp_scale,
