@@ -25,7 +25,7 @@ import torch
 
 
 def main() -> None:
-    from lemo_phys.fit.pipeline import FitConfig, STAGE3_HIGH_FREQUENCY_FLOOR
+    from lemo_phys.fit.pipeline import FitConfig
 
     base = FitConfig()
     w3 = base.stage3.weights
@@ -36,7 +36,7 @@ def main() -> None:
     ap.add_argument("--recordings", default=None, help="comma-separated names (default: all in BENCH_DIR)")
     ap.add_argument("--hold-distance", type=float, default=base.stage3_infill.hold_distance_m, help="m")
     ap.add_argument("--no-hold", action="store_true", help="hold_distance_m = None (LEMO's E_fric set)")
-    ap.add_argument("--dct-floor", type=float, default=STAGE3_HIGH_FREQUENCY_FLOOR)
+    ap.add_argument("--dct-floor", type=float, default=base.stage3.high_frequency_floor)
     ap.add_argument("--acceleration-floor", type=float, default=base.stage3.latent_acceleration)
     ap.add_argument("--infill", type=float, default=w3.infill)
     ap.add_argument("--infill-contact", type=float, default=w3.infill_contact)

@@ -229,7 +229,7 @@ def test_friction_contact_set_leaves_out_moving_vertices(tiny_rec, anny_model):
     # Stage 3's predicted contacts hold one foot's soles despite the speed gate
     held = torch.zeros(T, 4, dtype=torch.bool)
     held[:, [1, 3]] = True  # the right foot (the one on the floor in this pose)
-    problem.set_friction_contacts(params, held=held, held_distance_m=0.01)
+    problem.set_friction_contacts(params, held=(held, 0.01))
     kept = problem.friction_contacts
     with torch.no_grad():
         flags = problem.foot_contact_flags(problem.forward(params), held)
@@ -240,13 +240,13 @@ def test_friction_contact_set_leaves_out_moving_vertices(tiny_rec, anny_model):
         assert not problem.foot_contact_flags(out, held * 0.4).any()
     assert torch.equal(kept, near & (gated | flags))  # only near-floor vertices, only the right foot's
     assert kept[half:].any() and not (kept[half:] & ~flags[half:]).any()
-    problem.set_friction_contacts(params, held=~held, held_distance_m=0.01)  # the left foot, off the floor: nothing added
+    problem.set_friction_contacts(params, held=(~held, 0.01))  # the left foot, off the floor: nothing added
     assert torch.equal(problem.friction_contacts, gated)
-    # a held foot hovering 2 cm up joins within held_distance_m only
+    # a held foot hovering 2 cm up joins only within the held distance
     lifted = dataclasses.replace(params, transl=params.transl + torch.tensor([0.0, 0.0, 0.02]))
-    problem.set_friction_contacts(lifted, held=held, held_distance_m=0.01)
+    problem.set_friction_contacts(lifted, held=(held, 0.01))
     assert not problem.friction_contacts.any()
-    problem.set_friction_contacts(lifted, held=held, held_distance_m=0.05)
+    problem.set_friction_contacts(lifted, held=(held, 0.05))
     assert problem.friction_contacts.any() and not (problem.friction_contacts & ~flags).any()
 
 

@@ -161,9 +161,7 @@ class FitProblem:
         #: ``(T, C)`` contact flags of E_fric, fixed per window (None: from the current iterate)
         self.friction_contacts: torch.Tensor | None = None
 
-    def set_friction_contacts(
-        self, params: BodyParams, frames: slice = slice(None), held: torch.Tensor | None = None, held_distance_m: float = 0.03
-    ) -> None:
+    def set_friction_contacts(self, params: BodyParams, frames: slice = slice(None), held: tuple[torch.Tensor, float] | None = None) -> None:
         """Fix E_fric's contact flags at ``params``: SDF < ``friction_distance_m`` and speed <
         ``friction_speed_mps``. A mask that moves with the iterate makes the energy
         discontinuous, which stalls L-BFGS's line search.
@@ -171,13 +169,13 @@ class FitProblem:
         Args:
             params: the motion of ``frames`` the flags are taken from.
             frames: which frames of the recording.
-            held: optional ``(n, 4)`` bool foot contacts [L heel, R heel, L toe, R toe] (Stage 3's
-                predicted contacts): a sole vertex within ``held_distance_m`` of the scene
-                whose nearest of those four markers is in contact is flagged even when it moves
-                faster than ``friction_speed_mps`` or hovers above ``friction_distance_m``. A
-                planted foot whose 2D evidence is hidden and drifts jitters above the speed gate
-                and off the floor, which would otherwise leave it free to slide.
-            held_distance_m: metres, see ``held``.
+            held: optional ``(contacts, distance_m)``: ``(n, 4)`` foot contacts [L heel, R heel,
+                L toe, R toe] (Stage 3's predicted contacts) and a distance in metres. A sole
+                vertex within that distance of the scene whose nearest of those four markers is
+                in contact is flagged even when it moves faster than ``friction_speed_mps`` or
+                hovers above ``friction_distance_m``. A planted foot whose 2D evidence is hidden
+                and drifts jitters above the speed gate and off the floor, which would otherwise
+                leave it free to slide.
         """
         if self.friction_contacts is None:
             self.friction_contacts = torch.zeros(self.obs.num_frames, len(self.points.contact), dtype=torch.bool)
@@ -191,7 +189,8 @@ class FitProblem:
                 speed = torch.cat([speed, speed[-1:]])  # frame t: x_{t+1} - x_t, as E_fric; the last repeats
                 flags &= speed < self.friction_speed_mps
             if held is not None:
-                flags |= self.foot_contact_flags(out, held) & (sdf < held_distance_m)
+                contacts, distance_m = held
+                flags |= self.foot_contact_flags(out, contacts) & (sdf < distance_m)
             self.friction_contacts[frames] = flags
 
     def foot_contact_flags(self, out: BodyOutput, contacts: torch.Tensor) -> torch.Tensor:

@@ -208,10 +208,8 @@ def fit_temporal(
             if config.friction_warmup_iterations > 0:
                 no_fric = weights.scaled(fric_normal=0.0, fric_tangent=0.0)
                 minimise([go, tr, bp], lambda: problem.energy(current(), no_fric, frames=sl, infill=targets, anchor=anchor), config.friction_warmup_iterations, f"{label} (before friction)")
-            if targets is not None and targets.hold_distance_m is not None:
-                problem.set_friction_contacts(current().detach(), sl, held=targets.contacts, held_distance_m=targets.hold_distance_m)
-            else:
-                problem.set_friction_contacts(current().detach(), sl)
+            hold = targets is not None and targets.hold_distance_m is not None
+            problem.set_friction_contacts(current().detach(), sl, held=(targets.contacts, targets.hold_distance_m) if hold else None)
         terms = minimise([go, tr, bp], lambda: problem.energy(current(), weights, frames=sl, infill=targets, anchor=anchor), config.iterations, label)
         log.info("%s %s window %d (frames %d-%d): %s", problem.obs.name, what, w.index, w.start, w.stop - 1, {a: f"{b:.4g}" for a, b in terms.items()})
         params = current().detach()
