@@ -35,29 +35,39 @@ def run_retarget(
     baseline: bool = False,
     video_stride: int = 3,
     physics_report: bool = True,
+    fps: float | None = None,
 ) -> dict:
-    """Retarget ``motion_path`` and write every output into ``out``; returns the checks dict."""
+    """Retarget ``motion_path`` and write every output into ``out``; returns the checks dict.
+
+    ``fps``: frame rate of the robot outputs (npz, pkl, csv), resampled from the motion's
+    (:func:`lemo_phys.retarget.export.resample_result`); None keeps the motion's rate.
+    The checks, the physics report and the video use the motion's own rate.
+    """
     from lemo_phys.io.amass import read_amass
     from lemo_phys.retarget.checks import robot_checks
-    from lemo_phys.retarget.export import write_csv, write_gmr_pickle, write_robot_npz, write_scene_xml
+    from lemo_phys.retarget.export import resample_result, resample_times, write_csv, write_gmr_pickle, write_robot_npz, write_scene_xml
     from lemo_phys.retarget.pipeline import RetargetConfig, retarget_motion
     from lemo_phys.retarget.robots import load_robot
     from lemo_phys.utils.atomic import write_json
 
     from lemo_phys.io.amass import check_metres
 
+    if fps is not None:
+        resample_times(2, 30.0, float(fps))  # a bad --fps fails before any heavy work
     motion = check_metres(read_amass(motion_path), str(motion_path))
     rob = load_robot(robot, robot_path)
     cfg = RetargetConfig.baseline() if baseline else RetargetConfig()
     result = retarget_motion(motion, rob, scene, cfg, frames=_parse_frames(frames))
     out.mkdir(parents=True, exist_ok=True)
-    write_robot_npz(out / "robot_motion.npz", result)
-    write_gmr_pickle(out / "robot_motion.pkl", result)
-    write_csv(out / "robot_motion.csv", result)
-    write_scene_xml(out / "robot_scene.xml", result)
+    exported = resample_result(result, fps) if fps is not None else result
+    write_robot_npz(out / "robot_motion.npz", exported)
+    write_gmr_pickle(out / "robot_motion.pkl", exported)
+    write_csv(out / "robot_motion.csv", exported)
+    write_scene_xml(out / "robot_scene.xml", exported)
     checks = robot_checks(result)
     checks["inputs"] = {"motion": str(motion_path), "robot": rob.config.name, "mjcf": str(rob.config.mjcf_path), "scene": str(scene) if scene else None, "method": "baseline" if baseline else "contact+scene-aware", "decomposition": result.world.decomposition}
     checks["timings_s"] = result.timings
+    checks["outputs_fps"] = {"motion_fps": float(result.fps), "robot_outputs_fps": float(exported.fps), "robot_output_frames": int(len(exported.qpos))}
     if physics_report:
         _physics_report(result, out, checks)
     write_json(out / "robot_checks.json", checks)
@@ -102,14 +112,16 @@ def register(app: typer.Typer) -> None:
         baseline: bool = typer.Option(False, "--baseline", help="Plain per-frame IK without contact/scene handling (for comparison)."),
         video_stride: int = typer.Option(3, "--video-stride", min=1, help="Render every N-th frame."),
         physics_report: bool = typer.Option(True, "--physics-report/--no-physics-report", help="Also run the shared physics checks (lemo_phys.physics.checks) on the robot motion and write report.html."),
+        fps: float = typer.Option(None, "--fps", min=1.0, max=1000.0, help="Frame rate of robot_motion.npz/.pkl/.csv (e.g. 30, 50, 60; quaternions slerped, joints interpolated). Default: the motion's rate."),
     ) -> None:
         """Retarget a body-model motion to a humanoid robot (contact- and scene-aware IK with mink).
 
         Writes robot_motion.npz (qpos, root quaternion WXYZ), robot_motion.pkl (GMR layout,
-        root_rot XYZW), robot_motion.csv (Unitree layout, quaternion XYZW), robot_scene.xml,
+        root_rot XYZW), robot_motion.csv (Unitree/BeyondMimic layout, no header, quaternion XYZW; columns and fps
+        in robot_motion.csv.json), robot_scene.xml,
         robot_checks.json, report.html (shared physics checks) and retarget.mp4.
         """
-        checks = run_retarget(motion, robot, out, robot_path, scene, frames, not no_video, baseline, video_stride, physics_report)
+        checks = run_retarget(motion, robot, out, robot_path, scene, frames, not no_video, baseline, video_stride, physics_report, fps=fps)
         s = checks["summary"]
         typer.echo(
             f"{checks['robot']}: {s['frames']} frames, IK {s['ik_frames_per_s']:.0f} frames/s, joint-limit violations {s['joint_limit_violations']}, "

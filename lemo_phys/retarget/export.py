@@ -6,13 +6,21 @@
 * GMR-compatible pickle: ``fps``, ``root_pos (T, 3)``, ``root_rot (T, 4)`` quaternion
   **XYZW**, ``dof_pos (T, n)``, ``local_body_pos (T, B, 3)`` body positions in the root
   frame, ``link_body_list`` (B body names).
-* Unitree-style CSV: one row per frame, header ``root_x,root_y,root_z,root_qx,root_qy,
-  root_qz,root_qw,<joint names>`` (quaternion **XYZW**, as Unitree's retargeted datasets).
+* Unitree/BeyondMimic-style CSV: one row per frame, **no header** (``np.loadtxt(f,
+  delimiter=",")`` reads it, as ``csv_to_npz.py`` of BeyondMimic and unitree_rl_lab do):
+  root xyz (m), root quaternion **XYZW**, joint angles (rad) in the robot's joint order. The
+  column names, frame rate, quaternion order and robot are in the sidecar
+  ``<name>.csv.json`` (:func:`csv_sidecar`); the CSV itself carries no frame rate, so pass
+  the sidecar's ``fps`` as the loader's ``--input_fps``.
+* :func:`resample_result` resamples a result to another frame rate (``--fps``): root
+  position and hinge/slide joints interpolated linearly, free/ball-joint quaternions slerped,
+  contacts from the nearest source frame; velocities recomputed.
 * ``robot_scene.xml``: the robot in the scene as MJCF (loads with ``MjModel.from_xml_path``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import pickle
@@ -21,7 +29,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from lemo_phys.utils.atomic import write_bytes, write_npz, write_text
+from lemo_phys.errors import InputError
+from lemo_phys.utils.atomic import write_bytes, write_json, write_npz, write_text
 
 CONVENTIONS = {
     "up": "z",
@@ -95,18 +104,124 @@ def write_gmr_pickle(path: str | Path, result) -> Path:
 
 
 def csv_header(joint_names: tuple[str, ...]) -> list[str]:
-    """Column names of the Unitree-style CSV (quaternion XYZW)."""
+    """Column names of the Unitree-style CSV (quaternion XYZW); they are in the sidecar, not the CSV."""
     return ["root_x", "root_y", "root_z", "root_qx", "root_qy", "root_qz", "root_qw", *joint_names]
 
 
+def csv_rows(qpos: np.ndarray) -> np.ndarray:
+    """``(T, 7 + n)`` CSV rows of ``qpos (T, nq)``: root xyz, root quaternion XYZW, joints."""
+    return np.concatenate([qpos[:, :3], wxyz_to_xyzw(qpos[:, 3:7]), qpos[:, 7:]], axis=1)
+
+
+def sidecar_path(csv_path: str | Path) -> Path:
+    """The sidecar JSON of a CSV: ``robot_motion.csv`` -> ``robot_motion.csv.json``."""
+    csv_path = Path(csv_path)
+    return csv_path.with_name(csv_path.name + ".json")
+
+
+def csv_sidecar(result, csv_name: str) -> dict:
+    """What the header-less CSV's columns mean, its frame rate and quaternion order."""
+    names = csv_header(result.robot.joint_names)
+    return {
+        "file": csv_name,
+        "format": "unitree-beyondmimic-csv",
+        "header": False,
+        "delimiter": ",",
+        "fps": float(result.fps),
+        "frames": int(len(result.qpos)),
+        "duration_s": float((len(result.qpos) - 1) / result.fps),
+        "robot": result.robot.config.name,
+        "columns": names,
+        "quaternion_order": "xyzw",
+        "root_quaternion_columns": [3, 4, 5, 6],
+        "joint_columns_start": 7,
+        "joint_names": list(result.robot.joint_names),
+        "units": "metres, radians",
+        "up": "z",
+        "load": "np.loadtxt(path, delimiter=',') -> root xyz [:, :3], root quat xyzw [:, 3:7], joints [:, 7:]; "
+        "pass fps as csv_to_npz.py --input_fps",
+    }
+
+
 def write_csv(path: str | Path, result) -> Path:
-    """Unitree-style CSV: header row, then root xyz, root quaternion XYZW, joint angles (rad)."""
-    q = result.qpos
-    rows = np.concatenate([q[:, :3], wxyz_to_xyzw(q[:, 3:7]), q[:, 7:]], axis=1)
+    """Header-less Unitree/BeyondMimic CSV (root xyz, root quaternion XYZW, joint angles rad)
+    plus its sidecar ``<path>.json`` (:func:`csv_sidecar`). Returns the CSV path."""
+    path = Path(path)
     buf = io.StringIO()
-    buf.write(",".join(csv_header(result.robot.joint_names)) + "\n")
-    np.savetxt(buf, rows, delimiter=",", fmt="%.6f")
-    return write_text(path, buf.getvalue())
+    np.savetxt(buf, csv_rows(result.qpos), delimiter=",", fmt="%.6f")
+    write_text(path, buf.getvalue())
+    write_json(sidecar_path(path), csv_sidecar(result, path.name))
+    return path
+
+
+def _slerp(q0: np.ndarray, q1: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """Shortest-path slerp of unit quaternions ``(N, 4)`` (any component order) by ``a (N,)``."""
+    q0 = q0 / np.linalg.norm(q0, axis=1, keepdims=True)
+    q1 = q1 / np.linalg.norm(q1, axis=1, keepdims=True)
+    dot = np.sum(q0 * q1, axis=1)
+    q1 = np.where(dot[:, None] < 0, -q1, q1)
+    dot = np.clip(np.abs(dot), -1.0, 1.0)
+    theta = np.arccos(dot)
+    sin = np.sin(theta)
+    small = sin < 1e-8
+    safe = np.where(small, 1.0, sin)
+    w0 = np.where(small, 1.0 - a, np.sin((1.0 - a) * theta) / safe)
+    w1 = np.where(small, a, np.sin(a * theta) / safe)
+    out = w0[:, None] * q0 + w1[:, None] * q1
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+def resample_times(n_frames: int, fps_in: float, fps_out: float) -> np.ndarray:
+    """Source-frame coordinates (fractional indices) of the ``fps_out`` frames spanning
+    ``n_frames`` frames at ``fps_in``: ``0, fps_in/fps_out, ...``, the last one included
+    when it lands on the output grid."""
+    if not (np.isfinite(fps_out) and fps_out > 0):
+        raise InputError(f"--fps must be a positive frame rate, got {fps_out}")
+    if n_frames < 1:
+        raise InputError("cannot resample a motion with no frames")
+    duration = (n_frames - 1) / fps_in
+    n = int(np.floor(duration * fps_out + 1e-6)) + 1
+    return np.minimum(np.arange(n) * (fps_in / fps_out), n_frames - 1)
+
+
+def resample_qpos(model: mujoco.MjModel, qpos: np.ndarray, fps_in: float, fps_out: float) -> np.ndarray:
+    """``qpos (T, nq)`` at ``fps_in`` -> ``(T', nq)`` at ``fps_out``: positions and hinge/slide
+    angles interpolated linearly, free- and ball-joint quaternions (WXYZ) slerped."""
+    x = resample_times(len(qpos), fps_in, fps_out)
+    i0 = np.floor(x).astype(int)
+    i1 = np.minimum(i0 + 1, len(qpos) - 1)
+    a = x - i0
+    out = qpos[i0] * (1.0 - a[:, None]) + qpos[i1] * a[:, None]
+    for j in range(model.njnt):
+        adr = int(model.jnt_qposadr[j])
+        typ = model.jnt_type[j]
+        if typ == mujoco.mjtJoint.mjJNT_FREE:
+            sl = slice(adr + 3, adr + 7)
+        elif typ == mujoco.mjtJoint.mjJNT_BALL:
+            sl = slice(adr, adr + 4)
+        else:
+            continue
+        out[:, sl] = _slerp(qpos[i0, sl], qpos[i1, sl], a)
+    return out
+
+
+def resample_result(result, fps: float):
+    """A copy of ``result`` (a :class:`~lemo_phys.retarget.pipeline.RetargetResult`) at ``fps``:
+    ``qpos`` resampled (:func:`resample_qpos`), ``qvel`` recomputed, ``contacts`` from the
+    nearest source frame. Only the motion is resampled: ``targets``, ``free_points`` and the
+    timings stay at the source rate (the checks run on the source result)."""
+    from lemo_phys.retarget.ik import qvel_from_qpos
+
+    fps = float(fps)
+    if abs(fps - float(result.fps)) < 1e-9:
+        return result
+    model = result.robot.model
+    qpos = resample_qpos(model, result.qpos, float(result.fps), fps)
+    x = resample_times(len(result.qpos), float(result.fps), fps)
+    nearest = np.minimum(np.rint(x).astype(int), len(result.qpos) - 1)
+    return dataclasses.replace(
+        result, fps=fps, qpos=qpos, qvel=qvel_from_qpos(model, qpos, fps), contacts=np.asarray(result.contacts)[nearest]
+    )
 
 
 def write_scene_xml(path: str | Path, result) -> Path:
