@@ -55,7 +55,7 @@ def ingest(
 
 
 @app.command("body-figure")
-@_user_errors
+@_user_errors(out_dirs=(), out_files=("out",))
 def body_figure(
     out: Path = typer.Option(Path("body_markers.png"), "--out", help="PNG to write."),
     body_model: str = typer.Option("anny", "--body-model"),
@@ -87,7 +87,7 @@ def _scene_from_arg(spec: str):
 
 
 @app.command()
-@_user_errors
+@_user_errors(out_dirs=("out",), out_files=("sheet",))
 def synth(
     clip: Path = typer.Option(..., "--clip", exists=True, dir_okay=False, help="Body-model motion clip (npz from `lemo-phys ingest`)."),
     out: Path = typer.Option(..., "--out", help="PROX-layout dataset root to write into."),

@@ -65,7 +65,7 @@ def register(app: typer.Typer) -> None:
         typer.echo(f"fit record: {out / 'fit.json'}")
 
     @app.command("eval")
-    @user_errors
+    @user_errors(out_dirs=(), out_files=("out",))
     def evaluate(
         fit_dir: Path = typer.Argument(..., help="A `lemo-phys fit` output folder."),
         gt: Optional[Path] = typer.Option(None, "--gt", help="The recording folder (its gt.npz gives ground truth when synthetic)."),

@@ -404,11 +404,14 @@ def load_gt(rec_dir: str | Path) -> dict[str, Any]:
     path = Path(rec_dir) / GT_FILE
     if not path.is_file():
         raise InputError(f"{path}: ground-truth file not found")
-    with np.load(path, allow_pickle=False) as data:
-        out: dict[str, Any] = {k: data[k] for k in data.files}
-    for key in list(out):
-        if key.endswith("_json") or key == "conventions":
-            out[key] = json.loads(str(out[key]))
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            out: dict[str, Any] = {k: data[k] for k in data.files}
+        for key in list(out):
+            if key.endswith("_json") or key == "conventions":
+                out[key] = json.loads(str(out[key]))
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:
+        raise InputError(f"{path}: truncated or corrupt ground-truth file ({type(exc).__name__}: {exc}); synthesise the recording again") from None
     return out
 
 
