@@ -115,12 +115,18 @@ def synth(
     from lemo_phys.synth.recording import synthesize_recording
     from lemo_phys.synth.render import RenderConfig
 
+    from lemo_phys.utils.validate import check_motion_dtypes, check_motion_values
+
     motion = read_amass(clip)
+    check_motion_dtypes(clip)  # floats, Anny betas in [0, 1], sane rotations
+    check_motion_values(motion, str(clip))
     if frames:
         try:
             start, stop = (int(x) for x in frames.split(":"))
         except ValueError:
             raise InputError(f"--frames must be START:STOP (integers), got {frames!r}") from None
+        if not 0 <= start < stop <= motion.n_frames:
+            raise InputError(f"--frames {frames}: needs 0 <= START < STOP <= {motion.n_frames} (the frames of {clip})")
         motion = slice_motion(motion, start, stop)
     rec_dir = synthesize_recording(
         motion,

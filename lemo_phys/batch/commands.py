@@ -48,6 +48,11 @@ def register(app: typer.Typer) -> None:
         """
         import os
 
+        from lemo_phys.utils.validate import check_count
+
+        check_count(frames, "--frames", 0)
+        check_count(retries, "--retries", 0)
+        check_count(jobs, "--jobs", 1)
         from lemo_phys.batch.run import run_batch
         from lemo_phys.batch.worker import BatchConfig
 

@@ -207,6 +207,9 @@ def _run_motion(item: BatchItem, item_dir: Path, cfg: BatchConfig) -> tuple[dict
     failed: list[str] = []
     outputs: dict[str, str] = {}
     _maybe_crash(cfg.crash_once_marker)
+    from lemo_phys.utils.validate import read_motion_checked
+
+    read_motion_checked(item.path)  # metres, float storage, Anny betas in [0, 1], sane rotations
     if cfg.physics:
         from lemo_phys.physics.pipeline import run_physics
 

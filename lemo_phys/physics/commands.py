@@ -24,6 +24,10 @@ def register(app: typer.Typer) -> None:
         threshold: float = typer.Option(0.05, "--threshold", help="CoACD concavity threshold of the scene's convex decomposition."),
     ) -> None:
         """MJCF humanoid + convex-decomposed scene + the motion as MuJoCo qpos (root quaternion wxyz)."""
+        from lemo_phys.utils.validate import check_number, read_motion_checked
+
+        check_number(threshold, "--threshold", above=0.0, maximum=1.0)
+        read_motion_checked(motion)  # metres, float storage, Anny betas in [0, 1], sane rotations
         from lemo_phys.physics.world import export_mjcf
 
         res = export_mjcf(motion, out, scene, geometry=geometry, joints=joints, model_path=model_path, threshold=threshold)
@@ -48,6 +52,14 @@ def register(app: typer.Typer) -> None:
         """Physics checks (penetration, ghost force, skating, floating, balance, tracking) -> report.json + report.html."""
         import json
 
+        from lemo_phys.utils.validate import check_count, check_number, read_motion_checked
+
+        check_number(mu, "--mu", minimum=0.0)  # NaN would silently change the ghost-force verdict
+        check_count(frames, "--frames", 0)
+        if iterations is not None:
+            check_count(iterations, "--iterations", 1)
+        for path in motions:
+            read_motion_checked(path)  # metres, float storage, Anny betas in [0, 1], sane rotations
         from lemo_phys.physics.pipeline import run_physics
         from lemo_phys.utils.atomic import json_default
 

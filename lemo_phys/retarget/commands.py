@@ -19,9 +19,14 @@ def _parse_frames(frames: str | None):
         return None
     try:
         a, b = frames.split(":")
-        return slice(int(a) if a else None, int(b) if b else None)
+        sl = slice(int(a) if a else None, int(b) if b else None)
     except ValueError:
         raise InputError(f"--frames must look like START:STOP (e.g. 0:120), got {frames!r}") from None
+    if (sl.start is not None and sl.start < 0) or (sl.stop is not None and sl.stop < 0):
+        raise InputError(f"--frames START:STOP takes frame numbers >= 0, got {frames!r}")
+    if sl.start is not None and sl.stop is not None and sl.stop <= sl.start:
+        raise InputError(f"--frames START:STOP needs STOP > START, got {frames!r}")
+    return sl
 
 
 def run_retarget(
@@ -54,7 +59,12 @@ def run_retarget(
 
     if fps is not None:
         resample_times(2, 30.0, float(fps))  # a bad --fps fails before any heavy work
+    from lemo_phys.utils.validate import check_motion_dtypes, check_motion_values
+
+    _parse_frames(frames)  # a bad --frames fails before any heavy work
     motion = check_metres(read_amass(motion_path), str(motion_path))
+    check_motion_dtypes(motion_path)  # floats, Anny betas in [0, 1], sane rotations
+    check_motion_values(motion, str(motion_path))
     rob = load_robot(robot, robot_path)
     cfg = RetargetConfig.baseline() if baseline else RetargetConfig()
     result = retarget_motion(motion, rob, scene, cfg, frames=_parse_frames(frames))

@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import math
 import os
 import tempfile
 from collections.abc import Iterator, Mapping
@@ -73,9 +74,36 @@ def json_default(obj: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
+def json_safe(obj: Any) -> Any:
+    """``obj`` with every non-finite float (NaN, +-inf; Python or numpy) replaced by None.
+
+    JSON has no NaN or infinity: ``json.dumps`` would write the non-standard tokens ``NaN``
+    and ``Infinity``, which other JSON readers reject. Mappings, lists, tuples and numpy
+    arrays are walked; other values are returned as they are.
+    """
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, Mapping):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        if obj.dtype.kind in "fc" or obj.dtype.kind == "O":
+            return json_safe(obj.tolist())
+        return obj.tolist()
+    if isinstance(obj, np.floating):
+        return json_safe(float(obj))
+    return obj
+
+
 def write_json(dest: str | os.PathLike[str], obj: Any, indent: int = 2) -> Path:
-    """Atomically write ``obj`` as JSON (numpy scalars and arrays are converted)."""
-    return write_text(dest, json.dumps(obj, indent=indent, default=json_default) + "\n")
+    """Atomically write ``obj`` as standard JSON (numpy scalars and arrays are converted).
+
+    NaN and infinities are written as ``null`` (:func:`json_safe`): the file always parses
+    with strict JSON readers. Readers treat ``null`` as "not defined".
+    """
+    text = json.dumps(json_safe(obj), indent=indent, default=json_default, allow_nan=False)
+    return write_text(dest, text + "\n")
 
 
 def write_npz(dest: str | os.PathLike[str], arrays: Mapping[str, Any], compress: bool = True) -> Path:
