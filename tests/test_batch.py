@@ -168,6 +168,73 @@ def test_local_broken_item_does_not_stop_others_and_rerun_resumes(tmp_path, walk
     assert not again.all_failed
 
 
+def _children(pid: int) -> dict[int, str]:
+    """``{pid: command line}`` of the live child processes of ``pid`` (from /proc)."""
+    out = {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+            ppid = int(stat[stat.rindex(")") + 2 :].split()[1])
+            if ppid == pid and stat[stat.rindex(")") + 2] != "Z":
+                out[int(d.name)] = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except (OSError, ValueError):
+            continue
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat[stat.rindex(")") + 2] != "Z"
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").is_file(), reason="needs Linux /proc to find the worker processes")
+def test_sigterm_stops_local_pool(tmp_path, walks):
+    """SIGTERM to the driver of a local batch (as a scheduler or ``kill PID`` sends it) stops its workers.
+
+    It used to exit 143 at once while its worker, re-parented to PID 1, ran the remaining items and wrote no summary.
+    """
+    root = _folder(tmp_path, walks, ["walk_a", "walk_b"])
+    out = tmp_path / "out"
+    env = {**os.environ, "MUJOCO_GL": "egl", "PYOPENGL_PLATFORM": "egl", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    log_path = tmp_path / "driver.log"
+    with open(log_path, "w") as log_file:
+        proc = subprocess.Popen([sys.executable, "-m", "lemo_phys.cli", "batch", str(root), "--out", str(out), "--executor", "local",
+                                 "--jobs", "1", "--no-simulate"], env=env, stdout=log_file, stderr=subprocess.STDOUT,
+                                start_new_session=True)  # fmt: skip
+    try:
+        workers: dict[int, str] = {}
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 240:  # until a worker runs an item (its folder appears)
+            assert proc.poll() is None, log_path.read_text()
+            workers = {p: c for p, c in _children(proc.pid).items() if "spawn_main" in c}
+            if workers and any((out / n).is_dir() for n in ("walk_a", "walk_b")):
+                break
+            time.sleep(0.2)
+        assert workers, "no worker process started: " + log_path.read_text()
+        os.kill(proc.pid, signal.SIGTERM)  # the driver only, not its process group
+        rc = proc.wait(timeout=90)
+        text = log_path.read_text()
+        assert rc == 143, (rc, text)
+        assert "terminated" in text and "Traceback" not in text, text
+        deadline = time.monotonic() + 15
+        while any(_alive(p) for p in workers) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not any(_alive(p) for p in workers), f"orphaned workers {workers} still run"
+        assert (out / "summary.csv").is_file() and (out / "summary.html").is_file()
+        assert not (out / "walk_b" / "DONE.json").exists()  # the second item never ran to the end
+    finally:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)  # whatever this test started and is still there
+        except ProcessLookupError:
+            pass
+        proc.wait(timeout=10)
+
+
 def test_all_items_failing_exits_1(tmp_path, walks):
     root = _folder(tmp_path, walks, ["broken"])
     res = CliRunner().invoke(_cli(), ["batch", str(root), "--out", str(tmp_path / "out")])

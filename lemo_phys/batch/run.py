@@ -63,8 +63,32 @@ class BatchResult:
 def _init_worker(threads: int) -> None:
     import os
 
+    from lemo_phys.utils.procs import die_with_parent
+
+    die_with_parent()  # a driver killed with SIGKILL takes its workers with it
     for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
         os.environ.setdefault(var, str(threads))
+
+
+def _stop_pool(pool: ProcessPoolExecutor, timeout_s: float = 10.0) -> None:
+    """Stop ``pool`` now: cancel what has not started, terminate the workers (SIGTERM, then SIGKILL).
+
+    Used when the driver is interrupted (Ctrl-C, SIGTERM): without it the ``with`` block's
+    ``shutdown(wait=True)`` waits for the running items, and a worker that did not get the
+    signal itself (SIGTERM goes to the driver only) would run on as an orphan.
+    """
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    for p in procs:
+        if p.is_alive():
+            p.terminate()
+    pool.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        p.join(timeout_s)
+        if p.is_alive():
+            p.kill()
+            p.join(1.0)
+    if procs:
+        log.warning("stopped %d batch worker process(es); unfinished items rerun next time", len(procs))
 
 
 def run_local(items: Sequence[BatchItem], out: Path, cfg: BatchConfig, jobs: int, on_result: Callable[[dict], None]) -> None:
@@ -76,24 +100,34 @@ def run_local(items: Sequence[BatchItem], out: Path, cfg: BatchConfig, jobs: int
         retry: list[BatchItem] = []
         with ProcessPoolExecutor(max_workers=max(1, min(jobs, len(todo))), mp_context=ctx,
                                  initializer=_init_worker, initargs=(cfg.threads_per_worker,)) as pool:  # fmt: skip
-            futures = {pool.submit(process_item, it, out, cfg): it for it in todo}
-            pending = set(futures)
-            while pending:
-                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in finished:
-                    it = futures[fut]
-                    try:
-                        on_result(fut.result())
-                    except BrokenProcessPool:
-                        attempts[it.name] += 1
-                        if attempts[it.name] > cfg.max_retries:
-                            on_result(error_result(it, f"worker process died {attempts[it.name]} times (killed or out of memory); gave up"))
-                        else:
-                            log.warning("%s: a worker process died; resubmitting (retry %d of %d)", it.name, attempts[it.name], cfg.max_retries)
-                            retry.append(it)
-                    except Exception as exc:  # e.g. the result could not be sent back
-                        on_result(error_result(it, f"{type(exc).__name__}: {exc}"))
+            try:
+                _run_pool(pool, todo, out, cfg, attempts, retry, on_result)
+            except BaseException:  # Ctrl-C, SIGTERM (clitools), a failing on_result: stop the workers now
+                _stop_pool(pool)
+                raise
         todo = retry
+
+
+def _run_pool(pool: ProcessPoolExecutor, todo: Sequence[BatchItem], out: Path, cfg: BatchConfig, attempts: dict[str, int],
+              retry: list[BatchItem], on_result: Callable[[dict], None]) -> None:  # fmt: skip
+    """Submit ``todo`` to ``pool`` and hand each result to ``on_result``; died workers' items go to ``retry``."""
+    futures = {pool.submit(process_item, it, out, cfg): it for it in todo}
+    pending = set(futures)
+    while pending:
+        finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+        for fut in finished:
+            it = futures[fut]
+            try:
+                on_result(fut.result())
+            except BrokenProcessPool:
+                attempts[it.name] += 1
+                if attempts[it.name] > cfg.max_retries:
+                    on_result(error_result(it, f"worker process died {attempts[it.name]} times (killed or out of memory); gave up"))
+                else:
+                    log.warning("%s: a worker process died; resubmitting (retry %d of %d)", it.name, attempts[it.name], cfg.max_retries)
+                    retry.append(it)
+            except Exception as exc:  # e.g. the result could not be sent back
+                on_result(error_result(it, f"{type(exc).__name__}: {exc}"))
 
 
 def _ray_module():
