@@ -183,18 +183,17 @@ def test_pskl_set_level_pools_power():
         M.pskl([], ref, cfg)
 
 
-def test_shipped_reference_and_real_clip():
+def test_shipped_reference_and_real_clip(anny_model):
     ref = M.PSKLReference.load()
     assert ref.joints.shape == (ref.config.window // 2 + 1, 66)
     assert ref.markers.shape == (ref.config.window // 2 + 1, 243)
     np.testing.assert_allclose(ref.joints.sum(0), 1.0, atol=1e-5)
     assert ref.info["split"] == "test" and ref.info["clips"] > 0
-    man = INGEST / "manifest.json"
-    if not man.is_file():
-        pytest.skip("dev ingest folder /tmp/ingest_all not present")
-    clip = next(c for c in json.loads(man.read_text())["clips"] if c["split"] == "test" and c["accepted"])
-    with np.load(INGEST / clip["file"]) as z:
-        joints, markers = z["joints"].astype(np.float64), z["markers"].astype(np.float64)
+    # a real test-split clip built from the repository's own data (CMU 07_01; tests/real_motion.py)
+    from real_motion import demo_walk_motion
+
+    walk = demo_walk_motion(anny_model)
+    joints, markers = walk.joints.astype(np.float64), walk.markers.astype(np.float64)
     rng = np.random.default_rng(0)
     for feats, spec in ((joints, ref.joints), (markers, ref.markers)):
         clean = M.pskl(feats, spec, ref.config)

@@ -5,8 +5,6 @@ Positions in metres, world z-up; quaternions wxyz.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import mujoco
 import numpy as np
 import pytest
@@ -18,7 +16,6 @@ from lemo_phys.errors import InputError
 from lemo_phys.physics.humanoid import HumanoidConfig, build_humanoid, joint_limit_violations, load_joint_limits
 from lemo_phys.physics.qpos import motion_to_qpos, params_to_qpos, qpos_to_motion, qpos_to_params
 
-REAL_CLIP = Path("/tmp/ingest_all/clips/cmu07/07_01.npz")
 
 
 @pytest.fixture(scope="module")
@@ -144,12 +141,11 @@ def test_motion_roundtrip_and_mismatch(anny_model, humanoids):
         qpos_to_params(hum, np.zeros((3, 10)))
 
 
-def test_replay_real_clip_below_one_millimetre(shared, anny_model):
-    if not REAL_CLIP.is_file():
-        pytest.skip(f"{REAL_CLIP} (ingested development clip) is not present")
-    from lemo_phys.io.amass import read_amass
+def test_replay_real_clip_below_one_millimetre(anny_model):
+    # CMU 07_01 fitted as `lemo-phys ingest` does, from the repository's embedded clip (tests/real_motion.py)
+    from real_motion import demo_walk_motion
 
-    motion = read_amass(REAL_CLIP)
+    motion = demo_walk_motion(anny_model)
     hum = build_humanoid(anny_model, motion.betas)
     qpos = motion_to_qpos(hum, motion, anny_model)
     err = np.linalg.norm(_body_positions(hum.compile(), qpos) - motion.joints, axis=-1)

@@ -23,13 +23,22 @@ def prior() -> PosePrior:
     return PosePrior.load()
 
 
-def _heldout_poses(n_clips: int = 4) -> np.ndarray | None:
-    """Poses (N, 21, 3) of a few test-split clips, from the dev ingest folder if present."""
+def _heldout_poses(anny_model, n_clips: int = 4) -> np.ndarray:
+    """Poses (N, 21, 3) of held-out (test-split) real motion.
+
+    Always the embedded CMU 07_01 walk fitted as ``lemo-phys ingest`` does (tests/real_motion.py,
+    no ../shared needed); plus up to ``n_clips`` test-split clips of a dev ingest folder when present.
+    """
+    from real_motion import demo_walk_motion
+
+    from lemo_phys.io.amass import read_amass
+
+    parts = [demo_walk_motion(anny_model).poses]
     man = INGEST / "manifest.json"
-    if not man.is_file():
-        return None
-    clips = [c for c in json.loads(man.read_text())["clips"] if c["split"] == "test" and c["accepted"]][:n_clips]
-    return np.concatenate([np.load(INGEST / c["file"])["poses"] for c in clips]).reshape(-1, 21, 3)
+    if man.is_file():
+        clips = [c for c in json.loads(man.read_text())["clips"] if c["split"] == "test" and c["accepted"]][:n_clips]
+        parts += [read_amass(INGEST / c["file"]).poses for c in clips]
+    return np.concatenate(parts).reshape(-1, 21, 3)
 
 
 def test_fit_gmm_recovers_two_clusters():
@@ -88,10 +97,8 @@ def test_shipped_prior_loads(prior):
     assert prior.energy(torch.zeros(3, 63)).shape == (3,)
 
 
-def test_heldout_real_poses_beat_perturbed_and_random(prior):
-    poses = _heldout_poses()
-    if poses is None:
-        pytest.skip("dev ingest folder /tmp/ingest_all not present")
+def test_heldout_real_poses_beat_perturbed_and_random(prior, anny_model):
+    poses = _heldout_poses(anny_model)
     rng = np.random.default_rng(0)
     real = torch.as_tensor(poses)
     pert = real + torch.as_tensor(rng.normal(0, 0.2, size=poses.shape))
@@ -160,10 +167,8 @@ def test_bending_angle_matches_joint_geometry(prior, anny_model):
         np.testing.assert_allclose(np.abs(phi[:, k]), np.arccos(np.clip(cos, -1, 1)), atol=0.03)
 
 
-def test_real_motion_is_rarely_hyperextended(prior):
-    poses = _heldout_poses()
-    if poses is None:
-        pytest.skip("dev ingest folder /tmp/ingest_all not present")
+def test_real_motion_is_rarely_hyperextended(prior, anny_model):
+    poses = _heldout_poses(anny_model)
     phi = prior.flexion_angles(torch.as_tensor(poses)).numpy()
     assert np.all(np.median(phi, axis=0) > 0.05)
     assert np.all((phi < -0.05).mean(0) < 0.05)

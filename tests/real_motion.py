@@ -1,0 +1,57 @@
+"""A real, held-out motion for tests that need one, built from data inside the repository.
+
+The embedded demo clip (``lemo_phys/data/demo/demo_walk_joints.npz``: canonical joint
+trajectories of CMU clip 07_01, subject ``cmu07``, which ``lemo_phys/io/splits.yaml`` puts in
+the *test* split, so no shipped prior was trained on it) is fitted with the body model as
+``lemo-phys ingest`` fits mocap (:func:`lemo_phys.fit.skeleton_fit.fit_body_to_joints`) and
+turned into an AMASS-style motion (world z-up, metres, axis-angle) with joints, LEMO's 81
+markers and contact labels (:func:`lemo_phys.io.motion.body_motion`, floor at z = 0).
+
+The fit takes about 40 s on one core, so its result is cached as an npz in the lemo-phys
+cache (``<cache>/tests/demo_walk-<key>.npz``), keyed by the clip and the code that makes it;
+needs no ``../shared`` and no network, so these tests run in CI.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+from pathlib import Path
+
+import lemo_phys
+from lemo_phys.io.amass import AmassMotion
+
+_CODE = ("fit/skeleton_fit.py", "io/motion.py", "body/anny_model.py")
+
+
+def _key() -> str:
+    from lemo_phys.demo import DEMO_CLIP
+
+    h = hashlib.sha256(Path(DEMO_CLIP).read_bytes())
+    root = Path(lemo_phys.__file__).parent
+    for rel in _CODE:
+        p = root / rel
+        h.update(p.read_bytes() if p.is_file() else rel.encode())
+    return h.hexdigest()[:16]
+
+
+@functools.lru_cache(maxsize=1)
+def demo_walk_motion(model=None) -> AmassMotion:
+    """The fitted demo walk (79 frames at 30 fps) of the Anny body model (see the module docstring)."""
+    from lemo_phys.io.amass import read_amass, write_motion_npz
+    from lemo_phys.paths import cache_dir
+
+    path = cache_dir("tests") / f"demo_walk-{_key()}.npz"
+    if path.is_file():
+        return read_amass(path)
+    from lemo_phys.body import load_body_model
+    from lemo_phys.demo import load_demo_joints
+    from lemo_phys.fit.skeleton_fit import fit_body_to_joints
+    from lemo_phys.io.motion import body_motion
+
+    model = model or load_body_model("anny")
+    joints, names, weights, fps = load_demo_joints()
+    fit = fit_body_to_joints(model, joints, names, weights)
+    motion = body_motion(model, fit.params, fps, floor_z=0.0)
+    write_motion_npz(path, motion)  # atomic: a concurrent test run never reads half a file
+    return read_amass(path)
