@@ -54,10 +54,12 @@ def load_split(root: Path, split: str) -> tuple[np.ndarray, list[dict]]:
     clips = read_manifest(root, split)
     if not clips:
         raise SystemExit(f"no accepted {split} clips in {root}/manifest.json")
+    from lemo_phys.io.amass import read_amass
+
     poses = []
     for c in clips:
-        with np.load(root / c["file"], allow_pickle=False) as z:
-            poses.append(np.asarray(z["poses"], dtype=np.float64))
+        # read_amass: body joints in memory whatever the file version (v2 files store AMASS's root-first (T, 165))
+        poses.append(np.asarray(read_amass(root / c["file"]).poses, dtype=np.float64))
     return np.concatenate(poses).reshape(-1, 21, 3), clips
 
 

@@ -105,12 +105,103 @@ def test_written_keys_and_conventions(tmp_path: Path) -> None:
         assert float(npz["mocap_frame_rate"]) == float(npz["mocap_framerate"]) == 30.0
         assert str(npz["body_model"]) == "anny" and npz["joint_names"].tolist() == ["a", "b"]
     assert keys == {
-        "trans", "root_orient", "poses", "betas", "mocap_frame_rate", "mocap_framerate",
-        "gender", "body_model", "joint_names", "conventions",
+        "trans", "root_orient", "poses", "poses_joint_names", "betas", "mocap_frame_rate", "mocap_framerate",
+        "gender", "body_model", "surface_model_type", "joint_names", "lemo_phys_format_version", "conventions",
     }
-    assert conventions == {
-        "up": "z", "units": "metres", "quaternion_order": "wxyz", "rotation": "axis-angle", "fps": 30.0,
+    assert {k: conventions[k] for k in ("up", "units", "quaternion_order", "rotation", "fps", "format_version")} == {
+        "up": "z", "units": "metres", "quaternion_order": "wxyz", "rotation": "axis-angle", "fps": 30.0, "format_version": 2,
     }
+    assert "not SMPL" in conventions["body_model_note"]
+
+
+def _body_motion(body_model: str = "anny", T: int = 4, seed: int = 0) -> AmassMotion:
+    rng = np.random.default_rng(seed)
+    return AmassMotion(
+        trans=rng.normal(size=(T, 3)), root_orient=rng.normal(size=(T, 3)), poses=rng.normal(size=(T, 63)),
+        betas=rng.uniform(size=6 if body_model == "anny" else 10), fps=30.0, gender="neutral", body_model=body_model,
+        joint_names=SMPLX_JOINT_NAMES[1:22],
+    )
+
+
+@pytest.mark.parametrize("body_model", ["anny", "smplx"])
+def test_amass_layout_root_first(tmp_path: Path, body_model: str) -> None:
+    """poses is AMASS's (T, 165), root first: poses[:, :3] is the root, [:, 3:66] the body."""
+    motion = _body_motion(body_model)
+    with np.load(write_motion_npz(tmp_path / "m.npz", motion)) as bdata:
+        assert bdata["poses"].shape == (4, 165)
+        np.testing.assert_array_equal(bdata["poses"][:, :3], motion.root_orient)
+        np.testing.assert_array_equal(bdata["poses"][:, 3:66], motion.poses)
+        np.testing.assert_array_equal(bdata["poses"][:, 66:], 0.0)
+        np.testing.assert_array_equal(bdata["pose_body"], motion.poses)
+        np.testing.assert_array_equal(bdata["root_orient"], motion.root_orient)
+        assert bdata["pose_hand"].shape == (4, 90) and bdata["pose_jaw"].shape == (4, 3) and bdata["pose_eye"].shape == (4, 6)
+        assert str(bdata["surface_model_type"]) == body_model == str(bdata["body_model"])
+        assert bdata["poses_joint_names"].tolist() == list(SMPLX_JOINT_NAMES)
+        assert int(bdata["lemo_phys_format_version"]) == 2
+    assert_same(motion, read_amass(tmp_path / "m.npz"))
+
+
+def test_smplh_motion_keeps_smplh_layout(tmp_path: Path) -> None:
+    rng = np.random.default_rng(3)
+    motion = AmassMotion(
+        trans=rng.normal(size=(3, 3)), root_orient=rng.normal(size=(3, 3)), poses=rng.normal(size=(3, 153)),
+        betas=rng.normal(size=16), fps=120.0, gender="male", body_model="smplh", joint_names=SMPLH_JOINT_NAMES[1:],
+    )
+    with np.load(write_motion_npz(tmp_path / "h.npz", motion)) as bdata:
+        assert bdata["poses"].shape == (3, 156)
+        np.testing.assert_array_equal(bdata["poses"][:, 3:], motion.poses)
+        np.testing.assert_array_equal(bdata["pose_hand"], motion.poses[:, 63:])
+    assert_same(motion, read_amass(tmp_path / "h.npz"))
+
+
+def test_reads_version_1_files(tmp_path: Path) -> None:
+    """Files written before format version 2: poses (T, 63), body joints only, no version key."""
+    motion = _body_motion("anny", T=5, seed=4)
+    np.savez(
+        tmp_path / "v1.npz", trans=motion.trans, root_orient=motion.root_orient, poses=motion.poses, betas=motion.betas,
+        mocap_frame_rate=np.array(30.0), mocap_framerate=np.array(30.0), gender=np.array("neutral"),
+        body_model=np.array("anny"), joint_names=np.array(motion.joint_names),
+        conventions=np.array(json.dumps({"up": "z", "units": "metres", "quaternion_order": "wxyz", "rotation": "axis-angle", "fps": 30.0})),
+    )
+    back = read_amass(tmp_path / "v1.npz")
+    assert_same(motion, back)
+    assert not back.extras
+    write_motion_npz(tmp_path / "v2.npz", back)  # upgrading keeps everything
+    assert_same(motion, read_amass(tmp_path / "v2.npz"))
+
+
+def test_constructor_accepts_a_files_root_first_poses(tmp_path: Path) -> None:
+    """Readers that build AmassMotion from a file's raw arrays (np.load + joint_names) keep working."""
+    motion = _body_motion("anny", seed=5)
+    with np.load(write_motion_npz(tmp_path / "m.npz", motion)) as d:
+        rebuilt = AmassMotion(
+            trans=d["trans"], root_orient=d["root_orient"], poses=d["poses"], betas=d["betas"], fps=float(d["mocap_frame_rate"]),
+            gender=str(d["gender"]), body_model=str(d["body_model"]), joint_names=tuple(d["joint_names"]),
+        )
+        np.testing.assert_array_equal(rebuilt.poses, motion.poses)
+        with pytest.raises(InputError, match="root columns"):
+            AmassMotion(
+                trans=d["trans"], root_orient=d["root_orient"] + 0.1, poses=d["poses"], betas=d["betas"], fps=30.0,
+                gender="neutral", body_model="anny", joint_names=tuple(d["joint_names"]), source="x.npz",
+            )
+
+
+def test_inconsistent_edits_are_caught(tmp_path: Path) -> None:
+    motion = _body_motion("smplx", seed=6)
+    arrays = motion_arrays(motion)
+    for key, frame in (("root_orient", 2), ("pose_body", 1)):
+        bad = {k: v.copy() for k, v in arrays.items()}
+        bad[key][frame, 0] += 0.5
+        np.savez(tmp_path / "edited.npz", **bad)
+        with pytest.raises(InputError, match=f"edited.npz.*frame {frame}"):
+            read_amass(tmp_path / "edited.npz")
+    newer = dict(arrays, lemo_phys_format_version=np.array(3))
+    np.savez(tmp_path / "newer.npz", **newer)
+    with pytest.raises(InputError, match="newer.npz: key 'lemo_phys_format_version' is 3"):
+        read_amass(tmp_path / "newer.npz")
+    lost = {k: v for k, v in arrays.items() if k != "poses_joint_names"}  # detected by shape (T, 165)
+    np.savez(tmp_path / "noname.npz", **lost)
+    assert_same(motion, read_amass(tmp_path / "noname.npz"))
 
 
 # ----------------------------------------------------------------------------- genuine AMASS layouts
@@ -198,8 +289,8 @@ def _good_arrays() -> dict[str, np.ndarray]:
         ({"trans": np.zeros((3, 2))}, ["key 'trans' has shape (3, 2), expected (?, 3)"]),
         ({"trans": np.zeros((0, 3))}, ["key 'trans' has no frames"]),
         ({"root_orient": np.zeros((4, 3))}, ["key 'root_orient' has shape (4, 3), expected (3, 3)"]),
-        ({"poses": np.zeros((3, 7))}, ["key 'poses' has shape (3, 7), expected (3, 6)"]),
-        ({"poses": np.full((3, 6), np.nan)}, ["key 'poses' has a non-finite value at index (0, 0)"]),
+        ({"poses": np.zeros((3, 7))}, ["key 'poses' has shape (3, 7), expected (3, 9)"]),  # root + a + b
+        ({"poses": np.full((3, 9), np.nan)}, ["key 'poses' has a non-finite value at index (0, 0)"]),
         ({"betas": np.zeros((2, 2))}, ["key 'betas' has shape"]),
         (
             {"mocap_frame_rate": np.array(-5.0), "mocap_framerate": np.array(-5.0)},

@@ -8,20 +8,41 @@ Genuine AMASS files come in two layouts, both read by :func:`read_amass`:
   ``pose_jaw (T, 3)``, ``pose_eye (T, 6)``, ``trans``, ``betas``, ``gender``,
   ``mocap_frame_rate``, ``surface_model_type``).
 
-Our own files (:func:`write_motion_npz`) hold, all in metres, world z-up, axis-angle:
+Our own files (:func:`write_motion_npz`, format version 2) hold, all in metres, world
+z-up, axis-angle, the keys AMASS-era tools read plus ours:
 
 =========================  =====================================================
 key                        content
 =========================  =====================================================
 ``trans``                  ``(T, 3)`` root-joint translation, in the body model's
-                           own convention
+                           own convention (SMPL's: see README)
 ``root_orient``            ``(T, 3)`` root orientation, axis-angle
-``poses``                  ``(T, J*3)`` axis-angle of the body model's optimised
-                           joints, in ``joint_names`` order
-``betas``                  ``(S,)`` shape parameters
+``poses``                  ``(T, 3 * len(poses_joint_names))`` **root first**, laid
+                           out as AMASS lays it out: the SMPL-X order
+                           (``(T, 165)`` = 55 x 3: root, 21 body, jaw, 2 eyes,
+                           2 x 15 fingers) for Anny and SMPL-X motion, SMPL-H's
+                           ``(T, 156)`` for SMPL-H, SMPL's ``(T, 72)`` for SMPL;
+                           joints the motion has no rotation for are zero. So
+                           ``poses[:, :3]`` is the root and ``poses[:, 3:66]``
+                           the 21 body joints, as stock AMASS loaders read it. A
+                           motion whose joints are not SMPL joints gets
+                           ``root + joint_names`` instead.
+``poses_joint_names``      names of the ``poses`` columns (3 each), root first
+``pose_body``              ``(T, 63)`` the 21 body joints (``left_hip`` …
+                           ``right_wrist``) = ``poses[:, 3:66]`` (SMPL layouts)
+``pose_jaw``, ``pose_eye`` ``(T, 3)``, ``(T, 6)`` (SMPL-X layout) and
+``pose_hand``              ``(T, 90)`` (SMPL-X and SMPL-H layouts): slices of
+                           ``poses``, zero unless the motion rotates those joints
+``betas``                  ``(S,)`` shape parameters (Anny: six phenotype values,
+                           **not** SMPL shape coefficients)
 ``mocap_frame_rate``       frames per second (also written as ``mocap_framerate``)
 ``gender``, ``body_model`` strings (e.g. ``"neutral"``, ``"anny"``)
-``joint_names``            ``(J,)`` names of the joints in ``poses``
+``surface_model_type``     the body model again (``"anny"``, ``"smplx"``, …), the
+                           key AMASS SMPL-X files use
+``joint_names``            ``(J,)`` the joints the motion rotates (in memory:
+                           :attr:`AmassMotion.poses` holds them, root excluded)
+``lemo_phys_format_version`` ``2``; files without it (version 1) have ``poses
+                           (T, J*3)`` = the ``joint_names`` joints only
 ``markers``                optional ``(T, M, 3)`` with ``marker_names (M,)``
 ``joints``                 optional ``(T, K, 3)`` joint positions with
                            ``joint_positions_names (K,)``
@@ -31,6 +52,13 @@ key                        content
                            "quaternion_order": "wxyz", "rotation":
                            "axis-angle", "fps": ...}``
 =========================  =====================================================
+
+Anny motion is not SMPL: its joints are named and ordered as SMPL's and rotate the same
+way (each relative to its parent, in world-aligned rest axes), so SMPL tools read its
+*skeleton motion*, but its ``betas`` are Anny phenotypes and its rest skeleton is Anny's, so
+an SMPL body built from the file has the wrong shape (``body_model``/``surface_model_type``
+say ``anny``). With ``--body-model smplx`` the files are SMPL-X motion that a stock SMPL-X
+loader poses exactly (``tests/test_peer_amass_loader.py``).
 
 Float arrays keep float32 or float64 as given (other numbers become float64). Any other
 array in a file is kept in :attr:`AmassMotion.extras` and written back.
@@ -77,6 +105,20 @@ SMPLX_POSE_PARTS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("pose_hand", SMPLX_JOINT_NAMES[25:55]),
 )
 
+#: Root-first AMASS pose layouts (the column blocks of ``poses``), by body-model family.
+AMASS_POSE_LAYOUTS: dict[str, tuple[str, ...]] = {
+    "smplx": SMPLX_JOINT_NAMES,
+    "smplh": SMPLH_JOINT_NAMES,
+    "smpl": SMPL_JOINT_NAMES,
+}
+_LAYOUT_BY_WIDTH: dict[int, str] = {3 * len(v): k for k, v in AMASS_POSE_LAYOUTS.items()}
+#: Version of the files :func:`write_motion_npz` writes (key ``lemo_phys_format_version``).
+FORMAT_VERSION = 2
+ANNY_NOTE = (
+    "Anny motion is not SMPL: joints named, ordered and rotated as SMPL's (SMPL tools read the skeleton motion), "
+    "but betas are Anny phenotypes and the rest skeleton is Anny's (an SMPL body built from this file has the wrong shape)"
+)
+
 CONVENTIONS_FIXED: dict[str, str] = {
     "up": "z",
     "units": "metres",
@@ -88,7 +130,8 @@ _KNOWN_KEYS = frozenset(
     {
         "trans", "root_orient", "poses", "betas", "mocap_frame_rate", "mocap_framerate", "gender",
         "body_model", "joint_names", "markers", "marker_names", "joints", "joint_positions_names",
-        "contacts", "contact_names", "conventions",
+        "contacts", "contact_names", "conventions", "poses_joint_names", "pose_body", "pose_jaw", "pose_eye",
+        "pose_hand", "surface_model_type", "lemo_phys_format_version",
     }
 )
 _EXTRA_KEY_RE = re.compile(r"^[A-Za-z0-9_]+$")
@@ -169,7 +212,13 @@ class AmassMotion:
         setattr_(self, "root_orient", _float_array(self.root_orient, "root_orient", where, (n_frames, 3)))
         names = _check_names(self.joint_names, "joint_names", where)
         setattr_(self, "joint_names", names)
-        setattr_(self, "poses", _float_array(self.poses, "poses", where, (n_frames, 3 * len(names))))
+        poses = np.asarray(self.poses)
+        if poses.ndim == 2 and poses.shape[1] != 3 * len(names) and poses.shape[1] in _LAYOUT_BY_WIDTH:
+            # a file's root-first AMASS ``poses`` given with its ``joint_names``: pick those joints
+            layout = AMASS_POSE_LAYOUTS[_LAYOUT_BY_WIDTH[poses.shape[1]]]
+            if set(names) <= set(layout[1:]):
+                poses = from_root_first(poses, layout, names, self.root_orient, where)
+        setattr_(self, "poses", _float_array(poses, "poses", where, (n_frames, 3 * len(names))))
         setattr_(self, "betas", _float_array(self.betas, "betas", where, (None,)))
         if isinstance(self.fps, bool) or not isinstance(self.fps, (int, float, np.floating, np.integer)):
             raise InputError(f"{where}: key 'mocap_frame_rate' must be a number, got {self.fps!r}")
@@ -230,6 +279,57 @@ class AmassMotion:
     def conventions(self) -> dict[str, Any]:
         """The ``conventions`` record written to files: axes, units, rotation format, fps."""
         return {**CONVENTIONS_FIXED, "fps": self.fps}
+
+
+# --------------------------------------------------------------------------- pose layouts
+
+
+def pose_layout(body_model: str, joint_names: tuple[str, ...]) -> tuple[str, tuple[str, ...]]:
+    """``(layout id, column joint names, root first)`` of the ``poses`` written for a motion:
+    the AMASS layout of its family (SMPL-X for Anny, SMPL-X and others, SMPL-H for
+    ``smplh``, SMPL for ``smpl``) holding every one of ``joint_names``, else ``("custom",
+    ("root",) + joint_names)``."""
+    order = {"smplh": ("smplh", "smplx"), "smpl": ("smpl", "smplh", "smplx")}.get(body_model, ("smplx", "smplh", "smpl"))
+    for layout_id in order:
+        layout = AMASS_POSE_LAYOUTS[layout_id]
+        if set(joint_names) <= set(layout[1:]):
+            return layout_id, layout
+    return "custom", ("root",) + tuple(joint_names)
+
+
+def to_root_first(root_orient: np.ndarray, poses: np.ndarray, joint_names: tuple[str, ...], layout: tuple[str, ...]) -> np.ndarray:
+    """``(T, 3 * len(layout))`` root-first poses (root, then each ``layout[1:]`` joint, zero
+    where ``joint_names`` has none) from ``root_orient (T, 3)`` and ``poses (T, 3J)``; the
+    dtype of ``poses``."""
+    T = len(root_orient)
+    full = np.zeros((T, 3 * len(layout)), dtype=poses.dtype)
+    full[:, :3] = root_orient
+    col = {n: i for i, n in enumerate(layout[1:], start=1)}
+    for j, name in enumerate(joint_names):
+        full[:, 3 * col[name] : 3 * col[name] + 3] = poses[:, 3 * j : 3 * j + 3]
+    return full
+
+
+def from_root_first(full: Any, layout: tuple[str, ...], joint_names: tuple[str, ...], root_orient: Any, where: str) -> np.ndarray:
+    """``(T, 3J)`` poses of ``joint_names`` out of root-first ``full (T, 3 * len(layout))``.
+
+    :class:`InputError` when a joint is not in the layout or the root columns
+    ``full[:, :3]`` disagree with ``root_orient`` (one was edited without the other)."""
+    full = _float_array(full, "poses", where, (None, 3 * len(layout)))
+    col = {n: i for i, n in enumerate(layout[1:], start=1)}
+    missing = [n for n in joint_names if n not in col]
+    if missing:
+        raise InputError(f"{where}: key 'joint_names' lists {missing}, which the columns of key 'poses' do not hold")
+    root = np.asarray(root_orient)
+    if root.shape == (len(full), 3) and root.dtype.kind in "fiu":
+        bad = np.flatnonzero(~(np.abs(full[:, :3] - root.astype(full.dtype)) <= 1e-6 * (1 + np.abs(root))).all(axis=1))
+        if bad.size:
+            raise InputError(
+                f"{where}: key 'poses' root columns [:, :3] differ from key 'root_orient' at frame {int(bad[0])}; "
+                "the file was edited inconsistently"
+            )
+    idx = np.array([3 * col[n] + k for n in joint_names for k in range(3)], dtype=np.int64)
+    return full[:, idx]
 
 
 # --------------------------------------------------------------------------- reading
@@ -326,21 +426,59 @@ def _check_conventions(raw: np.ndarray, fps: float, where: str) -> None:
         raise InputError(f"{where}: key 'conventions' fps {conv['fps']!r} differs from mocap_frame_rate {fps}")
 
 
+def _format_version(arrays: Mapping[str, np.ndarray], where: str) -> int:
+    if "lemo_phys_format_version" not in arrays:
+        return 1
+    value = _scalar_float(arrays["lemo_phys_format_version"], "lemo_phys_format_version", where)
+    if value not in (1, 2):
+        raise InputError(
+            f"{where}: key 'lemo_phys_format_version' is {value:g}; this lemo-phys reads versions 1 and 2 (a newer lemo-phys wrote it?)"
+        )
+    return int(value)
+
+
+def _our_poses(arrays: Mapping[str, np.ndarray], names: tuple[str, ...], where: str) -> np.ndarray:
+    """In-memory poses ``(T, 3J)`` of our file: version 2 root-first (``poses_joint_names``,
+    else the AMASS layout of its width), version 1 as stored."""
+    raw = np.asarray(_required(arrays, "poses", where, "lemo-phys"))
+    version = _format_version(arrays, where)
+    if "poses_joint_names" in arrays:
+        layout = _names(arrays["poses_joint_names"], "poses_joint_names", where)
+    elif raw.ndim == 2 and (version >= 2 or raw.shape[1] != 3 * len(names)) and raw.shape[1] in _LAYOUT_BY_WIDTH:
+        layout = AMASS_POSE_LAYOUTS[_LAYOUT_BY_WIDTH[raw.shape[1]]]  # detected by shape
+    elif version >= 2:
+        raise InputError(f"{where}: key 'poses' has shape {raw.shape}, expected (T, 165), (T, 156) or (T, 72), or a 'poses_joint_names' key")
+    else:
+        return raw  # version 1: the joint_names joints only
+    n_frames = len(_float_array(_required(arrays, "trans", where, "lemo-phys"), "trans", where, (None, 3)))
+    if n_frames < 1:
+        raise InputError(f"{where}: key 'trans' has no frames (T = 0)")
+    full = _float_array(raw, "poses", where, (n_frames, 3 * len(layout)))
+    root = _float_array(_required(arrays, "root_orient", where, "lemo-phys"), "root_orient", where, (n_frames, 3))
+    if "pose_body" in arrays and tuple(layout[1:22]) == CANONICAL_JOINTS[1:]:
+        body = _float_array(arrays["pose_body"], "pose_body", where, (n_frames, 63))
+        bad = np.flatnonzero(~(np.abs(full[:, 3:66] - body.astype(full.dtype)) <= 1e-6 * (1 + np.abs(body))).all(axis=1))
+        if bad.size:
+            raise InputError(f"{where}: key 'pose_body' differs from key 'poses' [:, 3:66] at frame {int(bad[0])}; the file was edited inconsistently")
+    return from_root_first(full, layout, names, root, where)
+
+
 def _read_ours(arrays: Mapping[str, np.ndarray], where: str) -> AmassMotion:
     layout = "lemo-phys"
     fps = _frame_rate(arrays, where)
+    joint_names = _names(_required(arrays, "joint_names", where, layout), "joint_names", where)
     markers, marker_names = _optional_pair(arrays, "markers", "marker_names", where)
     joints, joint_positions_names = _optional_pair(arrays, "joints", "joint_positions_names", where)
     contacts, contact_names = _optional_pair(arrays, "contacts", "contact_names", where)
     motion = AmassMotion(
         trans=_required(arrays, "trans", where, layout),
         root_orient=_required(arrays, "root_orient", where, layout),
-        poses=_required(arrays, "poses", where, layout),
+        poses=_our_poses(arrays, joint_names, where),
         betas=_required(arrays, "betas", where, layout),
         fps=fps,
         gender=_scalar_str(_required(arrays, "gender", where, layout), "gender", where),
         body_model=_scalar_str(arrays["body_model"], "body_model", where),
-        joint_names=_names(_required(arrays, "joint_names", where, layout), "joint_names", where),
+        joint_names=joint_names,
         markers=markers,
         marker_names=marker_names,
         joints=joints,
@@ -478,21 +616,46 @@ def _str_array(names: tuple[str, ...]) -> np.ndarray:
     return np.array(list(names), dtype=str) if names else np.zeros(0, dtype="<U1")
 
 
+def file_conventions(motion: AmassMotion) -> dict[str, Any]:
+    """The ``conventions`` record of a written file: :attr:`AmassMotion.conventions` plus the
+    ``poses`` layout and, for Anny, that it is not SMPL."""
+    layout_id, _ = pose_layout(motion.body_model, motion.joint_names)
+    conv: dict[str, Any] = {
+        **motion.conventions,
+        "poses": f"root first, 3 columns per poses_joint_names entry ({layout_id} layout); poses[:, :3] = root_orient",
+        "format_version": FORMAT_VERSION,
+    }
+    if motion.body_model == "anny":
+        conv["body_model_note"] = ANNY_NOTE
+    return conv
+
+
 def motion_arrays(motion: AmassMotion) -> dict[str, np.ndarray]:
-    """The arrays :func:`write_motion_npz` stores, by key."""
+    """The arrays :func:`write_motion_npz` stores, by key (format version 2, see module doc)."""
+    layout_id, layout = pose_layout(motion.body_model, motion.joint_names)
+    full = to_root_first(motion.root_orient, motion.poses, motion.joint_names, layout)
     arrays: dict[str, np.ndarray] = dict(motion.extras)
     arrays.update(
         trans=motion.trans,
         root_orient=motion.root_orient,
-        poses=motion.poses,
+        poses=full,
+        poses_joint_names=_str_array(layout),
         betas=motion.betas,
         mocap_frame_rate=np.array(motion.fps, dtype=np.float64),
         mocap_framerate=np.array(motion.fps, dtype=np.float64),
         gender=np.array(motion.gender),
         body_model=np.array(motion.body_model),
+        surface_model_type=np.array(motion.body_model),
         joint_names=_str_array(motion.joint_names),
-        conventions=np.array(json.dumps(motion.conventions, sort_keys=True)),
+        lemo_phys_format_version=np.array(FORMAT_VERSION, dtype=np.int64),
+        conventions=np.array(json.dumps(file_conventions(motion), sort_keys=True)),
     )
+    if layout_id != "custom":
+        arrays["pose_body"] = full[:, 3:66]
+    if layout_id == "smplx":
+        arrays.update(pose_jaw=full[:, 66:69], pose_eye=full[:, 69:75], pose_hand=full[:, 75:165])
+    elif layout_id == "smplh":
+        arrays["pose_hand"] = full[:, 66:156]
     if motion.markers is not None and motion.marker_names is not None:
         arrays.update(markers=motion.markers, marker_names=_str_array(motion.marker_names))
     if motion.joints is not None and motion.joint_positions_names is not None:
@@ -510,7 +673,13 @@ def write_motion_npz(path: str | os.PathLike[str], motion: AmassMotion) -> Path:
 
 
 __all__ = [
+    "AMASS_POSE_LAYOUTS",
     "AmassMotion",
+    "FORMAT_VERSION",
+    "file_conventions",
+    "from_root_first",
+    "pose_layout",
+    "to_root_first",
     "MAX_TRANS_M",
     "check_metres",
     "CONVENTIONS_FIXED",
