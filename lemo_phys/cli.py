@@ -15,6 +15,7 @@ from typing import Optional
 import typer
 
 from lemo_phys.clitools import user_errors
+from lemo_phys.errors import InputError
 from lemo_phys.utils.logs import setup_logging
 
 app = typer.Typer(
@@ -45,6 +46,10 @@ def ingest(
     """Turn mocap skeleton clips into body-model motion clips (AMASS-style npz) with a train/val/test manifest."""
     from lemo_phys.io.ingest import ingest as run_ingest
 
+    if body_model not in ("anny", "smplx"):
+        raise InputError(f"--body-model must be anny or smplx, got {body_model!r}")
+    from lemo_phys.io.ingest import load_splits
+
     summary = run_ingest(src, out, jobs=jobs, body_model=body_model, limit=limit)
     for split, row in summary.table().items():
         log.info(
@@ -52,6 +57,15 @@ def ingest(
             split, row["clips"], row["accepted"], row["minutes"], 1000 * row["mean_joint_error_m"], 1000 * row["max_joint_error_m"],
         )
     log.info("wrote %s (%.0f s)", out / "manifest.json", summary.seconds)
+    listed = load_splits()
+    unlisted = sorted({r.subject for r in summary.records} - set(listed))
+    if unlisted:
+        log.warning("%d subject(s) not named in lemo_phys/io/splits.yaml were put in the train split: %s",
+                    len(unlisted), ", ".join(unlisted[:20]) + (" ..." if len(unlisted) > 20 else ""))  # fmt: skip
+    if summary.records and not any(r.accepted for r in summary.records):
+        first = summary.records[0]
+        raise InputError(f"no clip was accepted: all {len(summary.records)} rejected (e.g. {first.source}: {first.reason[:160]}); "
+                         f"every reason is in {out / 'manifest.json'}")  # fmt: skip
 
 
 @app.command("body-figure")
@@ -100,7 +114,7 @@ def synth(
     frames: Optional[str] = typer.Option(None, "--frames", help="START:STOP frame range of the clip."),
     seed: int = typer.Option(0, "--seed"),
     no_noise: bool = typer.Option(False, "--no-noise", help="No sensor noise (exact quantised depth, exact keypoints)."),
-    color_scale: int = typer.Option(1, "--color-scale", min=1, max=4, help="Render colour at 1/N resolution and upscale."),
+    color_scale: int = typer.Option(1, "--color-scale", min=1, max=2, help="Render colour at 1/N resolution (1 or 2) and upscale."),
     sheet: Optional[Path] = typer.Option(None, "--sheet", help="Also write a contact-sheet PNG here."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing recording of this name."),
 ) -> None:
@@ -117,6 +131,9 @@ def synth(
 
     from lemo_phys.utils.validate import check_motion_dtypes, check_motion_values
 
+    rec_dir, kp_dir = out / "recordings" / rec, out / "keypoints" / rec
+    if not overwrite and any(d.is_dir() and any(d.iterdir()) for d in (rec_dir, kp_dir)):
+        raise InputError(f"{rec_dir}: recording exists already; add --overwrite to replace it")
     motion = read_amass(clip)
     check_motion_dtypes(clip)  # floats, Anny betas in [0, 1], sane rotations
     check_motion_values(motion, str(clip))

@@ -8,6 +8,7 @@ from pathlib import Path
 import typer
 
 from lemo_phys.clitools import user_errors
+from lemo_phys.errors import InputError
 
 log = logging.getLogger(__name__)
 
@@ -27,6 +28,21 @@ def _parse_frames(frames: str | None):
     if sl.start is not None and sl.stop is not None and sl.stop <= sl.start:
         raise InputError(f"--frames START:STOP needs STOP > START, got {frames!r}")
     return sl
+
+
+def _check_robot_path(rob, robot_path: Path | None) -> None:
+    """An explicit ``--robot-path`` that does not hold the robot is an error, not a silent fallback."""
+    from lemo_phys.retarget.robots import robot_search_dirs
+
+    if robot_path is None:
+        return
+    given = Path(robot_path).expanduser().resolve()
+    mjcf = Path(rob.config.mjcf_path).resolve()
+    others = [d.resolve() for d in robot_search_dirs(None)]
+    if (mjcf == given or given in mjcf.parents) or not any(mjcf == d or d in mjcf.parents for d in others):
+        return
+    raise InputError(f"--robot-path {robot_path}: holds no {rob.config.name} robot files (the MJCF found is {mjcf}, "
+                     "from $LEMO_PHYS_ROBOTS or ../shared/robots); point --robot-path at the folder holding them or leave it out")
 
 
 def run_retarget(
@@ -65,7 +81,10 @@ def run_retarget(
     motion = check_metres(read_amass(motion_path), str(motion_path))
     check_motion_dtypes(motion_path)  # floats, Anny betas in [0, 1], sane rotations
     check_motion_values(motion, str(motion_path))
+    if robot_path is not None and not Path(robot_path).expanduser().exists():
+        raise InputError(f"--robot-path {robot_path}: not found (give the folder holding the robot's files)")
     rob = load_robot(robot, robot_path)
+    _check_robot_path(rob, robot_path)
     cfg = RetargetConfig.baseline() if baseline else RetargetConfig()
     result = retarget_motion(motion, rob, scene, cfg, frames=_parse_frames(frames))
     out.mkdir(parents=True, exist_ok=True)
