@@ -108,7 +108,10 @@ def run_retarget(
         sl = _parse_frames(frames)
         if sl is not None:
             joints = joints[sl]
-        render_side_by_side(out / "retarget.mp4", result.world.model, result.qpos, joints, result.fps, stride=video_stride, titles=("human", rob.config.name))
+        # H.264 retarget.mp4 (imageio-ffmpeg), else retarget.webm (VP9/VP8): both play in browsers
+        video_path = render_side_by_side(out / "retarget.mp4", result.world.model, result.qpos, joints, result.fps, stride=video_stride, titles=("human", rob.config.name))
+        checks["video"] = video_path.name
+        write_json(out / "robot_checks.json", checks)
     return checks
 
 
@@ -137,7 +140,7 @@ def register(app: typer.Typer) -> None:
         robot_path: Path = typer.Option(None, "--robot-path", help="Folder holding third-party robot MJCFs (default $LEMO_PHYS_ROBOTS, then ../shared/robots)."),
         scene: Path = typer.Option(None, "--scene", help="Scene .ply (with its .json) the motion was captured in; default a floor at z=0."),
         frames: str = typer.Option(None, "--frames", help="START:STOP frame range."),
-        no_video: bool = typer.Option(False, "--no-video", help="Skip the side-by-side MP4."),
+        no_video: bool = typer.Option(False, "--no-video", help="Skip the side-by-side video (H.264 retarget.mp4, else VP9 retarget.webm)."),
         baseline: bool = typer.Option(False, "--baseline", help="Plain per-frame IK without contact/scene handling (for comparison)."),
         video_stride: int = typer.Option(3, "--video-stride", min=1, help="Render every N-th frame."),
         physics_report: bool = typer.Option(True, "--physics-report/--no-physics-report", help="Also run the shared physics checks (lemo_phys.physics.checks) on the robot motion and write report.html."),

@@ -1,15 +1,28 @@
-"""Side-by-side MP4 of the human motion and the retargeted robot in the scene (MuJoCo offscreen).
+"""Side-by-side video of the human motion and the retargeted robot in the scene (MuJoCo offscreen).
 
 Left panel: the human as a capsule skeleton of its 22 joints (drawn as extra scene geoms);
 right panel: the robot, with the human skeleton faintly overlaid. Both panels use the
-same camera, following the person (1 s moving average) from the room-centre side. Offscreen rendering needs ``MUJOCO_GL=egl`` (Mesa's EGL works on
-CPU-only machines) or ``osmesa``; the MP4 is written with OpenCV (``mp4v`` codec).
+same camera, following the person (1 s moving average) from the room-centre side. Offscreen
+rendering needs ``MUJOCO_GL=egl`` (Mesa's EGL works on CPU-only machines) or ``osmesa``.
+
+The video plays in browsers: **H.264** (``yuv420p``, ``+faststart``) in an ``.mp4`` through the
+ffmpeg binary that the ``imageio-ffmpeg`` wheel ships (:func:`video_encoder`), else **VP9** (or
+VP8) in a ``.webm`` through OpenCV; :func:`render_side_by_side` returns the path it wrote
+(``retarget.mp4``, or ``retarget.webm`` in the fallback). OpenCV's ``mp4v`` (MPEG-4 Part 2)
+is not used: Chromium refuses it.
+
+Floors: a scene world has both the scene's floor mesh and the infinite floor plane at the
+same height; the plane is drawn :data:`PLANE_DROP_M` lower (in the rendered scene only), so
+the two do not z-fight and the plane shows only where the scan has no floor.
 """
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
+import subprocess
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +32,146 @@ from lemo_phys.retarget.scaling import CANONICAL_PARENTS
 from lemo_phys.utils.atomic import atomic_path
 
 log = logging.getLogger(__name__)
+
+#: metres the floor plane is drawn below the scene's floor mesh (against z-fighting)
+PLANE_DROP_M = 0.005
+
+
+@dataclass(frozen=True)
+class VideoEncoder:
+    """How a video is written: ``backend`` (``ffmpeg`` or ``opencv``), ``codec``, file
+    ``suffix`` and MIME ``type`` for an HTML ``<video>``/``<source>``."""
+
+    backend: str
+    codec: str
+    suffix: str
+    mime: str
+
+
+H264 = VideoEncoder("ffmpeg", "libx264", ".mp4", "video/mp4")
+VP9 = VideoEncoder("opencv", "VP90", ".webm", "video/webm")
+VP8 = VideoEncoder("opencv", "VP80", ".webm", "video/webm")
+
+
+@functools.lru_cache(maxsize=1)
+def _ffmpeg_h264() -> str | None:
+    """imageio-ffmpeg's ffmpeg binary when it has libx264, else None."""
+    try:
+        import imageio_ffmpeg
+    except ImportError:
+        log.info("imageio-ffmpeg is not installed: videos are VP9/VP8 WebM (pip install imageio-ffmpeg for H.264 MP4)")
+        return None
+    try:
+        exe = imageio_ffmpeg.get_ffmpeg_exe()
+        out = subprocess.run([exe, "-hide_banner", "-encoders"], capture_output=True, text=True, timeout=30).stdout
+    except (OSError, RuntimeError, subprocess.SubprocessError) as exc:
+        log.info("imageio-ffmpeg's ffmpeg is not usable (%s): videos are WebM", exc)
+        return None
+    return exe if " libx264 " in out else None
+
+
+def _opencv_ok(fourcc: str) -> bool:
+    import tempfile
+
+    import cv2
+
+    with tempfile.TemporaryDirectory(prefix="lemo-video-") as tmp:
+        w = cv2.VideoWriter(str(Path(tmp) / "probe.webm"), cv2.VideoWriter_fourcc(*fourcc), 10.0, (64, 64))
+        ok = w.isOpened()
+        w.release()
+    return ok
+
+
+def video_encoder(prefer: str = "auto") -> VideoEncoder:
+    """The encoder videos are written with: ``auto`` = H.264 MP4 when imageio-ffmpeg's ffmpeg
+    has libx264, else VP9 WebM, else VP8 WebM (OpenCV). ``prefer`` = ``h264|vp9|vp8`` forces one
+    (:class:`InputError` when it is not available)."""
+    if prefer not in ("auto", "h264", "vp9", "vp8"):
+        raise InputError(f"video encoder must be auto, h264, vp9 or vp8, not {prefer!r}")
+    if prefer in ("auto", "h264") and _ffmpeg_h264() is not None:
+        return H264
+    if prefer == "h264":
+        raise InputError("H.264 needs imageio-ffmpeg's ffmpeg with libx264: pip install imageio-ffmpeg")
+    for enc in (VP9, VP8):
+        if prefer in ("auto", enc.codec[:3].lower()) and _opencv_ok(enc.codec):
+            return enc
+    raise InputError("no browser-playable video encoder: pip install imageio-ffmpeg (H.264) or an OpenCV build with libvpx (WebM)")
+
+
+class VideoWriter:
+    """Write RGB ``uint8 (H, W, 3)`` frames to ``path`` with ``encoder`` (see :func:`video_encoder`)."""
+
+    def __init__(self, path: str | Path, fps: float, size: tuple[int, int], encoder: VideoEncoder):
+        self.path, self.encoder, self.size = Path(path), encoder, size
+        w, h = size
+        if w % 2 or h % 2:
+            raise InputError(f"video frames must have even width and height for yuv420p, got {w}x{h}")
+        if encoder.backend == "ffmpeg":
+            import imageio_ffmpeg
+
+            self._gen = imageio_ffmpeg.write_frames(
+                str(self.path), (w, h), fps=float(fps), codec=encoder.codec, pix_fmt_in="rgb24", pix_fmt_out="yuv420p",
+                quality=None, macro_block_size=2, ffmpeg_log_level="error",
+                output_params=["-crf", "23", "-preset", "veryfast", "-profile:v", "high", "-movflags", "+faststart"],
+            )
+            self._gen.send(None)
+        else:
+            import cv2
+
+            self._cv = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*encoder.codec), float(fps), (w, h))
+            if not self._cv.isOpened():
+                raise InputError(f"OpenCV cannot open a {encoder.codec} writer for {self.path}")
+
+    def write(self, rgb: np.ndarray) -> None:
+        if rgb.shape != (self.size[1], self.size[0], 3):
+            raise InputError(f"video frame of shape {rgb.shape}, expected {(self.size[1], self.size[0], 3)}")
+        if self.encoder.backend == "ffmpeg":
+            self._gen.send(np.ascontiguousarray(rgb, dtype=np.uint8))
+        else:
+            self._cv.write(np.ascontiguousarray(rgb[:, :, ::-1]))
+
+    def close(self) -> None:
+        if self.encoder.backend == "ffmpeg":
+            self._gen.close()
+        else:
+            self._cv.release()
+
+
+def video_html(src: str, mime: str | None = None, width: int | None = None) -> str:
+    """An HTML ``<video>`` element playing ``src`` (a path relative to the page, e.g.
+    ``retarget.mp4``), with a download link as its fallback content. ``mime`` defaults from
+    the suffix (``video/mp4`` or ``video/webm``)."""
+    import html
+
+    if mime is None:
+        mime = "video/webm" if src.lower().endswith(".webm") else "video/mp4"
+    s = html.escape(src, quote=True)
+    w = f' width="{int(width)}"' if width else ""
+    return (
+        f'<video controls muted loop playsinline preload="metadata"{w}>'
+        f'<source src="{s}" type="{html.escape(mime, quote=True)}">'
+        f'<a href="{s}">{html.escape(src)}</a></video>'
+    )
+
+
+def drop_planes(scene, model, drop: float = PLANE_DROP_M) -> int:
+    """Lower every plane geom of ``model`` in the rendered ``scene`` (an ``MjvScene`` after
+    ``update_scene``) by ``drop`` metres when the model also has visible mesh geoms, so a
+    floor plane and a scanned floor mesh at the same height do not z-fight. Returns how many
+    were lowered."""
+    import mujoco
+
+    planes = set(np.flatnonzero(model.geom_type == mujoco.mjtGeom.mjGEOM_PLANE).tolist())
+    visible_mesh = bool(np.any((model.geom_type == mujoco.mjtGeom.mjGEOM_MESH) & (model.geom_rgba[:, 3] > 0)))
+    if not planes or not visible_mesh:
+        return 0
+    n = 0
+    for i in range(scene.ngeom):
+        g = scene.geoms[i]
+        if g.objtype == mujoco.mjtObj.mjOBJ_GEOM and g.objid in planes:
+            g.pos[2] -= drop
+            n += 1
+    return n
 
 
 def _add_skeleton(scene, joints: np.ndarray, rgba: tuple[float, float, float, float], radius: float = 0.03) -> None:
@@ -53,12 +206,19 @@ def render_side_by_side(
     height: int = 320,
     stride: int = 3,
     titles: tuple[str, str] = ("human", "robot"),
+    encoder: VideoEncoder | None = None,
 ) -> Path:
-    """Write ``path`` (MP4): left the human skeleton ``(T, 22, 3)`` m, right the robot along
-    ``qpos (T, nq)`` (root quaternion WXYZ) in ``model``; every ``stride``-th frame."""
+    """Write the video: left the human skeleton ``(T, 22, 3)`` m, right the robot along
+    ``qpos (T, nq)`` (root quaternion WXYZ) in ``model``; every ``stride``-th frame.
+
+    ``path``'s suffix is replaced by the encoder's (:func:`video_encoder`: ``.mp4`` H.264, or
+    ``.webm``); the path written is returned, and a stale file of the other format beside it
+    is removed."""
     os.environ.setdefault("MUJOCO_GL", "egl")
-    import cv2
     import mujoco
+
+    enc = encoder or video_encoder()
+    path = Path(path).with_suffix(enc.suffix)
 
     if len(qpos) != len(human_joints):
         raise InputError(f"video: {len(qpos)} robot frames but {len(human_joints)} human frames")
@@ -81,11 +241,8 @@ def render_side_by_side(
     opt = mujoco.MjvOption()
     for g in range(6):
         opt.geomgroup[g] = 1 if g in (0, 1, 2) else 0
-    fourcc = cv2.VideoWriter_fourcc(*"mp4v")
-    with atomic_path(path, suffix=".mp4") as tmp:
-        writer = cv2.VideoWriter(str(tmp), fourcc, float(fps) / stride, (2 * width, height))
-        if not writer.isOpened():
-            raise InputError("OpenCV cannot open an MP4 writer (mp4v); install opencv-python-headless with FFmpeg support")
+    with atomic_path(path, suffix=enc.suffix) as tmp:
+        writer = VideoWriter(tmp, float(fps) / stride, (2 * width, height), enc)
         try:
             hidden = qpos[0].copy()
             hidden[2] -= 100.0  # robot out of view for the human panel
@@ -100,11 +257,16 @@ def render_side_by_side(
                     renderer.update_scene(data, camera=cam, scene_option=opt)
                     for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION, mujoco.mjtRndFlag.mjRND_SKYBOX):
                         renderer.scene.flags[flag] = 0  # 5x faster on CPU (llvmpipe)
+                    drop_planes(renderer.scene, model)
                     _add_skeleton(renderer.scene, human_joints[t], (0.85, 0.45, 0.2, 1.0) if side == 0 else (0.85, 0.45, 0.2, 0.25), 0.03 if side == 0 else 0.012)
                     img = renderer.render()
-                    panels.append(_label(np.ascontiguousarray(img[:, :, ::-1]), f"{titles[side]}  frame {t}"))
+                    panels.append(_label(np.ascontiguousarray(img), f"{titles[side]}  frame {t}"))
                 writer.write(np.concatenate(panels, axis=1))
         finally:
-            writer.release()
+            writer.close()
             renderer.close()
-    return Path(path)
+    for other in (".mp4", ".webm"):
+        if other != enc.suffix:
+            path.with_suffix(other).unlink(missing_ok=True)
+    log.info("wrote %s (%s)", path, enc.codec)
+    return path
