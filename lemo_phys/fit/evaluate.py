@@ -135,6 +135,40 @@ def _open_recording(recording: Path | None) -> RecordingTruth:
     return truth
 
 
+def check_fit_matches_recording(fit_dir: Path, recording: Path | None, truth: RecordingTruth) -> None:
+    """:class:`InputError` when ``recording`` is not the recording the fit in ``fit_dir`` was made from.
+
+    Compares what ``fit.json`` states about the fit's inputs (``inputs``: frame count, first and
+    last frame, ``cam2world``) with the recording given to ``eval``: a recording of the same name
+    synthesised again, or with a moved camera, would otherwise be scored silently (MPJPE of
+    hundreds of mm). Fits without ``inputs`` in ``fit.json`` (older versions) are not checked.
+    """
+    if recording is None:
+        return
+    import json
+
+    try:
+        inputs = json.loads((Path(fit_dir) / "fit.json").read_text(encoding="utf-8")).get("inputs")
+    except (OSError, ValueError, AttributeError):
+        return
+    if not isinstance(inputs, dict):
+        return
+    made_from = inputs.get("recording_dir", "?")
+    problems = []
+    names = truth.frame_names
+    if names is not None and "frames" in inputs and len(names) != int(inputs["frames"]):
+        problems.append(f"the fit has {inputs['frames']} frames, the recording {len(names)}")
+    elif names is not None and names and (inputs.get("first_frame"), inputs.get("last_frame")) != (names[0], names[-1]):
+        problems.append(f"frames {inputs.get('first_frame')}..{inputs.get('last_frame')} vs {names[0]}..{names[-1]}")
+    if truth.T_world_camera is not None and inputs.get("T_world_camera") is not None:
+        diff = float(np.abs(np.asarray(inputs["T_world_camera"], dtype=np.float64) - truth.T_world_camera).max())
+        if diff > 1e-6:
+            problems.append(f"its camera (cam2world) differs by up to {diff:.3g}")
+    if problems:
+        raise InputError(f"--gt {recording}: not the recording this fit was made from ({'; '.join(problems)}; fit.json: {made_from}); "
+                         "fit it again or give the recording it was made from")
+
+
 def _frame_index(motion, truth: RecordingTruth, n_truth: int) -> np.ndarray:
     """Recording frame of every motion frame."""
     T = motion.n_frames
@@ -300,6 +334,7 @@ def evaluate_fit(
     if not names:
         raise InputError(f"{fit_dir}: no stage*.npz files; run `lemo-phys fit` first")
     truth = _open_recording(recording)
+    check_fit_matches_recording(fit_dir, recording, truth)
     try:
         reference = M.PSKLReference.load(cfg.pskl_reference)
     except InputError as exc:

@@ -182,7 +182,51 @@ def load_stage_params(path: Path, model: BodyModel) -> BodyParams:
     return motion_params(read_amass(path), model)
 
 
+def observation_digest(obs: Observations) -> str:
+    """Digest (16 hex digits) of everything a fit reads from its recording.
+
+    The keypoints, the person point clouds, masks and depth images, the per-frame validity,
+    the frame names, the calibration (both cameras' K, distortion and size, the colour-depth
+    transform), ``cam2world`` and the frame rate. Part of every stage's resume key, so a
+    recording that was synthesised again (or another recording of the same name) is fitted
+    anew instead of "already done"; stated in ``fit.json`` as ``inputs.digest``.
+    """
+    cal = obs.calibration
+    arrays = [obs.keypoints, obs.points, obs.points_valid, obs.valid, np.asarray(obs.T_world_camera),
+              np.asarray(cal.color.K), np.asarray(cal.color.dist), np.asarray(cal.depth.K), np.asarray(cal.depth.dist),
+              np.asarray(cal.T_color_depth)]  # fmt: skip
+    arrays += [a for a in (obs.masks, obs.depth) if a is not None]
+    sizes = (cal.color.width, cal.color.height, cal.depth.width, cal.depth.height)
+    return hash_arrays(arrays, tuple(obs.frame_names), float(obs.fps), sizes, obs.mask_downsample)
+
+
+def _input_key(config_key: str, inputs: str) -> str:
+    """A stage's resume key: its settings' key and the digest of the recording's inputs."""
+    return hash_arrays([], config_key, inputs)
+
+
 def fit_recording(
+    rec: str | Path,
+    out: str | Path,
+    scene: str | Path | None = None,
+    *,
+    config: FitConfig = FitConfig(),
+    body_model: str = "anny",
+    model: BodyModel | None = None,
+    scene_field: SceneField | None = None,
+) -> dict:
+    """Run the configured stages on ``rec`` and write the outputs (see :func:`_fit_recording`).
+
+    Holds an exclusive lock on ``out`` (``out/.lock``) while it runs: a second fit into the same
+    folder fails at once with :class:`InputError` instead of mixing two recordings' stages.
+    """
+    from lemo_phys.utils.locks import folder_lock
+
+    with folder_lock(out, "fit"):
+        return _fit_recording(rec, out, scene, config=config, body_model=body_model, model=model, scene_field=scene_field)
+
+
+def _fit_recording(
     rec: str | Path,
     out: str | Path,
     scene: str | Path | None = None,
@@ -211,6 +255,7 @@ def fit_recording(
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     obs = load_observations(rec, config.observations)  # first: a bad recording fails before the model loads
+    inputs = observation_digest(obs)
     t_read = time.perf_counter() - t0
     if model is None:
         from lemo_phys.body import load_body_model
@@ -234,10 +279,13 @@ def fit_recording(
         priors.smooth = SmoothnessPrior.load()
     problem = FitProblem(model, obs, field_, priors)
     record: dict = {"recording": obs.name, "frames": obs.num_frames, "fps": obs.fps, "body_model": model.name,
-                    "scene": scene_id, "read_seconds": t_read, "stages": {}}  # fmt: skip
+                    "scene": scene_id, "read_seconds": t_read, "stages": {},
+                    "inputs": {"digest": inputs, "recording_dir": str(Path(obs.rec_dir).resolve()), "frames": obs.num_frames,
+                               "first_frame": obs.frame_names[0], "last_frame": obs.frame_names[-1],
+                               "T_world_camera": np.asarray(obs.T_world_camera).tolist()}}  # fmt: skip
     params: BodyParams | None = None
     for stage in config.stages:
-        key = config.key(stage, model.name, scene_id)
+        key = _input_key(config.key(stage, model.name, scene_id), inputs)
         path = _stage_file(out, stage)
         if path.is_file():
             with np.load(path) as data:

@@ -269,6 +269,7 @@ def synthesize_recording(
     )  # fmt: skip
 
     # ---- files -------------------------------------------------------------------------
+    check_shared_camera(out_root, scene_name, rec_name, cam.T_world_camera)
     if overwrite:
         import shutil
 
@@ -397,6 +398,36 @@ def synthesize_recording(
         timings.update(setup_s=t_loop - t_start, loop_s=loop_s, total_s=elapsed, frames=float(T))
     log.info("wrote %s (%d frames, %.1f s, %.1f frames/s)", rec_dir, T, elapsed, T / max(elapsed, 1e-9))
     return rec_dir
+
+
+def check_shared_camera(out_root: str | Path, scene_name: str, rec_name: str, T_world_camera: np.ndarray) -> None:
+    """Refuse to move a scene's camera (``<root>/cam2world/<Scene>.json``) under other recordings.
+
+    PROX keeps one ``cam2world`` per scene. Replacing it while other recordings of that scene
+    are in the root would silently move their camera (their ``gt.npz`` keep the old one), so
+    every later fit and evaluation of them would be wrong. Raises :class:`InputError` naming
+    them; a camera that is unchanged, or used by no other recording, is fine.
+    """
+    from lemo_phys.io.prox import read_cam2world
+
+    path = Path(out_root) / "cam2world" / f"{scene_name}.json"
+    if not path.is_file():
+        return
+    try:
+        same = np.allclose(read_cam2world(path), T_world_camera, rtol=0.0, atol=1e-9)
+    except InputError:
+        return  # a damaged file: the writer reports it
+    if same:
+        return
+    recs = Path(out_root) / "recordings"
+    others = sorted(d.name for d in recs.iterdir() if d.is_dir() and d.name != rec_name
+                    and scene_from_recording(d.name) == scene_name and any(d.iterdir())) if recs.is_dir() else []  # fmt: skip
+    if others:
+        raise InputError(
+            f"{path}: the camera of scene {scene_name} is shared by {len(others)} other recording(s) ({', '.join(others[:5])}); "
+            f"writing {rec_name} with another camera would move theirs. Use another --out root or another scene name "
+            f"(<Scene>_<subject>_<seq>), or delete those recordings first"
+        )
 
 
 def load_gt(rec_dir: str | Path) -> dict[str, Any]:
