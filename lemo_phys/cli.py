@@ -29,8 +29,22 @@ log = logging.getLogger("lemo_phys")
 _user_errors = user_errors
 
 
+def _version(value: bool) -> None:
+    if value:
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            typer.echo(f"lemo-phys {version('lemo-phys')}")
+        except PackageNotFoundError:  # running from a source tree that was not installed
+            typer.echo("lemo-phys (not installed)")
+        raise typer.Exit(0)
+
+
 @app.callback()
-def main(verbose: bool = typer.Option(False, "--verbose", "-v", help="Debug logging.")) -> None:
+def main(
+    verbose: bool = typer.Option(False, "--verbose", "-v", help="Debug logging."),
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version and exit."),
+) -> None:
     setup_logging(verbose)
 
 

@@ -2,11 +2,36 @@
 
 ``lemo-phys batch ROOT --out DIR``: see :func:`lemo_phys.batch.run.run_batch` and ``docs/batch.md``.
 Ray is optional (``pip install ray``); nothing here imports it unless ``executor="ray"``.
+
+The names below are imported on first use (PEP 562), so importing this package (as the CLI
+does for ``lemo-phys --help``) does not import torch through the fit pipeline.
 """
 
-from lemo_phys.batch.items import BatchItem, discover_items
-from lemo_phys.batch.run import BatchResult, run_batch
-from lemo_phys.batch.summary import write_summary
-from lemo_phys.batch.worker import BatchConfig, process_item
+from __future__ import annotations
 
-__all__ = ["BatchConfig", "BatchItem", "BatchResult", "discover_items", "process_item", "run_batch", "write_summary"]
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "BatchConfig": "lemo_phys.batch.worker",
+    "BatchItem": "lemo_phys.batch.items",
+    "BatchResult": "lemo_phys.batch.run",
+    "discover_items": "lemo_phys.batch.items",
+    "process_item": "lemo_phys.batch.worker",
+    "run_batch": "lemo_phys.batch.run",
+    "write_summary": "lemo_phys.batch.summary",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        value = getattr(importlib.import_module(_EXPORTS[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))
