@@ -40,15 +40,18 @@ DEMO_RECORDING = "SynDemo00_00001_01"
 def demo_recording(motion) -> tuple[Path, str]:
     """The demo's synthetic recording of ``motion`` in the demo room, made once in the cache.
 
-    Returns ``(PROX root, recording name)``. The cache key is the recording name and a
-    ``gt.npz`` marks a finished recording (files are written atomically, the ground
-    truth last), so an interrupted run is simply redone.
+    Returns ``(PROX root, recording name)``. The cache folder is keyed by the motion's
+    content (a changed demo clip or grounding makes a new recording) and a ``gt.npz`` marks
+    a finished recording (files are written atomically, the ground truth last), so an
+    interrupted run is simply redone.
     """
     from lemo_phys.paths import cache_dir
     from lemo_phys.scene import load_demo_scene
     from lemo_phys.synth.recording import synthesize_recording
+    from lemo_phys.utils.hashing import hash_arrays
 
-    root = cache_dir("demo", "prox")
+    key = hash_arrays([motion.trans, motion.root_orient, motion.poses, motion.betas], motion.fps, length=12)
+    root = cache_dir("demo", f"prox-{key}")
     rec_dir = root / "recordings" / DEMO_RECORDING
     if (rec_dir / "gt.npz").is_file():
         log.info("reusing the demo recording %s", rec_dir)
@@ -130,7 +133,8 @@ def run_demo(out: Path, body_model: str = "anny") -> dict[str, Path]:
     from lemo_phys.body.markers import FOOT_CONTACT_MARKERS
     from lemo_phys.fit.skeleton_fit import fit_body_to_joints
     from lemo_phys.io.amass import write_motion_npz
-    from lemo_phys.io.motion import body_motion, put_on_floor
+    from lemo_phys.io.grounding import ground_params
+    from lemo_phys.io.motion import body_motion
     from lemo_phys.report.body_figure import render_body_markers_png
     from lemo_phys.synth.contact_sheet import contact_sheet_png
 
@@ -143,7 +147,9 @@ def run_demo(out: Path, body_model: str = "anny") -> dict[str, Path]:
     fit = fit_body_to_joints(model, joints, names, weights)
     log.info("fit: mean joint error %.1f mm, max %.1f mm", 1000 * fit.mean_error_m, 1000 * fit.max_error_m)
     params = fit.params
-    put_on_floor(model, params)
+    grounding = ground_params(model, params, fps)
+    log.info("grounded on its stance phases: floor tilt %.2f deg levelled, stance soles %.1f mm from the floor (median)",
+             grounding.tilt_deg, 1000 * grounding.residual_median_m)
     motion = body_motion(model, params, fps, floor_z=0.0)
     contacts = motion.contacts
     T = params.num_frames

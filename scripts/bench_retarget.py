@@ -44,7 +44,7 @@ METRICS = (
     ("joint_limit_violations", "limit viol.", 1.0, "{:.0f}"),
     ("foot_slide_mean_m_s", "slide cm/s", 100.0, "{:.2f}"),
     ("scene_penetration_max_m", "pen. max cm", 100.0, "{:.1f}"),
-    ("floating_ratio", "floating %", 100.0, "{:.1f}"),
+    ("labelled_contact_float_ratio", "floating %", 100.0, "{:.1f}"),
     ("contact_gap_mean_m", "contact gap cm", 100.0, "{:.2f}"),
     ("jitter_mean_jerk_m_s3", "jerk m/s^3", 1.0, "{:.0f}"),
     ("ee_error_mean_m", "EE err cm", 100.0, "{:.1f}"),

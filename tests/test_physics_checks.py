@@ -59,7 +59,9 @@ def test_standing_still_is_plausible(model):
     assert r.summary["skating_ratio"] == 0.0 and r.summary["unsupported_ratio"] == 0.0
     assert r.summary["quasi_static_frames"] == 40 and r.summary["unbalanced_ratio"] == 0.0
     assert np.allclose(r.series["site_height_m"], 0.0, atol=1e-9)
-    assert r.series["ghost_force"].shape == (40,) and r.series["site_speed_ms"].shape == (40, 4)
+    assert r.series["ghost_force"].shape == (40,) and r.series["site_speed_m_per_s"].shape == (40, 4)
+    assert set(r.details["feet"]) == {"left", "right"}
+    assert all(v.status == "pass" for v in r.verdicts.values()) and "plausible" in r.headline()
 
 
 def test_hovering_needs_a_ghost_force_and_floats(model):
@@ -68,6 +70,10 @@ def test_hovering_needs_a_ghost_force_and_floats(model):
     assert r.summary["floating_ratio"] == 1.0 and r.summary["unsupported_ratio"] == 1.0
     assert not r.passed["ghost_force"] and not r.passed["floating"]
     assert np.allclose(r.series["site_height_m"], 0.3, atol=1e-9)
+    v = r.verdicts["floating"]
+    assert v.status == "fail" and "30.0 cm above" in v.reason
+    assert [c.passed for c in v.criteria] == [False, False]
+    assert "NOT physically plausible" in r.headline() and "floating" in r.headline()
 
 
 def test_free_fall_is_not_unsupported(model):
@@ -82,7 +88,7 @@ def test_free_fall_is_not_unsupported(model):
 def test_sunk_body_penetrates(model):
     r = check_motion(model, traj(20, z=-0.03), FPS, contact_sites=SITES)
     assert r.summary["mean_penetration_m"] == pytest.approx(0.03, abs=1e-6)
-    assert not r.passed["penetration"]
+    assert not r.passed["penetration"] and "30 mm deep in the scene on average" in r.verdicts["penetration"].reason
     assert set(r.details["penetration_by_part"]) == {"torso"}
     assert set(r.details["penetration_by_scene_geom"]) == {"floor"}
     assert r.details["penetration_by_part"]["torso"]["frames"] == 20
@@ -98,15 +104,35 @@ def test_walking_into_the_scene_box_penetrates_it(model):
 def test_sliding_feet_skate(model):
     r = check_motion(model, traj(40, vx=0.5), FPS, contact_sites=SITES)
     assert r.summary["skating_ratio"] == 1.0
-    assert r.summary["mean_slide_speed_ms"] == pytest.approx(0.5, rel=1e-6)
-    assert not r.passed["skating"]
+    assert r.summary["mean_slide_speed_m_per_s"] == pytest.approx(0.5, rel=1e-6)
+    assert not r.passed["skating"] and "slide faster than 10 cm/s in 100 %" in r.verdicts["skating"].reason
     slow = check_motion(model, traj(40, vx=0.05), FPS, contact_sites=SITES)
-    assert slow.summary["skating_ratio"] == 0.0
+    assert slow.summary["skating_ratio"] == 0.0 and slow.passed["skating"]
 
 
-def test_claimed_contacts_gate_skating(model):
+def test_skating_is_geometric_not_claimed(model):
+    """A foot that slides on the floor skates whatever the motion's labels claim."""
     r = check_motion(model, traj(40, vx=0.5), FPS, contact_sites=SITES, claimed_contacts=np.zeros((40, 4), bool))
-    assert r.summary["skating_ratio"] == 0.0
+    assert r.summary["skating_ratio"] == 1.0
+
+
+def test_a_foot_skimming_the_floor_is_not_in_contact(model):
+    """A body passing fast over the floor, low for only 2 frames (a swinging foot), does not skate."""
+    T = 40
+    q = traj(T, vx=2.0)
+    q[:, 2] = 0.2
+    q[19:21, 2] = 0.005
+    r = check_motion(model, q, FPS, contact_sites=SITES)
+    assert r.summary["contact_foot_frames"] == 0 and r.summary["skating_ratio"] == 0.0
+
+
+def test_teleport_of_a_standing_body_is_a_slip(model):
+    q = traj(60)
+    q[30:, 0] += 0.10
+    r = check_motion(model, q, FPS, contact_sites=SITES)
+    assert r.summary["skating_ratio"] < 0.1
+    assert r.summary["max_slip_m"] == pytest.approx(0.10, abs=0.01)
+    assert not r.passed["skating"] and "slips 10 cm" in r.verdicts["skating"].reason
 
 
 def test_com_outside_support_is_unbalanced_and_needs_torque():
@@ -196,6 +222,33 @@ def test_json_round_trip(model):
     assert len(doc["series"]["ghost_force"]) == 12
     assert doc["series"]["site_height_m"][0] == pytest.approx([0.3] * 4)
     assert doc["thresholds"]["mu"] == 0.8 and doc["passed"]["floating"] is False
+    assert doc["verdicts"]["floating"]["status"] == "fail" and doc["verdicts"]["floating"]["criteria"][0]["unit"] == "%"
+    assert doc["headline"].startswith("hover: NOT physically plausible")
+
+
+def test_config_rejects_bad_values():
+    with pytest.raises(ValueError, match="mu"):
+        CheckConfig(mu=float("nan"))
+    with pytest.raises(ValueError, match="skate_speed"):
+        CheckConfig(skate_speed=-1.0)
+
+
+def test_scene_floor_hull_is_replaced_by_the_plane():
+    """One floor: a scene's floor object at the plane's height is not added as a second support."""
+    from lemo_phys.physics.scene import ConvexScene, add_scene
+
+    box = np.array([[x, y, z] for x in (-2, 2) for y in (-2, 2) for z in (-0.1, 0.0)], float)
+    table = box * [0.2, 0.2, 1.0] + [0.0, 0.0, 0.8]
+    from scipy.spatial import ConvexHull
+
+    hulls = [(b, ConvexHull(b).simplices) for b in (box, table)]
+    spec = mujoco.MjSpec()
+    add_scene(spec, ConvexScene(hulls, ["FloorB_01_001", "table_1"]), floor_z=0.0)
+    names = [g.name for g in spec.geoms]
+    assert "floor" in names and not any("FloorB" in n for n in names) and any("table_1" in n for n in names)
+    spec2 = mujoco.MjSpec()
+    add_scene(spec2, ConvexScene(hulls, ["FloorB_01_001", "table_1"]), floor_z=None)
+    assert any("FloorB" in g.name for g in spec2.geoms)  # no plane: the scene's floor stays
 
 
 def test_hundred_frames_are_fast(model):

@@ -63,6 +63,18 @@ def test_standing_with_hinge3_joints(anny_model):
     assert len(res.dof_names) == 63 and res.dof_names[0].endswith("_x")
 
 
+def test_tracking_check_is_reported_not_judged(world):
+    """The checks run the simulation on request and report it as "not judged" (no pass/fail)."""
+    from lemo_phys.physics.checks import check_motion
+
+    hum, model = world
+    r = check_motion(model, _standing_qpos(hum, model, T=20), 30.0, contact_sites=CONTACT_SITES, simulate=True,
+                     tracking_config=TrackingConfig(progress=False))  # fmt: skip
+    assert r.verdicts["tracking"].status == "not judged" and "tracking" not in r.passed
+    assert r.series["tracking_error_m"].shape == (20,) and r.summary["tracking_fell"] is False
+    assert r.ok  # a standing body passes every judged check
+
+
 def test_floating_motion_cannot_be_tracked(world):
     """A reference hovering 0.8 m above the floor needs a root force: the body drops."""
     hum, model = world

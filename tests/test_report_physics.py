@@ -11,7 +11,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from lemo_phys.physics.checks import check_motion
+from lemo_phys.physics.checks import CheckConfig, check_motion
 from lemo_phys.report.browser import find_chromium, load_page
 from lemo_phys.report.physics_report import write_report
 
@@ -58,12 +58,19 @@ def test_report_json_and_html(results, tmp_path):
     assert set(m["passed"]) == {"penetration", "ghost_force", "skating", "floating", "balance"}
     assert m["passed"]["skating"] is False and doc["motions"]["refined"]["passed"]["skating"] is True
     assert len(m["series"]["penetration_max_m"]) == 30
-    assert m["thresholds"]["max_mean_penetration"] == 0.005
+    assert m["thresholds"]["max_mean_penetration"] == CheckConfig().max_mean_penetration
+    assert m["verdicts"]["skating"]["status"] == "fail" and doc["verdicts"]["stage1"].startswith("stage1: NOT physically plausible")
     assert doc["comparison"]["mean_penetration_m"]["stage1"] > doc["comparison"]["mean_penetration_m"]["refined"]
     page = html_path.read_text()
     assert page.count("<svg") >= 4  # penetration, ghost force, contact force, skating (+ support)
     assert page.count('src="data:image/png;base64,') == 2  # one frame strip per motion
     assert "Side-by-side comparison" in page
+    # the verdict comes first: one line per motion, each failed check with its value, limit and reason
+    verdict = page[page.index("<h2>Verdict</h2>"):page.index("<h2>Checks</h2>")]
+    assert "stage1: NOT physically plausible" in verdict and "refined: physically plausible" in verdict
+    assert re.search(r"<b>skating</b>: feet slide faster than 10 cm/s in \d+ % of contact frames", verdict)
+    assert "foot-frames in contact that slide" in verdict and "&gt; 10 %" in verdict
+    assert page.index("<h2>Verdict</h2>") < page.index("<h2>Checks</h2>") < page.index("<h2>Thresholds</h2>")
     # self-contained: no external resources
     assert not re.search(r'(src|href)="(https?:)?//', page)
     assert "<link" not in page
@@ -86,6 +93,8 @@ def test_report_in_headless_chromium(results, tmp_path):
     ready = [c for c in load.console if c.startswith("lemo-phys report ready")]
     assert ready, f"the page's script did not run; console: {load.console}\n{load.log[-1500:]}"
     assert ready[0].endswith("motions=2 errors=0"), ready
+    verdicts = [c for c in load.console if c.startswith("lemo-phys verdict: ")]
+    assert verdicts == ["lemo-phys verdict: stage1: NOT physically plausible", "lemo-phys verdict: refined: physically plausible"], load.console
     assert not load.errors, load.errors
     from PIL import Image
 
@@ -93,6 +102,18 @@ def test_report_in_headless_chromium(results, tmp_path):
     assert img.shape == (1800, 1100)
     assert img.std() > 10.0  # not blank
     assert (img < 128).mean() > 0.002  # some dark text/lines drawn
+
+
+def test_report_warns_about_unsound_ground_truth_and_worse_refinement(results, tmp_path):
+    gt = results["stage1"]
+    gt.name = "ground_truth"
+    extra = {"refinement": {"input": "stage1", "before_after": {"max_penetration_m": {"before": 0.0071, "after": 0.0204},
+                                                                "skating_ratio": {"before": 0.2, "after": 0.1}}}}
+    _, html_path = write_report({"refined": results["refined"], "ground_truth": gt}, tmp_path, frames_to_render=0, extra=extra)
+    page = html_path.read_text()
+    assert "ground truth is not physically sound" in page
+    assert "Refinement of stage1 made these worse: max penetration 7.1 → 20.4 mm." in page
+    assert "skating frames" not in page[page.index("made these worse"):page.index("made these worse") + 200]
 
 
 def test_browser_catches_a_broken_page(tmp_path):

@@ -3,7 +3,8 @@
 For every clip under the source folder: read it (:func:`lemo_phys.io.skeleton.load_mocap`),
 resample to 30 fps, take the canonical joints its mapping file names, fit the body model
 to them (:func:`lemo_phys.fit.skeleton_fit.fit_body_to_joints`: one shape per clip, then
-every frame's pose), shift it vertically so the floor is at z = 0, and write an
+every frame's pose), ground it on its stance phases (:mod:`lemo_phys.io.grounding`: the
+capture floor levelled, slow drift removed, the stance soles at z = 0), and write an
 AMASS-style npz with joints, the 81 LEMO markers and foot contact labels. A
 ``manifest.json`` lists every clip with its subject, split, duration and fit errors;
 clips whose fit error exceeds the thresholds are rejected (listed, not written).
@@ -34,6 +35,9 @@ from lemo_phys.utils import atomic
 log = logging.getLogger(__name__)
 
 TARGET_FPS = 30.0
+#: bump when a clip's output changes (resume redoes records of another version);
+#: 2: stance-phase grounding (:mod:`lemo_phys.io.grounding`)
+INGEST_VERSION = 2
 SPLITS_FILE = Path(__file__).with_name("splits.yaml")
 _DEEPMIMIC_SKIP = {"humanoid3d_character.txt"}
 
@@ -53,10 +57,19 @@ class ClipRecord:
     mean_error_m: float = float("nan")
     max_error_m: float = float("nan")
     floor_offset_m: float = 0.0
+    #: how the clip was grounded (:meth:`lemo_phys.io.grounding.GroundingResult.to_json`):
+    #: tilt_deg, offset_m, drift_range_m, residual_median_m / residual_p95_m (|stance sole
+    #: height| after grounding), stance_slide_m_per_s, stance_fraction
+    grounding: dict[str, float] = field(default_factory=dict)
     accepted: bool = False
     reason: str = ""
     file: str = ""  #: output npz, relative to the output root
     seconds: float = 0.0  #: wall time of the fit
+    #: leading frames (at 30 fps, after the resampling) dropped as a lead-in: a reference pose
+    #: blending into the motion that the body cannot follow (:class:`SkeletonFitConfig`.max_lead_in_frames)
+    lead_in_frames: int = 0
+    lead_in: str = ""  #: which frames were dropped and why ('' when none were)
+    version: int = 0  #: :data:`INGEST_VERSION` that wrote the record (0: before versions)
 
 
 def subject_of(rel_path: str) -> str:
@@ -145,14 +158,15 @@ def ingest_clip(path: Path, src_root: Path, out_root: Path, split: str, config: 
     """Ingest one clip (in the current process, with the worker's body model)."""
     from lemo_phys.fit.skeleton_fit import fit_body_to_joints
     from lemo_phys.io.amass import write_motion_npz
-    from lemo_phys.io.motion import body_motion, put_on_floor
+    from lemo_phys.io.grounding import ground_params
+    from lemo_phys.io.motion import body_motion
     from lemo_phys.io.skeleton import load_mocap, resample
     from lemo_phys.io.skeletons import load_mapping, mapped_positions
 
     model = _WORKER["model"]
     rel = str(path.relative_to(src_root))
     subject = subject_of(rel)
-    rec = ClipRecord(clip=clip_name(rel, subject), source=rel, subject=subject, split=split)
+    rec = ClipRecord(clip=clip_name(rel, subject), source=rel, subject=subject, split=split, version=INGEST_VERSION)
     t0 = time.perf_counter()
     motion = load_mocap(path)
     rec.skeleton = motion.skeleton
@@ -163,9 +177,18 @@ def ingest_clip(path: Path, src_root: Path, out_root: Path, split: str, config: 
     rec.duration_s = rec.frames / TARGET_FPS
     rec.mean_error_m, rec.max_error_m = fit.mean_error_m, fit.max_error_m
     rec.accepted, rec.reason = fit.accepted, fit.reason
+    if fit.lead_in_frames:
+        n = fit.lead_in_frames
+        rec.lead_in_frames = n
+        rec.lead_in = (
+            f"dropped lead-in frames 0-{n - 1} of {n + fit.params.num_frames} (the first {n / TARGET_FPS:.2f} s at {TARGET_FPS:g} fps): "
+            f"worst joint error {fit.lead_in_max_error_m:.3f} m > {config.reject_max_m} m"
+        )
+        log.warning("%s: %s", rel, rec.lead_in)
     if fit.accepted:
         params = fit.params
-        rec.floor_offset_m = put_on_floor(model, params)
+        grounding = ground_params(model, params, TARGET_FPS)
+        rec.floor_offset_m, rec.grounding = grounding.offset_m, grounding.to_json()
         clip = body_motion(model, params, TARGET_FPS, floor_z=0.0)
         rec.file = f"clips/{rec.clip}.npz"
         write_motion_npz(out_root / rec.file, clip)
@@ -180,7 +203,7 @@ def _ingest_one(args: tuple) -> ClipRecord:
     except LemoError as exc:
         rel = str(path.relative_to(src_root))
         subject = subject_of(rel)
-        return ClipRecord(clip=clip_name(rel, subject), source=rel, subject=subject, split=split, reason=f"error: {exc}")
+        return ClipRecord(clip=clip_name(rel, subject), source=rel, subject=subject, split=split, reason=f"error: {exc}", version=INGEST_VERSION)
 
 
 @dataclass
@@ -230,7 +253,7 @@ def ingest(
         rec_path = out / "records" / f"{name}.json"
         if rec_path.is_file():
             rec = ClipRecord(**json.loads(rec_path.read_text()))
-            if not rec.accepted or (out / rec.file).is_file():
+            if rec.version == INGEST_VERSION and (not rec.accepted or (out / rec.file).is_file()):
                 records[name] = rec
                 continue
         todo.append((path, src, out, splits.get(subject, "train"), config))

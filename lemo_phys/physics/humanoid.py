@@ -31,7 +31,8 @@ for the foot and toe parts in both modes (flat soles make steadier contacts). Ma
 from the geoms' volumes at ``density`` (kg/m^3).
 
 Geoms are named ``body/<part>/<kind>``; sites ``marker/<name>`` sit at the 81 LEMO markers
-and ``contact/<l|r>_<heel|toe>`` on the soles. Parent/child parts never collide (MuJoCo's
+and ``contact/<l|r>_<heel|toe|ball>`` on the soles (``ball``: under the toe joint, the
+pivot of a rigid foot in push-off). Parent/child parts never collide (MuJoCo's
 parent filter) and any other pair of parts touching in the rest pose is excluded
 (``<contact><exclude>``), so the rest pose has no self-contacts; other parts collide with
 each other and with the scene.
@@ -429,6 +430,12 @@ def build_humanoid(body: BodyModel, betas=None, config: HumanoidConfig = Humanoi
         pos = rest_verts[vid] - rest_joints[part]
         pos[2] = sole_z[names[part]]
         bodies[part].add_site(default=cls, name=f"contact/{site}", pos=pos.tolist(), rgba=[1.0, 0.2, 0.2, 1.0])
+    # ball-of-foot sites: the foot's sole under the toe joint, where a rigid foot pivots in push-off
+    for side, foot, toes in (("l", "left_ankle", "left_foot"), ("r", "right_ankle", "right_foot")):
+        i, k = names.index(foot), names.index(toes)
+        pos = rest_joints[k] - rest_joints[i]
+        pos[2] = sole_z[foot]
+        bodies[i].add_site(default=cls, name=f"contact/{side}_ball", pos=pos.tolist(), rgba=[1.0, 0.2, 0.2, 1.0])
 
     excluded = _exclude_rest_contacts(spec, names, config.rest_exclude_margin)
     model = spec.compile()

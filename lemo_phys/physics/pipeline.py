@@ -7,7 +7,8 @@ floor plane; :func:`lemo_phys.physics.world.build_world`), converts the motion t
 (:func:`lemo_phys.physics.qpos.motion_to_qpos`, root quaternion **wxyz**) and runs
 :func:`lemo_phys.physics.checks.check_motion` with the motion's LEMO foot-contact labels
 (``contacts (T, 4)``: left heel, right heel, left toe, right toe) as the claimed contacts
-of the sites ``contact/l_heel, contact/r_heel, contact/l_toe, contact/r_toe``.
+of the sites ``contact/l_heel, contact/r_heel, contact/l_toe, contact/r_toe`` (and of the
+ball-of-foot sites ``contact/l_ball, contact/r_ball``: heel or toe claimed).
 
 :func:`run_physics` is what ``lemo-phys physics`` runs: several motion files ->
 one side-by-side report (``report.json`` + ``report.html``), optionally refined
@@ -33,7 +34,9 @@ from lemo_phys.physics.checks import CheckConfig, CheckResult, check_motion
 log = logging.getLogger(__name__)
 
 #: humanoid contact sites in LEMO contact-label order
-HUMAN_CONTACT_SITES: tuple[str, ...] = ("contact/l_heel", "contact/r_heel", "contact/l_toe", "contact/r_toe")
+HUMAN_CONTACT_SITES: tuple[str, ...] = ("contact/l_heel", "contact/r_heel", "contact/l_toe", "contact/r_toe", "contact/l_ball", "contact/r_ball")
+#: the ball-of-foot sites have no LEMO label: a foot's ball is claimed when its heel or toe is
+_BALL_OF = {"contact/l_ball": ("contact/l_heel", "contact/l_toe"), "contact/r_ball": ("contact/r_heel", "contact/r_toe")}
 _LEMO_LABEL_SITE = {"LHEE": "contact/l_heel", "RHEE": "contact/r_heel", "LTOE": "contact/l_toe", "RTOE": "contact/r_toe"}
 
 
@@ -110,7 +113,8 @@ def build_human_world(body: Any, betas: np.ndarray, scene_mesh: Any = None, *, f
 
 
 def claimed_contacts(motion: AmassMotion) -> np.ndarray | None:
-    """(T, 4) claimed contacts in :data:`HUMAN_CONTACT_SITES` order from the motion's labels, or None."""
+    """(T, 6) claimed contacts in :data:`HUMAN_CONTACT_SITES` order from the motion's LEMO labels
+    (the ball of a foot: its heel or toe label), or None."""
     if motion.contacts is None or motion.contact_names is None:
         return None
     names = tuple(motion.contact_names)
@@ -118,7 +122,9 @@ def claimed_contacts(motion: AmassMotion) -> np.ndarray | None:
         log.warning("motion contact labels %s are not LEMO's foot labels; checking without claimed contacts", names)
         return None
     order = {site: names.index(lab) for lab, site in _LEMO_LABEL_SITE.items()}
-    return np.stack([motion.contacts[:, order[s]] for s in HUMAN_CONTACT_SITES], axis=1).astype(bool)
+    cols = {s: np.asarray(motion.contacts[:, order[s]], dtype=bool) for s in _LEMO_LABEL_SITE.values()}
+    cols.update({ball: cols[h] | cols[t] for ball, (h, t) in _BALL_OF.items()})
+    return np.stack([cols[s] for s in HUMAN_CONTACT_SITES], axis=1)
 
 
 def check_human_motion(
@@ -302,9 +308,8 @@ def run_physics(
             "terms_before": refine_info["terms_before"],
             "terms_after": refine_info["terms_after"],
             "before_after": {k: {"before": before.get(k), "after": after.get(k)} for k in (
-                "mean_penetration_m", "max_penetration_m", "median_ghost_force", "median_ghost_torque_m",
-                "skating_ratio", "mean_slide_speed_ms", "floating_ratio", "unsupported_ratio", "unbalanced_ratio",
-                "mean_tracking_error_m",
+                "mean_penetration_m", "max_penetration_m", "median_ghost_force", "peak_ghost_force", "median_ghost_torque_m",
+                "skating_ratio", "median_slide_speed_m_per_s", "floating_ratio", "unsupported_ratio", "unbalanced_ratio",
             )},
         }
     json_path, html_path = write_report(results, out, frames_to_render=frames_to_render, extra=extra)

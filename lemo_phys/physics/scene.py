@@ -312,6 +312,21 @@ def _safe(name: str) -> str:
     return "".join(c if c.isalnum() or c in "_-." else "_" for c in name)
 
 
+#: a floor hull whose top lies within this of the floor plane is that plane's surface, m
+FLOOR_HULL_TOLERANCE_M = 0.02
+
+
+def is_floor_hull(label: str, vertices: np.ndarray, floor_z: float) -> bool:
+    """A hull of a floor object (category ``floor``) whose top is at the floor plane
+    (within :data:`FLOOR_HULL_TOLERANCE_M`): the plane at ``floor_z`` stands for it."""
+    from lemo_phys.scene.scene import category_of
+
+    if category_of(label) != "floor":
+        return False
+    top = float(np.asarray(vertices, dtype=np.float64).reshape(-1, 3)[:, 2].max())
+    return abs(top - floor_z) <= FLOOR_HULL_TOLERANCE_M
+
+
 def add_scene(
     spec: mujoco.MjSpec,
     scene: ConvexScene | None,
@@ -326,7 +341,9 @@ def add_scene(
     * ``visual_mesh``: one mesh geom ``scene/visual`` of class ``scene_visual`` (no
       collision, group 1);
     * ``floor_z`` (metres): an infinite plane geom ``floor`` (class
-      ``scene_collision``, but drawn in group 1 too); None = no plane.
+      ``scene_collision``, but drawn in group 1 too); None = no plane. The plane replaces
+      the scene's own floor hulls (:func:`is_floor_hull`), so the floor is in the world once
+      and its contacts are counted once.
     """
     if spec.find_default(SCENE_COLLISION_CLASS) is not None:
         raise InputError("add_scene was already called on this spec (class 'scene_collision' exists); add one scene per world")
@@ -352,12 +369,18 @@ def add_scene(
         world.add_geom(default=col, name=FLOOR_GEOM, type=mujoco.mjtGeom.mjGEOM_PLANE, pos=[0.0, 0.0, float(floor_z)],
                        size=[0.0, 0.0, 0.05], group=1, material="scene_grid", rgba=[1.0, 1.0, 1.0, 1.0])
     if scene is not None:
+        replaced = []
         for k, (v, f) in enumerate(scene.hulls):
             label = scene.labels[k] if k < len(scene.labels) else "object"
+            if floor_z is not None and is_floor_hull(label, v, float(floor_z)):
+                replaced.append(label)  # the plane is this surface: one support per physical surface
+                continue
             mesh_name = f"scene_hull_{k:04d}"
             spec.add_mesh(name=mesh_name, uservert=np.asarray(v, dtype=np.float64).reshape(-1).tolist(),
                           userface=np.asarray(f, dtype=np.int32).reshape(-1).tolist())
             world.add_geom(default=col, name=f"{SCENE_PREFIX}hull_{k:04d}_{_safe(label)}", type=mujoco.mjtGeom.mjGEOM_MESH, meshname=mesh_name)
+        if replaced:
+            log.info("floor plane at z = %.3f m replaces the scene's floor hulls (%s)", float(floor_z), ", ".join(sorted(set(replaced))))
     if visual_mesh is not None:
         m = spec.add_mesh(name="scene_visual", uservert=visual_mesh.vertices.reshape(-1).tolist(),
                           userface=visual_mesh.faces.astype(np.int32).reshape(-1).tolist())

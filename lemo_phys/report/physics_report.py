@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 
-from lemo_phys.physics.checks import CONVENTIONS, CheckResult
+from lemo_phys.physics.checks import CHECK_NAMES, CONVENTIONS, CheckResult, Criterion
 from lemo_phys.report.frames import pick_frames, render_frames, strip_png
 from lemo_phys.report.plots import PLOTS, plot_svg
 from lemo_phys.utils.atomic import write_json, write_text
@@ -38,16 +38,18 @@ METRICS: tuple[tuple[str, str, float, str, bool], ...] = (
     ("max_penetration_m", "max penetration", 1000.0, "mm", True),
     ("median_ghost_force", "median ghost force", 1.0, "m g", True),
     ("p95_ghost_force", "95th pct ghost force", 1.0, "m g", True),
+    ("peak_ghost_force", "peak ghost force (held 0.1 s)", 1.0, "m g", True),
     ("median_ghost_torque_m", "median ghost torque", 1.0, "m g * m", True),
     ("mean_ls_cone_violation", "LS friction-cone violation", 1.0, "m g", True),
     ("mean_ls_negative_normal", "LS negative normal force", 1.0, "m g", True),
     ("skating_ratio", "skating frames", 100.0, "%", True),
-    ("mean_slide_speed_ms", "mean foot speed in contact", 1.0, "m/s", True),
-    ("floating_ratio", "floating claimed contacts", 100.0, "%", True),
+    ("median_slide_speed_m_per_s", "median foot slide speed in contact", 100.0, "cm/s", True),
+    ("floating_ratio", "weight-bearing feet hovering", 100.0, "%", True),
+    ("median_floating_gap_m", "median hover height", 1000.0, "mm", True),
     ("unsupported_ratio", "unsupported frames", 100.0, "%", True),
     ("unbalanced_ratio", "unbalanced quasi-static frames", 100.0, "%", True),
-    ("mean_tracking_error_m", "PD tracking error", 1000.0, "mm", True),
-    ("time_to_fall_s", "time to fall", 1.0, "s", False),
+    ("mean_tracking_error_m", "PD tracking error (not judged)", 1000.0, "mm", True),
+    ("time_to_fall_s", "PD tracking: time to fall (not judged)", 1.0, "s", False),
     ("mass_kg", "mass", 1.0, "kg", False),
 )
 
@@ -59,6 +61,11 @@ table{border-collapse:collapse;font-size:12px;margin:6px 0 12px;background:#fff}
 th,td{border:1px solid #ccc;padding:3px 8px;text-align:right}th{background:#eee;cursor:pointer}
 td.l,th.l{text-align:left}.pass{background:#d6f5d6;color:#135d13;font-weight:600}
 .fail{background:#f8d4d4;color:#8a1111;font-weight:600}.best{font-weight:700;text-decoration:underline}
+.verdict{font-size:14px;margin:4px 0;padding:6px 10px;border-radius:4px}
+.verdict.ok{background:#d6f5d6;color:#135d13}.verdict.bad{background:#f8d4d4;color:#8a1111}
+.verdict ul{margin:4px 0 2px 18px;padding:0}.verdict li{margin:2px 0;font-size:13px}
+.warn{background:#fff3cd;color:#6b4e00;border:1px solid #e6c96b;padding:6px 10px;border-radius:4px;margin:6px 0;font-size:13px}
+.nj{background:#eee;color:#555}
 .plot{background:#fff;border:1px solid #ddd;margin:6px 0;display:inline-block}
 img.strip{max-width:100%;border:1px solid #ccc;background:#fff}
 """
@@ -89,6 +96,7 @@ SCRIPT = """
   window.addEventListener('load', function(){
     var imgs = document.querySelectorAll('img');
     Array.prototype.forEach.call(imgs, function(im){ if(!im.complete || im.naturalWidth === 0){ errors += 1; } });
+    document.querySelectorAll('.verdict > b').forEach(function(b){ console.log('lemo-phys verdict: ' + b.textContent); });
     console.log('lemo-phys report ready: motions=' + document.querySelectorAll('section.motion').length + ' errors=' + errors);
   });
 })();
@@ -116,25 +124,76 @@ def comparison_table(results: Mapping[str, CheckResult]) -> dict[str, dict[str, 
     return table
 
 
+def _criterion_text(c: Criterion) -> str:
+    op = "≤" if c.passed else ">"
+    return f"{_fmt(c.value)} {op} {_fmt(c.limit)} {c.unit}"
+
+
+def _verdict_html(results: Mapping[str, CheckResult]) -> str:
+    """One line per motion (plausible or not) and, per failed check, its values and reason."""
+    out = []
+    for name, r in results.items():
+        fails = r.failures()
+        if not fails:
+            judged = [v.check for v in r.verdicts.values() if v.status == "pass"]
+            out.append(f'<div class="verdict ok"><b>{html.escape(name)}: physically plausible</b> '
+                       f'({html.escape(", ".join(judged))} pass)</div>')  # fmt: skip
+            continue
+        items = []
+        for v in fails:
+            crit = "; ".join(html.escape(f"{c.label} {_criterion_text(c)}") for c in v.criteria if not c.passed)
+            items.append(f"<li><b>{html.escape(v.check)}</b>: {html.escape(v.reason)} <span class=\"note\">({crit})</span></li>")
+        out.append(f'<div class="verdict bad"><b>{html.escape(name)}: NOT physically plausible</b> — '
+                   f'{len(fails)} of {len(r.passed)} checks fail<ul>{"".join(items)}</ul></div>')  # fmt: skip
+    return "".join(out)
+
+
+def _warnings_html(results: Mapping[str, CheckResult], extra: Mapping[str, Any] | None) -> str:
+    """Warnings a reader must not miss: unsound ground truth, a refinement that made things worse."""
+    warns = []
+    gt = results.get("ground_truth")
+    if gt is not None and gt.failures():
+        why = "; ".join(f"{v.check}: {v.reason}" for v in gt.failures())
+        warns.append(f"This recording's ground truth is not physically sound: {why}. Verdicts on the fits are judged against "
+                     "physics, not against this ground truth, but a fit that copies it inherits these failures.")  # fmt: skip
+    ref = (extra or {}).get("refinement")
+    if ref and "before_after" in ref:
+        labels = {k: (label, scale, unit) for k, label, scale, unit, _ in METRICS}
+        worse = []
+        for key, v in ref["before_after"].items():
+            b, a = v.get("before"), v.get("after")
+            if b is None or a is None or not (math.isfinite(float(b)) and math.isfinite(float(a))):
+                continue
+            label, scale, unit = labels.get(key, (key, 1.0, ""))
+            tol = 1e-3 * max(abs(float(b)), 1e-3)
+            if float(a) > float(b) + tol:
+                worse.append(f"{label} {_fmt(b, scale)} → {_fmt(a, scale)} {unit}")
+        if worse:
+            warns.append(f"Refinement of {ref.get('input', '')} made these worse: " + "; ".join(worse) + ".")
+    return "".join(f'<div class="warn">⚠ {html.escape(w)}</div>' for w in warns)
+
+
 def _summary_html(results: Mapping[str, CheckResult]) -> str:
-    checks = [c for c in ("penetration", "ghost_force", "skating", "floating", "balance", "tracking")
-              if any(c in r.passed for r in results.values())]
+    checks = [c for c in CHECK_NAMES if any(c in r.verdicts for r in results.values())]
     head = "".join(f"<th>{html.escape(c)}</th>" for c in checks)
     rows = []
     for name, r in results.items():
         cells = []
         for c in checks:
-            if c not in r.passed:
+            v = r.verdicts.get(c)
+            if v is None:
                 cells.append("<td>–</td>")
-            else:
-                ok = r.passed[c]
-                cells.append(f'<td class="{"pass" if ok else "fail"}" data-v="{int(ok)}">{"PASS" if ok else "FAIL"}</td>')
-        rows.append(
-            f'<tr><td class="l">{html.escape(name)}</td><td>{r.n_frames}</td><td>{_fmt(r.fps)}</td>{"".join(cells)}</tr>'
-        )
+                continue
+            label = {"pass": "PASS", "fail": "FAIL", "not judged": "not judged"}[v.status]
+            cls = {"pass": "pass", "fail": "fail", "not judged": "nj"}[v.status]
+            vals = "<br>".join(f'<span class="note">{html.escape(_criterion_text(k))}</span>' for k in v.criteria)
+            cells.append(f'<td class="{cls}" data-v="{int(v.status == "pass")}" title="{html.escape(v.reason)}">{label}<br>{vals}</td>')
+        rows.append(f'<tr><td class="l">{html.escape(name)}</td><td>{r.n_frames}</td><td>{_fmt(r.fps)}</td>{"".join(cells)}</tr>')
     return (
         '<table class="sortable"><thead><tr><th class="l">motion</th><th>frames</th><th>fps</th>'
         f"{head}</tr></thead><tbody>{''.join(rows)}</tbody></table>"
+        '<p class="note">Each cell: the verdict, then every value judged against its threshold in the unit shown. '
+        "Hover a cell for the reason.</p>"
     )
 
 
@@ -159,9 +218,32 @@ def _metrics_html(results: Mapping[str, CheckResult]) -> str:
     )
 
 
-def _thresholds_html(thresholds: Mapping[str, Any]) -> str:
-    rows = "".join(f'<tr><td class="l">{html.escape(k)}</td><td>{html.escape(str(v))}</td></tr>' for k, v in thresholds.items())
-    return f'<table><thead><tr><th class="l">setting</th><th>value</th></tr></thead><tbody>{rows}</tbody></table>'
+def _thresholds_html(results: Mapping[str, CheckResult]) -> str:
+    """Every criterion with its limit and unit, per check (from the first motion's verdicts)."""
+    first = next(iter(results.values()))
+    rows = []
+    for v in first.verdicts.values():
+        for c in v.criteria:
+            note = " (reported, not judged)" if v.status == "not judged" else ""
+            rows.append(f'<tr><td class="l">{html.escape(v.check)}{note}</td><td class="l">{html.escape(c.label)}</td>'
+                        f"<td>≤ {_fmt(c.limit)}</td><td class=\"l\">{html.escape(c.unit)}</td></tr>")  # fmt: skip
+    return ('<table><thead><tr><th class="l">check</th><th class="l">criterion</th><th>limit</th><th class="l">unit</th></tr></thead>'
+            f"<tbody>{''.join(rows)}</tbody></table>"
+            '<p class="note">All settings (SI units) are in report.json under each motion\'s "thresholds"; '
+            "docs/physics_checks.md says how they were chosen.</p>")
+
+
+def _qp_text(qp: Mapping[str, Any]) -> str:
+    """The contact QP's solver and per-frame return statuses in words."""
+    status = str(qp.get("status", ""))
+    if not status or status == "no contacts":
+        return f"contact forces: {qp.get('solver', '?')} QP, no frame with contacts"
+    parts = []
+    for item in status.split(", "):
+        k, _, n = item.partition(": ")
+        word = {"1": "optimal", "True": "solved", "2": "optimal (soft)"}.get(k, f"status {k}")
+        parts.append(f"{n} {word}")
+    return f"contact forces: {qp.get('solver', '?')} QP per frame ({', '.join(parts)}), friction μ = {qp.get('mu')}"
 
 
 def _table_html(title: str, table: Mapping[str, Mapping[str, Any]]) -> str:
@@ -234,13 +316,12 @@ def render_html(
         svg = plot_svg(spec, runs)
         if svg is not None:
             plots.append(f'<div class="plot" id="plot-{spec.key}">{svg}</div>')
-    first = next(iter(results.values()))
     sections = []
     for name, r in results.items():
         sections.append(
             f'<section class="motion" id="motion-{html.escape(name)}"><h2>Motion: {html.escape(name)}</h2>'
             f'<p class="note">{r.n_frames} frames at {_fmt(r.fps)} fps, mass {_fmt(r.summary.get("mass_kg"))} kg, '
-            f'QP {html.escape(str(r.details.get("qp", {})))}, checks took {_fmt(r.summary.get("seconds_total"))} s.</p>'
+            f'{html.escape(_qp_text(r.details.get("qp", {})))}, checks took {_fmt(r.summary.get("seconds_total"))} s.</p>'
             f"{_frames_html(name, r, frames_to_render)}"
             f'{_table_html("Penetration by body part", r.details.get("penetration_by_part", {}))}'
             f'{_table_html("Penetration by scene geom", r.details.get("penetration_by_scene_geom", {}))}'
@@ -254,11 +335,12 @@ def render_html(
         '<!DOCTYPE html><html lang="en"><head><meta charset="utf-8">'
         f"<title>{html.escape(title)}</title><style>{CSS}</style></head><body>"
         f"<h1>{html.escape(title)}</h1><p class=\"note\">lemo-phys physics checks. Conventions: {html.escape(conv)}.</p>"
-        f"<h2>Summary</h2>{_summary_html(results)}{compare}"
+        f"<h2>Verdict</h2>{_verdict_html(results)}{_warnings_html(results, extra)}"
+        f"<h2>Checks</h2>{_summary_html(results)}{compare}"
         f"{_refinement_html((extra or {}).get('refinement'))}"
         f"<h2>Time series</h2>{''.join(plots)}"
         f"{''.join(sections)}"
-        f"<h2>Thresholds</h2>{_thresholds_html(first.thresholds)}"
+        f"<h2>Thresholds</h2>{_thresholds_html(results)}"
         f"<script>{SCRIPT}</script></body></html>"
     )
 
@@ -296,6 +378,7 @@ def write_report(
         "conventions": CONVENTIONS,
         "motions": {name: r.to_json() for name, r in results.items()},
         "passed": {name: r.ok for name, r in results.items()},
+        "verdicts": {name: r.headline() for name, r in results.items()},
     }
     if len(results) > 1:
         doc["comparison"] = comparison_table(results)

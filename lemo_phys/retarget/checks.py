@@ -9,8 +9,13 @@ All on the robot-in-scene model, per frame with ``mj_kinematics`` + ``mj_collisi
 * foot sliding during labelled contact: horizontal speed (m/s) of the point each contact
   label locks (heel -> ankle point, toe -> toe point) over consecutive labelled frames;
 * robot-scene penetration: deepest robot-scene contact per frame (m);
-* floating / sinking: sole gap (m) above the surface under a labelled-contact point
-  (floating if > ``float_height``);
+* contact gap / sinking: sole gap (m) above the surface under a labelled-contact point
+  (``labelled_contact_float_ratio``: share of labelled frames with a gap > ``float_height``);
+
+Judged (``passed``): joint limits, velocity limits and self-collision; the foot, scene and
+gap numbers are metrics of the retargeting. Contact physics (penetration, ghost force,
+skating, floating, balance) and actuator torques are judged by the shared physics checks
+and :func:`robot_verdicts`, in the robot's report.
 * jitter: mean |jerk| of the retarget points (m/s^3);
 * end-effector error: mean distance (m) of every retarget point to its scaled human
   target (before contact correction).
@@ -127,7 +132,7 @@ def robot_checks(result, cfg: RobotCheckConfig = RobotCheckConfig()) -> dict:
         "foot_slide_p95_m_s": float(np.percentile(slide, 95)) if slide.size else 0.0,
         "scene_penetration_max_m": float(pen.max()),
         "scene_penetration_mean_m": float(pen.mean()),
-        "floating_ratio": float((gap > cfg.float_height).mean()) if gap.size else 0.0,
+        "labelled_contact_float_ratio": float((gap > cfg.float_height).mean()) if gap.size else 0.0,
         "contact_gap_mean_m": float(np.abs(gap).mean()) if gap.size else 0.0,
         "sinking_max_m": float(max(0.0, -gap.min())) if gap.size else 0.0,
         "jitter_mean_jerk_m_s3": float(jerk.mean()) if jerk.size else 0.0,
@@ -135,13 +140,12 @@ def robot_checks(result, cfg: RobotCheckConfig = RobotCheckConfig()) -> dict:
         "ik_frames_per_s": result.ik_fps,
         "scene_resolved_frames": int(result.resolved_frames),
     }
+    # Only the robot's own checks are judged here; contact, penetration, skating, floating and
+    # balance are judged once, by the shared physics checks (robot_checks.json "physics").
     passed = {
         "joint_limits": lim_viol == 0,
         "velocity_limits": vel_viol == 0,
         "self_collision": summary["self_collision_frames"] == 0,
-        "foot_sliding": summary["foot_slide_mean_m_s"] <= cfg.max_slide,
-        "scene_penetration": summary["scene_penetration_max_m"] <= cfg.max_penetration,
-        "floating": summary["floating_ratio"] <= 0.1,
     }
     return {
         "robot": robot.config.name,
@@ -153,3 +157,113 @@ def robot_checks(result, cfg: RobotCheckConfig = RobotCheckConfig()) -> dict:
         "series": {"scene_penetration_m": pen, "self_penetration_m": self_pen},
         "conventions": {"units": "metres, seconds, radians", "up": "z", "quaternion_order": "wxyz"},
     }
+
+
+# ----------------------------------------------------------------------------- verdicts
+#: a joint saturates when it needs more than its torque limit; pass when at most this share
+#: of frames has a saturated joint
+MAX_SATURATED_FRAMES_RATIO = 0.05
+
+
+def joint_torque_limits(model: mujoco.MjModel) -> dict[int, float]:
+    """dof index -> torque limit (N m) of each hinge/slide dof that has one.
+
+    From the joint's ``actuatorfrcrange`` when the MJCF gives one, else from a joint
+    actuator's ``forcerange`` (force-limited) or, for a plain motor (fixed gain, no bias),
+    ``ctrlrange x gain x gear`` (ctrl-limited). The smallest of those that apply.
+    """
+    limits: dict[int, float] = {}
+
+    def put(dof: int, value: float) -> None:
+        if value > 0 and np.isfinite(value):
+            limits[dof] = min(limits.get(dof, np.inf), float(value))
+
+    for j in range(model.njnt):
+        if model.jnt_type[j] in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE) and model.jnt_actfrclimited[j]:
+            put(int(model.jnt_dofadr[j]), float(np.abs(model.jnt_actfrcrange[j]).max()))
+    for a in range(model.nu):
+        if model.actuator_trntype[a] != mujoco.mjtTrn.mjTRN_JOINT:
+            continue
+        j = int(model.actuator_trnid[a, 0])
+        if model.jnt_type[j] not in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE):
+            continue
+        dof = int(model.jnt_dofadr[j])
+        gear = abs(float(model.actuator_gear[a, 0])) or 1.0
+        if model.actuator_forcelimited[a]:
+            put(dof, float(np.abs(model.actuator_forcerange[a]).max()) * gear)
+        elif (model.actuator_ctrllimited[a] and model.actuator_gaintype[a] == mujoco.mjtGain.mjGAIN_FIXED
+              and model.actuator_biastype[a] == mujoco.mjtBias.mjBIAS_NONE):
+            put(dof, float(np.abs(model.actuator_ctrlrange[a]).max()) * abs(float(model.actuator_gainprm[a, 0])) * gear)
+    return limits
+
+
+def joint_torques(model: mujoco.MjModel, qpos: np.ndarray, fps: float, contacts: list[dict[str, np.ndarray]], window_s: float = 0.2) -> np.ndarray:
+    """``(T, nv)`` generalized forces the actuators must supply (N m; the 6 root rows are
+    what no actuator can give): inverse dynamics minus the QP contact forces of the physics
+    checks, mapped through the contact Jacobians."""
+    from lemo_phys.physics.checks import finite_difference_qvel_qacc
+
+    qvel, qacc = finite_difference_qvel_qacc(model, qpos, fps, window_s)
+    import copy
+
+    m_inv = copy.deepcopy(model)
+    m_inv.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)
+    d = mujoco.MjData(m_inv)
+    jacp = np.zeros((3, model.nv))
+    out = np.zeros((len(qpos), model.nv))
+    for t in range(len(qpos)):
+        d.qpos[:], d.qvel[:], d.qacc[:] = qpos[t], qvel[t], qacc[t]
+        mujoco.mj_inverse(m_inv, d)
+        tau = d.qfrc_inverse.copy()
+        rec = contacts[t] if t < len(contacts) else None
+        if rec is not None and len(rec["points"]):
+            for p, f, b in zip(rec["points"], rec["forces"], rec["body"]):
+                mujoco.mj_jac(m_inv, d, jacp, None, np.asarray(p, float), int(b))
+                tau -= jacp.T @ np.asarray(f, float)
+        out[t] = tau
+    return out
+
+
+def robot_verdicts(model: mujoco.MjModel, qpos: np.ndarray, fps: float, checks: dict, contacts: list[dict[str, np.ndarray]]) -> list:
+    """Verdicts of the robot-only checks (joint limits, velocity limits, self-collision,
+    actuator torque), in the physics report's layout; adds the torque numbers to ``checks``."""
+    from lemo_phys.physics.checks import Criterion, Verdict
+
+    s = checks["summary"]
+    T = int(s["frames"])
+    out = []
+    lim = Criterion("joint-frames outside the joint range", 100.0 * s["joint_limit_violations"] / max(T * max(model.njnt - 1, 1), 1), 0.0, "%")
+    out.append(Verdict.judge("joint_limits", (lim,),
+                             f"{s['joint_limit_violations']} joint-frames outside the MJCF range (up to {s['joint_limit_max_excess_rad']:.3f} rad past it)",
+                             "every joint inside its MJCF range"))  # fmt: skip
+    vel = Criterion("joint-frames faster than the velocity limit", 100.0 * s["velocity_limit_violations"] / max(T * max(model.nv - 6, 1), 1), 0.0, "%")
+    out.append(Verdict.judge("velocity_limits", (vel,),
+                             f"{s['velocity_limit_violations']} joint-frames faster than the limit (up to {s['velocity_max_rad_s']:.1f} rad/s)",
+                             f"joint speeds within the limit (max {s['velocity_max_rad_s']:.1f} rad/s)"))  # fmt: skip
+    frames = int(s["self_collision_frames"])
+    sc = Criterion("frames with the robot in itself", 100.0 * frames / max(T, 1), 0.0, "%")
+    out.append(Verdict.judge("self_collision", (sc,),
+                             f"the robot passes through itself in {frames} of {T} frames, up to {100 * s['self_collision_max_depth_m']:.1f} cm deep",
+                             "no self-collision"))  # fmt: skip
+    limits = joint_torque_limits(model)
+    if not limits:
+        out.append(Verdict("actuator_torque", "not judged", (), "the MJCF gives no actuator torque limits (actuatorfrcrange, forcerange or a ctrl-limited motor)"))
+        return out
+    tau = joint_torques(model, qpos, fps, contacts)
+    dofs = np.array(sorted(limits))
+    lim_v = np.array([limits[d] for d in dofs])
+    ratio = np.abs(tau[:, dofs]) / lim_v
+    sat = ratio > 1.0
+    sat_frames = float(sat.any(axis=1).mean())
+    names = {int(model.jnt_dofadr[j]): mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) or f"joint{j}" for j in range(model.njnt)}
+    per_joint = {names.get(int(d), str(d)): {"limit_n_m": float(lim_v[i]), "max_n_m": float(np.abs(tau[:, d]).max()),
+                                              "saturated_frames_ratio": float(sat[:, i].mean())} for i, d in enumerate(dofs)}  # fmt: skip
+    worst = max(per_joint.items(), key=lambda kv: kv[1]["max_n_m"] / kv[1]["limit_n_m"])
+    checks["actuator_torque"] = {"per_joint": per_joint, "saturated_frames_ratio": sat_frames, "max_torque_ratio": float(ratio.max())}
+    crit = Criterion("frames with a joint needing more than its torque limit", 100.0 * sat_frames, 100.0 * MAX_SATURATED_FRAMES_RATIO, "%")
+    out.append(Verdict.judge(
+        "actuator_torque", (crit,),
+        f"{worst[0]} needs {worst[1]['max_n_m']:.0f} N m against its {worst[1]['limit_n_m']:.0f} N m limit; a joint saturates in {100 * sat_frames:.0f} % of frames",
+        f"torques within limits (worst {worst[0]}: {worst[1]['max_n_m']:.0f} of {worst[1]['limit_n_m']:.0f} N m)",
+    ))  # fmt: skip
+    return out

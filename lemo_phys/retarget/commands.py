@@ -123,9 +123,18 @@ def _physics_report(result, out: Path, checks: dict) -> None:
     order = {c: result.contact_points.get(c) for c in result.contact_names}
     sites = [result.robot.config.frame(k).site for k in order.values() if k]
     claimed = result.contacts[:, [i for i, c in enumerate(result.contact_names) if order.get(c)]]
+    from lemo_phys.retarget.checks import robot_verdicts
+
     res = check_motion(result.world.model, result.qpos, result.fps, CheckConfig(), contact_sites=sites, claimed_contacts=claimed, name=result.robot.config.name)
-    write_report({result.robot.config.name: res}, out)
+    for v in robot_verdicts(result.world.model, result.qpos, result.fps, checks, res.contacts):
+        res.verdicts[v.check] = v
+        if v.passed is not None:
+            res.passed[v.check] = bool(v.passed)
+    write_report({result.robot.config.name: res}, out, title=f"Robot plausibility report: {result.robot.config.name}")
     checks["physics_summary"] = res.summary
+    checks["verdicts"] = {k: v.to_json() for k, v in res.verdicts.items()}
+    checks["plausible"] = res.ok
+    checks["headline"] = res.headline()
 
 
 def register(app: typer.Typer) -> None:
@@ -157,5 +166,8 @@ def register(app: typer.Typer) -> None:
         s = checks["summary"]
         typer.echo(
             f"{checks['robot']}: {s['frames']} frames, IK {s['ik_frames_per_s']:.0f} frames/s, joint-limit violations {s['joint_limit_violations']}, "
+            f"self-collision in {s['self_collision_frames']} frames (max {100 * s['self_collision_max_depth_m']:.1f} cm), "
             f"foot slide {100 * s['foot_slide_mean_m_s']:.2f} cm/s, scene penetration max {100 * s['scene_penetration_max_m']:.2f} cm -> {out}"
         )
+        if "headline" in checks:
+            typer.echo(checks["headline"])

@@ -1,0 +1,111 @@
+"""Thresholds and options of the physics checks, one documented field each.
+
+Every field says which check reads it and its unit. The defaults were chosen on the
+validation split of the check benchmark (``scripts/bench_checks.py``, clean and corrupted
+clips; ``docs/physics_checks.md`` gives the table and the reasons) and reported on the test
+split, which no setting was chosen on.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+
+#: the checks, in report order (``tracking`` is reported but not judged yet)
+CHECK_NAMES: tuple[str, ...] = ("penetration", "ghost_force", "skating", "floating", "balance", "tracking")
+
+#: conventions written into every result
+CONVENTIONS: dict[str, str] = {
+    "up": "z",
+    "units": "metres, seconds, newtons",
+    "quaternion_order": "wxyz",
+    "qpos_layout": "MuJoCo: free root xyz (m) + root quaternion wxyz, then joints",
+    "ghost_force": "root force residual / (m g), dimensionless",
+}
+
+
+@dataclass(frozen=True)
+class CheckConfig:
+    """Thresholds and options of :func:`lemo_phys.physics.checks.check_motion`."""
+
+    # --- shared replay
+    #: friction coefficient of the contact cones (ghost force), dimensionless
+    mu: float = 0.8
+    #: friction-pyramid edges (ghost force)
+    cone_facets: int = 4
+    #: body-environment pairs closer than this are active contacts (ghost force QP, support), m
+    contact_margin: float = 0.02
+    #: Savitzky-Golay window for velocity/acceleration, s (odd frame count, >= 5)
+    smooth_window_s: float = 0.2
+    #: CasADi conic plugin for the per-frame contact QP ("daqp", "osqp", "proxqp", "qrqp")
+    qp_solver: str = "daqp"
+    #: at most this many contacts per (body part, scene geom) pair enter the QP
+    max_contacts_per_pair: int = 4
+    #: Tikhonov weight on contact forces (body-weight units)
+    qp_reg: float = 1e-4
+    #: ray start above each contact site for its height query, m
+    ray_lift: float = 0.1
+    # --- penetration
+    #: pass: mean over frames of the per-frame deepest penetration <=, m
+    max_mean_penetration: float = 0.01
+    #: pass: deepest penetration over all frames <=, m
+    max_penetration: float = 0.05
+    #: also report robot-robot contacts the model allows as self-penetration
+    self_penetration: bool = False
+    # --- ghost force
+    #: pass: median ghost force (root force residual / m g) <=
+    max_median_ghost_force: float = 0.15
+    #: pass: median ghost torque / (m g) <=, m
+    max_median_ghost_torque: float = 0.05
+    #: pass: the ghost force held for ``peak_window_s`` (rolling minimum) stays <=, / (m g)
+    max_peak_ghost_force: float = 1.0
+    #: window of the sustained peak ghost force, s
+    peak_window_s: float = 0.1
+    # --- skating
+    #: a contact site is on the surface when its height above the environment is <, m
+    contact_height: float = 0.02
+    #: contact runs shorter than this are passes of a swinging foot, not stance, s
+    min_contact_s: float = 0.15
+    #: a foot in contact skates when its slowest on-surface site moves faster than this, m/s
+    skate_speed: float = 0.1
+    #: pass: skating foot-frames / foot-frames in contact <=
+    max_skating_ratio: float = 0.1
+    #: pass: the distance a foot in contact slides within ``slip_window_s`` stays <=, m
+    max_slip_m: float = 0.05
+    #: window of that slip, s
+    slip_window_s: float = 0.3
+    # --- floating
+    #: a foot claimed in contact (or standing still) floats when its lowest site is higher, m
+    float_height: float = 0.02
+    #: without claimed contacts, a foot stands when its slowest site moves slower than this, m/s
+    stance_speed: float = 0.1
+    #: pass: floating foot-frames / claimed (or standing) foot-frames <=
+    max_floating_ratio: float = 0.1
+    #: a frame without support is "falling" (fine) when COM z-acceleration < -(1 - tol) g
+    freefall_tolerance: float = 0.5
+    #: pass: unsupported frames / frames <=
+    max_unsupported_ratio: float = 0.1
+    # --- balance
+    #: quasi-static frames: |COM acceleration| <, m/s^2
+    quasi_static_acc: float = 1.0
+    #: COM further than this outside the support polygon is unbalanced, m
+    balance_margin: float = 0.03
+    #: pass: unbalanced quasi-static frames / quasi-static frames <=
+    max_unbalanced_ratio: float = 0.1
+    # --- tracking (reported, not judged)
+    #: tracking error above which the simulated body is far from the motion, m
+    max_tracking_error: float = 0.1
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, bool) or isinstance(v, str):
+                continue
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"CheckConfig.{f.name} must be a finite number >= 0, got {v!r}")
+        if self.cone_facets < 3:
+            raise ValueError(f"CheckConfig.cone_facets must be >= 3, got {self.cone_facets}")
+
+    def thresholds(self) -> dict[str, float | int | bool | str]:
+        """Every field as a JSON-ready dict."""
+        return asdict(self)

@@ -1,0 +1,64 @@
+"""Floating: is the body held up by something it touches?
+
+Two criteria:
+
+* a foot that should bear weight hovers: a foot claimed in contact by the motion's labels
+  (any of its sites claimed), or, without labels, standing still (its slowest site slower
+  than ``stance_speed`` for ``min_contact_s``), whose lowest site is higher than
+  ``float_height`` above the environment;
+* an unsupported frame: no body-environment contact within ``contact_margin`` and no
+  contact site on the surface, while the centre of mass is not in free fall (its vertical
+  acceleration above ``-(1 - freefall_tolerance) g``); flight phases of a run or a jump
+  fall and are fine.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from lemo_phys.physics.checks.config import CheckConfig
+from lemo_phys.physics.checks.replay import Replay, contact_runs
+from lemo_phys.physics.checks.result import CheckOutput, Criterion, Verdict
+
+
+def evaluate(replay: Replay, cfg: CheckConfig) -> CheckOutput:
+    """The floating verdict, series and summary of ``replay``."""
+    T = replay.n_frames
+    names = list(replay.feet)
+    F = len(names)
+    height = replay.foot_min(replay.site_height_m)
+    min_frames = max(2, int(round(cfg.min_contact_s * replay.fps)))
+    claimed = np.zeros((T, F), bool)
+    for f, idx in enumerate(replay.feet.values()):
+        if replay.claimed is not None:
+            claimed[:, f] = replay.claimed[:, idx].any(axis=1)
+        else:
+            still = replay.site_speed_m_per_s[:, idx].min(axis=1) < cfg.stance_speed
+            claimed[:, f] = contact_runs(still[:, None], min_frames, trim=0)[:, 0]
+    floating = claimed & (height > cfg.float_height)
+    n_claimed = int(claimed.sum())
+    float_ratio = float(floating.sum()) / n_claimed if n_claimed else 0.0
+    on_surface = (replay.site_height_m < cfg.contact_height).any(axis=1) if replay.site_height_m.shape[1] else np.zeros(T, bool)
+    supported = (replay.n_active > 0) | on_surface
+    falling = replay.com_acc_m_per_s2[:, 2] <= -(1.0 - cfg.freefall_tolerance) * replay.info.gravity_m_per_s2
+    unsupported = ~supported & ~falling
+    unsup_ratio = float(unsupported.mean())
+    gap = height[floating]
+    source = "claimed in contact" if replay.claimed is not None else "standing still"
+    criteria = (
+        Criterion(f"foot-frames {source} above {100 * cfg.float_height:.0f} cm", 100.0 * float_ratio, 100.0 * cfg.max_floating_ratio, "%"),
+        Criterion("frames with no support and not falling", 100.0 * unsup_ratio, 100.0 * cfg.max_unsupported_ratio, "%"),
+    )
+    if not criteria[0].passed:
+        fail = (f"feet {source} hover {100 * float(np.median(gap)):.1f} cm above the surface (median) "
+                f"in {100 * float_ratio:.0f} % of their frames")  # fmt: skip
+    else:
+        fail = f"nothing touches the body in {100 * unsup_ratio:.0f} % of frames while it is not falling"
+    ok = f"supported: {100 * float_ratio:.0f} % of {source} foot-frames hover, {100 * unsup_ratio:.0f} % of frames unsupported"
+    series = {"foot_height_m": height, "foot_claimed": claimed, "floating": floating, "unsupported": unsupported}
+    summary: dict[str, float | int | bool | None] = {
+        "floating_ratio": float_ratio,
+        "median_floating_gap_m": float(np.median(gap)) if gap.size else 0.0,
+        "unsupported_ratio": unsup_ratio,
+    }
+    return CheckOutput(Verdict.judge("floating", criteria, fail, ok), series, summary, {"claims": source})
