@@ -154,6 +154,7 @@ def main() -> None:
     ap.add_argument("--limit", type=int, default=None, help="first N clips only")
     ap.add_argument("--config", default="{}", help="CheckConfig overrides as JSON, e.g. '{\"skate_speed\": 0.12}'")
     ap.add_argument("--rejudge", action="store_true", help="re-judge stored windows with --config (no replay; summary-level only)")
+    ap.add_argument("--stats", action="store_true", help="also print quantiles (5/50/95 %%) of each judged metric per row")
     args = ap.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
     for name in ("lemo_phys", "trimesh"):
@@ -240,7 +241,10 @@ def main() -> None:
                 clean = rec["results"]["clean"]["passed"]
                 log.info("%s in %s: clean %s (%.1f s)", key, room.name, "PASS" if all(clean.values()) else
                          "FAIL " + ",".join(k for k, v in clean.items() if not v), rec["seconds"])  # fmt: skip
-    print_table([r for r in done.values() if r.get("split") in splits], cfg if args.rejudge else None)
+    chosen = [r for r in done.values() if r.get("split") in splits]
+    print_table(chosen, cfg if args.rejudge else None)
+    if args.stats:
+        print_stats(chosen)
     log.info("total %.0f s", time.perf_counter() - t_all)
 
 
@@ -256,6 +260,26 @@ def rejudge(summary: dict, cfg) -> dict[str, bool]:
         "floating": s["floating_ratio"] <= cfg.max_floating_ratio and s["unsupported_ratio"] <= cfg.max_unsupported_ratio,
         "balance": s["unbalanced_ratio"] <= cfg.max_unbalanced_ratio,
     }
+
+
+STAT_KEYS = ("mean_penetration_m", "max_penetration_m", "median_ghost_force", "median_ghost_torque_m", "peak_ghost_force",
+             "skating_ratio", "median_slide_speed_m_per_s", "max_slip_m", "floating_ratio", "unsupported_ratio", "unbalanced_ratio")
+
+
+def print_stats(records: list[dict]) -> None:
+    """5th / 50th / 95th percentile of each judged metric, per row (for choosing thresholds)."""
+    recs = [r for r in records if "results" in r]
+    if not recs:
+        return
+    print("\n| metric | " + " | ".join(("clean",) + tuple(CORRUPTIONS)) + " |")
+    print("|---|" + "---|" * (1 + len(CORRUPTIONS)))
+    for key in STAT_KEYS:
+        cells = []
+        for row in ("clean",) + tuple(CORRUPTIONS):
+            v = np.array([r["results"][row]["summary"].get(key, np.nan) for r in recs], dtype=float)
+            q = np.nanpercentile(v, [5, 50, 95]) if np.isfinite(v).any() else [np.nan] * 3
+            cells.append(" / ".join(f"{x:.3g}" for x in q))
+        print(f"| {key} | " + " | ".join(cells) + " |")
 
 
 def print_table(records: list[dict], cfg=None) -> None:

@@ -85,13 +85,13 @@ def test_suite_end_to_end(tmp_path, clips_root, anny_model):
     )
     path = synthesize_suite(
         clips_root, tmp_path, seed=0, entries=entries, progress=False, attempts=3, body_model=anny_model,
-        calibration=small_calibration(), min_gt_noncoll=0.8,
-    )  # fmt: skip  (the synthetic crouch sinks ~13 % of its vertices into the chair: let it through here)
+        calibration=small_calibration(), gate_checks=(),
+    )  # fmt: skip  (procedural clips, not mocap: no physics gate here; test_suite_refuses_unsound_ground_truth has it)
     suite = json.loads(path.read_text())
     recs = {r["category"]: r for r in suite["recordings"]}
-    assert suite["gt_soundness_gate"]["min_non_collision"] == 0.8
+    assert suite["gt_physics_gate"]["checks"] == [] and suite["version"] == 3
     for r in suite["recordings"]:
-        assert r["gt_soundness"]["non_collision"] >= 0.8 and r["gt_soundness"]["supported"] >= 0.95
+        assert set(r["gt_physics"]["passed"]) == {"penetration", "ghost_force", "skating", "floating", "balance"}
     assert set(recs) == {"walk", "sit", "idle"}
     assert recs["walk"]["source_clip"] == "synwalk/walk_01" and recs["walk"]["split_used"] == "test"
     assert recs["idle"]["source_clip"] == "synidle/idle_01" and not recs["idle"]["fallback"]
@@ -115,12 +115,13 @@ def test_suite_refuses_unsound_ground_truth(tmp_path, clips_root, anny_model):
     path = synthesize_suite(
         clips_root, tmp_path, seed=0, entries=(SuiteEntry("sit", "primitive", "none", 100), SuiteEntry("walk", "demo", "none", 100)),
         progress=False, attempts=1, body_model=anny_model, calibration=small_calibration(), contact_sheets=False,
-    )  # fmt: skip
+        gate_checks=("penetration",),
+    )  # fmt: skip  (the synthetic crouch sinks its legs into the chair; the procedural walk does not)
     suite = json.loads(path.read_text())
     assert [r["category"] for r in suite["recordings"]] == ["walk"]
-    assert suite["recordings"][0]["gt_soundness"]["non_collision"] >= 0.97
+    assert suite["recordings"][0]["gt_physics"]["passed"]["penetration"]
     (skip,) = suite["skipped"]
-    assert skip["category"] == "sit" and "not physically sound" in skip["reason"]
+    assert skip["category"] == "sit" and "not physically sound" in skip["reason"] and "penetration" in skip["reason"]
     # the refused recording's files are gone
     names = {p.name for p in (tmp_path / "recordings").iterdir()}
     assert names == {suite["recordings"][0]["name"]}

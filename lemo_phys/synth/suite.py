@@ -18,12 +18,11 @@ sit      pelvis drop >= 0.3 m, lowest pelvis <= 0.7 m with the feet on the floor
 idle     median root speed <= 0.15 m/s, pelvis drop < 0.15 m, extent < 0.5 m (slowest)
 =======  ================================================================================
 
-A recording is kept only when its ground truth is physically sound in its scene
-(:func:`gt_soundness`): at least :data:`MIN_GT_NONCOLL` of the body's vertices outside the
-scene, and some vertex within :data:`SUPPORT_M` of a scene surface in at least
-:data:`MIN_GT_SUPPORTED` of the frames (a clip hanging from playground bars, or sitting at a
-height no seat of the room has, is no reference for a scene-aware fit); otherwise the next
-candidate window is tried.
+A recording is kept only when its ground truth passes the physics checks in its scene
+(:func:`gt_physics`: the checks of :mod:`lemo_phys.physics.checks`, with the same thresholds
+the plausibility report uses; :data:`GATE_CHECKS`): a clip hanging from playground bars,
+floating, skating or sitting at a height no seat of the room has is no reference for a
+scene-aware fit; otherwise the next candidate window is tried.
 
 Windows come from the ``test`` split; a category the test split lacks is taken from
 ``val``, then ``train`` (logged, and recorded as ``split_used``/``fallback`` in
@@ -57,17 +56,14 @@ from lemo_phys.utils import atomic
 
 log = logging.getLogger(__name__)
 
-#: 2: hidden keypoints drift slowly (NoiseConfig.kp_drift_occluded_px), sitting clips must match
-#: their seat's height (PlacementConfig.strict_seat) and the ground truth must pass gt_soundness;
-#: 1: white keypoint noise only, no soundness gate
-SUITE_VERSION = 2
+#: 3: the ground truth must pass the physics checks (:func:`gt_physics`), clips grounded on
+#: their stance phases at ingestion; 2: hidden keypoints drift slowly
+#: (NoiseConfig.kp_drift_occluded_px), sitting clips must match their seat's height
+#: (PlacementConfig.strict_seat), a vertex-distance soundness gate; 1: white keypoint noise only
+SUITE_VERSION = 3
 SPLIT_ORDER: tuple[str, ...] = ("test", "val", "train")
-#: ground-truth soundness gate (:func:`gt_soundness`): least fraction of vertices outside the scene
-MIN_GT_NONCOLL = 0.97
-#: ... least fraction of frames with the body supported (a vertex within SUPPORT_M of a surface)
-MIN_GT_SUPPORTED = 0.95
-#: ... metres (the suite's mocap feet hover up to ~0.1 m: the clips' floor estimate is per clip)
-SUPPORT_M = 0.12
+#: the physics checks a suite recording's ground truth must pass
+GATE_CHECKS: tuple[str, ...] = ("penetration", "ghost_force", "skating", "floating", "balance")
 #: the primitive room of the suite (seeded, so identical everywhere)
 ROOM_SEED = 11
 ROOM_SIZE = (6.0, 5.0)
@@ -199,24 +195,19 @@ def _safe(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9]", "", text) or "x"
 
 
-def gt_soundness(rec_dir: str | Path, scene_mesh: str | Path, model: BodyModel, vertex_stride: int = 10) -> dict[str, float]:
-    """How physically sound a recording's ground truth is in its scene.
+def gt_physics(rec_dir: str | Path, scene_ply: str | Path, model: BodyModel) -> dict[str, Any]:
+    """The physics checks of a recording's ground truth (``gt.npz``) in its scene.
 
-    Returns ``non_collision`` (fraction of body vertices with scene SDF >= 0, all frames) and
-    ``supported`` (fraction of frames in which some vertex, of every ``vertex_stride``-th, is
-    within :data:`SUPPORT_M` of a scene surface or inside it)."""
-    from lemo_phys.fit.scene_field import load_scene_field
-    from lemo_phys.synth.recording import gt_vertices
+    Returns ``{"passed": {check: bool}, "headline": str, "reasons": {check: str}}`` (the
+    judged checks of :func:`lemo_phys.physics.pipeline.check_human_motion`, default
+    thresholds, no simulation)."""
+    from lemo_phys.physics.pipeline import PipelineConfig, check_human_motion, motion_from_gt
+    from lemo_phys.scene import load_scene
 
-    field = load_scene_field(scene_mesh)
-    verts = gt_vertices(rec_dir, body_model=model)
-    free, nearest = [], []
-    for s in range(0, verts.shape[0], 16):  # one SDF query per chunk of frames serves both scores
-        d, _ = field.query_numpy(verts[s : s + 16])
-        free.append((d >= 0).mean(axis=1))
-        nearest.append(d[:, ::vertex_stride].min(axis=1))
-    return {"non_collision": float(np.concatenate(free).mean()),
-            "supported": float((np.concatenate(nearest) < SUPPORT_M).mean())}
+    scene = load_scene(scene_ply)
+    res = check_human_motion(motion_from_gt(rec_dir), scene.mesh, body=model, floor_z=scene.floor_z,
+                             cfg=PipelineConfig(simulate=False), name="ground_truth")  # fmt: skip
+    return {"passed": dict(res.passed), "headline": res.headline(), "reasons": {v.check: v.reason for v in res.failures()}}
 
 
 def _remove_recording(out_root: Path, rec_name: str) -> None:
@@ -237,8 +228,7 @@ def synthesize_suite(
     attempts: int = 6,
     body_model: BodyModel | None = None,
     calibration: KinectCalibration | None = None,
-    min_gt_noncoll: float = MIN_GT_NONCOLL,
-    min_gt_supported: float = MIN_GT_SUPPORTED,
+    gate_checks: tuple[str, ...] = GATE_CHECKS,
 ) -> Path:
     """Write the benchmark suite (see the module docstring) into ``out_root``.
 
@@ -253,8 +243,8 @@ def synthesize_suite(
         attempts: placement/camera tries per recording to meet its occlusion level.
         body_model: the clips' body model (loaded from the manifest when None).
         calibration: Kinect calibration (default: the nominal Kinect v2 at full size).
-        min_gt_noncoll, min_gt_supported: the ground-truth soundness gate (see the module
-            docstring; 0 and 0 keep every recording).
+        gate_checks: the physics checks the ground truth must pass (see the module
+            docstring; ``()`` keeps every recording).
 
     Returns:
         The path of ``suite.json``.
@@ -312,15 +302,13 @@ def synthesize_suite(
                     body_model=model, progress=progress, overwrite=True, attempts=attempts, source=source,
                     calibration=calibration,
                 )  # fmt: skip
-                sound = gt_soundness(rec_dir, out_root / "scenes" / f"{scene_name}.ply", model)
-                if sound["non_collision"] < min_gt_noncoll or sound["supported"] < min_gt_supported:
+                sound = gt_physics(rec_dir, out_root / "scenes" / f"{scene_name}.ply", model)
+                failed = [c for c in gate_checks if not sound["passed"].get(c, True)]
+                if failed:
                     _remove_recording(out_root, rec_name)
                     rec_dir = None
-                    raise InputError(
-                        f"ground truth not physically sound in the scene: {100 * sound['non_collision']:.1f} % of vertices "
-                        f"outside it (need {100 * min_gt_noncoll:.0f} %), supported in {100 * sound['supported']:.0f} % of "
-                        f"frames (need {100 * min_gt_supported:.0f} %)"
-                    )
+                    raise InputError("ground truth not physically sound in the scene: "
+                                     + "; ".join(f"{c}: {sound['reasons'].get(c, 'fails')}" for c in failed))  # fmt: skip
                 break
             except InputError as exc:
                 log.warning("suite: entry %d (%s) could not use %s frames %d-%d: %s", k, entry.category, chosen.clip, chosen.start, chosen.stop, exc)
@@ -355,7 +343,7 @@ def synthesize_suite(
             "occlusion_requested": entry.occlusion, "occlusion_achieved": achieved,
             "placement": gt["placement_json"], "camera": {k2: v for k2, v in cam.items() if k2 != "config"},
             "seed": rec_seed, "contact_sheet": None if sheet is None else str(sheet.relative_to(out_root)),
-            "gt_soundness": sound,
+            "gt_physics": sound,
         })  # fmt: skip
     if not records:
         raise InputError(f"no recording could be made from the clips in {clips_root}: no clip window qualifies for any suite entry")
@@ -370,7 +358,7 @@ def synthesize_suite(
         },
         "entries": [asdict(e) for e in entries],
         "noise": noise.to_json(),
-        "gt_soundness_gate": {"min_non_collision": min_gt_noncoll, "min_supported": min_gt_supported, "support_m": SUPPORT_M},
+        "gt_physics_gate": {"checks": list(gate_checks), "thresholds": "lemo_phys.physics.checks.CheckConfig defaults"},
         "recordings": records,
         "fallbacks": fallbacks,
         "skipped": skipped,
@@ -381,6 +369,6 @@ def synthesize_suite(
 
 
 __all__ = [
-    "CATEGORIES", "SUITE", "SuiteEntry", "Window", "find_windows", "gt_soundness", "suite_room", "synthesize_suite",
+    "CATEGORIES", "GATE_CHECKS", "SUITE", "SuiteEntry", "Window", "find_windows", "gt_physics", "suite_room", "synthesize_suite",
     "window_score",
 ]  # fmt: skip
