@@ -14,7 +14,7 @@ from typing import Optional
 
 import typer
 
-from lemo_phys.clitools import user_errors
+from lemo_phys.clitools import BODY_MODELS, OCCLUSIONS, PLACEMENT_MODES, choice_option, user_errors
 from lemo_phys.errors import InputError
 from lemo_phys.utils.logs import setup_logging
 
@@ -54,7 +54,7 @@ def ingest(
     src: Path = typer.Option(..., "--src", help="Folder of mocap clips (BVH, DeepMimic humanoid3d_*.txt), searched recursively."),
     out: Path = typer.Option(..., "--out", help="Output folder: clips/<subject>/<clip>.npz and manifest.json."),
     jobs: int = typer.Option(1, "--jobs", "-j", min=1, help="Parallel worker processes (one per core is best)."),
-    body_model: str = typer.Option("anny", "--body-model", help="Body model backend: anny or smplx."),
+    body_model: str = choice_option("anny", "--body-model", BODY_MODELS, "Body model backend."),
     limit: Optional[int] = typer.Option(None, "--limit", min=1, help="Only the first N clips (for a quick try)."),
 ) -> None:
     """Turn mocap skeleton clips into body-model motion clips (AMASS-style npz) with a train/val/test manifest."""
@@ -86,7 +86,7 @@ def ingest(
 @_user_errors(out_dirs=(), out_files=("out",))
 def body_figure(
     out: Path = typer.Option(Path("body_markers.png"), "--out", help="PNG to write."),
-    body_model: str = typer.Option("anny", "--body-model"),
+    body_model: str = choice_option("anny", "--body-model", BODY_MODELS, "Body model backend."),
     model_path: Optional[Path] = typer.Option(None, "--model-path", help="Folder of SMPL-X model files (smplx only)."),
 ) -> None:
     """Render the body model with LEMO's markers and contact vertices (PNG, offscreen)."""
@@ -121,9 +121,9 @@ def synth(
     out: Path = typer.Option(..., "--out", help="PROX-layout dataset root to write into."),
     rec: str = typer.Option(..., "--rec", help="Recording name <Scene>_<subject>_<seq>, e.g. SynDemo01_00001_01."),
     scene: str = typer.Option("demo", "--scene", help="demo, room:SEED (primitive room) or a scene mesh path."),
-    mode: str = typer.Option("auto", "--mode", help="Placement: auto, walk, sit or stand."),
+    mode: str = choice_option("auto", "--mode", PLACEMENT_MODES, "Placement."),
     target: Optional[str] = typer.Option(None, "--target", help="Scene object label to sit on / stand by."),
-    occlusion: str = typer.Option("none", "--occlusion", help="Lower-body occlusion: none, partial or heavy."),
+    occlusion: str = choice_option("none", "--occlusion", OCCLUSIONS, "Lower-body occlusion."),
     occluder: Optional[str] = typer.Option(None, "--occluder", help="Scene object label to put between camera and person."),
     frames: Optional[str] = typer.Option(None, "--frames", help="START:STOP frame range of the clip."),
     seed: int = typer.Option(0, "--seed"),

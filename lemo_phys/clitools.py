@@ -285,3 +285,67 @@ def user_errors(fn: Callable | None = None, *, out_dirs: tuple[str, ...] = ("out
                 remove_if_empty(created)
 
     return wrapper
+
+
+# ----------------------------------------------------------------------------- choices
+#
+# Options with a fixed set of values list them in ``--help`` and reject a bad value while
+# the command line is parsed: before the command runs, so before Anny, Warp or MuJoCo load
+# (one ``error: ...`` line, exit 2, in well under a second).
+
+BODY_MODELS: tuple[str, ...] = ("anny", "smplx")
+GEOMETRIES: tuple[str, ...] = ("primitives", "hulls")
+JOINT_TYPES: tuple[str, ...] = ("ball", "hinge3")
+SMOOTH_TERMS: tuple[str, ...] = ("latent", "l2_velocity", "l2_acceleration", "dct", "none")
+PLACEMENT_MODES: tuple[str, ...] = ("auto", "walk", "sit", "stand")
+OCCLUSIONS: tuple[str, ...] = ("none", "partial", "heavy")
+
+
+def _reject(flag: str, message: str) -> typer.Exit:
+    """Print the one-line error for a bad option value and return the Exit(2) to raise."""
+    return fail(f"{flag} {message}")
+
+
+def choice_option(default: Any, flag: str, choices: tuple[str, ...], help: str, *aliases: str) -> Any:
+    """A ``typer.Option`` whose value must be one of ``choices``.
+
+    ``--help`` shows ``<a|b|c>``; a value not in ``choices`` prints ``error: FLAG 'x': choose
+    one of a, b, c`` and exits with status 2 while the command line is parsed.
+    """
+
+    def parse(value: Any) -> Any:
+        if value is None or value in choices:
+            return value
+        raise _reject(flag, f"{printable(repr(value))}: choose one of {', '.join(choices)}")
+
+    return typer.Option(default, flag, *aliases, parser=parse, metavar="<" + "|".join(choices) + ">", help=help)
+
+
+def shipped_robot_names() -> tuple[str, ...]:
+    """Robots with a mapping shipped in ``lemo_phys/data/robots`` (no heavy import)."""
+    from lemo_phys.paths import PACKAGE_DATA_DIR
+
+    return tuple(sorted(p.stem for p in (PACKAGE_DATA_DIR / "robots").glob("*.yaml")))
+
+
+def check_robot_name(value: str, flag: str = "--robot") -> str:
+    """``value`` when it names a shipped robot or an existing robot YAML file; else one line, exit 2."""
+    names = shipped_robot_names()
+    if value in names:
+        return value
+    path = Path(value).expanduser()
+    if value.endswith((".yaml", ".yml")):
+        if path.is_file():
+            return value
+        raise _reject(flag, f"{printable(value)}: robot YAML file not found")
+    raise _reject(flag, f"{printable(repr(value))}: choose one of {', '.join(names)} or give a robot YAML file (PATH.yaml)")
+
+
+def robot_option(default: Any, help: str, flag: str = "--robot") -> Any:
+    """``--robot``: a shipped robot name or a robot mapping YAML path, checked while parsing."""
+    names = shipped_robot_names()
+
+    def parse(value: Any) -> Any:
+        return value if value is None else check_robot_name(str(value), flag)
+
+    return typer.Option(default, flag, parser=parse, metavar="<" + "|".join(names) + "|PATH.yaml>", help=help)

@@ -82,6 +82,13 @@ def _anny_cache_dir() -> str:
     return str(path)
 
 
+def _anny_cache_built(cache: str) -> bool:
+    """True when Anny's model-data cache has been built in ``cache`` (its compact model file)."""
+    from pathlib import Path
+
+    return any(Path(cache).glob("v*/build_compact_model_data_*.safetensors"))
+
+
 def build_anny(dtype: torch.dtype = torch.float32):
     """Construct Anny's torch module with its cache under the lemo-phys cache dir.
 
@@ -97,7 +104,13 @@ def build_anny(dtype: torch.dtype = torch.float32):
             "the 'anny' package is not installed: run scripts/setup or `pip install anny`"
         ) from exc
     set_anny_cache_path(os.environ["ANNY_CACHE_DIR"])
-    log.info("loading Anny (first use on this machine builds its cache, ~1 min, ~800 MB in %s)", os.environ["ANNY_CACHE_DIR"])
+    if _anny_cache_built(os.environ["ANNY_CACHE_DIR"]):
+        log.debug("loading Anny from its cache in %s", os.environ["ANNY_CACHE_DIR"])
+    else:
+        log.info("loading Anny (first use on this machine builds its cache, ~1 min, ~800 MB in %s)", os.environ["ANNY_CACHE_DIR"])
+    from lemo_phys.utils.logs import init_warp_quietly
+
+    init_warp_quietly()  # Anny's skinning imports Warp: no banner / CUDA warning unless -v
     model = anny.Anny(rig="anny", topology="anny", local_changes="none", phenotypes="default")
     return model.to(dtype).eval()
 

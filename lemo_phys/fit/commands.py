@@ -8,7 +8,7 @@ from typing import Optional
 
 import typer
 
-from lemo_phys.clitools import user_errors
+from lemo_phys.clitools import BODY_MODELS, SMOOTH_TERMS, choice_option, user_errors
 from lemo_phys.errors import InputError
 
 log = logging.getLogger("lemo_phys")
@@ -81,8 +81,8 @@ def register(app: typer.Typer) -> None:
         scene: Optional[Path] = typer.Option(None, "--scene", help="Scene mesh (PLY/OBJ). Default: <root>/scenes/<Scene>.ply if present, else the ground plane."),
         no_scene: bool = typer.Option(False, "--no-scene", help="Fit against the ground plane z = 0 only."),
         stages: str = typer.Option("1,2,3", "--stages", help="Stages to run: 1, 1,2 or 1,2,3."),
-        body_model: str = typer.Option("anny", "--body-model", help="Body model: anny or smplx."),
-        smooth: str = typer.Option("latent", "--smooth", help="Stage 2/3 smoothness term: latent (LEMO), l2_velocity, l2_acceleration, dct, none."),
+        body_model: str = choice_option("anny", "--body-model", BODY_MODELS, "Body model."),
+        smooth: str = choice_option("latent", "--smooth", SMOOTH_TERMS, "Stage 2/3 smoothness term: latent (LEMO's learned prior) or a baseline."),
         no_friction: bool = typer.Option(False, "--no-friction", help="Drop the contact friction term."),
         rgb_only: bool = typer.Option(False, "--rgb-only", help="Do not use depth (E_D off)."),
         model_path: Optional[Path] = typer.Option(None, "--model-path", help="Folder with the SMPL-X model files (SMPLX_NEUTRAL.npz; --body-model smplx only)."),

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from lemo_phys.clitools import user_errors  # noqa: F401  (used by the commands below)
+from lemo_phys.clitools import GEOMETRIES, JOINT_TYPES, choice_option, user_errors
 
 
 def register(app: typer.Typer) -> None:
@@ -18,8 +18,8 @@ def register(app: typer.Typer) -> None:
         motion: Path = typer.Argument(..., help="Motion .npz (AMASS-style, lemo-phys or genuine AMASS); its body_model and betas build the humanoid."),
         scene: Path = typer.Option(None, "--scene", help="Scene mesh (.ply with its .json sidecar, or any mesh); omitted: a floor plane at z = 0."),
         out: Path = typer.Option(..., "--out", help="Output folder: humanoid.xml, scene.xml, assets/*.stl, motion_qpos.npz."),
-        geometry: str = typer.Option("primitives", "--geometry", help="Humanoid collision geometry: primitives (capsules/boxes) | hulls (per-part convex hulls)."),
-        joints: str = typer.Option("ball", "--joints", help="Humanoid joints: ball (qpos quaternion wxyz per joint) | hinge3 (3 hinge angles, radians)."),
+        geometry: str = choice_option("primitives", "--geometry", GEOMETRIES, "Humanoid collision geometry: primitives (capsules/boxes) | hulls (per-part convex hulls)."),
+        joints: str = choice_option("ball", "--joints", JOINT_TYPES, "Humanoid joints: ball (qpos quaternion wxyz per joint) | hinge3 (3 hinge angles, radians)."),
         model_path: Path = typer.Option(None, "--model-path", help="Folder with SMPL-X model files (only for SMPL-X motions)."),
         threshold: float = typer.Option(0.05, "--threshold", help="CoACD concavity threshold of the scene's convex decomposition."),
     ) -> None:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from lemo_phys.clitools import user_errors
+from lemo_phys.clitools import robot_option, user_errors
 from lemo_phys.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -144,7 +144,7 @@ def register(app: typer.Typer) -> None:
     @user_errors
     def retarget(
         motion: Path = typer.Argument(..., help="AMASS-style motion .npz (ours, genuine AMASS, a fit stage's output)."),
-        robot: str = typer.Option("cmu_humanoid", "--robot", help="g1 | t1 | cmu_humanoid | PATH.yaml (robot mapping)."),
+        robot: str = robot_option("cmu_humanoid", "A shipped robot or a robot mapping YAML file (see docs/retarget.md)."),
         out: Path = typer.Option(Path("retarget-output"), "--out", help="Output folder."),
         robot_path: Path = typer.Option(None, "--robot-path", help="Folder holding third-party robot MJCFs (default $LEMO_PHYS_ROBOTS, then ../shared/robots)."),
         scene: Path = typer.Option(None, "--scene", help="Scene .ply (with its .json) the motion was captured in; default a floor at z=0."),
