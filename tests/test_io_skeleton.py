@@ -130,16 +130,19 @@ def test_resample_properties(n_frames: int, fps_in: float, fps_out: float, seed:
 
 
 def test_known_mappings_load() -> None:
-    assert known_mappings() == ["cmu_mb2", "deepmimic_humanoid3d", "reactidle"]
+    assert known_mappings() == ["cmu_amc", "cmu_daz", "cmu_mb2", "deepmimic_humanoid3d", "lafan1", "mixamo", "reactidle", "style100"]
     for mapping_id in known_mappings():
         mapping = load_mapping(mapping_id)
-        assert mapping.id == mapping_id and mapping.units_to_metres > 0 and mapping.up_axis in ("y", "z")
+        assert mapping.id == mapping_id and mapping.up_axis in ("y", "z", "auto")
+        assert mapping.units_to_metres is None or mapping.units_to_metres > 0  # None: 'auto'
         names = mapping.canonical_names
         assert set(names) <= set(CANONICAL_JOINTS)
         assert list(names) == [c for c in CANONICAL_JOINTS if c in names]  # canonical order
         for joint in mapping.joints:
             assert 0 < joint.weight <= 1.0
     assert load_mapping("cmu_mb2").units_to_metres == 0.056444
+    assert load_mapping("mixamo").units_to_metres is None and load_mapping("mixamo").strip_namespace
+    assert load_mapping("cmu_daz").units_to_metres == 0.01 and load_mapping("cmu_daz").bvh_reference_frame
     assert "left_foot" not in load_mapping("reactidle").canonical_names  # no toes
     dm = load_mapping("deepmimic_humanoid3d").canonical_names
     assert "left_collar" not in dm and "left_foot" not in dm
@@ -184,6 +187,7 @@ def _mapping_yaml(tmp_path: Path, **changes) -> Path:
         ({"id": "other"}, "'id' must equal the file name"),
         ({"up_axis": "x"}, "'up_axis'"),
         ({"units_to_metres": "cm"}, "'units_to_metres' must be a number"),
+        ({"strip_namespace": "yes"}, "'strip_namespace' must be true or false"),
         ({"fps": 0}, "'fps' must be a positive"),
         ({"bvh_root_position": "sideways"}, "'bvh_root_position'"),
         ({"bvh_reference_frame": "yes"}, "'bvh_reference_frame'"),

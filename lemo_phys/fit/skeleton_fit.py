@@ -19,12 +19,20 @@ part the joint sits on and estimated in the shape phase (at most ``max_offset_m`
 The reported errors are after these offsets: how well the body follows the skeleton.
 Errors are reported per joint in metres; a clip whose mean or max error exceeds the
 thresholds in :class:`SkeletonFitConfig` is reported as rejected.
+
+**Lead-in.** Many mocap files (CMU's BVH releases among them) start with a reference pose
+that blends into the motion over the first frames; the body cannot follow that jump under
+the smoothness term, so those frames fit badly (0.2 m) and would reject the whole clip. A
+leading run of at most ``max_lead_in_frames`` frames whose worst joint error exceeds
+``reject_max_m`` is dropped instead and the rest of the clip is fitted again
+(:attr:`SkeletonFitResult.lead_in_frames` says how many were dropped). A bad frame later in
+the clip still rejects it.
 """
 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numpy as np
@@ -60,6 +68,9 @@ class SkeletonFitConfig:
     w_offset: float = 1.0  #: weight of the squared offsets (m^2), keeps them as small as they can be
     reject_mean_m: float = 0.04  #: reject a clip whose mean joint error exceeds this (m)
     reject_max_m: float = 0.15  #: reject a clip whose max joint error exceeds this (m)
+    #: a leading run of at most this many frames (0.5 s at ingest's 30 fps) whose worst joint
+    #: error exceeds ``reject_max_m`` is a lead-in: dropped, and the rest refitted (0 = off)
+    max_lead_in_frames: int = 15
 
 
 @dataclass
@@ -72,6 +83,20 @@ class SkeletonFitResult:
     errors_m: np.ndarray  #: (T, K) per-frame per-joint position error, metres
     accepted: bool
     reason: str = ""
+    #: leading frames of the targets dropped as a lead-in (``params`` and ``errors_m`` start after them)
+    lead_in_frames: int = 0
+    #: worst joint error (m) among the dropped lead-in frames, in the first fit
+    lead_in_max_error_m: float = 0.0
+
+    @property
+    def lead_in_note(self) -> str:
+        """What was dropped, for logs and manifests ('' when nothing was)."""
+        if not self.lead_in_frames:
+            return ""
+        return (
+            f"dropped lead-in frames 0-{self.lead_in_frames - 1} of the targets (worst joint error there "
+            f"{self.lead_in_max_error_m:.3f} m > the reject threshold)"
+        )
 
     @property
     def mean_error_m(self) -> float:
@@ -164,6 +189,16 @@ def _adam(params: list[torch.Tensor], closure, iterations: int, lr: float) -> fl
     return float(loss.detach())
 
 
+def lead_in_length(errors_m: np.ndarray, threshold_m: float, max_frames: int) -> int:
+    """Frames of the lead-in of a fit with per-frame errors ``errors_m (T, K)``: one past the
+    last frame among the first ``max_frames`` whose worst joint error exceeds ``threshold_m``
+    (0 when none does). Frames after the lead-in window are not looked at."""
+    if max_frames <= 0 or errors_m.size == 0:
+        return 0
+    bad = np.flatnonzero(errors_m[:max_frames].max(axis=1) > threshold_m)
+    return int(bad[-1]) + 1 if bad.size else 0
+
+
 def fit_body_to_joints(
     model: BodyModel,
     targets: np.ndarray,
@@ -172,7 +207,8 @@ def fit_body_to_joints(
     config: SkeletonFitConfig = SkeletonFitConfig(),
     betas: torch.Tensor | None = None,
 ) -> SkeletonFitResult:
-    """Fit ``model`` so its canonical joints follow ``targets``.
+    """Fit ``model`` so its canonical joints follow ``targets``; a bad lead-in is dropped
+    (see the module doc).
 
     Args:
         model: the body model.
@@ -182,6 +218,30 @@ def fit_body_to_joints(
         config: optimisation settings and rejection thresholds.
         betas: ``(1, S)`` fixed shape; when given the shape phase is skipped.
     """
+    first = _fit(model, targets, joint_names, weights, config, betas)
+    n = lead_in_length(first.errors_m, config.reject_max_m, config.max_lead_in_frames)
+    if n == 0:
+        return first
+    worst = float(first.errors_m[:n].max())
+    T = first.errors_m.shape[0]
+    if T - n < 2:
+        first.accepted, first.reason = False, f"{first.reason or 'bad fit'}; nothing left after dropping a {n}-frame lead-in"
+        return first
+    log.info("dropping a %d-frame lead-in (worst joint error %.3f m) and fitting the remaining %d frames again", n, worst, T - n)
+    again = _fit(model, np.asarray(targets)[n:], joint_names, weights, replace(config, max_lead_in_frames=0), betas)
+    again.lead_in_frames, again.lead_in_max_error_m = n, worst
+    return again
+
+
+def _fit(
+    model: BodyModel,
+    targets: np.ndarray,
+    joint_names: Sequence[str],
+    weights: np.ndarray | None,
+    config: SkeletonFitConfig,
+    betas: torch.Tensor | None,
+) -> SkeletonFitResult:
+    """One fit of all frames (see the module doc)."""
     targets_np = np.asarray(targets, dtype=np.float64)
     if targets_np.ndim != 3 or targets_np.shape[2] != 3 or targets_np.shape[0] < 1:
         raise InputError(f"targets must have shape (T, K, 3) with T >= 1, got {targets_np.shape}")

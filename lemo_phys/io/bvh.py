@@ -12,9 +12,12 @@ exporters write the root's rest height in OFFSET and only the displacement in ch
 End Sites become joints named ``<parent>_end`` (``_end2``, ... for further ones) so that
 e.g. a toe tip or head top is available; they carry no channels.
 
-Some exports start with a reference pose (e.g. every CMU "mb2" clip): with
-``reference_frame=True`` (mapping key ``bvh_reference_frame``) frame 0 is dropped, and so
-are all-zero blank rows right after it (logged).
+Some exports start with a reference pose (e.g. every CMU "mb2" and "Daz-friendly" clip):
+with ``reference_frame=True`` (mapping key ``bvh_reference_frame``) frame 0 is dropped, and
+so are all-zero blank rows right after it (logged).
+
+Units and up axis come from the skeleton's mapping, declared (``units_to_metres: 0.01``,
+``up_axis: y``) or measured per file (``auto``, :func:`detect_units_and_up`).
 """
 
 from __future__ import annotations
@@ -503,9 +506,69 @@ def read_bvh(
     )
 
 
+def _chain_length(data: BvhData, child: int, ancestor: int) -> float:
+    """Sum of the OFFSET lengths (file units) from joint ``child`` up to ``ancestor``; -1 if not an ancestor."""
+    length, j = 0.0, child
+    while j != ancestor:
+        if j < 0:
+            return -1.0
+        length += float(np.linalg.norm(data.joints[j].offset))
+        j = data.joints[j].parent
+    return length
+
+
+def detect_units_and_up(data: BvhData, mapping) -> tuple[float, str]:
+    """``(metres per unit, up axis)`` of ``data`` for a mapping with ``auto`` units or up axis.
+
+    Measured on the left leg (the mapping's ``left_hip`` and ``left_ankle`` sources): the unit
+    is the one of :data:`~lemo_phys.io.skeletons.AUTO_UNITS` (metres, inches, centimetres,
+    millimetres) that makes the thigh + shin bones 0.5-1.2 m long; the up axis is the axis
+    (y or z) the leg points down along in the rest pose (zero rotations), or, when the rest
+    pose does not stand (bones along local x, as in LAFAN1-style rigs), in the median frame
+    of the motion. Declared values in the mapping are kept. :class:`InputError` when the
+    file cannot be told apart (the message says to declare the value in the mapping).
+    """
+    from lemo_phys.io.skeletons import AUTO_UNITS
+
+    index = mapping.resolve(data.joint_names)
+    src = {j.canonical: j.sources[0] for j in mapping.joints}
+    hip, ankle = index[src["left_hip"]], index[src["left_ankle"]]
+    scale = mapping.units_to_metres
+    if scale is None:
+        leg = _chain_length(data, ankle, hip)
+        if leg <= 0:
+            raise InputError(f"{data.path}: joint {data.joint_names[hip]!r} is not above {data.joint_names[ankle]!r}: cannot measure the leg")
+        fits = [(name, m) for name, m in AUTO_UNITS.items() if 0.5 <= leg * m <= 1.2]
+        if len(fits) != 1:
+            raise InputError(
+                f"{data.path}: cannot tell the units: the leg ({data.joint_names[hip]} -> {data.joint_names[ankle]}) is {leg:.4g} file units long; "
+                f"declare units_to_metres in {mapping.path}"
+            )
+        scale = fits[0][1]
+        log.info("%s: units detected: %s (leg %.4g units = %.2f m)", data.path, fits[0][0], leg, leg * scale)
+    up = mapping.up_axis
+    if up == "auto":
+        rest = np.zeros((len(data.joints), 3))
+        for j, joint in enumerate(data.joints):
+            rest[j] = joint.offset + (rest[joint.parent] if joint.parent >= 0 else 0.0)
+        v = rest[ankle] - rest[hip]
+        how = "rest pose"
+        if not (np.abs(v[1:]).max() > 0.8 * np.linalg.norm(v) and v[1 + int(np.argmax(np.abs(v[1:])))] < 0):
+            p = forward_kinematics(data, 1.0, mapping.bvh_root_position)
+            v = np.median(p[:, ankle] - p[:, hip], axis=0)
+            how = "median frame"
+        axis = int(np.argmax(np.abs(v)))
+        if axis == 0 or v[axis] >= 0 or abs(v[axis]) < 0.7 * np.linalg.norm(v):
+            raise InputError(f"{data.path}: cannot tell the up axis (the leg points along {np.round(v / np.linalg.norm(v), 2).tolist()}); declare up_axis in {mapping.path}")
+        up = "yz"[axis - 1]
+        log.info("%s: up axis detected: %s (leg direction in the %s)", data.path, up, how)
+    return float(scale), up
+
+
 def load_bvh(path: str | os.PathLike[str]) -> SkeletonMotion:
     """Read a BVH file, detecting its skeleton and using that mapping's units, axes and root convention.
 
+    Units and up axis declared ``auto`` in the mapping are measured (:func:`detect_units_and_up`).
     Raises :class:`~lemo_phys.errors.UnknownSkeletonError` when no mapping matches its joints.
     """
     from lemo_phys.io.skeletons import load_mapping
@@ -517,10 +580,13 @@ def load_bvh(path: str | os.PathLike[str]) -> SkeletonMotion:
         raise UnknownSkeletonError(f"{data.path}: {exc}") from None
     if abs(data.fps - mapping.fps) > 1e-6 * mapping.fps:
         log.info("%s: %.4g fps, the '%s' skeleton is nominally %.4g fps", data.path, data.fps, mapping.id, mapping.fps)
+    scale, up_axis = mapping.units_to_metres, mapping.up_axis
+    if scale is None or up_axis == "auto":
+        scale, up_axis = detect_units_and_up(data, mapping)
     return bvh_to_motion(
         data,
-        scale=mapping.units_to_metres,
-        up_axis=mapping.up_axis,
+        scale=scale,
+        up_axis=up_axis,
         root_position=mapping.bvh_root_position,
         reference_frame=mapping.bvh_reference_frame,
         skeleton=mapping.id,
@@ -531,6 +597,7 @@ __all__ = [
     "BvhData",
     "BvhJoint",
     "bvh_to_motion",
+    "detect_units_and_up",
     "drop_reference_frame",
     "euler_to_matrix",
     "forward_kinematics",

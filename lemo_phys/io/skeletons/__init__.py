@@ -17,14 +17,22 @@ joints). Example::
       left_hip: LeftUpLeg                    # weight 1.0
       head: [HeadTop, Neck]                  # several sources -> their positions averaged
 
+``units_to_metres`` and ``up_axis`` may be ``auto`` for families whose exports differ
+(Mixamo: centimetres from Blender/FBX, sometimes metres; Y up or Z up): each file is then
+measured (:func:`lemo_phys.io.bvh.detect_units_and_up`): the up axis is the one the leg
+(``left_hip`` -> ``left_ankle`` sources) points down along in the rest pose, and the unit
+is the one of metres, inches, centimetres and millimetres that makes that leg 0.5-1.2 m.
+
 Optional keys: ``bvh_root_position`` (``channels`` (default) or ``offset_plus_channels``,
-see :func:`lemo_phys.io.bvh.read_bvh`) and ``bvh_reference_frame`` (``true`` when the first
+see :func:`lemo_phys.io.bvh.read_bvh`), ``bvh_reference_frame`` (``true`` when the first
 frame of every file is a reference pose rather than motion; it is dropped, together with
-all-zero blank frames right after it). A canonical joint the skeleton does not really
-have is simply left out.
+all-zero blank frames right after it) and ``strip_namespace`` (``true``: a file's joint
+names are matched after dropping any ``namespace:`` prefix, so ``mixamorig:Hips``,
+``mixamorig1:Hips`` and ``Hips`` all match ``Hips``). A canonical joint the skeleton does
+not really have is simply left out.
 
 To support a new skeleton, add ``<id>.yaml`` here; :func:`known_mappings` and
-:func:`lemo_phys.io.skeleton.detect_skeleton` pick it up.
+:func:`lemo_phys.io.skeleton.detect_skeleton` pick it up (``docs/ingest.md``).
 """
 
 from __future__ import annotations
@@ -54,7 +62,9 @@ from lemo_phys.body.model import CANONICAL_JOINTS  # noqa: E402  (the 22 SMPL/SM
 BVH_ROOT_POSITION_MODES: tuple[str, ...] = ("channels", "offset_plus_channels")
 
 _REQUIRED_KEYS = ("id", "description", "units_to_metres", "up_axis", "fps", "signature", "joints")
-_OPTIONAL_KEYS = ("bvh_root_position", "bvh_reference_frame")
+_OPTIONAL_KEYS = ("bvh_root_position", "bvh_reference_frame", "strip_namespace")
+#: candidate units of ``units_to_metres: auto``: name -> metres per unit
+AUTO_UNITS: dict[str, float] = {"metres": 1.0, "inches": 0.0254, "centimetres": 0.01, "millimetres": 0.001}
 
 
 @dataclass(frozen=True)
@@ -76,13 +86,16 @@ class SkeletonMapping:
 
     id: str
     description: str
-    units_to_metres: float
+    #: metres per file unit; None = ``auto`` (measured per file)
+    units_to_metres: float | None
+    #: ``y``, ``z`` or ``auto`` (measured per file)
     up_axis: str
     fps: float
     signature: tuple[str, ...]
     joints: tuple[JointMapping, ...]
     bvh_root_position: str = "channels"
     bvh_reference_frame: bool = False
+    strip_namespace: bool = False
     path: str = ""
 
     @property
@@ -95,9 +108,20 @@ class SkeletonMapping:
         """Every source joint name the mapping refers to (sorted, unique)."""
         return tuple(sorted({s for j in self.joints for s in j.sources}))
 
+    def key(self, name: str) -> str:
+        """The name ``name`` from a file is matched under (``namespace:`` dropped with ``strip_namespace``)."""
+        return name.rsplit(":", 1)[-1] if self.strip_namespace else name
+
+    def resolve(self, joint_names: Sequence[str]) -> dict[str, int]:
+        """Mapping-side joint name -> index in ``joint_names`` (the first of equal keys)."""
+        out: dict[str, int] = {}
+        for i, name in enumerate(joint_names):
+            out.setdefault(self.key(name), i)
+        return out
+
     def matches(self, joint_names: Sequence[str]) -> bool:
         """True when every ``signature`` joint is among ``joint_names``."""
-        present = set(joint_names)
+        present = self.resolve(joint_names)
         return all(name in present for name in self.signature)
 
 
@@ -117,7 +141,7 @@ def how_to_add_mapping() -> str:
         f"To support a new skeleton, add a mapping file '<id>.yaml' to {MAPPINGS_DIR} "
         "(copy one of the existing files: it lists units_to_metres, up_axis, fps, a "
         "'signature' of joint names that identify the skeleton, and 'joints' mapping "
-        "canonical body joints to the skeleton's joint names)."
+        "canonical body joints to the skeleton's joint names; see docs/ingest.md)."
     )
 
 
@@ -218,8 +242,13 @@ def parse_mapping(raw: Any, path: str | Path) -> SkeletonMapping:
     if not isinstance(raw["description"], str):
         raise InputError(f"{path}: 'description' must be a string")
     up_axis = raw["up_axis"]
-    if up_axis not in ("y", "z"):
-        raise InputError(f"{path}: 'up_axis' must be \"y\" or \"z\", got {up_axis!r}")
+    if up_axis not in ("y", "z", "auto"):
+        raise InputError(f"{path}: 'up_axis' must be \"y\", \"z\" or \"auto\", got {up_axis!r}")
+    units = raw["units_to_metres"]
+    units_to_metres = None if units == "auto" else _positive_number(units, "units_to_metres", path)
+    strip_namespace = raw.get("strip_namespace", False)
+    if not isinstance(strip_namespace, bool):
+        raise InputError(f"{path}: 'strip_namespace' must be true or false, got {strip_namespace!r}")
     root_mode = raw.get("bvh_root_position", "channels")
     if root_mode not in BVH_ROOT_POSITION_MODES:
         raise InputError(
@@ -234,18 +263,22 @@ def parse_mapping(raw: Any, path: str | Path) -> SkeletonMapping:
         raise InputError(f"{path}: 'joints' must be a non-empty mapping canonical name -> source joint(s)")
     parsed = {c: _parse_joint(c, spec, path) for c, spec in joints_raw.items()}
     joints = tuple(parsed[c] for c in CANONICAL_JOINTS if c in parsed)
-    return SkeletonMapping(
+    mapping = SkeletonMapping(
         id=mapping_id,
         description=raw["description"].strip(),
-        units_to_metres=_positive_number(raw["units_to_metres"], "units_to_metres", path),
+        units_to_metres=units_to_metres,
         up_axis=up_axis,
         fps=_positive_number(raw["fps"], "fps", path),
         signature=signature,
         joints=joints,
         bvh_root_position=root_mode,
         bvh_reference_frame=reference_frame,
+        strip_namespace=strip_namespace,
         path=str(path),
     )
+    if (mapping.units_to_metres is None or mapping.up_axis == "auto") and not {"left_hip", "left_ankle"} <= set(mapping.canonical_names):
+        raise InputError(f"{path}: 'auto' units or up axis measure the left leg: 'joints' needs left_hip and left_ankle")
+    return mapping
 
 
 def mapped_positions(
@@ -258,7 +291,7 @@ def mapped_positions(
     (the mean of the source joints where several are listed) and weights ``(K,)``.
     Raises :class:`InputError` naming the mapping file when ``motion`` lacks a source joint.
     """
-    index = {name: i for i, name in enumerate(motion.joint_names)}
+    index = mapping.resolve(motion.joint_names)
     missing = [s for s in mapping.source_joints if s not in index]
     if missing:
         raise InputError(
@@ -278,6 +311,7 @@ def mapped_positions(
 
 __all__ = [
     "CANONICAL_JOINTS",
+    "AUTO_UNITS",
     "JointMapping",
     "SkeletonMapping",
     "known_mappings",
