@@ -14,7 +14,8 @@ from typer.testing import CliRunner
 
 from lemo_phys.errors import InputError
 from lemo_phys.io.amass import motion_arrays, read_amass, write_motion_npz
-from lemo_phys.io.motion import body_motion, put_on_floor
+from lemo_phys.io.grounding import ground_params
+from lemo_phys.io.motion import body_motion
 from lemo_phys.physics.refine import RefineConfig, refine_motion
 from lemo_phys.synth.motion import motion_params
 
@@ -24,7 +25,7 @@ FPS = 30.0
 def _standing(body, T: int = 8, dz: float = 0.0, vx: float = 0.0):
     """A standing (rest-pose, arms as Anny's A-pose) motion with the soles on z = 0 + dz."""
     p = body.empty_params(T)  # Anny's rest pose is upright in z-up world axes, facing -y
-    put_on_floor(body, p)
+    ground_params(body, p, FPS)
     p.transl[:, 2] += dz
     p.transl[:, 0] += vx * torch.arange(T) / FPS
     return body_motion(body, p, FPS)
@@ -87,7 +88,7 @@ def test_check_human_motion_end_to_end(anny_model):
     assert r.summary["mass_kg"] > 20
     assert r.passed["penetration"] and r.passed["skating"], r.summary
     assert r.summary["unsupported_ratio"] == 0.0
-    assert "tracking" in r.passed and "tracking_error_m" in r.series
+    assert "tracking" not in r.passed and r.verdicts["tracking"].status == "not judged" and "tracking_error_m" in r.series
     hover = check_human_motion(_standing(anny_model, T=10, dz=0.2), None, body=anny_model, cfg=PipelineConfig(simulate=False))
     assert hover.summary["median_ghost_force"] > 0.9 and not hover.passed["floating"]
 

@@ -69,8 +69,8 @@ def test_apply_placement_is_rigid(anny_model, short_walk, yaw, tx, ty, tz):
     d1 = np.linalg.norm(after[:, :, None] - after[:, None], axis=-1)
     np.testing.assert_allclose(d1, d0, atol=1e-4)
     # the floor contact moves with tz only
-    f0 = clip_floor_height(sole_points(anny_model, motion_params(short_walk, anny_model)))
-    f1 = clip_floor_height(sole_points(anny_model, motion_params(placed, anny_model)))
+    f0 = clip_floor_height(anny_model, motion_params(short_walk, anny_model))
+    f1 = clip_floor_height(anny_model, motion_params(placed, anny_model))
     assert abs((f1 - f0) - tz) < 1e-4
     # the heading turns by yaw
     h0, h1 = facing_directions(before)[0], facing_directions(after)[0]
@@ -90,7 +90,7 @@ def test_walk_placement_clear_of_furniture(anny_model, walk, room):
     floor = room.object("floor")
     assert (foot[..., :2] > floor.bbox_min[:2]).all() and (foot[..., :2] < floor.bbox_max[:2]).all()
     # feet on the scene floor
-    assert abs(clip_floor_height(sole_points(anny_model, motion_params(placed, anny_model))) - room.floor_z) < 1e-4
+    assert abs(clip_floor_height(anny_model, motion_params(placed, anny_model)) - room.floor_z) < 1e-4
     # same seed, same placement; another seed, another one
     again = place_motion(walk, room, anny_model, cfg, seed=2)
     assert again.yaw == pl.yaw and np.array_equal(again.translation, pl.translation)

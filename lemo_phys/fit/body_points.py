@@ -63,9 +63,9 @@ def contact_vertex_sets(model: BodyModel) -> tuple[np.ndarray, np.ndarray]:
         sets = anny_contact_sets()
         feet = np.unique(np.concatenate([sets["left_sole"], sets["right_sole"]]))
         return feet, np.asarray(sets["gluteus"], dtype=np.int64)
-    from lemo_phys.io.motion import sole_vertex_ids
+    from lemo_phys.io.grounding import foot_sole_ids
 
-    return np.asarray(sole_vertex_ids(model), dtype=np.int64), np.zeros(0, dtype=np.int64)
+    return np.concatenate(foot_sole_ids(model)).astype(np.int64), np.zeros(0, dtype=np.int64)
 
 
 def make_fit_points(model: BodyModel, surface_stride: int = 12) -> FitPoints:

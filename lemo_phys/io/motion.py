@@ -57,32 +57,3 @@ def body_motion(model: BodyModel, params: BodyParams, fps: float, floor_z: float
         contacts=foot_contact_labels(foot, fps, floor_z=floor_z),
         contact_names=tuple(FOOT_CONTACT_MARKERS),
     )
-
-
-def sole_vertex_ids(model: BodyModel) -> np.ndarray:
-    """Vertex ids of both foot soles (Anny's contact sets; the foot markers for other models)."""
-    if model.name == "anny":
-        from lemo_phys.body.markers import anny_contact_sets
-
-        sets = anny_contact_sets()
-        return np.concatenate([sets["left_sole"], sets["right_sole"]])
-    return model.marker_vertex_ids(FOOT_CONTACT_MARKERS)
-
-
-def floor_height(model: BodyModel, params: BodyParams, percentile: float = 5.0) -> float:
-    """Height (m) of the floor under a motion: the ``percentile`` over frames of the lowest
-    sole vertex (robust to jumps and to frames where the person stands on something)."""
-    ids = sole_vertex_ids(model)
-    z_min = []
-    with torch.no_grad():
-        for s in range(0, params.num_frames, CHUNK_FRAMES):
-            out = model(params.slice(s, s + CHUNK_FRAMES), vertex_ids=ids)
-            z_min.append(out.vertices[..., 2].min(dim=1).values.numpy())
-    return float(np.percentile(np.concatenate(z_min), percentile))
-
-
-def put_on_floor(model: BodyModel, params: BodyParams) -> float:
-    """Shift ``params.transl`` (in place) so the floor under the motion is at z = 0; returns the shift (m)."""
-    offset = floor_height(model, params)
-    params.transl[:, 2] -= offset
-    return offset

@@ -111,9 +111,13 @@ def seat_points(model: BodyModel, params: BodyParams) -> np.ndarray:
     return pose_motion(model, params, markers=("LBUM", "RBUM"))[2]
 
 
-def clip_floor_height(sole: np.ndarray) -> float:
-    """The clip's floor: 5th percentile over frames of the lowest sole point's z (metres)."""
-    return float(np.percentile(sole[..., 2].min(axis=1), 5))
+def clip_floor_height(model: BodyModel, params: BodyParams, fps: float = 30.0) -> float:
+    """The clip's floor (metres): the median lowest sole point of its stance frames
+    (:func:`lemo_phys.io.grounding.floor_height_from_soles`; the 5th percentile of the lowest
+    sole point when no foot ever stands still)."""
+    from lemo_phys.io.grounding import floor_height_from_soles, foot_sole_points
+
+    return floor_height_from_soles(*foot_sole_points(model, params), fps)
 
 
 def facing_directions(joints: np.ndarray) -> np.ndarray:
@@ -243,7 +247,7 @@ def synthetic_walk(
         torch.as_tensor(root, dtype=torch.float32), torch.as_tensor(trans, dtype=torch.float32),
         torch.as_tensor(pose, dtype=torch.float32), torch.as_tensor(betas[None], dtype=torch.float32),
     )  # fmt: skip
-    floor = clip_floor_height(sole_points(model, params))
+    floor = clip_floor_height(model, params, fps)
     trans[:, 2] -= floor
     return AmassMotion(
         trans=trans, root_orient=root, poses=pose.reshape(T, -1), betas=betas, fps=fps, gender="neutral",

@@ -21,7 +21,8 @@ Modes (``auto`` picks one from :func:`~lemo_phys.synth.motion.motion_statistics`
 * ``stand``: near a piece of furniture (``target`` or a seeded choice), facing it,
   ``stand_gap_m`` from its bounding box, clear of everything else.
 
-``tz`` puts the clip's floor (5th percentile of its lowest sole point) on the scene floor,
+``tz`` puts the clip's floor (the median lowest sole point of its stance frames,
+:func:`lemo_phys.synth.motion.clip_floor_height`) on the scene floor,
 except for ``sit``, where it puts the seat contact on the seat. A clip whose floor is more
 than ``max_floor_offset_m`` from z = 0 is refused (ingested clips stand on z = 0).
 """
@@ -51,7 +52,6 @@ from lemo_phys.synth.motion import (
     pose_motion,
     root_rest_position,
     seat_points,
-    sole_points,
 )
 
 log = logging.getLogger(__name__)
@@ -499,12 +499,12 @@ def place_motion(
         raise InputError(f"scene {scene.name!r} has no floor object; a person needs a floor to stand on")
     params = motion_params(motion, model)
     joints = pose_motion(model, params)[0]
-    floor = clip_floor_height(sole_points(model, params))
+    floor = clip_floor_height(model, params, motion.fps)
     where = motion.source or "motion"
     if abs(floor) > config.max_floor_offset_m:
         raise InputError(
-            f"{where}: the motion's feet are {floor:+.2f} m from its floor z = 0 (5th percentile of the lowest sole "
-            f"point, limit {config.max_floor_offset_m:.2f} m): it is not standing on a floor. Ingested clips stand on "
+            f"{where}: the motion's feet are {floor:+.2f} m from its floor z = 0 (median lowest sole point of its stance "
+            f"frames, limit {config.max_floor_offset_m:.2f} m): it is not standing on a floor. Ingested clips stand on "
             "z = 0; re-run `lemo-phys ingest` or shift the clip"
         )
     if config.yaw is not None and config.translation is not None:
