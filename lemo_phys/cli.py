@@ -212,6 +212,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "lemo_phys.physics.commands",
     "lemo_phys.retarget.commands",
     "lemo_phys.batch.commands",
+    "lemo_phys.view.commands",
 )
 for _name in COMMAND_MODULES:
     importlib.import_module(_name).register(app)
