@@ -122,3 +122,73 @@ def test_default_verbosity_has_no_library_noise(tmp_path: Path, anny_model) -> N
     assert "Warp" in both and "initialized" in both  # the banner is still there under -v
     assert "OpenGL_accelerate" in both
     assert "Loading cached model" in both  # Anny's cache hit
+
+
+# ----------------------------------------------------------------------------- progress of the fit
+
+
+def _quadratic_problem():
+    import torch
+
+    torch.manual_seed(0)
+    a = torch.randn(12, dtype=torch.float64)
+    x = torch.zeros(12, dtype=torch.float64)
+
+    def energy():
+        total = ((x - a) ** 2).sum() + 0.1 * (x**4).sum()
+        return total, {"total": float(total.detach())}
+
+    return x, energy
+
+
+def test_progress_only_observes_the_optimiser() -> None:
+    """The same L-BFGS run with and without progress gives bit-identical variables and terms."""
+    import torch
+
+    from lemo_phys.fit.optim import minimise
+    from lemo_phys.utils.progress import OptimProgress
+
+    x1, e1 = _quadratic_problem()
+    terms1 = minimise([x1], e1, 15, "plain")
+    x2, e2 = _quadratic_problem()
+    progress = OptimProgress("test", 15, tty=False)
+    terms2 = minimise([x2], e2, 15, "observed", progress=progress, phase="p0")
+    assert torch.equal(x1, x2) and terms1 == terms2
+    (row,) = progress.rows
+    assert row.name == "p0" and 1 <= row.iterations <= 15 and row.evaluations >= row.iterations
+    assert row.energy_last < row.energy_first
+    assert abs(row.energy_last - terms2["total"]) < 1e-9
+    table = progress.table()
+    assert "p0" in table and f"{row.iterations}/15" in table and "energy first" in table
+
+
+def test_progress_logs_periodically_without_a_terminal(caplog) -> None:
+    import logging
+
+    from lemo_phys.utils.progress import OptimProgress
+
+    now = [0.0]
+    progress = OptimProgress("SynX stage 2", 40, interval_s=10.0, tty=False, clock=lambda: now[0])
+    progress.start_phase("window 0", 20)
+    with caplog.at_level(logging.INFO, logger="lemo_phys.progress"):
+        for it in range(20):
+            now[0] += 4.0  # one evaluation every 4 s: a line every 3rd evaluation (>= 10 s apart)
+            progress.evaluation(it, 100.0 - it)
+    lines = [r.getMessage() for r in caplog.records if r.name == "lemo_phys.progress"]
+    assert len(lines) == 6, lines
+    assert lines[0].startswith("SynX stage 2: window 0 iteration 2/20, energy 98")
+    progress.end_phase(20, 31)
+    progress.skip(20)  # a resumed window
+    assert progress._done == 40
+    assert progress.rows[0].energy_first == 100.0 and progress.rows[0].energy_last == 81.0
+
+
+def test_progress_bar_on_a_terminal(capsys) -> None:
+    from lemo_phys.utils.progress import OptimProgress
+
+    progress = OptimProgress("SynX stage 1", 10, tty=True)
+    progress.start_phase("1.0", 10)
+    progress.evaluation(3, 12.5)
+    progress.close()
+    err = capsys.readouterr().err
+    assert "SynX stage 1" in err and "1.0 it 3/10 E=12.5" in err

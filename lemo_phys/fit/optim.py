@@ -4,10 +4,14 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING
 
 import torch
 
 from lemo_phys.errors import FitError
+
+if TYPE_CHECKING:
+    from lemo_phys.utils.progress import OptimProgress
 
 log = logging.getLogger(__name__)
 
@@ -18,6 +22,8 @@ def minimise(
     iterations: int,
     what: str,
     history_size: int = 20,
+    progress: OptimProgress | None = None,
+    phase: str | None = None,
 ) -> dict[str, float]:
     """Minimise ``energy()`` over ``variables`` (leaf tensors, modified in place).
 
@@ -26,6 +32,9 @@ def minimise(
         energy: returns ``(total, terms)``.
         iterations: L-BFGS iterations (each may evaluate the energy several times).
         what: name for messages.
+        progress: told every energy evaluation and the phase's end (iterations, energy); it only
+            observes, the result is the same without it.
+        phase: the phase's name in ``progress`` (default ``what``).
 
     Returns:
         The terms at the final evaluation.
@@ -39,6 +48,14 @@ def minimise(
     opt = torch.optim.LBFGS(list(variables), lr=1.0, max_iter=iterations, history_size=history_size, line_search_fn="strong_wolfe", tolerance_grad=1e-9, tolerance_change=1e-12)
     last_good = [v.detach().clone() for v in variables]
     state: dict[str, dict[str, float]] = {"terms": {}}
+    first = variables[0] if len(variables) else None
+
+    def lbfgs_counts() -> tuple[int, int]:
+        st = opt.state.get(first, {}) if first is not None else {}
+        return int(st.get("n_iter", 0)), int(st.get("func_evals", 0))
+
+    if progress is not None:
+        progress.start_phase(phase or what, iterations)
 
     def closure() -> torch.Tensor:
         opt.zero_grad(set_to_none=True)
@@ -47,6 +64,8 @@ def minimise(
             raise FitError(f"{what}: the energy became non-finite ({terms}); lower the learning rate or check the input")
         total.backward()
         state["terms"] = terms
+        if progress is not None:
+            progress.evaluation(lbfgs_counts()[0], float(total.detach()))
         return total
 
     try:
@@ -60,5 +79,7 @@ def minimise(
         total, terms = energy()
     for v in variables:
         v.requires_grad_(False)
+    if progress is not None:
+        progress.end_phase(*lbfgs_counts(), energy=float(total))
     log.debug("%s: %s", what, {k: round(x, 5) for k, x in terms.items()})
     return terms

@@ -20,6 +20,7 @@ from lemo_phys.body.model import BodyParams
 from lemo_phys.fit.init import InitConfig, choose_start_poses, initialise_root
 from lemo_phys.fit.optim import minimise
 from lemo_phys.fit.problem import FitProblem, Weights
+from lemo_phys.utils.progress import OptimProgress
 
 log = logging.getLogger(__name__)
 
@@ -98,20 +99,27 @@ def fit_stage1(
     for n in TORSO_KEYPOINTS:
         torso[BODY25_NAMES.index(n)] = 1.0
     saved = problem.points.weights
-    problem.points.weights = torso
+    frames = problem.obs.num_frames
+    progress = OptimProgress(f"{name} stage 1 ({frames} frames)", config.root_iterations + len(config.schedule) * config.iterations)
+    terms: dict[str, float] = {}
     try:
-        minimise([go, tr], lambda: problem.energy(current(), config.root_weights), config.root_iterations, f"{name} stage 1 root")
+        problem.points.weights = torso
+        try:
+            minimise([go, tr], lambda: problem.energy(current(), config.root_weights), config.root_iterations, f"{name} stage 1 root", progress=progress, phase="root")
+        finally:
+            problem.points.weights = saved
+        if config.start_poses:
+            bank = _start_poses(model.name)
+            if bank is not None:
+                with torch.no_grad():
+                    chosen, idx = choose_start_poses(problem, current().detach(), bank)
+                    bp.copy_(chosen)
+                log.info("%s stage 1: start poses from the bank in %d of %d frames", name, int((idx > 0).sum()), len(idx))
+        for k, w in enumerate(config.schedule):
+            problem.refresh_visibility(current().detach())
+            terms = minimise([go, tr, bp, be], lambda: problem.energy(current(), w), config.iterations, f"{name} stage 1.{k}", progress=progress, phase=f"1.{k}")
+            log.debug("%s stage 1.%d: %s", name, k, {a: f"{b:.4g}" for a, b in terms.items()})
     finally:
-        problem.points.weights = saved
-    if config.start_poses:
-        bank = _start_poses(model.name)
-        if bank is not None:
-            with torch.no_grad():
-                chosen, idx = choose_start_poses(problem, current().detach(), bank)
-                bp.copy_(chosen)
-            log.info("%s stage 1: start poses from the bank in %d of %d frames", name, int((idx > 0).sum()), len(idx))
-    for k, w in enumerate(config.schedule):
-        problem.refresh_visibility(current().detach())
-        terms = minimise([go, tr, bp, be], lambda: problem.energy(current(), w), config.iterations, f"{name} stage 1.{k}")
-        log.info("%s stage 1.%d: %s", name, k, {a: f"{b:.4g}" for a, b in terms.items()})
+        progress.close()
+    log.info("%s\n  final terms: %s", progress.table(), ", ".join(f"{a} {b:.4g}" for a, b in terms.items()))
     return current().detach()

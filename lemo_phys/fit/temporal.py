@@ -15,13 +15,13 @@ from typing import Literal
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from lemo_phys.body.model import BodyParams
 from lemo_phys.fit.energies import DCT_KEEP, dct_basis
 from lemo_phys.fit.optim import minimise
 from lemo_phys.fit.problem import FitProblem, InfillTargets, Weights
 from lemo_phys.fit.windows import Window, anchor_weights, blend_into, make_windows
+from lemo_phys.utils.progress import OptimProgress
 
 log = logging.getLogger(__name__)
 
@@ -181,10 +181,26 @@ def fit_temporal(
     windows = make_windows(T, config.window, config.stride)
     result = BodyParams(init.global_orient.clone(), init.transl.clone(), init.body_pose.clone(), init.betas.clone())
     betas = init.betas.reshape(1, -1).clone()
-    for w in tqdm(windows, desc=f"{problem.obs.name} {what}", unit="window", disable=None, leave=False):
+    friction = bool(weights.fric_normal or weights.fric_tangent)
+    warmup = config.friction_warmup_iterations if friction and config.friction_warmup_iterations > 0 else 0
+    per_window = warmup + config.iterations
+    progress = OptimProgress(f"{problem.obs.name} {what} ({len(windows)} windows of {config.window} frames)", len(windows) * per_window)
+    try:
+        _fit_windows(problem, init, config, weights, windows, result, betas, infill, store, progress, what, warmup)
+    finally:
+        progress.close()
+    if progress.rows:
+        log.info("%s", progress.table())
+    return BodyParams(result.global_orient, result.transl, result.body_pose, betas)
+
+
+def _fit_windows(problem, init, config, weights, windows, result, betas, infill, store, progress: OptimProgress, what: str, warmup: int) -> None:
+    """The window loop of :func:`fit_temporal` (results blended into ``result`` in place)."""
+    for w in windows:
         saved = store(w, None) if store is not None else None
         if saved is not None:
             blend_into(result, saved, w)
+            progress.skip(warmup + config.iterations)
             continue
         sl = slice(w.start, w.stop)
         go = init.global_orient[sl].clone()
@@ -204,16 +220,18 @@ def fit_temporal(
         if weights.depth or weights.contact:
             problem.refresh_visibility(current().detach(), sl)
         label = f"{problem.obs.name} {what} window {w.index}"
+        phase = f"window {w.index} ({w.start}-{w.stop - 1})"
         if weights.fric_normal or weights.fric_tangent:
             if config.friction_warmup_iterations > 0:
                 no_fric = weights.scaled(fric_normal=0.0, fric_tangent=0.0)
-                minimise([go, tr, bp], lambda: problem.energy(current(), no_fric, frames=sl, infill=targets, anchor=anchor), config.friction_warmup_iterations, f"{label} (before friction)")
+                minimise([go, tr, bp], lambda: problem.energy(current(), no_fric, frames=sl, infill=targets, anchor=anchor), config.friction_warmup_iterations, f"{label} (before friction)",
+                         progress=progress, phase=f"{phase} no friction")  # fmt: skip
             hold = targets is not None and targets.hold_distance_m is not None
             problem.set_friction_contacts(current().detach(), sl, held=(targets.contacts, targets.hold_distance_m) if hold else None)
-        terms = minimise([go, tr, bp], lambda: problem.energy(current(), weights, frames=sl, infill=targets, anchor=anchor), config.iterations, label)
-        log.info("%s %s window %d (frames %d-%d): %s", problem.obs.name, what, w.index, w.start, w.stop - 1, {a: f"{b:.4g}" for a, b in terms.items()})
+        terms = minimise([go, tr, bp], lambda: problem.energy(current(), weights, frames=sl, infill=targets, anchor=anchor), config.iterations, label,
+                         progress=progress, phase=phase)  # fmt: skip
+        log.debug("%s %s window %d (frames %d-%d): %s", problem.obs.name, what, w.index, w.start, w.stop - 1, {a: f"{b:.4g}" for a, b in terms.items()})
         params = current().detach()
         if store is not None:
             store(w, params)
         blend_into(result, params, w)
-    return BodyParams(result.global_orient, result.transl, result.body_pose, betas)
