@@ -301,6 +301,13 @@ PLACEMENT_MODES: tuple[str, ...] = ("auto", "walk", "sit", "stand")
 OCCLUSIONS: tuple[str, ...] = ("none", "partial", "heavy")
 
 
+def choices_text(choices: tuple[str, ...]) -> str:
+    """``a or b``, ``one of a, b or c``."""
+    if len(choices) <= 2:
+        return " or ".join(choices)
+    return "one of " + ", ".join(choices[:-1]) + " or " + choices[-1]
+
+
 def _reject(flag: str, message: str) -> typer.Exit:
     """Print the one-line error for a bad option value and return the Exit(2) to raise."""
     return fail(f"{flag} {message}")
@@ -310,13 +317,13 @@ def choice_option(default: Any, flag: str, choices: tuple[str, ...], help: str, 
     """A ``typer.Option`` whose value must be one of ``choices``.
 
     ``--help`` shows ``<a|b|c>``; a value not in ``choices`` prints ``error: FLAG 'x': choose
-    one of a, b, c`` and exits with status 2 while the command line is parsed.
+    one of a, b or c`` and exits with status 2 while the command line is parsed.
     """
 
     def parse(value: Any) -> Any:
         if value is None or value in choices:
             return value
-        raise _reject(flag, f"{printable(repr(value))}: choose one of {', '.join(choices)}")
+        raise _reject(flag, f"{printable(repr(value))}: choose {choices_text(choices)}")
 
     return typer.Option(default, flag, *aliases, parser=parse, metavar="<" + "|".join(choices) + ">", help=help)
 
@@ -338,7 +345,7 @@ def check_robot_name(value: str, flag: str = "--robot") -> str:
         if path.is_file():
             return value
         raise _reject(flag, f"{printable(value)}: robot YAML file not found")
-    raise _reject(flag, f"{printable(repr(value))}: choose one of {', '.join(names)} or give a robot YAML file (PATH.yaml)")
+    raise _reject(flag, f"{printable(repr(value))}: choose {choices_text(names)}, or give a robot YAML file (PATH.yaml)")
 
 
 def robot_option(default: Any, help: str, flag: str = "--robot") -> Any:

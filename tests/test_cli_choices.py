@@ -60,12 +60,12 @@ def test_help_lists_the_choices() -> None:
 @pytest.mark.parametrize(
     ("args", "message"),
     [
-        (["export-mjcf", "motion.npz", "--out", "OUT", "--geometry", "bad"], "error: --geometry 'bad': choose one of primitives, hulls"),
-        (["export-mjcf", "motion.npz", "--out", "OUT", "--joints", "hinge"], "error: --joints 'hinge': choose one of ball, hinge3"),
-        (["retarget", "motion.npz", "--out", "OUT", "--robot", "h1"], "error: --robot 'h1': choose one of cmu_humanoid, g1, t1 or give a robot YAML file (PATH.yaml)"),
+        (["export-mjcf", "motion.npz", "--out", "OUT", "--geometry", "bad"], "error: --geometry 'bad': choose primitives or hulls"),
+        (["export-mjcf", "motion.npz", "--out", "OUT", "--joints", "hinge"], "error: --joints 'hinge': choose ball or hinge3"),
+        (["retarget", "motion.npz", "--out", "OUT", "--robot", "h1"], "error: --robot 'h1': choose one of cmu_humanoid, g1 or t1, or give a robot YAML file (PATH.yaml)"),
         (["retarget", "motion.npz", "--out", "OUT", "--robot", "missing.yaml"], "error: --robot missing.yaml: robot YAML file not found"),
-        (["fit", "REC", "--out", "OUT", "--body-model", "smpl"], "error: --body-model 'smpl': choose one of anny, smplx"),
-        (["body-figure", "--out", "OUT/x.png", "--body-model", "smpl"], "error: --body-model 'smpl': choose one of anny, smplx"),
+        (["fit", "REC", "--out", "OUT", "--body-model", "smpl"], "error: --body-model 'smpl': choose anny or smplx"),
+        (["body-figure", "--out", "OUT/x.png", "--body-model", "smpl"], "error: --body-model 'smpl': choose anny or smplx"),
     ],
 )
 def test_bad_choice_fails_fast_with_one_line(args: list[str], message: str, tmp_path: Path) -> None:
