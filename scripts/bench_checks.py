@@ -229,8 +229,11 @@ def main() -> None:
                     world = base if box is None else world_with_box(humanoid, convex[room.name], room, box)
                     qpos = motion_to_qpos(humanoid, m, model)
                     res = check_motion(world, qpos, m.fps, cfg, contact_sites=HUMAN_CONTACT_SITES, claimed_contacts=claimed_contacts(m), name=kind)
+                    slide = np.asarray(res.series["foot_slide_m_per_s"])[np.asarray(res.series["foot_in_contact"], bool)]
                     rec["results"][kind] = {
                         "passed": res.passed,
+                        "not_judged": [k for k, v in res.verdicts.items() if v.status == "not judged"],
+                        "slides": np.round(np.sort(slide), 3).tolist(),
                         "summary": {k: v for k, v in res.summary.items() if isinstance(v, (int, float)) and v is not None},
                         "reasons": {k: v.reason for k, v in res.verdicts.items() if v.status == "fail"},
                     }
@@ -248,15 +251,17 @@ def main() -> None:
     log.info("total %.0f s", time.perf_counter() - t_all)
 
 
-def rejudge(summary: dict, cfg) -> dict[str, bool]:
+def rejudge(summary: dict, cfg, slides: list[float] | None = None) -> dict[str, bool]:
     """Pass/fail per check from stored summary values with other thresholds (what can be
     re-judged without a replay: limits on ratios and medians, not the per-frame rules)."""
     s = summary
+    slides = slides or []
     return {
         "penetration": s["mean_penetration_m"] <= cfg.max_mean_penetration and s["max_penetration_m"] <= cfg.max_penetration,
         "ghost_force": s["median_ghost_force"] <= cfg.max_median_ghost_force and s["median_ghost_torque_m"] <= cfg.max_median_ghost_torque
         and s["peak_ghost_force"] <= cfg.max_peak_ghost_force,
-        "skating": s["skating_ratio"] <= cfg.max_skating_ratio and s["max_slip_m"] <= cfg.max_slip_m,
+        "skating": s["median_slide_speed_m_per_s"] <= cfg.max_median_slide and s["max_slip_m"] <= cfg.max_slip_m
+        and (float(np.mean(np.asarray(slides) > cfg.skate_speed)) if len(slides) else 0.0) <= cfg.max_skating_ratio,
         "floating": s["floating_ratio"] <= cfg.max_floating_ratio and s["unsupported_ratio"] <= cfg.max_unsupported_ratio,
         "balance": s["unbalanced_ratio"] <= cfg.max_unbalanced_ratio,
     }
@@ -295,7 +300,9 @@ def print_table(records: list[dict], cfg=None) -> None:
     for r in recs:
         for row in rows:
             res = r["results"][row]
-            passed = rejudge(res["summary"], cfg) if cfg is not None else res["passed"]
+            passed = rejudge(res["summary"], cfg, res.get("slides")) if cfg is not None else res["passed"]
+            if cfg is not None:
+                passed = {k: v for k, v in passed.items() if k not in res.get("not_judged", [])}
             for c in JUDGED:
                 flagged[row][c] += int(not passed.get(c, True))
             anyflag[row] += int(not all(passed.get(c, True) for c in JUDGED))
@@ -311,6 +318,8 @@ def print_table(records: list[dict], cfg=None) -> None:
             v = 100.0 * flagged[row][c] / n
             cells.append(f"**{v:.0f}**" if c == CORRUPTIONS.get(row) else f"{v:.0f}")
         print(f"| {row} | {exp} | " + " | ".join(cells) + f" | {100.0 * anyflag[row] / n:.0f} |")
+    nj = {c: 100.0 * sum(c in r["results"]["clean"].get("not_judged", []) for r in recs) / n for c in JUDGED}
+    print("\nnot judged on clean windows: " + ", ".join(f"{c} {v:.0f} %" for c, v in nj.items() if v))
     per_room = defaultdict(int)
     for r in recs:
         per_room[r["room"]] += 1

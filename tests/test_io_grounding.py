@@ -108,3 +108,36 @@ def test_steep_slope_is_refused(anny_model):
 def test_config_validates():
     with pytest.raises(ValueError, match="stance_speed"):
         GroundingConfig(stance_speed_m_per_s=0.0)
+
+
+def test_flatten_toes_lifts_toes_a_tipped_foot_pushes_into_the_floor(anny_model):
+    """Heel raised (ankle plantar-flexed): the rigid toe tip dips below the floor; after
+    flatten_toes it is back at the floor, with no other joint moved."""
+    from lemo_phys.io.grounding import flatten_toes
+
+    p = anny_model.empty_params(1).to(torch.float64)
+    ai = list(anny_model.joint_names).index("left_ankle")
+    lefts, _ = foot_sole_points(anny_model, p)
+    tip0 = int(np.argmin(lefts[0, :, 1]))  # Anny faces -y: the most forward left sole point
+    best = None
+    for sign in (1.0, -1.0):  # whichever pitch sends the toes down
+        q = anny_model.empty_params(1).to(torch.float64)
+        q.body_pose[0, ai, 0] = sign * 0.5
+        low = foot_sole_points(anny_model, q)[0][0, :, 2]
+        if best is None or low[tip0] < best[1]:
+            best = (q, low[tip0])
+    q = best[0]
+    left, _ = foot_sole_points(anny_model, q)
+    q.transl[0, 2] -= float(left[0, :, 2].min()) + 0.01  # the lowest sole point 1 cm under the floor
+    with torch.no_grad():
+        j_before = anny_model(q, return_vertices=False).joints.double().numpy()
+    before = foot_sole_points(anny_model, q)[0][0, :, 2].min()
+    assert flatten_toes(anny_model, q) == 1
+    with torch.no_grad():
+        j_after = anny_model(q, return_vertices=False).joints.double().numpy()
+    after = foot_sole_points(anny_model, q)[0][0, :, 2].min()
+    assert before < -0.009 and after > before + 0.005
+    assert np.abs(j_after - j_before).max() < 1e-9  # joint positions unchanged (the toe joint turns in place)
+    # toes in the air are left alone
+    q.transl[0, 2] += 0.2
+    assert flatten_toes(anny_model, q) == 0

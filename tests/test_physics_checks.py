@@ -105,7 +105,7 @@ def test_sliding_feet_skate(model):
     r = check_motion(model, traj(40, vx=0.5), FPS, contact_sites=SITES)
     assert r.summary["skating_ratio"] == 1.0
     assert r.summary["mean_slide_speed_m_per_s"] == pytest.approx(0.5, rel=1e-6)
-    assert not r.passed["skating"] and "slide faster than 10 cm/s in 100 %" in r.verdicts["skating"].reason
+    assert not r.passed["skating"] and "slide at a median 50 cm/s" in r.verdicts["skating"].reason
     slow = check_motion(model, traj(40, vx=0.05), FPS, contact_sites=SITES)
     assert slow.summary["skating_ratio"] == 0.0 and slow.passed["skating"]
 

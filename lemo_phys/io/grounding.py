@@ -20,7 +20,9 @@ clip so that floor is level at ``z = 0``:
 3. **drift**: what is left, as a smooth function of time (piecewise linear, one knot every
    :attr:`GroundingConfig.drift_knot_s`), removed as a per-frame vertical shift when it
    spans more than :attr:`GroundingConfig.min_drift_m`;
-4. **offset**: the median stance height goes to ``z = 0``.
+4. **offset**: the median stance height goes to ``z = 0``;
+5. **toes**: where a tipped foot would push its rigid toes into the floor, the toes bend up
+   at the ball of the foot (:func:`flatten_toes`), and the clip is grounded once more.
 
 A clip without any stance frame (the body never stands still on a foot: hanging,
 swimming-like motion) falls back to the 5th percentile of the lowest sole point as its
@@ -66,6 +68,8 @@ class GroundingConfig:
     min_drift_m: float = 0.005
     #: robust fits: residuals beyond this many robust standard deviations are dropped
     outlier_sigmas: float = 3.0
+    #: bend the toes up where a tipped foot would push them into the floor (:func:`flatten_toes`)
+    flatten_toes: bool = True
 
     def __post_init__(self) -> None:
         for name in ("stance_speed_m_per_s", "stance_band_m", "stance_min_s", "min_tilt_extent_m", "max_tilt_deg", "drift_knot_s", "outlier_sigmas"):
@@ -323,8 +327,17 @@ def ground_params(model: BodyModel, params: BodyParams, fps: float, cfg: Groundi
     shift = fit.offset_m + fit.drift_m
     params.transl = params.transl.clone()
     params.transl[:, 2] -= torch.as_tensor(shift, dtype=params.transl.dtype)
-    left[..., 2] -= shift[:, None]
-    right[..., 2] -= shift[:, None]
+    if cfg.flatten_toes and flatten_toes(model, params, 0.0):
+        left, right = foot_sole_points(model, params)  # the toes moved: ground once more on the new soles
+        refit = fit_floor(left, right, fps, cfg)
+        params.transl[:, 2] -= torch.as_tensor(refit.offset_m + refit.drift_m, dtype=params.transl.dtype)
+        shift = shift + refit.offset_m + refit.drift_m
+        left[..., 2] -= (refit.offset_m + refit.drift_m)[:, None]
+        right[..., 2] -= (refit.offset_m + refit.drift_m)[:, None]
+        fit = FloorFit(fit.slope, float(fit.offset_m + refit.offset_m), fit.drift_m + refit.drift_m, refit.stance)
+    else:
+        left[..., 2] -= shift[:, None]
+        right[..., 2] -= shift[:, None]
     stance = fit.stance
     h, slide = [], []
     for k, foot in enumerate((left, right)):
@@ -356,3 +369,82 @@ def floor_height_from_soles(left: np.ndarray, right: np.ndarray, fps: float, cfg
     if not h:
         return float(np.percentile(np.minimum(left[..., 2].min(axis=1), right[..., 2].min(axis=1)), 5))
     return float(np.median(np.concatenate(h)))
+
+
+#: the toes bend only while their tip is within this of the floor (fully at the floor), m
+TOE_FLATTEN_BAND_M = 0.03
+
+
+def flatten_toes(model: BodyModel, params: BodyParams, floor_z: float = 0.0, band_m: float = TOE_FLATTEN_BAND_M) -> int:
+    """Bend the toes up where a tipped foot would push them into the floor (``params`` in place).
+
+    Mocap skeletons and the skeleton fit leave the toe joints (``left_foot``/``right_foot``,
+    the ball of the foot) at their rest rotation, so the toes turn with the foot: when the heel
+    rises in push-off or a weight shift, the toe tips dig into the floor (1-2 cm in CMU walks
+    and ReActIdle idles). A real forefoot bends at the ball instead. Per frame and foot, when
+    the toe segment (ball -> toe tip) points lower than at rest and its tip is within ``band_m``
+    of ``floor_z``, the toe joint is turned about the horizontal axis across the segment back
+    towards its rest elevation: fully at the floor, not at all ``band_m`` above it. Toes that
+    point up (a heel strike) and toes in the air are left alone. The body's other joints, and so
+    its joints' positions and the stance soles, do not change.
+
+    Returns:
+        the number of foot-frames changed.
+    """
+    from scipy.spatial.transform import Rotation
+
+    names = list(model.joint_names)
+    need = [f"{s}_{j}" for s in ("left", "right") for j in ("hip", "knee", "ankle", "foot")]
+    if not set(need) <= set(names):
+        return 0
+    left_ids, right_ids = foot_sole_ids(model)
+    rest = model.empty_params(1)
+    rest.betas = params.betas[:1].detach().to(rest.betas.dtype)
+    with torch.no_grad():
+        out0 = model(rest, vertex_ids=np.concatenate([left_ids, right_ids]))
+    rest_v = out0.vertices[0].double().numpy()
+    rest_j = out0.joints[0].double().numpy()  # canonical joints: 0 pelvis, 7/8 ankles, 10/11 feet
+    T = params.num_frames
+    pose = params.body_pose.detach().double().numpy().copy()  # (T, J, 3)
+    root = Rotation.from_rotvec(params.global_orient.detach().double().numpy())
+    tips, d0s = [], []
+    for side, ids, (ja, jf) in (("left", left_ids, (7, 10)), ("right", right_ids, (8, 11))):
+        v = rest_v[: len(left_ids)] if side == "left" else rest_v[len(left_ids) :]
+        fwd = rest_j[jf] - rest_j[ja]
+        fwd[2] = 0.0
+        fwd /= max(np.linalg.norm(fwd), 1e-9)
+        k = int(np.argmax((v - rest_j[jf]) @ fwd))
+        tips.append(int(ids[k]))
+        d0s.append(v[k] - rest_j[jf])
+    with torch.no_grad():
+        tip_z = []
+        for s in range(0, T, 512):
+            tip_z.append(model(params.slice(s, s + 512), vertex_ids=np.array(tips)).vertices[..., 2].double().numpy())
+    tip_z = np.concatenate(tip_z)  # (T, 2)
+    changed = 0
+    for f, side in enumerate(("left", "right")):
+        d0 = d0s[f]
+        el0 = math.asin(float(np.clip(d0[2] / np.linalg.norm(d0), -1.0, 1.0)))
+        G = root
+        for j in ("hip", "knee", "ankle"):
+            G = G * Rotation.from_rotvec(pose[:, names.index(f"{side}_{j}")])
+        ti = names.index(f"{side}_foot")
+        Rt = Rotation.from_rotvec(pose[:, ti])
+        d = (G * Rt).apply(d0)  # (T, 3) posed toe segment
+        el = np.arcsin(np.clip(d[:, 2] / np.linalg.norm(d, axis=1), -1.0, 1.0))
+        w = np.clip((floor_z + band_m - tip_z[:, f]) / band_m, 0.0, 1.0)
+        lift = np.where(el < el0, (el0 - el) * w, 0.0)
+        idx = np.flatnonzero(lift > 1e-4)
+        if not idx.size:
+            continue
+        horiz = d[idx].copy()
+        horiz[:, 2] = 0.0
+        axis = np.cross(horiz, [0.0, 0.0, 1.0])  # turning about it raises the segment
+        axis /= np.maximum(np.linalg.norm(axis, axis=1, keepdims=True), 1e-9)
+        Rfix = Rotation.from_rotvec(axis * lift[idx, None])
+        Gi = G[idx]
+        new = Gi.inv() * Rfix * Gi * Rt[idx]
+        pose[idx, ti] = new.as_rotvec()
+        changed += idx.size
+    params.body_pose = torch.as_tensor(pose, dtype=params.body_pose.dtype)
+    return changed

@@ -60,16 +60,20 @@ class CheckConfig:
     #: pass: the ghost force held for ``peak_window_s`` (rolling minimum) stays <=, / (m g)
     max_peak_ghost_force: float = 1.0
     #: window of the sustained peak ghost force, s
-    peak_window_s: float = 0.1
+    peak_window_s: float = 0.067
     # --- skating
     #: a contact site is on the surface when its height above the environment is <, m
     contact_height: float = 0.02
     #: contact runs shorter than this are passes of a swinging foot, not stance, s
     min_contact_s: float = 0.15
+    #: a foot near the surface whose slowest site moves faster than this is swinging past it, m/s
+    max_contact_speed: float = 2.0
+    #: pass: median slide speed of the feet in contact <=, m/s
+    max_median_slide: float = 0.12
     #: a foot in contact skates when its slowest on-surface site moves faster than this, m/s
-    skate_speed: float = 0.1
+    skate_speed: float = 0.3
     #: pass: skating foot-frames / foot-frames in contact <=
-    max_skating_ratio: float = 0.1
+    max_skating_ratio: float = 0.2
     #: pass: the distance a foot in contact slides within ``slip_window_s`` stays <=, m
     max_slip_m: float = 0.05
     #: window of that slip, s
@@ -81,8 +85,11 @@ class CheckConfig:
     stance_speed: float = 0.1
     #: pass: floating foot-frames / claimed (or standing) foot-frames <=
     max_floating_ratio: float = 0.1
-    #: a frame without support is "falling" (fine) when COM z-acceleration < -(1 - tol) g
-    freefall_tolerance: float = 0.5
+    #: a run of unsupported frames is a flight phase (fine) when the COM follows a free-fall
+    #: parabola through it within this RMS, m
+    ballistic_tolerance_m: float = 0.02
+    #: ... and lasts at most this long, s
+    max_flight_s: float = 1.0
     #: pass: unsupported frames / frames <=
     max_unsupported_ratio: float = 0.1
     # --- balance

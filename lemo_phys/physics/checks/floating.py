@@ -7,9 +7,9 @@ Two criteria:
   than ``stance_speed`` for ``min_contact_s``), whose lowest site is higher than
   ``float_height`` above the environment;
 * an unsupported frame: no body-environment contact within ``contact_margin`` and no
-  contact site on the surface, while the centre of mass is not in free fall (its vertical
-  acceleration above ``-(1 - freefall_tolerance) g``); flight phases of a run or a jump
-  fall and are fine.
+  contact site on the surface, in a run of such frames through which the centre of mass
+  does not follow a free-fall parabola (:func:`lemo_phys.physics.checks.replay.support_phases`);
+  the flight phases of a run or a jump are ballistic and fine.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from lemo_phys.physics.checks.config import CheckConfig
-from lemo_phys.physics.checks.replay import Replay, contact_runs
+from lemo_phys.physics.checks.replay import Replay, contact_runs, support_phases
 from lemo_phys.physics.checks.result import CheckOutput, Criterion, Verdict
 
 
@@ -38,10 +38,8 @@ def evaluate(replay: Replay, cfg: CheckConfig) -> CheckOutput:
     floating = claimed & (height > cfg.float_height)
     n_claimed = int(claimed.sum())
     float_ratio = float(floating.sum()) / n_claimed if n_claimed else 0.0
-    on_surface = (replay.site_height_m < cfg.contact_height).any(axis=1) if replay.site_height_m.shape[1] else np.zeros(T, bool)
-    supported = (replay.n_active > 0) | on_surface
-    falling = replay.com_acc_m_per_s2[:, 2] <= -(1.0 - cfg.freefall_tolerance) * replay.info.gravity_m_per_s2
-    unsupported = ~supported & ~falling
+    supported, ballistic = support_phases(replay, cfg)
+    unsupported = ~supported & ~ballistic
     unsup_ratio = float(unsupported.mean())
     gap = height[floating]
     source = "claimed in contact" if replay.claimed is not None else "standing still"
@@ -53,12 +51,13 @@ def evaluate(replay: Replay, cfg: CheckConfig) -> CheckOutput:
         fail = (f"feet {source} hover {100 * float(np.median(gap)):.1f} cm above the surface (median) "
                 f"in {100 * float_ratio:.0f} % of their frames")  # fmt: skip
     else:
-        fail = f"nothing touches the body in {100 * unsup_ratio:.0f} % of frames while it is not falling"
+        fail = f"nothing touches the body in {100 * unsup_ratio:.0f} % of frames and it does not fall freely there: it hangs in the air"
     ok = f"supported: {100 * float_ratio:.0f} % of {source} foot-frames hover, {100 * unsup_ratio:.0f} % of frames unsupported"
-    series = {"foot_height_m": height, "foot_claimed": claimed, "floating": floating, "unsupported": unsupported}
+    series = {"foot_height_m": height, "foot_claimed": claimed, "floating": floating, "unsupported": unsupported, "ballistic": ~supported & ballistic}
     summary: dict[str, float | int | bool | None] = {
         "floating_ratio": float_ratio,
         "median_floating_gap_m": float(np.median(gap)) if gap.size else 0.0,
         "unsupported_ratio": unsup_ratio,
+        "flight_ratio": float((~supported & ballistic).mean()),
     }
     return CheckOutput(Verdict.judge("floating", criteria, fail, ok), series, summary, {"claims": source})

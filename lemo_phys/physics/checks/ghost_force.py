@@ -7,6 +7,10 @@ supply, divided by body weight, is the ghost force. Judged on its median over fr
 motion that floats, hangs or slides needs it all the time), on the median ghost torque
 (a lever arm in metres), and on its sustained peak: the largest value held for
 ``peak_window_s`` (a teleport or a jerk needs a burst no contact explains).
+
+The accelerations are smoothed over ``smooth_window_s``, so a frame's force may be explained
+by the contacts of any frame within that window (:func:`.replay.pooled_contacts`); frames of a
+ballistic flight phase (:func:`.replay.support_phases`) need no contact force and count zero.
 """
 
 from __future__ import annotations
@@ -15,7 +19,7 @@ import numpy as np
 from scipy.ndimage import minimum_filter1d
 
 from lemo_phys.physics.checks.config import CheckConfig
-from lemo_phys.physics.checks.replay import Replay, object_name
+from lemo_phys.physics.checks.replay import Replay, object_name, odd_window, pooled_contacts, support_phases
 from lemo_phys.physics.checks.result import CheckOutput, Criterion, Verdict
 from lemo_phys.physics.contact_qp import solve_contact_forces
 
@@ -27,17 +31,25 @@ def evaluate(replay: Replay, cfg: CheckConfig, model: mujoco.MjModel) -> CheckOu
     contact forces (``details["_contacts"]``, not serialised)."""
     weight = replay.weight_n
     T = replay.n_frames
-    sol = solve_contact_forces(replay.frames, replay.root_wrench, mu=cfg.mu, facets=cfg.cone_facets, weight=weight,
+    frames = pooled_contacts(replay.frames, odd_window(cfg.smooth_window_s, replay.fps, T), cfg.max_contacts_per_pair)
+    sol = solve_contact_forces(frames, replay.root_wrench, mu=cfg.mu, facets=cfg.cone_facets, weight=weight,
                                reg=cfg.qp_reg, solver=cfg.qp_solver)  # fmt: skip
-    ghost = np.linalg.norm(sol.residual[:, :3], axis=1) / weight
-    torque = np.linalg.norm(sol.residual[:, 3:], axis=1)
+    supported, ballistic = support_phases(replay, cfg)
+    flight = ~supported & ballistic
+    ghost = np.where(flight, 0.0, np.linalg.norm(sol.residual[:, :3], axis=1) / weight)
+    torque = np.where(flight, 0.0, np.linalg.norm(sol.residual[:, 3:], axis=1))
+    # peak: unsmoothed accelerations, contacts of the neighbouring frames (a central difference spans them)
+    raw_frames = pooled_contacts(replay.frames, 3, cfg.max_contacts_per_pair)
+    sol_raw = solve_contact_forces(raw_frames, replay.root_wrench_raw, mu=cfg.mu, facets=cfg.cone_facets, weight=weight,
+                                   reg=cfg.qp_reg, solver=cfg.qp_solver)  # fmt: skip
+    ghost_raw = np.where(flight, 0.0, np.linalg.norm(sol_raw.residual[:, :3], axis=1) / weight)
     w = max(1, int(round(cfg.peak_window_s * replay.fps)))
-    sustained = minimum_filter1d(ghost, size=w, mode="nearest") if w > 1 else ghost
+    sustained = minimum_filter1d(ghost_raw, size=w, mode="nearest") if w > 1 else ghost_raw
     normal_total = np.zeros(T)
     force_total = np.zeros((T, 3))
     by_part: dict[str, np.ndarray] = {}
     records: list[dict[str, np.ndarray]] = []
-    for t, (fr, f) in enumerate(zip(replay.frames, sol.forces)):
+    for t, (fr, f) in enumerate(zip(frames, sol.forces)):
         if fr.n:
             fn = np.einsum("ci,ci->c", f, fr.normals)
             normal_total[t] = fn.sum() / weight
@@ -51,7 +63,7 @@ def evaluate(replay: Replay, cfg: CheckConfig, model: mujoco.MjModel) -> CheckOu
     criteria = (
         Criterion("median ghost force", med, cfg.max_median_ghost_force, "m g"),
         Criterion("median ghost torque", med_t, cfg.max_median_ghost_torque, "m g · m"),
-        Criterion(f"peak ghost force held {1000 * cfg.peak_window_s:.0f} ms", peak, cfg.max_peak_ghost_force, "m g"),
+        Criterion(f"peak ghost force (unsmoothed) held {1000 * cfg.peak_window_s:.0f} ms", peak, cfg.max_peak_ghost_force, "m g"),
     )
     no_contact = float((replay.n_active == 0).mean())
     if not criteria[0].passed:
@@ -65,6 +77,7 @@ def evaluate(replay: Replay, cfg: CheckConfig, model: mujoco.MjModel) -> CheckOu
     series = {
         "required_root_force": np.linalg.norm(replay.root_wrench[:, :3], axis=1) / weight,
         "ghost_force": ghost,
+        "ghost_force_raw": ghost_raw,
         "ghost_force_sustained": sustained,
         "ghost_torque_n_m": torque,
         "contact_normal_force": normal_total,

@@ -135,6 +135,23 @@ def finite_difference_qvel_qacc(model: mujoco.MjModel, qpos: np.ndarray, fps: fl
     return qvel, qacc
 
 
+def raw_qvel_qacc(model: mujoco.MjModel, qpos: np.ndarray, fps: float) -> tuple[np.ndarray, np.ndarray]:
+    """Unsmoothed generalized velocity (central) and acceleration (second difference) of a
+    qpos trajectory, ``(T, nv)`` each (one-sided/zero at the ends): what a jump in the motion
+    really demands, which smoothing hides."""
+    T = qpos.shape[0]
+    dt = 1.0 / fps
+    mid = np.zeros((T - 1, model.nv))
+    for t in range(T - 1):
+        mujoco.mj_differentiatePos(model, mid[t], dt, qpos[t], qpos[t + 1])
+    vel = np.empty((T, model.nv))
+    vel[0], vel[-1] = mid[0], mid[-1]
+    vel[1:-1] = 0.5 * (mid[:-1] + mid[1:])
+    acc = np.zeros((T, model.nv))
+    acc[1:-1] = (mid[1:] - mid[:-1]) / dt
+    return vel, acc
+
+
 def smooth_derivative(x: np.ndarray, fps: float, window_s: float, deriv: int) -> np.ndarray:
     """Savitzky-Golay derivative (order <= 3) of ``x (T, ...)`` along time."""
     T = x.shape[0]
@@ -182,7 +199,9 @@ class Replay:
         n_penetrating, n_active: (T,) counts.
         self_pen_max_m: (T,) deepest robot-robot penetration, m.
         part_pen, obj_pen: name -> (frames penetrating, max depth m).
-        root_wrench: (T, 6) generalized root force the environment must supply (N, N m).
+        root_wrench: (T, 6) generalized root force the environment must supply (N, N m),
+            from smoothed accelerations.
+        root_wrench_raw: (T, 6) the same from unsmoothed accelerations (:func:`raw_qvel_qacc`).
         com_m, com_acc_m_per_s2: (T, 3).
         site_pos_m: (T, K, 3); site_height_m: (T, K) (inf: nothing below).
         site_speed_m_per_s: (T, K) horizontal, central differences (not smoothed).
@@ -205,6 +224,7 @@ class Replay:
     part_pen: dict[str, list[float]]
     obj_pen: dict[str, list[float]]
     root_wrench: np.ndarray
+    root_wrench_raw: np.ndarray
     com_m: np.ndarray
     com_acc_m_per_s2: np.ndarray
     site_pos_m: np.ndarray
@@ -277,6 +297,8 @@ def replay_motion(
     geomid = np.zeros(1, dtype=np.int32)
 
     qvel, qacc = finite_difference_qvel_qacc(model, qpos, fps, cfg.smooth_window_s)
+    qvel_raw, qacc_raw = raw_qvel_qacc(model, qpos, fps)
+    wrench_raw = np.zeros((T, 6))
     pen_max, pen_mean = np.zeros(T), np.zeros(T)
     n_pen, n_active = np.zeros(T, dtype=int), np.zeros(T, dtype=int)
     self_pen = np.zeros(T)
@@ -349,6 +371,9 @@ def replay_motion(
         d_inv.qpos[:], d_inv.qvel[:], d_inv.qacc[:] = qpos[t], qvel[t], qacc[t]
         mujoco.mj_inverse(m_inv, d_inv)
         wrench[t] = d_inv.qfrc_inverse[:6]
+        d_inv.qvel[:], d_inv.qacc[:] = qvel_raw[t], qacc_raw[t]
+        mujoco.mj_inverse(m_inv, d_inv)
+        wrench_raw[t] = d_inv.qfrc_inverse[:6]
 
     site_vel = np.gradient(site_pos, 1.0 / fps, axis=0) if K else np.zeros((T, 0, 3))
     feet: dict[str, list[int]] = {}
@@ -357,7 +382,7 @@ def replay_motion(
     return Replay(
         info=info, fps=float(fps), qpos=qpos, qvel=qvel, qacc=qacc, frames=frames,
         pen_max_m=pen_max, pen_mean_m=pen_mean, n_penetrating=n_pen, n_active=n_active, self_pen_max_m=self_pen,
-        part_pen=part_pen, obj_pen=obj_pen, root_wrench=wrench, com_m=com,
+        part_pen=part_pen, obj_pen=obj_pen, root_wrench=wrench, root_wrench_raw=wrench_raw, com_m=com,
         com_acc_m_per_s2=smooth_derivative(com, fps, cfg.smooth_window_s, 2),
         site_pos_m=site_pos, site_height_m=site_height, site_speed_m_per_s=np.linalg.norm(site_vel[..., :2], axis=-1),
         feet={k: np.array(v, dtype=int) for k, v in feet.items()}, claimed=claimed_contacts,
@@ -375,4 +400,59 @@ def contact_runs(mask: np.ndarray, min_frames: int, trim: int = 1) -> np.ndarray
             if b - a >= min_frames:
                 lo, hi = a + (trim if a > 0 else 0), b - (trim if b < mask.shape[0] else 0)
                 out[lo:hi, k] = True
+    return out
+
+
+def support_phases(replay: Replay, cfg: CheckConfig) -> tuple[np.ndarray, np.ndarray]:
+    """``(supported, ballistic)``, each (T,) bool.
+
+    A frame is supported when a body-environment contact is within ``contact_margin`` or a
+    contact site is on the surface. Each run of unsupported frames is ballistic (a flight
+    phase, fine) when the centre of mass follows a free-fall parabola through it: a least
+    squares fit of ``z0 + v0 t - g t^2 / 2`` (g fixed) to the raw COM heights leaves an RMS
+    residual of at most ``ballistic_tolerance_m`` and the run lasts at most ``max_flight_s``.
+    """
+    T = replay.n_frames
+    on_site = (replay.site_height_m < cfg.contact_height).any(axis=1) if replay.site_height_m.shape[1] else np.zeros(T, bool)
+    supported = (replay.n_active > 0) | on_site
+    ballistic = np.zeros(T, bool)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], (~supported).astype(np.int8), [0]])))
+    g = replay.info.gravity_m_per_s2
+    for a, b in zip(edges[::2], edges[1::2]):
+        n = b - a
+        if n > cfg.max_flight_s * replay.fps:
+            continue
+        t = np.arange(n) / replay.fps
+        z = replay.com_m[a:b, 2] + 0.5 * g * t**2
+        if n >= 3:
+            A = np.column_stack([np.ones(n), t])
+            coef = np.linalg.lstsq(A, z, rcond=None)[0]
+            rms = float(np.sqrt(np.mean((z - A @ coef) ** 2)))
+        else:
+            rms = 0.0
+        ballistic[a:b] = rms <= cfg.ballistic_tolerance_m
+    return supported, ballistic
+
+
+def pooled_contacts(frames: list[ContactFrame], window: int, per_pair: int) -> list[ContactFrame]:
+    """Each frame's contacts together with those of the frames within ``window // 2`` of it,
+    pruned to ``per_pair`` per (part, env geom) pair.
+
+    The accelerations inverse dynamics uses are smoothed over that window, so the contact
+    forces that can explain frame ``t`` are those acting anywhere in it (a running foot's
+    3-frame stance explains the smoothed deceleration of the frames next to it).
+    """
+    k = max(0, window // 2)
+    if k == 0:
+        return frames
+    out: list[ContactFrame] = []
+    T = len(frames)
+    for t in range(T):
+        near = [frames[s] for s in range(max(0, t - k), min(T, t + k + 1)) if frames[s].n]
+        if not near:
+            out.append(ContactFrame.empty())
+            continue
+        cat = ContactFrame(*(np.concatenate([getattr(f, a) for f in near]) for a in ("points", "normals", "jac_root", "part", "env_geom", "dist")))
+        keep = prune_contacts(cat.points, cat.part, cat.env_geom, cat.dist, per_pair)
+        out.append(ContactFrame(cat.points[keep], cat.normals[keep], cat.jac_root[keep], cat.part[keep], cat.env_geom[keep], cat.dist[keep]))
     return out

@@ -2,13 +2,16 @@
 
 Per foot (its contact sites, e.g. ``contact/l_heel`` and ``contact/l_toe``): the foot is on
 the surface in a frame when one of its sites is lower than ``contact_height`` above the
-environment, in runs of at least ``min_contact_s`` with the touch-down and lift-off frames
-cut (a swinging foot that passes close to the floor is not standing on it). A foot in
+environment and it moves slower than ``max_contact_speed``, in runs of at least
+``min_contact_s`` with the touch-down and lift-off frames cut (a swinging foot that passes
+close to the floor is not standing on it). A foot in
 contact slides at the speed of its slowest on-surface site: a foot rolling from heel to toe
-keeps one site still, a skating foot moves them all. Skating: faster than ``skate_speed``.
-Judged on the share of contact foot-frames that skate (slow, steady sliding) and on the
-longest slip within ``slip_window_s`` of contact (a foot that jumps along the floor, as in
-a teleport of the motion).
+keeps one site still, a skating foot moves them all. Judged on the median slide speed of
+the feet in contact (steady sliding), on the share of contact foot-frames sliding faster
+than ``skate_speed`` (gross skating), and on the longest slip within ``slip_window_s`` of
+contact (a foot that jumps along the floor, as in a teleport of the motion). A motion with
+no foot on the surface for ``min_contact_s`` (a run sampled at 30 fps touches down for 2-3
+frames) is not judged.
 Geometric contact only: a fit's claimed contacts do not change what the feet do.
 """
 
@@ -30,9 +33,9 @@ def evaluate(replay: Replay, cfg: CheckConfig) -> CheckOutput:
     contact = np.zeros((T, F), bool)
     slide = np.full((T, F), np.nan)
     for f, idx in enumerate(replay.feet.values()):
-        raw = on_site[:, idx].any(axis=1)
-        contact[:, f] = contact_runs(raw[:, None], max(2, int(round(cfg.min_contact_s * replay.fps))))[:, 0]
         speed = np.where(on_site[:, idx], replay.site_speed_m_per_s[:, idx], np.inf).min(axis=1)
+        raw = on_site[:, idx].any(axis=1) & (speed <= cfg.max_contact_speed)
+        contact[:, f] = contact_runs(raw[:, None], max(2, int(round(cfg.min_contact_s * replay.fps))))[:, 0]
         slide[:, f] = np.where(contact[:, f], speed, np.nan)
     skating = contact & (np.nan_to_num(slide, nan=0.0) > cfg.skate_speed)
     n_contact = int(contact.sum())
@@ -42,12 +45,17 @@ def evaluate(replay: Replay, cfg: CheckConfig) -> CheckOutput:
     step = np.where(contact, np.nan_to_num(slide, nan=0.0, posinf=0.0), 0.0) / replay.fps  # metres per frame
     slip = np.stack([np.convolve(step[:, f], np.ones(w), mode="same") for f in range(F)], axis=1) if F else np.zeros((T, 0))
     max_slip = float(slip.max()) if slip.size else 0.0
+    med = float(np.median(sl)) if sl.size else 0.0
     criteria = (
-        Criterion("foot-frames in contact that slide", 100.0 * ratio, 100.0 * cfg.max_skating_ratio, "%"),
+        Criterion("median slide speed of feet in contact", 100.0 * med, 100.0 * cfg.max_median_slide, "cm/s"),
+        Criterion(f"foot-frames in contact sliding faster than {100 * cfg.skate_speed:.0f} cm/s", 100.0 * ratio, 100.0 * cfg.max_skating_ratio, "%"),
         Criterion(f"longest slip of a foot in contact within {1000 * cfg.slip_window_s:.0f} ms", 100.0 * max_slip, 100.0 * cfg.max_slip_m, "cm"),
     )
     if n_contact == 0:
         reason = "no foot is on the surface (nothing to slide)"
+    elif med > cfg.max_median_slide:
+        worst = names[int(np.argmax(np.nansum(np.where(contact, slide, 0.0), axis=0)))] if F else ""
+        reason = f"feet in contact slide at a median {100 * med:.0f} cm/s (most on the {worst} foot): they skate over the surface"
     elif ratio <= cfg.max_skating_ratio:
         f_w, t_w = np.unravel_index(int(np.argmax(slip)), slip.shape)[::-1]
         reason = (f"the {names[f_w]} foot slips {100 * max_slip:.0f} cm along the surface within {1000 * cfg.slip_window_s:.0f} ms "
@@ -56,7 +64,7 @@ def evaluate(replay: Replay, cfg: CheckConfig) -> CheckOutput:
         worst = names[int(np.argmax(skating.sum(axis=0)))] if F else ""
         reason = (f"feet slide faster than {100 * cfg.skate_speed:.0f} cm/s in {100 * ratio:.0f} % of contact frames "
                   f"(median {100 * float(np.median(sl)):.1f} cm/s; most on the {worst} foot)")  # fmt: skip
-    ok = f"feet stay put in contact ({100 * ratio:.0f} % sliding, median {100 * float(np.median(sl)) if sl.size else 0:.1f} cm/s)"
+    ok = f"feet stay put in contact (median slide {100 * med:.1f} cm/s, {100 * ratio:.0f} % of contact frames faster than {100 * cfg.skate_speed:.0f} cm/s)"
     series = {
         "site_height_m": replay.site_height_m,
         "site_speed_m_per_s": replay.site_speed_m_per_s,
@@ -73,4 +81,8 @@ def evaluate(replay: Replay, cfg: CheckConfig) -> CheckOutput:
         "contact_foot_frames": n_contact,
         "max_slip_m": max_slip,
     }
-    return CheckOutput(Verdict.judge("skating", criteria, reason, ok), series, summary, {"feet": names})
+    if n_contact == 0:
+        verdict = Verdict("skating", "not judged", criteria, f"not judged: no foot stays on the surface for {1000 * cfg.min_contact_s:.0f} ms")
+    else:
+        verdict = Verdict.judge("skating", criteria, reason, ok)
+    return CheckOutput(verdict, series, summary, {"feet": names, "_slide": np.round(sl, 3)})
