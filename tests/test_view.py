@@ -155,6 +155,15 @@ def test_robot_geoms_follow_mujoco_forward_kinematics(saved: Path, capture: Path
         # rerun's mat3x3 is column-major: the flat 9 values are the matrix's columns
         np.testing.assert_allclose(np.asarray(mats[t][0]).reshape(3, 3).T, data.geom_xmat[head].reshape(3, 3), atol=1e-5)
     assert not np.allclose(trans[0][0], trans[-1][0])  # the robot walks
+    # shorter than the capture: cleared (shape and pose) after its last frame, nothing left at the origin
+    frames, clear = _rows(saved, "/world/robot", "Clear:is_recursive")
+    assert frames == [ROBOT_FRAMES] and clear[0] == [True]
+    frames, _ = _rows(saved, "/world/robot/head", "Capsules3D:radii")
+    assert frames == [0]  # the shape is temporal (from frame 0), so the Clear removes it too
+    from rerun.chunk import RrdReader
+
+    timelines = {t for c in RrdReader(saved).stream().collect().stream() for t in c.timeline_names}
+    assert timelines == {"frame", "time"}
 
 
 def test_keypoints_and_camera_come_from_the_recording(saved: Path, capture: Path) -> None:

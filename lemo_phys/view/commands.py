@@ -70,6 +70,8 @@ def build_view(
     from lemo_phys.view.sources import find_sources
 
     sources = find_sources(folder, list(motions), recording, scene)
+    rec.set_log_time_enabled(False)  # only the capture's timelines (frame, time), not the wall clock of logging
+    rec.set_log_tick_enabled(False)
     stats = rrd.ViewStats()
     read = [(m, read_amass(m.path)) for m in sources.motions]
     stats.fps = read[0][1].fps if read else 30.0
@@ -79,20 +81,25 @@ def build_view(
         mesh_every = B.mesh_stride([a.n_frames for _, a in read if models.get(a.body_model) is not None], n_vertices)
     if sources.scene is not None:
         rrd.log_scene(rr, rec, sources.scene)
+    last: dict[str, int] = {}  # entity -> its last frame on the "frame" timeline
     for k, (m, motion) in enumerate(read):
         frames = B.mesh_frame_indices(motion.n_frames, mesh_every)
         body = B.pose_body(m.name, motion, models.get(motion.body_model), frames)
         rrd.log_body(rr, rec, body, stats.fps, rrd.color_of(m.name, k), stats)
-        stats.n_frames = max(stats.n_frames, int(rrd.timeline(body.n_frames, body.fps, stats.fps)[0][-1]) + 1)
+        last[f"world/{m.name}"] = int(rrd.timeline(body.n_frames, body.fps, stats.fps)[0][-1])
         log.info("%s: %d frames, meshes on %d", m.name, body.n_frames, len(body.mesh_frames))
     if sources.robot is not None:
         robot = pose_robot(sources.robot.motion, sources.robot.mjcf)
         rrd.log_robot(rr, rec, robot, stats.fps, stats)
-        stats.n_frames = max(stats.n_frames, int(rrd.timeline(robot.n_frames, robot.fps, stats.fps)[0][-1]) + 1)
+        last["world/robot"] = int(rrd.timeline(robot.n_frames, robot.fps, stats.fps)[0][-1])
         log.info("robot %s: %d frames, %d geoms", robot.name, robot.n_frames, len(robot.geoms))
     if sources.recording is not None:
         n = rrd.log_camera(rr, rec, sources.recording, stats.fps, stats, images=images)
-        stats.n_frames = max(stats.n_frames, n)
+        last["world/camera/image"] = n - 1
+    stats.n_frames = max(last.values(), default=-1) + 1
+    for entity, end in last.items():
+        if entity != "world/camera/image":  # the camera's pose and pinhole are static: keep the frustum
+            rrd.clear_after(rr, rec, entity, end, stats.fps, stats.n_frames)
     rrd.log_conventions(rr, rec, _info_markdown(sources, stats, mesh_every))
     return sources, stats
 

@@ -9,7 +9,7 @@ Entity layout (all under ``world``, declared right-handed z-up; positions in met
 ``world/<motion>/joints``       the 22 joints, every frame
 ``world/<motion>/skeleton``     parent -> child segments, every frame
 ``world/<motion>/contacts``     the foot contact markers labelled in contact, every frame
-``world/robot/<geom>``          each robot geom: its shape (static), its pose every frame
+``world/robot/<geom>``          each robot geom: its shape (at frame 0), its pose every frame
 ``world/robot/skeleton``        the robot's body tree, every frame
 ``world/camera``                the colour camera: pose (``cam2world``) and pinhole (static)
 ``world/camera/image/...``      2D keypoints (BODY_25) and their skeleton, every frame;
@@ -168,7 +168,11 @@ def log_robot(rr, rec, robot: PosedRobot, base_fps: float, stats: ViewStats) -> 
         else:
             log.debug("robot geom %s: type %s not shown", g.name, g.kind)
             continue
-        rec.log(path, shape, static=True)
+        # the shape at the robot's first frame, not static: a Clear after its last frame removes it
+        rec.set_time(FRAME, sequence=0)
+        rec.set_time(TIME, duration=0.0)
+        rec.log(path, shape)
+        rec.reset_time()
         rec.send_columns(path, indexes=idx, columns=rr.Transform3D.columns(translation=g.positions, mat3x3=g.rotations))
         stats.frames[path] = T
     pairs = [(p, c) for c, p in enumerate(robot.body_parents) if p >= 0]
@@ -223,6 +227,17 @@ def log_camera(rr, rec, recording: Path, base_fps: float, stats: ViewStats, imag
                 rec.log("world/camera/image/rgb", rr.EncodedImage(contents=jpg.tobytes(), media_type="image/jpeg"))
         rec.reset_time()
     return T
+
+
+def clear_after(rr, rec, entity: str, last_frame: int, fps: float, n_frames: int) -> None:
+    """Clear ``entity`` (and below) from frame ``last_frame + 1`` on, when the timeline goes on
+    past it: a motion shorter than the others does not stand frozen at its last pose."""
+    if last_frame + 1 >= n_frames:
+        return
+    rec.set_time(FRAME, sequence=int(last_frame + 1))
+    rec.set_time(TIME, duration=float((last_frame + 1) / fps))
+    rec.log(entity, rr.Clear(recursive=True))
+    rec.reset_time()
 
 
 def blueprint(rr, has_camera: bool):
