@@ -13,9 +13,9 @@ suite's primitive room, else a large primitive room for long runs; the placement
 | sink -3 cm | whole body 3 cm down | penetration |
 | slide 0.15 m/s | whole body drifts sideways at 0.15 m/s (every stance foot slides) | skating |
 | jitter 3 cm | white noise on the root position, 3 cm standard deviation per axis | ghost_force |
-| speed 1.5x | played back 1.5 times faster (same frames, fps x 1.5) | ghost_force |
+| speed 1.5x | played back 1.5 times faster (same frames, fps x 1.5) | ghost_force (none can for slow motion: see below) |
 | furniture 20 cm | a 0.8 m-high box stands 20 cm into the body's path at the middle frame | penetration |
-| teleport 10 cm | from the middle frame on, the body is 10 cm further along its heading | skating (the stance foot slips) |
+| teleport 10 cm | from the middle frame on, the body is 10 cm further along its heading | ghost_force (the burst no contact explains) |
 
 The contact labels of a corrupted clip are recomputed from its own markers (LEMO's rule), as a
 fit of that motion would label them. Prints the confusion table (rows: clean and each
@@ -50,7 +50,7 @@ CORRUPTIONS: dict[str, str] = {
     "jitter 3 cm": "ghost_force",
     "speed 1.5x": "ghost_force",
     "furniture 20 cm": "penetration",
-    "teleport 10 cm": "skating",
+    "teleport 10 cm": "ghost_force",
 }
 JUDGED = ("penetration", "ghost_force", "skating", "floating", "balance")
 
@@ -257,7 +257,7 @@ def rejudge(summary: dict, cfg, slides: list[float] | None = None) -> dict[str, 
     s = summary
     slides = slides or []
     return {
-        "penetration": s["mean_penetration_m"] <= cfg.max_mean_penetration and s["max_penetration_m"] <= cfg.max_penetration,
+        "penetration": s["mean_contact_penetration_m"] <= cfg.max_mean_penetration and s["max_penetration_m"] <= cfg.max_penetration,
         "ghost_force": s["median_ghost_force"] <= cfg.max_median_ghost_force and s["median_ghost_torque_m"] <= cfg.max_median_ghost_torque
         and s["peak_ghost_force"] <= cfg.max_peak_ghost_force,
         "skating": s["median_slide_speed_m_per_s"] <= cfg.max_median_slide and s["max_slip_m"] <= cfg.max_slip_m
@@ -267,7 +267,7 @@ def rejudge(summary: dict, cfg, slides: list[float] | None = None) -> dict[str, 
     }
 
 
-STAT_KEYS = ("mean_penetration_m", "max_penetration_m", "median_ghost_force", "median_ghost_torque_m", "peak_ghost_force",
+STAT_KEYS = ("mean_contact_penetration_m", "max_penetration_m", "median_ghost_force", "median_ghost_torque_m", "peak_ghost_force",
              "skating_ratio", "median_slide_speed_m_per_s", "max_slip_m", "floating_ratio", "unsupported_ratio", "unbalanced_ratio")
 
 

@@ -87,8 +87,8 @@ def test_free_fall_is_not_unsupported(model):
 
 def test_sunk_body_penetrates(model):
     r = check_motion(model, traj(20, z=-0.03), FPS, contact_sites=SITES)
-    assert r.summary["mean_penetration_m"] == pytest.approx(0.03, abs=1e-6)
-    assert not r.passed["penetration"] and "30 mm deep in the scene on average" in r.verdicts["penetration"].reason
+    assert r.summary["mean_penetration_m"] == pytest.approx(0.03, abs=1e-6) and r.summary["mean_contact_penetration_m"] == pytest.approx(0.03, abs=1e-6)
+    assert not r.passed["penetration"] and "30 mm deep in the scene on average while touching it" in r.verdicts["penetration"].reason
     assert set(r.details["penetration_by_part"]) == {"torso"}
     assert set(r.details["penetration_by_scene_geom"]) == {"floor"}
     assert r.details["penetration_by_part"]["torso"]["frames"] == 20
@@ -126,13 +126,16 @@ def test_a_foot_skimming_the_floor_is_not_in_contact(model):
     assert r.summary["contact_foot_frames"] == 0 and r.summary["skating_ratio"] == 0.0
 
 
-def test_teleport_of_a_standing_body_is_a_slip(model):
+def test_teleport_of_a_standing_body_needs_a_ghost_burst(model):
+    """A 10 cm jump between two frames: smoothing hides it (median ghost force ~0), the
+    unsmoothed peak does not; the standing feet slip 10 cm."""
     q = traj(60)
     q[30:, 0] += 0.10
     r = check_motion(model, q, FPS, contact_sites=SITES)
-    assert r.summary["skating_ratio"] < 0.1
+    assert r.summary["median_ghost_force"] < 0.01 and r.summary["skating_ratio"] < 0.1
+    assert r.summary["peak_ghost_force"] > 3.0  # 0.1 m / dt^2 = 9 g, less what friction can push
+    assert not r.passed["ghost_force"] and "burst" in r.verdicts["ghost_force"].reason
     assert r.summary["max_slip_m"] == pytest.approx(0.10, abs=0.01)
-    assert not r.passed["skating"] and "slips 10 cm" in r.verdicts["skating"].reason
 
 
 def test_com_outside_support_is_unbalanced_and_needs_torque():

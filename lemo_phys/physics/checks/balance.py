@@ -1,8 +1,9 @@
 """Balance: in quasi-static frames, is the centre of mass over its support?
 
-In frames whose centre-of-mass acceleration is below ``quasi_static_acc`` (standing,
-slow shifts) a body must keep its centre of mass (projected on the ground) over the convex
-hull of its support points: active body-environment contacts and contact sites on the
+In quasi-static frames -- the centre of mass slower than ``quasi_static_speed`` horizontally
+and accelerating less than ``quasi_static_acc`` (standing, slow weight shifts; a walking body
+falls into its next step on purpose and is judged by the other checks) -- a body must keep its
+centre of mass (projected on the ground) over the convex hull of its support points: active body-environment contacts and contact sites on the
 surface. Farther out than ``balance_margin`` is unbalanced. Frames without support are left
 to the floating check.
 """
@@ -68,7 +69,10 @@ def evaluate(replay: Replay, cfg: CheckConfig) -> CheckOutput:
     """The balance verdict, series and summary of ``replay``."""
     T = replay.n_frames
     on_site = replay.site_height_m < cfg.contact_height
-    quasi = np.linalg.norm(replay.com_acc_m_per_s2, axis=1) < cfg.quasi_static_acc
+    from lemo_phys.physics.checks.replay import smooth_derivative
+
+    com_vel = smooth_derivative(replay.com_m, replay.fps, cfg.smooth_window_s, 1)
+    quasi = (np.linalg.norm(replay.com_acc_m_per_s2, axis=1) < cfg.quasi_static_acc) & (np.linalg.norm(com_vel[:, :2], axis=1) < cfg.quasi_static_speed)
     dist = np.full(T, np.nan)
     for t in range(T):
         pts = [replay.frames[t].points[:, :2]] if replay.frames[t].n else []

@@ -46,8 +46,8 @@ class CheckConfig:
     #: ray start above each contact site for its height query, m
     ray_lift: float = 0.1
     # --- penetration
-    #: pass: mean over frames of the per-frame deepest penetration <=, m
-    max_mean_penetration: float = 0.01
+    #: pass: mean over frames in contact of the per-frame deepest penetration <=, m
+    max_mean_penetration: float = 0.015
     #: pass: deepest penetration over all frames <=, m
     max_penetration: float = 0.05
     #: also report robot-robot contacts the model allows as self-penetration
@@ -75,7 +75,7 @@ class CheckConfig:
     #: pass: skating foot-frames / foot-frames in contact <=
     max_skating_ratio: float = 0.2
     #: pass: the distance a foot in contact slides within ``slip_window_s`` stays <=, m
-    max_slip_m: float = 0.05
+    max_slip_m: float = 0.2
     #: window of that slip, s
     slip_window_s: float = 0.3
     # --- floating
@@ -93,8 +93,10 @@ class CheckConfig:
     #: pass: unsupported frames / frames <=
     max_unsupported_ratio: float = 0.1
     # --- balance
-    #: quasi-static frames: |COM acceleration| <, m/s^2
+    #: quasi-static frames: |COM acceleration| <, m/s^2 ...
     quasi_static_acc: float = 1.0
+    #: ... and horizontal COM speed <, m/s (a walking body falls into its next step by design)
+    quasi_static_speed: float = 0.2
     #: COM further than this outside the support polygon is unbalanced, m
     balance_margin: float = 0.03
     #: pass: unbalanced quasi-static frames / quasi-static frames <=

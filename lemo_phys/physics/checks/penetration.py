@@ -1,9 +1,9 @@
 """Penetration: does the body pass into the scene?
 
 Every body-environment contact with negative distance in the replay (``mj_fwdPosition``)
-is a penetration of depth ``-dist``; per frame the deepest one counts. Judged on the mean
-over frames of that depth (sustained sinking, e.g. feet under the floor) and on its
-maximum (passing through furniture). The depth is MuJoCo's distance between the
+is a penetration of depth ``-dist``; per frame the deepest one counts. Judged on the mean of
+that depth over the frames in contact with the scene (sustained sinking, e.g. feet under the
+floor; a run's flight frames do not dilute it) and on its maximum (passing through furniture). The depth is MuJoCo's distance between the
 humanoid's primitives and the scene's convex hulls, so it depends on those shapes.
 """
 
@@ -20,17 +20,19 @@ def evaluate(replay: Replay, cfg: CheckConfig) -> CheckOutput:
     """The penetration verdict, series and summary of ``replay``."""
     pen = replay.pen_max_m
     T = replay.n_frames
-    mean_mm, max_mm = 1000.0 * float(pen.mean()), 1000.0 * float(pen.max())
+    touching = (replay.n_active > 0) | (pen > 0)
+    mean_contact = float(pen[touching].mean()) if touching.any() else 0.0
+    mean_mm, max_mm = 1000.0 * mean_contact, 1000.0 * float(pen.max())
     frames_pen = float((pen > 0.001).mean())
     criteria = (
-        Criterion("mean of the per-frame deepest penetration", mean_mm, 1000.0 * cfg.max_mean_penetration, "mm"),
+        Criterion("mean of the per-frame deepest penetration over frames in contact", mean_mm, 1000.0 * cfg.max_mean_penetration, "mm"),
         Criterion("deepest penetration", max_mm, 1000.0 * cfg.max_penetration, "mm"),
     )
     worst_obj = max(replay.obj_pen.items(), key=lambda kv: kv[1][1])[0] if replay.obj_pen else "the scene"
     worst_part = max(replay.part_pen.items(), key=lambda kv: kv[1][1])[0] if replay.part_pen else "the body"
     t_worst = int(np.argmax(pen))
     if not criteria[0].passed:
-        reason = f"the body is {mean_mm:.0f} mm deep in the scene on average ({100 * frames_pen:.0f} % of frames deeper than 1 mm)"
+        reason = f"the body is {mean_mm:.0f} mm deep in the scene on average while touching it ({100 * frames_pen:.0f} % of frames deeper than 1 mm)"
     elif not criteria[1].passed:
         reason = f"{worst_part} passes {max_mm:.0f} mm into {worst_obj} (frame {t_worst}, t = {t_worst / replay.fps:.2f} s)"
     else:
@@ -44,6 +46,7 @@ def evaluate(replay: Replay, cfg: CheckConfig) -> CheckOutput:
     }
     summary: dict[str, float | int | bool | None] = {
         "mean_penetration_m": float(pen.mean()),
+        "mean_contact_penetration_m": mean_contact,
         "max_penetration_m": float(pen.max()),
         "penetrating_frames_ratio": float((replay.n_penetrating > 0).sum()) / T,
     }

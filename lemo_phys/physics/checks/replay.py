@@ -409,8 +409,9 @@ def support_phases(replay: Replay, cfg: CheckConfig) -> tuple[np.ndarray, np.nda
     A frame is supported when a body-environment contact is within ``contact_margin`` or a
     contact site is on the surface. Each run of unsupported frames is ballistic (a flight
     phase, fine) when the centre of mass follows a free-fall parabola through it: a least
-    squares fit of ``z0 + v0 t - g t^2 / 2`` (g fixed) to the raw COM heights leaves an RMS
-    residual of at most ``ballistic_tolerance_m`` and the run lasts at most ``max_flight_s``.
+    squares fit of ``p0 + v0 t + g t^2 / 2`` (g fixed, pointing down) to the raw COM positions
+    leaves an RMS residual of at most ``ballistic_tolerance_m`` and the run lasts at most
+    ``max_flight_s`` (in flight nothing can change the COM's horizontal velocity either).
     """
     T = replay.n_frames
     on_site = (replay.site_height_m < cfg.contact_height).any(axis=1) if replay.site_height_m.shape[1] else np.zeros(T, bool)
@@ -423,11 +424,12 @@ def support_phases(replay: Replay, cfg: CheckConfig) -> tuple[np.ndarray, np.nda
         if n > cfg.max_flight_s * replay.fps:
             continue
         t = np.arange(n) / replay.fps
-        z = replay.com_m[a:b, 2] + 0.5 * g * t**2
+        p = replay.com_m[a:b].copy()
+        p[:, 2] += 0.5 * g * t**2  # a free-falling COM is then linear in time in all three axes
         if n >= 3:
             A = np.column_stack([np.ones(n), t])
-            coef = np.linalg.lstsq(A, z, rcond=None)[0]
-            rms = float(np.sqrt(np.mean((z - A @ coef) ** 2)))
+            coef = np.linalg.lstsq(A, p, rcond=None)[0]
+            rms = float(np.sqrt(np.mean(np.sum((p - A @ coef) ** 2, axis=1))))
         else:
             rms = 0.0
         ballistic[a:b] = rms <= cfg.ballistic_tolerance_m

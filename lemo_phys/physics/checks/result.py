@@ -115,7 +115,7 @@ SERIES_DOC: dict[str, str] = {
     "com_m": "(T, 3) centre of mass, world, m",
     "com_acc_m_per_s2": "(T, 3) COM acceleration (Savitzky-Golay), m/s^2",
     "support_distance_m": "(T,) COM (xy) distance outside the support polygon, m (negative inside; NaN: no support)",
-    "quasi_static": "(T,) bool: |COM acceleration| < quasi_static_acc",
+    "quasi_static": "(T,) bool: |COM acceleration| < quasi_static_acc and horizontal COM speed < quasi_static_speed",
     "unbalanced": "(T,) bool: quasi-static and COM outside the support by > balance_margin",
     "self_penetration_max_m": "(T,) deepest robot-robot penetration, m (cfg.self_penetration)",
     "tracking_error_m": "(T,) PD-tracking mean joint position error, m (NaN after a fall)",
