@@ -8,6 +8,9 @@ import typer
 
 from lemo_phys.clitools import GEOMETRIES, JOINT_TYPES, choice_option, user_errors
 
+#: export-mjcf --keyframes (lemo_phys.physics.world.KEYFRAME_MODES; not imported here: --help stays light)
+KEYFRAME_MODES: tuple[str, ...] = ("first", "all")
+
 
 def register(app: typer.Typer) -> None:
     """Add this stage's commands to ``app``."""
@@ -22,18 +25,23 @@ def register(app: typer.Typer) -> None:
         joints: str = choice_option("ball", "--joints", JOINT_TYPES, "Humanoid joints: ball (qpos quaternion wxyz per joint) | hinge3 (3 hinge angles, radians)."),
         model_path: Path = typer.Option(None, "--model-path", help="Folder with SMPL-X model files (only for SMPL-X motions)."),
         threshold: float = typer.Option(0.05, "--threshold", help="CoACD concavity threshold of the scene's convex decomposition."),
+        free_joint: bool = typer.Option(False, "--free-joint/--no-free-joint", help="Write the free root joint into humanoid.xml too (default: none, so dm_control's arena.add_free_entity can add it; scene.xml always has it)."),
+        keyframes: str = choice_option("first", "--keyframes", KEYFRAME_MODES, "scene.xml keyframes: first (frame0 only; the motion is in motion_qpos.npz) | all (frame0 ... frame<T-1>)."),
+        exact_keyframes: bool = typer.Option(False, "--exact-keyframes", help="Write the keyframes exactly as the motion's frames (default: raised out of the floor by its deepest penetration, e.g. box toes dipping below z = 0)."),
     ) -> None:
-        """MJCF humanoid + convex-decomposed scene + the motion as MuJoCo qpos (root quaternion wxyz)."""
+        """MJCF humanoid + convex-decomposed scene + the motion as MuJoCo qpos (root quaternion wxyz), for MuJoCo's viewer and dm_control."""
         from lemo_phys.utils.validate import check_number, read_motion_checked
 
         check_number(threshold, "--threshold", above=0.0, maximum=1.0)
         read_motion_checked(motion)  # metres, float storage, Anny betas in [0, 1], sane rotations
         from lemo_phys.physics.world import export_mjcf
 
-        res = export_mjcf(motion, out, scene, geometry=geometry, joints=joints, model_path=model_path, threshold=threshold)
+        res = export_mjcf(motion, out, scene, geometry=geometry, joints=joints, model_path=model_path, threshold=threshold,
+                          free_joint=free_joint, keyframes=keyframes, exact_keyframes=exact_keyframes)
         typer.echo(
             f"wrote {res['humanoid_xml']}, {res['scene_xml']} and {res['qpos_npz']} "
-            f"({res['frames']} frames, humanoid {res['mass_kg']:.1f} kg, {res['hulls']} scene hulls)"
+            f"({res['frames']} frames, humanoid {res['mass_kg']:.1f} kg, {res['hulls']} scene hulls, "
+            f"{res['keyframes']} keyframe{'s' if res['keyframes'] != 1 else ''})"
         )
 
     @app.command("physics")

@@ -15,7 +15,9 @@
 * :func:`resample_result` resamples a result to another frame rate (``--fps``): root
   position and hinge/slide joints interpolated linearly, free/ball-joint quaternions slerped,
   contacts from the nearest source frame; velocities recomputed.
-* ``robot_scene.xml``: the robot in the scene as MJCF (loads with ``MjModel.from_xml_path``).
+* ``robot_scene.xml``: the robot in the scene as MJCF (loads with ``MjModel.from_xml_path``); the
+  robot's mesh/texture files are copied into ``assets/`` beside it and referenced relatively, so
+  the folder can be moved (:func:`write_scene_xml`).
 """
 
 from __future__ import annotations
@@ -224,14 +226,85 @@ def resample_result(result, fps: float):
     )
 
 
+#: folder (beside robot_scene.xml) that the robot's mesh/texture files are copied into
+SCENE_ASSETS = "assets"
+
+
+def _asset_source(spec: mujoco.MjSpec, file: str, kind: str) -> Path:
+    """Absolute path of an asset ``file`` of ``spec`` (``kind`` ``mesh`` or ``texture``): as
+    MuJoCo resolves it, relative to ``meshdir``/``texturedir``, themselves relative to the
+    model file's folder."""
+    path = Path(file)
+    if path.is_absolute():
+        return path
+    base = Path(spec.meshdir if kind == "mesh" else spec.texturedir or "")
+    if not base.is_absolute():
+        base = Path(spec.modelfiledir or ".") / base
+    return base / path
+
+
+def relocate_assets(spec: mujoco.MjSpec, out_dir: str | Path, assets: str = SCENE_ASSETS) -> list[Path]:
+    """Copy every file asset of ``spec`` (meshes, height fields, skins, textures, cube-map
+    faces) into ``out_dir/assets/`` and point ``spec`` at the copies with relative paths
+    (``meshdir = texturedir = "assets"``), so an XML written to ``out_dir`` keeps loading
+    when the folder is moved or copied elsewhere. In-memory meshes (scene hulls given by
+    vertices) stay inline. Relative layouts under the source folders are kept; an absolute
+    or ``..`` file name is copied by its base name (made unique). Returns the written files."""
+    out = Path(out_dir) / assets
+    copied: dict[Path, str] = {}
+    used: set[str] = set()
+    written: list[Path] = []
+
+    def place(src: Path, file: str) -> str:
+        src = src.resolve()
+        if src in copied:
+            return copied[src]
+        rel = Path(file)
+        name = rel.as_posix() if not rel.is_absolute() and ".." not in rel.parts else rel.name
+        stem, k = name, 1
+        while name in used:
+            name, k = f"{Path(stem).stem}_{k}{Path(stem).suffix}", k + 1
+        used.add(name)
+        data = spec.assets.get(file) if spec.assets else None
+        if data is None:
+            if not src.is_file():
+                raise InputError(f"{src}: asset file of the robot MJCF not found; cannot write robot_scene.xml")
+            data = src.read_bytes()
+        written.append(write_bytes(out / name, bytes(data)))
+        copied[src] = name
+        return name
+
+    for kind, elements in (("mesh", spec.meshes), ("mesh", spec.hfields), ("mesh", spec.skins), ("texture", spec.textures)):
+        for el in elements:
+            if getattr(el, "file", ""):
+                el.file = place(_asset_source(spec, el.file, kind), el.file)
+            if kind == "texture" and any(el.cubefiles):
+                el.cubefiles = [place(_asset_source(spec, f, kind), f) if f else "" for f in el.cubefiles]
+    spec.meshdir = assets if written else ""
+    spec.texturedir = assets if written else ""
+    return written
+
+
 def write_scene_xml(path: str | Path, result) -> Path:
-    """The robot-in-scene MJCF, with the first frame as the initial pose and a keyframe."""
-    spec = result.world.spec
+    """The robot-in-scene MJCF, with the first frame as the initial pose and a keyframe.
+
+    The robot's mesh and texture files are copied into ``assets/`` beside ``path`` and
+    referenced relatively (:func:`relocate_assets`), so the folder can be moved; the file is
+    loaded back from where it was written before returning."""
+    path = Path(path)
+    # a fresh spec from the world's MJCF (MjSpec.copy() of this spec fails to compile in MuJoCo 4.1:
+    # "texture '' not found in material"); the world's own spec is left untouched
+    spec = mujoco.MjSpec.from_string(result.world.spec.to_xml())
     for key in list(spec.keys):
         spec.delete(key)
     key = spec.add_key()
     key.name = "retarget_first_frame"
     key.qpos = result.qpos[0].tolist()
-    xml = spec.to_xml()
-    spec.delete(key)
-    return write_text(path, xml)
+    relocate_assets(spec, path.parent)
+    spec.modelfiledir = str(path.parent.resolve()) + "/"  # to_xml compiles: resolve the relative assets there
+    out = write_text(path, spec.to_xml())
+    try:
+        mujoco.MjModel.from_xml_path(str(out))
+    except Exception as exc:  # fail here, not in the user's loader
+        raise RuntimeError(f"{out}: the written robot scene does not load ({exc}) (bug)") from exc
+    return out
