@@ -5,7 +5,9 @@ Every accepted clip of the chosen split(s) of an ingested clip folder (``lemo-ph
 val and test subjects in ``lemo_phys/io/splits.yaml``) is cut into up to ``--windows``
 windows of ``--frames`` frames, each window placed in a suite scene (the demo room, else the
 suite's primitive room, else a large primitive room for long runs; the placement search of
-``lemo-phys synth``), and checked clean and with one corruption per check it should trip:
+``lemo-phys synth``; a placement that puts the body more than 5 cm into furniture is retried with
+another seed: the search keeps only the footprint clear), and checked clean and with one
+corruption per check it should trip:
 
 | corruption | what is done | check expected to flag it |
 | --- | --- | --- |
@@ -129,18 +131,48 @@ def world_with_box(humanoid, convex, scene, box):
     return spec.compile()
 
 
-def place(motion, model, rooms, seed: int):
-    """The motion placed in the first room it fits in: ``(placed motion, room)``."""
+#: placement tries per room before the next room
+PLACEMENT_TRIES = 4
+
+
+def furniture_depth(motion, model, room, sdf_cache: dict) -> float:
+    """Deepest penetration (m) of the body mesh (every 10th vertex) into the room's objects other
+    than its floor, by the scene SDF: a placement that puts the body into furniture is wrong."""
+    from lemo_phys.scene.sdf import cached_sdf
+    from lemo_phys.synth.motion import motion_params, pose_motion
+
+    if room.name not in sdf_cache:
+        sdf_cache[room.name] = cached_sdf(room.mesh, dim=128)
+    field = sdf_cache[room.name]
+    verts = pose_motion(model, motion_params(motion, model), all_vertices=True)[1][:, ::10]
+    verts = verts[verts[..., 2] > room.floor_z + 0.05].reshape(-1, 3)  # above the floor: furniture only
+    if not len(verts):
+        return 0.0
+    d = np.concatenate([field.query_numpy(verts[None, i : i + 4096])[0].reshape(-1) for i in range(0, len(verts), 4096)])
+    return float(max(0.0, -d.min()))
+
+
+def place(motion, model, rooms, seed: int, sdf_cache: dict | None = None, max_depth_m: float = 0.05):
+    """The motion placed in the first room it fits in: ``(placed motion, room, tries)``.
+
+    The placement search keeps the footprint clear of furniture, not the whole body: a placement
+    whose body passes more than ``max_depth_m`` into a piece of furniture is tried again with
+    another seed (floor contact never counts), :data:`PLACEMENT_TRIES` per room."""
     from lemo_phys.errors import InputError
     from lemo_phys.synth.placement import PlacementConfig, apply_placement, place_motion
 
-    last = None
+    last: Exception | None = None
     for room in rooms:
-        try:
-            pl = place_motion(motion, room, model, PlacementConfig(), seed=seed)
-            return apply_placement(motion, pl, model), room
-        except InputError as exc:
-            last = exc
+        for k in range(PLACEMENT_TRIES):
+            try:
+                pl = place_motion(motion, room, model, PlacementConfig(strict_seat=True), seed=seed + 7 * k)
+            except InputError as exc:
+                last = exc
+                break
+            placed = apply_placement(motion, pl, model)
+            if sdf_cache is None or furniture_depth(placed, model, room, sdf_cache) <= max_depth_m:
+                return placed, room, k + 1
+            last = InputError(f"every placement in {room.name} puts the body into furniture")
     raise last  # type: ignore[misc]
 
 
@@ -198,6 +230,7 @@ def main() -> None:
     model = load_body_model("anny")
     rooms = [suite_room("demo"), suite_room("primitive"), make_room(23, size=(14.0, 10.0), furniture=("sofa", "table", "chair", "bed"), name="room_23_large")]
     convex = {r.name: decompose_scene(r.mesh) for r in rooms}
+    sdf_cache: dict = {}
     t_all = time.perf_counter()
     with args.out.open("a") as fh:
         for ci, clip in enumerate(clips):
@@ -210,7 +243,7 @@ def main() -> None:
                 t0 = time.perf_counter()
                 seed = (ci * 7919 + wi) & 0xFFFFFFFF
                 try:
-                    placed, room = place(slice_motion(motion, a, b), model, rooms, seed)
+                    placed, room, tries = place(slice_motion(motion, a, b), model, rooms, seed, sdf_cache)
                 except Exception as exc:  # noqa: BLE001 - a window that fits no room is recorded and skipped
                     rec = {"window": key, "clip": clip["clip"], "split": clip["split"], "skipped": f"{type(exc).__name__}: {exc}"}
                     fh.write(json.dumps(rec) + "\n")
@@ -220,7 +253,8 @@ def main() -> None:
                     humanoid = build_humanoid(model, motion.betas)
                 base = world_with_box(humanoid, convex[room.name], room, None)
                 rng = np.random.default_rng(seed)
-                rec = {"window": key, "clip": clip["clip"], "split": clip["split"], "room": room.name, "frames": b - a, "results": {}}
+                rec = {"window": key, "clip": clip["clip"], "split": clip["split"], "room": room.name, "frames": b - a,
+                       "placement_tries": tries, "results": {}}  # fmt: skip
                 for kind in ("clean",) + tuple(CORRUPTIONS):
                     if kind == "clean":
                         m, box = placed, None
@@ -296,27 +330,31 @@ def print_table(records: list[dict], cfg=None) -> None:
         return
     rows = ("clean",) + tuple(CORRUPTIONS)
     flagged: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
+    judged: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
     anyflag: dict[str, int] = defaultdict(int)
     for r in recs:
         for row in rows:
             res = r["results"][row]
             passed = rejudge(res["summary"], cfg, res.get("slides")) if cfg is not None else res["passed"]
-            if cfg is not None:
-                passed = {k: v for k, v in passed.items() if k not in res.get("not_judged", [])}
+            passed = {k: v for k, v in passed.items() if k not in res.get("not_judged", [])}
             for c in JUDGED:
                 flagged[row][c] += int(not passed.get(c, True))
+                judged[row][c] += int(c in passed)
             anyflag[row] += int(not all(passed.get(c, True) for c in JUDGED))
     n = len(recs)
     clips = len({r["clip"] for r in recs})
-    print(f"\n{n} windows from {clips} clips ({len(skipped)} windows fit no room and were skipped)\n")
+    print(f"\n{n} windows from {clips} clips ({len(skipped)} windows fit no room and were skipped); cells: % of the windows "
+          "where the check was judged that it flags ('of k': judged on k windows only)\n")
     print("| motion | expected check | " + " | ".join(JUDGED) + " | any check |")
     print("|---|---|" + "---|" * (len(JUDGED) + 1))
     for row in rows:
         exp = CORRUPTIONS.get(row, "none (should pass)")
         cells = []
         for c in JUDGED:
-            v = 100.0 * flagged[row][c] / n
-            cells.append(f"**{v:.0f}**" if c == CORRUPTIONS.get(row) else f"{v:.0f}")
+            j = judged[row][c]
+            v = 100.0 * flagged[row][c] / j if j else float("nan")
+            text = f"{v:.0f}" + ("" if j == n else f" (of {j})")
+            cells.append(f"**{text}**" if c == CORRUPTIONS.get(row) else text)
         print(f"| {row} | {exp} | " + " | ".join(cells) + f" | {100.0 * anyflag[row] / n:.0f} |")
     nj = {c: 100.0 * sum(c in r["results"]["clean"].get("not_judged", []) for r in recs) / n for c in JUDGED}
     print("\nnot judged on clean windows: " + ", ".join(f"{c} {v:.0f} %" for c, v in nj.items() if v))

@@ -243,7 +243,10 @@ def test_friction_contact_set_leaves_out_moving_vertices(tiny_rec, anny_model):
     problem.set_friction_contacts(params, held=(~held, 0.01))  # the left foot, off the floor: nothing added
     assert torch.equal(problem.friction_contacts, gated)
     # a held foot hovering 2 cm up joins only within the held distance
-    lifted = dataclasses.replace(params, transl=params.transl + torch.tensor([0.0, 0.0, 0.02]))
+    from lemo_phys.io.grounding import foot_sole_points
+
+    low = float(min(side[..., 2].min() for side in foot_sole_points(anny_model, params)))  # the soles' lowest point
+    lifted = dataclasses.replace(params, transl=params.transl + torch.tensor([0.0, 0.0, 0.02 - low]))
     problem.set_friction_contacts(lifted, held=(held, 0.01))
     assert not problem.friction_contacts.any()
     problem.set_friction_contacts(lifted, held=(held, 0.05))

@@ -143,7 +143,7 @@ def test_export_mjcf_cli_loads_in_mujoco_and_dm_control(anny_model, tmp_path):
     for name in ("humanoid.xml", "scene.xml"):
         model = mujoco.MjModel.from_xml_path(str(out / name))
         physics = mjcf.Physics.from_mjcf_model(mjcf.from_path(str(out / name), escape_separators=True))
-        assert physics.model.nq == model.nq == 7 + 3 * 21
+        assert physics.model.nq == model.nq == (0 if name == "humanoid.xml" else 7) + 3 * 21  # humanoid.xml: no free joint (dm_control adds it)
     with np.load(out / "motion_qpos.npz") as z:
         qpos = z["qpos"]
         assert qpos.shape == (T, 7 + 63) and float(z["fps"]) == 30.0

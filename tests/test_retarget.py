@@ -180,8 +180,18 @@ def test_cli_end_to_end_cmu(tmp_path: Path, demo_motion):
     checks = json.loads((out / "robot_checks.json").read_text())
     assert checks["summary"]["joint_limit_violations"] == 0
     assert (out / "retarget.mp4").stat().st_size > 1000
-    if "physics_report_error" not in checks and (out / "report.html").exists():
-        assert "physics_summary" in checks
+    assert "physics_summary" in checks
+    # the robot report: the shared checks plus the robot's own, one verdict each, one name each
+    v = checks["verdicts"]
+    assert {"penetration", "ghost_force", "skating", "floating", "balance", "joint_limits", "velocity_limits",
+            "self_collision", "actuator_torque"} <= set(v)  # fmt: skip
+    assert set(checks["passed"]) == {"joint_limits", "velocity_limits", "self_collision"}  # contact physics judged once
+    assert v["actuator_torque"]["status"] in ("pass", "fail")  # the CMU humanoid's motors give torque limits
+    assert v["actuator_torque"]["criteria"][0]["unit"] == "%" and checks["actuator_torque"]["per_joint"]
+    assert checks["headline"].startswith("cmu_humanoid: ")
+    page = (out / "report.html").read_text()
+    assert "Robot plausibility report: cmu_humanoid" in page and "<b>actuator_torque</b>" in page or "actuator_torque" in page
+    assert "self_collision" in page and ("physically plausible" in page)
 
 
 def test_missing_robot_file_is_clear_error(tmp_path: Path, monkeypatch):

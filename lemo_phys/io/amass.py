@@ -160,7 +160,7 @@ def _float_array(value: Any, key: str, where: str, shape: tuple[int | None, ...]
     float32 and float64 are kept as they are (float32 keeps marker files compact); other
     numeric types become float64.
     """
-    arr = np.asarray(value)
+    arr = np.ascontiguousarray(value)  # a view into a wider array (poses[:, 3:66]) would stay strided
     if arr.dtype.kind not in "fiu":
         raise InputError(f"{where}: key '{key}' must be numeric, got dtype {arr.dtype}")
     if arr.dtype not in (np.float32, np.float64):

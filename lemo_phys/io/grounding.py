@@ -158,18 +158,27 @@ def _runs_at_least(mask: np.ndarray, n: int) -> np.ndarray:
 
 
 def find_stance(left: np.ndarray, right: np.ndarray, fps: float, cfg: GroundingConfig = GroundingConfig()) -> np.ndarray:
-    """``(T, 2)`` bool: left/right foot in stance (rule in the module docstring).
+    """``(T, 2)`` bool: left/right foot in stance (rule in the module docstring). When fewer
+    than 2 % of the frames qualify (a jog: the feet roll through short stances faster than
+    ``stance_speed_m_per_s``), the speed limit is doubled once.
 
     Args:
         left, right: ``(T, N, 3)`` sole points of each foot, metres, z-up.
         fps: frames per second.
     """
+    st = _stance(left, right, fps, cfg.stance_speed_m_per_s, cfg)
+    if st.any(axis=1).mean() < 0.02:
+        st = _stance(left, right, fps, 2.0 * cfg.stance_speed_m_per_s, cfg)
+    return st
+
+
+def _stance(left: np.ndarray, right: np.ndarray, fps: float, speed_m_per_s: float, cfg: GroundingConfig) -> np.ndarray:
     low = np.stack([left[..., 2].min(axis=1), right[..., 2].min(axis=1)], axis=1)  # (T, 2)
     cen = np.stack([left.mean(axis=1), right.mean(axis=1)], axis=1)  # (T, 2, 3)
     if cen.shape[0] < 3:
         return np.ones(low.shape, bool)
     speed = np.linalg.norm(np.gradient(cen, axis=0) * fps, axis=-1)
-    slow = speed < cfg.stance_speed_m_per_s
+    slow = speed < speed_m_per_s
     near = low <= low.min(axis=1, keepdims=True) + cfg.stance_band_m
     return _runs_at_least(slow & near, max(1, int(round(cfg.stance_min_s * fps))))
 

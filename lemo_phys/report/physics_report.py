@@ -34,7 +34,8 @@ log = logging.getLogger(__name__)
 
 #: (summary key, label, scale, unit, lower is better) shown in the summary/comparison tables
 METRICS: tuple[tuple[str, str, float, str, bool], ...] = (
-    ("mean_penetration_m", "mean penetration", 1000.0, "mm", True),
+    ("mean_contact_penetration_m", "mean penetration while in contact", 1000.0, "mm", True),
+    ("mean_penetration_m", "mean penetration (all frames)", 1000.0, "mm", True),
     ("max_penetration_m", "max penetration", 1000.0, "mm", True),
     ("median_ghost_force", "median ghost force", 1.0, "m g", True),
     ("p95_ghost_force", "95th pct ghost force", 1.0, "m g", True),
@@ -124,9 +125,19 @@ def comparison_table(results: Mapping[str, CheckResult]) -> dict[str, dict[str, 
     return table
 
 
+def _num(v: float) -> str:
+    """A measured value for a reader: 3 significant digits, tiny values as 0."""
+    if not math.isfinite(v):
+        return "–"
+    a = abs(v)
+    if a < 5e-4:
+        return "0"
+    return f"{v:.0f}" if a >= 100 else f"{v:.1f}" if a >= 10 else f"{v:.2f}" if a >= 1 else f"{v:.3f}"
+
+
 def _criterion_text(c: Criterion) -> str:
     op = "≤" if c.passed else ">"
-    return f"{_fmt(c.value)} {op} {_fmt(c.limit)} {c.unit}"
+    return f"{_num(c.value)} {op} {_num(c.limit)} {c.unit}"
 
 
 def _verdict_html(results: Mapping[str, CheckResult]) -> str:

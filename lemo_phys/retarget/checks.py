@@ -173,26 +173,27 @@ def joint_torque_limits(model: mujoco.MjModel) -> dict[int, float]:
     ``ctrlrange x gain x gear`` (ctrl-limited). The smallest of those that apply.
     """
     limits: dict[int, float] = {}
+    scalar_joints = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
 
     def put(dof: int, value: float) -> None:
         if value > 0 and np.isfinite(value):
             limits[dof] = min(limits.get(dof, np.inf), float(value))
 
     for j in range(model.njnt):
-        if model.jnt_type[j] in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE) and model.jnt_actfrclimited[j]:
+        if int(model.jnt_type[j]) in scalar_joints and model.jnt_actfrclimited[j]:
             put(int(model.jnt_dofadr[j]), float(np.abs(model.jnt_actfrcrange[j]).max()))
     for a in range(model.nu):
-        if model.actuator_trntype[a] != mujoco.mjtTrn.mjTRN_JOINT:
+        if int(model.actuator_trntype[a]) != int(mujoco.mjtTrn.mjTRN_JOINT):
             continue
         j = int(model.actuator_trnid[a, 0])
-        if model.jnt_type[j] not in (mujoco.mjtJoint.mjJNT_HINGE, mujoco.mjtJoint.mjJNT_SLIDE):
+        if int(model.jnt_type[j]) not in scalar_joints:
             continue
         dof = int(model.jnt_dofadr[j])
         gear = abs(float(model.actuator_gear[a, 0])) or 1.0
         if model.actuator_forcelimited[a]:
             put(dof, float(np.abs(model.actuator_forcerange[a]).max()) * gear)
-        elif (model.actuator_ctrllimited[a] and model.actuator_gaintype[a] == mujoco.mjtGain.mjGAIN_FIXED
-              and model.actuator_biastype[a] == mujoco.mjtBias.mjBIAS_NONE):
+        elif (model.actuator_ctrllimited[a] and int(model.actuator_gaintype[a]) == int(mujoco.mjtGain.mjGAIN_FIXED)
+              and int(model.actuator_biastype[a]) == int(mujoco.mjtBias.mjBIAS_NONE)):
             put(dof, float(np.abs(model.actuator_ctrlrange[a]).max()) * abs(float(model.actuator_gainprm[a, 0])) * gear)
     return limits
 

@@ -44,9 +44,9 @@ def motion_params(motion: AmassMotion, model: BodyModel, dtype: torch.dtype = to
     if names != tuple(model.joint_names):
         poses = poses[:, [names.index(n) for n in model.joint_names]]
     return BodyParams(
-        torch.as_tensor(np.asarray(motion.root_orient), dtype=dtype),
-        torch.as_tensor(np.asarray(motion.trans), dtype=dtype),
-        torch.as_tensor(poses, dtype=dtype),
+        torch.as_tensor(np.ascontiguousarray(motion.root_orient), dtype=dtype),  # contiguous: optimisers view their grads flat
+        torch.as_tensor(np.ascontiguousarray(motion.trans), dtype=dtype),
+        torch.as_tensor(np.ascontiguousarray(poses), dtype=dtype),
         torch.as_tensor(betas[None], dtype=dtype),
     )
 
@@ -247,7 +247,7 @@ def synthetic_walk(
         torch.as_tensor(root, dtype=torch.float32), torch.as_tensor(trans, dtype=torch.float32),
         torch.as_tensor(pose, dtype=torch.float32), torch.as_tensor(betas[None], dtype=torch.float32),
     )  # fmt: skip
-    floor = clip_floor_height(model, params, fps)
+    floor = float(np.percentile(sole_points(model, params)[..., 2].min(axis=1), 5))  # gliding feet: no stance to ground on
     trans[:, 2] -= floor
     return AmassMotion(
         trans=trans, root_orient=root, poses=pose.reshape(T, -1), betas=betas, fps=fps, gender="neutral",

@@ -41,6 +41,8 @@ class CheckConfig:
     qp_solver: str = "daqp"
     #: at most this many contacts per (body part, scene geom) pair enter the QP
     max_contacts_per_pair: int = 4
+    #: ... and at most this many in all per frame (the closest; the QP stays small)
+    max_contacts_qp: int = 24
     #: Tikhonov weight on contact forces (body-weight units)
     qp_reg: float = 1e-4
     #: ray start above each contact site for its height query, m
@@ -64,8 +66,9 @@ class CheckConfig:
     # --- skating
     #: a contact site is on the surface when its height above the environment is <, m
     contact_height: float = 0.02
-    #: contact runs shorter than this are passes of a swinging foot, not stance, s
-    min_contact_s: float = 0.15
+    #: contact runs shorter than this are not judged: a swinging foot passing the floor, or a
+    #: running foot's touch-down (6-7 frames at 30 fps, dominated by the landing transient), s
+    min_contact_s: float = 0.25
     #: a foot near the surface whose slowest site moves faster than this is swinging past it, m/s
     max_contact_speed: float = 2.0
     #: pass: median slide speed of the feet in contact <=, m/s

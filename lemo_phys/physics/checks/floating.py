@@ -45,7 +45,7 @@ def evaluate(replay: Replay, cfg: CheckConfig) -> CheckOutput:
     source = "claimed in contact" if replay.claimed is not None else "standing still"
     criteria = (
         Criterion(f"foot-frames {source} above {100 * cfg.float_height:.0f} cm", 100.0 * float_ratio, 100.0 * cfg.max_floating_ratio, "%"),
-        Criterion("frames with no support and not falling", 100.0 * unsup_ratio, 100.0 * cfg.max_unsupported_ratio, "%"),
+        Criterion("frames with no support that are not a free fall", 100.0 * unsup_ratio, 100.0 * cfg.max_unsupported_ratio, "%"),
     )
     if not criteria[0].passed:
         fail = (f"feet {source} hover {100 * float(np.median(gap)):.1f} cm above the surface (median) "

@@ -31,7 +31,7 @@ def evaluate(replay: Replay, cfg: CheckConfig, model: mujoco.MjModel) -> CheckOu
     contact forces (``details["_contacts"]``, not serialised)."""
     weight = replay.weight_n
     T = replay.n_frames
-    frames = pooled_contacts(replay.frames, odd_window(cfg.smooth_window_s, replay.fps, T), cfg.max_contacts_per_pair)
+    frames = pooled_contacts(replay.frames, odd_window(cfg.smooth_window_s, replay.fps, T), cfg.max_contacts_per_pair, cfg.max_contacts_qp)
     sol = solve_contact_forces(frames, replay.root_wrench, mu=cfg.mu, facets=cfg.cone_facets, weight=weight,
                                reg=cfg.qp_reg, solver=cfg.qp_solver)  # fmt: skip
     supported, ballistic = support_phases(replay, cfg)
@@ -39,7 +39,7 @@ def evaluate(replay: Replay, cfg: CheckConfig, model: mujoco.MjModel) -> CheckOu
     ghost = np.where(flight, 0.0, np.linalg.norm(sol.residual[:, :3], axis=1) / weight)
     torque = np.where(flight, 0.0, np.linalg.norm(sol.residual[:, 3:], axis=1))
     # peak: unsmoothed accelerations, contacts of the neighbouring frames (a central difference spans them)
-    raw_frames = pooled_contacts(replay.frames, 3, cfg.max_contacts_per_pair)
+    raw_frames = pooled_contacts(replay.frames, 3, cfg.max_contacts_per_pair, cfg.max_contacts_qp)
     sol_raw = solve_contact_forces(raw_frames, replay.root_wrench_raw, mu=cfg.mu, facets=cfg.cone_facets, weight=weight,
                                    reg=cfg.qp_reg, solver=cfg.qp_solver)  # fmt: skip
     ghost_raw = np.where(flight, 0.0, np.linalg.norm(sol_raw.residual[:, :3], axis=1) / weight)

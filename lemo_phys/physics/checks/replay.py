@@ -436,17 +436,16 @@ def support_phases(replay: Replay, cfg: CheckConfig) -> tuple[np.ndarray, np.nda
     return supported, ballistic
 
 
-def pooled_contacts(frames: list[ContactFrame], window: int, per_pair: int) -> list[ContactFrame]:
+def pooled_contacts(frames: list[ContactFrame], window: int, per_pair: int, max_total: int = 24) -> list[ContactFrame]:
     """Each frame's contacts together with those of the frames within ``window // 2`` of it,
-    pruned to ``per_pair`` per (part, env geom) pair.
+    pruned to ``per_pair`` per (part, env geom) pair and to the ``max_total`` closest overall
+    (a body leaning on furniture touches many hulls; the QP stays small).
 
     The accelerations inverse dynamics uses are smoothed over that window, so the contact
     forces that can explain frame ``t`` are those acting anywhere in it (a running foot's
     3-frame stance explains the smoothed deceleration of the frames next to it).
     """
     k = max(0, window // 2)
-    if k == 0:
-        return frames
     out: list[ContactFrame] = []
     T = len(frames)
     for t in range(T):
@@ -455,6 +454,8 @@ def pooled_contacts(frames: list[ContactFrame], window: int, per_pair: int) -> l
             out.append(ContactFrame.empty())
             continue
         cat = ContactFrame(*(np.concatenate([getattr(f, a) for f in near]) for a in ("points", "normals", "jac_root", "part", "env_geom", "dist")))
-        keep = prune_contacts(cat.points, cat.part, cat.env_geom, cat.dist, per_pair)
+        keep = np.array(prune_contacts(cat.points, cat.part, cat.env_geom, cat.dist, per_pair), dtype=int)
+        if len(keep) > max_total:
+            keep = np.sort(keep[np.argsort(cat.dist[keep], kind="stable")[:max_total]])
         out.append(ContactFrame(cat.points[keep], cat.normals[keep], cat.jac_root[keep], cat.part[keep], cat.env_geom[keep], cat.dist[keep]))
     return out

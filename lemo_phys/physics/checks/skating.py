@@ -10,8 +10,8 @@ keeps one site still, a skating foot moves them all. Judged on the median slide 
 the feet in contact (steady sliding), on the share of contact foot-frames sliding faster
 than ``skate_speed`` (gross skating), and on the longest slip within ``slip_window_s`` of
 contact (a foot that jumps along the floor, as in a teleport of the motion). A motion with
-no foot on the surface for ``min_contact_s`` (a run sampled at 30 fps touches down for 2-3
-frames) is not judged.
+no foot on the surface for ``min_contact_s`` is not judged (a run's foot touches down for
+6-7 frames at 30 fps, too short to tell sliding from the landing transient).
 Geometric contact only: a fit's claimed contacts do not change what the feet do.
 """
 
