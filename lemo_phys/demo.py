@@ -50,7 +50,9 @@ def demo_recording(motion) -> tuple[Path, str]:
     from lemo_phys.synth.recording import synthesize_recording
     from lemo_phys.utils.hashing import hash_arrays
 
-    key = hash_arrays([motion.trans, motion.root_orient, motion.poses, motion.betas], motion.fps, length=12)
+    # float32: the same key for the motion in memory and as read back from demo_walk.npz
+    key = hash_arrays([np.asarray(a, dtype=np.float32) for a in (motion.trans, motion.root_orient, motion.poses, motion.betas)],
+                      float(motion.fps), length=12)  # fmt: skip
     root = cache_dir("demo", f"prox-{key}")
     rec_dir = root / "recordings" / DEMO_RECORDING
     if (rec_dir / "gt.npz").is_file():

@@ -294,7 +294,7 @@ def rejudge(summary: dict, cfg, slides: list[float] | None = None) -> dict[str, 
         "penetration": s["mean_contact_penetration_m"] <= cfg.max_mean_penetration and s["max_penetration_m"] <= cfg.max_penetration,
         "ghost_force": s["median_ghost_force"] <= cfg.max_median_ghost_force and s["median_ghost_torque_m"] <= cfg.max_median_ghost_torque
         and s["peak_ghost_force"] <= cfg.max_peak_ghost_force,
-        "skating": s["median_slide_speed_m_per_s"] <= cfg.max_median_slide and s["max_slip_m"] <= cfg.max_slip_m
+        "skating": s["median_slide_speed_m_per_s"] <= cfg.max_median_slide
         and (float(np.mean(np.asarray(slides) > cfg.skate_speed)) if len(slides) else 0.0) <= cfg.max_skating_ratio,
         "floating": s["floating_ratio"] <= cfg.max_floating_ratio and s["unsupported_ratio"] <= cfg.max_unsupported_ratio,
         "balance": s["unbalanced_ratio"] <= cfg.max_unbalanced_ratio,

@@ -34,7 +34,7 @@ from lemo_phys.synth.recording import load_gt
 from lemo_phys.utils.atomic import write_json
 
 log = logging.getLogger("bench_physics")
-KEYS = ("mean_penetration_m", "median_ghost_force", "skating_ratio", "mean_slide_speed_ms", "floating_ratio", "unsupported_ratio")
+KEYS = ("mean_contact_penetration_m", "median_ghost_force", "skating_ratio", "median_slide_speed_m_per_s", "floating_ratio", "unsupported_ratio")
 
 
 def noisy(gt, body, frames: int, args, seed: int):

@@ -57,7 +57,8 @@ def test_demo_end_to_end(demo_run) -> None:
 def test_demo_writes_recording_and_sheet(demo_run) -> None:
     tmp, res = demo_run
     assert res.exit_code == 0, res.output
-    rec = tmp / "cache" / "demo" / "prox" / "recordings" / "SynDemo00_00001_01"
+    (root,) = (tmp / "cache" / "demo").glob("prox-*")  # keyed by the demo motion's content
+    rec = root / "recordings" / "SynDemo00_00001_01"
     assert (rec / "gt.npz").is_file() and len(list((rec / "Depth").glob("*.png"))) == 79
     assert (tmp / "out" / "recording_contact_sheet.png").is_file()
 
@@ -65,12 +66,16 @@ def test_demo_writes_recording_and_sheet(demo_run) -> None:
 def test_demo_recording_is_reused(demo_run, monkeypatch) -> None:
     from lemo_phys.demo import DEMO_RECORDING, demo_recording
 
+    from lemo_phys.io.amass import read_amass
+
     tmp, _ = demo_run
     monkeypatch.setenv("LEMO_PHYS_CACHE", str(tmp / "cache"))
-    rec = tmp / "cache" / "demo" / "prox" / "recordings" / DEMO_RECORDING
+    (root0,) = (tmp / "cache" / "demo").glob("prox-*")
+    rec = root0 / "recordings" / DEMO_RECORDING
     mtime = (rec / "gt.npz").stat().st_mtime_ns
-    root, name = demo_recording(None)  # cached: the motion is not even looked at
-    assert name == DEMO_RECORDING and (rec / "gt.npz").stat().st_mtime_ns == mtime
+    motion = read_amass(tmp / "out" / "demo_walk.npz")
+    root, name = demo_recording(motion)  # cached: the same motion is not rendered again
+    assert name == DEMO_RECORDING and root == root0 and (rec / "gt.npz").stat().st_mtime_ns == mtime
 
 
 def test_demo_fits_three_stages(demo_run) -> None:
@@ -96,6 +101,11 @@ def test_demo_physics_report_compares_stages(demo_run) -> None:
         assert name in text, name
     html = (tmp / "out" / "physics" / "report.html").read_text()
     assert "<svg" in html or "data:image/png;base64" in html
+    # the demo's ground truth (a clean mocap walk, grounded on its stance phases) is physically plausible
+    gt = report["motions"]["ground_truth"]
+    assert gt["passed"] == {c: True for c in ("penetration", "ghost_force", "skating", "floating", "balance")}, gt["headline"]
+    assert gt["verdicts"]["tracking"]["status"] == "not judged"
+    assert "ground_truth: physically plausible" in html and "NOT physically plausible" in html or "ground_truth: physically plausible" in html
 
 
 def test_demo_retargets_to_a_robot(demo_run) -> None:

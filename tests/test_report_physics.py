@@ -68,8 +68,8 @@ def test_report_json_and_html(results, tmp_path):
     # the verdict comes first: one line per motion, each failed check with its value, limit and reason
     verdict = page[page.index("<h2>Verdict</h2>"):page.index("<h2>Checks</h2>")]
     assert "stage1: NOT physically plausible" in verdict and "refined: physically plausible" in verdict
-    assert re.search(r"<b>skating</b>: feet slide faster than 10 cm/s in \d+ % of contact frames", verdict)
-    assert "foot-frames in contact that slide" in verdict and "&gt; 10 %" in verdict
+    assert re.search(r"<b>skating</b>: feet in contact slide at a median \d+ cm/s", verdict)
+    assert "median slide speed of feet in contact" in verdict and "&gt; 14.0 cm/s" in verdict
     assert page.index("<h2>Verdict</h2>") < page.index("<h2>Checks</h2>") < page.index("<h2>Thresholds</h2>")
     # self-contained: no external resources
     assert not re.search(r'(src|href)="(https?:)?//', page)

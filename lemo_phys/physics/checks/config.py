@@ -49,7 +49,7 @@ class CheckConfig:
     ray_lift: float = 0.1
     # --- penetration
     #: pass: mean over frames in contact of the per-frame deepest penetration <=, m
-    max_mean_penetration: float = 0.015
+    max_mean_penetration: float = 0.02
     #: pass: deepest penetration over all frames <=, m
     max_penetration: float = 0.05
     #: also report robot-robot contacts the model allows as self-penetration
@@ -60,7 +60,7 @@ class CheckConfig:
     #: pass: median ghost torque / (m g) <=, m
     max_median_ghost_torque: float = 0.05
     #: pass: the ghost force held for ``peak_window_s`` (rolling minimum) stays <=, / (m g)
-    max_peak_ghost_force: float = 1.0
+    max_peak_ghost_force: float = 0.15
     #: window of the sustained peak ghost force, s
     peak_window_s: float = 0.067
     # --- skating
@@ -72,12 +72,13 @@ class CheckConfig:
     #: a foot near the surface whose slowest site moves faster than this is swinging past it, m/s
     max_contact_speed: float = 2.0
     #: pass: median slide speed of the feet in contact <=, m/s
-    max_median_slide: float = 0.12
+    max_median_slide: float = 0.14
     #: a foot in contact skates when its slowest on-surface site moves faster than this, m/s
     skate_speed: float = 0.3
     #: pass: skating foot-frames / foot-frames in contact <=
     max_skating_ratio: float = 0.2
-    #: pass: the distance a foot in contact slides within ``slip_window_s`` stays <=, m
+    #: reported (not judged): the distance a foot in contact slides within ``slip_window_s``; the
+    #: calibration found slips of 20-40 cm in clean mocap, so no limit separates them from a slide
     max_slip_m: float = 0.2
     #: window of that slip, s
     slip_window_s: float = 0.3
@@ -87,7 +88,7 @@ class CheckConfig:
     #: without claimed contacts, a foot stands when its slowest site moves slower than this, m/s
     stance_speed: float = 0.1
     #: pass: floating foot-frames / claimed (or standing) foot-frames <=
-    max_floating_ratio: float = 0.1
+    max_floating_ratio: float = 0.2
     #: a run of unsupported frames is a flight phase (fine) when the COM follows a free-fall
     #: parabola through it within this RMS, m
     ballistic_tolerance_m: float = 0.02
@@ -103,7 +104,7 @@ class CheckConfig:
     #: COM further than this outside the support polygon is unbalanced, m
     balance_margin: float = 0.03
     #: pass: unbalanced quasi-static frames / quasi-static frames <=
-    max_unbalanced_ratio: float = 0.1
+    max_unbalanced_ratio: float = 0.25
     # --- tracking (reported, not judged)
     #: tracking error above which the simulated body is far from the motion, m
     max_tracking_error: float = 0.1

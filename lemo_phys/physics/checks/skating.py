@@ -7,9 +7,8 @@ environment and it moves slower than ``max_contact_speed``, in runs of at least
 close to the floor is not standing on it). A foot in
 contact slides at the speed of its slowest on-surface site: a foot rolling from heel to toe
 keeps one site still, a skating foot moves them all. Judged on the median slide speed of
-the feet in contact (steady sliding), on the share of contact foot-frames sliding faster
-than ``skate_speed`` (gross skating), and on the longest slip within ``slip_window_s`` of
-contact (a foot that jumps along the floor, as in a teleport of the motion). A motion with
+the feet in contact (steady sliding) and on the share of contact foot-frames sliding faster
+than ``skate_speed`` (gross skating); the longest slip within ``slip_window_s`` is reported. A motion with
 no foot on the surface for ``min_contact_s`` is not judged (a run's foot touches down for
 6-7 frames at 30 fps, too short to tell sliding from the landing transient).
 Geometric contact only: a fit's claimed contacts do not change what the feet do.
@@ -49,17 +48,12 @@ def evaluate(replay: Replay, cfg: CheckConfig) -> CheckOutput:
     criteria = (
         Criterion("median slide speed of feet in contact", 100.0 * med, 100.0 * cfg.max_median_slide, "cm/s"),
         Criterion(f"foot-frames in contact sliding faster than {100 * cfg.skate_speed:.0f} cm/s", 100.0 * ratio, 100.0 * cfg.max_skating_ratio, "%"),
-        Criterion(f"longest slip of a foot in contact within {1000 * cfg.slip_window_s:.0f} ms", 100.0 * max_slip, 100.0 * cfg.max_slip_m, "cm"),
-    )
+    )  # the longest slip (max_slip_m) is reported, not judged: clean mocap slips 20-40 cm at touch-down
     if n_contact == 0:
         reason = "no foot is on the surface (nothing to slide)"
     elif med > cfg.max_median_slide:
         worst = names[int(np.argmax(np.nansum(np.where(contact, slide, 0.0), axis=0)))] if F else ""
         reason = f"feet in contact slide at a median {100 * med:.0f} cm/s (most on the {worst} foot): they skate over the surface"
-    elif ratio <= cfg.max_skating_ratio:
-        f_w, t_w = np.unravel_index(int(np.argmax(slip)), slip.shape)[::-1]
-        reason = (f"the {names[f_w]} foot slips {100 * max_slip:.0f} cm along the surface within {1000 * cfg.slip_window_s:.0f} ms "
-                  f"around t = {t_w / replay.fps:.2f} s (frame {t_w}): a jump in the motion")  # fmt: skip
     else:
         worst = names[int(np.argmax(skating.sum(axis=0)))] if F else ""
         reason = (f"feet slide faster than {100 * cfg.skate_speed:.0f} cm/s in {100 * ratio:.0f} % of contact frames "
