@@ -265,3 +265,21 @@ def test_joints_from_body_model_when_file_has_none(anny_model):
     motion = body_motion(anny_model, params, fps=30.0)
     stripped = dataclasses.replace(motion, joints=None, joint_positions_names=None)
     np.testing.assert_allclose(human_joints(stripped, anny_model), motion.joints[:, :22], atol=1e-5)
+
+
+def test_joint_torque_limits_prefer_the_joint_actuatorfrcrange():
+    """A retargeting MJCF's placeholder motor (ctrlrange -1..1) does not hide the joint's real limit."""
+    from lemo_phys.retarget.checks import joint_torque_limits
+
+    xml = """<mujoco><worldbody><body><freejoint/><geom size="0.1"/>
+      <body pos="0 0 -0.2"><joint name="a" axis="0 1 0" actuatorfrcrange="-88 88"/><geom size="0.05"/>
+        <body pos="0 0 -0.2"><joint name="b" axis="0 1 0"/><geom size="0.05"/>
+          <body pos="0 0 -0.2"><joint name="c" axis="0 1 0"/><geom size="0.05"/></body></body></body>
+      </body></worldbody>
+      <actuator><motor joint="a" ctrlrange="-1 1" ctrllimited="true"/><motor joint="b" ctrlrange="-1 1" ctrllimited="true" gear="40"/>
+        <motor joint="c" ctrllimited="false"/></actuator></mujoco>"""
+    model = mujoco.MjModel.from_xml_string(xml)
+    limits = joint_torque_limits(model)
+    dof = {n: int(model.jnt_dofadr[model.joint(n).id]) for n in "abc"}
+    assert limits[dof["a"]] == pytest.approx(88.0) and limits[dof["b"]] == pytest.approx(40.0)
+    assert dof["c"] not in limits  # no limit given: not judged for that joint

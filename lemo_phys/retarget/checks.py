@@ -168,16 +168,23 @@ MAX_SATURATED_FRAMES_RATIO = 0.05
 def joint_torque_limits(model: mujoco.MjModel) -> dict[int, float]:
     """dof index -> torque limit (N m) of each hinge/slide dof that has one.
 
-    From the joint's ``actuatorfrcrange`` when the MJCF gives one, else from a joint
-    actuator's ``forcerange`` (force-limited) or, for a plain motor (fixed gain, no bias),
-    ``ctrlrange x gain x gear`` (ctrl-limited). The smallest of those that apply.
+    From the joint's ``actuatorfrcrange`` when the MJCF gives one (the robot maker's torque
+    limit), else from a joint actuator's ``forcerange`` (force-limited), else, for a plain motor
+    (fixed gain, no bias, ctrl-limited), ``ctrlrange x gain x gear``. Retargeting MJCFs often
+    carry placeholder motors (``ctrlrange="-1 1"``) next to the real ``actuatorfrcrange``, so the
+    sources are taken in that order, not the smallest.
     """
     limits: dict[int, float] = {}
+    rank: dict[int, int] = {}
     scalar_joints = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
 
-    def put(dof: int, value: float) -> None:
-        if value > 0 and np.isfinite(value):
-            limits[dof] = min(limits.get(dof, np.inf), float(value))
+    def put(dof: int, value: float, source: int = 0) -> None:
+        if not (value > 0 and np.isfinite(value)):
+            return
+        if dof not in limits or source < rank[dof]:
+            limits[dof], rank[dof] = float(value), source
+        elif source == rank[dof]:
+            limits[dof] = min(limits[dof], float(value))
 
     for j in range(model.njnt):
         if int(model.jnt_type[j]) in scalar_joints and model.jnt_actfrclimited[j]:
@@ -191,10 +198,10 @@ def joint_torque_limits(model: mujoco.MjModel) -> dict[int, float]:
         dof = int(model.jnt_dofadr[j])
         gear = abs(float(model.actuator_gear[a, 0])) or 1.0
         if model.actuator_forcelimited[a]:
-            put(dof, float(np.abs(model.actuator_forcerange[a]).max()) * gear)
+            put(dof, float(np.abs(model.actuator_forcerange[a]).max()) * gear, 1)
         elif (model.actuator_ctrllimited[a] and int(model.actuator_gaintype[a]) == int(mujoco.mjtGain.mjGAIN_FIXED)
               and int(model.actuator_biastype[a]) == int(mujoco.mjtBias.mjBIAS_NONE)):
-            put(dof, float(np.abs(model.actuator_ctrlrange[a]).max()) * abs(float(model.actuator_gainprm[a, 0])) * gear)
+            put(dof, float(np.abs(model.actuator_ctrlrange[a]).max()) * abs(float(model.actuator_gainprm[a, 0])) * gear, 2)
     return limits
 
 
