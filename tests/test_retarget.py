@@ -192,6 +192,7 @@ def test_cli_end_to_end_cmu(tmp_path: Path, demo_motion):
     page = (out / "report.html").read_text()
     assert "Robot plausibility report: cmu_humanoid" in page and "<b>actuator_torque</b>" in page or "actuator_torque" in page
     assert "self_collision" in page and ("physically plausible" in page)
+    assert f'<source src="{checks["video"]}"' in page  # the side-by-side video plays in the report
 
 
 def test_missing_robot_file_is_clear_error(tmp_path: Path, monkeypatch):

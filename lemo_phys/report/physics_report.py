@@ -296,6 +296,17 @@ def _frames_html(name: str, r: CheckResult, frames_to_render: int | Sequence[int
     )
 
 
+def _video_html(extra: Mapping[str, Any] | None) -> str:
+    """A ``<video>`` of ``extra["video"]`` (a file beside the report: H.264 mp4 or WebM)."""
+    src = (extra or {}).get("video")
+    if not src:
+        return ""
+    mime = "video/webm" if str(src).lower().endswith(".webm") else "video/mp4"
+    s = html.escape(str(src), quote=True)
+    return (f'<h2>Video</h2><video controls muted loop playsinline preload="metadata" style="max-width:100%">'
+            f'<source src="{s}" type="{mime}"><a href="{s}">{s}</a></video>')
+
+
 def _refinement_html(ref: Mapping[str, Any] | None) -> str:
     if not ref or "before_after" not in ref:
         return ""
@@ -347,7 +358,7 @@ def render_html(
         f"<title>{html.escape(title)}</title><style>{CSS}</style></head><body>"
         f"<h1>{html.escape(title)}</h1><p class=\"note\">lemo-phys physics checks. Conventions: {html.escape(conv)}.</p>"
         f"<h2>Verdict</h2>{_verdict_html(results)}{_warnings_html(results, extra)}"
-        f"<h2>Checks</h2>{_summary_html(results)}{compare}"
+        f"<h2>Checks</h2>{_summary_html(results)}{compare}{_video_html(extra)}"
         f"{_refinement_html((extra or {}).get('refinement'))}"
         f"<h2>Time series</h2>{''.join(plots)}"
         f"{''.join(sections)}"

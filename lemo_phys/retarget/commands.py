@@ -97,9 +97,6 @@ def run_retarget(
     checks["inputs"] = {"motion": str(motion_path), "robot": rob.config.name, "mjcf": str(rob.config.mjcf_path), "scene": str(scene) if scene else None, "method": "baseline" if baseline else "contact+scene-aware", "decomposition": result.world.decomposition}
     checks["timings_s"] = result.timings
     checks["outputs_fps"] = {"motion_fps": float(result.fps), "robot_outputs_fps": float(exported.fps), "robot_output_frames": int(len(exported.qpos))}
-    if physics_report:
-        _physics_report(result, out, checks)
-    write_json(out / "robot_checks.json", checks)
     if video:
         from lemo_phys.retarget.pipeline import human_joints
         from lemo_phys.retarget.render import render_side_by_side
@@ -111,7 +108,9 @@ def run_retarget(
         # H.264 retarget.mp4 (imageio-ffmpeg), else retarget.webm (VP9/VP8): both play in browsers
         video_path = render_side_by_side(out / "retarget.mp4", result.world.model, result.qpos, joints, result.fps, stride=video_stride, titles=("human", rob.config.name))
         checks["video"] = video_path.name
-        write_json(out / "robot_checks.json", checks)
+    if physics_report:
+        _physics_report(result, out, checks)
+    write_json(out / "robot_checks.json", checks)
     return checks
 
 
@@ -130,7 +129,8 @@ def _physics_report(result, out: Path, checks: dict) -> None:
         res.verdicts[v.check] = v
         if v.passed is not None:
             res.passed[v.check] = bool(v.passed)
-    write_report({result.robot.config.name: res}, out, title=f"Robot plausibility report: {result.robot.config.name}")
+    extra = {"video": checks["video"]} if checks.get("video") else None  # the side-by-side video beside the report
+    write_report({result.robot.config.name: res}, out, title=f"Robot plausibility report: {result.robot.config.name}", extra=extra)
     checks["physics_summary"] = res.summary
     checks["verdicts"] = {k: v.to_json() for k, v in res.verdicts.items()}
     checks["plausible"] = res.ok
