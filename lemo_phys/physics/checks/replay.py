@@ -119,12 +119,7 @@ def finite_difference_qvel_qacc(model: mujoco.MjModel, qpos: np.ndarray, fps: fl
     """
     T = qpos.shape[0]
     dt = 1.0 / fps
-    mid = np.zeros((T - 1, model.nv))
-    for t in range(T - 1):
-        mujoco.mj_differentiatePos(model, mid[t], dt, qpos[t], qpos[t + 1])
-    vel = np.empty((T, model.nv))
-    vel[0], vel[-1] = mid[0], mid[-1]
-    vel[1:-1] = 0.5 * (mid[:-1] + mid[1:])
+    _, vel = _frame_velocities(model, qpos, fps)
     w = odd_window(window_s, fps, T)
     if w >= 3:
         order = min(2, w - 1)
@@ -139,17 +134,23 @@ def raw_qvel_qacc(model: mujoco.MjModel, qpos: np.ndarray, fps: float) -> tuple[
     """Unsmoothed generalized velocity (central) and acceleration (second difference) of a
     qpos trajectory, ``(T, nv)`` each (one-sided/zero at the ends): what a jump in the motion
     really demands, which smoothing hides."""
+    mid, vel = _frame_velocities(model, qpos, fps)
+    acc = np.zeros((qpos.shape[0], model.nv))
+    acc[1:-1] = (mid[1:] - mid[:-1]) * fps
+    return vel, acc
+
+
+def _frame_velocities(model: mujoco.MjModel, qpos: np.ndarray, fps: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(T-1, nv)`` velocities between consecutive frames (``mj_differentiatePos``,
+    quaternion-aware) and ``(T, nv)`` their averages at the frames (one-sided at the ends)."""
     T = qpos.shape[0]
-    dt = 1.0 / fps
     mid = np.zeros((T - 1, model.nv))
     for t in range(T - 1):
-        mujoco.mj_differentiatePos(model, mid[t], dt, qpos[t], qpos[t + 1])
+        mujoco.mj_differentiatePos(model, mid[t], 1.0 / fps, qpos[t], qpos[t + 1])
     vel = np.empty((T, model.nv))
     vel[0], vel[-1] = mid[0], mid[-1]
     vel[1:-1] = 0.5 * (mid[:-1] + mid[1:])
-    acc = np.zeros((T, model.nv))
-    acc[1:-1] = (mid[1:] - mid[:-1]) / dt
-    return vel, acc
+    return mid, vel
 
 
 def smooth_derivative(x: np.ndarray, fps: float, window_s: float, deriv: int) -> np.ndarray:
