@@ -190,8 +190,10 @@ def test_cli_end_to_end_cmu(tmp_path: Path, demo_motion):
     assert v["actuator_torque"]["criteria"][0]["unit"] == "%" and checks["actuator_torque"]["per_joint"]
     assert checks["headline"].startswith("cmu_humanoid: ")
     page = (out / "report.html").read_text()
-    assert "Robot plausibility report: cmu_humanoid" in page and "<b>actuator_torque</b>" in page or "actuator_torque" in page
-    assert "self_collision" in page and ("physically plausible" in page)
+    assert "Robot plausibility report: cmu_humanoid" in page and "physically plausible" in page
+    checks_table = page[page.index("<h2>Checks</h2>"):page.index("Side-by-side") if "Side-by-side" in page else page.index("<h2>Metrics</h2>")]
+    for c in ("self_collision", "joint_limits", "actuator_torque"):
+        assert f"<th>{c}</th>" in checks_table, c  # the robot's own checks are columns of the checks table
     assert f'<source src="{checks["video"]}"' in page  # the side-by-side video plays in the report
 
 

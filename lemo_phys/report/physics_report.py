@@ -185,7 +185,8 @@ def _warnings_html(results: Mapping[str, CheckResult], extra: Mapping[str, Any] 
 
 
 def _summary_html(results: Mapping[str, CheckResult]) -> str:
-    checks = [c for c in CHECK_NAMES if any(c in r.verdicts for r in results.values())]
+    extra_checks = [c for r in results.values() for c in r.verdicts if c not in CHECK_NAMES]  # e.g. a robot's own checks
+    checks = [c for c in CHECK_NAMES if any(c in r.verdicts for r in results.values())] + list(dict.fromkeys(extra_checks))
     head = "".join(f"<th>{html.escape(c)}</th>" for c in checks)
     rows = []
     for name, r in results.items():
