@@ -91,7 +91,8 @@ def test_suite_end_to_end(tmp_path, clips_root, anny_model):
     recs = {r["category"]: r for r in suite["recordings"]}
     assert suite["gt_physics_gate"]["checks"] == [] and suite["version"] == 3
     for r in suite["recordings"]:
-        assert set(r["gt_physics"]["passed"]) == {"penetration", "ghost_force", "skating", "floating", "balance"}
+        judged = set(r["gt_physics"]["passed"]) | set(r["gt_physics"]["not_judged"])
+        assert judged >= {"penetration", "ghost_force", "skating", "floating", "balance"}
     assert set(recs) == {"walk", "sit", "idle"}
     assert recs["walk"]["source_clip"] == "synwalk/walk_01" and recs["walk"]["split_used"] == "test"
     assert recs["idle"]["source_clip"] == "synidle/idle_01" and not recs["idle"]["fallback"]

@@ -198,7 +198,7 @@ def _safe(text: str) -> str:
 def gt_physics(rec_dir: str | Path, scene_ply: str | Path, model: BodyModel) -> dict[str, Any]:
     """The physics checks of a recording's ground truth (``gt.npz``) in its scene.
 
-    Returns ``{"passed": {check: bool}, "headline": str, "reasons": {check: str}}`` (the
+    Returns ``{"passed": {check: bool}, "not_judged": [check], "headline": str, "reasons": {check: str}}`` (the
     judged checks of :func:`lemo_phys.physics.pipeline.check_human_motion`, default
     thresholds, no simulation)."""
     from lemo_phys.physics.pipeline import PipelineConfig, check_human_motion, motion_from_gt
@@ -207,7 +207,8 @@ def gt_physics(rec_dir: str | Path, scene_ply: str | Path, model: BodyModel) -> 
     scene = load_scene(scene_ply)
     res = check_human_motion(motion_from_gt(rec_dir), scene.mesh, body=model, floor_z=scene.floor_z,
                              cfg=PipelineConfig(simulate=False), name="ground_truth")  # fmt: skip
-    return {"passed": dict(res.passed), "headline": res.headline(), "reasons": {v.check: v.reason for v in res.failures()}}
+    return {"passed": dict(res.passed), "not_judged": [k for k, v in res.verdicts.items() if v.status == "not judged"],
+            "headline": res.headline(), "reasons": {v.check: v.reason for v in res.failures()}}
 
 
 def _remove_recording(out_root: Path, rec_name: str) -> None:
