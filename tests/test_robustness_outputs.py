@@ -30,6 +30,7 @@ from lemo_phys.cli import app
 from lemo_phys.clitools import prepare_out_dir, prepare_out_file, printable
 from lemo_phys.errors import InputError
 from lemo_phys.io.amass import AmassMotion, write_motion_npz
+from cli_errors import assert_one_error_line  # noqa: E402
 
 
 def _motion(path: Path, T: int = 4) -> Path:
@@ -39,16 +40,6 @@ def _motion(path: Path, T: int = 4) -> Path:
                          body_model="anny", joint_names=CANONICAL_JOINTS[1:])  # fmt: skip
     return write_motion_npz(path, motion)
 
-
-def assert_one_error_line(res, *pieces: str) -> str:
-    """Exit 2, no traceback, exactly one ``error:`` line, which holds every piece."""
-    assert res.exit_code == 2, (res.exit_code, res.output, res.exception)
-    assert "Traceback" not in res.output, res.output
-    errors = [ln for ln in res.output.splitlines() if ln.startswith("error:")]
-    assert len(errors) == 1, res.output
-    for piece in pieces:
-        assert piece in errors[0], (piece, errors[0])
-    return errors[0]
 
 
 def _unwritable(tmp_path: Path) -> Path:

@@ -21,16 +21,8 @@ from typer.testing import CliRunner
 
 from lemo_phys.cli import app
 from lemo_phys.fit.commands import INFILL_MIN_FRAMES, _fit_scene
+from cli_errors import assert_one_error_line  # noqa: E402
 
-
-def assert_one_error_line(res, *pieces: str) -> str:
-    assert res.exit_code == 2, (res.exit_code, res.output, res.exception)
-    assert "Traceback" not in res.output, res.output
-    errors = [ln for ln in res.output.splitlines() if ln.startswith("error:")]
-    assert len(errors) == 1, res.output
-    for piece in pieces:
-        assert piece in errors[0], (piece, errors[0])
-    return errors[0]
 
 
 def test_ingest_nothing_accepted_exits_2(tmp_path: Path) -> None:

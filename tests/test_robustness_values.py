@@ -22,16 +22,8 @@ from lemo_phys.errors import InputError
 from lemo_phys.io.amass import AmassMotion, write_motion_npz
 from lemo_phys.utils.atomic import json_safe, write_json
 from lemo_phys.utils.validate import check_count, check_motion_values, check_number, npz_dtypes, read_motion_checked
+from cli_errors import assert_one_error_line  # noqa: E402
 
-
-def assert_one_error_line(res, *pieces: str) -> str:
-    assert res.exit_code == 2, (res.exit_code, res.output, res.exception)
-    assert "Traceback" not in res.output, res.output
-    errors = [ln for ln in res.output.splitlines() if ln.startswith("error:")]
-    assert len(errors) == 1, res.output
-    for piece in pieces:
-        assert piece in errors[0], (piece, errors[0])
-    return errors[0]
 
 
 def _arrays(T: int = 4) -> dict[str, np.ndarray]:

@@ -35,13 +35,10 @@ from lemo_phys.retarget.contacts import foot_geometry
 @dataclass(frozen=True)
 class RobotCheckConfig:
     """Thresholds. self_depth: m of robot-robot penetration counted (0.01); float_height: m
-    of sole gap that counts as floating during a labelled contact (0.02); max_slide: mean
-    slide speed m/s that passes (0.01); max_penetration: m (0.01)."""
+    of sole gap that counts as floating during a labelled contact (0.02)."""
 
     self_depth: float = 0.01
     float_height: float = 0.02
-    max_slide: float = 0.01
-    max_penetration: float = 0.01
 
 
 def _jerk(x: np.ndarray, fps: float) -> np.ndarray:

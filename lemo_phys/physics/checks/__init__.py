@@ -94,7 +94,6 @@ def check_motion(
         summary.update(out.summary)
         extra = dict(out.details)
         contacts = extra.pop("_contacts", contacts)  # type: ignore[assignment]
-        extra.pop("_slide", None)
         details.update(extra)
         verdicts[out.verdict.check] = out.verdict
     passed = {k: bool(v.passed) for k, v in verdicts.items() if v.passed is not None}

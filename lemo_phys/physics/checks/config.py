@@ -77,10 +77,8 @@ class CheckConfig:
     skate_speed: float = 0.3
     #: pass: skating foot-frames / foot-frames in contact <=
     max_skating_ratio: float = 0.2
-    #: reported (not judged): the distance a foot in contact slides within ``slip_window_s``; the
-    #: calibration found slips of 20-40 cm in clean mocap, so no limit separates them from a slide
-    max_slip_m: float = 0.2
-    #: window of that slip, s
+    #: window of the reported slip (the distance a foot in contact slides; not judged: clean mocap
+    #: slips 20-40 cm at some touch-downs, so no limit separates it from a slide), s
     slip_window_s: float = 0.3
     # --- floating
     #: a foot claimed in contact (or standing still) floats when its lowest site is higher, m

@@ -48,7 +48,7 @@ def evaluate(replay: Replay, cfg: CheckConfig) -> CheckOutput:
     criteria = (
         Criterion("median slide speed of feet in contact", 100.0 * med, 100.0 * cfg.max_median_slide, "cm/s"),
         Criterion(f"foot-frames in contact sliding faster than {100 * cfg.skate_speed:.0f} cm/s", 100.0 * ratio, 100.0 * cfg.max_skating_ratio, "%"),
-    )  # the longest slip (max_slip_m) is reported, not judged: clean mocap slips 20-40 cm at touch-down
+    )  # the longest slip is reported (summary max_slip_m), not judged: clean mocap slips 20-40 cm at touch-down
     if n_contact == 0:
         reason = "no foot is on the surface (nothing to slide)"
     elif med > cfg.max_median_slide:
@@ -79,4 +79,4 @@ def evaluate(replay: Replay, cfg: CheckConfig) -> CheckOutput:
         verdict = Verdict("skating", "not judged", criteria, f"not judged: no foot stays on the surface for {1000 * cfg.min_contact_s:.0f} ms")
     else:
         verdict = Verdict.judge("skating", criteria, reason, ok)
-    return CheckOutput(verdict, series, summary, {"feet": names, "_slide": np.round(sl, 3)})
+    return CheckOutput(verdict, series, summary, {"feet": names})
