@@ -27,9 +27,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from lemo_phys.batch import BatchConfig, run_batch
+from lemo_phys.app.batch import BatchConfig, run_batch
 from lemo_phys.io.amass import write_motion_npz
-from lemo_phys.physics.pipeline import motion_from_gt
+from lemo_phys.io.gt import motion_from_gt
 from lemo_phys.utils.atomic import write_json
 from lemo_phys.utils.logs import setup_logging
 

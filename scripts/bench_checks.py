@@ -2,7 +2,7 @@
 """Calibrate the physics checks on known answers: clean clips and clips corrupted on purpose.
 
 Every accepted clip of the chosen split(s) of an ingested clip folder (``lemo-phys ingest``;
-val and test subjects in ``lemo_phys/io/splits.yaml``) is cut into up to ``--windows``
+val and test subjects in ``lemo_phys/mocap/splits.yaml``) is cut into up to ``--windows``
 windows of ``--frames`` frames, each window placed in a suite scene (the demo room, else the
 suite's primitive room, else a large primitive room for long runs; the placement search of
 ``lemo-phys synth``; a placement that puts the body more than 5 cm into furniture is retried with
@@ -80,7 +80,7 @@ def corrupt(kind: str, motion, model, rng: np.random.Generator, floor_z: float =
     """``(motion, box)``: the corrupted motion (labels recomputed) and, for "furniture", the
     box to add ``(centre (3,), half sizes (3,), yaw rad)``."""
     from lemo_phys.io.motion import body_motion
-    from lemo_phys.synth.motion import motion_params
+    from lemo_phys.io.motion import motion_params
 
     p = motion_params(motion, model, dtype=torch.float64)
     T = p.num_frames
@@ -139,7 +139,8 @@ def furniture_depth(motion, model, room, sdf_cache: dict) -> float:
     """Deepest penetration (m) of the body mesh (every 10th vertex) into the room's objects other
     than its floor, by the scene SDF: a placement that puts the body into furniture is wrong."""
     from lemo_phys.scene.sdf import cached_sdf
-    from lemo_phys.synth.motion import motion_params, pose_motion
+    from lemo_phys.io.motion import motion_params
+    from lemo_phys.body.model import pose_motion
 
     if room.name not in sdf_cache:
         sdf_cache[room.name] = cached_sdf(room.mesh, dim=128)
@@ -196,12 +197,12 @@ def main() -> None:
     from lemo_phys.io.amass import read_amass
     from lemo_phys.physics.checks import CheckConfig
     from lemo_phys.physics.humanoid import build_humanoid
-    from lemo_phys.physics.pipeline import HUMAN_CONTACT_SITES, claimed_contacts
+    from lemo_phys.physics.human import HUMAN_CONTACT_SITES, claimed_contacts
     from lemo_phys.physics.qpos import motion_to_qpos
     from lemo_phys.physics.scene import decompose_scene
     from lemo_phys.physics.checks import check_motion
     from lemo_phys.scene.primitives import make_room
-    from lemo_phys.synth.motion import slice_motion
+    from lemo_phys.io.motion import slice_motion
     from lemo_phys.synth.suite import suite_room
 
     overrides = json.loads(args.config)

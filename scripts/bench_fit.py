@@ -40,7 +40,7 @@ ROW_ORDER = ["Stage 1", "DCT", "L2-A", "L2-V", "Ours-SP", "S2", "S3", "gt"]
 def set_level_pskl(features: list[tuple[np.ndarray, np.ndarray]], reference, row: dict) -> dict[str, float]:
     """Set-level PSKL-J / PSKL-M of one table row over all recordings (see the module doc); the
     row's per-recording means move to ``PSKL_*_recmean``."""
-    from lemo_phys.metrics import pskl
+    from lemo_phys.fit.metrics import pskl
 
     out = {f"{k}_recmean": row[k] for k in ("PSKL_J_PA", "PSKL_J_AP", "PSKL_M_PA", "PSKL_M_AP") if k in row}
     if features:
@@ -66,7 +66,7 @@ def main() -> None:
     from lemo_phys.fit.pipeline import FitConfig, fit_recording
     from lemo_phys.fit.scene_field import load_scene_field
     from lemo_phys.io.prox import scene_from_recording
-    from lemo_phys.metrics import PSKLReference
+    from lemo_phys.fit.metrics import PSKLReference
     from lemo_phys.utils.atomic import write_json, write_text
 
     recs = sorted(p for p in (args.suite / "recordings").iterdir() if (p / "gt.npz").is_file())

@@ -27,10 +27,11 @@ import torch
 from lemo_phys.body import load_body_model
 from lemo_phys.io.motion import body_motion
 from lemo_phys.physics.checks import CheckConfig
-from lemo_phys.physics.pipeline import PipelineConfig, build_human_world, check_human_motion, motion_from_gt
+from lemo_phys.physics.human import PipelineConfig, build_human_world, check_human_motion
+from lemo_phys.io.gt import motion_from_gt
 from lemo_phys.physics.refine import RefineConfig, motion_params, refine_motion
 from lemo_phys.scene import load_scene
-from lemo_phys.synth.recording import load_gt
+from lemo_phys.io.gt import load_gt
 from lemo_phys.utils.atomic import write_json
 
 log = logging.getLogger("bench_physics")

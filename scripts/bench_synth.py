@@ -117,7 +117,8 @@ def main() -> None:
     from lemo_phys.body import load_body_model
     from lemo_phys.scene import load_demo_scene
     from lemo_phys.synth.motion import synthetic_walk
-    from lemo_phys.synth.recording import load_gt, synthesize_recording
+    from lemo_phys.synth.recording import synthesize_recording
+    from lemo_phys.io.gt import load_gt
     from lemo_phys.synth.render import RenderConfig
 
     log.info("machine: %s", machine())
@@ -149,7 +150,7 @@ def main() -> None:
             args.frames, args.runs, args.color_scale, args.backend, statistics.median(loop_fps), statistics.median(total_fps),
         )  # fmt: skip
         if args.mujoco and last is not None:
-            from lemo_phys.synth.recording import gt_vertices
+            from lemo_phys.io.gt import gt_vertices
 
             gt = load_gt(last)
             verts = gt_vertices(last, frames=slice(0, 1), body_model=model)[0]

@@ -1,4 +1,4 @@
-"""Build ``lemo_phys/io/skeletons/deepmimic_humanoid3d_skeleton.json`` from DeepMimic's character file.
+"""Build ``lemo_phys/mocap/skeletons/deepmimic_humanoid3d_skeleton.json`` from DeepMimic's character file.
 
 Users do not have ``../shared``, so the humanoid3d skeleton (joint names, parents, types,
 attach offsets in metres, Y up) is committed in a compact JSON. Run from the repository:
@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 from lemo_phys.errors import LemoError
-from lemo_phys.io.deepmimic import SKELETON_JSON, parse_character_file
+from lemo_phys.mocap.deepmimic import SKELETON_JSON, parse_character_file
 from lemo_phys.paths import shared_dir
 from lemo_phys.utils.atomic import write_json
 

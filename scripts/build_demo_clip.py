@@ -17,8 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
-from lemo_phys.io.skeleton import load_mocap, resample
-from lemo_phys.io.skeletons import load_mapping, mapped_positions
+from lemo_phys.mocap.readers import load_mocap
+
+from lemo_phys.mocap.skeleton import resample
+from lemo_phys.mocap.skeletons import load_mapping, mapped_positions
 from lemo_phys.paths import PACKAGE_DATA_DIR, shared_dir
 from lemo_phys.utils import atomic
 

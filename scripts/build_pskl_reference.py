@@ -4,7 +4,7 @@
     python scripts/build_pskl_reference.py --clips /tmp/ingest_all --out priors/
 
 For every accepted clip of the manifest's ``--split`` (default ``test``; 30 fps, world z-up,
-metres): the normalised acceleration power spectrum (:func:`lemo_phys.metrics.power_spectrum`,
+metres): the normalised acceleration power spectrum (:func:`lemo_phys.fit.metrics.power_spectrum`,
 windows of ``--window`` accelerations, stride ``--stride``) of the 22 canonical joints
 (``joints``, 66 features) and of the 81 SSM2 markers (``markers``, 243 features). The
 reference is the mean of the clips' normalised spectra (each clip weighs the same), so it is
@@ -34,8 +34,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--stride", type=int, default=32)
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
-    from lemo_phys.io.ingest import read_manifest
-    from lemo_phys.metrics import PSKLConfig, PSKLReference, power_spectrum, pskl
+    from lemo_phys.mocap.ingest import read_manifest
+    from lemo_phys.fit.metrics import PSKLConfig, PSKLReference, power_spectrum, pskl
     from lemo_phys.utils.atomic import write_text
 
     cfg = PSKLConfig(fps=30.0, window=args.window, stride=args.stride)
@@ -75,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         "# PSKL reference spectra v1",
         "",
         "File: `pskl_reference_v1.npz` (`joints (nfreq, 66)`, `markers (nfreq, 243)` float32, `config`/`info` JSON).",
-        "Loaded by `lemo_phys.metrics.PSKLReference.load()`; definitions in `docs/metrics.md`.",
+        "Loaded by `lemo_phys.fit.metrics.PSKLReference.load()`; definitions in `docs/metrics.md`.",
         "",
         "## Data",
         f"- {args.split} split of `{args.clips}` (`lemo-phys ingest`, Anny body, 30 fps, world z-up): "

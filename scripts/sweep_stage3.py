@@ -55,7 +55,7 @@ def main() -> None:
     from lemo_phys.fit.evaluate import EvalConfig, evaluate_fit
     from lemo_phys.fit.pipeline import fit_recording
     from lemo_phys.fit.scene_field import load_scene_field
-    from lemo_phys.metrics import PSKLReference, pskl
+    from lemo_phys.fit.metrics import PSKLReference, pskl
     from lemo_phys.utils.atomic import write_json
 
     names = args.recordings.split(",") if args.recordings else sorted(p.parent.parent.name for p in args.bench.glob("*/ours/stage2.npz"))

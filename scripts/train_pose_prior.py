@@ -49,7 +49,7 @@ def mirror_poses(poses: np.ndarray, joint_names: tuple[str, ...]) -> np.ndarray:
 
 
 def load_split(root: Path, split: str) -> tuple[np.ndarray, list[dict]]:
-    from lemo_phys.io.ingest import read_manifest
+    from lemo_phys.mocap.ingest import read_manifest
 
     clips = read_manifest(root, split)
     if not clips:
@@ -209,7 +209,7 @@ def card(info: dict, args) -> str:
         "",
         "## Data",
         f"- ingested clips `{info['data']}` (`lemo-phys ingest`: CMU, ReActIdle and DeepMimic mocap fitted to the",
-        "  Anny body at 30 fps; split by subject from `lemo_phys/io/splits.yaml`).",
+        "  Anny body at 30 fps; split by subject from `lemo_phys/mocap/splits.yaml`).",
         f"- train: {sp['train']['clips']} clips, {sp['train']['minutes']:.1f} min ({sp['train']['minutes'] / 60:.2f} h); "
         f"val (model selection): {sp['val']['clips']} clips, {sp['val']['minutes']:.1f} min; "
         f"test (numbers below only): {sp['test']['clips']} clips, {sp['test']['minutes']:.1f} min.",

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import sys
 
-from lemo_phys.cli import app
+from lemo_phys.app.cli import app
 
 if __name__ == "__main__":
     sys.exit(app(["train-priors", *sys.argv[1:]]))

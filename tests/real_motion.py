@@ -1,9 +1,9 @@
 """A real, held-out motion for tests that need one, built from data inside the repository.
 
 The embedded demo clip (``lemo_phys/data/demo/demo_walk_joints.npz``: canonical joint
-trajectories of CMU clip 07_01, subject ``cmu07``, which ``lemo_phys/io/splits.yaml`` puts in
+trajectories of CMU clip 07_01, subject ``cmu07``, which ``lemo_phys/mocap/splits.yaml`` puts in
 the *test* split, so no shipped prior was trained on it) is fitted with the body model as
-``lemo-phys ingest`` fits mocap (:func:`lemo_phys.fit.skeleton_fit.fit_body_to_joints`) and
+``lemo-phys ingest`` fits mocap (:func:`lemo_phys.mocap.skeleton_fit.fit_body_to_joints`) and
 turned into an AMASS-style motion (world z-up, metres, axis-angle) with joints, LEMO's 81
 markers and contact labels (:func:`lemo_phys.io.motion.body_motion`, floor at z = 0).
 
@@ -21,11 +21,11 @@ from pathlib import Path
 import lemo_phys
 from lemo_phys.io.amass import AmassMotion
 
-_CODE = ("fit/skeleton_fit.py", "io/motion.py", "body/anny_model.py")
+_CODE = ("mocap/skeleton_fit.py", "io/motion.py", "body/anny_model.py")
 
 
 def _key() -> str:
-    from lemo_phys.demo import DEMO_CLIP
+    from lemo_phys.app.demo import DEMO_CLIP
 
     h = hashlib.sha256(Path(DEMO_CLIP).read_bytes())
     root = Path(lemo_phys.__file__).parent
@@ -45,8 +45,8 @@ def demo_walk_motion(model=None) -> AmassMotion:
     if path.is_file():
         return read_amass(path)
     from lemo_phys.body import load_body_model
-    from lemo_phys.demo import load_demo_joints
-    from lemo_phys.fit.skeleton_fit import fit_body_to_joints
+    from lemo_phys.app.demo import load_demo_joints
+    from lemo_phys.mocap.skeleton_fit import fit_body_to_joints
     from lemo_phys.io.motion import body_motion
 
     model = model or load_body_model("anny")

@@ -20,16 +20,16 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from lemo_phys.batch import BatchConfig, discover_items, run_batch, write_summary
-from lemo_phys.batch.commands import CRASH_ONCE_ENV
-from lemo_phys.batch.summary import summary_rows
+from lemo_phys.app.batch import BatchConfig, discover_items, run_batch, write_summary
+from lemo_phys.app.commands.batch import CRASH_ONCE_ENV
+from lemo_phys.app.batch.summary import summary_rows
 from lemo_phys.errors import InputError
 
 FAST = BatchConfig(simulate=False)  # physics checks without the PD-tracking simulation
 
 
 def _cli():
-    from lemo_phys.cli import app
+    from lemo_phys.app.cli import app
 
     return app
 
@@ -121,7 +121,7 @@ def test_bad_inputs(tmp_path, monkeypatch, walks):
         run_batch(root, tmp_path / "out", config=BatchConfig(physics=False))
     with pytest.raises(InputError, match="stages"):
         BatchConfig(stages=(2, 3))
-    from lemo_phys.batch.run import check_address
+    from lemo_phys.app.batch.run import check_address
 
     with pytest.raises(InputError, match="no Ray cluster answers"):
         check_address(f"127.0.0.1:{_free_port()}")
@@ -203,7 +203,7 @@ def test_sigterm_stops_local_pool(tmp_path, walks):
     env = {**os.environ, "MUJOCO_GL": "egl", "PYOPENGL_PLATFORM": "egl", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     log_path = tmp_path / "driver.log"
     with open(log_path, "w") as log_file:
-        proc = subprocess.Popen([sys.executable, "-m", "lemo_phys.cli", "batch", str(root), "--out", str(out), "--executor", "local",
+        proc = subprocess.Popen([sys.executable, "-m", "lemo_phys.app.cli", "batch", str(root), "--out", str(out), "--executor", "local",
                                  "--jobs", "1", "--no-simulate"], env=env, stdout=log_file, stderr=subprocess.STDOUT,
                                 start_new_session=True)  # fmt: skip
     try:

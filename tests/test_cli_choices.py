@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 import typer
 
-from lemo_phys.clitools import check_robot_name, shipped_robot_names
+from lemo_phys.app.clitools import check_robot_name, shipped_robot_names
 
 ENV = {**os.environ, "MUJOCO_GL": "egl", "PYOPENGL_PLATFORM": "egl", "COLUMNS": "250", "NO_COLOR": "1"}
 HEAVY = ("torch", "mujoco", "warp", "anny", "trimesh", "scipy")
@@ -35,7 +35,7 @@ CHOICES = [
 
 def _cli(*args: str, timeout: float = 120) -> tuple[subprocess.CompletedProcess, float]:
     t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "lemo_phys.cli", *args], capture_output=True, text=True, env=ENV, timeout=timeout)
+    proc = subprocess.run([sys.executable, "-m", "lemo_phys.app.cli", *args], capture_output=True, text=True, env=ENV, timeout=timeout)
     return proc, time.perf_counter() - t0
 
 
@@ -44,7 +44,7 @@ def test_help_lists_the_choices() -> None:
     code = (
         "import sys\n"
         "from typer.testing import CliRunner\n"
-        "from lemo_phys.cli import app\n"
+        "from lemo_phys.app.cli import app\n"
         f"for cmd, flag, meta in {CHOICES!r}:\n"
         "    r = CliRunner().invoke(app, [cmd, '--help'], env={'COLUMNS': '250', 'NO_COLOR': '1'})\n"
         "    assert r.exit_code == 0, (cmd, r.output)\n"

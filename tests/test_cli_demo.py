@@ -10,7 +10,7 @@ import pytest
 from PIL import Image
 from typer.testing import CliRunner
 
-from lemo_phys.cli import app
+from lemo_phys.app.cli import app
 from lemo_phys.io.amass import read_amass
 
 
@@ -64,7 +64,7 @@ def test_demo_writes_recording_and_sheet(demo_run) -> None:
 
 
 def test_demo_recording_is_reused(demo_run, monkeypatch) -> None:
-    from lemo_phys.demo import DEMO_RECORDING, demo_recording
+    from lemo_phys.app.demo import DEMO_RECORDING, demo_recording
 
     from lemo_phys.io.amass import read_amass
 

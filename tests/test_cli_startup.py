@@ -2,7 +2,7 @@
 
 ``lemo-phys --help`` used to take 3.7-4.2 CPU-s (5 s wall here) because ``cli -> batch -> batch.worker ->
 fit.pipeline`` imported torch and roma (and through roma ``torch._dynamo``). Commands import their heavy
-modules inside the command; the package ``lemo_phys.batch`` exports its names lazily.
+modules inside the command; the package ``lemo_phys.app.batch`` exports its names lazily.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ def test_help_of_every_command_imports_nothing_heavy() -> None:
     code = (
         "import sys\n"
         "from typer.testing import CliRunner\n"
-        "from lemo_phys.cli import app\n"
+        "from lemo_phys.app.cli import app\n"
         f"for args in [['--help']] + [[c, '--help'] for c in {COMMANDS!r}]:\n"
         "    r = CliRunner().invoke(app, args)\n"
         "    assert r.exit_code == 0, (args, r.output)\n"
@@ -40,7 +40,7 @@ def test_help_is_fast(args: list[str]) -> None:
     best = float("inf")
     for _ in range(3):
         t0 = time.perf_counter()
-        proc = subprocess.run([sys.executable, "-m", "lemo_phys.cli", *args], capture_output=True, text=True, env=ENV, timeout=60)
+        proc = subprocess.run([sys.executable, "-m", "lemo_phys.app.cli", *args], capture_output=True, text=True, env=ENV, timeout=60)
         best = min(best, time.perf_counter() - t0)
         assert proc.returncode == 0, proc.stderr
     assert best < 2.0, f"lemo-phys {' '.join(args)} took {best:.2f} s"

@@ -135,7 +135,7 @@ def test_eval_without_recording_or_scene(fit_dir, anny_model):
 def test_cli_eval(fit_dir, rec_dir, tmp_path):
     from typer.testing import CliRunner
 
-    from lemo_phys.cli import app
+    from lemo_phys.app.cli import app
 
     out = tmp_path / "m.json"
     r = CliRunner().invoke(app, ["eval", str(fit_dir), "--gt", str(rec_dir), "--out", str(out)])

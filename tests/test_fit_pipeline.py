@@ -46,7 +46,7 @@ def quick_config(stages=(1, 2), **kw) -> FitConfig:
 
 
 def _mpjpe(path: Path, rec: Path) -> float:
-    from lemo_phys.synth.recording import load_gt
+    from lemo_phys.io.gt import load_gt
 
     with np.load(path) as d:
         j = d["joints"]
@@ -136,7 +136,7 @@ def test_bad_stage_lists_are_rejected():
 
 
 def test_cli_fit_errors_are_one_line(tmp_path):
-    from lemo_phys.cli import app
+    from lemo_phys.app.cli import app
 
     runner = CliRunner()
     res = runner.invoke(app, ["fit", str(tmp_path / "nope"), "--out", str(tmp_path / "o")])
@@ -153,7 +153,7 @@ def _problem_and_truth(tiny_rec, model):
     from lemo_phys.fit.problem import FitProblem, Priors
     from lemo_phys.fit.scene_field import GroundPlane
     from lemo_phys.priors.pose_prior import PosePrior
-    from lemo_phys.synth.motion import motion_params
+    from lemo_phys.io.motion import motion_params
     from lemo_phys.io.amass import read_amass
 
     obs = load_observations(tiny_rec)
@@ -243,7 +243,7 @@ def test_friction_contact_set_leaves_out_moving_vertices(tiny_rec, anny_model):
     problem.set_friction_contacts(params, held=(~held, 0.01))  # the left foot, off the floor: nothing added
     assert torch.equal(problem.friction_contacts, gated)
     # a held foot hovering 2 cm up joins only within the held distance
-    from lemo_phys.io.grounding import foot_sole_points
+    from lemo_phys.mocap.grounding import foot_sole_points
 
     low = float(min(side[..., 2].min() for side in foot_sole_points(anny_model, params)))  # the soles' lowest point
     lifted = dataclasses.replace(params, transl=params.transl + torch.tensor([0.0, 0.0, 0.02 - low]))
@@ -306,7 +306,7 @@ def test_stage3_keypoint_scale_weighs_e_j(tiny_rec, anny_model):
     obs = load_observations(tiny_rec)
     problem = FitProblem(anny_model, obs, GroundPlane(0.0), Priors())
     T = obs.num_frames
-    from lemo_phys.synth.recording import load_gt
+    from lemo_phys.io.gt import load_gt
 
     trans = torch.as_tensor(load_gt(tiny_rec)["trans"], dtype=torch.float32)
     params = BodyParams(torch.zeros(T, 3), trans, torch.zeros(T, anny_model.num_joints, 3), torch.zeros(1, anny_model.num_betas))

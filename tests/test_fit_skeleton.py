@@ -8,7 +8,7 @@ import torch
 
 from lemo_phys.body import CANONICAL_JOINTS, BodyParams
 from lemo_phys.errors import InputError
-from lemo_phys.fit.skeleton_fit import SkeletonFitConfig, fit_body_to_joints
+from lemo_phys.mocap.skeleton_fit import SkeletonFitConfig, fit_body_to_joints
 
 FAST = SkeletonFitConfig(shape_frames=16)
 

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from lemo_phys.cli import app
-from lemo_phys.fit.skeleton_fit import SkeletonFitConfig
+from lemo_phys.app.cli import app
+from lemo_phys.mocap.skeleton_fit import SkeletonFitConfig
 from lemo_phys.io.amass import read_amass
-from lemo_phys.io.ingest import discover_clips, ingest, load_splits, read_manifest, subject_of
+from lemo_phys.mocap.ingest import discover_clips, ingest, load_splits, read_manifest, subject_of
 
 FAST = SkeletonFitConfig(shape_frames=12, shape_iterations=40, pose_iterations=40, refine_iterations=15)
 

@@ -12,9 +12,9 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from lemo_phys.errors import InputError, UnknownSkeletonError
-from lemo_phys.io.bvh import euler_to_matrix, load_bvh, parse_bvh, read_bvh
-from lemo_phys.io.skeleton import load_mocap
-from lemo_phys.io.skeletons import load_mapping, mapped_positions
+from lemo_phys.mocap.bvh import euler_to_matrix, load_bvh, parse_bvh, read_bvh
+from lemo_phys.mocap.readers import load_mocap
+from lemo_phys.mocap.skeletons import load_mapping, mapped_positions
 
 # ----------------------------------------------------------------------------- helpers
 
@@ -251,7 +251,7 @@ def test_unknown_skeleton_lists_mappings(tmp_path: Path) -> None:
     message = str(info.value)
     assert message.startswith(str(path))
     assert "cmu_mb2" in message and "reactidle" in message and "deepmimic_humanoid3d" in message
-    assert "lemo_phys/io/skeletons" in message and ".yaml" in message
+    assert "lemo_phys/mocap/skeletons" in message and ".yaml" in message
     with pytest.raises(UnknownSkeletonError):
         load_mocap(path)
 

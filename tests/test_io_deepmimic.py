@@ -12,15 +12,15 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from lemo_phys.errors import InputError
-from lemo_phys.io.deepmimic import (
+from lemo_phys.mocap.deepmimic import (
     SKELETON_JSON,
     load_skeleton_json,
     parse_character_file,
     quat_wxyz_to_matrix,
     read_deepmimic,
 )
-from lemo_phys.io.skeleton import load_mocap
-from lemo_phys.io.skeletons import load_mapping, mapped_positions
+from lemo_phys.mocap.readers import load_mocap
+from lemo_phys.mocap.skeletons import load_mapping, mapped_positions
 
 REPO = Path(__file__).resolve().parents[1]
 

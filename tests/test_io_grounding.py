@@ -13,8 +13,9 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from lemo_phys.errors import InputError
-from lemo_phys.io.grounding import GroundingConfig, find_stance, fit_floor, foot_sole_points, ground_params
-from lemo_phys.synth.motion import motion_params, synthetic_walk
+from lemo_phys.mocap.grounding import GroundingConfig, find_stance, fit_floor, foot_sole_points, ground_params
+from lemo_phys.io.motion import motion_params
+from lemo_phys.synth.motion import synthetic_walk
 
 
 def _standing(anny_model, n: int):
@@ -83,7 +84,7 @@ def test_no_stance_falls_back_to_the_percentile(anny_model, caplog):
     motion = synthetic_walk(anny_model, 40, speed_mps=2.0, swing_rad=0.0)
     p = motion_params(motion, anny_model, dtype=torch.float64)
     p.transl[:, 2] += 0.1
-    with caplog.at_level(logging.WARNING, logger="lemo_phys.io.grounding"):
+    with caplog.at_level(logging.WARNING, logger="lemo_phys.mocap.grounding"):
         res = ground_params(anny_model, p, 30.0)
     assert res.method == "percentile" and "no stance phase" in caplog.text
     left, right = foot_sole_points(anny_model, p)
@@ -113,7 +114,7 @@ def test_config_validates():
 def test_flatten_toes_lifts_toes_a_tipped_foot_pushes_into_the_floor(anny_model):
     """Heel raised (ankle plantar-flexed): the rigid toe tip dips below the floor; after
     flatten_toes it is back at the floor, with no other joint moved."""
-    from lemo_phys.io.grounding import flatten_toes
+    from lemo_phys.mocap.grounding import flatten_toes
 
     p = anny_model.empty_params(1).to(torch.float64)
     ai = list(anny_model.joint_names).index("left_ankle")

@@ -12,8 +12,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from lemo_phys.errors import InputError, UnknownSkeletonError
-from lemo_phys.io.skeleton import SkeletonMotion, detect_skeleton, load_mocap, resample, snap_fps
-from lemo_phys.io.skeletons import (
+from lemo_phys.mocap.skeleton import SkeletonMotion, resample, snap_fps
+from lemo_phys.mocap.skeletons import detect_skeleton
+from lemo_phys.mocap.readers import load_mocap
+from lemo_phys.mocap.skeletons import (
     CANONICAL_JOINTS,
     MAPPINGS_DIR,
     known_mappings,
@@ -231,7 +233,7 @@ def test_mapped_positions_average_and_missing_source(tmp_path: Path) -> None:
 
 
 def test_ambiguous_detection(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    import lemo_phys.io.skeletons as skeletons
+    import lemo_phys.mocap.skeletons as skeletons
 
     for mapping_id in ("one", "two"):
         raw = yaml.safe_load((MAPPINGS_DIR / "reactidle.yaml").read_text())

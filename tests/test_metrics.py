@@ -1,14 +1,13 @@
-"""Fit metrics (lemo_phys.metrics): definitions checked on constructed inputs."""
+"""Fit metrics (lemo_phys.fit.metrics): definitions checked on constructed inputs."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from lemo_phys import metrics as M
+from lemo_phys.fit import metrics as M
 from lemo_phys.errors import InputError, MissingModelFilesError
 from lemo_phys.io.camera import CameraIntrinsics
 from lemo_phys.io.keypoints import BODY25_NAMES
@@ -69,7 +68,7 @@ def test_joint_error_2d():
     assert per.shape == (4,) and np.allclose(per, 5.0)
     # canonical joints: only the 14 mapped keypoints (minus neck/hips) are compared
     from lemo_phys.body.model import CANONICAL_JOINTS
-    from lemo_phys.synth.body25 import BODY25_JOINTS
+    from lemo_phys.io.body25 import BODY25_JOINTS
 
     joints = rng.uniform([-0.5, -0.3, 0.1], [0.5, 0.3, 1.8], size=(4, 22, 3))
     kp2 = np.full((4, 25, 3), 0.0)

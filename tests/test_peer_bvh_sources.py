@@ -3,7 +3,7 @@ LAFAN1-style and 100STYLE skeletons, units and up axis, and the lead-in of CMU c
 
 Each family is tested on a small BVH the test writes in that family's hierarchy (joint
 names, nesting, helper joints, channel orders, units and axes as its files have them),
-read the way a user reads it (:func:`lemo_phys.io.skeleton.load_mocap`: the skeleton is
+read the way a user reads it (:func:`lemo_phys.mocap.readers.load_mocap`: the skeleton is
 recognised from the names, no settings). The real CMU Daz files in ``../shared`` are read
 and one is ingested when present.
 """
@@ -19,9 +19,9 @@ import pytest
 
 from lemo_phys.body.model import CANONICAL_JOINTS
 from lemo_phys.errors import InputError
-from lemo_phys.fit.skeleton_fit import SkeletonFitConfig, fit_body_to_joints, lead_in_length
-from lemo_phys.io.skeleton import load_mocap
-from lemo_phys.io.skeletons import known_mappings, load_mapping, mapped_positions
+from lemo_phys.mocap.skeleton_fit import SkeletonFitConfig, fit_body_to_joints, lead_in_length
+from lemo_phys.mocap.readers import load_mocap
+from lemo_phys.mocap.skeletons import known_mappings, load_mapping, mapped_positions
 
 FRAMES = 30
 FAST = SkeletonFitConfig(shape_frames=16)
@@ -366,7 +366,7 @@ def test_real_cmu_daz_files_are_recognised(shared: Path) -> None:
 @pytest.mark.slow
 def test_real_cmu_daz_clip_ingests(shared: Path, tmp_path: Path, anny_model) -> None:
     """A real Daz-release clip, cut to its first 1.7 s (lead-in included), is accepted by ingest."""
-    from lemo_phys.io import ingest as ing
+    from lemo_phys.mocap import ingest as ing
 
     src_file = shared / "data" / "mocap" / "cmu_daz" / "13" / "13_32.bvh"
     if not src_file.is_file():

@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from lemo_phys.cli import app
+from lemo_phys.app.cli import app
 from lemo_phys.io.amass import read_amass, write_motion_npz
 from lemo_phys.physics.humanoid import build_humanoid
 from lemo_phys.physics.qpos import motion_to_qpos

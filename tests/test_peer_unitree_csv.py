@@ -172,7 +172,7 @@ def test_resample_qpos_slerps_root_and_keeps_source_frames(result):
 
 
 def test_cli_fps_resamples_all_robot_outputs(tmp_path: Path, walk):
-    from lemo_phys.cli import app
+    from lemo_phys.app.cli import app
 
     motion_path = write_motion_npz(tmp_path / "walk.npz", walk)
     out = tmp_path / "out"

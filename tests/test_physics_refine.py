@@ -14,10 +14,10 @@ from typer.testing import CliRunner
 
 from lemo_phys.errors import InputError
 from lemo_phys.io.amass import motion_arrays, read_amass, write_motion_npz
-from lemo_phys.io.grounding import ground_params
+from lemo_phys.mocap.grounding import ground_params
 from lemo_phys.io.motion import body_motion
 from lemo_phys.physics.refine import RefineConfig, refine_motion
-from lemo_phys.synth.motion import motion_params
+from lemo_phys.io.motion import motion_params
 
 FPS = 30.0
 
@@ -81,7 +81,7 @@ def test_refine_bad_input(anny_model, sunk):
 
 
 def test_check_human_motion_end_to_end(anny_model):
-    from lemo_phys.physics.pipeline import PipelineConfig, check_human_motion
+    from lemo_phys.physics.human import PipelineConfig, check_human_motion
 
     motion = _standing(anny_model, T=10)
     r = check_human_motion(motion, None, body=anny_model, cfg=PipelineConfig(simulate=True), name="stand")
@@ -94,7 +94,7 @@ def test_check_human_motion_end_to_end(anny_model):
 
 
 def test_physics_cli(anny_model, tmp_path):
-    from lemo_phys.cli import app
+    from lemo_phys.app.cli import app
 
     stand = tmp_path / "stand.npz"
     sunk = tmp_path / "sunk.npz"
@@ -117,7 +117,7 @@ def test_physics_cli(anny_model, tmp_path):
 
 
 def test_physics_cli_bad_input(anny_model, tmp_path):
-    from lemo_phys.cli import app
+    from lemo_phys.app.cli import app
 
     arrays = motion_arrays(_standing(anny_model, T=6))
     arrays["poses"] = arrays["poses"].copy()
@@ -135,14 +135,14 @@ def test_far_from_scene_warns(caplog):
     import logging
 
     from lemo_phys.io.amass import AmassMotion
-    from lemo_phys.physics.pipeline import warn_if_far
+    from lemo_phys.physics.human import warn_if_far
     from lemo_phys.scene.primitives import floor_slab
 
     T = 4
     motion = AmassMotion(trans=np.tile([30.0, 0.0, 1.0], (T, 1)), root_orient=np.zeros((T, 3)), poses=np.zeros((T, 3)),
                          betas=np.zeros(6), fps=FPS, gender="neutral", body_model="anny", joint_names=("left_hip",))
     slab = floor_slab((-2.0, -2.0), (2.0, 2.0))
-    with caplog.at_level(logging.WARNING, logger="lemo_phys.physics.pipeline"):
+    with caplog.at_level(logging.WARNING, logger="lemo_phys.physics.human"):
         assert warn_if_far(motion, slab, 1.0)
     assert "far from the scene" in caplog.text
     near = AmassMotion(trans=np.tile([0.5, 0.0, 1.0], (T, 1)), root_orient=np.zeros((T, 3)), poses=np.zeros((T, 3)),

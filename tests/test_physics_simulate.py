@@ -14,7 +14,7 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from lemo_phys.cli import app
+from lemo_phys.app.cli import app
 from lemo_phys.errors import InputError
 from lemo_phys.io.amass import write_motion_npz
 from lemo_phys.io.motion import body_motion

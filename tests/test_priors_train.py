@@ -10,9 +10,10 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from lemo_phys.cli import app
+from lemo_phys.app.cli import app
 from lemo_phys.errors import InputError
-from lemo_phys.priors.train import WindowSampler, check_data, load_clips
+from lemo_phys.priors.data import WindowSampler, load_clips
+from lemo_phys.priors.train import check_data
 
 HELDOUT = Path(__file__).parent / "data" / "priors_cmu07_05_window.npz"
 

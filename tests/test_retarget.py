@@ -154,7 +154,7 @@ def test_cmu_retarget_contact_aware_beats_baseline(cmu, demo_motion):
 
 
 def test_cli_end_to_end_cmu(tmp_path: Path, demo_motion):
-    from lemo_phys.cli import app
+    from lemo_phys.app.cli import app
 
     motion_path = write_motion_npz(tmp_path / "walk.npz", demo_motion)
     out = tmp_path / "out"
@@ -230,7 +230,7 @@ def yaml_with(tmp_path: Path, frames: str) -> Path:
 
 
 def test_bad_motion_cli_exit_code_2(tmp_path: Path):
-    from lemo_phys.cli import app
+    from lemo_phys.app.cli import app
 
     bad = tmp_path / "bad.npz"
     np.savez(bad, foo=np.zeros(3))

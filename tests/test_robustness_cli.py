@@ -16,7 +16,7 @@ import pytest
 from typer.testing import CliRunner
 
 from lemo_phys.body.model import CANONICAL_JOINTS
-from lemo_phys.cli import app
+from lemo_phys.app.cli import app
 from lemo_phys.io.amass import AmassMotion, write_motion_npz
 
 JOINTS = CANONICAL_JOINTS[1:]  # the Anny body joints below the pelvis

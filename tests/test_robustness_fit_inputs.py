@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from lemo_phys.cli import app
+from lemo_phys.app.cli import app
 from lemo_phys.errors import InputError
 from lemo_phys.utils.locks import folder_lock
 

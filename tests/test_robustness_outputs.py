@@ -26,8 +26,8 @@ import pytest
 from typer.testing import CliRunner
 
 from lemo_phys.body.model import CANONICAL_JOINTS
-from lemo_phys.cli import app
-from lemo_phys.clitools import prepare_out_dir, prepare_out_file, printable
+from lemo_phys.app.cli import app
+from lemo_phys.app.clitools import prepare_out_dir, prepare_out_file, printable
 from lemo_phys.errors import InputError
 from lemo_phys.io.amass import AmassMotion, write_motion_npz
 from cli_errors import assert_one_error_line  # noqa: E402
@@ -198,7 +198,7 @@ def test_subprocess_one_line(tmp_path: Path) -> None:
     taken = tmp_path / "taken"
     taken.write_text("x")
     env = {**os.environ, "MUJOCO_GL": "egl", "PYOPENGL_PLATFORM": "egl"}
-    proc = subprocess.run([sys.executable, "-m", "lemo_phys.cli", "physics", str(tmp_path / "m.npz"), "--out", str(taken)],
+    proc = subprocess.run([sys.executable, "-m", "lemo_phys.app.cli", "physics", str(tmp_path / "m.npz"), "--out", str(taken)],
                           capture_output=True, text=True, env=env, timeout=120)  # fmt: skip
     assert proc.returncode == 2, proc.stderr
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]

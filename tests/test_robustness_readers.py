@@ -25,7 +25,7 @@ from hypothesis import strategies as st
 
 from lemo_phys.errors import InputError
 from lemo_phys.io.amass import AmassMotion, read_amass, write_motion_npz
-from lemo_phys.io.bvh import parse_bvh, read_bvh
+from lemo_phys.mocap.bvh import parse_bvh, read_bvh
 from lemo_phys.io.camera import CameraIntrinsics, KinectCalibration
 from lemo_phys.io.keypoints import Keypoints2D, read_keypoints, write_keypoints
 from lemo_phys.io.prox import ProxRecording, ProxWriter
@@ -475,7 +475,7 @@ def _deepmimic_rows(T: int) -> list[list[float]]:
 @given(T=st.integers(1, 4), row=st.integers(0, 3), col=st.integers(0, 43),
        value=st.sampled_from([float("nan"), float("inf"), -1.0, 0.0, 1e300, "x", None, [1.0]]))  # fmt: skip
 def test_deepmimic_bad_values(T: int, row: int, col: int, value) -> None:
-    from lemo_phys.io.deepmimic import read_deepmimic
+    from lemo_phys.mocap.deepmimic import read_deepmimic
 
     rows = _deepmimic_rows(T)
     rows[row % T][col] = value
@@ -493,7 +493,7 @@ def test_deepmimic_bad_values(T: int, row: int, col: int, value) -> None:
 @FUZZ
 @given(damage=DAMAGE)
 def test_deepmimic_damaged_bytes(damage) -> None:
-    from lemo_phys.io.deepmimic import read_deepmimic
+    from lemo_phys.mocap.deepmimic import read_deepmimic
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "humanoid3d_clip.txt"

@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from lemo_phys.cli import app
-from lemo_phys.fit.commands import INFILL_MIN_FRAMES, _fit_scene
+from lemo_phys.app.cli import app
+from lemo_phys.app.commands.fit import INFILL_MIN_FRAMES, _fit_scene
 from cli_errors import assert_one_error_line  # noqa: E402
 
 

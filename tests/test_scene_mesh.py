@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from lemo_phys.errors import InputError
-from lemo_phys.scene.clip import clip_triangles_halfspace
+from lemo_phys.scene.clip import clip_triangles_halfspace, crop_mesh
 from lemo_phys.scene.mesh import Y_UP_TO_Z_UP, SceneMesh, concatenate, load_scene_mesh
 
 
@@ -202,7 +202,7 @@ def test_bad_arguments(tmp_path: Path) -> None:
 # ---------------------------------------------------------------------- cropping
 def test_crop_keeps_closed_parts_closed() -> None:
     mesh = two_boxes()
-    cut = mesh.crop([-np.inf, -np.inf, -np.inf], [0.0, np.inf, np.inf])
+    cut = crop_mesh(mesh, np.array([-np.inf, -np.inf, -np.inf]), np.array([0.0, np.inf, np.inf]))
     assert cut.labels == ("a",)  # box b lies outside
     tm = cut.to_trimesh()
     tm.merge_vertices()
@@ -216,12 +216,12 @@ def test_crop_open_parts_are_sliced(caplog: pytest.LogCaptureFixture) -> None:
     keep = sheet.face_normals[:, 2] > 0.5  # only the top face: an open sheet
     mesh = SceneMesh(sheet.vertices, sheet.faces[keep], np.zeros(int(keep.sum())), ("floor",))
     with caplog.at_level(logging.WARNING, logger="lemo_phys.scene.clip"):
-        cut = mesh.crop([0.0, -np.inf, -np.inf], [np.inf, 0.5, np.inf])
+        cut = crop_mesh(mesh, np.array([0.0, -np.inf, -np.inf]), np.array([np.inf, 0.5, np.inf]))
     assert "not closed" in caplog.text
     area = cut.to_trimesh().area
     assert np.isclose(area, 1.0 * 1.5)
     with pytest.raises(InputError, match="contains no geometry"):
-        mesh.crop([5, 5, 5], [6, 6, 6])
+        crop_mesh(mesh, np.array([5.0, 5, 5]), np.array([6.0, 6, 6]))
 
 
 @settings(max_examples=30, deadline=None)

@@ -12,7 +12,7 @@ from hypothesis.extra.numpy import arrays
 
 from lemo_phys.errors import InputError
 from lemo_phys.io.prox import DEPTH_UNITS_PER_METRE, MAX_DEPTH_M
-from lemo_phys.synth.body25 import BODY25_LR_PAIRS
+from lemo_phys.io.body25 import BODY25_LR_PAIRS
 from lemo_phys.synth.noise import (
     DRIFT_COMPONENTS,
     NoiseConfig,

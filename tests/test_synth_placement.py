@@ -12,13 +12,13 @@ from hypothesis import strategies as st
 from lemo_phys.body.model import CANONICAL_JOINTS
 from lemo_phys.errors import InputError
 from lemo_phys.scene.primitives import make_room
+from lemo_phys.body.model import pose_motion
+from lemo_phys.io.motion import motion_params
 from lemo_phys.synth.motion import (
     classify_motion,
     clip_floor_height,
     facing_directions,
-    motion_params,
     motion_statistics,
-    pose_motion,
     seat_points,
     sole_points,
     synthetic_walk,

@@ -24,7 +24,8 @@ from lemo_phys.scene.scene import Scene
 from lemo_phys.synth.camera_rig import CameraConfig, look_at
 from lemo_phys.synth.noise import DRIFT_COMPONENTS, NoiseConfig
 from lemo_phys.synth.placement import Placement
-from lemo_phys.synth.recording import gt_vertices, load_gt, synthesize_recording
+from lemo_phys.synth.recording import synthesize_recording
+from lemo_phys.io.gt import gt_vertices, load_gt
 from lemo_phys.synth.render import CameraView, SceneRenderer
 from lemo_phys.synth.testing import box_scene, small_calibration
 
@@ -263,7 +264,7 @@ def test_bad_inputs(tmp_path, walk, demo_scene, anny_model):
 
 
 def test_half_size_colour_and_vertex_occlusion(tmp_path, stand, anny_model, box_rec):
-    from lemo_phys.synth.recording import vertex_occlusion
+    from lemo_phys.io.gt import vertex_occlusion
     from lemo_phys.synth.render import RenderConfig
 
     synthesize_recording(
@@ -294,7 +295,7 @@ def test_existing_recording_needs_overwrite(tmp_path, stand, anny_model):
     synthesize_recording(stand, box_scene(), tmp_path, "Box_s01_01", **kw)
     with pytest.raises(InputError, match="exists"):
         synthesize_recording(stand, box_scene(), tmp_path, "Box_s01_01", **kw)
-    from lemo_phys.synth.motion import slice_motion
+    from lemo_phys.io.motion import slice_motion
 
     synthesize_recording(slice_motion(stand, 0, 3), box_scene(), tmp_path, "Box_s01_01", overwrite=True, **kw)
     assert ProxRecording.open(tmp_path, "Box_s01_01").num_frames == 3  # no stale frames left

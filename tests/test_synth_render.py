@@ -11,7 +11,7 @@ from lemo_phys.body.model import CANONICAL_JOINTS
 from lemo_phys.errors import InputError
 from lemo_phys.io.camera import CameraIntrinsics, KinectCalibration
 from lemo_phys.scene import load_demo_scene
-from lemo_phys.synth.body25 import ANNY_BODY25_VERTICES, body25_sources, derive_anny_body25_vertices
+from lemo_phys.io.body25 import ANNY_BODY25_VERTICES, body25_sources, derive_anny_body25_vertices
 from lemo_phys.synth.camera_rig import CameraConfig, choose_camera, evaluate_camera, look_at
 from lemo_phys.synth.render import CameraView, MeshRaycaster, RenderConfig, SceneRenderer, body_window, rasterize
 from lemo_phys.synth.testing import box_scene, small_calibration

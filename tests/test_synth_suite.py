@@ -37,7 +37,8 @@ def test_window_scores():
 
 
 def _crouch(anny_model, n: int) -> AmassMotion:
-    from lemo_phys.synth.motion import motion_params, sole_points
+    from lemo_phys.io.motion import motion_params
+    from lemo_phys.synth.motion import sole_points
 
     import torch
 

@@ -21,7 +21,7 @@ from typer.testing import CliRunner
 
 rr = pytest.importorskip("rerun", reason='rerun-sdk is not installed (pip install -e ".[view]")')
 
-from lemo_phys.cli import app  # noqa: E402
+from lemo_phys.app.cli import app  # noqa: E402
 
 N_FRAMES = 6
 REC = "SynDemo_v01_01"
@@ -40,7 +40,7 @@ def _shifted(motion, offset):
 @pytest.fixture(scope="module")
 def capture(tmp_path_factory, anny_model) -> Path:
     from lemo_phys.io.amass import read_amass, write_motion_npz
-    from lemo_phys.retarget.commands import run_retarget
+    from lemo_phys.app.runs import run_retarget
     from lemo_phys.scene import DEMO_SCENE_PLY, load_demo_scene
     from lemo_phys.synth.motion import synthetic_walk
     from lemo_phys.synth.recording import synthesize_recording
@@ -125,7 +125,8 @@ def test_saved_recording_has_every_source_on_one_timeline(saved: Path, capture: 
         _, j = _rows(saved, f"/world/{name}/joints", "Points3D:positions")
         np.testing.assert_allclose(np.asarray(j[3]) - np.asarray(gt_j[3]), np.broadcast_to(off, (22, 3)), atol=2e-4)
     from lemo_phys.io.amass import read_amass
-    from lemo_phys.synth.motion import motion_params, pose_motion
+    from lemo_phys.io.motion import motion_params
+    from lemo_phys.body.model import pose_motion
 
     gt = read_amass(capture / "fit" / "stage3.npz")
     joints, verts, _ = pose_motion(anny_model, motion_params(gt, anny_model), all_vertices=True)
@@ -228,7 +229,7 @@ def test_view_help_imports_nothing_heavy() -> None:
     code = (
         "import sys\n"
         "from typer.testing import CliRunner\n"
-        "from lemo_phys.cli import app\n"
+        "from lemo_phys.app.cli import app\n"
         "r = CliRunner().invoke(app, ['view', '--help'])\n"
         "assert r.exit_code == 0 and '--save' in r.output, r.output\n"
         "print(' '.join(m for m in ('rerun', 'torch', 'mujoco', 'trimesh', 'pyarrow') if m in sys.modules))\n"
@@ -239,7 +240,7 @@ def test_view_help_imports_nothing_heavy() -> None:
 
 
 def test_mesh_stride_keeps_the_budget() -> None:
-    from lemo_phys.view.bodies import mesh_frame_indices, mesh_stride
+    from lemo_phys.app.view.bodies import mesh_frame_indices, mesh_stride
 
     assert mesh_stride([79] * 5, 13718) == 1  # the demo: every frame (~65 MB)
     s = mesh_stride([3000] * 5, 13718)

@@ -189,3 +189,33 @@ def check_vertex_ids(vertex_ids: torch.Tensor | np.ndarray | None, num_vertices:
     if ids.numel() and (int(ids.min()) < 0 or int(ids.max()) >= num_vertices):
         raise InputError(f"vertex ids out of range [0, {num_vertices})")
     return ids
+
+
+def pose_motion(
+    model: BodyModel,
+    params: BodyParams,
+    vertex_ids: np.ndarray | None = None,
+    all_vertices: bool = False,
+    markers: Sequence[str] | None = None,
+    chunk: int = 64,
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """Pose ``params`` without gradients, ``chunk`` frames at a time (bounded memory on long motions).
+
+    Returns ``joints (T, 22, 3)``, vertices ``(T, N, 3)`` (all with ``all_vertices``, the
+    ``vertex_ids`` subset, or None) and ``markers (T, M, 3)`` (or None), float64 metres.
+    """
+    joints, verts, marks = [], [], []
+    want_v = all_vertices or vertex_ids is not None
+    with torch.no_grad():
+        for s in range(0, params.num_frames, chunk):
+            out = model(params.slice(s, s + chunk), vertex_ids=None if all_vertices else vertex_ids, return_vertices=want_v, markers=markers)
+            joints.append(out.joints.double().numpy())
+            if want_v:
+                verts.append(out.vertices.double().numpy())
+            if markers is not None:
+                marks.append(out.markers.double().numpy())
+    return (
+        np.concatenate(joints),
+        np.concatenate(verts) if want_v else None,
+        np.concatenate(marks) if markers is not None else None,
+    )

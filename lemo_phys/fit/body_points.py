@@ -18,7 +18,7 @@ from lemo_phys.body.markers import SSM2_67, SSM2_81
 from lemo_phys.body.model import BodyModel, BodyOutput, BodyParams
 from lemo_phys.io.camera import CameraIntrinsics, KinectCalibration, invert_rigid
 from lemo_phys.io.keypoints import BODY25_NAMES
-from lemo_phys.synth.body25 import body25_sources
+from lemo_phys.io.body25 import body25_sources
 
 #: BODY_25 weights of the reprojection term (PROX: 1 for body joints; face points lower)
 BODY25_WEIGHTS: dict[str, float] = {"Nose": 0.5, "REye": 0.3, "LEye": 0.3, "REar": 0.3, "LEar": 0.3}
@@ -63,7 +63,7 @@ def contact_vertex_sets(model: BodyModel) -> tuple[np.ndarray, np.ndarray]:
         sets = anny_contact_sets()
         feet = np.unique(np.concatenate([sets["left_sole"], sets["right_sole"]]))
         return feet, np.asarray(sets["gluteus"], dtype=np.int64)
-    from lemo_phys.io.grounding import foot_sole_ids
+    from lemo_phys.mocap.grounding import foot_sole_ids
 
     return np.concatenate(foot_sole_ids(model)).astype(np.int64), np.zeros(0, dtype=np.int64)
 

@@ -8,11 +8,11 @@ and scores each against the recording:
 
 * keypoints of the recording (:class:`lemo_phys.io.prox.ProxRecording`) -> ``2DJE_px``;
 * ground truth, when the recording is synthetic (``gt.npz``,
-  :func:`lemo_phys.synth.recording.load_gt`): ``2DJE_gt_px`` against the exact BODY_25
+  :func:`lemo_phys.io.gt.load_gt`): ``2DJE_gt_px`` against the exact BODY_25
   projections, ``MPJPE_m``, ``MPJPE_occluded_m`` (joints the scene hides, ``joint_occluded``),
   ``PVE_m`` (all vertices);
 * motion naturalness: ``PSKL_J_PA``/``PSKL_J_AP`` and ``PSKL_M_PA``/``PSKL_M_AP`` against the
-  shipped real-mocap reference (:class:`lemo_phys.metrics.PSKLReference`), ``skating_ratio``,
+  shipped real-mocap reference (:class:`lemo_phys.fit.metrics.PSKLReference`), ``skating_ratio``,
   ``mean_accel_m_s2``;
 * the scene (an SDF: :class:`lemo_phys.scene.sdf.SceneSDF` or anything with
   ``query``/``query_numpy``): ``NonColl``.
@@ -33,7 +33,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 import torch
 
-from lemo_phys import metrics as M
+from lemo_phys.fit import metrics as M
 from lemo_phys.body.model import BodyModel
 from lemo_phys.errors import InputError
 
@@ -98,7 +98,7 @@ def _open_recording(recording: Path | None) -> RecordingTruth:
     recording = Path(recording)
     if not recording.is_dir():
         raise InputError(f"{recording}: recording folder not found (expected <root>/recordings/<name>)")
-    from lemo_phys.synth.recording import GT_FILE, load_gt
+    from lemo_phys.io.gt import GT_FILE, load_gt
 
     if (recording / GT_FILE).is_file():
         truth.gt = load_gt(recording)
@@ -189,7 +189,7 @@ def _frame_index(motion, truth: RecordingTruth, n_truth: int) -> np.ndarray:
 
 def _posed(body: BodyModel, motion, chunk: int):
     """Joints ``(T, 22, 3)``, markers ``(T, 81, 3)`` and an iterator factory over vertex chunks."""
-    from lemo_phys.synth.motion import motion_params
+    from lemo_phys.io.motion import motion_params
 
     params = motion_params(motion, body)
     joints = motion.joints
@@ -234,7 +234,7 @@ def evaluate_motion(
     ``gt_motion`` (the recording's ground truth as an AmassMotion) enables PVE. Metrics whose
     inputs are missing are left out; a metric with nothing to average is NaN.
     """
-    from lemo_phys.synth.body25 import body25_vertex_order
+    from lemo_phys.io.body25 import body25_vertex_order
 
     cfg = config or EvalConfig()
     gt = truth.gt
@@ -250,7 +250,7 @@ def evaluate_motion(
     free = []
     pve_sum, pve_n = 0.0, 0
     if gt_motion is not None:
-        from lemo_phys.synth.motion import motion_params
+        from lemo_phys.io.motion import motion_params
 
         gt_params = motion_params(gt_motion, body)  # posed chunk-wise at the frames fidx
     for s, verts in vchunks():
@@ -273,7 +273,7 @@ def evaluate_motion(
 
     # 2D errors
     if truth.T_world_camera is not None and truth.camera is not None and kp_ids is not None:
-        from lemo_phys.synth.body25 import body25_points
+        from lemo_phys.io.body25 import body25_points
 
         pts25 = body25_points(joints, np.concatenate(kp_vertices), body)
         if truth.keypoints is not None:

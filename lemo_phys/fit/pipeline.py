@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from lemo_phys.body.model import BodyModel, BodyParams
-from lemo_phys.errors import InputError
+from lemo_phys.errors import ConfigError, InputError
 from lemo_phys.fit.observations import ObservationConfig, Observations, load_observations
 from lemo_phys.fit.problem import FitProblem, Priors
 from lemo_phys.fit.scene_field import SceneField, load_scene_field
@@ -91,7 +91,7 @@ class FitConfig:
     def __post_init__(self) -> None:
         stages = tuple(sorted(set(self.stages)))
         if not stages or not set(stages) <= {1, 2, 3} or stages != tuple(range(1, stages[-1] + 1)):
-            raise InputError(f"stages must be 1, 1,2 or 1,2,3, got {','.join(map(str, self.stages))}")
+            raise ConfigError(f"stages must be 1, 1,2 or 1,2,3, got {','.join(map(str, self.stages))}")
         object.__setattr__(self, "stages", stages)
 
     def temporal(self, stage: int) -> TemporalConfig:
@@ -177,7 +177,7 @@ def _motion(model: BodyModel, params: BodyParams, obs: Observations, stage: int,
 
 def load_stage_params(path: Path, model: BodyModel) -> BodyParams:
     """Body parameters of a written stage file."""
-    from lemo_phys.synth.motion import motion_params
+    from lemo_phys.io.motion import motion_params
 
     return motion_params(read_amass(path), model)
 

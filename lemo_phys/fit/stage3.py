@@ -8,10 +8,14 @@ is fine-tuned on the visible markers of this sequence (self-supervised), predict
 hidden markers X-hat and the foot contacts C-hat once, and the temporal fit then adds
 E_infill (Eq. 8): L1 between X-hat and the body's markers on occluded markers, and foot
 speed above 0.1 m/s penalised in frames with predicted contact. Not in LEMO: E_fric's contact
-set also holds the soles of feet predicted in contact (``Stage3Config.hold_distance_m``), a
+set also holds the soles of feet predicted in contact (``Stage3InfillConfig.hold_distance_m``), a
 marker hidden in more than a tenth of a window is hidden in all of it
-(``Stage3Config.window_hidden_fraction``), and Stage 3 has a stiffer high-frequency floor than
+(``Stage3InfillConfig.window_hidden_fraction``), and Stage 3 has a stiffer high-frequency floor than
 Stage 2 (docs/fit.md).
+
+Stage 3's settings are in two parts: its temporal fit (windows, iterations, weights) is a
+:class:`lemo_phys.fit.temporal.TemporalConfig` (``FitConfig.stage3``), and the occlusion test
+and infiller here are a :class:`Stage3InfillConfig` (``FitConfig.stage3_infill``).
 """
 
 from __future__ import annotations
@@ -33,21 +37,19 @@ log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
-class Stage3Config:
-    """Stage-3 settings.
+class Stage3InfillConfig:
+    """Stage 3's occlusion test and infiller (its temporal fit: ``FitConfig.stage3``).
 
     Attributes:
         margin_m: depth margin of the occlusion test (LEMO: 0.1 m).
-        finetune_steps, finetune_lr: per-instance fine-tuning of the infiller (LEMO: 60 steps at
-            3e-6; default 0: on the benchmark and in the infiller's Table 3 it made the shipped
-            infiller slightly worse, see docs/fit.md).
-        contact_speed_mps: foot speed tolerated in predicted contact (LEMO: 0.1 m/s).
+        finetune_steps, finetune_lr: per-instance fine-tuning of the infiller on the window's
+            visible markers (LEMO: 60 steps at 3e-6; 0 = the shipped infiller as it is).
+        contact_speed_m_per_s: foot speed tolerated in predicted contact (LEMO: 0.1 m/s).
         infiller: weights file (None = the shipped ``priors/infill_v1.pt``).
         occluded_keypoint_weight: factor on the E_J confidence of BODY_25 keypoints the scene
             hides (the same depth test as the markers, on the Stage-2 body); 1 = LEMO, which
             keeps them. A detector's guess at a hidden joint is biased in a way that persists
-            over frames, and lowering it lets the infilled markers speak for those joints; on
-            our suite 0.3 made the occluded joints worse (docs/fit.md), so it stays off.
+            over frames, and lowering it lets the infilled markers speak for those joints.
         hold_distance_m: E_fric also holds the sole vertices of a foot the infiller predicts in
             contact when they are within this distance (m) of the scene, whatever their speed in
             the starting motion (:meth:`FitProblem.set_friction_contacts`; not in LEMO, whose
@@ -55,14 +57,12 @@ class Stage3Config:
         window_hidden_fraction: a marker the depth test hides in more than this fraction of a
             window's frames counts as hidden in all of them, both for the infiller's input and
             for E_infill's L1 (:func:`window_unobserved`; not in LEMO); None = per frame, as LEMO.
-            On the benchmark the infiller's error on the hidden markers, fed Stage 2's body, fell
-            from 16.0 to 8.4 cm (SynDemo07) and 19.8 to 12.9 cm (SynRoom02) with 0.1.
     """
 
     margin_m: float = 0.1
     finetune_steps: int = 0
     finetune_lr: float = 3e-6
-    contact_speed_mps: float = 0.1
+    contact_speed_m_per_s: float = 0.1
     infiller: str | None = None
     occluded_keypoint_weight: float = 1.0
     hold_distance_m: float | None = 0.03
@@ -105,7 +105,7 @@ def window_unobserved(occluded: np.ndarray, fraction: float | None) -> np.ndarra
 class InfillProvider:
     """Per-window infill targets for :func:`lemo_phys.fit.temporal.fit_temporal`."""
 
-    def __init__(self, problem: FitProblem, config: Stage3Config = Stage3Config()):
+    def __init__(self, problem: FitProblem, config: Stage3InfillConfig = Stage3InfillConfig()):
         from lemo_phys.priors.infill import MotionInfiller
 
         self.problem = problem
@@ -140,7 +140,7 @@ class InfillProvider:
             markers67=torch.as_tensor(np.asarray(res.markers), dtype=torch.float32),
             occluded=torch.as_tensor(unobserved),
             contacts=torch.as_tensor(np.asarray(res.contacts)),
-            speed_mps=self.config.contact_speed_mps,
+            speed_m_per_s=self.config.contact_speed_m_per_s,
             keypoint_scale=kp_scale,
             hold_distance_m=self.config.hold_distance_m,
         )

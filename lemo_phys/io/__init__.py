@@ -1,10 +1,12 @@
 """Input/output of motion, camera and capture files.
 
-Mocap and body-model motion (this package's ``skeleton``, ``bvh``, ``deepmimic``, ``amass``
-modules and the ``skeletons`` mapping files):
+* :mod:`~lemo_phys.io.amass` reads and writes body-model motion files (AMASS layout);
+* :mod:`~lemo_phys.io.motion` converts between a motion record and body-model parameters;
+* :mod:`~lemo_phys.io.camera` -- intrinsics, rigid transforms, projection;
+* :mod:`~lemo_phys.io.prox` -- PROX-layout recordings; :mod:`~lemo_phys.io.gt` -- the
+  ground-truth file ``gt.npz`` of a synthetic recording;
+* :mod:`~lemo_phys.io.keypoints`, :mod:`~lemo_phys.io.body25` -- OpenPose BODY_25 keypoints
+  and their places on the body.
 
-* :func:`lemo_phys.io.skeleton.load_mocap` reads a BVH or DeepMimic clip into a
-  :class:`~lemo_phys.io.skeleton.SkeletonMotion` (joint positions, metres, world z-up).
-* :mod:`lemo_phys.io.skeletons` holds the skeleton-to-body joint mappings (YAML data files).
-* :mod:`lemo_phys.io.amass` reads and writes body-model parameter files (AMASS layout).
+Mocap skeleton files (BVH, DeepMimic) are read by :mod:`lemo_phys.mocap`.
 """

@@ -81,7 +81,7 @@ from typing import Any
 import numpy as np
 
 from lemo_phys.errors import InputError
-from lemo_phys.io.skeletons import CANONICAL_JOINTS
+from lemo_phys.body.model import CANONICAL_JOINTS
 from lemo_phys.utils.atomic import write_npz
 
 log = logging.getLogger(__name__)

@@ -1,4 +1,13 @@
-"""Turn fitted body parameters into a complete motion record (AMASS-style, with extras)."""
+"""The motion record (:class:`~lemo_phys.io.amass.AmassMotion`) and its conversions.
+
+* body-model parameters -> record: :func:`params_motion` (parameters only),
+  :func:`body_motion` (plus joints, LEMO markers and foot contacts);
+* record -> body-model parameters: :func:`motion_params`;
+* record -> MuJoCo qpos and back: :mod:`lemo_phys.physics.qpos`;
+* a frame range of a record: :func:`slice_motion`.
+
+World z-up, metres, seconds; rotations axis-angle (radians).
+"""
 
 from __future__ import annotations
 
@@ -10,6 +19,7 @@ import torch
 from lemo_phys.body.contacts import foot_contact_labels
 from lemo_phys.body.markers import FOOT_CONTACT_MARKERS, SSM2_81
 from lemo_phys.body.model import CANONICAL_JOINTS, BodyModel, BodyParams
+from lemo_phys.errors import InputError
 from lemo_phys.io.amass import AmassMotion
 
 CHUNK_FRAMES = 512
@@ -57,3 +67,46 @@ def body_motion(model: BodyModel, params: BodyParams, fps: float, floor_z: float
         contacts=foot_contact_labels(foot, fps, floor_z=floor_z),
         contact_names=tuple(FOOT_CONTACT_MARKERS),
     )
+
+
+def motion_params(motion: AmassMotion, model: BodyModel, dtype: torch.dtype = torch.float32) -> BodyParams:
+    """Body-model parameters of ``motion``; InputError if they do not fit ``model``.
+
+    The motion's joints are matched to the model's by name (a file may list them in another
+    order, or carry extra joints); every model joint needs a rotation.
+    """
+    what = motion.source or "motion"
+    if motion.body_model != model.name:
+        raise InputError(f"{what}: body model is {motion.body_model!r}, expected {model.name!r}")
+    names = tuple(motion.joint_names)
+    missing = [n for n in model.joint_names if n not in names]
+    if missing:
+        raise InputError(f"{what}: no rotation for the {model.name} model's joints {missing}")
+    betas = np.asarray(motion.betas, dtype=np.float64).reshape(-1)
+    if betas.shape[0] != model.num_betas:
+        raise InputError(f"{what}: {betas.shape[0]} betas, the {model.name} model needs {model.num_betas}")
+    T = motion.n_frames
+    poses = np.asarray(motion.poses, dtype=np.float64).reshape(T, len(names), 3)
+    if names != tuple(model.joint_names):
+        poses = poses[:, [names.index(n) for n in model.joint_names]]
+    return BodyParams(
+        torch.as_tensor(np.ascontiguousarray(motion.root_orient), dtype=dtype),  # contiguous: optimisers view their grads flat
+        torch.as_tensor(np.ascontiguousarray(motion.trans), dtype=dtype),
+        torch.as_tensor(np.ascontiguousarray(poses), dtype=dtype),
+        torch.as_tensor(betas[None], dtype=dtype),
+    )
+
+
+def slice_motion(motion: AmassMotion, start: int, stop: int) -> AmassMotion:
+    """Frames ``start:stop`` of ``motion`` (extras are dropped)."""
+    if not 0 <= start < stop <= motion.n_frames:
+        raise InputError(f"frame range {start}:{stop} outside the motion's {motion.n_frames} frames")
+    s = slice(start, stop)
+    return AmassMotion(
+        trans=motion.trans[s], root_orient=motion.root_orient[s], poses=motion.poses[s], betas=motion.betas,
+        fps=motion.fps, gender=motion.gender, body_model=motion.body_model, joint_names=motion.joint_names,
+        markers=None if motion.markers is None else motion.markers[s], marker_names=motion.marker_names,
+        joints=None if motion.joints is None else motion.joints[s], joint_positions_names=motion.joint_positions_names,
+        contacts=None if motion.contacts is None else motion.contacts[s], contact_names=motion.contact_names,
+        source=motion.source,
+    )  # fmt: skip

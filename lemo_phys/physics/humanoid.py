@@ -56,7 +56,7 @@ from lemo_phys.body.markers import SSM2_81
 from lemo_phys.body.model import CANONICAL_JOINTS, BodyModel
 from lemo_phys.body.segmentation import part_names as segmentation_part_names
 from lemo_phys.body.segmentation import vertex_parts
-from lemo_phys.errors import InputError
+from lemo_phys.errors import ConfigError, InputError
 from lemo_phys.paths import PACKAGE_DATA_DIR
 
 log = logging.getLogger(__name__)
@@ -127,15 +127,15 @@ class HumanoidConfig:
 
     def __post_init__(self) -> None:
         if self.geometry not in ("primitives", "hulls"):
-            raise InputError(f"geometry must be 'primitives' or 'hulls', got {self.geometry!r}")
+            raise ConfigError(f"geometry must be 'primitives' or 'hulls', got {self.geometry!r}")
         if self.joints not in ("ball", "hinge3"):
-            raise InputError(f"joints must be 'ball' or 'hinge3', got {self.joints!r}")
+            raise ConfigError(f"joints must be 'ball' or 'hinge3', got {self.joints!r}")
         if self.foot not in ("box", "hull"):
-            raise InputError(f"foot must be 'box' or 'hull', got {self.foot!r}")
+            raise ConfigError(f"foot must be 'box' or 'hull', got {self.foot!r}")
         if not self.density > 0:
-            raise InputError(f"density must be > 0 kg/m^3, got {self.density}")
+            raise ConfigError(f"density must be > 0 kg/m^3, got {self.density}")
         if self.max_hull_vertices < 4:
-            raise InputError(f"max_hull_vertices must be >= 4, got {self.max_hull_vertices}")
+            raise ConfigError(f"max_hull_vertices must be >= 4, got {self.max_hull_vertices}")
 
 
 @dataclass

@@ -54,7 +54,7 @@ from lemo_phys.body.model import BodyModel, BodyOutput, BodyParams
 from lemo_phys.errors import InputError
 from lemo_phys.io.amass import AmassMotion
 from lemo_phys.physics.checks import support_distance
-from lemo_phys.synth.motion import motion_params
+from lemo_phys.io.motion import motion_params
 
 log = logging.getLogger(__name__)
 

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from lemo_phys.priors.canonical import FOOT_IDX_67
-from lemo_phys.priors.train import WindowSampler, load_clips
+from lemo_phys.priors.data import WindowSampler, load_clips
 
 log = logging.getLogger(__name__)
 
@@ -107,7 +107,7 @@ def model_card(name: str, payload: dict, ev: dict | list[dict], wall_min: float,
     """Markdown model card of a trained prior: data and split, training, losses, evaluation."""
     from collections import Counter
 
-    from lemo_phys.io.ingest import read_manifest
+    from lemo_phys.mocap.ingest import read_manifest
 
     h = payload["history"]
     d = payload["data"]
@@ -130,7 +130,7 @@ def model_card(name: str, payload: dict, ev: dict | list[dict], wall_min: float,
         "",
         "## Data",
         f"- ingested clips `{d['root']}` (`lemo-phys ingest`, 30 fps, 81 SSM2 markers on the Anny body fitted to",
-        "  mocap skeletons; split from `lemo_phys/io/splits.yaml`, by subject).",
+        "  mocap skeletons; split from `lemo_phys/mocap/splits.yaml`, by subject).",
         f"- train: {d['train_clips']} clips, {d['train_minutes']:.1f} min ({d['train_minutes'] / 60:.2f} h); "
         f"val: {d['val_clips']} clips, {d['val_minutes']:.1f} min (model selection). The test split was not used "
         "in training.",
@@ -209,7 +209,7 @@ def test_windows(data: Path, split: str = "test", length: int = 120, per_clip: i
     """Evaluation windows ``(clip path, start, frames)``: a clip of at most ``whole_up_to``
     frames (and at least 32) is one window; a longer clip gives ``per_clip`` evenly spaced
     windows of ``length`` frames."""
-    from lemo_phys.io.ingest import read_manifest
+    from lemo_phys.mocap.ingest import read_manifest
 
     out = []
     for e in read_manifest(Path(data), split=split):

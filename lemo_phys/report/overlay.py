@@ -47,7 +47,7 @@ def overlay_sheet_png(
     from lemo_phys.fit.observations import split_recording_path
     from lemo_phys.io.amass import read_amass
     from lemo_phys.io.prox import ProxRecording
-    from lemo_phys.synth.motion import motion_params
+    from lemo_phys.io.motion import motion_params
 
     if not motions:
         raise InputError("overlay sheet needs at least one motion")

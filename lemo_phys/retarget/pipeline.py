@@ -115,7 +115,7 @@ def human_joints(motion: AmassMotion, body=None) -> np.ndarray:
     import torch
 
     from lemo_phys.body import load_body_model
-    from lemo_phys.synth.motion import motion_params
+    from lemo_phys.io.motion import motion_params
 
     log.info("motion has no joint positions; computing them with the %s body model", motion.body_model)
     if body is None:

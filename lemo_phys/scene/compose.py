@@ -324,7 +324,9 @@ def load_aws_small_house(
         raise InputError(f"{world_file}: nothing left after excluding {sorted(excluded)}")
     mesh = concatenate(parts, source=str(world_file))
     if box is not None:
-        mesh = mesh.crop(*box)
+        from lemo_phys.scene.clip import crop_mesh
+
+        mesh = crop_mesh(mesh, np.asarray(box[0], float), np.asarray(box[1], float))
     if floor_thickness is not None:
         mesh = _thicken_floors(mesh, models, floor_thickness)
     floor_z = _floor_height(mesh, models)

@@ -186,18 +186,6 @@ class SceneMesh:
             self.vertices, self.faces, np.zeros(self.n_faces, np.int64), (label,), self.vertex_colors, self.source
         )
 
-    def crop(self, box_min: Sequence[float], box_max: Sequence[float]) -> SceneMesh:
-        """Clip the mesh to the axis-aligned box [box_min, box_max] (metres, world frame).
-
-        Each object's connected parts that lie inside are kept, those outside dropped,
-        and those crossing the box are cut: closed (watertight) parts by a manifold3d
-        intersection with the box, so they stay closed; open parts by plane slicing
-        (they stay open; a warning names them). Use +-inf for unbounded axes.
-        """
-        from lemo_phys.scene.clip import crop_mesh
-
-        return crop_mesh(self, np.asarray(box_min, float), np.asarray(box_max, float))
-
 
 # ---------------------------------------------------------------------- validation
 def validate_mesh(mesh: SceneMesh) -> None:

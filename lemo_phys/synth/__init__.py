@@ -11,7 +11,7 @@ PROX is licensed and unavailable, so lemo-phys makes its own recordings in the P
 * :mod:`~lemo_phys.synth.recording` -- :func:`synthesize_recording` (one recording + ``gt.npz``);
 * :mod:`~lemo_phys.synth.suite` -- :func:`synthesize_suite` (the fixed benchmark suite);
 * :mod:`~lemo_phys.synth.contact_sheet` -- :func:`contact_sheet_png` (a figure per recording);
-* :mod:`~lemo_phys.synth.body25` -- BODY_25 keypoints from joints and mesh vertices.
+* :mod:`~lemo_phys.io.body25` -- BODY_25 keypoints from joints and mesh vertices.
 
 The names below are imported lazily, so ``import lemo_phys.synth`` stays cheap.
 """

@@ -32,7 +32,7 @@ from typing import Any, Literal
 import numpy as np
 
 from lemo_phys.body.model import CANONICAL_JOINTS
-from lemo_phys.errors import InputError
+from lemo_phys.errors import ConfigError, InputError
 from lemo_phys.io.camera import KinectCalibration, check_rigid_transform
 from lemo_phys.scene.scene import Scene
 from lemo_phys.synth.render import CameraView, MeshRaycaster
@@ -92,13 +92,13 @@ class CameraConfig:
 
     def __post_init__(self) -> None:
         if self.occlusion not in OCCLUSION_LEVELS:
-            raise InputError(f"occlusion must be one of {', '.join(OCCLUSION_LEVELS)}, got {self.occlusion!r}")
+            raise ConfigError(f"occlusion must be one of {', '.join(OCCLUSION_LEVELS)}, got {self.occlusion!r}")
         for name in ("height_range_m", "distance_range_m"):
             lo, hi = getattr(self, name)
             if not 0 < lo <= hi:
-                raise InputError(f"{name} must be (low, high) with 0 < low <= high, got {(lo, hi)}")
+                raise ConfigError(f"{name} must be (low, high) with 0 < low <= high, got {(lo, hi)}")
         if self.candidates < 1:
-            raise InputError(f"candidates must be >= 1, got {self.candidates}")
+            raise ConfigError(f"candidates must be >= 1, got {self.candidates}")
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)

@@ -17,7 +17,7 @@ import numpy as np
 
 from lemo_phys.errors import InputError
 from lemo_phys.io.prox import ProxRecording
-from lemo_phys.synth.body25 import BODY25_LIMBS
+from lemo_phys.io.body25 import BODY25_LIMBS
 from lemo_phys.utils.atomic import atomic_path
 
 log = logging.getLogger(__name__)

@@ -7,13 +7,12 @@ from __future__ import annotations
 
 import logging
 import math
-from typing import Sequence
 
 import numpy as np
 import torch
 
 from lemo_phys.body.markers import FOOT_CONTACT_MARKERS
-from lemo_phys.body.model import CANONICAL_JOINTS, BodyModel, BodyParams
+from lemo_phys.body.model import CANONICAL_JOINTS, BodyModel, BodyParams, pose_motion
 from lemo_phys.errors import InputError
 from lemo_phys.io.amass import AmassMotion
 
@@ -21,64 +20,6 @@ log = logging.getLogger(__name__)
 
 _J = {n: i for i, n in enumerate(CANONICAL_JOINTS)}
 FOOT_JOINTS: tuple[str, ...] = ("left_ankle", "right_ankle", "left_foot", "right_foot")
-
-
-def motion_params(motion: AmassMotion, model: BodyModel, dtype: torch.dtype = torch.float32) -> BodyParams:
-    """Body-model parameters of ``motion``; InputError if they do not fit ``model``.
-
-    The motion's joints are matched to the model's by name (a file may list them in another
-    order, or carry extra joints); every model joint needs a rotation.
-    """
-    what = motion.source or "motion"
-    if motion.body_model != model.name:
-        raise InputError(f"{what}: body model is {motion.body_model!r}, expected {model.name!r}")
-    names = tuple(motion.joint_names)
-    missing = [n for n in model.joint_names if n not in names]
-    if missing:
-        raise InputError(f"{what}: no rotation for the {model.name} model's joints {missing}")
-    betas = np.asarray(motion.betas, dtype=np.float64).reshape(-1)
-    if betas.shape[0] != model.num_betas:
-        raise InputError(f"{what}: {betas.shape[0]} betas, the {model.name} model needs {model.num_betas}")
-    T = motion.n_frames
-    poses = np.asarray(motion.poses, dtype=np.float64).reshape(T, len(names), 3)
-    if names != tuple(model.joint_names):
-        poses = poses[:, [names.index(n) for n in model.joint_names]]
-    return BodyParams(
-        torch.as_tensor(np.ascontiguousarray(motion.root_orient), dtype=dtype),  # contiguous: optimisers view their grads flat
-        torch.as_tensor(np.ascontiguousarray(motion.trans), dtype=dtype),
-        torch.as_tensor(np.ascontiguousarray(poses), dtype=dtype),
-        torch.as_tensor(betas[None], dtype=dtype),
-    )
-
-
-def pose_motion(
-    model: BodyModel,
-    params: BodyParams,
-    vertex_ids: np.ndarray | None = None,
-    all_vertices: bool = False,
-    markers: Sequence[str] | None = None,
-    chunk: int = 64,
-) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
-    """Pose ``params`` in chunks of frames.
-
-    Returns ``joints (T, 22, 3)``, vertices ``(T, N, 3)`` (all with ``all_vertices``, the
-    ``vertex_ids`` subset, or None) and ``markers (T, M, 3)`` (or None), float64 metres.
-    """
-    joints, verts, marks = [], [], []
-    want_v = all_vertices or vertex_ids is not None
-    with torch.no_grad():
-        for s in range(0, params.num_frames, chunk):
-            out = model(params.slice(s, s + chunk), vertex_ids=None if all_vertices else vertex_ids, return_vertices=want_v, markers=markers)
-            joints.append(out.joints.double().numpy())
-            if want_v:
-                verts.append(out.vertices.double().numpy())
-            if markers is not None:
-                marks.append(out.markers.double().numpy())
-    return (
-        np.concatenate(joints),
-        np.concatenate(verts) if want_v else None,
-        np.concatenate(marks) if markers is not None else None,
-    )
 
 
 def root_rest_position(model: BodyModel, betas: np.ndarray) -> np.ndarray:
@@ -113,9 +54,9 @@ def seat_points(model: BodyModel, params: BodyParams) -> np.ndarray:
 
 def clip_floor_height(model: BodyModel, params: BodyParams, fps: float = 30.0) -> float:
     """The clip's floor (metres): the median lowest sole point of its stance frames
-    (:func:`lemo_phys.io.grounding.floor_height_from_soles`; the 5th percentile of the lowest
+    (:func:`lemo_phys.mocap.grounding.floor_height_from_soles`; the 5th percentile of the lowest
     sole point when no foot ever stands still)."""
-    from lemo_phys.io.grounding import floor_height_from_soles, foot_sole_points
+    from lemo_phys.mocap.grounding import floor_height_from_soles, foot_sole_points
 
     return floor_height_from_soles(*foot_sole_points(model, params), fps)
 
@@ -181,21 +122,6 @@ def classify_motion(stats: dict[str, float]) -> str:
     if stats["root_speed_mps"] >= 0.5:
         return "walk"
     return "idle"
-
-
-def slice_motion(motion: AmassMotion, start: int, stop: int) -> AmassMotion:
-    """Frames ``start:stop`` of ``motion`` (extras are dropped)."""
-    if not 0 <= start < stop <= motion.n_frames:
-        raise InputError(f"frame range {start}:{stop} outside the motion's {motion.n_frames} frames")
-    s = slice(start, stop)
-    return AmassMotion(
-        trans=motion.trans[s], root_orient=motion.root_orient[s], poses=motion.poses[s], betas=motion.betas,
-        fps=motion.fps, gender=motion.gender, body_model=motion.body_model, joint_names=motion.joint_names,
-        markers=None if motion.markers is None else motion.markers[s], marker_names=motion.marker_names,
-        joints=None if motion.joints is None else motion.joints[s], joint_positions_names=motion.joint_positions_names,
-        contacts=None if motion.contacts is None else motion.contacts[s], contact_names=motion.contact_names,
-        source=motion.source,
-    )  # fmt: skip
 
 
 def synthetic_walk(

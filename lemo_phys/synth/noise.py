@@ -46,7 +46,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import ConfigError
 from lemo_phys.io.prox import DEPTH_UNITS_PER_METRE, MAX_DEPTH_M
 
 STREAM_DEPTH = 1
@@ -82,21 +82,21 @@ class NoiseConfig:
         for name in ("depth_sigma_1m_m", "depth_sigma_quadratic_m", "edge_relative", "kp_sigma_px", "kp_sigma_occluded_px",
                      "kp_drift_occluded_px"):
             if not getattr(self, name) >= 0:
-                raise InputError(f"noise setting {name} must be >= 0, got {getattr(self, name)!r}")
+                raise ConfigError(f"noise setting {name} must be >= 0, got {getattr(self, name)!r}")
         for name in ("dropout_prob", "kp_dropout_visible", "kp_dropout_occluded", "lr_swap_prob"):
             if not 0 <= getattr(self, name) <= 1:
-                raise InputError(f"noise setting {name} must be a probability in [0, 1], got {getattr(self, name)!r}")
+                raise ConfigError(f"noise setting {name} must be a probability in [0, 1], got {getattr(self, name)!r}")
         for name in ("kp_conf_visible", "kp_conf_occluded"):
             lo, hi = getattr(self, name)
             if not 0 <= lo <= hi <= 1:
-                raise InputError(f"noise setting {name} must be (low, high) within [0, 1], got {(lo, hi)}")
+                raise ConfigError(f"noise setting {name} must be (low, high) within [0, 1], got {(lo, hi)}")
         lo, hi = self.kp_drift_period_s
         if not 0 < lo <= hi:
-            raise InputError(f"noise setting kp_drift_period_s must be (low, high) with 0 < low <= high seconds, got {(lo, hi)}")
+            raise ConfigError(f"noise setting kp_drift_period_s must be (low, high) with 0 < low <= high seconds, got {(lo, hi)}")
         if not 0 <= self.min_range_m < self.max_range_m:
-            raise InputError(f"need 0 <= min_range_m < max_range_m, got {self.min_range_m}, {self.max_range_m}")
+            raise ConfigError(f"need 0 <= min_range_m < max_range_m, got {self.min_range_m}, {self.max_range_m}")
         if self.edge_dilate_px < 0:
-            raise InputError(f"edge_dilate_px must be >= 0, got {self.edge_dilate_px}")
+            raise ConfigError(f"edge_dilate_px must be >= 0, got {self.edge_dilate_px}")
 
     @classmethod
     def none(cls) -> NoiseConfig:

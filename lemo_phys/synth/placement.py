@@ -38,18 +38,18 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from lemo_phys.body.model import CANONICAL_JOINTS, BodyModel
-from lemo_phys.errors import InputError
+from lemo_phys.errors import ConfigError, InputError
 from lemo_phys.io.amass import AmassMotion
 from lemo_phys.scene.scene import Scene, SceneObject
 from lemo_phys.synth.camera_rig import floor_region
+from lemo_phys.body.model import pose_motion
+from lemo_phys.io.motion import motion_params
 from lemo_phys.synth.motion import (
     FOOT_JOINTS,
     classify_motion,
     clip_floor_height,
     facing_directions,
-    motion_params,
     motion_statistics,
-    pose_motion,
     root_rest_position,
     seat_points,
 )
@@ -107,11 +107,11 @@ class PlacementConfig:
 
     def __post_init__(self) -> None:
         if self.mode not in PLACEMENT_MODES:
-            raise InputError(f"placement mode must be one of {', '.join(PLACEMENT_MODES)}, got {self.mode!r}")
+            raise ConfigError(f"placement mode must be one of {', '.join(PLACEMENT_MODES)}, got {self.mode!r}")
         if (self.yaw is None) != (self.translation is None):
-            raise InputError("a fixed placement needs both yaw and translation")
+            raise ConfigError("a fixed placement needs both yaw and translation")
         if self.body_radius_m < 0 or self.grid_cell_m <= 0 or self.yaw_steps < 1:
-            raise InputError("body_radius_m must be >= 0, grid_cell_m > 0 and yaw_steps >= 1")
+            raise ConfigError("body_radius_m must be >= 0, grid_cell_m > 0 and yaw_steps >= 1")
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)

@@ -12,45 +12,14 @@ writes, with :class:`~lemo_phys.io.prox.ProxWriter`::
     <root>/cam2world/<Scene>.json                  T_world_camera
     <root>/scenes/<Scene>.ply (+ .json objects and seats)
 
-``gt.npz`` is an AMASS-style motion file readable by :func:`lemo_phys.io.amass.read_amass`
-(``trans``, ``root_orient``, ``poses``, ``betas``, ``body_model``, ``joints (T, 22, 3)``,
-``markers (T, 81, 3)``, ``contacts (T, 4)`` LEMO foot contacts, ``conventions``), all in the
-world frame after placement, plus:
-
-=============================  ==========================================================
-key                            content
-=============================  ==========================================================
-``marker_occluded``            ``(T, 81)`` bool, True = the scene hides the marker (LEMO's
-                               0.1 m rule, colour camera)
-``joint_occluded``             ``(T, 22)`` bool, same for the canonical joints
-``marker_in_view``,            ``(T, 81)`` / ``(T, 22)`` bool: in front of the colour camera
-``joint_in_view``              and inside its image
-``keypoints_gt``               ``(T, 25, 2)`` exact BODY_25 pixels (colour image, NaN behind
-                               the camera); ``keypoint_occluded``, ``keypoint_in_view``
-                               ``(T, 25)``; ``keypoint_swapped (T,)`` L/R swap applied
-``keypoint_points``            ``(T, 25, 3)`` world positions of the BODY_25 keypoints
-``K_color``, ``K_depth``       ``(3, 3)`` intrinsics; ``color_size``/``depth_size`` (w, h)
-``T_world_camera``             ``(4, 4)`` colour camera -> world; ``T_color_depth`` (4, 4)
-``person_pixels``              ``(T,)`` mask pixels; ``depth_person_pixels`` ``(T,)``
-``frame_names``                ``(T,)`` PROX frame names
-``vertex_occluded_bits``       optional ``(T, ceil(V / 8))`` uint8, ``np.packbits`` of the
-                               per-vertex occlusion flags (``vertex_occlusion=True``);
-                               :func:`vertex_occlusion` unpacks them
-``placement_json``, ...        JSON strings: placement, camera (with the achieved
-                               occlusion), noise, render settings, source clip, seed
-=============================  ==========================================================
-
-Vertices are not stored; :func:`gt_vertices` recomputes them from the parameters.
+``gt.npz`` is the ground truth, format in :mod:`lemo_phys.io.gt`.
 Same inputs and seed give byte-identical files.
 """
 
 from __future__ import annotations
 
-import io
-import json
 import logging
 import time
-import zipfile
 from collections import deque
 from dataclasses import asdict, dataclass
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -63,46 +32,22 @@ from lemo_phys.body.contacts import foot_contact_labels
 from lemo_phys.body.markers import FOOT_CONTACT_MARKERS, SSM2_81
 from lemo_phys.body.model import CANONICAL_JOINTS, BodyModel
 from lemo_phys.errors import InputError
-from lemo_phys.io.amass import CONVENTIONS_FIXED, AmassMotion, motion_arrays, read_amass
+from lemo_phys.io.gt import GT_FILE, GT_VERSION, json_str, write_npz_deterministic
+from lemo_phys.io.amass import CONVENTIONS_FIXED, AmassMotion, motion_arrays
 from lemo_phys.io.camera import KinectCalibration, default_kinect_calibration
 from lemo_phys.io.keypoints import BODY25_NAMES, NUM_FACE, NUM_HAND, Keypoints2D
 from lemo_phys.io.prox import ProxWriter, scene_from_recording
 from lemo_phys.scene.scene import Scene
-from lemo_phys.synth.body25 import BODY25_LR_PAIRS, body25_points, body25_vertex_order
+from lemo_phys.io.body25 import BODY25_LR_PAIRS, body25_points, body25_vertex_order
 from lemo_phys.synth.camera_rig import CameraChoice, CameraConfig, CameraError, choose_camera, occlusion_penalty
-from lemo_phys.synth.motion import facing_directions, motion_params, pose_motion
+from lemo_phys.synth.motion import facing_directions
+from lemo_phys.io.motion import motion_params
+from lemo_phys.body.model import pose_motion
 from lemo_phys.synth.noise import NoiseConfig, apply_depth_noise, apply_keypoint_noise
 from lemo_phys.synth.placement import Placement, PlacementConfig, PlacementError, apply_placement, place_motion
 from lemo_phys.synth.render import MeshRaycaster, RenderConfig, SceneRenderer
-from lemo_phys.utils import atomic
 
 log = logging.getLogger(__name__)
-
-GT_FILE = "gt.npz"
-GT_VERSION = 1
-
-
-def write_npz_deterministic(path: str | Path, arrays: Mapping[str, Any]) -> Path:
-    """Atomically write a compressed ``.npz`` whose bytes depend only on ``arrays``
-    (fixed zip timestamps, sorted keys), so equal inputs give identical files."""
-    buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zf:
-        for key in sorted(arrays):
-            arr = np.asanyarray(arrays[key])
-            if arr.dtype.kind == "O":
-                raise InputError(f"npz key {key!r} holds Python objects")
-            data = io.BytesIO()
-            np.lib.format.write_array(data, arr, allow_pickle=False)
-            info = zipfile.ZipInfo(f"{key}.npy", date_time=(1980, 1, 1, 0, 0, 0))
-            info.compress_type = zipfile.ZIP_DEFLATED
-            info.external_attr = 0o644 << 16
-            zf.writestr(info, data.getvalue())
-    return atomic.write_bytes(path, buf.getvalue())
-
-
-def _json_str(obj: Any) -> np.ndarray:
-    return np.array(json.dumps(obj, sort_keys=True, default=atomic.json_default))
-
 
 def _keypoints(body: np.ndarray) -> Keypoints2D:
     return Keypoints2D(body, np.zeros((2, NUM_HAND, 3)), np.zeros((NUM_FACE, 3)))
@@ -375,7 +320,7 @@ def synthesize_recording(
     if isinstance(placement, PlacementConfig):
         placement_json["config"] = placement.to_json()
     arrays.update(
-        conventions=_json_str(conventions),
+        conventions=json_str(conventions),
         marker_occluded=vis_occ[:, sl_m], joint_occluded=vis_occ[:, sl_j], keypoint_occluded=vis_occ[:, sl_k],
         marker_in_view=vis_in[:, sl_m], joint_in_view=vis_in[:, sl_j], keypoint_in_view=vis_in[:, sl_k],
         keypoints_gt=vis_uv[:, sl_k], keypoint_points=kp_points, keypoint_swapped=swapped,
@@ -385,9 +330,9 @@ def synthesize_recording(
         T_world_camera=cam.T_world_camera, T_color_depth=calibration.T_color_depth,
         person_pixels=person_px, depth_person_pixels=depth_px, frame_names=np.array(names),
         placement_yaw=np.array(pl.yaw), placement_translation=pl.translation,
-        placement_json=_json_str(placement_json), camera_json=_json_str(cam_json),
-        noise_json=_json_str(noise.to_json()), render_json=_json_str({**asdict(render), "body_backend_used": renderer.body_backend}),
-        source_json=_json_str({"clip": motion.source, **(dict(source) if source else {})}),
+        placement_json=json_str(placement_json), camera_json=json_str(cam_json),
+        noise_json=json_str(noise.to_json()), render_json=json_str({**asdict(render), "body_backend_used": renderer.body_backend}),
+        source_json=json_str({"clip": motion.source, **(dict(source) if source else {})}),
         seed=np.array(int(seed)), scene_name=np.array(scene_name),
     )  # fmt: skip
     if vertex_occlusion:
@@ -430,54 +375,9 @@ def check_shared_camera(out_root: str | Path, scene_name: str, rec_name: str, T_
         )
 
 
-def load_gt(rec_dir: str | Path) -> dict[str, Any]:
-    """The arrays of ``<rec_dir>/gt.npz`` (JSON-string keys decoded into Python objects)."""
-    path = Path(rec_dir) / GT_FILE
-    if not path.is_file():
-        raise InputError(f"{path}: ground-truth file not found")
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            out: dict[str, Any] = {k: data[k] for k in data.files}
-        for key in list(out):
-            if key.endswith("_json") or key == "conventions":
-                out[key] = json.loads(str(out[key]))
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:
-        raise InputError(f"{path}: truncated or corrupt ground-truth file ({type(exc).__name__}: {exc}); synthesise the recording again") from None
-    return out
-
-
-def vertex_occlusion(gt: dict[str, Any]) -> np.ndarray:
-    """``(T, V)`` bool per-vertex occlusion flags from :func:`load_gt` output (if stored)."""
-    if "vertex_occluded_bits" not in gt:
-        raise InputError("this recording's gt.npz has no per-vertex occlusion (synthesise with vertex_occlusion=True)")
-    n = int(gt["vertex_count"])
-    return np.unpackbits(gt["vertex_occluded_bits"], axis=1, count=n).astype(bool)
-
-
-def gt_vertices(rec_dir: str | Path, frames: slice | None = None, body_model: BodyModel | None = None) -> np.ndarray:
-    """``(T', V, 3)`` world vertices (metres) of the ground-truth body, recomputed from ``gt.npz``."""
-    motion = read_amass(Path(rec_dir) / GT_FILE)
-    if body_model is None:
-        from lemo_phys.body import load_body_model
-
-        body_model = load_body_model(motion.body_model)
-    params = motion_params(motion, body_model)
-    if frames is not None:
-        start, stop, step = frames.indices(params.num_frames)
-        if step != 1:
-            raise InputError("gt_vertices frames must be a contiguous slice")
-        params = params.slice(start, stop)
-    return pose_motion(body_model, params, all_vertices=True)[1]
-
-
 __all__ = [
-    "GT_FILE",
     "RecordingPlan",
     "check_scene",
-    "gt_vertices",
-    "load_gt",
     "plan_recording",
     "synthesize_recording",
-    "vertex_occlusion",
-    "write_npz_deterministic",
 ]

@@ -44,14 +44,17 @@ from lemo_phys.body.model import BodyModel
 from lemo_phys.errors import InputError
 from lemo_phys.io.amass import read_amass
 from lemo_phys.io.camera import KinectCalibration
-from lemo_phys.io.ingest import read_manifest
+from lemo_phys.mocap.ingest import read_manifest
 from lemo_phys.scene import Scene, load_demo_scene
 from lemo_phys.scene.primitives import make_room
 from lemo_phys.synth.camera_rig import LOWER_BODY_TARGET, CameraConfig
-from lemo_phys.synth.motion import motion_params, motion_statistics, pose_motion, slice_motion
+from lemo_phys.io.motion import motion_params, slice_motion
+from lemo_phys.synth.motion import motion_statistics
+from lemo_phys.body.model import pose_motion
 from lemo_phys.synth.noise import NoiseConfig
 from lemo_phys.synth.placement import PlacementConfig
-from lemo_phys.synth.recording import load_gt, synthesize_recording
+from lemo_phys.synth.recording import synthesize_recording
+from lemo_phys.io.gt import load_gt
 from lemo_phys.utils import atomic
 
 log = logging.getLogger(__name__)
@@ -199,9 +202,10 @@ def gt_physics(rec_dir: str | Path, scene_ply: str | Path, model: BodyModel) -> 
     """The physics checks of a recording's ground truth (``gt.npz``) in its scene.
 
     Returns ``{"passed": {check: bool}, "not_judged": [check], "headline": str, "reasons": {check: str}}`` (the
-    judged checks of :func:`lemo_phys.physics.pipeline.check_human_motion`, default
+    judged checks of :func:`lemo_phys.physics.human.check_human_motion`, default
     thresholds, no simulation)."""
-    from lemo_phys.physics.pipeline import PipelineConfig, check_human_motion, motion_from_gt
+    from lemo_phys.physics.human import PipelineConfig, check_human_motion
+    from lemo_phys.io.gt import motion_from_gt
     from lemo_phys.scene import load_scene
 
     scene = load_scene(scene_ply)

@@ -1,0 +1,1 @@
+"""``lemo-phys`` commands, one module per stage; each has ``register(app)``."""
