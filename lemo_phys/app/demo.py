@@ -17,9 +17,26 @@ from pathlib import Path
 
 import numpy as np
 
-from lemo_phys.errors import MissingModelFilesError
-from lemo_phys.paths import PACKAGE_DATA_DIR
+from lemo_phys.app.runs import run_physics, run_retarget
+from lemo_phys.body import load_body_model
+from lemo_phys.body.markers import FOOT_CONTACT_MARKERS
+from lemo_phys.errors import LemoError, MissingModelFilesError
+from lemo_phys.fit.evaluate import evaluate_fit, markdown_table, write_metrics
+from lemo_phys.fit.pipeline import FitConfig, fit_recording
+from lemo_phys.fit.scene_field import load_scene_field
+from lemo_phys.io.amass import write_motion_npz
+from lemo_phys.io.motion import body_motion
+from lemo_phys.mocap.grounding import ground_params
+from lemo_phys.mocap.skeleton_fit import fit_body_to_joints
+from lemo_phys.paths import PACKAGE_DATA_DIR, cache_dir
+from lemo_phys.report.body_figure import render_body_markers_png
+from lemo_phys.report.overlay import overlay_sheet_png
+from lemo_phys.retarget.robots import load_robot
+from lemo_phys.scene import DEMO_SCENE_PLY, load_demo_scene
+from lemo_phys.synth.contact_sheet import contact_sheet_png
+from lemo_phys.synth.recording import synthesize_recording
 from lemo_phys.utils import atomic
+from lemo_phys.utils.hashing import hash_arrays
 
 log = logging.getLogger(__name__)
 
@@ -45,11 +62,6 @@ def demo_recording(motion) -> tuple[Path, str]:
     a finished recording (files are written atomically, the ground truth last), so an
     interrupted run is simply redone.
     """
-    from lemo_phys.paths import cache_dir
-    from lemo_phys.scene import load_demo_scene
-    from lemo_phys.synth.recording import synthesize_recording
-    from lemo_phys.utils.hashing import hash_arrays
-
     # float32: the same key for the motion in memory and as read back from demo_walk.npz
     key = hash_arrays([np.asarray(a, dtype=np.float32) for a in (motion.trans, motion.root_orient, motion.poses, motion.betas)],
                       float(motion.fps), length=12)  # fmt: skip
@@ -65,12 +77,6 @@ def demo_recording(motion) -> tuple[Path, str]:
 
 def _demo_fit(model, rec_dir: Path, out: Path, outputs: dict) -> dict:
     """LEMO's three stages on the demo recording, an overlay sheet and the metrics table."""
-    from lemo_phys.fit.evaluate import evaluate_fit, markdown_table, write_metrics
-    from lemo_phys.fit.pipeline import FitConfig, fit_recording
-    from lemo_phys.fit.scene_field import load_scene_field
-    from lemo_phys.report.overlay import overlay_sheet_png
-    from lemo_phys.scene import DEMO_SCENE_PLY
-
     fit_dir = out / "fit"
     sdf = load_scene_field(DEMO_SCENE_PLY)
     record = fit_recording(rec_dir, fit_dir, DEMO_SCENE_PLY, config=FitConfig(stages=(1, 2, 3)), model=model, scene_field=sdf)
@@ -88,9 +94,6 @@ def _demo_fit(model, rec_dir: Path, out: Path, outputs: dict) -> dict:
 
 def _demo_physics(rec_dir: Path, out: Path, outputs: dict) -> dict:
     """MuJoCo checks of the three stages and the ground truth side by side, Stage 3 refined."""
-    from lemo_phys.app.runs import run_physics
-    from lemo_phys.scene import DEMO_SCENE_PLY
-
     fit_dir = out / "fit"
     res = run_physics([fit_dir / f"stage{k}.npz" for k in (1, 2, 3)], DEMO_SCENE_PLY, out / "physics", refine=True, recording=rec_dir)
     outputs["physics report (HTML)"] = out / "physics" / "report.html"
@@ -102,9 +105,6 @@ def _demo_physics(rec_dir: Path, out: Path, outputs: dict) -> dict:
 
 def demo_robot() -> str:
     """Unitree G1 when its files are available (``../shared/robots``), else the dm_control CMU humanoid."""
-    from lemo_phys.errors import LemoError
-    from lemo_phys.retarget.robots import load_robot
-
     try:
         load_robot("g1")
     except LemoError as exc:
@@ -115,9 +115,6 @@ def demo_robot() -> str:
 
 def _demo_retarget(out: Path, outputs: dict) -> dict:
     """Retarget the Stage-3 motion, captured in the demo room, to a robot in that room."""
-    from lemo_phys.app.runs import run_retarget
-    from lemo_phys.scene import DEMO_SCENE_PLY
-
     robot = demo_robot()
     rdir = out / "retarget"
     checks = run_retarget(out / "fit" / "stage3.npz", robot, rdir, scene=DEMO_SCENE_PLY)
@@ -131,15 +128,6 @@ def _demo_retarget(out: Path, outputs: dict) -> dict:
 
 def run_demo(out: Path, body_model: str = "anny") -> dict[str, Path]:
     """Run the demo into ``out``; returns a label -> path map of what was written."""
-    from lemo_phys.body import load_body_model
-    from lemo_phys.body.markers import FOOT_CONTACT_MARKERS
-    from lemo_phys.mocap.skeleton_fit import fit_body_to_joints
-    from lemo_phys.io.amass import write_motion_npz
-    from lemo_phys.mocap.grounding import ground_params
-    from lemo_phys.io.motion import body_motion
-    from lemo_phys.report.body_figure import render_body_markers_png
-    from lemo_phys.synth.contact_sheet import contact_sheet_png
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()

@@ -18,11 +18,35 @@ from typing import Any
 
 import numpy as np
 
-from lemo_phys.errors import InputError
-from lemo_phys.io.amass import AmassMotion
-from lemo_phys.io.gt import motion_from_gt
-from lemo_phys.physics.checks import CheckConfig, CheckResult
-from lemo_phys.physics.human import HumanWorld, PipelineConfig, build_human_world, check_human_motion, validate_motion
+from lemo_phys.app.validate import check_motion_dtypes, check_motion_values
+from lemo_phys.body import load_body_model
+from lemo_phys.errors import InputFileError, OptionError
+from lemo_phys.io.amass import AmassMotion, check_metres, read_amass, write_motion_npz
+from lemo_phys.io.gt import load_gt, motion_from_gt
+from lemo_phys.physics.checks import CheckConfig, CheckResult, check_motion
+from lemo_phys.physics.human import (
+    HumanWorld,
+    PipelineConfig,
+    build_human_world,
+    check_human_motion,
+    validate_motion,
+)
+from lemo_phys.physics.refine import RefineConfig, refine_motion
+from lemo_phys.report.physics_report import write_report
+from lemo_phys.retarget.checks import robot_checks, robot_verdicts
+from lemo_phys.retarget.export import (
+    resample_result,
+    resample_times,
+    write_csv,
+    write_gmr_pickle,
+    write_robot_npz,
+    write_scene_xml,
+)
+from lemo_phys.retarget.pipeline import RetargetConfig, human_joints, retarget_motion
+from lemo_phys.retarget.render import render_side_by_side
+from lemo_phys.retarget.robots import load_robot, robot_search_dirs
+from lemo_phys.scene import open_scene
+from lemo_phys.utils.atomic import write_json
 
 log = logging.getLogger(__name__)
 
@@ -68,14 +92,9 @@ def run_physics(
     Returns:
         dict with the report paths, per-motion pass/fail and the refinement info.
     """
-    from lemo_phys.body import load_body_model
-    from lemo_phys.io.amass import read_amass, write_motion_npz
-    from lemo_phys.report.physics_report import write_report
-
     if not motion_paths:
-        raise InputError("give at least one motion .npz file")
+        raise OptionError("give at least one motion .npz file")
     paths = [Path(p) for p in motion_paths]
-    from lemo_phys.io.amass import check_metres
 
     motions = [check_metres(read_amass(p), str(p)) for p in paths]
     for m in motions:
@@ -85,27 +104,18 @@ def run_physics(
     if recording is not None:
         rec = Path(recording)
         if not (rec / "gt.npz").is_file():
-            raise InputError(f"{rec}: not a synthetic recording folder (no gt.npz)")
+            raise InputFileError(f"{rec}: not a synthetic recording folder (no gt.npz)")
         motions.append(motion_from_gt(rec))
         labels.append("ground_truth")
         if scene_path is None:
-            from lemo_phys.io.gt import load_gt
-
             name = str(load_gt(rec)["scene_name"])
             scene_path = rec.parent.parent / "scenes" / f"{name}.ply"
     if scene_path is not None:
         scene_path = Path(scene_path)
         if not scene_path.is_file():
-            raise InputError(f"{scene_path}: scene mesh not found")
-        if scene_path.with_suffix(".json").is_file():
-            from lemo_phys.scene import load_scene
-
-            scene = load_scene(scene_path)
-            scene_mesh, floor_z = scene.mesh, scene.floor_z
-        else:
-            from lemo_phys.scene import load_scene_mesh
-
-            scene_mesh = load_scene_mesh(scene_path)
+            raise InputFileError(f"{scene_path}: scene mesh not found")
+        scene = open_scene(scene_path)
+        scene_mesh, floor_z = scene.mesh, scene.floor_z
     cfg = PipelineConfig(checks=replace(CheckConfig(), mu=mu), simulate=simulate)
     bodies: dict[str, Any] = {}
     worlds: dict[tuple, HumanWorld] = {}
@@ -125,8 +135,6 @@ def run_physics(
     extra: dict[str, Any] = {"inputs": [str(p) for p in paths], "scene": None if scene_path is None else str(scene_path)}
     refine_info = None
     if refine:
-        from lemo_phys.physics.refine import RefineConfig, refine_motion
-
         target_label = _labels(paths)[-1]
         target = motions[len(paths) - 1]
         body, world = world_for(target)
@@ -158,7 +166,6 @@ def run_physics(
 
 
 def _parse_frames(frames: str | None):
-    from lemo_phys.errors import InputError
 
     if not frames:
         return None
@@ -166,18 +173,16 @@ def _parse_frames(frames: str | None):
         a, b = frames.split(":")
         sl = slice(int(a) if a else None, int(b) if b else None)
     except ValueError:
-        raise InputError(f"--frames must look like START:STOP (e.g. 0:120), got {frames!r}") from None
+        raise OptionError(f"--frames must look like START:STOP (e.g. 0:120), got {frames!r}") from None
     if (sl.start is not None and sl.start < 0) or (sl.stop is not None and sl.stop < 0):
-        raise InputError(f"--frames START:STOP takes frame numbers >= 0, got {frames!r}")
+        raise OptionError(f"--frames START:STOP takes frame numbers >= 0, got {frames!r}")
     if sl.start is not None and sl.stop is not None and sl.stop <= sl.start:
-        raise InputError(f"--frames START:STOP needs STOP > START, got {frames!r}")
+        raise OptionError(f"--frames START:STOP needs STOP > START, got {frames!r}")
     return sl
 
 
 def _check_robot_path(rob, robot_path: Path | None) -> None:
     """An explicit ``--robot-path`` that does not hold the robot is an error, not a silent fallback."""
-    from lemo_phys.retarget.robots import robot_search_dirs
-
     if robot_path is None:
         return
     given = Path(robot_path).expanduser().resolve()
@@ -185,7 +190,7 @@ def _check_robot_path(rob, robot_path: Path | None) -> None:
     others = [d.resolve() for d in robot_search_dirs(None)]
     if (mjcf == given or given in mjcf.parents) or not any(mjcf == d or d in mjcf.parents for d in others):
         return
-    raise InputError(f"--robot-path {robot_path}: holds no {rob.config.name} robot files (the MJCF found is {mjcf}, "
+    raise InputFileError(f"--robot-path {robot_path}: holds no {rob.config.name} robot files (the MJCF found is {mjcf}, "
                      "from $LEMO_PHYS_ROBOTS or ../shared/robots); point --robot-path at the folder holding them or leave it out")
 
 
@@ -208,25 +213,15 @@ def run_retarget(
     (:func:`lemo_phys.retarget.export.resample_result`); None keeps the motion's rate.
     The checks, the physics report and the video use the motion's own rate.
     """
-    from lemo_phys.io.amass import read_amass
-    from lemo_phys.retarget.checks import robot_checks
-    from lemo_phys.retarget.export import resample_result, resample_times, write_csv, write_gmr_pickle, write_robot_npz, write_scene_xml
-    from lemo_phys.retarget.pipeline import RetargetConfig, retarget_motion
-    from lemo_phys.retarget.robots import load_robot
-    from lemo_phys.utils.atomic import write_json
-
-    from lemo_phys.io.amass import check_metres
-
     if fps is not None:
         resample_times(2, 30.0, float(fps))  # a bad --fps fails before any heavy work
-    from lemo_phys.app.validate import check_motion_dtypes, check_motion_values
 
     _parse_frames(frames)  # a bad --frames fails before any heavy work
     motion = check_metres(read_amass(motion_path), str(motion_path))
     check_motion_dtypes(motion_path)  # floats, Anny betas in [0, 1], sane rotations
     check_motion_values(motion, str(motion_path))
     if robot_path is not None and not Path(robot_path).expanduser().exists():
-        raise InputError(f"--robot-path {robot_path}: not found (give the folder holding the robot's files)")
+        raise InputFileError(f"--robot-path {robot_path}: not found (give the folder holding the robot's files)")
     rob = load_robot(robot, robot_path)
     _check_robot_path(rob, robot_path)
     cfg = RetargetConfig.baseline() if baseline else RetargetConfig()
@@ -242,9 +237,6 @@ def run_retarget(
     checks["timings_s"] = result.timings
     checks["outputs_fps"] = {"motion_fps": float(result.fps), "robot_outputs_fps": float(exported.fps), "robot_output_frames": int(len(exported.qpos))}
     if video:
-        from lemo_phys.retarget.pipeline import human_joints
-        from lemo_phys.retarget.render import render_side_by_side
-
         joints = human_joints(motion)
         sl = _parse_frames(frames)
         if sl is not None:
@@ -260,13 +252,9 @@ def run_retarget(
 
 def _physics_report(result, out: Path, checks: dict) -> None:
     """The shared physics checks + HTML report (``lemo_phys.physics.checks``) of the robot motion."""
-    from lemo_phys.physics.checks import CheckConfig, check_motion
-    from lemo_phys.report.physics_report import write_report
-
     order = {c: result.contact_points.get(c) for c in result.contact_names}
     sites = [result.robot.config.frame(k).site for k in order.values() if k]
     claimed = result.contacts[:, [i for i, c in enumerate(result.contact_names) if order.get(c)]]
-    from lemo_phys.retarget.checks import robot_verdicts
 
     res = check_motion(result.world.model, result.qpos, result.fps, CheckConfig(), contact_sites=sites, claimed_contacts=claimed, name=result.robot.config.name)
     for v in robot_verdicts(result.world.model, result.qpos, result.fps, checks, res.contacts):

@@ -25,7 +25,7 @@ import math
 import os
 from typing import Any
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputFileError, OptionError
 
 #: the longest axis-angle vector (radians) a pose may hold; |r| > 2*pi is a redundant but valid
 #: encoding, > 100 rad (16 turns) is a data error (degrees read as radians reach 180-360)
@@ -54,7 +54,7 @@ def check_number(value: Any, flag: str, *, minimum: float | None = None, maximum
     try:
         x = float(value)
     except (TypeError, ValueError):
-        raise InputError(f"{flag} must be a number, got {value!r}") from None
+        raise OptionError(f"{flag} must be a number, got {value!r}") from None
     want = []
     if minimum is not None:
         want.append(f">= {minimum:g}")
@@ -64,18 +64,18 @@ def check_number(value: Any, flag: str, *, minimum: float | None = None, maximum
         want.append(f"<= {maximum:g}")
     bound = " and ".join(want)
     if not math.isfinite(x):
-        raise InputError(f"{flag} must be a finite number{' ' + bound if bound else ''}, got {value!r}")
+        raise OptionError(f"{flag} must be a finite number{' ' + bound if bound else ''}, got {value!r}")
     if (minimum is not None and x < minimum) or (maximum is not None and x > maximum) or (above is not None and x <= above):
-        raise InputError(f"{flag} must be {bound}, got {value!r}")
+        raise OptionError(f"{flag} must be {bound}, got {value!r}")
     return x
 
 
 def check_count(value: Any, flag: str, minimum: int = 0) -> int:
     """``value`` as an int ``>= minimum``, or :class:`InputError` naming ``flag``."""
     if isinstance(value, bool) or not isinstance(value, int):
-        raise InputError(f"{flag} must be a whole number >= {minimum}, got {value!r}")
+        raise OptionError(f"{flag} must be a whole number >= {minimum}, got {value!r}")
     if value < minimum:
-        raise InputError(f"{flag} must be >= {minimum}, got {value}")
+        raise OptionError(f"{flag} must be >= {minimum}, got {value}")
     return value
 
 
@@ -111,7 +111,7 @@ def check_motion_dtypes(path: str | os.PathLike[str]) -> None:
     """:class:`InputError` when a pose or translation key of the motion file is not stored as floats."""
     for key, dtype in npz_dtypes(path).items():
         if key in MOTION_FLOAT_KEYS and dtype.kind != "f":
-            raise InputError(
+            raise InputFileError(
                 f"{path}: key '{key}' is stored as {dtype} (integers); translations (metres) and axis-angle "
                 "rotations (radians) must be floating-point numbers, write them as float32 or float64"
             )
@@ -127,20 +127,20 @@ def check_motion_values(motion: Any, where: str = "") -> Any:
     where = where or getattr(motion, "source", "") or "motion"
     betas = np.asarray(motion.betas, dtype=np.float64).reshape(-1)
     if not np.isfinite(betas).all():
-        raise InputError(f"{where}: key 'betas' is not finite")
+        raise InputFileError(f"{where}: key 'betas' is not finite")
     if str(motion.body_model).lower() == "anny":
         lo, hi = ANNY_BETA_RANGE
         bad = np.flatnonzero((betas < lo - ANNY_BETA_TOLERANCE) | (betas > hi + ANNY_BETA_TOLERANCE))
         if bad.size:
             i = int(bad[0])
-            raise InputError(
+            raise InputFileError(
                 f"{where}: Anny betas[{i}] = {betas[i]:g} is outside [0, 1] (Anny's six phenotype values: gender, age, "
                 "muscle, weight, height, proportions; each in [0, 1])"
             )
     elif betas.size:
         i = int(np.argmax(np.abs(betas)))
         if abs(betas[i]) > MAX_PCA_BETA:
-            raise InputError(
+            raise InputFileError(
                 f"{where}: betas[{i}] = {betas[i]:g} is beyond +-{MAX_PCA_BETA:g} standard deviations of the "
                 f"{motion.body_model} shape space"
             )
@@ -153,7 +153,7 @@ def check_motion_values(motion: Any, where: str = "") -> Any:
             continue  # non-finite values are the reader's / validate_motion's message
         worst = np.unravel_index(int(np.argmax(norms)), norms.shape)
         if norms[worst] > MAX_AXIS_ANGLE_RAD:
-            raise InputError(
+            raise InputFileError(
                 f"{where}: key '{key}' holds a {norms[worst]:.3g} rad rotation (frame {int(worst[0])}, joint {int(worst[1])}); "
                 f"axis-angle rotations are radians and longer than {MAX_AXIS_ANGLE_RAD:g} rad is a data error (degrees?)"
             )

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputFileError
 
 log = logging.getLogger(__name__)
 
@@ -74,18 +74,18 @@ def discover_items(root: str | Path, scene: str | Path | None = None) -> list[Ba
     """
     root = Path(root).expanduser()
     if not root.is_dir():
-        raise InputError(f"{root}: batch root not found (give a PROX-layout root with recordings/ or a folder of motion .npz files)")
+        raise InputFileError(f"{root}: batch root not found (give a PROX-layout root with recordings/ or a folder of motion .npz files)")
     root = root.resolve()
     scene_path = Path(scene).expanduser().resolve() if scene is not None else None
     if scene_path is not None and not scene_path.is_file():
-        raise InputError(f"{scene_path}: scene mesh not found")
+        raise InputFileError(f"{scene_path}: scene mesh not found")
     recs_dir = root / "recordings"
     if recs_dir.is_dir():
         recs = sorted(p for p in recs_dir.iterdir() if p.is_dir() and not p.name.startswith("."))
         if not recs:
-            raise InputError(f"{recs_dir}: no recording folders inside")
+            raise InputFileError(f"{recs_dir}: no recording folders inside")
         return [BatchItem(p.name, "recording", p, scene_path or _recording_scene(root, p)) for p in recs]
     files = sorted(p for p in root.glob("*.npz") if not p.name.startswith("."))
     if not files:
-        raise InputError(f"{root}: neither a recordings/ folder nor any motion *.npz file; nothing to process")
+        raise InputFileError(f"{root}: neither a recordings/ folder nor any motion *.npz file; nothing to process")
     return [BatchItem(p.stem, "motion", p, scene_path) for p in files]

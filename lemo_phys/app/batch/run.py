@@ -29,7 +29,7 @@ from typing import Any, Literal
 from lemo_phys.app.batch.items import BatchItem, discover_items
 from lemo_phys.app.batch.summary import write_summary
 from lemo_phys.app.batch.worker import BatchConfig, error_result, process_item, read_done
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputError, OptionError
 
 log = logging.getLogger(__name__)
 
@@ -150,7 +150,7 @@ def check_address(address: str, timeout_s: float = 5.0) -> None:
         return
     host, sep, port = address.rpartition(":")
     if not sep or not host or not port.isdigit():
-        raise InputError(f"--address {address!r}: give HOST:PORT of the Ray head (e.g. 127.0.0.1:6379), 'auto' or ray://HOST:PORT")
+        raise OptionError(f"--address {address!r}: give HOST:PORT of the Ray head (e.g. 127.0.0.1:6379), 'auto' or ray://HOST:PORT")
     try:
         with socket.create_connection((host, int(port)), timeout=timeout_s):
             pass
@@ -222,16 +222,16 @@ def run_batch(
     from tqdm import tqdm
 
     if executor not in EXECUTORS:
-        raise InputError(f"unknown executor {executor!r}; choose one of {', '.join(EXECUTORS)}")
+        raise OptionError(f"unknown executor {executor!r}; choose one of {', '.join(EXECUTORS)}")
     if jobs < 1:
-        raise InputError(f"--jobs must be >= 1, got {jobs}")
+        raise OptionError(f"--jobs must be >= 1, got {jobs}")
     if executor == "ray":
         _ray_module()  # fail before any work when Ray is missing or the cluster unreachable
         if address:
             check_address(address)
     items = discover_items(root, scene)
     if items[0].kind == "motion" and not config.physics and not config.robot:
-        raise InputError("motion files with --no-physics and no --robot: nothing to do; drop --no-physics or give --robot")
+        raise OptionError("motion files with --no-physics and no --robot: nothing to do; drop --no-physics or give --robot")
     out = Path(out).expanduser().resolve()
     out.mkdir(parents=True, exist_ok=True)
     results: dict[str, dict[str, Any]] = {}

@@ -30,8 +30,15 @@ from pathlib import Path
 from typing import Any
 
 from lemo_phys.app.batch.items import BatchItem
+from lemo_phys.app.runs import run_physics, run_retarget
+from lemo_phys.app.validate import read_motion_checked
+from lemo_phys.body import load_body_model
 from lemo_phys.errors import ConfigError
-from lemo_phys.fit.pipeline import FitConfig
+from lemo_phys.fit.evaluate import EvalConfig, evaluate_fit, write_metrics
+from lemo_phys.fit.pipeline import FitConfig, fit_recording
+from lemo_phys.fit.scene_field import load_scene_field
+from lemo_phys.utils.atomic import json_default, write_json, write_text
+from lemo_phys.utils.hashing import hash_arrays
 
 log = logging.getLogger(__name__)
 
@@ -90,9 +97,6 @@ class BatchConfig:
 
     def key(self, kind: str) -> str:
         """Hash of the settings that decide an item's outputs (16 hex digits)."""
-        from lemo_phys.utils.atomic import json_default
-        from lemo_phys.utils.hashing import hash_arrays
-
         if kind == "recording":
             parts: dict[str, Any] = {"fit": asdict(self.fit_config), "evaluate": self.evaluate}
         else:
@@ -170,9 +174,6 @@ def _physics_summary(report_json: Path, label: str) -> tuple[dict[str, Any], lis
 
 
 def _run_recording(item: BatchItem, item_dir: Path, cfg: BatchConfig) -> tuple[dict[str, Any], list[str], dict[str, str]]:
-    from lemo_phys.body import load_body_model
-    from lemo_phys.fit.pipeline import fit_recording
-
     model = load_body_model("anny")
     fit_dir = item_dir / "fit"
     fit_recording(item.path, fit_dir, item.scene, config=cfg.fit_config, model=model)
@@ -183,9 +184,6 @@ def _run_recording(item: BatchItem, item_dir: Path, cfg: BatchConfig) -> tuple[d
     failed: list[str] = []
     outputs = {"fit": str(fit_dir)}
     if cfg.evaluate:
-        from lemo_phys.fit.evaluate import EvalConfig, evaluate_fit, write_metrics
-        from lemo_phys.fit.scene_field import load_scene_field
-
         sdf = load_scene_field(item.scene) if item.scene is not None else None
         res = evaluate_fit(fit_dir, item.path, sdf, model, EvalConfig(files=(final.name,), include_gt=False))
         write_metrics(res, item_dir / "metrics.json")
@@ -193,8 +191,6 @@ def _run_recording(item: BatchItem, item_dir: Path, cfg: BatchConfig) -> tuple[d
         metrics.update({k: row[k] for k in FIT_METRICS if k in row})
         outputs["metrics"] = str(item_dir / "metrics.json")
     if cfg.physics:
-        from lemo_phys.app.runs import run_physics
-
         phys = run_physics(stage_files, item.scene, item_dir / "physics", simulate=cfg.simulate, frames_to_render=cfg.frames_to_render)
         m, failed = _physics_summary(phys["report_json"], final.stem)
         metrics.update(m)
@@ -207,19 +203,14 @@ def _run_motion(item: BatchItem, item_dir: Path, cfg: BatchConfig) -> tuple[dict
     failed: list[str] = []
     outputs: dict[str, str] = {}
     _maybe_crash(cfg.crash_once_marker)
-    from lemo_phys.app.validate import read_motion_checked
 
     read_motion_checked(item.path)  # metres, float storage, Anny betas in [0, 1], sane rotations
     if cfg.physics:
-        from lemo_phys.app.runs import run_physics
-
         phys = run_physics([item.path], item.scene, item_dir / "physics", simulate=cfg.simulate, frames_to_render=cfg.frames_to_render)
         m, failed = _physics_summary(phys["report_json"], item.path.stem)
         metrics.update(m)
         outputs["physics"] = str(phys["report_html"])
     if cfg.robot:
-        from lemo_phys.app.runs import run_retarget
-
         checks = run_retarget(item.path, cfg.robot, item_dir / "retarget", scene=item.scene, video=False)
         for k, v in (checks.get("summary") or {}).items():
             if isinstance(v, (int, float)) and not isinstance(v, bool):
@@ -239,8 +230,6 @@ def process_item(item: BatchItem, out_root: str | Path, cfg: BatchConfig) -> dic
         (message here, traceback in ``error.txt``). Metrics are SI (metres, N/(m g) ratios as
         defined in ``docs/physics_checks.md``).
     """
-    from lemo_phys.utils.atomic import write_json, write_text
-
     _set_threads(cfg.threads_per_worker)
     item_dir = Path(out_root) / item.name
     key = cfg.key(item.kind)

@@ -13,12 +13,12 @@ CRASH_ONCE_ENV = "LEMO_PHYS_BATCH_CRASH_ONCE"
 
 
 def _parse_stages(text: str) -> tuple[int, ...]:
-    from lemo_phys.errors import InputError
+    from lemo_phys.errors import OptionError
 
     try:
         return tuple(int(s) for s in text.split(",") if s.strip())
     except ValueError:
-        raise InputError(f"--stages must look like 1,2,3, got {text!r}") from None
+        raise OptionError(f"--stages must look like 1,2,3, got {text!r}") from None
 
 
 def register(app: typer.Typer) -> None:

@@ -9,7 +9,7 @@ from typing import Optional
 import typer
 
 from lemo_phys.app.clitools import BODY_MODELS, SMOOTH_TERMS, choice_option, user_errors
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputError, InputFileError, OptionError
 
 log = logging.getLogger("lemo_phys")
 
@@ -18,7 +18,7 @@ def _parse_stages(text: str) -> tuple[int, ...]:
     try:
         return tuple(int(s) for s in text.replace(" ", "").split(",") if s)
     except ValueError:
-        raise InputError(f"--stages must be a comma-separated list like 1,2,3, got {text!r}") from None
+        raise OptionError(f"--stages must be a comma-separated list like 1,2,3, got {text!r}") from None
 
 
 #: the fewest frames Stage 3 can fit: the motion infiller's window (lemo_phys.priors.infill)
@@ -34,7 +34,7 @@ def _check_stage3_length(root: Path, name: str) -> None:
     except InputError:
         return  # the fit itself reports what is wrong with the recording
     if n < INFILL_MIN_FRAMES:
-        raise InputError(
+        raise InputFileError(
             f"{root / 'recordings' / name}: {n} frames, but Stage 3's motion infiller needs at least {INFILL_MIN_FRAMES}; "
             "fit Stages 1-2 only (--stages 1,2) or use a longer recording"
         )
@@ -89,11 +89,11 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Fit the body model to a recording with LEMO's three stages (resumable)."""
         if smooth not in ("latent", "l2_velocity", "l2_acceleration", "dct", "none"):
-            raise InputError(f"--smooth must be latent, l2_velocity, l2_acceleration, dct or none, got {smooth!r}")
+            raise OptionError(f"--smooth must be latent, l2_velocity, l2_acceleration, dct or none, got {smooth!r}")
         if body_model not in ("anny", "smplx"):
-            raise InputError(f"--body-model must be anny or smplx, got {body_model!r}")
+            raise OptionError(f"--body-model must be anny or smplx, got {body_model!r}")
         if model_path is not None and body_model != "smplx":
-            raise InputError("--model-path is for --body-model smplx (Anny needs no model files)")
+            raise OptionError("--model-path is for --body-model smplx (Anny needs no model files)")
         stage_list = _parse_stages(stages)
         from lemo_phys.fit.observations import ObservationConfig
         from lemo_phys.fit.observations import split_recording_path
@@ -110,7 +110,7 @@ def register(app: typer.Typer) -> None:
             candidate = root / "scenes" / f"{scene_from_recording(name)}.ply"
             scene = candidate if candidate.is_file() else None
         elif not scene.is_file():
-            raise InputError(f"{scene}: scene mesh not found")
+            raise InputFileError(f"{scene}: scene mesh not found")
         cfg = FitConfig(stages=stage_list, smooth=smooth, friction=not no_friction,  # type: ignore[arg-type]
                         observations=ObservationConfig(use_depth=not rgb_only))  # fmt: skip
         model = None
@@ -140,11 +140,11 @@ def register(app: typer.Typer) -> None:
         from lemo_phys.fit.scene_field import load_scene_field
 
         if not fit_dir.is_dir():
-            raise InputError(f"{fit_dir}: fit output folder not found")
+            raise InputFileError(f"{fit_dir}: fit output folder not found")
         if scene is None:
             scene = _fit_scene(fit_dir, gt)
         elif not scene.is_file():
-            raise InputError(f"--scene {scene}: scene mesh not found")
+            raise InputFileError(f"--scene {scene}: scene mesh not found")
         sdf = load_scene_field(scene) if scene is not None else None
         metrics = evaluate_fit(fit_dir, gt, sdf, load_body_model("anny"))
         path = write_metrics(metrics, out or fit_dir / "metrics.json")

@@ -9,7 +9,7 @@ from typing import Optional
 import typer
 
 from lemo_phys.app.clitools import BODY_MODELS, choice_option, user_errors
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputError, OptionError
 
 log = logging.getLogger("lemo_phys")
 
@@ -25,7 +25,7 @@ def ingest(
     from lemo_phys.mocap.ingest import ingest as run_ingest
 
     if body_model not in ("anny", "smplx"):
-        raise InputError(f"--body-model must be anny or smplx, got {body_model!r}")
+        raise OptionError(f"--body-model must be anny or smplx, got {body_model!r}")
     from lemo_phys.mocap.ingest import load_splits
 
     summary = run_ingest(src, out, jobs=jobs, body_model=body_model, limit=limit)

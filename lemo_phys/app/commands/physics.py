@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from lemo_phys.app.clitools import GEOMETRIES, JOINT_TYPES, choice_option, user_errors
+from lemo_phys.physics import CONCAVITY_THRESHOLD  # an import-free module: --help stays light
 
 #: export-mjcf --keyframes (lemo_phys.physics.world.KEYFRAME_MODES; not imported here: --help stays light)
 KEYFRAME_MODES: tuple[str, ...] = ("first", "all")
@@ -24,7 +25,7 @@ def register(app: typer.Typer) -> None:
         geometry: str = choice_option("primitives", "--geometry", GEOMETRIES, "Humanoid collision geometry: primitives (capsules/boxes) | hulls (per-part convex hulls)."),
         joints: str = choice_option("ball", "--joints", JOINT_TYPES, "Humanoid joints: ball (qpos quaternion wxyz per joint) | hinge3 (3 hinge angles, radians)."),
         model_path: Path = typer.Option(None, "--model-path", help="Folder with SMPL-X model files (only for SMPL-X motions)."),
-        threshold: float = typer.Option(0.05, "--threshold", help="CoACD concavity threshold of the scene's convex decomposition."),
+        threshold: float = typer.Option(CONCAVITY_THRESHOLD, "--threshold", help="CoACD concavity threshold of the scene's convex decomposition (lemo_phys.physics.CONCAVITY_THRESHOLD)."),
         free_joint: bool = typer.Option(False, "--free-joint/--no-free-joint", help="Write the free root joint into humanoid.xml too (default: none, so dm_control's arena.add_free_entity can add it; scene.xml always has it)."),
         keyframes: str = choice_option("first", "--keyframes", KEYFRAME_MODES, "scene.xml keyframes: first (frame0 only; the motion is in motion_qpos.npz) | all (frame0 ... frame<T-1>)."),
         exact_keyframes: bool = typer.Option(False, "--exact-keyframes", help="Write the keyframes exactly as the motion's frames (default: raised out of the floor by its deepest penetration, e.g. box toes dipping below z = 0)."),

@@ -34,11 +34,11 @@ def register(app: typer.Typer) -> None:
         card_only: bool = typer.Option(False, "--card-only", help="re-evaluate OUT/<model>_v1.pt and rewrite its card"),
     ) -> None:
         """Train LEMO's smoothness prior and/or motion infiller (seeded; GPU if available)."""
-        from lemo_phys.errors import InputError
+        from lemo_phys.errors import OptionError
         from lemo_phys.priors.train import train_and_document
 
         if model not in ("smoothness", "infill", "both"):
-            raise InputError(f"--model must be smoothness, infill or both, got {model!r}")
+            raise OptionError(f"--model must be smoothness, infill or both, got {model!r}")
         names = ["smoothness", "infill"] if model == "both" else [model]
         for name in names:
             res = train_and_document(name, data, out, minutes=minutes, epochs=epochs, seed=seed, threads=threads,

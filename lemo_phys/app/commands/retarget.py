@@ -44,7 +44,7 @@ def register(app: typer.Typer) -> None:
         typer.echo(
             f"{checks['robot']}: {s['frames']} frames, IK {s['ik_frames_per_s']:.0f} frames/s, joint-limit violations {s['joint_limit_violations']}, "
             f"self-collision in {s['self_collision_frames']} frames (max {100 * s['self_collision_max_depth_m']:.1f} cm), "
-            f"foot slide {100 * s['foot_slide_mean_m_s']:.2f} cm/s, scene penetration max {100 * s['scene_penetration_max_m']:.2f} cm -> {out}"
+            f"foot slide {100 * s['foot_slide_mean_m_per_s']:.2f} cm/s, scene penetration max {100 * s['scene_penetration_max_m']:.2f} cm -> {out}"
         )
         if "headline" in checks:
             typer.echo(checks["headline"])

@@ -9,14 +9,15 @@ from typing import Optional
 import typer
 
 from lemo_phys.app.clitools import OCCLUSIONS, PLACEMENT_MODES, choice_option, user_errors
-from lemo_phys.errors import InputError
+from lemo_phys.errors import OptionError
 
 log = logging.getLogger("lemo_phys")
 
 
 def _scene_from_arg(spec: str):
-    """``demo`` (embedded room), ``room:SEED`` (seeded primitive room) or a mesh path."""
-    from lemo_phys.scene import load_demo_scene, load_scene
+    """``demo`` (embedded room), ``room:SEED`` (seeded primitive room) or a scene file
+    (:func:`lemo_phys.scene.open_scene`)."""
+    from lemo_phys.scene import load_demo_scene, open_scene
     from lemo_phys.scene.primitives import make_room
 
     if spec == "demo":
@@ -27,7 +28,7 @@ def _scene_from_arg(spec: str):
         except ValueError:
             raise typer.BadParameter(f"--scene room:SEED needs an integer seed, got {spec!r}") from None
         return make_room(seed)
-    return load_scene(Path(spec))
+    return open_scene(Path(spec))
 
 
 def synth(
@@ -60,7 +61,7 @@ def synth(
 
     rec_dir, kp_dir = out / "recordings" / rec, out / "keypoints" / rec
     if not overwrite and any(d.is_dir() and any(d.iterdir()) for d in (rec_dir, kp_dir)):
-        raise InputError(f"{rec_dir}: recording exists already; add --overwrite to replace it")
+        raise OptionError(f"{rec_dir}: recording exists already; add --overwrite to replace it")
     motion = read_amass(clip)
     check_motion_dtypes(clip)  # floats, Anny betas in [0, 1], sane rotations
     check_motion_values(motion, str(clip))
@@ -68,9 +69,9 @@ def synth(
         try:
             start, stop = (int(x) for x in frames.split(":"))
         except ValueError:
-            raise InputError(f"--frames must be START:STOP (integers), got {frames!r}") from None
+            raise OptionError(f"--frames must be START:STOP (integers), got {frames!r}") from None
         if not 0 <= start < stop <= motion.n_frames:
-            raise InputError(f"--frames {frames}: needs 0 <= START < STOP <= {motion.n_frames} (the frames of {clip})")
+            raise OptionError(f"--frames {frames}: needs 0 <= START < STOP <= {motion.n_frames} (the frames of {clip})")
         motion = slice_motion(motion, start, stop)
     rec_dir = synthesize_recording(
         motion,

@@ -10,7 +10,7 @@ from typing import Optional
 import typer
 
 from lemo_phys.app.clitools import user_errors
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputError, OptionError
 
 log = logging.getLogger(__name__)
 
@@ -123,11 +123,11 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Show a capture on a timeline in the Rerun viewer: scene, fitted stages, ground truth, refined motion, robot, camera and 2D keypoints."""
         if folder is None and not motion and recording is None:
-            raise InputError("give a folder (e.g. demo-output), --motion files or --recording")
+            raise OptionError("give a folder (e.g. demo-output), --motion files or --recording")
         if folder is not None and folder.is_file() and folder.suffix == ".npz":
             folder, motion = None, [folder, *(motion or [])]  # `lemo-phys view walk.npz`: a motion file
         if save is not None and save.suffix != ".rrd":
-            raise InputError(f"--save {save}: the file name must end in .rrd")
+            raise OptionError(f"--save {save}: the file name must end in .rrd")
         rr = import_rerun()
         rec = rr.RecordingStream("lemo-phys")
         if save is not None:

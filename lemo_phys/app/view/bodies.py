@@ -1,7 +1,7 @@
 """Body-model motions posed for the viewer: joints and skeleton every frame, meshes every Nth.
 
 A motion file is read with :func:`lemo_phys.io.amass.read_amass` and posed with its own body
-model (``body_model`` key) through :func:`lemo_phys.synth.motion.pose_motion`: batched over
+model (``body_model`` key) through :func:`lemo_phys.body.model.pose_motion`: batched over
 frames, in chunks, without gradients. Joints are cheap and posed for every frame; full
 meshes (Anny: 13 718 vertices, 165 kB a frame as float32) only for the frames ``mesh_frames``
 names, so a long capture stays a file one can share (:func:`mesh_stride` picks the stride
@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lemo_phys.errors import InputError, MissingModelFilesError
+from lemo_phys.errors import InputError, InputFileError, MissingModelFilesError
 
 log = logging.getLogger(__name__)
 
@@ -87,7 +87,7 @@ def pose_body(name: str, motion, model, mesh_frames: np.ndarray, chunk: int = 32
     cnames, contacts, cpoints = _contacts(motion)
     if model is None:
         if motion.joints is None:
-            raise InputError(f"{motion.source}: its body model {motion.body_model!r} cannot be loaded and the file has no 'joints' to show")
+            raise InputFileError(f"{motion.source}: its body model {motion.body_model!r} cannot be loaded and the file has no 'joints' to show")
         names = tuple(motion.joint_positions_names)
         if names[: len(CANONICAL_JOINTS)] == CANONICAL_JOINTS:
             parents = CANONICAL_PARENTS
@@ -102,19 +102,14 @@ def pose_body(name: str, motion, model, mesh_frames: np.ndarray, chunk: int = 32
     from lemo_phys.body.model import pose_motion
 
     params = motion_params(motion, model)
-    joints, _, _ = pose_motion(model, params, chunk=256)
+    joints, _, _ = pose_motion(model, params)
     verts = None
     faces = None
     if len(mesh_frames):
         idx = torch.as_tensor(mesh_frames)
         betas = params.betas if params.betas.shape[0] == 1 else params.betas[idx]
         sub = BodyParams(params.global_orient[idx], params.transl[idx], params.body_pose[idx], betas)
-        parts = []
-        with torch.no_grad():
-            for s in range(0, len(mesh_frames), chunk):
-                out = model(sub.slice(s, s + chunk), return_vertices=True)
-                parts.append(out.vertices.float().numpy())
-        verts = np.concatenate(parts)
+        verts = pose_motion(model, sub, all_vertices=True, chunk=chunk, dtype=np.float32)[1]
         faces = np.asarray(model.faces, dtype=np.uint32)
     return PosedBody(name, motion.fps, joints.astype(np.float32), CANONICAL_PARENTS, np.asarray(mesh_frames, np.int64), verts, faces, cnames, contacts, cpoints)
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputFileError
 
 
 @dataclass
@@ -53,16 +53,16 @@ def read_robot_motion(path: Path) -> tuple[np.ndarray, float, str]:
     try:
         with np.load(path, allow_pickle=False) as data:
             if "qpos" not in data.files:
-                raise InputError(f"{path}: no 'qpos' key; not a lemo-phys robot_motion.npz")
+                raise InputFileError(f"{path}: no 'qpos' key; not a lemo-phys robot_motion.npz")
             qpos = np.asarray(data["qpos"], dtype=np.float64)
             fps = float(data["fps"]) if "fps" in data.files else 30.0
             name = str(data["robot"]) if "robot" in data.files else "robot"
     except (OSError, ValueError) as exc:
-        raise InputError(f"{path}: cannot read the robot motion ({exc})") from None
+        raise InputFileError(f"{path}: cannot read the robot motion ({exc})") from None
     if qpos.ndim != 2 or len(qpos) == 0 or not np.isfinite(qpos).all():
-        raise InputError(f"{path}: 'qpos' must be a finite (T, nq) array, got shape {qpos.shape}")
+        raise InputFileError(f"{path}: 'qpos' must be a finite (T, nq) array, got shape {qpos.shape}")
     if not (np.isfinite(fps) and fps > 0):
-        raise InputError(f"{path}: 'fps' must be positive, got {fps}")
+        raise InputFileError(f"{path}: 'fps' must be positive, got {fps}")
     return qpos, fps, name
 
 
@@ -74,9 +74,9 @@ def pose_robot(motion_path: Path, mjcf_path: Path) -> PosedRobot:
     try:
         model = mujoco.MjModel.from_xml_path(str(mjcf_path))
     except ValueError as exc:
-        raise InputError(f"{mjcf_path}: MuJoCo cannot load it ({str(exc).splitlines()[0]})") from None
+        raise InputFileError(f"{mjcf_path}: MuJoCo cannot load it ({str(exc).splitlines()[0]})") from None
     if qpos.shape[1] != model.nq:
-        raise InputError(f"{motion_path}: qpos has {qpos.shape[1]} columns but {mjcf_path.name} has nq = {model.nq}")
+        raise InputFileError(f"{motion_path}: qpos has {qpos.shape[1]} columns but {mjcf_path.name} has nq = {model.nq}")
     data = mujoco.MjData(model)
     robot_geoms = np.flatnonzero(model.geom_bodyid != 0)
     visual = [g for g in robot_geoms if model.geom_contype[g] == 0 and model.geom_conaffinity[g] == 0]

@@ -93,9 +93,9 @@ def log_conventions(rr, rec, info_markdown: str) -> None:
 
 def log_scene(rr, rec, scene_path: Path) -> int:
     """The scene mesh, one entity per object label (static). Returns the number of labels shown."""
-    from lemo_phys.scene.mesh import load_scene_mesh
+    from lemo_phys.scene import open_scene
 
-    mesh = load_scene_mesh(scene_path)
+    mesh = open_scene(scene_path).mesh
     n = 0
     for label_id, label in enumerate(mesh.labels):
         faces = mesh.faces[mesh.face_labels == label_id]

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputError, InputFileError
 
 #: stage file -> entity name, in the order they are shown
 FIT_STAGES: tuple[tuple[str, str], ...] = (("stage1.npz", "stage1"), ("stage2.npz", "stage2"), ("stage3.npz", "stage3"))
@@ -92,9 +92,9 @@ def check_recording_dir(path: Path) -> Path:
     """``path`` when it is a PROX-layout recording folder ``<root>/recordings/<name>``."""
     path = Path(path).expanduser()
     if not path.is_dir():
-        raise InputError(f"--recording {path}: recording folder not found")
+        raise InputFileError(f"--recording {path}: recording folder not found")
     if path.parent.name != "recordings":
-        raise InputError(f"--recording {path}: not a PROX-layout recording folder (<root>/recordings/<name>)")
+        raise InputFileError(f"--recording {path}: not a PROX-layout recording folder (<root>/recordings/<name>)")
     return path
 
 
@@ -111,7 +111,7 @@ def find_sources(
     if folder is not None:
         folder = Path(folder).expanduser()
         if not folder.is_dir():
-            raise InputError(f"{folder}: folder not found (give a lemo-phys demo, fit, physics or retarget output folder)")
+            raise InputFileError(f"{folder}: folder not found (give a lemo-phys demo, fit, physics or retarget output folder)")
         fit_dir = _first_dir_with(folder, "fit", tuple(f for f, _ in FIT_STAGES))
         if fit_dir is not None:
             fit_doc = _read_json(fit_dir / "fit.json")
@@ -135,7 +135,7 @@ def find_sources(
     for path in motions:
         path = Path(path).expanduser()
         if not path.is_file():
-            raise InputError(f"--motion {path}: motion file not found")
+            raise InputFileError(f"--motion {path}: motion file not found")
         name = entity_name(path.stem)
         taken = set(src.names()) | {"ground_truth", "robot", "scene", "camera"}
         base, k = name, 2
@@ -160,7 +160,7 @@ def find_sources(
     if scene is not None:
         scene = Path(scene).expanduser()
         if not scene.is_file():
-            raise InputError(f"--scene {scene}: scene mesh not found")
+            raise InputFileError(f"--scene {scene}: scene mesh not found")
         src.scene = scene
     else:
         candidates: list[Path] = []
