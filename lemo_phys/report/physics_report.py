@@ -49,8 +49,9 @@ METRICS: tuple[tuple[str, str, float, str, bool], ...] = (
     ("median_floating_gap_m", "median hover height", 1000.0, "mm", True),
     ("unsupported_ratio", "unsupported frames", 100.0, "%", True),
     ("unbalanced_ratio", "unbalanced quasi-static frames", 100.0, "%", True),
-    ("mean_tracking_error_m", "PD tracking error (not judged)", 1000.0, "mm", True),
-    ("time_to_fall_s", "PD tracking: time to fall (not judged)", 1.0, "s", False),
+    ("mean_tracking_error_m", "simulated tracking: mean joint error", 1000.0, "mm", True),
+    ("median_residual_force_m_g", "simulated tracking: median residual root force", 1.0, "m g", True),
+    ("time_to_fall_s", "simulated tracking: time to fall", 1.0, "s", False),
     ("mass_kg", "mass", 1.0, "kg", False),
 )
 

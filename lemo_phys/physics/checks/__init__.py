@@ -12,7 +12,7 @@ beside their thresholds, and one line saying why):
 * :mod:`.skating` — feet sliding while on the surface;
 * :mod:`.floating` — weight-bearing feet above the surface, unsupported frames;
 * :mod:`.balance` — the centre of mass outside the support in quasi-static frames;
-* :mod:`.tracking` — PD tracking in simulation (optional; reported, not judged).
+* :mod:`.tracking` — tracking in simulation with a residual root force (optional; judged when ``judge_tracking``).
 
 A new check is a new module with an ``evaluate`` that returns a :class:`CheckOutput`.
 World frame z-up, metres, seconds, newtons. Thresholds: :class:`CheckConfig`.

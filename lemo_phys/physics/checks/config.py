@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, fields
 
-#: the checks, in report order (``tracking`` is reported but not judged yet)
+#: the checks, in report order (``tracking`` is judged only with ``CheckConfig.judge_tracking``)
 CHECK_NAMES: tuple[str, ...] = ("penetration", "ghost_force", "skating", "floating", "balance", "tracking")
 
 #: conventions written into every result
@@ -103,9 +103,14 @@ class CheckConfig:
     balance_margin: float = 0.03
     #: pass: unbalanced quasi-static frames / quasi-static frames <=
     max_unbalanced_ratio: float = 0.25
-    # --- tracking (reported, not judged)
-    #: tracking error above which the simulated body is far from the motion, m
+    # --- tracking (simulation, :mod:`lemo_phys.physics.tracking`; judged when ``judge_tracking``)
+    #: pass: mean joint position error of the simulated body to the motion <=, m
     max_tracking_error: float = 0.1
+    #: pass: median residual root force the simulated body needed (no contact supplies it) <=, / (m g)
+    max_median_residual_force: float = 0.35
+    #: judge the tracking check (pass: tracked to the end without a fall and both limits met);
+    #: False: reported, not judged
+    judge_tracking: bool = False
 
     def __post_init__(self) -> None:
         for f in fields(self):

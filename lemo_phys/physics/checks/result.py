@@ -118,7 +118,8 @@ SERIES_DOC: dict[str, str] = {
     "quasi_static": "(T,) bool: |COM acceleration| < quasi_static_acc and horizontal COM speed < quasi_static_speed",
     "unbalanced": "(T,) bool: quasi-static and COM outside the support by > balance_margin",
     "self_penetration_max_m": "(T,) deepest robot-robot penetration, m (cfg.self_penetration)",
-    "tracking_error_m": "(T,) PD-tracking mean joint position error, m (NaN after a fall)",
+    "tracking_error_m": "(T,) simulated tracking: mean joint position error, m (NaN after a fall)",
+    "tracking_residual_force_m_g": "(T,) simulated tracking: |residual root force| / (m g) (NaN after a fall)",
 }
 
 

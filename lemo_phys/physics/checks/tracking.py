@@ -1,44 +1,75 @@
-"""Tracking in simulation: can the simulated body perform the motion with joint torques?
+"""Tracking in simulation: can the simulated body perform the motion, and with how much help?
 
-Runs the PD-tracking simulation (:func:`lemo_phys.physics.simulate.simulate_tracking`,
-no root forces) and reports the tracking error and the time of a fall. It is **not judged**:
-plain PD tracking from the first frame falls within a second on clean motion capture too,
-so a fall says nothing about the motion yet. The series and numbers are reported for
-inspection.
+Runs the tracking controller of :mod:`lemo_phys.physics.tracking` (inverse-dynamics
+feed-forward with friction-cone contact forces, PD feedback on the joints, a residual root
+wrench whose size is measured) and reports the mean joint error, the median residual root
+force (body weights) and the time of a fall. Judged when ``CheckConfig.judge_tracking``: pass =
+tracked to the end without a fall, mean joint error <= ``max_tracking_error`` and median
+residual <= ``max_median_residual_force``; otherwise reported, not judged (the calibration in
+``docs/tracking.md`` says why the default is not judged).
 """
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import mujoco
 import numpy as np
 
 from lemo_phys.physics.checks.config import CheckConfig
 from lemo_phys.physics.checks.result import CheckOutput, Criterion, Verdict
-from lemo_phys.physics.simulate import TrackingConfig
 
-NOT_JUDGED = "not judged: PD tracking without root forces falls on clean motion capture too, so a fall is no evidence against the motion"
+NOT_JUDGED = ("not judged: on clean motion capture the tracked body still needs a residual root force of the size corrupted "
+              "motion needs (docs/tracking.md), so the numbers are no verdict on the motion")  # fmt: skip
 
 
-def evaluate(model: mujoco.MjModel, qpos: np.ndarray, fps: float, cfg: CheckConfig, tracking_config: TrackingConfig | None = None) -> CheckOutput:
-    """Simulate PD tracking of ``qpos`` and report it (status "not judged")."""
-    from lemo_phys.physics.simulate import simulate_tracking
+def evaluate(model: mujoco.MjModel, qpos: np.ndarray, fps: float, cfg: CheckConfig, tracking_config=None) -> CheckOutput:
+    """Track ``qpos`` in simulation and judge (or report) it.
 
-    tc = tracking_config if tracking_config is not None else TrackingConfig(progress=False)
-    res = simulate_tracking(model, qpos, fps, config=tc)
-    err = np.asarray(res.joint_error, dtype=np.float64)
+    ``tracking_config``: a :class:`lemo_phys.physics.tracking.TrackingControlConfig`, or the PD
+    tracker's :class:`lemo_phys.physics.simulate.TrackingConfig` (its ``floor_z`` is used), or None.
+    """
+    from lemo_phys.physics.tracking import TrackingControlConfig, track_motion
+
+    if isinstance(tracking_config, TrackingControlConfig):
+        tc = tracking_config
+    else:
+        tc = TrackingControlConfig(floor_z_m=float(getattr(tracking_config, "floor_z", 0.0)) if tracking_config is not None else 0.0)
+    res = track_motion(model, qpos, fps, replace(tc))
     T = qpos.shape[0]
-    full = np.full(T, np.nan)
-    full[: min(T, err.shape[0])] = err[:T]
-    mean_err = float(np.nanmean(full)) if np.isfinite(full).any() else float("nan")
-    fall = None if not res.fell or res.time_to_fall is None else float(res.time_to_fall)
-    criteria = (Criterion("mean tracking error", 1000.0 * mean_err, 1000.0 * cfg.max_tracking_error, "mm"),)
-    fell = f"; the simulated body falls at {fall:.2f} s" if fall is not None else ""
-    verdict = Verdict("tracking", "not judged", criteria, NOT_JUDGED + fell)
+    err = np.full(T, np.nan)
+    err[: min(T, res.n_frames)] = res.joint_error_m[:T]
+    resid = np.full(T, np.nan)
+    resid[: min(T, res.n_frames)] = res.residual_force_m_g[:T]
+    s = res.summary()
+    mean_err = float("nan") if s["mean_joint_error_m"] is None else float(s["mean_joint_error_m"])
+    med_res = float("nan") if s["median_residual_force_m_g"] is None else float(s["median_residual_force_m_g"])
+    fall = res.time_to_fall_s
+    duration = (T - 1) / float(fps)
+    criteria = (
+        Criterion("share of the motion lost to a fall", 100.0 * (1.0 - fall / duration) if fall is not None else 0.0, 0.0, "% of its duration"),
+        Criterion("mean joint error of the simulated body", 1000.0 * mean_err, 1000.0 * cfg.max_tracking_error, "mm"),
+        Criterion("median residual root force", med_res, cfg.max_median_residual_force, "m g"),
+    )
+    fell = f"the simulated body falls at {fall:.2f} s ({res.fall_reason})" if fall is not None else ""
+    if cfg.judge_tracking:
+        if fall is not None:
+            fail = fell
+        elif not criteria[1].passed:
+            fail = f"the simulated body stays {100 * mean_err:.1f} cm (mean) from the motion"
+        else:
+            fail = f"the simulated body needs a root force of {med_res:.2f} body weights (median) no contact supplies"
+        ok = f"tracked to the end ({100 * mean_err:.1f} cm mean joint error, residual {med_res:.3f} m g median)"
+        verdict = Verdict.judge("tracking", criteria, fail, ok)
+    else:
+        verdict = Verdict("tracking", "not judged", criteria, NOT_JUDGED + ("; " + fell if fell else ""))
     summary: dict[str, float | int | bool | None] = {
         "mean_tracking_error_m": mean_err,
+        "median_residual_force_m_g": med_res,
         "time_to_fall_s": fall,
         "tracking_fell": bool(res.fell),
         "seconds_tracking": float(res.seconds),
     }
-    details = {"tracking": {"fell": bool(res.fell), "fall_frame": res.fall_frame, "time_to_fall_s": fall}}
-    return CheckOutput(verdict, {"tracking_error_m": full}, summary, details)  # type: ignore[arg-type]
+    details = {"tracking": {"fell": bool(res.fell), "fall_frame": res.fall_frame, "time_to_fall_s": fall, "fall_reason": res.fall_reason,
+                            "per_part_torque": res.per_part(), "config": tc.to_json()}}  # fmt: skip
+    return CheckOutput(verdict, {"tracking_error_m": err, "tracking_residual_force_m_g": resid}, summary, details)  # type: ignore[arg-type]

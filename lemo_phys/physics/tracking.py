@@ -1,0 +1,706 @@
+"""Computed-torque tracking in MuJoCo with a budgeted residual root force.
+
+Can a simulated body perform a motion with joint torques, and how much of an extra force on
+its root ("residual force control", UHC/SimPoE) does it need? Every physics step
+(``model.opt.timestep``, 1/300 s by default) the controller
+
+1. reads the reference at the current time: ``q_ref`` on the geodesic between frames
+   (``mj_integratePos``), ``v_ref``/``a_ref`` the Savitzky-Golay velocity and acceleration of the
+   frames (:func:`lemo_phys.physics.checks.replay.finite_difference_qvel_qacc`), linearly
+   interpolated;
+2. asks for the acceleration ``a_des = a_ref + kp (q_ref - q) + kd (v_ref - v)`` (per dof,
+   ``kp`` 1/s^2, ``kd`` 1/s; root and joints have their own gains; ``q_ref - q`` by
+   ``mj_differentiatePos``);
+3. inverse dynamics of the simulated state (``mj_inverse``, constraints off) gives the
+   generalized force ``tau`` (nv) that produces ``a_des``;
+4. the body's contacts with the environment in the simulated state (MuJoCo's collision
+   detection, within ``contact_margin_m``) get forces in linearised friction cones that best
+   supply the root rows ``tau[:6]``: the problem of :mod:`lemo_phys.physics.contact_qp`
+   (``min ||A lam - b||^2 + reg ||lam||^2, lam >= 0`` in body-weight units), solved as a
+   non-negative least squares (``scipy.optimize.nnls``, exact, no solver set-up per step);
+5. joint torques are ``tau[6:] - (J^T f)[6:]`` (clipped to the per-part limits), the residual
+   root wrench ``tau[:6] - (J^T f)[:6]`` (what no contact can supply; clipped to the budget
+   ``max_residual_force_m_g`` / ``max_residual_torque_m_g_m``); both are applied
+   (``qfrc_applied``) and MuJoCo steps (``mj_step1``/``mj_step2``): the contact forces that act
+   are MuJoCo's own, so the trajectory is physically valid by construction up to the residual.
+
+Conventions: world z-up, metres, seconds, newtons; qpos of :mod:`lemo_phys.physics.qpos` (root
+xyz, root quaternion **wxyz**, then ball-joint wxyz quaternions or hinge angles). The residual
+force (rows 0-2 of the free joint) is a world-frame force at the root, its torque (rows 3-5)
+is in the root body's frame; normalised by body weight ``m g`` (force, dimensionless) and
+``m g`` times one metre (torque: a lever arm in metres).
+
+:func:`track_motion` is the entry point; :func:`write_simulated_npz` writes the trajectory the
+simulated body performed in the project's motion format.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+from typing import Mapping
+
+import mujoco
+import numpy as np
+from scipy.optimize import nnls
+
+from lemo_phys.body.model import CANONICAL_JOINTS
+from lemo_phys.errors import InputError
+from lemo_phys.physics.checks.replay import analyse_model, finite_difference_qvel_qacc, prune_contacts
+from lemo_phys.physics.contact_qp import friction_pyramid
+from lemo_phys.physics.simulate import KP_PER_KG
+
+log = logging.getLogger(__name__)
+
+_FREE, _BALL = int(mujoco.mjtJoint.mjJNT_FREE), int(mujoco.mjtJoint.mjJNT_BALL)
+
+#: default joint torque limits per body part, N m (a ~70 kg adult's maximal voluntary joint
+#: torques, rounded up: hip/knee/ankle extensors 150-300 N m, trunk ~200, shoulder ~100,
+#: elbow ~70, neck ~50, wrist ~20). Left and right share a limit; a ball joint's limit
+#: bounds the norm of its 3-D torque, a hinge's its component.
+DEFAULT_TORQUE_LIMITS_N_M: Mapping[str, float] = MappingProxyType({
+    "hip": 300.0, "knee": 300.0, "ankle": 200.0, "foot": 100.0,
+    "spine1": 300.0, "spine2": 300.0, "spine3": 300.0, "neck": 100.0, "head": 50.0,
+    "collar": 100.0, "shoulder": 150.0, "elbow": 100.0, "wrist": 30.0,
+})  # fmt: skip
+
+
+@dataclass(frozen=True)
+class TrackingControlConfig:
+    """Options of :func:`track_motion` (units in the names; defaults calibrated on the tuning
+    split of ``scripts/bench_tracking.py``, see ``docs/tracking.md``).
+
+    Attributes:
+        joint_kp_n_m_per_rad_per_kg: joint stiffness per body part (name without ``left_``/``right_``
+            or the full part name), N m/rad per kg of body mass (the PD tracker's mass-scaled
+            gains, :data:`lemo_phys.physics.simulate.KP_PER_KG`).
+        default_joint_kp_n_m_per_rad_per_kg: stiffness of unlisted parts.
+        joint_kd_s: joint damping = ``joint_kd_s * kp``, N m s/rad (applied as MuJoCo joint
+            damping, so the implicit integrator treats it stably).
+        kp_root_per_s2: root (position and orientation) feedback stiffness, 1/s^2: the residual's
+            feedback is ``M_root (kp e + kd de)`` with ``M_root`` the 6x6 root block of the
+            mass matrix.
+        kd_root_per_s: root feedback damping, 1/s.
+        torque_limits_n_m: per body part (name without ``left_``/``right_``), N m; parts not
+            listed get ``default_torque_limit_n_m``.
+        default_torque_limit_n_m: limit of unlisted parts, N m (``inf``: unlimited).
+        max_residual_force_m_g: budget of the residual root force, body weights (the applied
+            residual is clipped to it; ``inf``: unlimited).
+        max_residual_torque_m_g_m: budget of the residual root torque, body weight x metres.
+        mu: friction coefficient of the contact cones (dimensionless).
+        cone_facets: friction-pyramid edges.
+        qp_reg: Tikhonov weight on the pyramid coefficients (body-weight units).
+        contact_margin_m: body-environment pairs closer than this count as contacts the QP
+            may use (MuJoCo applies force only on touch: ``geom_gap`` = margin).
+        max_contacts_per_pair: at most this many contacts per (body part, scene geom) pair.
+        max_contacts: at most this many contacts per step (the closest).
+        smooth_window_s: Savitzky-Golay window of the reference velocity/acceleration, s.
+        residual_from_sim_contacts: the residual is the root wrench (the reference's inverse
+            dynamics plus the root feedback) that the friction cones of the *simulated* body's
+            current contacts cannot supply; False: the reference's own residual (feed-forward)
+            plus the whole root feedback.
+        timestep_s: physics step, s (rounded to a whole number of steps per frame; 0: the
+            model's ``opt.timestep``).
+        fall_height_fraction: fallen when the root height above ``floor_z_m`` drops below this
+            fraction of the reference's in the same frame.
+        fall_tilt_deg: ... or the torso's up axis tilts this much more than the reference's.
+        lost_error_m: ... or the mean joint position error exceeds this, m (lost track).
+        floor_z_m: floor height, m.
+        stop_on_fall: stop at a fall (later frames NaN).
+        torso_body, root_body: bodies of the tilt and of the height/free joint.
+    """
+
+    joint_kp_n_m_per_rad_per_kg: Mapping[str, float] = field(default_factory=lambda: MappingProxyType(dict(KP_PER_KG)))
+    default_joint_kp_n_m_per_rad_per_kg: float = 4.0
+    joint_kd_s: float = 0.1
+    kp_root_per_s2: float = 100.0
+    kd_root_per_s: float = 20.0
+    torque_limits_n_m: Mapping[str, float] = field(default_factory=lambda: DEFAULT_TORQUE_LIMITS_N_M)
+    default_torque_limit_n_m: float = 100.0
+    max_residual_force_m_g: float = math.inf
+    max_residual_torque_m_g_m: float = math.inf
+    mu: float = 0.8
+    cone_facets: int = 4
+    qp_reg: float = 1e-4
+    contact_margin_m: float = 0.02
+    max_contacts_per_pair: int = 4
+    max_contacts: int = 24
+    smooth_window_s: float = 0.2
+    timestep_s: float = 0.0
+    residual_from_sim_contacts: bool = False
+    fall_height_fraction: float = 0.5
+    fall_tilt_deg: float = 60.0
+    lost_error_m: float = 0.5
+    floor_z_m: float = 0.0
+    stop_on_fall: bool = True
+    torso_body: str = "spine3"
+    root_body: str = "pelvis"
+
+    def __post_init__(self) -> None:
+        for name in ("default_joint_kp_n_m_per_rad_per_kg", "joint_kd_s", "kp_root_per_s2", "kd_root_per_s", "default_torque_limit_n_m",
+                     "max_residual_force_m_g", "max_residual_torque_m_g_m", "mu", "qp_reg", "contact_margin_m", "smooth_window_s",
+                     "fall_height_fraction", "fall_tilt_deg", "lost_error_m"):  # fmt: skip
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and not math.isnan(v) and v >= 0):
+                raise InputError(f"TrackingControlConfig.{name} must be a number >= 0, got {v!r}")
+        if self.cone_facets < 3:
+            raise InputError(f"TrackingControlConfig.cone_facets must be >= 3, got {self.cone_facets}")
+        for k, v in self.torque_limits_n_m.items():
+            if not (isinstance(v, (int, float)) and v >= 0):
+                raise InputError(f"torque limit of {k!r} must be >= 0 N m, got {v!r}")
+
+    def to_json(self) -> dict[str, object]:
+        d = {k: getattr(self, k) for k in self.__dataclass_fields__}
+        d = {k: dict(v) if isinstance(v, Mapping) else v for k, v in d.items()}
+        return {k: (None if isinstance(v, float) and math.isinf(v) else v) for k, v in d.items()}
+
+
+def default_config() -> TrackingControlConfig:
+    """The calibrated defaults (see ``docs/tracking.md``)."""
+    return TrackingControlConfig()
+
+
+@dataclass
+class TrackingResult:
+    """Outcome of :func:`track_motion` (``T`` frames at ``fps``; NaN after a stop at a fall).
+
+    Attributes:
+        qpos: ``(T, nq)`` simulated qpos at the frame times (the humanoid's columns).
+        joint_error_m: ``(T,)`` mean distance between simulated and reference body origins
+            (the body model's joints), m.
+        joint_torques_n_m: ``(T, n_dof)`` applied joint torque per actuated dof, mean over the
+            frame's physics steps, N m (``dof_names``).
+        dof_names: actuated dofs (``<joint>[k]`` for ball joints).
+        part_names: the actuated parts; ``torque_limit_n_m`` their limits, N m.
+        torque_limit_n_m: ``(P,)`` N m.
+        saturation: ``(T, P)`` fraction of each frame's steps where the part's torque was clipped.
+        contact_force_n: ``(T, 3)`` sum of MuJoCo's body-environment contact forces on the body,
+            world frame, N (mean over the frame's steps).
+        contact_force_qp_n: ``(T, 3)`` the same sum planned by the friction-cone QP, N.
+        residual_force_n: ``(T, 3)`` applied residual root force, world frame, N.
+        residual_torque_n_m: ``(T, 3)`` applied residual root torque, root frame, N m.
+        residual_force_m_g: ``(T,)`` ``|residual force| / (m g)``.
+        residual_torque_m_g_m: ``(T,)`` ``|residual torque| / (m g)``, m.
+        required_residual_force_m_g: ``(T,)`` the residual force asked for before the budget clip.
+        feedforward_residual_force_m_g: ``(T,)`` its feed-forward part: the reference's root force
+            no friction-cone contact force supplies (the ghost force of inverse dynamics).
+        root_height_m, torso_tilt_deg: ``(T,)`` of the simulated body.
+        fall_frame, time_to_fall_s: first fallen frame and its time, or None.
+        fall_reason: "height", "tilt", "lost" or None.
+        mass_kg, fps, seconds, n_substeps: body mass, frame rate, wall time, physics steps per frame.
+        config: the configuration used.
+    """
+
+    qpos: np.ndarray
+    joint_error_m: np.ndarray
+    joint_torques_n_m: np.ndarray
+    dof_names: tuple[str, ...]
+    part_names: tuple[str, ...]
+    torque_limit_n_m: np.ndarray
+    saturation: np.ndarray
+    contact_force_n: np.ndarray
+    contact_force_qp_n: np.ndarray
+    residual_force_n: np.ndarray
+    residual_torque_n_m: np.ndarray
+    residual_force_m_g: np.ndarray
+    residual_torque_m_g_m: np.ndarray
+    required_residual_force_m_g: np.ndarray
+    feedforward_residual_force_m_g: np.ndarray
+    root_height_m: np.ndarray
+    torso_tilt_deg: np.ndarray
+    fall_frame: int | None
+    time_to_fall_s: float | None
+    fall_reason: str | None
+    mass_kg: float
+    fps: float
+    seconds: float
+    n_substeps: int
+    config: TrackingControlConfig = field(default_factory=TrackingControlConfig, repr=False)
+
+    @property
+    def fell(self) -> bool:
+        return self.fall_frame is not None
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.joint_error_m.shape[0])
+
+    def valid_frames(self) -> int:
+        """Frames simulated (all of them, or those up to the fall with ``stop_on_fall``)."""
+        ok = np.isfinite(self.qpos).all(axis=1)
+        return int(ok.sum())
+
+    def summary(self) -> dict[str, float | int | bool | str | None]:
+        """JSON-ready scalars (units in the keys)."""
+        def stat(x: np.ndarray, f) -> float | None:
+            x = x[np.isfinite(x)]
+            return float(f(x)) if len(x) else None
+
+        absmax = np.nanmax(np.abs(self.joint_torques_n_m), axis=0) if self.valid_frames() else np.zeros(len(self.dof_names))
+        return {
+            "frames": self.n_frames,
+            "frames_simulated": self.valid_frames(),
+            "fps": self.fps,
+            "fell": self.fell,
+            "fall_frame": self.fall_frame,
+            "time_to_fall_s": self.time_to_fall_s,
+            "fall_reason": self.fall_reason,
+            "mean_joint_error_m": stat(self.joint_error_m, np.mean),
+            "max_joint_error_m": stat(self.joint_error_m, np.max),
+            "median_residual_force_m_g": stat(self.residual_force_m_g, np.median),
+            "p95_residual_force_m_g": stat(self.residual_force_m_g, lambda x: np.percentile(x, 95)),
+            "max_residual_force_m_g": stat(self.residual_force_m_g, np.max),
+            "median_residual_torque_m_g_m": stat(self.residual_torque_m_g_m, np.median),
+            "median_required_residual_force_m_g": stat(self.required_residual_force_m_g, np.median),
+            "median_feedforward_residual_force_m_g": stat(self.feedforward_residual_force_m_g, np.median),
+            "max_joint_torque_n_m": float(absmax.max()) if len(absmax) else 0.0,
+            "torque_saturation_ratio": stat(self.saturation.mean(axis=1), np.mean) if self.saturation.size else 0.0,
+            "mass_kg": self.mass_kg,
+            "seconds": self.seconds,
+            "seconds_per_100_frames": 100.0 * self.seconds / max(1, self.valid_frames()),
+        }
+
+    def per_part(self) -> dict[str, dict[str, float]]:
+        """Per actuated part: limit, peak |torque| (ball joints: norm), saturated step fraction."""
+        out: dict[str, dict[str, float]] = {}
+        for p, name in enumerate(self.part_names):
+            cols = [k for k, d in enumerate(self.dof_names) if d.split("[")[0] == name or d.split("[")[0][:-2] == name]
+            tq = self.joint_torques_n_m[:, cols]
+            peak = np.nanmax(np.linalg.norm(tq, axis=1)) if len(cols) and np.isfinite(tq).any() else 0.0
+            out[name] = {"limit_n_m": float(self.torque_limit_n_m[p]), "peak_n_m": float(peak),
+                         "saturated_ratio": float(np.nanmean(self.saturation[:, p])) if np.isfinite(self.saturation[:, p]).any() else 0.0}  # fmt: skip
+        return out
+
+
+class _Actuated:
+    """Actuated joints of the humanoid (the free root's subtree) and their torque limits."""
+
+    def __init__(self, model: mujoco.MjModel, cfg: TrackingControlConfig) -> None:
+        try:
+            self.root_id = model.body(cfg.root_body).id
+        except KeyError:
+            raise InputError(f"the world model has no body {cfg.root_body!r}: build it with build_world(humanoid, ...)") from None
+        jtype = [int(t) for t in model.jnt_type]
+        free = [j for j in range(model.njnt) if jtype[j] == _FREE and int(model.jnt_bodyid[j]) == self.root_id]
+        if not free or int(model.jnt_dofadr[free[0]]) != 0:
+            raise InputError(f"body {cfg.root_body!r} must carry the model's first (free) joint")
+        sub = {self.root_id}
+        for b in range(self.root_id + 1, model.nbody):
+            if int(model.body_parentid[b]) in sub:
+                sub.add(b)
+        self.bodies = np.array(sorted(sub), dtype=int)
+        joints = [j for j in range(model.njnt) if int(model.jnt_bodyid[j]) in sub and jtype[j] != _FREE]
+        parts: list[str] = []
+        groups: list[list[int]] = []  # dof indices per limit group (ball: 3 dofs, hinge: 1)
+        names: list[str] = []
+        self.nv_h = 6
+        for j in joints:
+            nm = model.joint(j).name
+            adr = int(model.jnt_dofadr[j])
+            part = nm[:-2] if nm[-2:] in ("_x", "_y", "_z") else nm
+            if part not in parts:
+                parts.append(part)
+            if jtype[j] == _BALL:
+                groups.append([adr, adr + 1, adr + 2])
+                names += [f"{nm}[{k}]" for k in range(3)]
+            else:
+                groups.append([adr])
+                names.append(nm)
+            self.nv_h = max(self.nv_h, adr + len(groups[-1]))
+        self.dofs = np.array([d for g in groups for d in g], dtype=int)
+        self.dof_names = tuple(names)
+        self.part_names = tuple(parts)
+
+        def limit(part: str) -> float:
+            base = part.removeprefix("left_").removeprefix("right_")
+            return float(cfg.torque_limits_n_m.get(part, cfg.torque_limits_n_m.get(base, cfg.default_torque_limit_n_m)))
+
+        self.part_limit = np.array([limit(p) for p in parts])
+        # per group: its dofs (positions inside self.dofs), its part index, whether it is a ball
+        pos = 0
+        self.groups: list[tuple[np.ndarray, int, bool]] = []
+        for j, g in zip(joints, groups):
+            nm = model.joint(j).name
+            part = nm[:-2] if nm[-2:] in ("_x", "_y", "_z") else nm
+            self.groups.append((np.arange(pos, pos + len(g)), parts.index(part), len(g) == 3))
+            pos += len(g)
+        self.ball_groups = [g for g in self.groups if g[2]]
+        self.hinge_groups = [g for g in self.groups if not g[2]]
+        self.dof_limit = np.concatenate([np.full(len(g[0]), self.part_limit[g[1]]) for g in self.groups]) if self.groups else np.zeros(0)
+        self.ball_cols = np.array([g[0] for g in self.ball_groups], dtype=int).reshape(-1, 3)
+        self.ball_part = np.array([g[1] for g in self.ball_groups], dtype=int)
+        self.hinge_cols = np.array([g[0][0] for g in self.hinge_groups], dtype=int)
+        self.hinge_part = np.array([g[1] for g in self.hinge_groups], dtype=int)
+
+    def gains(self, model: mujoco.MjModel, cfg: TrackingControlConfig) -> tuple[np.ndarray, np.ndarray]:
+        """Per actuated dof ``(kp N m/rad, kd N m s/rad)``: mass-scaled stiffness per part."""
+        mass = float(model.body_subtreemass[self.root_id])
+        table = cfg.joint_kp_n_m_per_rad_per_kg
+
+        def per_kg(part: str) -> float:
+            base = part.removeprefix("left_").removeprefix("right_")
+            return float(table.get(part, table.get(base, cfg.default_joint_kp_n_m_per_rad_per_kg)))
+
+        kp_part = np.array([per_kg(p) * mass for p in self.part_names])
+        kp = np.concatenate([np.full(len(g[0]), kp_part[g[1]]) for g in self.groups]) if self.groups else np.zeros(0)
+        return kp, cfg.joint_kd_s * kp
+
+    def clip(self, tau: np.ndarray, sat: np.ndarray) -> np.ndarray:
+        """``tau`` (n_dof) clipped to the limits (ball joints by norm); marks clipped parts in ``sat``."""
+        if len(self.ball_cols):
+            t3 = tau[self.ball_cols]
+            n = np.linalg.norm(t3, axis=1)
+            lim = self.part_limit[self.ball_part]
+            over = n > lim
+            if over.any():
+                tau[self.ball_cols[over]] = t3[over] * (lim[over] / n[over])[:, None]
+                sat[self.ball_part[over]] = 1.0
+        if len(self.hinge_cols):
+            lim = self.part_limit[self.hinge_part]
+            t1 = tau[self.hinge_cols]
+            over = np.abs(t1) > lim
+            if over.any():
+                tau[self.hinge_cols[over]] = np.sign(t1[over]) * lim[over]
+                sat[self.hinge_part[over]] = 1.0
+        return tau
+
+
+def _has_body(model: mujoco.MjModel, name: str) -> bool:
+    return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name) >= 0
+
+
+def _full_mass(m: mujoco.MjModel, d: mujoco.MjData, out: np.ndarray) -> None:
+    """The dense mass matrix (MuJoCo 3.x ``mj_fullM(m, dst, qM)``, 4.x ``mj_fullM(m, d, dst)``)."""
+    try:
+        mujoco.mj_fullM(m, d, out)
+    except TypeError:
+        mujoco.mj_fullM(m, out, d.qM)
+
+
+def _clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
+    n = float(np.linalg.norm(v))
+    return v * (limit / n) if n > limit else v
+
+
+def _env_contacts(m: mujoco.MjModel, d: mujoco.MjData, info, margin: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Body-environment contacts of ``d`` closer than ``margin``: points, normals (into the
+    body), body ids, environment geom ids, distances."""
+    pts, nrm, part, envg, dist = [], [], [], [], []
+    for i in range(d.ncon):
+        c = d.contact[i]
+        g1, g2 = int(c.geom[0]), int(c.geom[1])
+        if info.env_geom[g1] and info.robot_geom[g2]:
+            rg, eg, sign = g2, g1, 1.0  # the frame normal points from geom1 to geom2
+        elif info.robot_geom[g1] and info.env_geom[g2]:
+            rg, eg, sign = g1, g2, -1.0
+        else:
+            continue
+        if c.dist >= margin:
+            continue
+        pts.append(np.array(c.pos))
+        nrm.append(sign * np.array(c.frame[:3]))
+        part.append(int(m.geom_bodyid[rg]))
+        envg.append(eg)
+        dist.append(float(c.dist))
+    if not pts:
+        return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, int), np.zeros(0, int), np.zeros(0)
+    return np.array(pts), np.array(nrm), np.array(part, int), np.array(envg, int), np.array(dist)
+
+
+def _cone_supply(m: mujoco.MjModel, d: mujoco.MjData, info, cfg: TrackingControlConfig, w: np.ndarray, weight: float, jacp: np.ndarray) -> np.ndarray:
+    """The part of the root wrench ``w`` (6,) that friction-cone forces at the current contacts
+    of ``d`` (MuJoCo's collision data, within the margin) can supply (NNLS, body-weight units)."""
+    pts, nrm, part, envg, dist = _env_contacts(m, d, info, cfg.contact_margin_m)
+    if not len(pts):
+        return np.zeros(6)
+    keep = np.array(prune_contacts(pts, part, envg, dist, cfg.max_contacts_per_pair), dtype=int)
+    if len(keep) > cfg.max_contacts:
+        keep = np.sort(keep[np.argsort(dist[keep], kind="stable")[: cfg.max_contacts]])
+    C = len(keep)
+    J = np.empty((C, 3, 6))
+    for j, ci in enumerate(keep):
+        mujoco.mj_jac(m, d, jacp, None, pts[ci], int(part[ci]))
+        J[j] = jacp[:, :6]
+    D = friction_pyramid(nrm[keep], cfg.mu, cfg.cone_facets)
+    A = np.einsum("cij,cki->jck", J, D).reshape(6, C * cfg.cone_facets)
+    n = A.shape[1]
+    lam, _ = nnls(np.vstack([A, math.sqrt(cfg.qp_reg) * np.eye(n)]), np.concatenate([w / weight, np.zeros(n)]), maxiter=50 * n)
+    return weight * (A @ lam)
+
+
+def reference_feedforward(
+    model: mujoco.MjModel, ref: np.ndarray, v_ref: np.ndarray, a_ref: np.ndarray, fps: float, cfg: TrackingControlConfig
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Inverse dynamics of the reference with friction-cone contact forces.
+
+    Per frame: ``tau = mj_inverse(q_ref, v_ref, a_ref)`` (constraints off), the reference's
+    body-environment contacts within ``contact_margin_m`` (those of the frames within half the
+    smoothing window too, as the ghost-force check pools them: the accelerations are smoothed over
+    it), forces ``f`` in the friction pyramids that best supply the root rows ``tau[:6]`` (the
+    problem of :mod:`lemo_phys.physics.contact_qp`, solved by NNLS), and the feed-forward
+    ``tau - J^T f``: joint rows are the joint torques the motion needs, root rows the residual no
+    contact can supply.
+
+    Returns:
+        ``tau_ff (T, nv)`` (N, N m), ``tau_id (T, nv)`` the inverse dynamics before the contact
+        forces, ``contact_force (T, 3)`` world sum of ``f`` (N) and
+        ``n_contacts (T,)``.
+    """
+    from lemo_phys.physics.checks.replay import odd_window
+
+    info = analyse_model(model)
+    m_col = copy.deepcopy(model)
+    m_col.geom_margin[info.robot_geom] = cfg.contact_margin_m
+    m_col.geom_margin[info.env_geom] = 0.0
+    m_col.geom_gap[:] = 0.0
+    m_inv = copy.deepcopy(model)
+    m_inv.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)
+    d_col, d_inv = mujoco.MjData(m_col), mujoco.MjData(m_inv)
+    T, nv = ref.shape[0], model.nv
+    weight = info.mass_kg * info.gravity_m_per_s2
+    raw = []
+    for t in range(T):
+        d_col.qpos[:] = ref[t]
+        mujoco.mj_fwdPosition(m_col, d_col)
+        raw.append(_env_contacts(m_col, d_col, info, cfg.contact_margin_m))
+    k = odd_window(cfg.smooth_window_s, fps, T) // 2
+    tau_ff = np.zeros((T, nv))
+    tau_id = np.zeros((T, nv))
+    f_tot = np.zeros((T, 3))
+    n_c = np.zeros(T, int)
+    jacp = np.zeros((3, nv))
+    sqrt_reg = math.sqrt(cfg.qp_reg)
+    for t in range(T):
+        d_inv.qpos[:], d_inv.qvel[:], d_inv.qacc[:] = ref[t], v_ref[t], a_ref[t]
+        mujoco.mj_inverse(m_inv, d_inv)
+        tau = d_inv.qfrc_inverse.copy()
+        tau_id[t] = tau
+        near = [raw[s] for s in range(max(0, t - k), min(T, t + k + 1)) if len(raw[s][0])]
+        if near:
+            pts, nrm, part, envg, dist = (np.concatenate([c[i] for c in near]) for i in range(5))
+            keep = np.array(prune_contacts(pts, part, envg, dist, cfg.max_contacts_per_pair), dtype=int)
+            if len(keep) > cfg.max_contacts:
+                keep = np.sort(keep[np.argsort(dist[keep], kind="stable")[: cfg.max_contacts]])
+            C = len(keep)
+            mujoco.mj_kinematics(m_inv, d_inv)
+            mujoco.mj_comPos(m_inv, d_inv)
+            J = np.empty((C, 3, nv))
+            for j, ci in enumerate(keep):
+                mujoco.mj_jac(m_inv, d_inv, jacp, None, pts[ci], int(part[ci]))
+                J[j] = jacp
+            D = friction_pyramid(nrm[keep], cfg.mu, cfg.cone_facets)  # (C, K, 3)
+            G = np.einsum("cin,cki->nck", J, D).reshape(nv, C * cfg.cone_facets)  # generalized force per edge
+            A = G[:6]
+            lam, _ = nnls(np.vstack([A, sqrt_reg * np.eye(A.shape[1])]), np.concatenate([tau[:6] / weight, np.zeros(A.shape[1])]),
+                          maxiter=50 * A.shape[1])  # fmt: skip
+            lam *= weight
+            tau -= G @ lam
+            f_tot[t] = np.einsum("ck,cki->i", lam.reshape(C, cfg.cone_facets), D)
+            n_c[t] = C
+        tau_ff[t] = tau
+    return tau_ff, tau_id, f_tot, n_c
+
+
+def track_motion(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config: TrackingControlConfig | None = None) -> TrackingResult:
+    """Track ``qpos`` in simulation: inverse-dynamics feed-forward, PD feedback on the joints,
+    a budgeted residual wrench on the root (module doc).
+
+    Args:
+        model: compiled world (humanoid first, then the scene; see
+            :func:`lemo_phys.physics.world.build_world`); not modified (a copy is used).
+        qpos: ``(T >= 3, nq_h)`` reference qpos of the humanoid (``nq_h <= model.nq``; the
+            humanoid's columns come first), root quaternion wxyz.
+        fps: frames per second of the reference.
+        config: gains, limits, budget, fall rules; None = :func:`default_config`.
+
+    Returns:
+        :class:`TrackingResult`.
+
+    Raises:
+        InputError: bad shapes, non-finite values, bad fps, a model without the root body.
+    """
+    cfg = config if config is not None else default_config()
+    qpos = np.asarray(qpos, dtype=np.float64)
+    if qpos.ndim != 2 or qpos.shape[0] < 3 or qpos.shape[1] > model.nq or qpos.shape[1] < 7:
+        raise InputError(f"qpos must be (T >= 3, 7 <= nq <= {model.nq}), got {qpos.shape}")
+    if not np.all(np.isfinite(qpos)):
+        raise InputError("qpos has non-finite values")
+    if not (math.isfinite(fps) and fps > 0):
+        raise InputError(f"fps must be positive and finite, got {fps}")
+    t_start = time.perf_counter()
+    base = copy.deepcopy(model)
+    if cfg.timestep_s > 0:
+        base.opt.timestep = cfg.timestep_s
+    substeps = max(1, int(round(1.0 / (fps * base.opt.timestep))))
+    base.opt.timestep = 1.0 / (fps * substeps)
+    act = _Actuated(base, cfg)
+    info = analyse_model(base)
+    T, nqh = qpos.shape
+    ref = np.tile(base.qpos0, (T, 1))
+    ref[:, :nqh] = qpos
+    v_ref, a_ref = finite_difference_qvel_qacc(base, ref, fps, cfg.smooth_window_s)
+    tau_ff, tau_id, f_ref, _ = reference_feedforward(base, ref, v_ref, a_ref, fps, cfg)
+    v_mid = np.zeros((T - 1, base.nv))
+    for t in range(T - 1):
+        mujoco.mj_differentiatePos(base, v_mid[t], 1.0 / fps, ref[t], ref[t + 1])
+    # the simulated model: joint damping kd (implicit, stable) on top of the model's own
+    m = copy.deepcopy(base)
+    kp_j, kd_j = act.gains(base, cfg)
+    m.dof_damping[act.dofs] += kd_j
+    # (no contact margin in the simulated model: a margin makes MuJoCo push at a distance)
+    body_ids = np.array([m.body(n).id for n in CANONICAL_JOINTS if _has_body(m, n)], dtype=int)
+    torso = m.body(cfg.torso_body).id if _has_body(m, cfg.torso_body) else act.root_id
+    root = act.root_id
+    d_ref = mujoco.MjData(m)
+    ref_pos = np.empty((T, len(body_ids), 3))
+    ref_h, ref_tilt = np.empty(T), np.empty(T)
+    for t in range(T):
+        d_ref.qpos[:] = ref[t]
+        mujoco.mj_kinematics(m, d_ref)
+        ref_pos[t] = d_ref.xpos[body_ids]
+        ref_h[t] = d_ref.xpos[root, 2] - cfg.floor_z_m
+        ref_tilt[t] = math.degrees(math.acos(max(-1.0, min(1.0, d_ref.xmat[torso][8]))))
+
+    weight = info.mass_kg * info.gravity_m_per_s2
+    nd, P, nv = len(act.dofs), len(act.part_names), m.nv
+    out_q = np.full((T, m.nq), np.nan)
+    err = np.full(T, np.nan)
+    tq = np.full((T, nd), np.nan)
+    sat = np.full((T, P), np.nan)
+    fc = np.full((T, 3), np.nan)
+    rf, rt = np.full((T, 3), np.nan), np.full((T, 3), np.nan)
+    req = np.full(T, np.nan)
+    height, tilt = np.full(T, np.nan), np.full(T, np.nan)
+    data = mujoco.MjData(m)
+    data.qpos[:] = ref[0]
+    data.qvel[:] = v_ref[0]
+    mujoco.mj_forward(m, data)
+    cforce = np.zeros(6)
+    jacp = np.zeros((3, nv))
+    q_tgt = np.empty(m.nq)
+    e = np.empty(nv)
+    M = np.zeros((nv, nv))
+    fall_frame, fall_reason = None, None
+    max_f = cfg.max_residual_force_m_g * weight
+    max_t = cfg.max_residual_torque_m_g_m * weight
+    kp_r = np.array([cfg.kp_root_per_s2] * 6)
+    kd_r = np.array([cfg.kd_root_per_s] * 6)
+
+    def record(t: int) -> None:
+        out_q[t] = data.qpos
+        err[t] = float(np.linalg.norm(data.xpos[body_ids] - ref_pos[t], axis=1).mean())
+        height[t] = data.xpos[root, 2] - cfg.floor_z_m
+        tilt[t] = math.degrees(math.acos(max(-1.0, min(1.0, data.xmat[torso][8]))))
+
+    record(0)
+    for t in range(T - 1):
+        acc = np.zeros(nd)
+        acc_sat = np.zeros(P)
+        acc_fc, acc_rf, acc_rt = np.zeros(3), np.zeros(3), np.zeros(3)
+        acc_req = 0.0
+        _full_mass(m, data, M)
+        M_root = M[:6, :6].copy()  # the root block: the residual's feedback acts through it
+        for s in range(substeps):
+            alpha = (s + 1) / substeps  # control towards the reference at the end of this step
+            q_tgt[:] = ref[t]
+            mujoco.mj_integratePos(m, q_tgt, v_mid[t], alpha / fps)
+            vr = (1.0 - alpha) * v_ref[t] + alpha * v_ref[t + 1]
+            ff = (1.0 - alpha) * tau_ff[t] + alpha * tau_ff[t + 1]
+            mujoco.mj_differentiatePos(m, e, 1.0, data.qpos, q_tgt)
+            # joints: feed-forward + stiffness + the kd * v_ref half of the damping (the
+            # -kd * v half acts through the model's joint damping, implicitly)
+            tj = ff[act.dofs] + kp_j * e[act.dofs] + kd_j * vr[act.dofs]
+            step_sat = np.zeros(P)
+            tj = act.clip(tj, step_sat)
+            # root: the wrench the reference needs plus PD feedback through the root inertia;
+            # the friction cones of the current contacts supply what they can, the rest is residual
+            fb = M_root @ (kp_r * e[:6] + kd_r * (vr[:6] - data.qvel[:6]))
+            if cfg.residual_from_sim_contacts:
+                w = (1.0 - alpha) * tau_id[t, :6] + alpha * tau_id[t + 1, :6] + fb
+                w = w - _cone_supply(m, data, info, cfg, w, weight, jacp)
+            else:
+                w = ff[:6] + fb
+            acc_req += float(np.linalg.norm(w[:3])) / weight
+            res_f = _clip_norm(w[:3], max_f)
+            res_t = _clip_norm(w[3:6], max_t)
+            data.qfrc_applied[:] = 0.0
+            data.qfrc_applied[:3] = res_f
+            data.qfrc_applied[3:6] = res_t
+            data.qfrc_applied[act.dofs] = tj
+            mujoco.mj_step(m, data)
+            for i in range(data.ncon):  # MuJoCo's contact forces on the body (world frame)
+                c = data.contact[i]
+                if c.efc_address < 0:
+                    continue
+                g1, g2 = int(c.geom[0]), int(c.geom[1])
+                sign = 1.0 if info.env_geom[g1] and info.robot_geom[g2] else -1.0 if info.robot_geom[g1] and info.env_geom[g2] else 0.0
+                if sign:
+                    mujoco.mj_contactForce(m, data, i, cforce)
+                    acc_fc += sign * (np.asarray(c.frame).reshape(3, 3).T @ cforce[:3])
+            acc += tj
+            acc_sat += step_sat
+            acc_rf += res_f
+            acc_rt += res_t
+        tq[t], sat[t], fc[t] = acc / substeps, acc_sat / substeps, acc_fc / substeps
+        rf[t], rt[t], req[t] = acc_rf / substeps, acc_rt / substeps, acc_req / substeps
+        mujoco.mj_kinematics(m, data)
+        record(t + 1)
+        if not np.all(np.isfinite(data.qpos)):
+            fall_frame, fall_reason = t + 1, "unstable"
+        elif height[t + 1] < cfg.fall_height_fraction * ref_h[t + 1]:
+            fall_frame, fall_reason = t + 1, "height"
+        elif tilt[t + 1] - ref_tilt[t + 1] > cfg.fall_tilt_deg:
+            fall_frame, fall_reason = t + 1, "tilt"
+        elif err[t + 1] > cfg.lost_error_m:
+            fall_frame, fall_reason = t + 1, "lost"
+        if fall_frame is not None and cfg.stop_on_fall:
+            break
+    if fall_frame is None or not cfg.stop_on_fall:  # the last frame holds the last control
+        for arr in (tq, sat, fc, rf, rt, req):
+            arr[T - 1] = arr[T - 2]
+    seconds = time.perf_counter() - t_start
+    res = TrackingResult(
+        qpos=out_q[:, :nqh], joint_error_m=err, joint_torques_n_m=tq, dof_names=act.dof_names, part_names=act.part_names,
+        torque_limit_n_m=act.part_limit.copy(), saturation=sat, contact_force_n=fc, contact_force_qp_n=f_ref,
+        residual_force_n=rf, residual_torque_n_m=rt, residual_force_m_g=np.linalg.norm(rf, axis=1) / weight,
+        residual_torque_m_g_m=np.linalg.norm(rt, axis=1) / weight, required_residual_force_m_g=req,
+        feedforward_residual_force_m_g=np.linalg.norm(tau_ff[:, :3], axis=1) / weight,
+        root_height_m=height, torso_tilt_deg=tilt, fall_frame=fall_frame,
+        time_to_fall_s=None if fall_frame is None else fall_frame / float(fps), fall_reason=fall_reason,
+        mass_kg=info.mass_kg, fps=float(fps), seconds=seconds, n_substeps=substeps, config=cfg,
+    )  # fmt: skip
+    log.info("tracking of %d frames (%d steps/frame) in %.2f s: %s, median residual %.3f m g", T, substeps, seconds,
+             f"fell at {res.time_to_fall_s:.2f} s ({fall_reason})" if res.fell else "no fall", float(np.nanmedian(res.residual_force_m_g)))  # fmt: skip
+    return res
+
+
+def write_simulated_npz(path: str | Path, humanoid, result: TrackingResult, body=None, floor_z: float = 0.0) -> Path:
+    """Write the trajectory the simulated body performed as a motion npz (``simulated.npz``).
+
+    The project's motion format (:func:`lemo_phys.io.amass.write_motion_npz`: AMASS-style
+    body-model parameters, axis-angle poses in radians, ``trans`` in metres, world z-up; with
+    ``body`` also joints, markers and foot contacts) from the simulated qpos
+    (:func:`lemo_phys.physics.qpos.qpos_to_motion`; the qpos root quaternion is wxyz). Frames
+    after a fall (NaN) are left out.
+
+    Args:
+        path: output file (``.npz``).
+        humanoid: the :class:`lemo_phys.physics.humanoid.Humanoid` the world was built from.
+        result: from :func:`track_motion`.
+        body: the body model (for joints/markers/contacts), or None (parameters only).
+        floor_z: floor height, m.
+    """
+    from lemo_phys.io.amass import write_motion_npz
+    from lemo_phys.physics.qpos import qpos_to_motion
+
+    q = result.qpos[:, : humanoid.nq]
+    n = result.valid_frames()
+    if n < 1:
+        raise InputError("the tracking result has no simulated frame to write")
+    motion = qpos_to_motion(humanoid, q[:n], result.fps, body, floor_z=floor_z)
+    return write_motion_npz(path, motion)
