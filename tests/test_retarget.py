@@ -19,7 +19,8 @@ from lemo_phys.io.amass import AmassMotion, write_motion_npz
 from lemo_phys.paths import PACKAGE_DATA_DIR
 from lemo_phys.retarget.contacts import ContactConfig, close_gaps, contact_runs, flat_surface, foot_geometry, plant_feet
 from lemo_phys.retarget.export import csv_header, wxyz_to_xyzw
-from lemo_phys.retarget.ik import _log_so3, smooth_qpos
+from lemo_phys.body.rotations import log_so3
+from lemo_phys.retarget.ik import smooth_qpos
 from lemo_phys.retarget.pipeline import RetargetConfig, retarget_motion
 from lemo_phys.retarget.robots import load_robot, load_robot_config, shipped_robots
 from lemo_phys.retarget.scaling import fit_scaling, scale_joints
@@ -75,7 +76,7 @@ def test_log_so3_matches_mujoco():
         mujoco.mju_axisAngle2Quat(q, w / np.linalg.norm(w), np.linalg.norm(w))
         mujoco.mju_quat2Mat(m, q)
         R[i] = m.reshape(3, 3)
-    np.testing.assert_allclose(_log_so3(R), v, atol=1e-6)
+    np.testing.assert_allclose(log_so3(R), v, atol=1e-6)
 
 
 def test_smooth_keeps_unit_quaternions_and_sign():

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import abc
 from dataclasses import dataclass, field, fields
-from typing import Sequence
+from typing import Iterator, Sequence
 
 import numpy as np
 import torch
@@ -191,31 +191,65 @@ def check_vertex_ids(vertex_ids: torch.Tensor | np.ndarray | None, num_vertices:
     return ids
 
 
+#: Frames posed per forward pass by :func:`pose_motion` unless a caller asks otherwise: large
+#: enough that the per-call overhead is small (joints of 256 frames pose as fast as 512),
+#: small enough that all vertices of a chunk stay within a few hundred MB (Anny: 256 frames x
+#: 13718 vertices). It changes the result by float32 rounding at most (~1e-7 m; none at all
+#: for the chunk sizes 16-512 measured on Anny).
+POSE_CHUNK_FRAMES = 256
+
+
 def pose_motion(
     model: BodyModel,
     params: BodyParams,
     vertex_ids: np.ndarray | None = None,
     all_vertices: bool = False,
     markers: Sequence[str] | None = None,
-    chunk: int = 64,
+    chunk: int = POSE_CHUNK_FRAMES,
+    dtype: type[np.floating] | np.dtype = np.float64,
 ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
     """Pose ``params`` without gradients, ``chunk`` frames at a time (bounded memory on long motions).
 
-    Returns ``joints (T, 22, 3)``, vertices ``(T, N, 3)`` (all with ``all_vertices``, the
-    ``vertex_ids`` subset, or None) and ``markers (T, M, 3)`` (or None), float64 metres.
+    The one chunked body-model evaluator of lemo-phys: every stage that needs the posed body of
+    a whole motion (not its gradients) calls this. Returns ``joints (T, 22, 3)``, vertices
+    ``(T, N, 3)`` (all with ``all_vertices``, the ``vertex_ids`` subset, or None) and
+    ``markers (T, M, 3)`` (or None), metres, as ``dtype`` arrays (float64 by default; float32
+    gives the model's own float32 output unchanged and half the memory).
     """
     joints, verts, marks = [], [], []
-    want_v = all_vertices or vertex_ids is not None
-    with torch.no_grad():
-        for s in range(0, params.num_frames, chunk):
-            out = model(params.slice(s, s + chunk), vertex_ids=None if all_vertices else vertex_ids, return_vertices=want_v, markers=markers)
-            joints.append(out.joints.double().numpy())
-            if want_v:
-                verts.append(out.vertices.double().numpy())
-            if markers is not None:
-                marks.append(out.markers.double().numpy())
+    for _, j, v, m in pose_chunks(model, params, vertex_ids, all_vertices, markers, chunk, dtype):
+        joints.append(j)
+        verts.append(v)
+        marks.append(m)
     return (
         np.concatenate(joints),
-        np.concatenate(verts) if want_v else None,
-        np.concatenate(marks) if markers is not None else None,
+        np.concatenate(verts) if verts[0] is not None else None,
+        np.concatenate(marks) if marks[0] is not None else None,
     )
+
+
+def pose_chunks(
+    model: BodyModel,
+    params: BodyParams,
+    vertex_ids: np.ndarray | None = None,
+    all_vertices: bool = False,
+    markers: Sequence[str] | None = None,
+    chunk: int = POSE_CHUNK_FRAMES,
+    dtype: type[np.floating] | np.dtype = np.float64,
+) -> Iterator[tuple[int, np.ndarray, np.ndarray | None, np.ndarray | None]]:
+    """:func:`pose_motion` one chunk at a time, for consumers that stream (all vertices of a
+    long motion need not be held at once): yields ``(start frame, joints, vertices, markers)``."""
+    if chunk < 1:
+        raise ValueError(f"chunk must be >= 1, got {chunk}")
+    if params.num_frames < 1:
+        raise ValueError("pose_motion needs at least one frame")
+    out_dtype = torch.from_numpy(np.zeros(0, dtype=dtype)).dtype
+    want_v = all_vertices or vertex_ids is not None
+
+    def arr(x: torch.Tensor) -> np.ndarray:
+        return x.detach().cpu().to(out_dtype).numpy()
+
+    for s in range(0, params.num_frames, chunk):
+        with torch.no_grad():
+            out = model(params.slice(s, s + chunk), vertex_ids=None if all_vertices else vertex_ids, return_vertices=want_v, markers=markers)
+        yield s, arr(out.joints), arr(out.vertices) if want_v else None, arr(out.markers) if markers is not None else None

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from lemo_phys.body.markers import SSM2_67, SSM2_81
-from lemo_phys.body.model import BodyModel, BodyOutput, BodyParams
+from lemo_phys.body.model import POSE_CHUNK_FRAMES, BodyModel, BodyOutput, BodyParams, pose_motion
 from lemo_phys.io.camera import CameraIntrinsics, KinectCalibration, invert_rigid
 from lemo_phys.io.keypoints import BODY25_NAMES
 from lemo_phys.io.body25 import body25_sources
@@ -186,10 +186,6 @@ def in_person_mask(p_world: np.ndarray, masks: np.ndarray, downsample: int, proj
     return out
 
 
-def full_vertices(model: BodyModel, params: BodyParams, chunk: int = 128) -> np.ndarray:
-    """``(T, V, 3)`` all vertices without gradients (chunked), float32."""
-    out = []
-    with torch.no_grad():
-        for s in range(0, params.num_frames, chunk):
-            out.append(model(params.slice(s, s + chunk).detach()).vertices.float().numpy())
-    return np.concatenate(out)
+def full_vertices(model: BodyModel, params: BodyParams, chunk: int = POSE_CHUNK_FRAMES) -> np.ndarray:
+    """``(T, V, 3)`` all vertices without gradients (chunked by :func:`pose_motion`), float32."""
+    return pose_motion(model, params, all_vertices=True, chunk=chunk, dtype=np.float32)[1]

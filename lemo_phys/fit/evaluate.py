@@ -34,7 +34,7 @@ import numpy as np
 import torch
 
 from lemo_phys.fit import metrics as M
-from lemo_phys.body.model import BodyModel
+from lemo_phys.body.model import BodyModel, pose_chunks, pose_motion
 from lemo_phys.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -198,24 +198,19 @@ def _posed(body: BodyModel, motion, chunk: int):
         idx = {n: i for i, n in enumerate(motion.marker_names)}
         markers = markers[:, [idx[n] for n in body.marker_names]] if all(n in idx for n in body.marker_names) else None
     if joints is None or markers is None:
-        js, ms = [], []
-        with torch.no_grad():
-            for s in range(0, params.num_frames, chunk):
-                out = body(params.slice(s, s + chunk), return_vertices=False, markers=body.marker_names)
-                js.append(out.joints.double().numpy())
-                ms.append(out.markers.double().numpy())
-        joints = np.concatenate(js) if joints is None else joints
-        markers = np.concatenate(ms) if markers is None else markers
+        js, _, ms = pose_motion(body, params, markers=body.marker_names, chunk=chunk)
+        joints = js if joints is None else joints
+        markers = ms if markers is None else markers
 
     stored = motion.extras.get("vertices") if motion.extras else None
 
     def vertex_chunks():
+        if stored is None:
+            for s, _, verts, _ in pose_chunks(body, params, all_vertices=True, chunk=chunk):
+                yield s, verts
+            return
         for s in range(0, params.num_frames, chunk):
-            if stored is not None:
-                yield s, np.asarray(stored[s : s + chunk], dtype=np.float64)
-            else:
-                with torch.no_grad():
-                    yield s, body(params.slice(s, s + chunk)).vertices.double().numpy()
+            yield s, np.asarray(stored[s : s + chunk], dtype=np.float64)
 
     return np.asarray(joints, np.float64), np.asarray(markers, np.float64), vertex_chunks
 
@@ -262,8 +257,7 @@ def evaluate_motion(
             sel = torch.as_tensor(fidx[s : s + len(verts)])
             p = gt_params
             sub = type(p)(p.global_orient[sel], p.transl[sel], p.body_pose[sel], p.betas if p.betas.shape[0] == 1 else p.betas[sel])
-            with torch.no_grad():
-                gv = body(sub).vertices.double().numpy()
+            gv = pose_motion(body, sub, all_vertices=True, chunk=len(verts))[1]
             pve_sum += float(np.linalg.norm(verts - gv, axis=-1).mean(axis=1).sum())
             pve_n += len(verts)
     if scene is not None:

@@ -2,7 +2,7 @@
 
 * body-model parameters -> record: :func:`params_motion` (parameters only),
   :func:`body_motion` (plus joints, LEMO markers and foot contacts);
-* record -> body-model parameters: :func:`motion_params`;
+* record -> body-model parameters: :func:`motion_params` (checks in :func:`motion_poses`);
 * record -> MuJoCo qpos and back: :mod:`lemo_phys.physics.qpos`;
 * a frame range of a record: :func:`slice_motion`.
 
@@ -18,11 +18,9 @@ import torch
 
 from lemo_phys.body.contacts import foot_contact_labels
 from lemo_phys.body.markers import FOOT_CONTACT_MARKERS, SSM2_81
-from lemo_phys.body.model import CANONICAL_JOINTS, BodyModel, BodyParams
+from lemo_phys.body.model import CANONICAL_JOINTS, BodyModel, BodyParams, pose_motion
 from lemo_phys.errors import InputError
 from lemo_phys.io.amass import AmassMotion
-
-CHUNK_FRAMES = 512
 
 
 def params_motion(
@@ -47,26 +45,51 @@ def params_motion(
 def body_motion(model: BodyModel, params: BodyParams, fps: float, floor_z: float = 0.0, gender: str = "neutral") -> AmassMotion:
     """The AMASS-style record of ``params``: parameters plus joints ``(T, 22, 3)``, the 81
     LEMO markers ``(T, 81, 3)`` and LEMO's four foot-contact labels ``(T, 4)`` (rule in
-    :mod:`lemo_phys.body.contacts`, floor at ``floor_z`` metres). Evaluated in chunks of
-    :data:`CHUNK_FRAMES` frames so long clips use bounded memory.
+    :mod:`lemo_phys.body.contacts`, floor at ``floor_z`` metres), posed by
+    :func:`~lemo_phys.body.model.pose_motion` (chunked, bounded memory on long clips).
     """
-    markers, joints = [], []
-    with torch.no_grad():
-        for s in range(0, params.num_frames, CHUNK_FRAMES):
-            out = model(params.slice(s, s + CHUNK_FRAMES), return_vertices=False, markers=SSM2_81)
-            markers.append(out.markers.numpy())
-            joints.append(out.joints.numpy())
-    markers_np = np.concatenate(markers)
+    joints, _, markers_np = pose_motion(model, params, markers=SSM2_81, dtype=np.float32)
     foot = markers_np[:, [SSM2_81.index(n) for n in FOOT_CONTACT_MARKERS]]
     return replace(
         params_motion(params, fps, model.name, tuple(model.joint_names), gender),
-        markers=markers_np.astype(np.float32),
+        markers=markers_np,
         marker_names=tuple(SSM2_81),
-        joints=np.concatenate(joints).astype(np.float32),
+        joints=joints,
         joint_positions_names=tuple(CANONICAL_JOINTS),
         contacts=foot_contact_labels(foot, fps, floor_z=floor_z),
         contact_names=tuple(FOOT_CONTACT_MARKERS),
     )
+
+
+def motion_poses(
+    motion: AmassMotion, body_model: str, joint_names: tuple[str, ...], num_betas: int | None = None, remedy: str = ""
+) -> np.ndarray:
+    """``(T, J, 3)`` float64 axis-angle poses of ``motion`` in ``joint_names`` order, after
+    checking that the record fits a ``body_model`` body (the one check shared by
+    :func:`motion_params` and :func:`lemo_phys.physics.qpos.motion_to_qpos`).
+
+    The motion's joints are matched by name (a file may list them in another order, or carry
+    extra joints); every one of ``joint_names`` needs a rotation, and with ``num_betas`` the
+    shape vector must have that length. Raises :class:`InputError` naming the file
+    (``motion.source``) and the offending key; ``remedy`` is appended to the body-model message.
+    Shapes and finite values are checked when the record is built (:class:`AmassMotion`).
+    """
+    what = motion.source or "motion"
+    if motion.body_model != body_model:
+        raise InputError(f"{what}: key 'body_model' is {motion.body_model!r}, expected {body_model!r}{remedy}")
+    names = tuple(motion.joint_names)
+    missing = [n for n in joint_names if n not in names]
+    if missing:
+        raise InputError(f"{what}: key 'poses' has no rotation for the {body_model} model's joints {missing}")
+    if num_betas is not None:
+        n = np.asarray(motion.betas).size
+        if n != num_betas:
+            raise InputError(f"{what}: key 'betas' has {n} betas, the {body_model} model needs {num_betas}")
+    T = motion.n_frames
+    poses = np.asarray(motion.poses, dtype=np.float64).reshape(T, len(names), 3)
+    if names != tuple(joint_names):
+        poses = poses[:, [names.index(n) for n in joint_names]]
+    return poses
 
 
 def motion_params(motion: AmassMotion, model: BodyModel, dtype: torch.dtype = torch.float32) -> BodyParams:
@@ -75,20 +98,8 @@ def motion_params(motion: AmassMotion, model: BodyModel, dtype: torch.dtype = to
     The motion's joints are matched to the model's by name (a file may list them in another
     order, or carry extra joints); every model joint needs a rotation.
     """
-    what = motion.source or "motion"
-    if motion.body_model != model.name:
-        raise InputError(f"{what}: body model is {motion.body_model!r}, expected {model.name!r}")
-    names = tuple(motion.joint_names)
-    missing = [n for n in model.joint_names if n not in names]
-    if missing:
-        raise InputError(f"{what}: no rotation for the {model.name} model's joints {missing}")
+    poses = motion_poses(motion, model.name, tuple(model.joint_names), model.num_betas)
     betas = np.asarray(motion.betas, dtype=np.float64).reshape(-1)
-    if betas.shape[0] != model.num_betas:
-        raise InputError(f"{what}: {betas.shape[0]} betas, the {model.name} model needs {model.num_betas}")
-    T = motion.n_frames
-    poses = np.asarray(motion.poses, dtype=np.float64).reshape(T, len(names), 3)
-    if names != tuple(model.joint_names):
-        poses = poses[:, [names.index(n) for n in model.joint_names]]
     return BodyParams(
         torch.as_tensor(np.ascontiguousarray(motion.root_orient), dtype=dtype),  # contiguous: optimisers view their grads flat
         torch.as_tensor(np.ascontiguousarray(motion.trans), dtype=dtype),

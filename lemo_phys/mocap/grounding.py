@@ -41,7 +41,8 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import torch
 
-from lemo_phys.body.model import BodyModel, BodyParams
+from lemo_phys.body.model import POSE_CHUNK_FRAMES, BodyModel, BodyParams, pose_motion
+from lemo_phys.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from lemo_phys.errors import ConfigError, InputError
 
 log = logging.getLogger(__name__)
@@ -133,15 +134,10 @@ def foot_sole_ids(model: BodyModel) -> tuple[np.ndarray, np.ndarray]:
     return model.marker_vertex_ids(("LHEE", "LTOE")), model.marker_vertex_ids(("RHEE", "RTOE"))
 
 
-def foot_sole_points(model: BodyModel, params: BodyParams, chunk: int = 512) -> tuple[np.ndarray, np.ndarray]:
+def foot_sole_points(model: BodyModel, params: BodyParams, chunk: int = POSE_CHUNK_FRAMES) -> tuple[np.ndarray, np.ndarray]:
     """``(T, N_left, 3)`` and ``(T, N_right, 3)`` sole points of ``params``, metres."""
     left, right = foot_sole_ids(model)
-    ids = np.concatenate([left, right])
-    out = []
-    with torch.no_grad():
-        for s in range(0, params.num_frames, chunk):
-            out.append(model(params.slice(s, s + chunk), vertex_ids=ids).vertices.double().numpy())
-    pts = np.concatenate(out)
+    pts = pose_motion(model, params, vertex_ids=np.concatenate([left, right]), chunk=chunk)[1]
     return pts[:, : len(left)], pts[:, len(left) :]
 
 
@@ -285,8 +281,6 @@ def fit_floor(left: np.ndarray, right: np.ndarray, fps: float, cfg: GroundingCon
 
 def _rotate_params(model: BodyModel, params: BodyParams, R: np.ndarray) -> None:
     """Rotate the whole clip by ``R`` (3, 3) about the world origin (``params`` in place)."""
-    from scipy.spatial.transform import Rotation
-
     rest = model.empty_params(1)
     rest.betas = params.betas[:1].detach().to(rest.betas.dtype)
     with torch.no_grad():
@@ -294,7 +288,7 @@ def _rotate_params(model: BodyModel, params: BodyParams, R: np.ndarray) -> None:
     trans = params.transl.detach().double().numpy()
     root = params.global_orient.detach().double().numpy()
     new_trans = (trans + j_rest) @ R.T - j_rest
-    new_root = (Rotation.from_matrix(R) * Rotation.from_rotvec(root)).as_rotvec()
+    new_root = matrix_to_axis_angle(R @ axis_angle_to_matrix(root))
     params.transl = torch.as_tensor(new_trans, dtype=params.transl.dtype)
     params.global_orient = torch.as_tensor(new_root, dtype=params.global_orient.dtype)
 
@@ -327,9 +321,7 @@ def ground_params(model: BodyModel, params: BodyParams, fps: float, cfg: Groundi
         n /= np.linalg.norm(n)
         axis = np.cross(n, [0.0, 0.0, 1.0])
         axis /= np.linalg.norm(axis)
-        from scipy.spatial.transform import Rotation
-
-        R = Rotation.from_rotvec(axis * math.acos(float(np.clip(n[2], -1.0, 1.0)))).as_matrix()
+        R = axis_angle_to_matrix(axis * math.acos(float(np.clip(n[2], -1.0, 1.0))))
         _rotate_params(model, params, R)
         left, right = foot_sole_points(model, params)
         fit = fit_floor(left, right, fps, cfg)  # level now; offset and drift in the new frame
@@ -400,8 +392,6 @@ def flatten_toes(model: BodyModel, params: BodyParams, floor_z: float = 0.0, ban
     Returns:
         the number of foot-frames changed.
     """
-    from scipy.spatial.transform import Rotation
-
     names = list(model.joint_names)
     need = [f"{s}_{j}" for s in ("left", "right") for j in ("hip", "knee", "ankle", "foot")]
     if not set(need) <= set(names):
@@ -415,7 +405,7 @@ def flatten_toes(model: BodyModel, params: BodyParams, floor_z: float = 0.0, ban
     rest_j = out0.joints[0].double().numpy()  # canonical joints: 0 pelvis, 7/8 ankles, 10/11 feet
     T = params.num_frames
     pose = params.body_pose.detach().double().numpy().copy()  # (T, J, 3)
-    root = Rotation.from_rotvec(params.global_orient.detach().double().numpy())
+    root = axis_angle_to_matrix(params.global_orient.detach().double().numpy())  # (T, 3, 3)
     tips, d0s = [], []
     for side, ids, (ja, jf) in (("left", left_ids, (7, 10)), ("right", right_ids, (8, 11))):
         v = rest_v[: len(left_ids)] if side == "left" else rest_v[len(left_ids) :]
@@ -425,21 +415,17 @@ def flatten_toes(model: BodyModel, params: BodyParams, floor_z: float = 0.0, ban
         k = int(np.argmax((v - rest_j[jf]) @ fwd))
         tips.append(int(ids[k]))
         d0s.append(v[k] - rest_j[jf])
-    with torch.no_grad():
-        tip_z = []
-        for s in range(0, T, 512):
-            tip_z.append(model(params.slice(s, s + 512), vertex_ids=np.array(tips)).vertices[..., 2].double().numpy())
-    tip_z = np.concatenate(tip_z)  # (T, 2)
+    tip_z = pose_motion(model, params, vertex_ids=np.array(tips))[1][..., 2]  # (T, 2)
     changed = 0
     for f, side in enumerate(("left", "right")):
         d0 = d0s[f]
         el0 = math.asin(float(np.clip(d0[2] / np.linalg.norm(d0), -1.0, 1.0)))
         G = root
         for j in ("hip", "knee", "ankle"):
-            G = G * Rotation.from_rotvec(pose[:, names.index(f"{side}_{j}")])
+            G = G @ axis_angle_to_matrix(pose[:, names.index(f"{side}_{j}")])
         ti = names.index(f"{side}_foot")
-        Rt = Rotation.from_rotvec(pose[:, ti])
-        d = (G * Rt).apply(d0)  # (T, 3) posed toe segment
+        Rt = axis_angle_to_matrix(pose[:, ti])
+        d = (G @ Rt) @ d0  # (T, 3) posed toe segment
         el = np.arcsin(np.clip(d[:, 2] / np.linalg.norm(d, axis=1), -1.0, 1.0))
         w = np.clip((floor_z + band_m - tip_z[:, f]) / band_m, 0.0, 1.0)
         lift = np.where(el < el0, (el0 - el) * w, 0.0)
@@ -450,10 +436,9 @@ def flatten_toes(model: BodyModel, params: BodyParams, floor_z: float = 0.0, ban
         horiz[:, 2] = 0.0
         axis = np.cross(horiz, [0.0, 0.0, 1.0])  # turning about it raises the segment
         axis /= np.maximum(np.linalg.norm(axis, axis=1, keepdims=True), 1e-9)
-        Rfix = Rotation.from_rotvec(axis * lift[idx, None])
+        Rfix = axis_angle_to_matrix(axis * lift[idx, None])
         Gi = G[idx]
-        new = Gi.inv() * Rfix * Gi * Rt[idx]
-        pose[idx, ti] = new.as_rotvec()
+        pose[idx, ti] = matrix_to_axis_angle(Gi.transpose(0, 2, 1) @ Rfix @ Gi @ Rt[idx])
         changed += idx.size
     params.body_pose = torch.as_tensor(pose, dtype=params.body_pose.dtype)
     return changed

@@ -50,10 +50,10 @@ import numpy as np
 import torch
 import yaml
 from scipy.spatial import ConvexHull
-from scipy.spatial.transform import Rotation
 
 from lemo_phys.body.markers import SSM2_81
 from lemo_phys.body.model import CANONICAL_JOINTS, BodyModel
+from lemo_phys.body.rotations import euler_xyz_to_matrix, matrix_to_euler_xyz, matrix_to_quat_wxyz, quat_wxyz_to_matrix
 from lemo_phys.body.segmentation import part_names as segmentation_part_names
 from lemo_phys.body.segmentation import vertex_parts
 from lemo_phys.errors import ConfigError, InputError
@@ -208,9 +208,9 @@ class Humanoid:
         for j, name in enumerate(self.actuated_parts):
             cols = qpos[:, self.qpos_slices[name]]
             if self.config.joints == "ball":
-                out[:, j] = Rotation.from_quat(cols[:, [1, 2, 3, 0]]).as_matrix()  # wxyz -> scipy xyzw
+                out[:, j] = quat_wxyz_to_matrix(cols)
             else:
-                out[:, j] = Rotation.from_euler("XYZ", cols).as_matrix()
+                out[:, j] = euler_xyz_to_matrix(cols)
         return out
 
     def root_pose(self, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -260,7 +260,7 @@ def _fit_box(points: np.ndarray, mode: str, quantiles: tuple[float, float], flat
         lo[2] = local[:, 2].min()
     half = np.maximum((hi - lo) / 2.0, 0.005)
     centre = R @ ((hi + lo) / 2.0)
-    quat = Rotation.from_matrix(R).as_quat()[[3, 0, 1, 2]]  # scipy xyzw -> wxyz
+    quat = matrix_to_quat_wxyz(R)
     return centre, half, quat
 
 
@@ -575,8 +575,7 @@ def joint_limit_violations(humanoid: Humanoid, qpos: np.ndarray, limits: dict[st
         qpos2 = _as_qpos(qpos, humanoid.nq)
         angles = np.stack([qpos2[:, humanoid.qpos_slices[n]] for n in humanoid.actuated_parts], axis=1)
     else:
-        T, J = R.shape[:2]
-        angles = Rotation.from_matrix(R.reshape(-1, 3, 3)).as_euler("XYZ").reshape(T, J, 3)
+        angles = matrix_to_euler_xyz(R)
     angles = np.degrees(angles)
     names = tuple(n for n in humanoid.actuated_parts if n in table)
     idx = [humanoid.actuated_parts.index(n) for n in names]

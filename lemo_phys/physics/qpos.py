@@ -14,11 +14,12 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from scipy.spatial.transform import Rotation
 
 from lemo_phys.body.model import BodyModel, BodyParams
+from lemo_phys.body.rotations import axis_angle_to_matrix, axis_angle_to_quat_wxyz, matrix_to_axis_angle, matrix_to_euler_xyz, quat_wxyz_to_axis_angle
 from lemo_phys.errors import InputError
 from lemo_phys.io.amass import AmassMotion
+from lemo_phys.io.motion import body_motion, motion_poses, params_motion
 from lemo_phys.physics.humanoid import Humanoid, JointLimitReport, joint_limit_violations  # noqa: F401 (re-exported)
 
 __all__ = [
@@ -27,22 +28,19 @@ __all__ = [
 
 
 def _check_motion(humanoid: Humanoid, motion: AmassMotion) -> np.ndarray:
-    """``(T, 21, 3)`` poses of ``motion`` in the humanoid's part order."""
-    if motion.body_model != humanoid.body_model:
-        raise InputError(
-            f"motion was fitted with the {motion.body_model!r} body model but the humanoid is built from "
-            f"{humanoid.body_model!r}; rebuild the humanoid with build_humanoid(<{motion.body_model} model>, motion.betas)"
-        )
+    """``(T, 21, 3)`` poses of ``motion`` in the humanoid's part order (checked by
+    :func:`lemo_phys.io.motion.motion_poses`, plus the humanoid's own betas)."""
+    remedy = (
+        f" (the humanoid is built from the {humanoid.body_model!r} body model); rebuild the humanoid with "
+        f"build_humanoid(<{motion.body_model} model>, motion.betas)"
+    )
+    poses = motion_poses(motion, humanoid.body_model, tuple(humanoid.actuated_parts), remedy=remedy)
     betas = np.asarray(motion.betas, dtype=np.float64).reshape(-1)
     if betas.shape != humanoid.betas.shape or not np.allclose(betas, humanoid.betas, atol=1e-6):
-        raise InputError("motion betas differ from the humanoid's: build the humanoid with the motion's betas")
-    names = tuple(motion.joint_names)
-    missing = [n for n in humanoid.actuated_parts if n not in names]
-    if missing:
-        raise InputError(f"motion has no rotation for joints {missing}")
-    T = motion.n_frames
-    poses = np.asarray(motion.poses, dtype=np.float64).reshape(T, len(names), 3)
-    return poses[:, [names.index(n) for n in humanoid.actuated_parts]]
+        raise InputError(
+            f"{motion.source or 'motion'}: key 'betas' differs from the humanoid's: build the humanoid with the motion's betas"
+        )
+    return poses
 
 
 def params_to_qpos(humanoid: Humanoid, root_orient: np.ndarray, transl: np.ndarray, body_pose: np.ndarray) -> np.ndarray:
@@ -61,13 +59,11 @@ def params_to_qpos(humanoid: Humanoid, root_orient: np.ndarray, transl: np.ndarr
     body_pose = np.asarray(body_pose, dtype=np.float64).reshape(T, len(humanoid.actuated_parts), 3)
     qpos = np.zeros((T, humanoid.nq))
     qpos[:, 0:3] = transl + humanoid.rest_joints[0]
-    qpos[:, 3:7] = Rotation.from_rotvec(root_orient).as_quat()[:, [3, 0, 1, 2]]  # xyzw -> wxyz
+    qpos[:, 3:7] = axis_angle_to_quat_wxyz(root_orient)
+    ball = humanoid.config.joints == "ball"
+    local = axis_angle_to_quat_wxyz(body_pose) if ball else matrix_to_euler_xyz(axis_angle_to_matrix(body_pose))
     for j, name in enumerate(humanoid.actuated_parts):
-        rot = Rotation.from_rotvec(body_pose[:, j])
-        if humanoid.config.joints == "ball":
-            qpos[:, humanoid.qpos_slices[name]] = rot.as_quat()[:, [3, 0, 1, 2]]
-        else:
-            qpos[:, humanoid.qpos_slices[name]] = rot.as_euler("XYZ")
+        qpos[:, humanoid.qpos_slices[name]] = local[:, j]
     return qpos
 
 
@@ -91,10 +87,8 @@ def qpos_to_params(humanoid: Humanoid, qpos: np.ndarray, dtype: torch.dtype = to
     norm = np.linalg.norm(quat, axis=1, keepdims=True)
     if np.any(norm < 1e-9):
         raise InputError("qpos has a zero root quaternion")
-    root = Rotation.from_quat(quat[:, [1, 2, 3, 0]] / norm).as_rotvec()
-    R = humanoid.local_rotations(qpos)
-    T, J = R.shape[:2]
-    pose = Rotation.from_matrix(R.reshape(-1, 3, 3)).as_rotvec().reshape(T, J, 3)
+    root = quat_wxyz_to_axis_angle(quat / norm)
+    pose = matrix_to_axis_angle(humanoid.local_rotations(qpos))
     transl = pos - humanoid.rest_joints[0]
     return BodyParams(
         torch.as_tensor(root, dtype=dtype),
@@ -115,9 +109,5 @@ def qpos_to_motion(humanoid: Humanoid, qpos: np.ndarray, fps: float, body: BodyM
     if body is not None:
         if body.name != humanoid.body_model:
             raise InputError(f"body model {body.name!r} differs from the humanoid's {humanoid.body_model!r}")
-        from lemo_phys.io.motion import body_motion
-
         return body_motion(body, params, fps, floor_z=floor_z)
-    from lemo_phys.io.motion import params_motion
-
     return params_motion(params, fps, humanoid.body_model, tuple(humanoid.actuated_parts))

@@ -22,6 +22,7 @@ import mujoco
 import numpy as np
 from tqdm import tqdm
 
+from lemo_phys.body.rotations import log_so3
 from lemo_phys.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -120,7 +121,7 @@ class PointsTask(mink.Task):
             return e_pos
         R_cur = data.site_xmat[self.site_ids[self._rot_idx]].reshape(-1, 3, 3)
         R_err = R_cur @ np.transpose(self.rotations[self._rot_idx], (0, 2, 1))
-        return np.concatenate([e_pos, _log_so3(R_err).reshape(-1)])
+        return np.concatenate([e_pos, log_so3(R_err).reshape(-1)])
 
     def compute_jacobian(self, configuration: mink.Configuration) -> np.ndarray:
         model, data = configuration.model, configuration.data
@@ -133,16 +134,6 @@ class PointsTask(mink.Task):
             if i in rot_row:
                 J[rot_row[i] : rot_row[i] + 3] = self._jacr
         return J
-
-
-def _log_so3(R: np.ndarray) -> np.ndarray:
-    """Axis-angle vectors ``(N, 3)`` of rotations ``(N, 3, 3)``."""
-    tr = np.clip((np.trace(R, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
-    theta = np.arccos(tr)
-    v = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], axis=1)
-    s = np.sin(theta)
-    scale = np.where(s > 1e-6, theta / (2.0 * np.maximum(s, 1e-12)), 0.5)
-    return v * scale[:, None]
 
 
 class PenetrationTask(mink.Task):

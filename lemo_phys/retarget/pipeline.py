@@ -112,21 +112,14 @@ def human_joints(motion: AmassMotion, body=None) -> np.ndarray:
             return np.asarray(motion.joints[:, : len(CANONICAL_JOINTS)], np.float64)
         if set(CANONICAL_JOINTS) <= set(names):
             return np.asarray(motion.joints[:, [names.index(n) for n in CANONICAL_JOINTS]], np.float64)
-    import torch
-
     from lemo_phys.body import load_body_model
+    from lemo_phys.body.model import pose_motion
     from lemo_phys.io.motion import motion_params
 
     log.info("motion has no joint positions; computing them with the %s body model", motion.body_model)
     if body is None:
         body = load_body_model(motion.body_model or "anny")
-    T = len(motion.trans)
-    params = motion_params(motion, body)
-    out = []
-    with torch.no_grad():
-        for s in range(0, T, 256):
-            out.append(body(params.slice(s, s + 256), return_vertices=False).joints[:, : len(CANONICAL_JOINTS)].numpy())
-    return np.concatenate(out).astype(np.float64)
+    return pose_motion(body, motion_params(motion, body))[0][:, : len(CANONICAL_JOINTS)]
 
 
 def motion_contacts(motion: AmassMotion, T: int) -> tuple[np.ndarray, tuple[str, ...]]:

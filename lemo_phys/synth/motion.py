@@ -13,6 +13,7 @@ import torch
 
 from lemo_phys.body.markers import FOOT_CONTACT_MARKERS
 from lemo_phys.body.model import CANONICAL_JOINTS, BodyModel, BodyParams, pose_motion
+from lemo_phys.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from lemo_phys.errors import InputError
 from lemo_phys.io.amass import AmassMotion
 
@@ -140,8 +141,6 @@ def synthetic_walk(
     """
     if n_frames < 1:
         raise InputError(f"n_frames must be >= 1, got {n_frames}")
-    from scipy.spatial.transform import Rotation
-
     J = model.joint_names
     T = n_frames
     t = np.arange(T) / fps
@@ -164,9 +163,9 @@ def synthetic_walk(
     if "left_shoulder" in J:
         pose[:, J.index("left_shoulder")] = np.outer(np.full(T, -arm_drop_rad), fwd3) + np.outer(-0.3 * np.sin(phase), side)
         pose[:, J.index("right_shoulder")] = np.outer(np.full(T, arm_drop_rad), fwd3) + np.outer(0.3 * np.sin(phase), side)
-    Rh = Rotation.from_rotvec([0.0, 0.0, heading])
-    root = np.tile(Rh.as_rotvec(), (T, 1))
-    direction = Rh.apply(fwd3)
+    Rh = axis_angle_to_matrix([0.0, 0.0, heading])
+    root = np.tile(matrix_to_axis_angle(Rh), (T, 1))
+    direction = Rh @ fwd3
     trans = np.outer(t * speed_mps, direction)
     betas = model.default_betas().double().numpy()[0]
     params = BodyParams(

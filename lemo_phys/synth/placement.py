@@ -35,9 +35,9 @@ from dataclasses import asdict, dataclass, field
 from typing import Any, Literal
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from lemo_phys.body.model import CANONICAL_JOINTS, BodyModel
+from lemo_phys.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from lemo_phys.errors import ConfigError, InputError
 from lemo_phys.io.amass import AmassMotion
 from lemo_phys.scene.scene import Scene, SceneObject
@@ -163,7 +163,7 @@ def apply_placement(motion: AmassMotion, placement: Placement, model: BodyModel)
     t = placement.translation
     j_rest = root_rest_position(model, motion.betas)
     trans = (motion.trans + j_rest) @ R.T + t - j_rest
-    root = (Rotation.from_matrix(R) * Rotation.from_rotvec(motion.root_orient)).as_rotvec()
+    root = matrix_to_axis_angle(R @ axis_angle_to_matrix(motion.root_orient))
     return AmassMotion(
         trans=trans, root_orient=root, poses=motion.poses, betas=motion.betas, fps=motion.fps, gender=motion.gender,
         body_model=motion.body_model, joint_names=motion.joint_names,
