@@ -18,14 +18,11 @@ The names below are imported lazily, so ``import lemo_phys.synth`` stays cheap.
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from lemo_phys.utils.lazy import lazy_exports
 
 _EXPORTS: dict[str, str] = {
     "synthesize_recording": "lemo_phys.synth.recording",
     "plan_recording": "lemo_phys.synth.recording",
-    "load_gt": "lemo_phys.synth.recording",
-    "gt_vertices": "lemo_phys.synth.recording",
     "synthesize_suite": "lemo_phys.synth.suite",
     "SUITE": "lemo_phys.synth.suite",
     "contact_sheet_png": "lemo_phys.synth.contact_sheet",
@@ -39,7 +36,4 @@ _EXPORTS: dict[str, str] = {
 __all__ = sorted(_EXPORTS)
 
 
-def __getattr__(name: str) -> Any:
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(_EXPORTS[name]), name)
-    raise AttributeError(f"module 'lemo_phys.synth' has no attribute {name!r}")
+__getattr__, __dir__ = lazy_exports(__name__, globals(), _EXPORTS)

@@ -9,8 +9,7 @@ does for ``lemo-phys --help``) does not import torch through the fit pipeline.
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from lemo_phys.utils.lazy import lazy_exports
 
 _EXPORTS = {
     "BatchConfig": "lemo_phys.app.batch.worker",
@@ -25,13 +24,4 @@ _EXPORTS = {
 __all__ = sorted(_EXPORTS)
 
 
-def __getattr__(name: str) -> Any:
-    if name in _EXPORTS:
-        value = getattr(importlib.import_module(_EXPORTS[name]), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_EXPORTS))
+__getattr__, __dir__ = lazy_exports(__name__, globals(), _EXPORTS)
