@@ -266,7 +266,8 @@ def test_all_keyframes_hinges_hulls_and_free_joint(exported_all: tuple[Path, dic
 
 
 def test_export_mjcf_keyframes_option_is_validated() -> None:
-    from lemo_phys.physics import commands, world
+    from lemo_phys.app.commands import physics as commands
+    from lemo_phys.physics import world
 
     assert commands.KEYFRAME_MODES == world.KEYFRAME_MODES
     res = CliRunner().invoke(app, ["export-mjcf", "m.npz", "--out", "o", "--keyframes", "every"])

@@ -20,6 +20,7 @@ import numpy as np
 
 from lemo_phys.app.validate import check_motion_dtypes, check_motion_values
 from lemo_phys.body import load_body_model
+from lemo_phys.body.model import BodyModel
 from lemo_phys.errors import InputFileError, OptionError
 from lemo_phys.io.amass import AmassMotion, check_metres, read_amass, write_motion_npz
 from lemo_phys.io.gt import load_gt, motion_from_gt
@@ -117,11 +118,11 @@ def run_physics(
         scene = open_scene(scene_path)
         scene_mesh, floor_z = scene.mesh, scene.floor_z
     cfg = PipelineConfig(checks=replace(CheckConfig(), mu=mu), simulate=simulate)
-    bodies: dict[str, Any] = {}
+    bodies: dict[str, BodyModel] = {}
     worlds: dict[tuple, HumanWorld] = {}
     results: dict[str, CheckResult] = {}
 
-    def world_for(m: AmassMotion) -> tuple[Any, HumanWorld]:
+    def world_for(m: AmassMotion) -> tuple[BodyModel, HumanWorld]:
         body = bodies.get(m.body_model) or bodies.setdefault(m.body_model, load_body_model(m.body_model))
         key = (m.body_model, tuple(np.round(np.asarray(m.betas, float), 9)))
         if key not in worlds:

@@ -16,7 +16,7 @@ import torch
 
 from lemo_phys.body.markers import SSM2_67, SSM2_81
 from lemo_phys.body.model import POSE_CHUNK_FRAMES, BodyModel, BodyOutput, BodyParams, pose_motion
-from lemo_phys.io.camera import CameraIntrinsics, KinectCalibration, invert_rigid
+from lemo_phys.io.camera import CameraIntrinsics, KinectCalibration, PosedCamera
 from lemo_phys.io.keypoints import BODY25_NAMES
 from lemo_phys.io.body25 import body25_sources
 
@@ -98,28 +98,32 @@ def body25_points(out: BodyOutput, pts: FitPoints) -> torch.Tensor:
     return kp
 
 
+#: The fit clamps camera-frame depths to at least this (m) before projecting.
+PROJECTION_MIN_DEPTH_M = 0.05
+
+
 class CameraProjector:
-    """World points -> colour-camera pixels, torch, differentiable.
+    """The fit's colour camera: world points -> pixels, torch, differentiable
+    (:class:`lemo_phys.io.camera.PosedCamera`, depths clamped at :data:`PROJECTION_MIN_DEPTH_M`).
 
     Args:
         intrinsics: the colour camera (with its distortion).
         T_world_camera: ``(4, 4)`` colour camera -> world.
+        dtype: dtype of :attr:`p_camera_in_world` (the optical centre, world frame).
     """
 
     def __init__(self, intrinsics: CameraIntrinsics, T_world_camera: np.ndarray, dtype: torch.dtype = torch.float32):
-        T_camera_world = invert_rigid(np.asarray(T_world_camera, dtype=np.float64))
+        self.camera = PosedCamera(intrinsics, T_world_camera)
         self.intrinsics = intrinsics
-        self.R_camera_world = torch.as_tensor(T_camera_world[:3, :3], dtype=dtype)
-        self.t_camera_world = torch.as_tensor(T_camera_world[:3, 3], dtype=dtype)
-        self.p_camera_in_world = torch.tensor(np.asarray(T_world_camera)[:3, 3], dtype=dtype)
+        self.p_camera_in_world = torch.tensor(self.camera.p_camera_in_world, dtype=dtype)
 
     def to_camera(self, p_world: torch.Tensor) -> torch.Tensor:
         """``(..., 3)`` world -> colour-camera frame, metres."""
-        return p_world @ self.R_camera_world.T + self.t_camera_world
+        return self.camera.to_camera_torch(p_world)
 
     def project(self, p_world: torch.Tensor) -> torch.Tensor:
         """``(..., 3)`` world points -> ``(..., 2)`` pixels."""
-        return self.intrinsics.project_torch(self.to_camera(p_world), min_z=0.05)
+        return self.camera.project_torch(p_world, min_z=PROJECTION_MIN_DEPTH_M)
 
 
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -155,9 +159,9 @@ def depth_hidden(
     Returns:
         ``hidden (T, P)`` bool and ``measured (T, P)`` bool (a depth reading exists at the pixel).
     """
-    T_depth_world = invert_rigid(np.asarray(calibration.T_color_depth)) @ invert_rigid(np.asarray(T_world_camera))
+    depth_camera = PosedCamera(calibration.depth, np.asarray(T_world_camera, dtype=np.float64) @ calibration.T_color_depth)
     p = np.asarray(p_world, dtype=np.float64)
-    p_depth = p @ T_depth_world[:3, :3].T + T_depth_world[:3, 3]
+    p_depth = depth_camera.to_camera(p)
     uv = calibration.depth.project(p_depth)
     h, w = depth.shape[1:]
     ok = np.isfinite(uv).all(-1)

@@ -24,6 +24,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from lemo_phys.errors import InputError, MissingModelFilesError
+from lemo_phys.io.camera import project_world_points  # (re-exported: the 2DJE projection)
 from lemo_phys.paths import PRIORS_DIR
 
 log = logging.getLogger(__name__)
@@ -84,20 +85,6 @@ def pve(pred_vertices: np.ndarray, gt_vertices: np.ndarray) -> float:
 
 
 # --------------------------------------------------------------------------- 2D error
-def project_world_points(points_world: np.ndarray, T_world_camera: np.ndarray, camera) -> np.ndarray:
-    """``(..., 2)`` distorted pixels of ``(..., 3)`` world points (NaN behind the camera).
-
-    ``camera`` is a :class:`lemo_phys.io.camera.CameraIntrinsics` (the colour camera).
-    """
-    p = np.asarray(points_world, dtype=np.float64)
-    T = np.asarray(T_world_camera, dtype=np.float64)
-    if T.shape != (4, 4):
-        raise InputError(f"T_world_camera must be (4, 4), got {T.shape}")
-    T_camera_world = np.linalg.inv(T)
-    p_cam = p @ T_camera_world[:3, :3].T + T_camera_world[:3, 3]
-    return camera.project(p_cam)
-
-
 def body25_joint_index(mapping: Mapping[str, str] | None = None) -> np.ndarray:
     """``(25,)`` canonical-joint index of each BODY_25 keypoint (-1 = no joint) for ``mapping``
     (BODY_25 name -> canonical joint name; default :data:`lemo_phys.io.body25.BODY25_JOINTS`)."""

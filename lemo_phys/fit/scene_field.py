@@ -1,7 +1,13 @@
-"""The scene as the fit sees it: a signed distance field with normals, or a ground plane.
+"""The scene as a signed distance field: its SDF, its floor plane, or the smaller of both.
 
-Both answer ``query(points (..., 3) world metres) -> (sdf (...), normals (..., 3))``,
-differentiable in the points; positive outside objects, z-up.
+One :class:`SceneField` serves the fit (:mod:`lemo_phys.fit`) and the physics refinement
+(:mod:`lemo_phys.physics.refine`): ``query(points (..., 3) world metres) -> (sdf (...),
+normals (..., 3))`` and ``distance(points) -> sdf``, differentiable in the points;
+positive outside objects, z-up. With both an SDF and the floor plane the distance is
+``min(sdf, z - floor_z)`` and the normal that of the nearer one (the plane's is +z).
+
+The fit queries the scene SDF alone when there is a scene mesh (its floor is part of the
+mesh) and the plane alone without one; the refinement takes the minimum of both.
 """
 
 from __future__ import annotations
@@ -12,35 +18,71 @@ from pathlib import Path
 
 import torch
 
+from lemo_phys.errors import InputError
 from lemo_phys.scene.sdf import SceneSDF
 
 log = logging.getLogger(__name__)
 
 
 @dataclass
-class GroundPlane:
-    """The floor ``z = floor_z`` (metres) as a signed distance field (no scene mesh given)."""
+class SceneField:
+    """Signed distance (m) to a scene SDF and/or the floor plane ``z = floor_z``.
 
+    Attributes:
+        sdf: the scene's signed distance grid, or None (the floor plane alone).
+        floor_z: the scene's floor height, metres (world frame).
+        floor_plane: whether the plane ``z = floor_z`` is part of the field (always when
+            ``sdf`` is None).
+    """
+
+    sdf: SceneSDF | None = None
     floor_z: float = 0.0
+    floor_plane: bool = True
+
+    def __post_init__(self) -> None:
+        if self.sdf is None and not self.floor_plane:
+            raise InputError("a scene field needs a scene SDF or the floor plane")
+        self.floor_z = float(self.floor_z)
 
     def query(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        sdf = points[..., 2] - self.floor_z
-        normals = torch.zeros_like(points)
-        normals[..., 2] = 1.0
-        return sdf, normals
+        """``(sdf (...), normals (..., 3))`` of world points ``(..., 3)``, metres."""
+        if self.sdf is None:
+            sdf = points[..., 2] - self.floor_z
+            normals = torch.zeros_like(points)
+            normals[..., 2] = 1.0
+            return sdf, normals
+        sdf, normals = self.sdf.query(points)
+        if not self.floor_plane:
+            return sdf, normals
+        height = points[..., 2] - self.floor_z
+        up = torch.zeros_like(normals)
+        up[..., 2] = 1.0
+        return torch.minimum(sdf, height), torch.where((height < sdf)[..., None], up, normals)
+
+    def distance(self, points: torch.Tensor) -> torch.Tensor:
+        """``(...)`` signed distance of world points ``(..., 3)`` (the first output of :meth:`query`)."""
+        height = points[..., 2] - self.floor_z if self.floor_plane else None
+        if self.sdf is None:
+            assert height is not None
+            return height
+        sdf, _ = self.sdf.query(points)
+        return sdf if height is None else torch.minimum(sdf, height)
 
 
-SceneField = SceneSDF | GroundPlane
+def GroundPlane(floor_z: float = 0.0) -> SceneField:
+    """The floor plane ``z = floor_z`` (metres) alone, as a :class:`SceneField`."""
+    return SceneField(None, floor_z)
 
 
 def load_scene_field(scene: str | Path | None, dim: int = 128) -> SceneField:
-    """SDF of the scene mesh at ``scene`` (cached under the user cache dir), or the ground
-    plane z = 0 with a warning when ``scene`` is None."""
+    """The fit's field of the scene file ``scene`` (opened by :func:`lemo_phys.scene.open_scene`):
+    its SDF (``dim^3``, cached under the user cache dir) with the scene's ``floor_z``
+    recorded but no separate plane, as the fit has always used it; or the ground plane
+    z = 0 with a warning when ``scene`` is None."""
     if scene is None:
         log.warning("no scene mesh given: fitting against the ground plane z = 0 only (no furniture contact or collision)")
         return GroundPlane(0.0)
-    from lemo_phys.scene.mesh import load_scene_mesh
-    from lemo_phys.scene.sdf import cached_sdf
+    from lemo_phys.scene import open_scene
 
-    mesh = load_scene_mesh(scene)
-    return cached_sdf(mesh, dim=dim)
+    opened = open_scene(scene)
+    return SceneField(opened.sdf(dim), opened.floor_z, floor_plane=False)

@@ -447,6 +447,76 @@ def transform_points(T_b_a: np.ndarray, p_point_in_a: np.ndarray) -> np.ndarray:
     return p_point_in_a @ T_b_a[:3, :3].T + T_b_a[:3, 3]
 
 
+# --------------------------------------------------------------------------------------
+# Posed cameras
+# --------------------------------------------------------------------------------------
+
+
+class PosedCamera:
+    """A camera placed in the world: its intrinsics and ``T_world_camera``.
+
+    World points are taken to the camera frame by ``T_camera_world = invert_rigid(T_world_camera)``
+    (``p_point_in_camera = R p_point_in_world + t``) and projected by the intrinsics, in
+    numpy (:meth:`to_camera`, :meth:`project`) or torch (:meth:`to_camera_torch`,
+    :meth:`project_torch`, differentiable in the points) with the same numbers.
+
+    Args:
+        intrinsics: the camera.
+        T_world_camera: ``(4, 4)``: maps camera-frame points to the world.
+
+    Raises:
+        InputError: ``T_world_camera`` is not ``(4, 4)``.
+    """
+
+    def __init__(self, intrinsics: CameraIntrinsics, T_world_camera: Any) -> None:
+        T = np.asarray(T_world_camera, dtype=np.float64)
+        if T.shape != (4, 4):
+            raise InputError(f"T_world_camera must be (4, 4), got {T.shape}")
+        self.intrinsics = intrinsics
+        self.T_world_camera = T
+        self.T_camera_world = invert_rigid(T)
+        self._torch: dict[tuple[Any, Any], tuple[torch.Tensor, torch.Tensor]] = {}
+
+    @property
+    def R_world_camera(self) -> np.ndarray:
+        """``(3, 3)`` camera axes in the world frame (columns x right, y down, z forward)."""
+        return self.T_world_camera[:3, :3]
+
+    @property
+    def p_camera_in_world(self) -> np.ndarray:
+        """``(3,)`` optical centre in the world frame, metres."""
+        return self.T_world_camera[:3, 3]
+
+    def to_camera(self, p_point_in_world: np.ndarray) -> np.ndarray:
+        """``(..., 3)`` world points -> camera frame, metres (float64)."""
+        return transform_points(self.T_camera_world, np.asarray(p_point_in_world, dtype=np.float64))
+
+    def project(self, p_point_in_world: np.ndarray) -> np.ndarray:
+        """``(..., 2)`` distorted pixels of ``(..., 3)`` world points (NaN behind the camera)."""
+        return self.intrinsics.project(self.to_camera(p_point_in_world))
+
+    def to_camera_torch(self, p_point_in_world: torch.Tensor) -> torch.Tensor:
+        """Differentiable :meth:`to_camera`: ``(..., 3)`` tensor, same dtype and device."""
+        key = (p_point_in_world.dtype, p_point_in_world.device)
+        if key not in self._torch:
+            R = torch.as_tensor(self.T_camera_world[:3, :3], dtype=key[0], device=key[1])
+            t = torch.as_tensor(self.T_camera_world[:3, 3], dtype=key[0], device=key[1])
+            self._torch[key] = (R, t)
+        R, t = self._torch[key]
+        return p_point_in_world @ R.T + t
+
+    def project_torch(self, p_point_in_world: torch.Tensor, min_z: float = 1e-6) -> torch.Tensor:
+        """Differentiable :meth:`project` (depths clamped to at least ``min_z`` metres,
+        see :meth:`CameraIntrinsics.project_torch`)."""
+        return self.intrinsics.project_torch(self.to_camera_torch(p_point_in_world), min_z=min_z)
+
+
+def project_world_points(p_point_in_world: np.ndarray, T_world_camera: np.ndarray, intrinsics: CameraIntrinsics) -> np.ndarray:
+    """``(..., 2)`` distorted pixels of ``(..., 3)`` world points (NaN behind the camera):
+    :meth:`PosedCamera.project`."""
+    return PosedCamera(intrinsics, T_world_camera).project(p_point_in_world)
+
+
 def _rt_to_matrix(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
     """``(4, 4)`` transform from a Rodrigues vector ``(3,)`` and translation ``(3,)``."""
     T = np.eye(4)

@@ -18,14 +18,21 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputFileError
 from lemo_phys.io.amass import AmassMotion
+from lemo_phys.physics import CONCAVITY_THRESHOLD
 from lemo_phys.physics.checks import CheckConfig, CheckResult, check_motion
+
+if TYPE_CHECKING:
+    from lemo_phys.body.model import BodyModel
+    from lemo_phys.physics.humanoid import Humanoid
+    from lemo_phys.physics.simulate import TrackingConfig
+    from lemo_phys.scene.mesh import SceneMesh
 
 log = logging.getLogger(__name__)
 
@@ -42,14 +49,15 @@ class PipelineConfig:
 
     Attributes:
         checks: thresholds of the checks.
-        decompose_threshold: CoACD concavity threshold of the scene decomposition.
+        decompose_threshold: CoACD concavity threshold of the scene decomposition
+            (default :data:`lemo_phys.physics.CONCAVITY_THRESHOLD`).
         simulate: also run the PD-tracking simulation check.
         far_from_scene_m: warn when the motion's root leaves the scene's bounding box
             (grown by this margin, metres) in any frame.
     """
 
     checks: CheckConfig = field(default_factory=CheckConfig)
-    decompose_threshold: float = 0.05
+    decompose_threshold: float = CONCAVITY_THRESHOLD
     simulate: bool = True
     far_from_scene_m: float = 1.0
 
@@ -58,7 +66,7 @@ class PipelineConfig:
 class HumanWorld:
     """A compiled humanoid + scene world and how to map a motion onto it."""
 
-    humanoid: Any
+    humanoid: Humanoid
     model: mujoco.MjModel
     floor_z: float
 
@@ -69,10 +77,10 @@ def validate_motion(motion: AmassMotion) -> None:
         arr = np.asarray(getattr(motion, key), dtype=np.float64).reshape(motion.n_frames, -1)
         bad = np.flatnonzero(~np.isfinite(arr).all(axis=1))
         if bad.size:
-            raise InputError(f"{motion.source or 'motion'}: key '{key}' is not finite at frame {int(bad[0])}; fix or cut that frame")
+            raise InputFileError(f"{motion.source or 'motion'}: key '{key}' is not finite at frame {int(bad[0])}; fix or cut that frame")
 
 
-def warn_if_far(motion: AmassMotion, scene_mesh: Any, margin: float) -> bool:
+def warn_if_far(motion: AmassMotion, scene_mesh: SceneMesh, margin: float) -> bool:
     """Log a warning (and return True) when the root leaves the scene's box grown by ``margin`` m."""
     if scene_mesh is None:
         return False
@@ -93,7 +101,7 @@ def warn_if_far(motion: AmassMotion, scene_mesh: Any, margin: float) -> bool:
     return False
 
 
-def build_human_world(body: Any, betas: np.ndarray, scene_mesh: Any = None, *, floor_z: float | None = 0.0, cfg: PipelineConfig = PipelineConfig()) -> HumanWorld:
+def build_human_world(body: BodyModel, betas: np.ndarray, scene_mesh: SceneMesh | None = None, *, floor_z: float | None = 0.0, cfg: PipelineConfig = PipelineConfig()) -> HumanWorld:
     """Humanoid for ``betas`` + convex scene (cached decomposition) + floor, compiled."""
     from lemo_phys.physics.humanoid import build_humanoid
     from lemo_phys.physics.world import build_world
@@ -125,9 +133,9 @@ def claimed_contacts(motion: AmassMotion) -> np.ndarray | None:
 
 def check_human_motion(
     motion: AmassMotion,
-    scene_mesh: Any = None,
+    scene_mesh: SceneMesh | None = None,
     *,
-    body: Any = None,
+    body: BodyModel | None = None,
     world: HumanWorld | None = None,
     floor_z: float | None = 0.0,
     cfg: PipelineConfig = PipelineConfig(),
@@ -168,7 +176,7 @@ def check_human_motion(
     )
 
 
-def _tracking_config(floor_z: float) -> Any:
+def _tracking_config(floor_z: float) -> TrackingConfig:
     from lemo_phys.physics.simulate import TrackingConfig
 
     return TrackingConfig(floor_z=floor_z, progress=False)

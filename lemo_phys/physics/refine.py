@@ -30,7 +30,8 @@ term                   definition (means over frames unless stated)             
 Each term is divided by the square of its scale so weights are dimensionless
 (:class:`RefineConfig`). The signed distance ``d`` of a point is the minimum of the scene
 SDF (:func:`lemo_phys.scene.sdf.cached_sdf`, trilinear, differentiable) and the height
-above the floor plane ``z = floor_z`` (when set). The centre-of-mass proxy is the mean
+above the floor plane ``z = floor_z`` (when set): :class:`lemo_phys.fit.scene_field.SceneField`,
+the field the fit uses too. The centre-of-mass proxy is the mean
 of the sampled body vertices (uniform vertex subsample, not mass-weighted).
 
 Conventions: world z-up, metres, seconds; rotations axis-angle (no quaternions here;
@@ -52,6 +53,7 @@ import torch
 from lemo_phys.body.markers import FOOT_CONTACT_MARKERS, SSM2_81
 from lemo_phys.body.model import BodyModel, BodyOutput, BodyParams
 from lemo_phys.errors import InputError
+from lemo_phys.fit.scene_field import SceneField
 from lemo_phys.io.amass import AmassMotion
 from lemo_phys.physics.checks import support_distance
 from lemo_phys.io.motion import motion_params
@@ -167,37 +169,27 @@ def _patches(body: BodyModel) -> list[np.ndarray]:
     return [np.asarray(body.marker_vertex_ids([m]), dtype=np.int64) for m in FOOT_CONTACT_MARKERS]
 
 
-class SceneDistance:
-    """Signed distance (m) to the scene SDF and/or the floor plane; differentiable in torch."""
-
-    def __init__(self, sdf: Any | None, floor_z: float | None):
-        if sdf is None and floor_z is None:
-            raise InputError("refinement needs a scene (mesh or SDF) or a floor height")
-        self.sdf, self.floor_z = sdf, floor_z
-
-    def __call__(self, points: torch.Tensor) -> torch.Tensor:
-        d = None
-        if self.sdf is not None:
-            d, _ = self.sdf.query(points)
-        if self.floor_z is not None:
-            h = points[..., 2] - self.floor_z
-            d = h if d is None else torch.minimum(d, h)
-        return d
-
-
-def scene_distance(scene: Any, cfg: RefineConfig) -> SceneDistance:
-    """:class:`SceneDistance` of a ``SceneMesh`` / ``Scene`` (``.mesh``) / ``SceneSDF`` / None."""
+def scene_distance(scene: Any, cfg: RefineConfig) -> SceneField:
+    """The :class:`~lemo_phys.fit.scene_field.SceneField` (SDF and/or the floor plane
+    ``z = cfg.floor_z``) of a ``SceneMesh`` / ``Scene`` / ``SceneSDF`` / None."""
+    from lemo_phys.scene import Scene
     from lemo_phys.scene.mesh import SceneMesh
     from lemo_phys.scene.sdf import SceneSDF, cached_sdf
 
+    plane = cfg.floor_z is not None
+    floor_z = 0.0 if cfg.floor_z is None else cfg.floor_z
     if scene is None:
-        return SceneDistance(None, cfg.floor_z)
+        if not plane:
+            raise InputError("refinement needs a scene (mesh or SDF) or a floor height")
+        return SceneField(None, floor_z)
     if isinstance(scene, SceneSDF):
-        return SceneDistance(scene, cfg.floor_z)
-    mesh = getattr(scene, "mesh", scene)
-    if not isinstance(mesh, SceneMesh):
+        return SceneField(scene, floor_z, floor_plane=plane)
+    if isinstance(scene, Scene):
+        return SceneField(scene.sdf(cfg.sdf_dim), floor_z, floor_plane=plane)
+    scene = getattr(scene, "mesh", scene)
+    if not isinstance(scene, SceneMesh):
         raise InputError(f"scene must be a SceneMesh, Scene or SceneSDF, got {type(scene).__name__}")
-    return SceneDistance(cached_sdf(mesh, dim=cfg.sdf_dim), cfg.floor_z)
+    return SceneField(cached_sdf(scene, dim=cfg.sdf_dim), floor_z, floor_plane=plane)
 
 
 def _segment_distance(p: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -289,7 +281,7 @@ def refine_motion(
         raise InputError(f"infilled motion has {infilled.n_frames} frames, the motion {T}")
     if infilled is not None and (infilled.joints is None or infilled.joints.shape[1] != 22):
         raise InputError("infilled motion must carry joints (T, 22, 3) (write it with lemo_phys.io.motion.body_motion)")
-    dist_fn = scene_distance(scene, cfg)
+    dist_fn = scene_distance(scene, cfg).distance
     patches = _patches(body)
     sample = np.arange(0, body.num_vertices, max(1, cfg.vertex_stride))
     ids = np.concatenate([sample] + patches)

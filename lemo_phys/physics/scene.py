@@ -35,6 +35,8 @@ import numpy as np
 
 from lemo_phys.errors import InputError
 from lemo_phys.paths import cache_dir
+from lemo_phys.physics import CONCAVITY_THRESHOLD
+from lemo_phys.scene import Scene, open_scene
 from lemo_phys.scene.mesh import SceneMesh
 from lemo_phys.utils.atomic import write_npz
 from lemo_phys.utils.hashing import hash_arrays
@@ -87,20 +89,14 @@ class ConvexScene:
         return len(self.hulls)
 
 
-def _as_mesh(mesh: SceneMesh | str | Path) -> tuple[SceneMesh, Path | None]:
+def _as_mesh(mesh: SceneMesh | Scene | str | Path) -> tuple[SceneMesh, Path | None]:
+    if isinstance(mesh, Scene):
+        mesh = mesh.mesh
     if isinstance(mesh, SceneMesh):
         src = Path(mesh.source) if mesh.source and Path(mesh.source).is_file() else None
         return mesh, src
     path = Path(mesh)
-    if not path.is_file():
-        raise InputError(f"{path}: scene mesh file not found")
-    if path.suffix.lower() == ".ply" and path.with_suffix(".json").is_file():
-        from lemo_phys.scene import load_scene
-
-        return load_scene(path).mesh, path
-    from lemo_phys.scene import load_scene_mesh
-
-    return load_scene_mesh(path), path
+    return open_scene(path).mesh, path
 
 
 def _cache_file(key: str) -> Path:
@@ -187,8 +183,8 @@ def _hull_volume(v: np.ndarray, f: np.ndarray) -> float:
 
 
 def decompose_scene(
-    mesh: SceneMesh | str | Path,
-    threshold: float = 0.05,
+    mesh: SceneMesh | Scene | str | Path,
+    threshold: float = CONCAVITY_THRESHOLD,
     max_hulls: int | None = None,
     *,
     use_cache: bool = True,
@@ -197,9 +193,10 @@ def decompose_scene(
     """Convex decomposition of a scene mesh for MuJoCo collisions (cached).
 
     Args:
-        mesh: a :class:`SceneMesh` or a mesh file (a ``.ply`` with its ``.json`` sidecar is
-            read as a lemo-phys scene).
-        threshold: CoACD concavity threshold (smaller = more, tighter hulls), in (0, 1].
+        mesh: a :class:`SceneMesh`, a :class:`~lemo_phys.scene.Scene` or a scene file
+            (opened by :func:`lemo_phys.scene.open_scene`).
+        threshold: CoACD concavity threshold (smaller = more, tighter hulls), in (0, 1];
+            default :data:`CONCAVITY_THRESHOLD`.
         max_hulls: at most this many hulls per decomposed component (None = no limit).
         use_cache: read/write ``cache_dir("convex")/<hash>.npz``.
         seed: CoACD's random seed.

@@ -14,6 +14,7 @@ import mujoco
 
 from lemo_phys.errors import InputError
 from lemo_phys.physics.humanoid import Humanoid
+from lemo_phys.physics import CONCAVITY_THRESHOLD
 from lemo_phys.physics.scene import ConvexScene, add_scene
 from lemo_phys.scene.mesh import SceneMesh
 
@@ -233,7 +234,7 @@ def export_mjcf(
     geometry: str = "primitives",
     joints: str = "ball",
     model_path=None,
-    threshold: float = 0.05,
+    threshold: float = CONCAVITY_THRESHOLD,
     free_joint: bool = False,
     keyframes: str = "first",
     exact_keyframes: bool = False,
@@ -267,11 +268,12 @@ def export_mjcf(
         motion_path: AMASS-style motion npz (read with :func:`lemo_phys.io.amass.read_amass`);
             the body model is rebuilt from its ``body_model`` and ``betas``.
         out_dir: output folder (created).
-        scene_path: scene mesh (a ``.ply`` with its ``.json`` sidecar gives the floor height
-            too) or None for a floor plane at z = 0 only.
+        scene_path: scene file, opened by :func:`lemo_phys.scene.open_scene` (its floor
+            height from the ``.json`` sidecar, else z = 0), or None for a floor plane at z = 0 only.
         geometry, joints: :class:`~lemo_phys.physics.humanoid.HumanoidConfig` choices.
         model_path: folder of SMPL-X model files when the motion uses SMPL-X.
-        threshold: CoACD concavity threshold of the scene decomposition.
+        threshold: CoACD concavity threshold of the scene decomposition
+            (default :data:`lemo_phys.physics.CONCAVITY_THRESHOLD`).
         free_joint: write the free joint ``root`` into ``humanoid.xml`` too.
         keyframes: ``"first"`` or ``"all"`` (:data:`KEYFRAME_MODES`).
         exact_keyframes: write the keyframes exactly as the motion's frames (no floor lift).
@@ -303,18 +305,10 @@ def export_mjcf(
     fps = float(motion.fps)
     convex, visual, floor_z = None, None, 0.0
     if scene_path is not None:
-        scene_path = Path(scene_path)
-        if not scene_path.is_file():
-            raise InputError(f"{scene_path}: scene file not found")
-        if scene_path.suffix.lower() == ".ply" and scene_path.with_suffix(".json").is_file():
-            from lemo_phys.scene import load_scene
+        from lemo_phys.scene import open_scene
 
-            scene = load_scene(scene_path)
-            visual, floor_z = scene.mesh, float(scene.floor_z)
-        else:
-            from lemo_phys.scene import load_scene_mesh
-
-            visual = load_scene_mesh(scene_path)
+        scene = open_scene(scene_path)
+        visual, floor_z = scene.mesh, float(scene.floor_z)
         convex = decompose_scene(visual, threshold=threshold)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

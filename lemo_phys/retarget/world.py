@@ -18,6 +18,7 @@ import mujoco
 import numpy as np
 
 from lemo_phys.errors import InputError
+from lemo_phys.physics import CONCAVITY_THRESHOLD
 from lemo_phys.retarget.robots import Robot
 
 log = logging.getLogger(__name__)
@@ -162,17 +163,19 @@ def _add_render_extras(spec: mujoco.MjSpec, with_floor_visual: bool, floor_z: fl
     spec.visual.global_.offheight = 1080
 
 
-def build_world(robot: Robot, scene_path: str | Path | None = None, floor_z: float = 0.0, threshold: float = 0.05) -> World:
-    """Robot + scene (``SCENE.ply`` with its ``.json``, or None for a floor only) in one model."""
+def build_world(robot: Robot, scene_path: str | Path | None = None, floor_z: float = 0.0, threshold: float = CONCAVITY_THRESHOLD) -> World:
+    """Robot + scene in one model.
+
+    ``scene_path``: a scene file opened by :func:`lemo_phys.scene.open_scene` (the floor
+    plane at its ``floor_z``: the ``.json`` sidecar's, else z = 0), or None for a floor
+    plane at ``floor_z`` only. ``threshold``: CoACD's concavity threshold.
+    """
     spec = robot.spec.copy() if hasattr(robot.spec, "copy") else robot.spec
     decomposition = "floor"
     if scene_path is not None:
-        from lemo_phys.scene import load_scene
+        from lemo_phys.scene import open_scene
 
-        path = Path(scene_path)
-        if not path.is_file():
-            raise InputError(f"scene file {path} does not exist (pass a lemo-phys scene .ply with its .json beside it)")
-        scene = load_scene(path)
+        scene = open_scene(scene_path)
         floor_z = float(scene.floor_z)
         try:
             from lemo_phys.physics.scene import add_scene, decompose_scene  # type: ignore[import-not-found]

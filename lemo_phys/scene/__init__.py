@@ -3,7 +3,8 @@
 World frame everywhere: z up, metres, right-handed.
 
 * :mod:`lemo_phys.scene.mesh` -- :class:`SceneMesh`, :func:`load_scene_mesh` (PLY/OBJ/glTF/DAE).
-* :mod:`lemo_phys.scene.scene` -- :class:`Scene`, :class:`SceneObject`, :class:`SeatRegion`.
+* :mod:`lemo_phys.scene.scene` -- :class:`Scene`, :class:`SceneObject`, :class:`SeatRegion`;
+  :func:`open_scene`, the one way to open a scene file (its floor height, SDF on demand).
 * :mod:`lemo_phys.scene.primitives` -- :func:`make_room` (seeded, watertight furniture).
 * :mod:`lemo_phys.scene.compose` -- AWS small house and Poly Haven scenes.
 * :mod:`lemo_phys.scene.sdf` -- :class:`SceneSDF` (PROX format), :func:`build_sdf`, :func:`cached_sdf`.
@@ -18,7 +19,7 @@ from pathlib import Path
 from lemo_phys.errors import InputError
 from lemo_phys.paths import PACKAGE_DATA_DIR
 from lemo_phys.scene.mesh import SceneMesh, concatenate, load_scene_mesh
-from lemo_phys.scene.scene import Scene, SceneObject, SeatRegion, estimate_seat, load_scene
+from lemo_phys.scene.scene import Scene, SceneObject, SeatRegion, estimate_seat, load_scene, open_scene
 
 #: The shipped demo room (PLY + JSON sidecar), built by scripts/build_demo_scene.py.
 DEMO_SCENE_PLY: Path = PACKAGE_DATA_DIR / "scenes" / "demo_room.ply"
@@ -48,4 +49,5 @@ __all__ = [
     "load_demo_scene",
     "load_scene",
     "load_scene_mesh",
+    "open_scene",
 ]

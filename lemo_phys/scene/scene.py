@@ -19,13 +19,16 @@ import logging
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from lemo_phys.errors import InputError
 from lemo_phys.scene.mesh import SceneMesh, load_scene_mesh
 from lemo_phys.utils.atomic import write_json
+
+if TYPE_CHECKING:
+    from lemo_phys.scene.sdf import SceneSDF
 
 log = logging.getLogger(__name__)
 
@@ -211,13 +214,27 @@ class SceneObject:
 
 @dataclass
 class Scene:
-    """A scene: labelled mesh, object metadata, floor height (m) and a name."""
+    """A scene: labelled mesh, object metadata, floor height (m) and a name.
+
+    Open one from a file with :func:`open_scene`. :meth:`sdf` builds its signed distance
+    grid on demand (cached on disk by content and here per ``dim``); the convex
+    decomposition for MuJoCo is :func:`lemo_phys.physics.scene.decompose_scene` of it.
+    """
 
     mesh: SceneMesh
     objects: list[SceneObject]
     floor_z: float = 0.0
     name: str = "scene"
     source: dict[str, Any] = field(default_factory=dict)
+    _sdf_by_dim: dict[int, Any] = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    def sdf(self, dim: int = 128) -> SceneSDF:
+        """The scene mesh's signed distance grid (:func:`lemo_phys.scene.sdf.cached_sdf`, ``dim^3`` nodes)."""
+        if dim not in self._sdf_by_dim:
+            from lemo_phys.scene.sdf import cached_sdf
+
+            self._sdf_by_dim[dim] = cached_sdf(self.mesh, dim=dim)
+        return self._sdf_by_dim[dim]
 
     def object(self, label: str) -> SceneObject:
         """The object with ``label``; InputError if absent."""
@@ -276,6 +293,87 @@ def load_scene(ply_path: str | Path) -> Scene:
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(f"{json_path}: malformed object entry ({exc})") from exc
     return Scene(mesh, objects, float(data.get("floor_z", 0.0)), str(data.get("name", ply_path.stem)), data.get("source", {}))
+
+
+#: A scene wider than this (m) along any axis is refused: it is almost surely in millimetres
+#: (or centimetres), and metres are the unit of every stage.
+MAX_SCENE_EXTENT_M = 100.0
+#: Without a sidecar the floor is the plane z = 0 (the world-frame convention); a warning
+#: is logged when the mesh's z range misses that plane by more than this (m).
+FLOOR_MISS_WARN_M = 0.05
+
+
+def _sidecar(mesh_path: Path) -> dict[str, Any] | None:
+    """The lemo-phys scene sidecar ``<stem>.json`` beside ``mesh_path``; None when there is
+    none (a JSON file of another format there is ignored with a warning)."""
+    import json
+
+    json_path = mesh_path.with_suffix(".json")
+    if not json_path.is_file():
+        return None
+    try:
+        data = json.loads(json_path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"{json_path}: cannot read scene metadata ({exc})") from exc
+    if not isinstance(data, dict) or data.get("format") != SCENE_FORMAT:
+        log.warning("%s: not a %r sidecar; ignored (floor z = 0)", json_path, SCENE_FORMAT)
+        return None
+    return data
+
+
+def open_scene(path: str | Path, scale: float = 1.0) -> Scene:
+    """Open a scene file; every stage (fit, physics, retarget, export, synth, CLI) reads scene paths here.
+
+    * ``<name>.ply`` with its ``<name>.json`` sidecar (:meth:`Scene.save`): the whole scene
+      -- labels, objects, seats and ``floor_z`` (:func:`load_scene`).
+    * Any other mesh :func:`~lemo_phys.scene.mesh.load_scene_mesh` reads (PLY, OBJ, glTF,
+      GLB, DAE): the mesh, no objects, and ``floor_z`` from a lemo-phys sidecar beside it
+      when there is one (labels are not compared then), else ``floor_z = 0.0`` -- the
+      world frame's floor, what every stage assumed before -- noted in the log (a warning
+      when the mesh's z range misses z = 0 by more than :data:`FLOOR_MISS_WARN_M`). The
+      floor is never estimated from the geometry, so a file gives the same floor to all.
+      A ``.json`` there of another format is ignored with a warning.
+
+    Args:
+        path: the scene file.
+        scale: factor applied to a mesh without a sidecar (e.g. 0.001 for millimetres);
+            a lemo-phys scene is stored in metres and takes none.
+
+    Raises:
+        InputError: missing or unreadable file or sidecar, or a scene more than
+            :data:`MAX_SCENE_EXTENT_M` across (likely millimetres: pass ``scale=0.001``
+            or convert the file to metres). The check is not a rescale: a scene is never
+            resized silently.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: scene file not found")
+    data = _sidecar(path)
+    if data is not None and scale != 1.0:
+        raise InputError(f"{path}: a lemo-phys scene (with {path.with_suffix('.json').name}) is in metres; it takes no scale")
+    if data is not None and path.suffix.lower() == ".ply":
+        scene = load_scene(path)
+    else:
+        mesh = load_scene_mesh(path, scale=scale)
+        if data is not None:
+            try:
+                objects = [SceneObject.from_json(o) for o in data.get("objects", [])]
+            except (KeyError, TypeError, ValueError) as exc:
+                raise InputError(f"{path.with_suffix('.json')}: malformed object entry ({exc})") from exc
+            scene = Scene(mesh, objects, float(data.get("floor_z", 0.0)), str(data.get("name", path.stem)), data.get("source", {}))
+        else:
+            scene = Scene(mesh, [], 0.0, path.stem)
+            z_lo, z_hi = float(mesh.bounds[0, 2]), float(mesh.bounds[1, 2])
+            if z_lo > FLOOR_MISS_WARN_M or z_hi < -FLOOR_MISS_WARN_M:
+                log.warning("%s: no scene sidecar; the floor is taken as z = 0, but the mesh spans z = %.2f .. %.2f m "
+                            "(save it as a lemo-phys scene with its floor_z to set the floor)", path, z_lo, z_hi)
+            else:
+                log.info("%s: no scene sidecar (%s); the floor is taken as z = 0", path, path.with_suffix(".json").name)
+    extent = float(scene.mesh.extents.max())
+    if extent > MAX_SCENE_EXTENT_M:
+        raise InputError(f"{path}: the scene is {extent:.0f} m across (more than {MAX_SCENE_EXTENT_M:.0f} m): it is likely in "
+                         "millimetres; convert it to metres (or open it with scale=0.001)")
+    return scene
 
 
 # ---------------------------------------------------------------------- seat estimation

@@ -37,7 +37,7 @@ import cv2
 import numpy as np
 
 from lemo_phys.errors import InputError
-from lemo_phys.io.camera import CameraIntrinsics, KinectCalibration, invert_rigid
+from lemo_phys.io.camera import CameraIntrinsics, KinectCalibration, PosedCamera, invert_rigid
 from lemo_phys.scene.scene import Scene
 
 log = logging.getLogger(__name__)
@@ -184,20 +184,28 @@ def scaled_intrinsics(intrinsics: CameraIntrinsics, scale: int) -> CameraIntrins
 
 
 class CameraView:
-    """A posed camera: intrinsics, ``T_world_cam`` and cached per-pixel world rays."""
+    """A posed camera (:class:`lemo_phys.io.camera.PosedCamera`) as the renderer uses it:
+    a pinhole fast path and cached per-pixel world rays.
+
+    Attributes:
+        camera: the posed camera.
+        R: ``(3, 3)`` ``R_world_camera`` (camera axes in the world).
+        center: ``(3,)`` ``p_camera_in_world``, metres.
+    """
 
     def __init__(self, intrinsics: CameraIntrinsics, T_world_cam: np.ndarray) -> None:
+        self.camera = PosedCamera(intrinsics, T_world_cam)
         self.intrinsics = intrinsics
-        self.T_world_cam = np.asarray(T_world_cam, dtype=np.float64)
-        self.R = self.T_world_cam[:3, :3]
-        self.center = self.T_world_cam[:3, 3].copy()
+        self.T_world_cam = self.camera.T_world_camera
+        self.R = self.camera.R_world_camera
+        self.center = self.camera.p_camera_in_world.copy()
         self.width, self.height = intrinsics.width, intrinsics.height
         self.pinhole = not np.any(intrinsics.dist != 0)
         self._rays: np.ndarray | None = None
 
     def to_camera(self, points_w: np.ndarray) -> np.ndarray:
         """``(..., 3)`` world points -> camera frame (metres)."""
-        return (np.asarray(points_w, dtype=np.float64) - self.center) @ self.R
+        return self.camera.to_camera(points_w)
 
     def project(self, points_w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(uv (N, 2) px, z (N,) m)`` of world points (uv NaN behind the camera)."""

@@ -41,7 +41,7 @@ import numpy as np
 
 from lemo_phys.body import load_body_model
 from lemo_phys.body.model import BodyModel
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputError, InputFileError, OptionError
 from lemo_phys.io.amass import read_amass
 from lemo_phys.io.camera import KinectCalibration
 from lemo_phys.mocap.ingest import read_manifest
@@ -112,8 +112,8 @@ CANDIDATES = 4
 def window_score(category: str, stats: dict[str, float], length: int) -> float | None:
     """Score of a window for ``category`` (higher is better), None when it does not qualify."""
     if category == "walk":
-        if stats["root_speed_mps"] >= 0.6 and stats["yaw_change_deg"] < 45.0:
-            return -abs(stats["root_speed_mps"] - 1.2)
+        if stats["root_speed_m_per_s"] >= 0.6 and stats["yaw_change_deg"] < 45.0:
+            return -abs(stats["root_speed_m_per_s"] - 1.2)
     elif category == "turn":
         if stats["yaw_change_deg"] >= 90.0:
             return stats["yaw_change_deg"]
@@ -122,10 +122,10 @@ def window_score(category: str, stats: dict[str, float], length: int) -> float |
         if stats["pelvis_drop_m"] >= 0.3 and stats["pelvis_min_m"] <= 0.7 and stats["feet_at_sit_m"] <= 0.2 and mid:
             return stats["pelvis_drop_m"]
     elif category == "idle":
-        if stats["root_speed_mps"] <= 0.15 and stats["pelvis_drop_m"] < 0.15 and stats["extent_m"] < 0.5:
-            return -stats["root_speed_mps"]
+        if stats["root_speed_m_per_s"] <= 0.15 and stats["pelvis_drop_m"] < 0.15 and stats["extent_m"] < 0.5:
+            return -stats["root_speed_m_per_s"]
     else:
-        raise InputError(f"unknown category {category!r}; choose from {', '.join(CATEGORIES)}")
+        raise OptionError(f"unknown category {category!r}; choose from {', '.join(CATEGORIES)}")
     return None
 
 
@@ -175,7 +175,7 @@ def suite_room(room: str) -> Scene:
         return load_demo_scene()
     if room == "primitive":
         return make_room(ROOM_SEED, size=ROOM_SIZE, furniture=ROOM_FURNITURE, name=f"room_{ROOM_SEED}")
-    raise InputError(f"unknown suite room {room!r}; use 'demo' or 'primitive'")
+    raise OptionError(f"unknown suite room {room!r}; use 'demo' or 'primitive'")
 
 
 def _target_label(scene: Scene, category: str | None) -> str | None:
@@ -183,7 +183,7 @@ def _target_label(scene: Scene, category: str | None) -> str | None:
         return None
     labels = [o.label for o in scene.objects if o.category == category]
     if not labels:
-        raise InputError(f"scene {scene.name!r} has no {category}")
+        raise InputFileError(f"scene {scene.name!r} has no {category}")
     return sorted(labels)[0]
 
 
@@ -206,9 +206,9 @@ def gt_physics(rec_dir: str | Path, scene_ply: str | Path, model: BodyModel) -> 
     thresholds, no simulation)."""
     from lemo_phys.physics.human import PipelineConfig, check_human_motion
     from lemo_phys.io.gt import motion_from_gt
-    from lemo_phys.scene import load_scene
+    from lemo_phys.scene import open_scene
 
-    scene = load_scene(scene_ply)
+    scene = open_scene(scene_ply)
     res = check_human_motion(motion_from_gt(rec_dir), scene.mesh, body=model, floor_z=scene.floor_z,
                              cfg=PipelineConfig(simulate=False), name="ground_truth")  # fmt: skip
     return {"passed": dict(res.passed), "not_judged": [k for k, v in res.verdicts.items() if v.status == "not judged"],
@@ -260,7 +260,7 @@ def synthesize_suite(
     clips_root, out_root = Path(clips_root), Path(out_root)
     by_split = {split: read_manifest(clips_root, split=split) for split in SPLIT_ORDER}
     if not any(by_split.values()):
-        raise InputError(f"{clips_root}/manifest.json lists no accepted clips")
+        raise InputFileError(f"{clips_root}/manifest.json lists no accepted clips")
     import json
 
     manifest = json.loads((clips_root / "manifest.json").read_text())
