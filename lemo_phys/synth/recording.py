@@ -27,11 +27,12 @@ from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
+from tqdm import tqdm
 
 from lemo_phys.body.contacts import foot_contact_labels
 from lemo_phys.body.markers import FOOT_CONTACT_MARKERS, SSM2_81
-from lemo_phys.body.model import CANONICAL_JOINTS, BodyModel
-from lemo_phys.errors import InputError
+from lemo_phys.body.model import CANONICAL_JOINTS, BodyModel, BodyParams
+from lemo_phys.errors import InputError, InputFileError, OptionError
 from lemo_phys.io.gt import GT_FILE, GT_VERSION, json_str, write_npz_deterministic
 from lemo_phys.io.amass import CONVENTIONS_FIXED, AmassMotion, motion_arrays
 from lemo_phys.io.camera import KinectCalibration, default_kinect_calibration
@@ -56,9 +57,9 @@ def _keypoints(body: np.ndarray) -> Keypoints2D:
 def check_scene(scene: Scene) -> None:
     """InputError for a scene nobody can be recorded in (no triangles, no floor)."""
     if scene.mesh.n_faces == 0:
-        raise InputError(f"scene {scene.name!r} is empty (no triangles)")
+        raise InputFileError(f"scene {scene.name!r} is empty (no triangles)")
     if not any(o.category == "floor" for o in scene.objects):
-        raise InputError(f"scene {scene.name!r} has no floor object (category 'floor'); cannot stand a person in it")
+        raise InputFileError(f"scene {scene.name!r} has no floor object (category 'floor'); cannot stand a person in it")
 
 
 @dataclass
@@ -121,6 +122,188 @@ def plan_recording(
             "the upper body occluded)", camera.occlusion, attempts, 100 * st["lower_occluded"], 100 * st["upper_occluded"],
         )  # fmt: skip
     return best[1]
+
+
+@dataclass
+class RenderedFrames:
+    """Per-frame results of rendering a recording (``T`` frames; points = markers, joints, BODY_25).
+
+    Attributes:
+        uv: ``(T, P, 2)`` colour-image pixels of the points.
+        occluded: ``(T, P)`` bool, the scene hides the point.
+        in_view: ``(T, P)`` bool, in front of the camera and inside the image.
+        swapped: ``(T,)`` bool, the keypoint noise swapped left and right.
+        vertex_bits: per-frame ``np.packbits`` of every vertex's occlusion (empty unless asked).
+        person_pixels: ``(T,)`` person-mask pixels of the colour image.
+        depth_person_pixels: ``(T,)`` person pixels of the depth image.
+        frame_names: the PROX frame names.
+    """
+
+    uv: np.ndarray
+    occluded: np.ndarray
+    in_view: np.ndarray
+    swapped: np.ndarray
+    vertex_bits: list[np.ndarray]
+    person_pixels: np.ndarray
+    depth_person_pixels: np.ndarray
+    frame_names: list[str]
+
+
+def render_frames(
+    model: BodyModel,
+    params: BodyParams,
+    markers: np.ndarray,
+    joints: np.ndarray,
+    kp_points: np.ndarray,
+    renderer: SceneRenderer,
+    writer: ProxWriter,
+    noise: NoiseConfig,
+    seed: int,
+    fps: float,
+    *,
+    vertex_occlusion: bool = False,
+    progress: bool = True,
+    io_threads: int = 2,
+    label: str = "",
+) -> RenderedFrames:
+    """Render, add sensor noise to and write every frame; the visibility of every point.
+
+    The body's vertices are posed a chunk ahead in a background thread (torch releases the
+    GIL) and the image files are encoded and written by ``io_threads`` threads.
+    """
+    n_m, n_j, n_k = markers.shape[1], joints.shape[1], kp_points.shape[1]
+    T = joints.shape[0]
+    vis_uv = np.zeros((T, n_m + n_j + n_k, 2))
+    vis_occ = np.zeros((T, n_m + n_j + n_k), dtype=bool)
+    vis_in = np.zeros((T, n_m + n_j + n_k), dtype=bool)
+    swapped = np.zeros(T, dtype=bool)
+    vert_bits: list[np.ndarray] = []
+    person_px = np.zeros(T, dtype=np.int64)
+    depth_px = np.zeros(T, dtype=np.int64)
+    names: list[str] = []
+    bar = tqdm(total=T, desc=label, unit="frame", disable=not progress)
+    pool = ThreadPoolExecutor(io_threads) if io_threads > 0 else None
+    pending: deque[Future] = deque()
+    chunk = 16
+    # the body's vertices are posed a chunk ahead in a background thread (torch releases the GIL)
+    poser = ThreadPoolExecutor(1)
+
+    def pose_chunk(start: int) -> np.ndarray:
+        return pose_motion(model, params.slice(start, start + chunk), all_vertices=True)[1]
+
+    next_verts = poser.submit(pose_chunk, 0)
+    try:
+        for s in range(0, T, chunk):
+            verts = next_verts.result()
+            if s + chunk < T:
+                next_verts = poser.submit(pose_chunk, s + chunk)
+            for k in range(verts.shape[0]):
+                i = s + k
+                frame = renderer.render(verts[k])
+                pts = np.concatenate([markers[i], joints[i], kp_points[i]])
+                vis = renderer.point_visibility(pts)
+                vis_uv[i], vis_occ[i], vis_in[i] = vis.uv, vis.occluded, vis.in_view
+                if vertex_occlusion:
+                    vert_bits.append(np.packbits(renderer.point_visibility(verts[k]).occluded))
+                kp_body, swapped[i] = apply_keypoint_noise(
+                    vis.uv[n_m + n_j :], vis.in_view[n_m + n_j :], vis.occluded[n_m + n_j :], noise, seed, i, BODY25_LR_PAIRS,
+                    fps,
+                )
+                clean = frame.depth
+                if not noise.registration_ghosts and frame.depth_ghost.any():
+                    clean = np.where(frame.depth_ghost, np.float32(0.0), clean)
+                depth = apply_depth_noise(clean, noise, seed, i)
+                person_px[i] = int(frame.mask.sum())
+                depth_px[i] = int(frame.depth_person.sum())
+                names.append(writer.frame_name(i))
+                args = (i, frame.color, depth, frame.mask, _keypoints(kp_body))
+                if pool is None:
+                    writer.write_frame(*args)
+                else:
+                    pending.append(pool.submit(writer.write_frame, *args))
+                    while len(pending) > 2 * io_threads:
+                        pending.popleft().result()
+                bar.update(1)
+        while pending:
+            pending.popleft().result()
+    finally:
+        poser.shutdown(wait=True, cancel_futures=True)
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+        bar.close()
+
+    return RenderedFrames(vis_uv, vis_occ, vis_in, swapped, vert_bits, person_px, depth_px, names)
+
+
+def ground_truth_arrays(
+    motion: AmassMotion,
+    placed: AmassMotion,
+    placement: PlacementConfig | Placement,
+    plan: RecordingPlan,
+    scene: Scene,
+    scene_name: str,
+    calibration: KinectCalibration,
+    camera: CameraConfig,
+    noise: NoiseConfig,
+    render: RenderConfig,
+    renderer: SceneRenderer,
+    frames: RenderedFrames,
+    markers: np.ndarray,
+    joints: np.ndarray,
+    kp_points: np.ndarray,
+    kp_vids: np.ndarray,
+    seed: int,
+    source: Mapping[str, Any] | None,
+) -> dict[str, np.ndarray]:
+    """The arrays of ``gt.npz`` (format in :mod:`lemo_phys.io.gt`)."""
+    pl, cam = plan.placement, plan.camera
+    n_m, n_j, n_k = markers.shape[1], joints.shape[1], kp_points.shape[1]
+    vis_uv, vis_occ, vis_in, swapped = frames.uv, frames.occluded, frames.in_view, frames.swapped
+    person_px, depth_px, names = frames.person_pixels, frames.depth_person_pixels, frames.frame_names
+    foot = markers[:, [SSM2_81.index(n) for n in FOOT_CONTACT_MARKERS]]
+    contacts = foot_contact_labels(foot, motion.fps, floor_z=scene.floor_z)
+    gt_motion = AmassMotion(
+        trans=placed.trans, root_orient=placed.root_orient, poses=placed.poses, betas=placed.betas, fps=placed.fps,
+        gender=placed.gender, body_model=placed.body_model, joint_names=placed.joint_names,
+        markers=markers.astype(np.float32), marker_names=tuple(SSM2_81), joints=joints.astype(np.float32),
+        joint_positions_names=tuple(CANONICAL_JOINTS), contacts=contacts, contact_names=tuple(FOOT_CONTACT_MARKERS),
+    )  # fmt: skip
+    arrays = motion_arrays(gt_motion)
+    conventions = {
+        **CONVENTIONS_FIXED,
+        "fps": placed.fps,
+        "world": "scene frame, z up, metres, floor at z = floor_z",
+        "camera": "colour camera, OpenCV axes (x right, y down, z forward)",
+        "T_world_camera": "colour camera -> world (PROX cam2world)",
+        "pixels": "un-mirrored colour image, (u, v) = (column, row), top-left pixel centre at (0, 0)",
+        "frames": "index i is PROX frame number i + 1",
+        "occlusion": "True = the scene's z-depth along the point's colour-camera ray is nearer than the point by more than occlusion_margin_m",
+        "occlusion_margin_m": render.occlusion_margin_m,
+        "floor_z": scene.floor_z,
+        "gt_version": GT_VERSION,
+    }
+    sl_m, sl_j, sl_k = slice(0, n_m), slice(n_m, n_m + n_j), slice(n_m + n_j, n_m + n_j + n_k)
+    cam_json = {**cam.stats, "position": cam.position, "target": cam.target, "config": camera.to_json(), "attempt": plan.attempt}
+    placement_json = pl.to_json()
+    if isinstance(placement, PlacementConfig):
+        placement_json["config"] = placement.to_json()
+    arrays.update(
+        conventions=json_str(conventions),
+        marker_occluded=vis_occ[:, sl_m], joint_occluded=vis_occ[:, sl_j], keypoint_occluded=vis_occ[:, sl_k],
+        marker_in_view=vis_in[:, sl_m], joint_in_view=vis_in[:, sl_j], keypoint_in_view=vis_in[:, sl_k],
+        keypoints_gt=vis_uv[:, sl_k], keypoint_points=kp_points, keypoint_swapped=swapped,
+        keypoint_names=np.array(BODY25_NAMES), keypoint_vertex_ids=kp_vids,
+        K_color=calibration.color.K, K_depth=calibration.depth.K,
+        color_size=np.array(calibration.color.size), depth_size=np.array(calibration.depth.size),
+        T_world_camera=cam.T_world_camera, T_color_depth=calibration.T_color_depth,
+        person_pixels=person_px, depth_person_pixels=depth_px, frame_names=np.array(names),
+        placement_yaw=np.array(pl.yaw), placement_translation=pl.translation,
+        placement_json=json_str(placement_json), camera_json=json_str(cam_json),
+        noise_json=json_str(noise.to_json()), render_json=json_str({**asdict(render), "body_backend_used": renderer.body_backend}),
+        source_json=json_str({"clip": motion.source, **(dict(source) if source else {})}),
+        seed=np.array(int(seed)), scene_name=np.array(scene_name),
+    )  # fmt: skip
+    return arrays
 
 
 def synthesize_recording(
@@ -186,7 +369,7 @@ def synthesize_recording(
     rec_dir = out_root / "recordings" / rec_name
     kp_dir = out_root / "keypoints" / rec_name
     if not overwrite and ((rec_dir.is_dir() and any(rec_dir.iterdir())) or (kp_dir.is_dir() and any(kp_dir.iterdir()))):
-        raise InputError(f"{rec_dir}: recording exists already; pass overwrite=True to replace it")
+        raise OptionError(f"{rec_dir}: recording exists already; pass overwrite=True to replace it")
     calibration = calibration if calibration is not None else default_kinect_calibration()
     check_scene(scene)
     if body_model is None:
@@ -228,115 +411,13 @@ def synthesize_recording(
     scene.save(scene_ply, extra={"synthesised_by": "lemo_phys.synth"})
 
     t_loop = time.perf_counter()
-    n_m, n_j, n_k = markers.shape[1], joints.shape[1], kp_points.shape[1]
-    vis_uv = np.zeros((T, n_m + n_j + n_k, 2))
-    vis_occ = np.zeros((T, n_m + n_j + n_k), dtype=bool)
-    vis_in = np.zeros((T, n_m + n_j + n_k), dtype=bool)
-    swapped = np.zeros(T, dtype=bool)
-    vert_bits: list[np.ndarray] = []
-    person_px = np.zeros(T, dtype=np.int64)
-    depth_px = np.zeros(T, dtype=np.int64)
-    names: list[str] = []
-    from tqdm import tqdm
-
-    bar = tqdm(total=T, desc=rec_name, unit="frame", disable=not progress)
-    pool = ThreadPoolExecutor(io_threads) if io_threads > 0 else None
-    pending: deque[Future] = deque()
-    chunk = 16
-    # the body's vertices are posed a chunk ahead in a background thread (torch releases the GIL)
-    poser = ThreadPoolExecutor(1)
-
-    def pose_chunk(start: int) -> np.ndarray:
-        return pose_motion(model, params.slice(start, start + chunk), all_vertices=True)[1]
-
-    next_verts = poser.submit(pose_chunk, 0)
-    try:
-        for s in range(0, T, chunk):
-            verts = next_verts.result()
-            if s + chunk < T:
-                next_verts = poser.submit(pose_chunk, s + chunk)
-            for k in range(verts.shape[0]):
-                i = s + k
-                frame = renderer.render(verts[k])
-                pts = np.concatenate([markers[i], joints[i], kp_points[i]])
-                vis = renderer.point_visibility(pts)
-                vis_uv[i], vis_occ[i], vis_in[i] = vis.uv, vis.occluded, vis.in_view
-                if vertex_occlusion:
-                    vert_bits.append(np.packbits(renderer.point_visibility(verts[k]).occluded))
-                kp_body, swapped[i] = apply_keypoint_noise(
-                    vis.uv[n_m + n_j :], vis.in_view[n_m + n_j :], vis.occluded[n_m + n_j :], noise, seed, i, BODY25_LR_PAIRS,
-                    motion.fps,
-                )
-                clean = frame.depth
-                if not noise.registration_ghosts and frame.depth_ghost.any():
-                    clean = np.where(frame.depth_ghost, np.float32(0.0), clean)
-                depth = apply_depth_noise(clean, noise, seed, i)
-                person_px[i] = int(frame.mask.sum())
-                depth_px[i] = int(frame.depth_person.sum())
-                names.append(writer.frame_name(i))
-                args = (i, frame.color, depth, frame.mask, _keypoints(kp_body))
-                if pool is None:
-                    writer.write_frame(*args)
-                else:
-                    pending.append(pool.submit(writer.write_frame, *args))
-                    while len(pending) > 2 * io_threads:
-                        pending.popleft().result()
-                bar.update(1)
-        while pending:
-            pending.popleft().result()
-    finally:
-        poser.shutdown(wait=True, cancel_futures=True)
-        if pool is not None:
-            pool.shutdown(wait=True, cancel_futures=True)
-        bar.close()
-
+    frames = render_frames(model, params, markers, joints, kp_points, renderer, writer, noise, seed, motion.fps,
+                           vertex_occlusion=vertex_occlusion, progress=progress, io_threads=io_threads, label=rec_name)
     loop_s = time.perf_counter() - t_loop
-    # ---- ground truth --------------------------------------------------------------------
-    foot = markers[:, [SSM2_81.index(n) for n in FOOT_CONTACT_MARKERS]]
-    contacts = foot_contact_labels(foot, motion.fps, floor_z=scene.floor_z)
-    gt_motion = AmassMotion(
-        trans=placed.trans, root_orient=placed.root_orient, poses=placed.poses, betas=placed.betas, fps=placed.fps,
-        gender=placed.gender, body_model=placed.body_model, joint_names=placed.joint_names,
-        markers=markers.astype(np.float32), marker_names=tuple(SSM2_81), joints=joints.astype(np.float32),
-        joint_positions_names=tuple(CANONICAL_JOINTS), contacts=contacts, contact_names=tuple(FOOT_CONTACT_MARKERS),
-    )  # fmt: skip
-    arrays = motion_arrays(gt_motion)
-    conventions = {
-        **CONVENTIONS_FIXED,
-        "fps": placed.fps,
-        "world": "scene frame, z up, metres, floor at z = floor_z",
-        "camera": "colour camera, OpenCV axes (x right, y down, z forward)",
-        "T_world_camera": "colour camera -> world (PROX cam2world)",
-        "pixels": "un-mirrored colour image, (u, v) = (column, row), top-left pixel centre at (0, 0)",
-        "frames": "index i is PROX frame number i + 1",
-        "occlusion": "True = the scene's z-depth along the point's colour-camera ray is nearer than the point by more than occlusion_margin_m",
-        "occlusion_margin_m": render.occlusion_margin_m,
-        "floor_z": scene.floor_z,
-        "gt_version": GT_VERSION,
-    }
-    sl_m, sl_j, sl_k = slice(0, n_m), slice(n_m, n_m + n_j), slice(n_m + n_j, n_m + n_j + n_k)
-    cam_json = {**cam.stats, "position": cam.position, "target": cam.target, "config": camera.to_json(), "attempt": plan.attempt}
-    placement_json = pl.to_json()
-    if isinstance(placement, PlacementConfig):
-        placement_json["config"] = placement.to_json()
-    arrays.update(
-        conventions=json_str(conventions),
-        marker_occluded=vis_occ[:, sl_m], joint_occluded=vis_occ[:, sl_j], keypoint_occluded=vis_occ[:, sl_k],
-        marker_in_view=vis_in[:, sl_m], joint_in_view=vis_in[:, sl_j], keypoint_in_view=vis_in[:, sl_k],
-        keypoints_gt=vis_uv[:, sl_k], keypoint_points=kp_points, keypoint_swapped=swapped,
-        keypoint_names=np.array(BODY25_NAMES), keypoint_vertex_ids=kp_vids,
-        K_color=calibration.color.K, K_depth=calibration.depth.K,
-        color_size=np.array(calibration.color.size), depth_size=np.array(calibration.depth.size),
-        T_world_camera=cam.T_world_camera, T_color_depth=calibration.T_color_depth,
-        person_pixels=person_px, depth_person_pixels=depth_px, frame_names=np.array(names),
-        placement_yaw=np.array(pl.yaw), placement_translation=pl.translation,
-        placement_json=json_str(placement_json), camera_json=json_str(cam_json),
-        noise_json=json_str(noise.to_json()), render_json=json_str({**asdict(render), "body_backend_used": renderer.body_backend}),
-        source_json=json_str({"clip": motion.source, **(dict(source) if source else {})}),
-        seed=np.array(int(seed)), scene_name=np.array(scene_name),
-    )  # fmt: skip
+    arrays = ground_truth_arrays(motion, placed, placement, plan, scene, scene_name, calibration, camera, noise, render,
+                                 renderer, frames, markers, joints, kp_points, kp_vids, seed, source)
     if vertex_occlusion:
-        arrays.update(vertex_occluded_bits=np.stack(vert_bits), vertex_count=np.array(model.num_vertices))
+        arrays.update(vertex_occluded_bits=np.stack(frames.vertex_bits), vertex_count=np.array(model.num_vertices))
     write_npz_deterministic(rec_dir / GT_FILE, arrays)
     elapsed = time.perf_counter() - t_start
     if timings is not None:
