@@ -1,28 +1,29 @@
-"""Computed-torque tracking in MuJoCo with a budgeted residual root force.
+"""Tracking in MuJoCo by inverse-dynamics feed-forward, PD feedback and a residual root wrench.
 
 Can a simulated body perform a motion with joint torques, and how much of an extra force on
-its root ("residual force control", UHC/SimPoE) does it need? Every physics step
-(``model.opt.timestep``, 1/300 s by default) the controller
+its root ("residual force control", UHC/SimPoE) does it need?
 
-1. reads the reference at the current time: ``q_ref`` on the geodesic between frames
-   (``mj_integratePos``), ``v_ref``/``a_ref`` the Savitzky-Golay velocity and acceleration of the
-   frames (:func:`lemo_phys.physics.checks.replay.finite_difference_qvel_qacc`), linearly
-   interpolated;
-2. asks for the acceleration ``a_des = a_ref + kp (q_ref - q) + kd (v_ref - v)`` (per dof,
-   ``kp`` 1/s^2, ``kd`` 1/s; root and joints have their own gains; ``q_ref - q`` by
-   ``mj_differentiatePos``);
-3. inverse dynamics of the simulated state (``mj_inverse``, constraints off) gives the
-   generalized force ``tau`` (nv) that produces ``a_des``;
-4. the body's contacts with the environment in the simulated state (MuJoCo's collision
-   detection, within ``contact_margin_m``) get forces in linearised friction cones that best
-   supply the root rows ``tau[:6]``: the problem of :mod:`lemo_phys.physics.contact_qp`
-   (``min ||A lam - b||^2 + reg ||lam||^2, lam >= 0`` in body-weight units), solved as a
-   non-negative least squares (``scipy.optimize.nnls``, exact, no solver set-up per step);
-5. joint torques are ``tau[6:] - (J^T f)[6:]`` (clipped to the per-part limits), the residual
-   root wrench ``tau[:6] - (J^T f)[:6]`` (what no contact can supply; clipped to the budget
-   ``max_residual_force_m_g`` / ``max_residual_torque_m_g_m``); both are applied
-   (``qfrc_applied``) and MuJoCo steps (``mj_step1``/``mj_step2``): the contact forces that act
-   are MuJoCo's own, so the trajectory is physically valid by construction up to the residual.
+1. **Feed-forward** (:func:`reference_feedforward`, once per frame, on the reference): inverse
+   dynamics ``tau = mj_inverse(q_ref, v_ref, a_ref)`` (constraints off; ``v_ref``/``a_ref`` the
+   Savitzky-Golay derivatives of :func:`lemo_phys.physics.checks.replay.finite_difference_qvel_qacc`),
+   the reference's body-environment contacts within ``contact_margin_m`` (pooled over the
+   smoothing window, as the ghost-force check does), forces ``f`` in linearised friction cones that
+   best supply the root rows ``tau[:6]`` -- the problem of :mod:`lemo_phys.physics.contact_qp`
+   (``min ||A lam - b||^2 + reg ||lam||^2, lam >= 0``, body-weight units), solved as a
+   non-negative least squares (``scipy.optimize.nnls``: exact, no solver set-up) -- and
+   ``tau_ff = tau - J^T f``: its joint rows are the joint torques the motion needs, its root rows
+   what no contact supplies (the reference's ghost force).
+2. **Every physics step** (``model.opt.timestep``, 1/300 s by default, rounded to whole steps per
+   frame): joint torques ``tau_ff + kp (q_ref - q) + kd v_ref`` (``q_ref`` on the geodesic between
+   frames; the ``-kd v`` half of the damping is MuJoCo joint damping, integrated implicitly),
+   clipped to the per-part limits; on the root the residual wrench ``tau_ff[:6] + M_root (kp_r e
+   + kd_r de)`` (``M_root`` the 6x6 root block of the mass matrix), clipped to the budget
+   ``max_residual_force_m_g`` / ``max_residual_torque_m_g_m``. MuJoCo steps with its own
+   contacts, so the trajectory is physically valid up to the residual, which is reported.
+
+With ``residual_from_sim_contacts`` the residual is instead the root wrench (reference inverse
+dynamics plus feedback) that the friction cones of the *simulated* body's current contacts
+cannot supply (an experiment: it lets the body lean on contacts the joints do not realise).
 
 Conventions: world z-up, metres, seconds, newtons; qpos of :mod:`lemo_phys.physics.qpos` (root
 xyz, root quaternion **wxyz**, then ball-joint wxyz quaternions or hinge angles). The residual
@@ -181,7 +182,7 @@ class TrackingResult:
         saturation: ``(T, P)`` fraction of each frame's steps where the part's torque was clipped.
         contact_force_n: ``(T, 3)`` sum of MuJoCo's body-environment contact forces on the body,
             world frame, N (mean over the frame's steps).
-        contact_force_qp_n: ``(T, 3)`` the same sum planned by the friction-cone QP, N.
+        contact_force_qp_n: ``(T, 3)`` the reference's friction-cone contact forces (feed-forward), world sum, N.
         residual_force_n: ``(T, 3)`` applied residual root force, world frame, N.
         residual_torque_n_m: ``(T, 3)`` applied residual root torque, root frame, N m.
         residual_force_m_g: ``(T,)`` ``|residual force| / (m g)``.
