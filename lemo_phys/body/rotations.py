@@ -209,8 +209,32 @@ def matrix_to_axis_angle(rotmat: Array) -> Array:
     return _unit_quat_xyzw_to_axis_angle(ops, _matrix_to_quat_xyzw(ops, ops.asarray(rotmat)))
 
 
-#: The SO(3) logarithm: rotation matrix -> rotation vector (an alias of :func:`matrix_to_axis_angle`).
-log_so3 = matrix_to_axis_angle
+#: rotations within this angle (rad) of pi take the quaternion path in :func:`log_so3`
+LOG_NEAR_PI_RAD = 1e-2
+
+
+def log_so3(rotmat: Array) -> Array:
+    """The SO(3) logarithm: ``(..., 3, 3)`` rotation matrices -> ``(..., 3)`` rotation vectors
+    (the same values as :func:`matrix_to_axis_angle`, angle in ``[0, pi]``).
+
+    A numpy input takes a fast path for the IK loop: ``theta / (2 sin theta) * vee(R - R^T)``,
+    and only the rotations within :data:`LOG_NEAR_PI_RAD` of pi (where ``R - R^T`` vanishes)
+    go through the quaternion.
+    """
+    if not isinstance(rotmat, np.ndarray):
+        return matrix_to_axis_angle(rotmat)
+    R = np.asarray(rotmat, dtype=np.float64)
+    flat = R.reshape(-1, 3, 3)
+    cos = np.clip((np.trace(flat, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+    theta = np.arccos(cos)
+    vee = np.stack([flat[:, 2, 1] - flat[:, 1, 2], flat[:, 0, 2] - flat[:, 2, 0], flat[:, 1, 0] - flat[:, 0, 1]], axis=1)
+    sin = np.sin(theta)
+    scale = np.where(sin > 1e-8, theta / (2.0 * np.maximum(sin, 1e-300)), 0.5)  # theta -> 0: 1/2
+    out = vee * scale[:, None]
+    near_pi = theta > np.pi - LOG_NEAR_PI_RAD
+    if near_pi.any():
+        out[near_pi] = matrix_to_axis_angle(flat[near_pi])
+    return out.reshape(R.shape[:-2] + (3,))
 
 
 def euler_xyz_to_matrix(angles: Array) -> Array:
