@@ -1,5 +1,9 @@
 #!/usr/bin/env python
-"""Train LEMO's motion priors on ingested clips (thin wrapper of ``lemo-phys train-priors``).
+"""Train the learned priors on ingested clips (thin wrapper of ``lemo-phys train-priors``).
+
+``--model smoothness|infill|pose|start-poses|both|all`` (default ``both`` = smoothness + infill;
+``pose`` and ``start-poses`` are also wrapped by ``scripts/train_pose_prior.py`` and
+``scripts/train_start_poses.py``).
 
     python scripts/train_priors.py --data /tmp/ingest_all --out priors --model infill --minutes 30
 

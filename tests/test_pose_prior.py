@@ -205,7 +205,7 @@ def test_shape_prior():
 def test_bad_inputs(prior, tmp_path):
     with pytest.raises(InputError, match="body_pose"):
         prior.energy(torch.zeros(4, 22, 3))
-    with pytest.raises(MissingModelFilesError, match="train_pose_prior"):
+    with pytest.raises(MissingModelFilesError, match="train-priors --model pose"):
         PosePrior.load(tmp_path / "missing.npz")
     bad = tmp_path / "bad.npz"
     np.savez(bad, weights=np.ones(1))

@@ -271,7 +271,7 @@ def _fit_recording(
 
         raise MissingModelFilesError(
             f"the shipped pose prior was learned for the {priors.pose.body_model!r} body model, not {model.name!r}: "
-            f"ingest mocap with --body-model {model.name} and train one with scripts/train_pose_prior.py"
+            f"ingest mocap with --body-model {model.name} and train one with `lemo-phys train-priors --model pose`"
         )
     if config.stages[-1] >= 2 and config.smooth == "latent":
         from lemo_phys.priors.smoothness import SmoothnessPrior

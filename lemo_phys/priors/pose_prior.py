@@ -46,7 +46,7 @@ File format (``priors/pose_gmm_v1.npz``)
 ``(4, 3)`` unit vectors, ``body_model ()`` str,
 ``representation ()`` = ``"axis-angle"``, ``conventions ()`` JSON string, ``info ()`` JSON
 string (data, split, clip count, held-out log-likelihood). Written by
-``scripts/train_pose_prior.py``.
+:func:`lemo_phys.priors.train_pose.train_pose_prior` (``lemo-phys train-priors --model pose``).
 """
 
 from __future__ import annotations
@@ -69,7 +69,7 @@ log = logging.getLogger(__name__)
 
 DEFAULT_POSE_PRIOR = PRIORS_DIR / "pose_gmm_v1.npz"
 TRAIN_HINT = (
-    "train it with `python scripts/train_pose_prior.py --clips INGEST_DIR --out priors/` "
+    "train it with `lemo-phys train-priors --model pose --data INGEST_DIR --out priors/` "
     "(INGEST_DIR from `lemo-phys ingest`), or pass path= to an existing pose_gmm_v1.npz"
 )
 #: the joints whose hyper-extension the bending prior penalises

@@ -10,23 +10,30 @@ picks, per frame, the bank pose (or the warm start) whose 2D keypoints fit best.
 File ``priors/pose_init_v1.npz``: ``poses (K, 21, 3)`` axis-angle radians of the 21 body joints
 (the body model's ``joint_names`` order, world-aligned rest axes; no quaternions stored),
 ``weights (K,)`` fraction of training frames per cluster, ``joint_names``, ``body_model``,
-``conventions`` and ``info`` (JSON). Built by ``scripts/train_start_poses.py``.
+``conventions`` and ``info`` (JSON). Built by :func:`train_start_poses`
+(``lemo-phys train-priors --model start-poses``).
 """
 
 from __future__ import annotations
 
 import json
+import logging
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from lemo_phys.errors import InputError, MissingModelFilesError
+from lemo_phys.errors import ConfigError, InputError, InputFileError, MissingModelFilesError
 from lemo_phys.paths import PRIORS_DIR
 from lemo_phys.utils.atomic import write_npz
 
 DEFAULT_START_POSES = PRIORS_DIR / "pose_init_v1.npz"
-TRAIN_HINT = "rebuild it with `python scripts/train_start_poses.py --clips INGEST_DIR --out priors/`"
+TRAIN_HINT = ("rebuild it with `lemo-phys train-priors --model start-poses --data INGEST_DIR --out priors/` "
+              "(lemo_phys.priors.start_poses.train_start_poses)")
+#: file names written into the output folder
+START_POSES_FILE = "pose_init_v1.npz"
+START_POSES_CARD = "pose_init_v1.md"
 #: joints the clustering looks at (the lower body and spine)
 CLUSTER_JOINTS: tuple[str, ...] = ("left_hip", "right_hip", "left_knee", "right_knee", "spine1", "spine2", "spine3")
 
@@ -58,10 +65,10 @@ class StartPoses:
         with np.load(path, allow_pickle=False) as z:
             missing = [k for k in ("poses", "weights", "joint_names", "body_model") if k not in z.files]
             if missing:
-                raise InputError(f"{path} lacks {missing}: not a start-pose file; {TRAIN_HINT}")
+                raise InputFileError(f"{path} lacks {missing}: not a start-pose file; {TRAIN_HINT}")
             poses = np.asarray(z["poses"], np.float32)
             if poses.ndim != 3 or poses.shape[1:] != (21, 3):
-                raise InputError(f"{path}: poses must be (K, 21, 3), got {poses.shape}; {TRAIN_HINT}")
+                raise InputFileError(f"{path}: poses must be (K, 21, 3), got {poses.shape}; {TRAIN_HINT}")
             return cls(poses, np.asarray(z["weights"], np.float64), tuple(str(n) for n in z["joint_names"]),
                        str(z["body_model"]), json.loads(str(z["info"])) if "info" in z.files else {})  # fmt: skip
 
@@ -101,4 +108,116 @@ def load_start_poses_for(body_model: str, path: str | Path | None = None) -> np.
     return bank.poses if bank.body_model == body_model else None
 
 
-__all__ = ["CLUSTER_JOINTS", "DEFAULT_START_POSES", "StartPoses", "cluster_start_poses", "load_start_poses_for"]
+# --------------------------------------------------------------------------- building the bank
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class StartPosesTrainConfig:
+    """Settings of :func:`train_start_poses` (the ``lemo-phys train-priors --model start-poses`` options).
+
+    Attributes:
+        k: number of poses in the bank (``--k``).
+        stride: use every N-th train frame (30 fps clips) (``--stride``).
+        iters: Lloyd iterations of the k-means after k-means++ seeding (``--iters``).
+        seed: k-means seed (``--seed``).
+        mirror: add the left/right mirror image of every train pose (``--no-mirror`` turns it off).
+    """
+
+    k: int = 12
+    stride: int = 4
+    iters: int = 30
+    seed: int = 0
+    mirror: bool = True
+
+    def __post_init__(self) -> None:
+        for name, flag, value in (("k", "--k", self.k), ("stride", "--stride", self.stride),
+                                  ("iters", "--iters", self.iters)):  # fmt: skip
+            if value < 1:
+                raise ConfigError(f"start poses {name} ({flag}) must be at least 1, got {value}")
+
+
+def _hip_knee_deg(poses: np.ndarray, joint_names: tuple[str, ...]) -> np.ndarray:
+    """``(K, 2)`` mean hip and knee rotation angles (degrees, left/right averaged) of ``poses (K, 21, 3)``."""
+    j = {n: i for i, n in enumerate(joint_names)}
+    ang = np.linalg.norm(poses, axis=-1)
+    return np.degrees(np.stack([(ang[:, j["left_hip"]] + ang[:, j["right_hip"]]) / 2,
+                                (ang[:, j["left_knee"]] + ang[:, j["right_knee"]]) / 2], 1))  # fmt: skip
+
+
+def start_poses_card(bank: StartPoses, hip_knee: np.ndarray) -> str:
+    """The model card ``pose_init_v1.md`` (markdown) of ``bank``; ``hip_knee (K, 2)`` from :func:`_hip_knee_deg`."""
+    rows = "\n".join(
+        f"| {i} | {w * 100:.1f} | {h:.0f} | {k:.0f} |" for i, (w, (h, k)) in enumerate(zip(bank.weights, hip_knee))
+    )
+    info = bank.info
+    return f"""# Model card: Stage-1 start poses `pose_init_v1.npz`
+
+**What**: {len(bank.poses)} body poses (axis-angle, 21 joints, {bank.body_model}) that Stage 1 of `lemo-phys fit`
+tries per frame besides its warm start (`lemo_phys.fit.init.choose_start_poses`): the one whose BODY_25
+keypoints reproject best after the root-only phase is where L-BFGS starts. Without them Stage 1 does not
+reach sitting poses from a standing start.
+
+**Data**: {info.get('clips')} accepted train-split clips of the ingested open mocap (CMU subjects 01-06,
+ReActIdle, DeepMimic; see NOTICE), every {info.get('stride')}-th frame, {info.get('frames')} frames{' with mirror images' if info.get('mirror', True) else ''}.
+
+**Method**: k-means (k-means++ seeding, {info.get('iters')} Lloyd iterations, seed {info.get('seed')}) on the
+axis-angle of {', '.join(info.get('cluster_joints', []))}; each pose is its cluster's mean over all joints.
+Rebuild: `lemo-phys train-priors --model start-poses --data INGEST_DIR --out priors/`.
+
+| pose | % of frames | mean hip flexion (deg) | mean knee flexion (deg) |
+|---|---|---|---|
+{rows}
+
+(Flexion here is the rotation angle of the hip and knee joints, averaged over left and right.)
+
+**Limits**: poses absent from the training clips (lying, kneeling) are not in the bank; the bank is for the
+Anny body model only (another body model starts from its warm start alone).
+"""
+
+
+def train_start_poses(data: str | Path, out: str | Path, config: StartPosesTrainConfig | None = None,
+                      card_only: bool = False) -> dict:
+    """Build the start-pose bank from the train split of the ingest folder ``data``: k-means
+    (:func:`cluster_start_poses`) of every ``stride``-th train pose plus its mirror image; writes
+    ``out/pose_init_v1.npz`` and its model card ``out/pose_init_v1.md`` (``card_only``: only
+    rewrite the card from the npz). Seconds on one core. Returns ``{"bank": path, "card": path,
+    "info": info}``."""
+    from lemo_phys.body.anny_model import ANNY_JOINT_NAMES
+    from lemo_phys.priors.train_pose import load_split, mirror_poses
+    from lemo_phys.utils.atomic import write_text
+
+    cfg = config or StartPosesTrainConfig()
+    out = Path(out)
+    path, card = out / START_POSES_FILE, out / START_POSES_CARD
+    if card_only:
+        if not path.is_file():
+            raise InputFileError(f"{path} not found: build it first (without --card-only)")
+        bank = StartPoses.load(path)
+        write_text(card, start_poses_card(bank, _hip_knee_deg(bank.poses.astype(np.float64), bank.joint_names)))
+        return {"bank": path, "card": card, "info": bank.info}
+    t0 = time.time()
+    names = tuple(ANNY_JOINT_NAMES)
+    train, clips = load_split(Path(data), "train")
+    x = train[:: cfg.stride]
+    if cfg.mirror:
+        x = np.concatenate([x, mirror_poses(x, names)])
+    poses, weights = cluster_start_poses(x, names, cfg.k, cfg.seed, cfg.iters)
+    info = {"clips": len(clips), "frames": int(len(x)), "stride": cfg.stride, "k": cfg.k, "iters": cfg.iters,
+            "seed": cfg.seed, "cluster_joints": list(CLUSTER_JOINTS), "built": time.strftime("%Y-%m-%d")}  # fmt: skip
+    if not cfg.mirror:
+        info["mirror"] = False
+    bank = StartPoses(poses.astype(np.float32), weights, names, "anny", info)
+    out.mkdir(parents=True, exist_ok=True)
+    bank.save(path)
+    hip_knee = _hip_knee_deg(poses, names)
+    write_text(card, start_poses_card(bank, hip_knee))
+    log.info("wrote %s (%d poses) in %.1f s; hip/knee flexion deg: %s", path, cfg.k, time.time() - t0,
+             np.round(hip_knee).astype(int).tolist())
+    return {"bank": path, "card": card, "info": info}
+
+
+__all__ = [
+    "CLUSTER_JOINTS", "DEFAULT_START_POSES", "START_POSES_CARD", "START_POSES_FILE", "StartPoses", "StartPosesTrainConfig",
+    "cluster_start_poses", "load_start_poses_for", "start_poses_card", "train_start_poses",
+]
