@@ -20,6 +20,9 @@ median residual <= ``max_median_residual_force`` of :class:`CheckConfig`, or ``-
 Choose thresholds on the tuning split(s) (``--split train,val``); report ``--split test``.
 
     OMP_NUM_THREADS=1 .venv/bin/python scripts/bench_tracking.py --clips /tmp/ingest_tune /tmp/ingest_val --split train,val --out /tmp/track_tune.jsonl
+
+``--controller mpc`` runs the sampling-based MPC of ``lemo_phys.physics.tracking_mpc`` instead
+(``--config`` then overrides ``MpcTrackingConfig`` fields; ``--kinds`` limits the motions).
 """
 
 from __future__ import annotations
@@ -87,7 +90,11 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=100, help="window length, frames (30 fps)")
     ap.add_argument("--windows", type=int, default=1, help="windows per clip")
     ap.add_argument("--limit", type=int, default=None, help="first N clips only")
-    ap.add_argument("--config", default="{}", help="TrackingControlConfig overrides as JSON")
+    ap.add_argument("--config", default="{}", help="overrides as JSON: TrackingControlConfig fields, or with --controller mpc "
+                    "MpcTrackingConfig fields (its nominal controller's as \"nominal\": {...})")
+    ap.add_argument("--kinds", default=",".join(ROWS), help="motions to track, comma-separated (default: all rows)")
+    ap.add_argument("--controller", choices=("feedforward", "mpc"), default="feedforward",
+                    help="feedforward: physics/tracking.py; mpc: sampling-based MPC, physics/tracking_mpc.py")
     ap.add_argument("--max-error", type=float, default=None, help="judge with this mean joint error limit, m (default: CheckConfig)")
     ap.add_argument("--max-residual", type=float, default=None, help="judge with this median residual limit, m g (default: CheckConfig)")
     args = ap.parse_args()
@@ -106,11 +113,27 @@ def main() -> None:
     from lemo_phys.scene.primitives import make_room
     from lemo_phys.synth.suite import suite_room
 
-    tcfg = replace(TrackingControlConfig(), **json.loads(args.config))
+    over = json.loads(args.config)
+    if args.controller == "mpc":
+        from lemo_phys.physics.tracking_mpc import MpcTrackingConfig, track_motion_mpc
+
+        nominal = replace(TrackingControlConfig(), **over.pop("nominal", {}))
+        if "offset_parts" in over:
+            over["offset_parts"] = tuple(over["offset_parts"])
+        mcfg = replace(MpcTrackingConfig(nominal=nominal), **over)
+
+        def track(world, qpos, fps, floor_z):
+            return track_motion_mpc(world, qpos, fps, mcfg.with_floor_z(floor_z))
+    else:
+        tcfg = replace(TrackingControlConfig(), **over)
+
+        def track(world, qpos, fps, floor_z):
+            return track_motion(world, qpos, fps, replace(tcfg, floor_z_m=floor_z))
     ccfg = CheckConfig()
     max_err = args.max_error if args.max_error is not None else ccfg.max_tracking_error
     max_res = args.max_residual if args.max_residual is not None else ccfg.max_median_residual_force
     splits = set(args.split.split(","))
+    kinds = [k for k in ROWS if k in args.kinds.split(",")]
     clips = []
     for root in args.clips:
         entries = json.loads((root / "manifest.json").read_text())["clips"]
@@ -150,10 +173,10 @@ def main() -> None:
                 world = world_with_box(humanoid, convex[room.name], room, None)
                 rng = np.random.default_rng(seed)
                 rec = {"window": key, "clip": clip["clip"], "split": clip["split"], "room": room.name, "frames": b - a, "results": {}}
-                for kind in ROWS:
+                for kind in kinds:
                     m = placed if kind == "clean" else corrupt(kind, placed, model, rng, room.floor_z)[0]
                     qpos = motion_to_qpos(humanoid, m, model)
-                    res = track_motion(world, qpos, m.fps, replace(tcfg, floor_z_m=room.floor_z))
+                    res = track(world, qpos, m.fps, room.floor_z)
                     rec["results"][kind] = res.summary()
                 rec["seconds"] = time.perf_counter() - t0
                 fh.write(json.dumps(rec) + "\n")

@@ -111,6 +111,9 @@ class CheckConfig:
     #: judge the tracking check (pass: tracked to the end without a fall and both limits met);
     #: False: reported, not judged
     judge_tracking: bool = False
+    #: tracking controller: "feedforward" (:mod:`lemo_phys.physics.tracking`) or "mpc"
+    #: (sampling-based MPC, :mod:`lemo_phys.physics.tracking_mpc`; docs/tracking.md)
+    tracking_controller: str = "feedforward"
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -121,6 +124,8 @@ class CheckConfig:
                 raise ValueError(f"CheckConfig.{f.name} must be a finite number >= 0, got {v!r}")
         if self.cone_facets < 3:
             raise ValueError(f"CheckConfig.cone_facets must be >= 3, got {self.cone_facets}")
+        if self.tracking_controller not in ("feedforward", "mpc"):
+            raise ValueError(f"CheckConfig.tracking_controller must be 'feedforward' or 'mpc', got {self.tracking_controller!r}")
 
     def thresholds(self) -> dict[str, float | int | bool | str]:
         """Every field as a JSON-ready dict."""

@@ -26,16 +26,24 @@ NOT_JUDGED = ("not judged: on clean motion capture the tracked body still needs 
 def evaluate(model: mujoco.MjModel, qpos: np.ndarray, fps: float, cfg: CheckConfig, tracking_config=None) -> CheckOutput:
     """Track ``qpos`` in simulation and judge (or report) it.
 
-    ``tracking_config``: a :class:`lemo_phys.physics.tracking.TrackingControlConfig`, or the PD
-    tracker's :class:`lemo_phys.physics.simulate.TrackingConfig` (its ``floor_z`` is used), or None.
+    The controller is ``cfg.tracking_controller`` ("feedforward": :mod:`lemo_phys.physics.tracking`,
+    "mpc": :mod:`lemo_phys.physics.tracking_mpc`), or the one ``tracking_config`` belongs to.
+    ``tracking_config``: a :class:`lemo_phys.physics.tracking.TrackingControlConfig`, a
+    :class:`lemo_phys.physics.tracking_mpc.MpcTrackingConfig`, or the PD tracker's
+    :class:`lemo_phys.physics.simulate.TrackingConfig` (its ``floor_z`` is used), or None.
     """
     from lemo_phys.physics.tracking import TrackingControlConfig, track_motion
+    from lemo_phys.physics.tracking_mpc import MpcTrackingConfig, track_motion_mpc
 
-    if isinstance(tracking_config, TrackingControlConfig):
+    tc: TrackingControlConfig | MpcTrackingConfig
+    if isinstance(tracking_config, MpcTrackingConfig):
         tc = tracking_config
+    elif isinstance(tracking_config, TrackingControlConfig):  # with "mpc": the MPC's nominal controller
+        tc = MpcTrackingConfig(nominal=tracking_config) if cfg.tracking_controller == "mpc" else tracking_config
     else:
-        tc = TrackingControlConfig(floor_z_m=float(getattr(tracking_config, "floor_z", 0.0)) if tracking_config is not None else 0.0)
-    res = track_motion(model, qpos, fps, replace(tc))
+        floor = float(getattr(tracking_config, "floor_z", 0.0)) if tracking_config is not None else 0.0
+        tc = MpcTrackingConfig().with_floor_z(floor) if cfg.tracking_controller == "mpc" else TrackingControlConfig(floor_z_m=floor)
+    res = track_motion_mpc(model, qpos, fps, tc) if isinstance(tc, MpcTrackingConfig) else track_motion(model, qpos, fps, replace(tc))
     T = qpos.shape[0]
     err = np.full(T, np.nan)
     err[: min(T, res.n_frames)] = res.joint_error_m[:T]
@@ -71,5 +79,6 @@ def evaluate(model: mujoco.MjModel, qpos: np.ndarray, fps: float, cfg: CheckConf
         "seconds_tracking": float(res.seconds),
     }
     details = {"tracking": {"fell": bool(res.fell), "fall_frame": res.fall_frame, "time_to_fall_s": fall, "fall_reason": res.fall_reason,
-                            "per_part_torque": res.per_part(), "config": tc.to_json()}}  # fmt: skip
+                            "per_part_torque": res.per_part(), "config": tc.to_json(),
+                            "controller": "mpc" if isinstance(tc, MpcTrackingConfig) else "feedforward"}}  # fmt: skip
     return CheckOutput(verdict, {"tracking_error_m": err, "tracking_residual_force_m_g": resid}, summary, details)  # type: ignore[arg-type]

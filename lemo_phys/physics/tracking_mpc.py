@@ -1,0 +1,500 @@
+"""Sampling-based model-predictive tracking (MPPI over ``mujoco.rollout``) with a budgeted root residual.
+
+Same question as :mod:`lemo_phys.physics.tracking` (can a simulated body perform the motion with
+joint torques, and how much extra root force does it need?), but the controller *plans with
+MuJoCo's own contact model* instead of feeding back on the root, so the residual it applies is
+the one its plans could not do without.
+
+Nominal controller (the colleague's feed-forward, without the root feedback):
+
+* joint torques ``tau_ff + kd v_ref + kp log(q^-1 q_ref)``: ``tau_ff`` the reference inverse
+  dynamics minus friction-cone contact forces (:func:`lemo_phys.physics.tracking.reference_feedforward`),
+  ``kp``/``kd`` the mass-scaled gains of :class:`~lemo_phys.physics.tracking.TrackingControlConfig`.
+  The stiffness acts as a MuJoCo joint spring (``jnt_stiffness``, ``qpos_spring`` = the
+  reference at the current frame) plus an open-loop term ``kp log(q_spring^-1 q_ref(t))`` for the
+  target's motion within the horizon, so the rollouts are closed-loop PD (``mujoco.rollout``
+  only takes open-loop controls); the ``-kd v`` half is MuJoCo joint damping (implicit).
+* root residual wrench: the reference's ghost wrench ``tau_ff[:6]`` (``residual_nominal =
+  "feedforward"``) or zero (``"zero"``); no root feedback.
+
+MPC (every ``replan_every_frames`` frames): decision variables are offsets on ``knots`` knots
+spanning ``horizon_s`` (linearly interpolated per physics step): joint torque offsets
+``kp * delta`` (``delta`` in rad, on the ``offset_parts``) and a residual wrench offset (force
+and torque, body-weight units). ``samples`` perturbations (Gaussian, ``sigma_*``; sample 0 is
+the plan itself) are rolled out from the simulated state in parallel (``mujoco.rollout``,
+``threads`` threads), costed, and the plan moves to their exponentially weighted mean (MPPI,
+temperature ``temperature`` x the cost spread); ``iterations`` rounds per replan. The plan is
+warm-started from the previous one shifted by the elapsed time. Cost per rollout, averaged over
+the horizon's frames: ``w_body`` mean squared distance of the 22 body origins (m^2) + ``w_root``
+squared root position error (m^2) + ``w_root_rot`` squared root orientation error (rad^2) +
+``w_root_vel`` squared root velocity error ((m/s)^2); averaged over the steps: ``w_residual``
+|residual force| / (m g) + ``w_residual_torque`` |residual torque| / (m g m) (L1: a residual is
+used where it buys tracking, not smeared); + ``w_offset`` mean squared offset / sigma.
+
+The executed step applies the plan's first frame with the joint torques clipped to the per-part
+limits (the spring force is explicit, so the total ``spring + applied`` is clipped exactly; the
+rollouts do not clip) and the residual clipped to the budget. Reported: the applied residual
+(mean over each frame's steps), as in :class:`~lemo_phys.physics.tracking.TrackingResult`.
+
+Conventions: world z-up, metres, seconds, newtons; qpos of :mod:`lemo_phys.physics.qpos` (root
+xyz, root quaternion **wxyz**, then ball-joint wxyz quaternions). Residual force world frame,
+torque root frame (rows 0-2 / 3-5 of the free joint), in body weights.
+
+:func:`track_motion_mpc` is the entry point; ``docs/tracking.md`` has the calibration.
+"""
+
+from __future__ import annotations
+
+import copy
+import logging
+import math
+import time
+from dataclasses import dataclass, field, replace
+
+import mujoco
+import mujoco.rollout
+import numpy as np
+
+from lemo_phys.body.model import CANONICAL_JOINTS
+from lemo_phys.errors import InputError
+from lemo_phys.physics.checks.replay import analyse_model, finite_difference_qvel_qacc
+from lemo_phys.physics.tracking import (
+    TrackingControlConfig,
+    TrackingResult,
+    _Actuated,
+    _clip_norm,
+    _has_body,
+    reference_feedforward,
+)
+
+log = logging.getLogger(__name__)
+
+#: the parts whose PD targets the MPC offsets by default (legs and trunk: they move the root
+#: through the contacts; arms and head are left to the nominal controller)
+DEFAULT_OFFSET_PARTS: tuple[str, ...] = ("hip", "knee", "ankle", "foot", "spine1", "spine2", "spine3")
+
+
+@dataclass(frozen=True)
+class MpcTrackingConfig:
+    """Options of :func:`track_motion_mpc` (units in the names; ``docs/tracking.md``).
+
+    Attributes:
+        nominal: the nominal controller's gains, torque limits, residual budget, fall rules and
+            floor height (``floor_z_m``); its root gains are not used (no root feedback).
+        horizon_s: planning horizon, s.
+        knots: spline knots over the horizon (>= 2; linear interpolation per physics step).
+        samples: rollouts per MPPI iteration (sample 0 is the current plan).
+        iterations: MPPI iterations per replan.
+        replan_every_frames: replan every this many frames (the plan is executed in between).
+        temperature: MPPI temperature, times the standard deviation of the samples' costs.
+        offset_parts: parts (without ``left_``/``right_``) whose PD targets get offsets; () none.
+        sigma_offset_rad: sampling std of the PD-target offsets, rad (torque ``kp * delta``).
+        sigma_residual_m_g: sampling std of the residual force offset, body weights.
+        sigma_residual_torque_m_g_m: ... of the residual torque offset, body weight x m.
+        residual_nominal: "feedforward" (the reference's ghost wrench) or "zero".
+        plan_residual: False: no residual offsets are sampled (the residual is the nominal).
+        w_body: weight of the mean squared body-origin distance, 1/m^2.
+        w_root: weight of the squared root position error, 1/m^2.
+        w_root_rot: weight of the squared root orientation error, 1/rad^2.
+        w_root_vel: weight of the squared root linear velocity error, (s/m)^2.
+        w_residual: weight of |residual force| / (m g) (L1).
+        w_residual_torque: weight of |residual torque| / (m g m) (L1).
+        w_offset: weight of the mean squared offset / sigma.
+        timestep_s: physics step, s (rounded to whole steps per frame; 0: the model's).
+        threads: rollout threads.
+        seed: sampling seed.
+    """
+
+    nominal: TrackingControlConfig = field(default_factory=TrackingControlConfig)
+    horizon_s: float = 0.2
+    knots: int = 3
+    samples: int = 16
+    iterations: int = 1
+    replan_every_frames: int = 1
+    temperature: float = 0.3
+    offset_parts: tuple[str, ...] = DEFAULT_OFFSET_PARTS
+    sigma_offset_rad: float = 0.05
+    sigma_residual_m_g: float = 0.05
+    sigma_residual_torque_m_g_m: float = 0.01
+    residual_nominal: str = "feedforward"
+    plan_residual: bool = True
+    w_body: float = 1000.0
+    w_root: float = 1000.0
+    w_root_rot: float = 10.0
+    w_root_vel: float = 10.0
+    w_residual: float = 0.5
+    w_residual_torque: float = 0.5
+    w_offset: float = 0.01
+    timestep_s: float = 1.0 / 150.0
+    threads: int = 2
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("horizon_s", "temperature", "sigma_offset_rad", "sigma_residual_m_g", "sigma_residual_torque_m_g_m", "w_body",
+                     "w_root", "w_root_rot", "w_root_vel", "w_residual", "w_residual_torque", "w_offset", "timestep_s"):  # fmt: skip
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise InputError(f"MpcTrackingConfig.{name} must be a finite number >= 0, got {v!r}")
+        if self.horizon_s <= 0:
+            raise InputError(f"MpcTrackingConfig.horizon_s must be > 0, got {self.horizon_s}")
+        for name, lo in (("knots", 2), ("samples", 1), ("iterations", 0), ("replan_every_frames", 1), ("threads", 1)):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= lo):
+                raise InputError(f"MpcTrackingConfig.{name} must be an integer >= {lo}, got {v!r}")
+        if self.residual_nominal not in ("feedforward", "zero"):
+            raise InputError(f"MpcTrackingConfig.residual_nominal must be 'feedforward' or 'zero', got {self.residual_nominal!r}")
+
+    def with_floor_z(self, floor_z_m: float) -> MpcTrackingConfig:
+        """The same options with the nominal controller's floor height set."""
+        return replace(self, nominal=replace(self.nominal, floor_z_m=float(floor_z_m)))
+
+    def to_json(self) -> dict[str, object]:
+        d: dict[str, object] = {k: getattr(self, k) for k in self.__dataclass_fields__ if k != "nominal"}
+        d["offset_parts"] = list(self.offset_parts)
+        d["nominal"] = self.nominal.to_json()
+        d["controller"] = "mpc"
+        return d
+
+
+def default_config() -> MpcTrackingConfig:
+    """The defaults (see ``docs/tracking.md``)."""
+    return MpcTrackingConfig()
+
+
+@dataclass
+class MpcTrackingResult(TrackingResult):
+    """:class:`~lemo_phys.physics.tracking.TrackingResult` of :func:`track_motion_mpc` plus the
+    MPC's bookkeeping (``config`` holds the nominal controller's configuration).
+
+    Attributes:
+        mpc_config: the MPC configuration.
+        rollouts: rollouts run in all.
+        plan_seconds: wall time spent planning (rollouts and costs), s.
+        plan_cost: ``(T,)`` cost of the executed plan at each replan (NaN between replans).
+    """
+
+    mpc_config: MpcTrackingConfig = field(default_factory=MpcTrackingConfig, repr=False)
+    rollouts: int = 0
+    plan_seconds: float = 0.0
+    plan_cost: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
+
+    def summary(self) -> dict[str, float | int | bool | str | None]:
+        s = super().summary()
+        s.update({"controller": "mpc", "rollouts": self.rollouts, "plan_seconds": self.plan_seconds,
+                  "median_plan_cost": float(np.nanmedian(self.plan_cost)) if np.isfinite(self.plan_cost).any() else None})  # fmt: skip
+        return s
+
+
+def _quat_angle(qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
+    """Rotation angle between unit quaternions (..., 4) wxyz, rad."""
+    dot = np.abs(np.sum(qa * qb, axis=-1))
+    return 2.0 * np.arccos(np.clip(dot, 0.0, 1.0))
+
+
+def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config: MpcTrackingConfig | None = None) -> MpcTrackingResult:
+    """Track ``qpos`` in simulation with sampling-based MPC (module doc).
+
+    Args:
+        model: compiled world (humanoid first, then the scene); not modified (a copy is used).
+        qpos: ``(T >= 3, nq_h)`` reference qpos of the humanoid, root quaternion wxyz.
+        fps: frames per second of the reference.
+        config: :class:`MpcTrackingConfig`; None = :func:`default_config`.
+
+    Returns:
+        :class:`MpcTrackingResult` (a :class:`~lemo_phys.physics.tracking.TrackingResult`).
+
+    Raises:
+        InputError: bad shapes, non-finite values, bad fps, a model without the root body.
+    """
+    mc = config if config is not None else default_config()
+    cfg = mc.nominal
+    qpos = np.asarray(qpos, dtype=np.float64)
+    if qpos.ndim != 2 or qpos.shape[0] < 3 or qpos.shape[1] > model.nq or qpos.shape[1] < 7:
+        raise InputError(f"qpos must be (T >= 3, 7 <= nq <= {model.nq}), got {qpos.shape}")
+    if not np.all(np.isfinite(qpos)):
+        raise InputError("qpos has non-finite values")
+    if not (math.isfinite(fps) and fps > 0):
+        raise InputError(f"fps must be positive and finite, got {fps}")
+    t_start = time.perf_counter()
+    base = copy.deepcopy(model)
+    if mc.timestep_s > 0:
+        base.opt.timestep = mc.timestep_s
+    S = max(1, int(round(1.0 / (fps * base.opt.timestep))))  # physics steps per frame
+    base.opt.timestep = 1.0 / (fps * S)
+    act = _Actuated(base, cfg)
+    info = analyse_model(base)
+    T, nqh = qpos.shape
+    ref = np.tile(base.qpos0, (T, 1))
+    ref[:, :nqh] = qpos
+    v_ref, a_ref = finite_difference_qvel_qacc(base, ref, fps, cfg.smooth_window_s)
+    tau_ff, _, f_ref, _ = reference_feedforward(base, ref, v_ref, a_ref, fps, cfg)
+    nv = base.nv
+    weight = info.mass_kg * info.gravity_m_per_s2
+
+    # the simulated model: joint damping kd (implicit) and joint springs kp towards qpos_spring
+    m = copy.deepcopy(base)
+    kp_j, kd_j = act.gains(base, cfg)
+    m.dof_damping[act.dofs] += kd_j
+    kp_dof = np.zeros(nv)
+    kp_dof[act.dofs] = kp_j
+    joints = [j for j in range(m.njnt) if int(m.jnt_bodyid[j]) in set(act.bodies.tolist()) and int(m.jnt_type[j]) != int(mujoco.mjtJoint.mjJNT_FREE)]
+    for j in joints:
+        m.jnt_stiffness[j] = kp_dof[int(m.jnt_dofadr[j])]
+    jnt_q = np.concatenate([np.arange(int(m.jnt_qposadr[j]), int(m.jnt_qposadr[j]) + (4 if int(m.jnt_type[j]) == int(mujoco.mjtJoint.mjJNT_BALL) else 1))
+                            for j in joints]).astype(int) if joints else np.zeros(0, int)  # fmt: skip
+
+    # per physics step k (global, 0 .. (T-1) S): targets on the frames' geodesics, feed-forward
+    n_steps = (T - 1) * S
+    v_mid = np.zeros((T - 1, nv))
+    for t in range(T - 1):
+        mujoco.mj_differentiatePos(m, v_mid[t], 1.0 / fps, ref[t], ref[t + 1])
+    H = max(1, int(round(mc.horizon_s * fps * S)))  # horizon, steps
+    q_tgt = np.empty((n_steps + H, m.nq))
+    ff_step = np.empty((n_steps + H, nv))
+    for k in range(n_steps + H):
+        t, s = min(k // S, T - 2), (k % S) + 1
+        alpha = s / S
+        if k >= n_steps:  # beyond the motion: hold the last frame
+            t, alpha = T - 2, 1.0
+        q_tgt[k] = ref[t]
+        mujoco.mj_integratePos(m, q_tgt[k], v_mid[t], alpha / fps)
+        vr = (1.0 - alpha) * v_ref[t] + alpha * v_ref[t + 1]
+        ff = (1.0 - alpha) * tau_ff[t] + alpha * tau_ff[t + 1]
+        ff_step[k] = ff
+        ff_step[k, act.dofs] += kd_j * vr[act.dofs]
+        if mc.residual_nominal == "zero":
+            ff_step[k, :6] = 0.0
+    ref_vroot = np.empty((n_steps + H, 3))
+    ref_vroot[:n_steps] = np.repeat(v_ref[:-1, :3], S, axis=0)
+    ref_vroot[n_steps:] = v_ref[-1, :3]
+
+    body_ids = np.array([m.body(n).id for n in CANONICAL_JOINTS if _has_body(m, n)], dtype=int)
+    torso = m.body(cfg.torso_body).id if _has_body(m, cfg.torso_body) else act.root_id
+    root = act.root_id
+    d_k = mujoco.MjData(m)
+    ref_pos = np.empty((T, len(body_ids), 3))
+    ref_h, ref_tilt = np.empty(T), np.empty(T)
+    for t in range(T):
+        d_k.qpos[:] = ref[t]
+        mujoco.mj_kinematics(m, d_k)
+        ref_pos[t] = d_k.xpos[body_ids]
+        ref_h[t] = d_k.xpos[root, 2] - cfg.floor_z_m
+        ref_tilt[t] = math.degrees(math.acos(max(-1.0, min(1.0, d_k.xmat[torso][8]))))
+
+    # decision variables: per knot, offsets on the chosen dofs (rad) and the residual (m g)
+    def part_base(p: str) -> str:
+        return p.removeprefix("left_").removeprefix("right_")
+
+    off_cols = []  # positions within act.dofs
+    for cols, pi, _ in act.groups:
+        p = act.part_names[pi]
+        if p in mc.offset_parts or part_base(p) in mc.offset_parts:
+            off_cols += list(cols)
+    off_dofs = act.dofs[np.array(off_cols, dtype=int)] if off_cols else np.zeros(0, int)
+    n_off = len(off_dofs)
+    n_res = 6 if mc.plan_residual else 0
+    nz = n_off + n_res
+    K = mc.knots
+    sigma = np.concatenate([np.full(n_off, mc.sigma_offset_rad), np.full(3, mc.sigma_residual_m_g), np.full(3, mc.sigma_residual_torque_m_g_m)])[:nz]
+    # knot -> step interpolation weights over the horizon (linear)
+    knot_t = np.linspace(0.0, H, K)
+    W = np.zeros((H, K))
+    for h in range(H):
+        x = h + 1.0
+        i = min(int(np.searchsorted(knot_t, x, side="right")) - 1, K - 2)
+        u = (x - knot_t[i]) / (knot_t[i + 1] - knot_t[i])
+        W[h, i], W[h, i + 1] = 1.0 - min(u, 1.0), min(u, 1.0)
+    scale = np.concatenate([kp_dof[off_dofs], np.full(3, weight), np.full(3, weight)])[:nz]  # z -> generalized force
+    z_cols = np.concatenate([off_dofs, np.arange(n_res)]).astype(int)
+
+    cspec = int(mujoco.mjtState.mjSTATE_QFRC_APPLIED)
+    sspec = int(mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    nstate = mujoco.mj_stateSize(m, sspec)
+    iq = 1  # FULLPHYSICS: time, qpos, qvel, ...
+    iv = 1 + m.nq
+    N = mc.samples
+    rng = np.random.default_rng(mc.seed)
+    datas = [mujoco.MjData(m) for _ in range(mc.threads)]
+    frames_h = np.arange(S - 1, H, S)  # steps at frame boundaries within the horizon
+    if not len(frames_h):
+        frames_h = np.array([H - 1])
+    max_f = cfg.max_residual_force_m_g * weight
+    max_t = cfg.max_residual_torque_m_g_m * weight
+    plan = np.zeros((K, nz))
+    state0 = np.empty(nstate)
+    e = np.empty(nv)
+    spring = np.empty(nv)
+
+    def nominal_controls(k0: int, qs: np.ndarray) -> np.ndarray:
+        """(H, nv) open-loop generalized forces of the nominal controller from step k0."""
+        u = ff_step[k0 : k0 + H].copy()
+        for h in range(H):
+            mujoco.mj_differentiatePos(m, e, 1.0, qs, q_tgt[k0 + h])
+            u[h, act.dofs] += kp_j * e[act.dofs]
+        return u
+
+    def costs(states: np.ndarray, z_steps: np.ndarray, z_knots: np.ndarray, u_nom: np.ndarray, k0: int) -> np.ndarray:
+        """Cost per rollout (module doc)."""
+        n = states.shape[0]
+        c = np.zeros(n)
+        F = len(frames_h)
+        for i in range(n):
+            acc = 0.0
+            for h in frames_h:
+                q = states[i, h, iq : iq + m.nq]
+                if not np.all(np.isfinite(q)):
+                    acc = np.inf
+                    break
+                kstep = k0 + h + 1
+                tf = min(kstep // S, T - 1)  # frame the step lands on (h at frame boundaries)
+                d_k.qpos[:] = q
+                mujoco.mj_kinematics(m, d_k)
+                acc += mc.w_body * float(np.mean(np.sum((d_k.xpos[body_ids] - ref_pos[tf]) ** 2, axis=1)))
+                acc += mc.w_root * float(np.sum((q[:3] - ref[tf, :3]) ** 2))
+                acc += mc.w_root_rot * float(_quat_angle(q[3:7], ref[tf, 3:7]) ** 2)
+                acc += mc.w_root_vel * float(np.sum((states[i, h, iv : iv + 3] - ref_vroot[min(kstep, len(ref_vroot) - 1)]) ** 2))
+            c[i] = acc / F
+        if nz:
+            res = u_nom[None, :, :6].copy()
+            if n_res:
+                res = res + z_steps[:, :, n_off:] * weight
+            c += mc.w_residual * np.linalg.norm(res[..., :3], axis=-1).mean(axis=1) / weight
+            c += mc.w_residual_torque * np.linalg.norm(res[..., 3:6], axis=-1).mean(axis=1) / weight
+            c += mc.w_offset * np.mean((z_knots / sigma) ** 2, axis=(1, 2))
+        return c
+
+    out_q = np.full((T, m.nq), np.nan)
+    err = np.full(T, np.nan)
+    tq = np.full((T, len(act.dofs)), np.nan)
+    sat = np.full((T, len(act.part_names)), np.nan)
+    fc = np.full((T, 3), np.nan)
+    rf, rt = np.full((T, 3), np.nan), np.full((T, 3), np.nan)
+    req = np.full(T, np.nan)
+    height, tilt = np.full(T, np.nan), np.full(T, np.nan)
+    pcost = np.full(T, np.nan)
+    data = mujoco.MjData(m)
+    data.qpos[:] = ref[0]
+    data.qvel[:] = v_ref[0]
+    mujoco.mj_forward(m, data)
+    cforce = np.zeros(6)
+    fall_frame, fall_reason = None, None
+    n_roll, plan_s = 0, 0.0
+    exec_u = np.zeros((0, nv))
+
+    def record(t: int) -> None:
+        out_q[t] = data.qpos
+        err[t] = float(np.linalg.norm(data.xpos[body_ids] - ref_pos[t], axis=1).mean())
+        height[t] = data.xpos[root, 2] - cfg.floor_z_m
+        tilt[t] = math.degrees(math.acos(max(-1.0, min(1.0, data.xmat[torso][8]))))
+
+    record(0)
+    with mujoco.rollout.Rollout(nthread=mc.threads) as roller:
+        for t in range(T - 1):
+            k0 = t * S
+            qs = ref[t].copy()
+            m.qpos_spring[jnt_q] = qs[jnt_q]
+            if t % mc.replan_every_frames == 0:
+                tp = time.perf_counter()
+                u_nom = nominal_controls(k0, qs)
+                mujoco.mj_getState(m, data, state0, sspec)
+                best_cost = np.nan
+                for _ in range(mc.iterations if nz else 0):
+                    eps = rng.standard_normal((N, K, nz)) * sigma
+                    eps[0] = 0.0
+                    z_knots = plan[None] + eps
+                    z_steps = np.einsum("hk,nkz->nhz", W, z_knots)
+                    ctrl = np.repeat(u_nom[None], N, axis=0)
+                    ctrl[:, :, z_cols] += z_steps * scale
+                    if n_res:  # the budget holds in the plans too
+                        fn = np.linalg.norm(ctrl[:, :, :3], axis=-1, keepdims=True)
+                        ctrl[:, :, :3] *= np.minimum(1.0, max_f / np.maximum(fn, 1e-12))
+                        tn = np.linalg.norm(ctrl[:, :, 3:6], axis=-1, keepdims=True)
+                        ctrl[:, :, 3:6] *= np.minimum(1.0, max_t / np.maximum(tn, 1e-12))
+                    st, _ = roller.rollout(m, datas, np.tile(state0, (N, 1)), ctrl, control_spec=cspec, nstep=H,
+                                           initial_warmstart=np.tile(data.qacc_warmstart, (N, 1)))  # fmt: skip
+                    n_roll += N
+                    c = costs(st, z_steps, z_knots, u_nom, k0)
+                    best_cost = float(c[0])
+                    fin = np.isfinite(c)
+                    if not fin.any():
+                        break
+                    cf = c[fin]
+                    lam = max(mc.temperature * float(np.std(cf)), 1e-12)
+                    w = np.exp(-(cf - cf.min()) / lam)
+                    w /= w.sum()
+                    plan = np.einsum("n,nkz->kz", w, z_knots[fin])
+                pcost[t] = best_cost
+                z_steps1 = W @ plan if nz else np.zeros((H, 0))
+                exec_u = u_nom.copy()
+                exec_u[:, z_cols] += z_steps1 * scale
+                # shift the plan: the knots at the next replan time, the last held
+                dt_steps = mc.replan_every_frames * S
+                new_t = knot_t + dt_steps
+                plan = np.stack([np.array([np.interp(x, knot_t, plan[:, j]) for x in new_t]) for j in range(nz)], axis=1) if nz else plan
+                exec_k0 = k0
+                plan_s += time.perf_counter() - tp
+            acc = np.zeros(len(act.dofs))
+            acc_sat = np.zeros(len(act.part_names))
+            acc_fc, acc_rf, acc_rt = np.zeros(3), np.zeros(3), np.zeros(3)
+            acc_req = 0.0
+            for s in range(S):
+                h = k0 + s - exec_k0
+                u = exec_u[min(h, H - 1)] if h < H else nominal_controls(k0 + s, qs)[0]
+                # joints: the total torque (explicit spring + applied) within the limits
+                mujoco.mj_differentiatePos(m, spring, 1.0, data.qpos, qs)
+                sp = kp_j * spring[act.dofs]
+                step_sat = np.zeros(len(act.part_names))
+                tj = act.clip(sp + u[act.dofs], step_sat)
+                acc_req += float(np.linalg.norm(u[:3])) / weight
+                res_f = _clip_norm(u[:3], max_f)
+                res_t = _clip_norm(u[3:6], max_t)
+                data.qfrc_applied[:] = 0.0
+                data.qfrc_applied[:3] = res_f
+                data.qfrc_applied[3:6] = res_t
+                data.qfrc_applied[act.dofs] = tj - sp
+                mujoco.mj_step(m, data)
+                for i in range(data.ncon):
+                    cc = data.contact[i]
+                    if cc.efc_address < 0:
+                        continue
+                    g1, g2 = int(cc.geom[0]), int(cc.geom[1])
+                    sign = 1.0 if info.env_geom[g1] and info.robot_geom[g2] else -1.0 if info.robot_geom[g1] and info.env_geom[g2] else 0.0
+                    if sign:
+                        mujoco.mj_contactForce(m, data, i, cforce)
+                        acc_fc += sign * (np.asarray(cc.frame).reshape(3, 3).T @ cforce[:3])
+                acc += tj
+                acc_sat += step_sat
+                acc_rf += res_f
+                acc_rt += res_t
+            tq[t], sat[t], fc[t] = acc / S, acc_sat / S, acc_fc / S
+            rf[t], rt[t], req[t] = acc_rf / S, acc_rt / S, acc_req / S
+            mujoco.mj_kinematics(m, data)
+            record(t + 1)
+            if not np.all(np.isfinite(data.qpos)):
+                fall_frame, fall_reason = t + 1, "unstable"
+            elif height[t + 1] < cfg.fall_height_fraction * ref_h[t + 1]:
+                fall_frame, fall_reason = t + 1, "height"
+            elif tilt[t + 1] - ref_tilt[t + 1] > cfg.fall_tilt_deg:
+                fall_frame, fall_reason = t + 1, "tilt"
+            elif err[t + 1] > cfg.lost_error_m:
+                fall_frame, fall_reason = t + 1, "lost"
+            if fall_frame is not None and cfg.stop_on_fall:
+                break
+    if fall_frame is None or not cfg.stop_on_fall:
+        for arr in (tq, sat, fc, rf, rt, req):
+            arr[T - 1] = arr[T - 2]
+    seconds = time.perf_counter() - t_start
+    res = MpcTrackingResult(
+        qpos=out_q[:, :nqh], joint_error_m=err, joint_torques_n_m=tq, dof_names=act.dof_names, part_names=act.part_names,
+        torque_limit_n_m=act.part_limit.copy(), saturation=sat, contact_force_n=fc, contact_force_qp_n=f_ref,
+        residual_force_n=rf, residual_torque_n_m=rt, residual_force_m_g=np.linalg.norm(rf, axis=1) / weight,
+        residual_torque_m_g_m=np.linalg.norm(rt, axis=1) / weight, required_residual_force_m_g=req,
+        feedforward_residual_force_m_g=np.linalg.norm(tau_ff[:, :3], axis=1) / weight,
+        root_height_m=height, torso_tilt_deg=tilt, fall_frame=fall_frame,
+        time_to_fall_s=None if fall_frame is None else fall_frame / float(fps), fall_reason=fall_reason,
+        mass_kg=info.mass_kg, fps=float(fps), seconds=seconds, n_substeps=S, config=cfg,
+        mpc_config=mc, rollouts=n_roll, plan_seconds=plan_s, plan_cost=pcost,
+    )  # fmt: skip
+    log.info("MPC tracking of %d frames (%d steps/frame, %d rollouts) in %.2f s: %s, median residual %.3f m g", T, S, n_roll, seconds,
+             f"fell at {res.time_to_fall_s:.2f} s ({fall_reason})" if res.fell else "no fall", float(np.nanmedian(res.residual_force_m_g)))  # fmt: skip
+    return res
