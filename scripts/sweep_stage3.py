@@ -41,7 +41,7 @@ def main() -> None:
     ap.add_argument("--infill", type=float, default=w3.infill)
     ap.add_argument("--infill-contact", type=float, default=w3.infill_contact)
     ap.add_argument("--fric-tangent", type=float, default=w3.fric_tangent)
-    ap.add_argument("--contact-speed", type=float, default=base.stage3_infill.contact_speed_mps, help="m/s")
+    ap.add_argument("--contact-speed", type=float, default=base.stage3_infill.contact_speed_m_per_s, help="m/s")
     ap.add_argument("--window-hidden-fraction", type=float, default=base.stage3_infill.window_hidden_fraction)
     ap.add_argument("--per-frame-visibility", action="store_true", help="window_hidden_fraction = None (LEMO)")
     ap.add_argument("--occluded-keypoint-weight", type=float, default=base.stage3_infill.occluded_keypoint_weight)
@@ -66,7 +66,7 @@ def main() -> None:
         stage3=replace(base.stage3, high_frequency_floor=args.dct_floor, latent_acceleration=args.acceleration_floor,
                        weights=w3.scaled(infill=args.infill, infill_contact=args.infill_contact, fric_tangent=args.fric_tangent)),
         stage3_infill=replace(base.stage3_infill, hold_distance_m=None if args.no_hold else args.hold_distance,
-                              contact_speed_mps=args.contact_speed, occluded_keypoint_weight=args.occluded_keypoint_weight,
+                              contact_speed_m_per_s=args.contact_speed, occluded_keypoint_weight=args.occluded_keypoint_weight,
                               window_hidden_fraction=None if args.per_frame_visibility else args.window_hidden_fraction),
     )  # fmt: skip
     model = load_body_model("anny")

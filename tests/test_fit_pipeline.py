@@ -217,10 +217,10 @@ def test_friction_contact_set_leaves_out_moving_vertices(tiny_rec, anny_model):
     tr = rep(truth.transl)
     tr[half:, 0] += 0.15 / problem.obs.fps * torch.arange(1, T - half + 1)
     params = BodyParams(rep(truth.global_orient), tr, rep(truth.body_pose), truth.betas)
-    problem.friction_speed_mps = float("inf")
+    problem.friction_speed_m_per_s = float("inf")
     problem.set_friction_contacts(params)
     near = problem.friction_contacts.clone()
-    problem.friction_speed_mps = 0.1
+    problem.friction_speed_m_per_s = 0.1
     problem.set_friction_contacts(params)
     gated = problem.friction_contacts
     assert near[0].any() and torch.equal(near[0], near[1])  # the same vertices touch the floor in every frame
@@ -278,11 +278,11 @@ def test_temporal_fit_lowers_the_energy_with_and_without_dct_preconditioning(tin
 def test_fit_key_follows_the_prior_files_contents(tmp_path):
     import os
 
-    from lemo_phys.fit.stage3 import Stage3Config
+    from lemo_phys.fit.stage3 import Stage3InfillConfig
 
     src = (PRIORS_DIR / "infill_v1.pt").read_bytes()
     path = tmp_path / "infill.pt"
-    key = lambda stage=3: FitConfig(stage3_infill=Stage3Config(infiller=str(path))).key(stage, "anny", "scene")  # noqa: E731
+    key = lambda stage=3: FitConfig(stage3_infill=Stage3InfillConfig(infiller=str(path))).key(stage, "anny", "scene")  # noqa: E731
     path.write_bytes(src)
     k3, k2 = key(), key(2)
     path.write_bytes(src[:-1] + bytes([src[-1] ^ 1]))  # "retrained" under the same name
@@ -300,7 +300,7 @@ def test_stage3_keypoint_scale_weighs_e_j(tiny_rec, anny_model):
     from lemo_phys.body.model import BodyParams
     from lemo_phys.fit.problem import FitProblem, InfillTargets, Priors, Weights
     from lemo_phys.fit.scene_field import GroundPlane
-    from lemo_phys.fit.stage3 import InfillProvider, Stage3Config
+    from lemo_phys.fit.stage3 import InfillProvider, Stage3InfillConfig
     from lemo_phys.fit.windows import Window
 
     obs = load_observations(tiny_rec)
@@ -320,7 +320,7 @@ def test_stage3_keypoint_scale_weighs_e_j(tiny_rec, anny_model):
     half = problem.energy(params, w, infill=targets(torch.full((T, 25), 0.5)))[1]["joints"]
     assert 0 < half < base
     # the provider lowers only keypoints the recording's depth says are hidden
-    prov = InfillProvider(problem, Stage3Config(occluded_keypoint_weight=0.1))
+    prov = InfillProvider(problem, Stage3InfillConfig(occluded_keypoint_weight=0.1))
     out = prov(Window(0, 0, T, 0), params)
     assert set(np.unique(out.keypoint_scale.numpy())) <= {np.float32(0.1), np.float32(1.0)}
-    assert InfillProvider(problem, Stage3Config())(Window(0, 0, T, 0), params).keypoint_scale is None
+    assert InfillProvider(problem, Stage3InfillConfig())(Window(0, 0, T, 0), params).keypoint_scale is None

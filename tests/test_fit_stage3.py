@@ -7,7 +7,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from lemo_phys.errors import InputError
-from lemo_phys.fit.stage3 import Stage3Config, window_unobserved
+from lemo_phys.fit.stage3 import Stage3InfillConfig, window_unobserved
 
 
 @settings(max_examples=60, deadline=None)
@@ -33,6 +33,6 @@ def test_window_unobserved_examples_and_bad_settings():
     with pytest.raises(InputError, match="window_hidden_fraction"):
         window_unobserved(occ, 1.0)
     with pytest.raises(InputError, match="window_hidden_fraction"):
-        Stage3Config(window_hidden_fraction=-0.1)
+        Stage3InfillConfig(window_hidden_fraction=-0.1)
     with pytest.raises(InputError, match="hold_distance_m"):
-        Stage3Config(hold_distance_m=0.0)
+        Stage3InfillConfig(hold_distance_m=0.0)

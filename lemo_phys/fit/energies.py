@@ -94,7 +94,7 @@ def friction_energy(
     in_contact: torch.Tensor,
     normals: torch.Tensor | None,
     fps: float,
-    sigma_mps: float = 0.003,
+    sigma_m_per_s: float = 0.003,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """E_fric (LEMO Eq. 5): contact vertices may not sink into or slide along the scene.
 
@@ -102,14 +102,14 @@ def friction_energy(
     ``v_t = (x_{t+1} - x_t) fps`` and scene normal ``n``:
 
     * normal term: mean of ``|v . n|`` where ``v . n < 0`` (moving into the surface);
-    * tangential term: mean of the tangential speed above ``sigma_mps``.
+    * tangential term: mean of the tangential speed above ``sigma_m_per_s``.
 
     Args:
         positions: ``(T, C, 3)`` contact-vertex positions, metres.
         in_contact: ``(T, C)`` bool contact flags (frame ``t`` uses ``in_contact[t]``).
         normals: ``(T, C, 3)`` unit scene normals, or None for +z (LEMO's choice).
         fps: frames per second.
-        sigma_mps: tolerated tangential speed, m/s.
+        sigma_m_per_s: tolerated tangential speed, m/s.
 
     Returns:
         ``(normal, tangential)`` scalars, m/s.
@@ -125,7 +125,7 @@ def friction_energy(
     normal = (torch.relu(-vn) * c).sum() / denom
     vt = v - vn[..., None] * n
     speed = torch.sqrt(vt.square().sum(-1) + 1e-12)
-    tangential = (torch.relu(speed - sigma_mps) * c).sum() / denom
+    tangential = (torch.relu(speed - sigma_m_per_s) * c).sum() / denom
     return normal, tangential
 
 

@@ -33,7 +33,7 @@ from lemo_phys.fit.observations import ObservationConfig, Observations, load_obs
 from lemo_phys.fit.problem import FitProblem, Priors
 from lemo_phys.fit.scene_field import SceneField, load_scene_field
 from lemo_phys.fit.stage1 import Stage1Config, fit_stage1
-from lemo_phys.fit.stage3 import InfillProvider, Stage3Config
+from lemo_phys.fit.stage3 import InfillProvider, Stage3InfillConfig
 from lemo_phys.fit.temporal import SmoothTerm, TemporalConfig, WindowStore, fit_temporal
 from lemo_phys.fit.windows import Window
 from lemo_phys.io.amass import AmassMotion, read_amass, write_motion_npz
@@ -50,17 +50,14 @@ FIT_ALGO_VERSION = 4
 def _stage3_weights():
     from lemo_phys.fit.temporal import _stage2_weights
 
-    # E_infill (Eq. 8): L1 (m) on occluded markers; foot speed above 0.1 m/s in predicted contact (m/s).
-    # Chosen on the benchmark (docs/fit.md): with window-level visibility (Stage3Config.
-    # window_hidden_fraction) the infilled markers are good enough for L1 2000 (500 before);
-    # 4000 pulled the idle recording's joints onto them too hard; a larger contact weight holds
-    # mispredicted feet.
+    # E_infill (Eq. 8): L1 (m) on occluded markers; foot speed above 0.1 m/s in predicted contact (m/s);
+    # chosen on the benchmark (docs/fit.md).
     return _stage2_weights().scaled(infill=2000.0, infill_contact=1500.0)
 
 
 #: Stage 3's DCT high-frequency floor (Stage 2: :data:`lemo_phys.fit.temporal.HIGH_FREQUENCY_FLOOR`,
-#: 2e5). Chosen on the v2 benchmark (docs/fit.md): Stage 3 starts from Stage 2 and kept its excess
-#: acceleration power at 4-11 Hz; 6e5 lowered PSKL-J (P,A) 0.933 -> 0.805 with MPJPE 40.0 -> 40.5 mm.
+#: 2e5): Stage 3 starts from Stage 2's motion and keeps its high-frequency jitter unless the floor
+#: is stiffer (docs/fit.md).
 STAGE3_HIGH_FREQUENCY_FLOOR = 6e5
 
 
@@ -71,7 +68,10 @@ class FitConfig:
     Attributes:
         stages: which stages to run (a later stage needs the earlier ones).
         observations: what is read from the recording.
-        stage1, stage2, stage3: per-stage settings.
+        stage1: Stage 1's settings.
+        stage2, stage3: the temporal fit of Stages 2 and 3 (windows, iterations, weights; the
+            smoothness term and E_fric from ``smooth`` and ``friction``, see :meth:`temporal`).
+        stage3_infill: Stage 3's occlusion test and infiller.
         smooth: Stage 2/3 smoothness term (``latent`` = LEMO; baselines ``l2_velocity``,
             ``l2_acceleration``, ``dct``).
         friction: Stage 2/3 friction term on/off.
@@ -83,7 +83,7 @@ class FitConfig:
     stage1: Stage1Config = field(default_factory=Stage1Config)
     stage2: TemporalConfig = field(default_factory=TemporalConfig)
     stage3: TemporalConfig = field(default_factory=lambda: TemporalConfig(iterations=30, init_sigma_frames=0.0, high_frequency_floor=STAGE3_HIGH_FREQUENCY_FLOOR, weights=_stage3_weights()))
-    stage3_infill: Stage3Config = field(default_factory=Stage3Config)
+    stage3_infill: Stage3InfillConfig = field(default_factory=Stage3InfillConfig)
     smooth: SmoothTerm = "latent"
     friction: bool = True
     seed: int = 0
@@ -95,6 +95,7 @@ class FitConfig:
         object.__setattr__(self, "stages", stages)
 
     def temporal(self, stage: int) -> TemporalConfig:
+        """The temporal fit settings of stage 2 or 3 as run (``smooth`` and ``friction`` applied)."""
         base = self.stage2 if stage == 2 else self.stage3
         return replace(base, smooth=self.smooth, friction=self.friction)
 
@@ -309,8 +310,8 @@ def _fit_recording(
         cfg_json = json.dumps(asdict(config), default=json_default, sort_keys=True)
         motion = _motion(model, params, obs, stage, cfg_json, extras)
         write_motion_npz(path, motion)
-        weights = config.temporal(2).resolved_weights() if stage > 1 else config.stage1.schedule[-1]
-        terms = _final_terms(problem, params, weights, config.stage2.window)
+        final_weights = config.temporal(stage).resolved_weights() if stage > 1 else config.stage1.schedule[-1]
+        terms = _final_terms(problem, params, final_weights, config.stage2.window)
         record["stages"][str(stage)] = {"seconds": seconds, "file": path.name, "final_terms": terms}
         log.info("%s: stage %d done in %.1f s -> %s", obs.name, stage, seconds, path)
     record["total_seconds"] = time.perf_counter() - t0
@@ -319,9 +320,11 @@ def _fit_recording(
 
 
 def _final_terms(problem: FitProblem, params: BodyParams, weights, window: int) -> dict[str, float]:
-    """Unweighted energy terms of the result, for ``fit.json``: the mean over consecutive
-    chunks of ``window`` frames (bounded memory). The depth and contact terms are left out:
-    they need per-window visibility state that only exists while a window is fitted."""
+    """Unweighted energy terms of the result and their total at the stage's own ``weights``,
+    for ``fit.json``: the mean over consecutive chunks of ``window`` frames (bounded memory).
+    The depth and contact terms are left out: they need per-window visibility state that only
+    exists while a window is fitted; so are Stage 3's E_infill (its per-window targets) and
+    the window-overlap anchor."""
     weights = weights.scaled(depth=0.0, contact=0.0)
     sums: dict[str, float] = {}
     chunks = range(0, params.num_frames, window)

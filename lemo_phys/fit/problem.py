@@ -1,25 +1,26 @@
-"""One fitting problem: body model + observations + scene, and every energy term on it.
+"""One fitting problem: body model + observations + scene, and the energy on it.
 
 :class:`FitProblem` evaluates the body once per energy call over the fit's vertex subset
-(:mod:`lemo_phys.fit.body_points`) and returns each term separately, so the stages only
-choose weights. Visibility of the depth-term vertices is refreshed without gradients by
+(:mod:`lemo_phys.fit.body_points`) and sums the terms of :data:`lemo_phys.fit.terms.TERMS`
+whose weight is > 0, returning each term separately, so the stages only choose weights.
+Visibility of the depth-term vertices is refreshed without gradients by
 :meth:`FitProblem.refresh_visibility`.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass, field, fields
 
 import numpy as np
 import torch
 
 from lemo_phys.body.model import BodyModel, BodyOutput, BodyParams
-from lemo_phys.fit import energies as E
+from lemo_phys.errors import ConfigError
 from lemo_phys.fit.body_points import (
     CameraProjector,
     FitPoints,
-    body25_points,
     depth_hidden,
     full_vertices,
     make_fit_points,
@@ -27,34 +28,18 @@ from lemo_phys.fit.body_points import (
 )
 from lemo_phys.fit.observations import Observations
 from lemo_phys.fit.scene_field import SceneField
+from lemo_phys.fit.terms import MIN_SMOOTH_FRAMES, TERMS, EvalContext
 
 log = logging.getLogger(__name__)
 
-#: the latent smoothness prior needs windows of at least this many frames (shorter: term off)
-MIN_SMOOTH_FRAMES = 10
+__all__ = ["MIN_SMOOTH_FRAMES", "FitProblem", "InfillTargets", "Priors", "Weights"]
 
 
 @dataclass
 class Weights:
-    """Weights of the energy terms (0 switches a term off). Units of each term in
-    :mod:`lemo_phys.fit.energies`; all per-frame terms are averaged over frames.
-
-    Attributes:
-        joints: E_J, 2D keypoints (pixels^2).
-        depth: E_D, point cloud <-> visible body (m^2).
-        pose: E_prior, the learned pose prior.
-        bend: elbow/knee bending prior.
-        shape: shape prior on betas.
-        contact: E_contact, contact vertices onto nearby compatible scene surfaces.
-        collision: E_coll, SDF penetration (m, summed over vertices).
-        smooth: E_smooth, latent smoothness prior (LEMO's Stage 2).
-        l2_velocity, l2_acceleration, dct: baseline smoothness terms instead of E_smooth.
-        fric_normal, fric_tangent: E_fric (Eq. 5).
-        infill, infill_contact: E_infill (Eq. 8).
-        anchor: keep frames close to a given reference (window overlaps), m^2.
-        depth_anchor: keep the pelvis' distance from the camera near a reference (Stages 2/3,
-            which have no depth term: 2D keypoints alone let the body drift along the rays), m^2.
-    """
+    """One weight (>= 0; 0 switches the term off) per term of :data:`lemo_phys.fit.terms.TERMS`,
+    named as the term; what each term measures and its units are in the table of
+    :mod:`lemo_phys.fit.terms`."""
 
     joints: float = 1.0
     depth: float = 0.0
@@ -74,6 +59,12 @@ class Weights:
     anchor: float = 0.0
     depth_anchor: float = 0.0
 
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ConfigError(f"weight {f.name} must be a finite number >= 0, got {v}")
+
     def scaled(self, **factors: float) -> "Weights":
         """A copy with the named weights replaced."""
         values = {f.name: getattr(self, f.name) for f in fields(self)}
@@ -89,7 +80,7 @@ class InfillTargets:
         markers67: ``(T, 67, 3)`` infilled world markers, metres.
         occluded: ``(T, 67)`` bool, markers the scene hides from the camera.
         contacts: ``(T, 4)`` predicted foot contacts [L heel, R heel, L toe, R toe].
-        speed_mps: foot speed tolerated in frames with contact (LEMO: 0.1 m/s).
+        speed_m_per_s: foot speed tolerated in frames with contact (LEMO: 0.1 m/s).
         keypoint_scale: optional ``(T, 25)`` factors on the BODY_25 confidences in E_J (Stage 3
             lowers those of keypoints the scene hides, whose detections are guesses; None = 1).
         hold_distance_m: if set, the sole vertices of a foot in predicted contact that are
@@ -100,7 +91,7 @@ class InfillTargets:
     markers67: torch.Tensor
     occluded: torch.Tensor
     contacts: torch.Tensor
-    speed_mps: float = 0.1
+    speed_m_per_s: float = 0.1
     keypoint_scale: torch.Tensor | None = None
     hold_distance_m: float | None = None
 
@@ -122,10 +113,10 @@ class FitProblem:
         obs: the recording's observations.
         scene: SDF or ground plane.
         priors: learned priors.
-        contact_distance_m: E_contact acts on contact vertices within this distance (PROX: 0.05... we use 0.05).
+        contact_distance_m: E_contact acts on contact vertices within this distance of the scene (m).
         contact_normal_cos: ... whose vertex normal opposes the scene normal by at least this cosine (45 deg).
         friction_distance_m: E_fric contact threshold (LEMO: 0.01 m).
-        friction_speed_mps: E_fric's contact set also needs the vertex to move slower than
+        friction_speed_m_per_s: E_fric's contact set also needs the vertex to move slower than
             this (m/s, the forward difference E_fric uses) in the motion the set is taken from:
             a foot that is lifting or swinging near the floor is not held (LEMO's rule is
             distance only; with a contact set fixed per window, distance alone freezes swinging
@@ -139,7 +130,7 @@ class FitProblem:
     contact_distance_m: float = 0.05
     contact_normal_cos: float = 0.7071
     friction_distance_m: float = 0.01
-    friction_speed_mps: float = 0.1
+    friction_speed_m_per_s: float = 0.1
     points: FitPoints = field(init=False)
     projector: CameraProjector = field(init=False)
 
@@ -163,7 +154,7 @@ class FitProblem:
 
     def set_friction_contacts(self, params: BodyParams, frames: slice = slice(None), held: tuple[torch.Tensor, float] | None = None) -> None:
         """Fix E_fric's contact flags at ``params``: SDF < ``friction_distance_m`` and speed <
-        ``friction_speed_mps``. A mask that moves with the iterate makes the energy
+        ``friction_speed_m_per_s``. A mask that moves with the iterate makes the energy
         discontinuous, which stalls L-BFGS's line search.
 
         Args:
@@ -172,7 +163,7 @@ class FitProblem:
             held: optional ``(contacts, distance_m)``: ``(n, 4)`` foot contacts [L heel, R heel,
                 L toe, R toe] (Stage 3's predicted contacts) and a distance in metres. A sole
                 vertex within that distance of the scene whose nearest of those four markers is
-                in contact is flagged even when it moves faster than ``friction_speed_mps`` or
+                in contact is flagged even when it moves faster than ``friction_speed_m_per_s`` or
                 hovers above ``friction_distance_m``. A planted foot whose 2D evidence is hidden
                 and drifts jitters above the speed gate and off the floor, which would otherwise
                 leave it free to slide.
@@ -184,10 +175,10 @@ class FitProblem:
             cont = out.vertices[:, self.points.contact]
             sdf, _ = self.scene.query(cont)
             flags = sdf < self.friction_distance_m
-            if np.isfinite(self.friction_speed_mps) and cont.shape[0] > 1:
+            if np.isfinite(self.friction_speed_m_per_s) and cont.shape[0] > 1:
                 speed = (cont[1:] - cont[:-1]).norm(dim=-1) * self.obs.fps
                 speed = torch.cat([speed, speed[-1:]])  # frame t: x_{t+1} - x_t, as E_fric; the last repeats
-                flags &= speed < self.friction_speed_mps
+                flags &= speed < self.friction_speed_m_per_s
             if held is not None:
                 contacts, distance_m = held
                 flags |= self.foot_contact_flags(out, contacts) & (sdf < distance_m)
@@ -255,84 +246,21 @@ class FitProblem:
         infill: InfillTargets | None = None,
         anchor: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> tuple[torch.Tensor, dict[str, float]]:
-        """Weighted total and each unweighted term (floats) for frames ``frames`` of the problem.
+        """Weighted total and each unweighted term (floats) for frames ``frames`` of the problem:
+        the terms of :data:`lemo_phys.fit.terms.TERMS` with weight > 0 that apply.
 
-        ``params`` holds exactly those frames. ``anchor = (reference joints (T, 22, 3), frame
-        weights (T,))`` keeps joints near a reference (window overlaps).
+        ``params`` holds exactly those frames. ``infill``: Stage 3's targets. ``anchor =
+        (reference joints (T, 22, 3), frame weights (T,))`` keeps joints near a reference
+        (window overlaps).
         """
-        out = self.forward(params)
-        T = params.num_frames
-        total = out.joints.new_zeros(())
+        ctx = EvalContext(self, params, frames, infill, anchor)
+        total = ctx.out.joints.new_zeros(())
         terms: dict[str, float] = {}
-
-        def add(name: str, weight: float, value: torch.Tensor) -> None:
-            nonlocal total
-            total = total + weight * value
-            terms[name] = float(value.detach())
-
-        kp = body25_points(out, self.points)
-        if w.joints:
-            uv = self.projector.project(kp)
-            observed = self.keypoints[frames]
-            if infill is not None and infill.keypoint_scale is not None:
-                observed = torch.cat([observed[..., :2], observed[..., 2:] * infill.keypoint_scale[..., None]], -1)
-            add("joints", w.joints, E.keypoint_energy(uv, observed, self.points.weights).mean())
-        if w.depth and self.obs.has_depth:
-            verts = out.vertices[:, self.points.surface]
-            idx = self.vis_idx[frames]
-            verts = torch.gather(verts, 1, idx[..., None].expand(-1, -1, 3))
-            add("depth", w.depth, E.depth_energy(verts, self.vis_valid[frames], self.points_world[frames], self.points_valid[frames]).mean())
-        if w.pose or w.bend:
-            prior = self.priors.pose
-            if w.pose:
-                add("pose", w.pose, prior.energy(params.body_pose).mean())
-            if w.bend:
-                add("bend", w.bend, prior.bending_prior(params.body_pose).mean())
-        if w.shape:
-            add("shape", w.shape, self.priors.pose.shape_prior(params.betas).mean())
-        need_sdf = w.collision or w.contact or w.fric_normal or w.fric_tangent
-        if need_sdf:
-            surf = out.vertices[:, self.points.surface]
-            cont = out.vertices[:, self.points.contact]
-            sdf_s, _ = self.scene.query(surf)
-            sdf_c, n_c = self.scene.query(cont)
-            if w.collision:
-                add("collision", w.collision, (E.penetration_energy(sdf_s) + E.penetration_energy(sdf_c)).mean())
-            if w.contact:
-                compatible = (self.contact_normals[frames] * n_c.detach()).sum(-1) < -self.contact_normal_cos
-                active = (sdf_c.detach().abs() < self.contact_distance_m) & compatible
-                add("contact", w.contact, E.contact_energy(sdf_c, active).mean())
-            if w.fric_normal or w.fric_tangent:
-                in_contact = self.friction_contacts[frames] if self.friction_contacts is not None else sdf_c.detach() < self.friction_distance_m
-                fn, ft = E.friction_energy(cont, in_contact, n_c.detach(), self.obs.fps)
-                add("fric_normal", w.fric_normal, fn)
-                add("fric_tangent", w.fric_tangent, ft)
-        markers = out.vertices[:, self.points.markers]
-        if w.smooth and T >= MIN_SMOOTH_FRAMES:
-            add("smooth", w.smooth, self.priors.smooth.energy(markers[None]))
-        if w.l2_velocity:
-            add("l2_velocity", w.l2_velocity, E.velocity_energy(out.joints, self.obs.fps))
-        if w.l2_acceleration:
-            add("l2_acceleration", w.l2_acceleration, E.acceleration_energy(out.joints, self.obs.fps))
-        if w.dct:
-            add("dct", w.dct, E.dct_energy(out.joints))
-        if infill is not None and (w.infill or w.infill_contact):
-            m67 = out.vertices[:, self.points.markers67]
-            occ = infill.occluded.to(m67.dtype)
-            l1 = ((m67 - infill.markers67).abs().sum(-1) * occ).sum() / occ.sum().clamp_min(1.0)
-            add("infill", w.infill, l1)
-            from lemo_phys.body.markers import FOOT_CONTACT_MARKERS, SSM2_67
-
-            foot = m67[:, [SSM2_67.index(n) for n in FOOT_CONTACT_MARKERS]]
-            if T > 1:
-                speed = ((foot[1:] - foot[:-1]) * self.obs.fps).norm(dim=-1)
-                c = infill.contacts[:-1].to(speed.dtype)
-                add("infill_contact", w.infill_contact, (torch.relu(speed - infill.speed_mps) * c).sum() / c.sum().clamp_min(1.0))
-        if w.depth_anchor and self.depth_reference is not None:
-            z = self.projector.to_camera(out.joints[:, 0])[:, 2]
-            add("depth_anchor", w.depth_anchor, (z - self.depth_reference[frames]).square().mean())
-        if anchor is not None and w.anchor:
-            ref, fw = anchor
-            add("anchor", w.anchor, ((out.joints - ref).square().sum(-1).mean(-1) * fw).sum() / fw.sum().clamp_min(1.0))
+        for term in TERMS:
+            weight = getattr(w, term.name)
+            if weight > 0 and term.applies(ctx):
+                value = term.value(ctx)
+                total = total + weight * value
+                terms[term.name] = float(value.detach())
         terms["total"] = float(total.detach())
         return total, terms

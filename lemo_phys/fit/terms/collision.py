@@ -1,0 +1,23 @@
+"""``collision`` (E_coll): penetration of the scene."""
+
+from __future__ import annotations
+
+import torch
+
+from lemo_phys.fit import energies as E
+from lemo_phys.fit.terms.base import Term
+from lemo_phys.fit.terms.context import EvalContext
+
+
+class Collision(Term):
+    """Per frame, the penetration depth ``relu(-sdf)`` summed over the surface and contact
+    vertices (:func:`energies.penetration_energy`); mean over frames."""
+
+    name = "collision"
+    symbol = "E_coll"
+    units = "m"
+
+    def value(self, ctx: EvalContext) -> torch.Tensor:
+        sdf_s = ctx.surface_sdf
+        sdf_c, _ = ctx.contact_sdf
+        return (E.penetration_energy(sdf_s) + E.penetration_energy(sdf_c)).mean()

@@ -1,0 +1,25 @@
+"""``infill`` (E_infill, L1 part): the body's markers onto the infilled ones where hidden."""
+
+from __future__ import annotations
+
+import torch
+
+from lemo_phys.fit.terms.base import Term
+from lemo_phys.fit.terms.context import EvalContext
+
+
+class Infill(Term):
+    """Mean over the occluded (frame, marker) pairs of the L1 distance (sum over x, y, z)
+    between the body's 67 markers and Stage 3's infilled markers (LEMO Eq. 8). Stage 3 only."""
+
+    name = "infill"
+    symbol = "E_infill,L1"
+    units = "m"
+
+    def applies(self, ctx: EvalContext) -> bool:
+        return ctx.infill is not None
+
+    def value(self, ctx: EvalContext) -> torch.Tensor:
+        m67 = ctx.markers67
+        occ = ctx.infill.occluded.to(m67.dtype)
+        return ((m67 - ctx.infill.markers67).abs().sum(-1) * occ).sum() / occ.sum().clamp_min(1.0)
