@@ -42,7 +42,7 @@ log = logging.getLogger("bench_retarget")
 METRICS = (
     ("ik_frames_per_s", "IK fps", 1.0, "{:.0f}"),
     ("joint_limit_violations", "limit viol.", 1.0, "{:.0f}"),
-    ("foot_slide_mean_m_s", "slide cm/s", 100.0, "{:.2f}"),
+    ("foot_slide_mean_m_per_s", "slide cm/s", 100.0, "{:.2f}"),
     ("scene_penetration_max_m", "pen. max cm", 100.0, "{:.1f}"),
     ("labelled_contact_float_ratio", "floating %", 100.0, "{:.1f}"),
     ("contact_gap_mean_m", "contact gap cm", 100.0, "{:.2f}"),

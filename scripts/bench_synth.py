@@ -124,7 +124,7 @@ def main() -> None:
     log.info("machine: %s", machine())
     model = load_body_model("anny")
     scene = load_demo_scene()
-    motion = synthetic_walk(model, args.frames, speed_mps=0.8)
+    motion = synthetic_walk(model, args.frames, speed_m_per_s=0.8)
     root = args.keep or Path(tempfile.mkdtemp(prefix="bench_synth_"))
     loop_fps, total_fps = [], []
     last = None

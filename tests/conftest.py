@@ -1,7 +1,8 @@
 """Shared pytest fixtures.
 
 Tests never write into the repository or ``../shared``: the lemo-phys cache is pointed
-at a session-wide folder (``LEMO_PHYS_TEST_CACHE`` or the user cache) so Anny's ~800 MB
+at a session-wide folder (``$LEMO_PHYS_TEST_CACHE``, which this file copies into
+``$LEMO_PHYS_CACHE``, or else the user cache) so Anny's ~800 MB
 first-build cache is made once per machine, not once per test.
 """
 
@@ -20,6 +21,11 @@ from lemo_phys.paths import shared_dir
 settings.register_profile("ci", derandomize=True, print_blob=True)
 if os.environ.get("CI"):
     settings.load_profile("ci")
+
+# ``LEMO_PHYS_TEST_CACHE`` points the tests' lemo-phys cache (lemo_phys.paths.cache_dir) at a
+# folder of its own, e.g. one kept between CI runs; unset, the tests use the user cache.
+if os.environ.get("LEMO_PHYS_TEST_CACHE"):
+    os.environ["LEMO_PHYS_CACHE"] = os.environ["LEMO_PHYS_TEST_CACHE"]
 
 
 @pytest.fixture(scope="session")

@@ -23,7 +23,7 @@ from typer.testing import CliRunner
 from lemo_phys.app.batch import BatchConfig, discover_items, run_batch, write_summary
 from lemo_phys.app.commands.batch import CRASH_ONCE_ENV
 from lemo_phys.app.batch.summary import summary_rows
-from lemo_phys.errors import InputError
+from lemo_phys.errors import ConfigError, InputError
 
 FAST = BatchConfig(simulate=False)  # physics checks without the PD-tracking simulation
 
@@ -47,8 +47,8 @@ def walks(tmp_path_factory, anny_model) -> dict[str, Path]:
 
     d = tmp_path_factory.mktemp("walks")
     paths = {"walk_a": d / "walk_a.npz", "walk_b": d / "walk_b.npz", "broken": d / "broken.npz"}
-    write_motion_npz(paths["walk_a"], synthetic_walk(anny_model, 16, speed_mps=0.8))
-    write_motion_npz(paths["walk_b"], synthetic_walk(anny_model, 12, speed_mps=0.4, heading=0.5))
+    write_motion_npz(paths["walk_a"], synthetic_walk(anny_model, 16, speed_m_per_s=0.8))
+    write_motion_npz(paths["walk_b"], synthetic_walk(anny_model, 12, speed_m_per_s=0.4, heading=0.5))
     paths["broken"].write_bytes(paths["walk_a"].read_bytes()[:300])  # truncated archive
     return paths
 
@@ -119,7 +119,7 @@ def test_bad_inputs(tmp_path, monkeypatch, walks):
         run_batch(root, tmp_path / "out", jobs=0)
     with pytest.raises(InputError, match="nothing to do"):
         run_batch(root, tmp_path / "out", config=BatchConfig(physics=False))
-    with pytest.raises(InputError, match="stages"):
+    with pytest.raises(ConfigError, match="stages"):
         BatchConfig(stages=(2, 3))
     from lemo_phys.app.batch.run import check_address
 
@@ -252,7 +252,7 @@ def test_recording_root_end_to_end(tmp_path, anny_model):
     from lemo_phys.synth.testing import small_calibration
 
     root = tmp_path / "prox"
-    walk = synthetic_walk(anny_model, 12, speed_mps=0.8)
+    walk = synthetic_walk(anny_model, 12, speed_m_per_s=0.8)
     synthesize_recording(walk, load_demo_scene(), root, "SynDemo_s01_01", seed=3, calibration=small_calibration(), body_model=anny_model, progress=False)
     fit = FitConfig(stage1=Stage1Config(root_iterations=6, iterations=6), stage2=TemporalConfig(window=12, stride=6, iterations=3))
     cfg = BatchConfig(stages=(1, 2), fit_config=fit, simulate=False)

@@ -87,7 +87,7 @@ def test_demo_fits_three_stages(demo_run) -> None:
         assert (out / "fit" / f"{stage}.npz").is_file()
         assert metrics[stage]["MPJPE_m"] < 0.12, (stage, metrics[stage]["MPJPE_m"])
     # the temporal stages remove Stage 1's frame-to-frame jitter
-    assert metrics["stage3"]["mean_accel_m_s2"] < 0.5 * metrics["stage1"]["mean_accel_m_s2"]
+    assert metrics["stage3"]["mean_accel_m_per_s2"] < 0.5 * metrics["stage1"]["mean_accel_m_per_s2"]
     sheet = np.asarray(Image.open(out / "fit_overlay.png").convert("RGB"), dtype=np.float32)
     assert sheet.shape[0] > 3 * 150 and sheet.std() > 10
 

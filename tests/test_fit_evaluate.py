@@ -31,7 +31,7 @@ def rec_dir(tmp_path_factory, anny_model) -> Path:
     from lemo_phys.synth.testing import box_scene, small_calibration
 
     root = tmp_path_factory.mktemp("eval_rec")
-    walk = synthetic_walk(anny_model, 8, speed_mps=0.3)
+    walk = synthetic_walk(anny_model, 8, speed_m_per_s=0.3)
     cam = look_at(np.array([0.0, -3.2, 1.3]), np.array([0.0, 0.0, 0.85]))
     synthesize_recording(
         walk, box_scene(), root, REC, placement=Placement(0.0, [0.0, 0.0, 0.0]),
@@ -78,7 +78,7 @@ def test_ground_truth_scores_zero(result):
     assert s1["2DJE_px"] < 1.0  # noise-free keypoints
     assert s1["MPJPE_occluded_m"] == 0.0  # the crate hides some joints
     assert 0.9 < s1["NonColl"] <= 1.0
-    for k in ("PSKL_J_PA", "PSKL_J_AP", "PSKL_M_PA", "PSKL_M_AP", "skating_ratio", "mean_accel_m_s2"):
+    for k in ("PSKL_J_PA", "PSKL_J_AP", "PSKL_M_PA", "PSKL_M_AP", "skating_ratio", "mean_accel_m_per_s2"):
         assert np.isfinite(s1[k]), k
     assert s1["seconds"] == 1.5
     # the gt row is the same motion
@@ -91,7 +91,7 @@ def test_noisy_fit_scores_worse(result):
     assert s2["PVE_m"] > 0.03
     assert s2["MPJPE_occluded_m"] > 0.01
     assert s2["2DJE_gt_px"] > 1.0 and s2["2DJE_px"] > s1["2DJE_px"]
-    assert s2["mean_accel_m_s2"] > s1["mean_accel_m_s2"]  # per-frame pose noise is jitter
+    assert s2["mean_accel_m_per_s2"] > s1["mean_accel_m_per_s2"]  # per-frame pose noise is jitter
     assert "seconds" not in s2
 
 
@@ -121,7 +121,7 @@ def test_bad_inputs(tmp_path, rec_dir, anny_model, fit_dir):
     write_motion_npz(short / "stage1.npz", cut)
     with pytest.raises(InputError, match="frame_names"):
         evaluate_fit(short, rec_dir, None, anny_model)
-    with pytest.raises(InputError, match="markdown_table"):
+    with pytest.raises(TypeError, match="markdown_table"):
         markdown_table({"x": 1})
 
 

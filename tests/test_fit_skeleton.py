@@ -7,7 +7,6 @@ import pytest
 import torch
 
 from lemo_phys.body import CANONICAL_JOINTS, BodyParams
-from lemo_phys.errors import InputError
 from lemo_phys.mocap.skeleton_fit import SkeletonFitConfig, fit_body_to_joints
 
 FAST = SkeletonFitConfig(shape_frames=16)
@@ -71,5 +70,5 @@ def test_rejects_unfittable_targets(anny_model) -> None:
     ],
 )
 def test_bad_targets(anny_model, targets, names, message) -> None:
-    with pytest.raises(InputError, match=message):
+    with pytest.raises(ValueError, match=message):
         fit_body_to_joints(anny_model, targets, names, config=FAST)

@@ -19,7 +19,7 @@ from lemo_phys.synth.motion import synthetic_walk
 
 
 def _standing(anny_model, n: int):
-    return motion_params(synthetic_walk(anny_model, n, speed_mps=0.0, swing_rad=0.0), anny_model, dtype=torch.float64)
+    return motion_params(synthetic_walk(anny_model, n, speed_m_per_s=0.0, swing_rad=0.0), anny_model, dtype=torch.float64)
 
 
 def _rotate_clip(anny_model, params, R: np.ndarray, shift: np.ndarray) -> None:
@@ -81,7 +81,7 @@ def test_steady_clip_gets_no_drift(anny_model):
 
 def test_no_stance_falls_back_to_the_percentile(anny_model, caplog):
     """A body gliding at 2 m/s never has a still foot: the 5th-percentile floor, with a warning."""
-    motion = synthetic_walk(anny_model, 40, speed_mps=2.0, swing_rad=0.0)
+    motion = synthetic_walk(anny_model, 40, speed_m_per_s=2.0, swing_rad=0.0)
     p = motion_params(motion, anny_model, dtype=torch.float64)
     p.transl[:, 2] += 0.1
     with caplog.at_level(logging.WARNING, logger="lemo_phys.mocap.grounding"):

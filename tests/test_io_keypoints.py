@@ -159,5 +159,5 @@ def test_keypoints2d_validates_shapes() -> None:
         Keypoints2D(np.zeros((18, 3)), np.zeros((2, 21, 3)), np.zeros((70, 3)))
     with pytest.raises(InputError, match="NaN"):
         Keypoints2D(np.full((25, 3), np.nan), np.zeros((2, 21, 3)), np.zeros((70, 3)))
-    with pytest.raises(InputError, match="Keypoints2D"):
+    with pytest.raises(TypeError, match="Keypoints2D"):
         write_keypoints("unused.json", [np.zeros((25, 3))])  # type: ignore[list-item]

@@ -150,11 +150,11 @@ def test_frame_name_parse_round_trip(index: int, fps: float) -> None:
 
 
 @settings(max_examples=200, deadline=None)
-@given(index=st.integers(1, 999_999), total_ms=st.integers(0, 200 * 3_600_000), prefix=st.sampled_from(["s001", "s2"]))
-def test_parse_format_round_trip(index: int, total_ms: int, prefix: str) -> None:
-    name = format_frame_name(index, total_ms / 1000.0, prefix)
+@given(index=st.integers(1, 999_999), total_msec=st.integers(0, 200 * 3_600_000), prefix=st.sampled_from(["s001", "s2"]))
+def test_parse_format_round_trip(index: int, total_msec: int, prefix: str) -> None:
+    name = format_frame_name(index, total_msec / 1000.0, prefix)
     parsed_index, seconds = parse_frame_name(name)
-    assert parsed_index == index and round(seconds * 1000) == total_ms
+    assert parsed_index == index and round(seconds * 1000) == total_msec
     assert format_frame_name(parsed_index, seconds, prefix) == name
 
 
@@ -305,9 +305,9 @@ def test_point_cloud_keeps_only_person_pixels(scene_recording: dict) -> None:
 
 def test_point_cloud_function_validates_shapes(scene_recording: dict) -> None:
     calib = scene_recording["calib"]
-    with pytest.raises(InputError, match="depth"):
+    with pytest.raises(ValueError, match="depth"):
         person_point_cloud(np.zeros((10, 10)), np.zeros((108, 192), bool), calib)
-    with pytest.raises(InputError, match="mask"):
+    with pytest.raises(ValueError, match="mask"):
         person_point_cloud(np.zeros((80, 96)), np.zeros((108, 192), np.uint8), calib)
     rec = ProxRecording.open(scene_recording["root"], REC)
     with pytest.raises(InputError, match="'camera' or 'world'"):
@@ -563,15 +563,15 @@ def test_recording_without_frames(tmp_path: Path) -> None:
 def test_writer_rejects_bad_frames(tmp_path: Path) -> None:
     writer = ProxWriter(tmp_path, REC, _small_calibration(), np.eye(4), SCENE)
     good_depth = np.ones((80, 96))
-    with pytest.raises(InputError, match="NaN"):
+    with pytest.raises(ValueError, match="NaN"):
         writer.write_frame(0, depth_m=np.where(good_depth > 0, np.nan, 0.0))
-    with pytest.raises(InputError, match="values must lie"):
+    with pytest.raises(ValueError, match="values must lie"):
         writer.write_frame(0, depth_m=good_depth * (MAX_DEPTH_M + 0.01))
-    with pytest.raises(InputError, match="expected shape"):
+    with pytest.raises(ValueError, match="expected shape"):
         writer.write_frame(0, depth_m=np.ones((424, 512)))
-    with pytest.raises(InputError, match="bool"):
+    with pytest.raises(ValueError, match="bool"):
         writer.write_frame(0, mask=np.ones((108, 192), dtype=np.uint8))
-    with pytest.raises(InputError, match="uint8"):
+    with pytest.raises(ValueError, match="uint8"):
         writer.write_frame(0, color=np.zeros((108, 192, 3), dtype=np.float32))
     with pytest.raises(InputError, match=">= 0"):
         writer.write_frame(-1, depth_m=good_depth)
@@ -596,7 +596,7 @@ def test_scene_mesh_and_sdf(tmp_path: Path) -> None:
     rec = ProxRecording.open(tmp_path, REC)
     with pytest.raises(InputError, match=r"N3OpenArea\.ply: scene mesh not found"):
         _ = rec.scene_mesh_path
-    with pytest.raises(InputError, match="SDF"):
+    with pytest.raises(ValueError, match="SDF"):
         _ = rec.sdf_dir
     ply = b"ply\nformat ascii 1.0\nelement vertex 0\nend_header\n"
     writer.write_scene(ply)
@@ -604,7 +604,7 @@ def test_scene_mesh_and_sdf(tmp_path: Path) -> None:
     source = tmp_path / "source.ply"
     source.write_bytes(ply)
     writer.write_scene(source)
-    with pytest.raises(InputError, match="PLY"):
+    with pytest.raises(ValueError, match="PLY"):
         writer.write_scene(b"solid stl")
     writer.write_sdf(np.zeros((4, 4, 4)), [-1.0, -1.0, -1.0], [1.0, 1.0, 2.0])
     assert rec.sdf_dir == tmp_path / "sdf"

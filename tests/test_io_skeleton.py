@@ -11,7 +11,7 @@ import yaml
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from lemo_phys.errors import InputError, UnknownSkeletonError
+from lemo_phys.errors import ConfigError, InputError, UnknownSkeletonError
 from lemo_phys.mocap.skeleton import SkeletonMotion, resample, snap_fps
 from lemo_phys.mocap.skeletons import detect_skeleton
 from lemo_phys.mocap.readers import load_mocap
@@ -198,7 +198,7 @@ def _mapping_yaml(tmp_path: Path, **changes) -> Path:
 )
 def test_bad_mapping_names_yaml(tmp_path: Path, changes: dict, message: str) -> None:
     path = _mapping_yaml(tmp_path, **changes)
-    with pytest.raises(InputError, match=message) as info:
+    with pytest.raises(ConfigError, match=message) as info:
         load_mapping_file(path)
     assert "custom.yaml" in str(info.value)
 
@@ -206,10 +206,10 @@ def test_bad_mapping_names_yaml(tmp_path: Path, changes: dict, message: str) -> 
 def test_mapping_missing_key_and_bad_yaml(tmp_path: Path) -> None:
     path = tmp_path / "custom.yaml"
     path.write_text("id: custom\njoints: {pelvis: a}\n")
-    with pytest.raises(InputError, match="custom.yaml: missing required keys"):
+    with pytest.raises(ConfigError, match="custom.yaml: missing required keys"):
         load_mapping_file(path)
     path.write_text("id: [custom\n")
-    with pytest.raises(InputError, match="custom.yaml: not valid YAML"):
+    with pytest.raises(ConfigError, match="custom.yaml: not valid YAML"):
         load_mapping_file(path)
 
 

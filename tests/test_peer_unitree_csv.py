@@ -102,7 +102,7 @@ def walk() -> AmassMotion:
         joints[:, i] = 0.5 * (src[:, names.index("spine2")] + src[:, names.index("neck")]) if n == "spine3" else src[:, names.index(n)]
     joints[..., 2] -= joints[..., 2].min() - 0.07
     feet = joints[:, [CANONICAL_JOINTS.index(n) for n in ("left_ankle", "right_ankle", "left_foot", "right_foot")]]
-    contacts = foot_contact_labels(feet, float(d["fps"]), speed_mps=0.5, height_m=1.0)
+    contacts = foot_contact_labels(feet, float(d["fps"]), speed_m_per_s=0.5, height_m=1.0)
     T = len(joints)
     return AmassMotion(
         trans=joints[:, 0].copy(), root_orient=np.zeros((T, 3)), poses=np.zeros((T, 63)), betas=np.zeros(6),

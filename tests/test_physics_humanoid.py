@@ -12,7 +12,7 @@ import torch
 
 from lemo_phys.body.markers import SSM2_81
 from lemo_phys.body.model import CANONICAL_JOINTS, BodyParams
-from lemo_phys.errors import InputError
+from lemo_phys.errors import ConfigError, InputError
 from lemo_phys.physics.humanoid import HumanoidConfig, build_humanoid, joint_limit_violations, load_joint_limits
 from lemo_phys.physics.qpos import motion_to_qpos, params_to_qpos, qpos_to_motion, qpos_to_params
 
@@ -137,7 +137,7 @@ def test_motion_roundtrip_and_mismatch(anny_model, humanoids):
     other = build_humanoid(anny_model, np.full(6, 0.3))
     with pytest.raises(InputError, match="betas"):
         motion_to_qpos(other, motion)
-    with pytest.raises(InputError, match="qpos"):
+    with pytest.raises(ValueError, match="qpos"):
         qpos_to_params(hum, np.zeros((3, 10)))
 
 
@@ -196,7 +196,7 @@ def test_joint_limit_report(humanoids):
 def test_bad_inputs(anny_model):
     with pytest.raises(InputError, match="betas"):
         build_humanoid(anny_model, np.zeros(4))
-    with pytest.raises(InputError, match="geometry"):
+    with pytest.raises(ConfigError, match="geometry"):
         HumanoidConfig(geometry="spheres")  # type: ignore[arg-type]
-    with pytest.raises(InputError, match="density"):
+    with pytest.raises(ConfigError, match="density"):
         HumanoidConfig(density=0.0)

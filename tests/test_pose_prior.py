@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from lemo_phys.errors import InputError, MissingModelFilesError
+from lemo_phys.errors import ConfigError, InputError, MissingModelFilesError
 from lemo_phys.priors.pose_prior import (
     DEFAULT_POSE_PRIOR, FLEXION_JOINTS, BendingPriorConfig, GMMConfig, PosePrior, fit_gmm,
     flexion_axes_from_rest, save_pose_prior, shape_prior,
@@ -52,7 +52,7 @@ def test_fit_gmm_recovers_two_clusters():
     assert np.all(np.diff(g.history) > -1e-9)  # EM never decreases the likelihood
     L = g.precision_chol()
     np.testing.assert_allclose(L[0] @ L[0].T, np.linalg.inv(g.covariances[0]), rtol=1e-6, atol=1e-6)
-    with pytest.raises(InputError):
+    with pytest.raises(ValueError):
         fit_gmm(np.full((5, 2), np.nan), GMMConfig(n_components=2))
 
 
@@ -138,7 +138,7 @@ def test_bending_prior_signs(prior):
     pose = flexed.clone().requires_grad_(True)
     prior.bending_prior(pose).sum().backward()
     assert torch.isfinite(pose.grad).all()
-    with pytest.raises(InputError):
+    with pytest.raises(ConfigError):
         prior.bending_prior(flexed, BendingPriorConfig("cubic"))
 
 
@@ -203,7 +203,7 @@ def test_shape_prior():
 
 
 def test_bad_inputs(prior, tmp_path):
-    with pytest.raises(InputError, match="body_pose"):
+    with pytest.raises(ValueError, match="body_pose"):
         prior.energy(torch.zeros(4, 22, 3))
     with pytest.raises(MissingModelFilesError, match="train-priors --model pose"):
         PosePrior.load(tmp_path / "missing.npz")
@@ -211,7 +211,7 @@ def test_bad_inputs(prior, tmp_path):
     np.savez(bad, weights=np.ones(1))
     with pytest.raises(InputError, match="lacks"):
         PosePrior.load(bad)
-    with pytest.raises(InputError):
+    with pytest.raises(ValueError):
         shape_prior(torch.zeros(1, 2, 6))
 
 

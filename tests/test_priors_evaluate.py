@@ -49,5 +49,5 @@ def test_marker_fit_recovers_pose(anny_model) -> None:
     assert np.linalg.norm(got.joints.numpy() - out.joints.numpy(), axis=-1).mean() < 0.03
     with pytest.raises(InputError, match="NaN"):
         fit_body_to_markers(anny_model, np.full_like(target, np.nan), SSM2_67, p.betas)
-    with pytest.raises(InputError, match="contacts"):
+    with pytest.raises(ValueError, match="contacts"):
         fit_body_to_markers(anny_model, target, SSM2_67, p.betas, contacts=np.zeros((2, 4), bool))

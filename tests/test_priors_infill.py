@@ -55,7 +55,7 @@ def test_networks_start_as_identity() -> None:
     torch.testing.assert_close(ae(x), x[:, :1])
     nc = InfillTCN(5, 204)  # contact-free variant
     assert nc(torch.randn(1, 5, 204, 40)).shape == (1, 1, 204, 40)
-    with pytest.raises(InputError):
+    with pytest.raises(ValueError):
         tcn(torch.randn(1, 4, 208, 40))
 
 
@@ -139,7 +139,7 @@ def test_infill_api_runs_and_validates(motion) -> None:
     np.testing.assert_allclose(res.markers[vis], motion[0].numpy()[vis], atol=5e-3)
     with pytest.raises(InputError, match="16 frames"):
         inf.infill(m[:5], vis[:5])
-    with pytest.raises(InputError, match="visible"):
+    with pytest.raises(ValueError, match="visible"):
         inf.infill(m[:, :60], vis[:, :60])
     with pytest.raises(InputError, match="no marker is visible"):
         inf.infill(m, np.zeros_like(vis))

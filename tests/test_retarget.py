@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 
 from lemo_phys.body.contacts import foot_contact_labels
 from lemo_phys.body.model import CANONICAL_JOINTS
-from lemo_phys.errors import InputError, MissingModelFilesError
+from lemo_phys.errors import ConfigError, InputError, MissingModelFilesError
 from lemo_phys.io.amass import AmassMotion, write_motion_npz
 from lemo_phys.paths import PACKAGE_DATA_DIR
 from lemo_phys.retarget.contacts import ContactConfig, close_gaps, contact_runs, flat_surface, foot_geometry, plant_feet
@@ -42,7 +42,7 @@ def demo_motion() -> AmassMotion:
             joints[:, i] = src[:, names.index(n)]
     joints[..., 2] -= joints[..., 2].min() - 0.07  # ankles ~7 cm above the floor
     feet = joints[:, [CANONICAL_JOINTS.index(n) for n in ("left_ankle", "right_ankle", "left_foot", "right_foot")]]
-    contacts = foot_contact_labels(feet, float(d["fps"]), speed_mps=0.5, height_m=1.0)  # slow heel/toe = contact
+    contacts = foot_contact_labels(feet, float(d["fps"]), speed_m_per_s=0.5, height_m=1.0)  # slow heel/toe = contact
     T = len(joints)
     return AmassMotion(
         trans=joints[:, 0].copy(), root_orient=np.zeros((T, 3)), poses=np.zeros((T, 63)), betas=np.zeros(6),
@@ -208,13 +208,13 @@ def test_missing_robot_file_is_clear_error(tmp_path: Path, monkeypatch):
 def test_bad_yaml_is_clear_error(tmp_path: Path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("name: x\nmjcf: [unclosed\n")
-    with pytest.raises(InputError, match="not valid YAML"):
+    with pytest.raises(ConfigError, match="not valid YAML"):
         load_robot_config(bad)
     cfg = yaml_with(tmp_path, frames="  pelvis: {body: root, human: belly}\n")
-    with pytest.raises(InputError, match="not a canonical joint"):
+    with pytest.raises(ConfigError, match="not a canonical joint"):
         load_robot_config(cfg)
     cfg = yaml_with(tmp_path, frames="  pelvis: {body: root, human: pelvis}\n  head: {body: no_such_body, human: head}\n")
-    with pytest.raises(InputError, match="no_such_body"):
+    with pytest.raises(ConfigError, match="no_such_body"):
         load_robot(cfg)
     with pytest.raises(InputError, match="unknown robot"):
         load_robot_config("no_such_robot")

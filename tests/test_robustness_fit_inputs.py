@@ -30,7 +30,7 @@ def _synth(root: Path, name: str, model, seed: int, frames: int = 12, overwrite:
     from lemo_phys.synth.recording import synthesize_recording
     from lemo_phys.synth.testing import small_calibration
 
-    walk = synthetic_walk(model, frames, speed_mps=0.8)
+    walk = synthetic_walk(model, frames, speed_m_per_s=0.8)
     return synthesize_recording(walk, load_demo_scene(), root, name, seed=seed, calibration=small_calibration(), body_model=model,
                                 progress=False, overwrite=overwrite)  # fmt: skip
 

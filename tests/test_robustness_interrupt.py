@@ -65,7 +65,7 @@ def rec(tmp_path_factory, anny_model) -> Path:
     from lemo_phys.synth.testing import small_calibration
 
     root = tmp_path_factory.mktemp("interrupt_rec")
-    walk = synthetic_walk(anny_model, N_FRAMES, speed_mps=0.8)
+    walk = synthetic_walk(anny_model, N_FRAMES, speed_m_per_s=0.8)
     synthesize_recording(walk, load_demo_scene(), root, REC, seed=7, calibration=small_calibration(), body_model=anny_model, progress=False)
     return root / "recordings" / REC
 

@@ -74,7 +74,7 @@ def test_fit_short_recording_refused_before_stage1(tmp_path: Path, anny_model) -
 
     n = INFILL_MIN_FRAMES - 4
     root = tmp_path / "prox"
-    synthesize_recording(synthetic_walk(anny_model, n, speed_mps=0.8), load_demo_scene(), root, "SynDemo_s01_01", seed=1,
+    synthesize_recording(synthetic_walk(anny_model, n, speed_m_per_s=0.8), load_demo_scene(), root, "SynDemo_s01_01", seed=1,
                          calibration=small_calibration(), body_model=anny_model, progress=False)  # fmt: skip
     out = tmp_path / "fit"
     res = CliRunner().invoke(app, ["fit", str(root / "recordings" / "SynDemo_s01_01"), "--out", str(out)])

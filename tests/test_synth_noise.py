@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import ConfigError
 from lemo_phys.io.prox import DEPTH_UNITS_PER_METRE, MAX_DEPTH_M
 from lemo_phys.io.body25 import BODY25_LR_PAIRS
 from lemo_phys.synth.noise import (
@@ -145,16 +145,16 @@ def test_hidden_keypoint_drift_is_slow_bounded_and_frame_independent():
     kp, _ = apply_keypoint_noise(uv, np.ones(25, bool), occluded, quiet, 7, 1234)
     np.testing.assert_allclose(kp[:5, :2] - uv[:5], d[1234, :5])
     np.testing.assert_array_equal(kp[5:, :2], uv[5:])
-    with pytest.raises(InputError):
+    with pytest.raises(ConfigError):
         NoiseConfig(kp_drift_period_s=(0.0, 1.0))
-    with pytest.raises(InputError):
+    with pytest.raises(ConfigError):
         NoiseConfig(kp_drift_occluded_px=-1.0)
 
 
 def test_config_validation():
-    with pytest.raises(InputError):
+    with pytest.raises(ConfigError):
         NoiseConfig(dropout_prob=1.5)
-    with pytest.raises(InputError):
+    with pytest.raises(ConfigError):
         NoiseConfig(kp_conf_visible=(0.9, 0.5))
-    with pytest.raises(InputError):
+    with pytest.raises(ConfigError):
         NoiseConfig(min_range_m=5.0, max_range_m=4.0)

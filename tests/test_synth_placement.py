@@ -10,7 +10,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from lemo_phys.body.model import CANONICAL_JOINTS
-from lemo_phys.errors import InputError
+from lemo_phys.errors import ConfigError, InputError
 from lemo_phys.scene.primitives import make_room
 from lemo_phys.body.model import pose_motion
 from lemo_phys.io.motion import motion_params
@@ -37,7 +37,7 @@ from lemo_phys.synth.placement import (
 
 @pytest.fixture(scope="module")
 def walk(anny_model):
-    return synthetic_walk(anny_model, 24, speed_mps=1.0)
+    return synthetic_walk(anny_model, 24, speed_m_per_s=1.0)
 
 
 @pytest.fixture(scope="module")
@@ -47,7 +47,7 @@ def room():
 
 @pytest.fixture(scope="module")
 def short_walk(anny_model):
-    return synthetic_walk(anny_model, 3, speed_mps=1.0, heading=0.3)
+    return synthetic_walk(anny_model, 3, speed_m_per_s=1.0, heading=0.3)
 
 
 @settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
@@ -99,7 +99,7 @@ def test_walk_placement_clear_of_furniture(anny_model, walk, room):
 
 
 def test_walk_too_long_for_room(anny_model):
-    long_walk = synthetic_walk(anny_model, 240, speed_mps=1.5)  # 12 m
+    long_walk = synthetic_walk(anny_model, 240, speed_m_per_s=1.5)  # 12 m
     with pytest.raises(InputError, match="does not fit"):
         place_motion(long_walk, make_room(1, size=(3.0, 3.0), furniture=("table",)), anny_model, PlacementConfig(mode="walk"))
 
@@ -108,7 +108,7 @@ def _crouch(anny_model, n: int = 45):
     """A clip that goes down into a sitting posture and back up (hips and knees flexed)."""
     from lemo_phys.io.amass import AmassMotion
 
-    base = synthetic_walk(anny_model, n, speed_mps=0.0, swing_rad=0.0)
+    base = synthetic_walk(anny_model, n, speed_m_per_s=0.0, swing_rad=0.0)
     J = anny_model.joint_names
     s = np.sin(np.linspace(0.0, math.pi, n)) * 1.45  # 0 -> 1.45 rad -> 0
     poses = base.poses.reshape(n, -1, 3).copy()
@@ -156,8 +156,8 @@ def test_strict_seat_refuses_a_seat_of_the_wrong_height(anny_model, room):
 def test_auto_mode_and_statistics(anny_model, walk):
     stats = motion_statistics(pose_motion(anny_model, motion_params(walk, anny_model))[0], walk.fps)
     assert classify_motion(stats) == "walk"
-    assert 0.8 < stats["root_speed_mps"] < 1.2 and stats["yaw_change_deg"] < 5
-    still = synthetic_walk(anny_model, 30, speed_mps=0.0, swing_rad=0.0)
+    assert 0.8 < stats["root_speed_m_per_s"] < 1.2 and stats["yaw_change_deg"] < 5
+    still = synthetic_walk(anny_model, 30, speed_m_per_s=0.0, swing_rad=0.0)
     s2 = motion_statistics(pose_motion(anny_model, motion_params(still, anny_model))[0], 30.0)
     assert classify_motion(s2) == "idle"
     crouch = _crouch(anny_model)
@@ -176,7 +176,7 @@ def test_auto_mode_and_statistics(anny_model, walk):
 
 
 def test_stand_placement_beside_furniture(anny_model, room):
-    still = synthetic_walk(anny_model, 20, speed_mps=0.0, swing_rad=0.0)
+    still = synthetic_walk(anny_model, 20, speed_m_per_s=0.0, swing_rad=0.0)
     cfg = PlacementConfig(mode="stand", target="sofa_0")
     pl = place_motion(still, room, anny_model, cfg, seed=1)
     assert pl.mode == "stand" and pl.target == "sofa_0"
@@ -199,7 +199,7 @@ def test_seat_frames_of_primitive_rooms(room):
 
 
 def test_placement_config_validation():
-    with pytest.raises(InputError):
+    with pytest.raises(ConfigError):
         PlacementConfig(mode="fly")  # type: ignore[arg-type]
-    with pytest.raises(InputError):
+    with pytest.raises(ConfigError):
         PlacementConfig(yaw=0.3)

@@ -16,7 +16,7 @@ from scipy.spatial import cKDTree
 
 from lemo_phys.body.markers import SSM2_81
 from lemo_phys.body.model import CANONICAL_JOINTS
-from lemo_phys.errors import InputError
+from lemo_phys.errors import ConfigError, InputError
 from lemo_phys.io.amass import read_amass
 from lemo_phys.io.prox import ProxRecording
 from lemo_phys.scene import load_demo_scene
@@ -39,14 +39,14 @@ BOX_CAMERA = look_at(np.array([0.0, -3.2, 1.3]), np.array([0.0, 0.0, 0.85]))
 def walk(anny_model):
     from lemo_phys.synth.motion import synthetic_walk
 
-    return synthetic_walk(anny_model, N_FRAMES, speed_mps=0.8)
+    return synthetic_walk(anny_model, N_FRAMES, speed_m_per_s=0.8)
 
 
 @pytest.fixture(scope="module")
 def stand(anny_model):
     from lemo_phys.synth.motion import synthetic_walk
 
-    return synthetic_walk(anny_model, N_FRAMES, speed_mps=0.0, swing_rad=0.0)
+    return synthetic_walk(anny_model, N_FRAMES, speed_m_per_s=0.0, swing_rad=0.0)
 
 
 @pytest.fixture(scope="module")
@@ -257,7 +257,7 @@ def test_bad_inputs(tmp_path, walk, demo_scene, anny_model):
         )  # fmt: skip
     with pytest.raises(InputError, match="Scene"):
         synthesize_recording(walk, demo_scene, tmp_path, "nounderscore", **kw)
-    with pytest.raises(InputError):
+    with pytest.raises(ConfigError):
         CameraConfig(occlusion="total")  # type: ignore[arg-type]
     # nothing half-written for the refused recordings
     assert not (tmp_path / "recordings").exists()

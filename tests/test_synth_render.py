@@ -167,7 +167,7 @@ def test_contact_sheet(tmp_path, anny_model):
     from lemo_phys.synth.motion import synthetic_walk
     from lemo_phys.synth.recording import synthesize_recording
 
-    motion = synthetic_walk(anny_model, 4, speed_mps=0.5)
+    motion = synthetic_walk(anny_model, 4, speed_m_per_s=0.5)
     synthesize_recording(motion, load_demo_scene(), tmp_path, "SynDemo_s01_01", calibration=small_calibration(), body_model=anny_model, progress=False)
     out = contact_sheet_png(tmp_path, "SynDemo_s01_01", tmp_path / "sheet.png", frames=3, panel_width=240)
     img = cv2.imread(str(out))

@@ -25,9 +25,9 @@ def test_default_suite_design():
 
 
 def test_window_scores():
-    base = {"root_speed_mps": 0.0, "yaw_change_deg": 0.0, "pelvis_drop_m": 0.0, "pelvis_min_m": 0.9, "feet_at_sit_m": 0.05, "sit_frame": 50.0, "extent_m": 0.1}
+    base = {"root_speed_m_per_s": 0.0, "yaw_change_deg": 0.0, "pelvis_drop_m": 0.0, "pelvis_min_m": 0.9, "feet_at_sit_m": 0.05, "sit_frame": 50.0, "extent_m": 0.1}
     assert window_score("idle", base, 100) is not None and window_score("walk", base, 100) is None
-    assert window_score("walk", {**base, "root_speed_mps": 1.1, "extent_m": 3.0}, 100) is not None
+    assert window_score("walk", {**base, "root_speed_m_per_s": 1.1, "extent_m": 3.0}, 100) is not None
     assert window_score("turn", {**base, "yaw_change_deg": 120.0}, 100) == 120.0
     sit = {**base, "pelvis_drop_m": 0.4, "pelvis_min_m": 0.5}
     assert window_score("sit", sit, 100) == 0.4
@@ -42,7 +42,7 @@ def _crouch(anny_model, n: int) -> AmassMotion:
 
     import torch
 
-    base = synthetic_walk(anny_model, n, speed_mps=0.0, swing_rad=0.0)
+    base = synthetic_walk(anny_model, n, speed_m_per_s=0.0, swing_rad=0.0)
     J = anny_model.joint_names
     s = np.sin(np.linspace(0.0, math.pi, n)) * 1.45
     poses = base.poses.reshape(n, -1, 3).copy()
@@ -64,8 +64,8 @@ def clips_root(tmp_path_factory, anny_model):
     root = tmp_path_factory.mktemp("clips")
     n = 110
     clips = {
-        ("synwalk", "walk_01", "test"): synthetic_walk(anny_model, n, speed_mps=1.0),
-        ("synidle", "idle_01", "test"): synthetic_walk(anny_model, n, speed_mps=0.0, swing_rad=0.0),
+        ("synwalk", "walk_01", "test"): synthetic_walk(anny_model, n, speed_m_per_s=1.0),
+        ("synidle", "idle_01", "test"): synthetic_walk(anny_model, n, speed_m_per_s=0.0, swing_rad=0.0),
         ("syncrouch", "crouch_01", "train"): _crouch(anny_model, n),
     }
     entries = []

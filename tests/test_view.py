@@ -47,7 +47,7 @@ def capture(tmp_path_factory, anny_model) -> Path:
     from lemo_phys.synth.testing import small_calibration
 
     root = tmp_path_factory.mktemp("view_rec")
-    walk = synthetic_walk(anny_model, N_FRAMES, speed_mps=0.8)
+    walk = synthetic_walk(anny_model, N_FRAMES, speed_m_per_s=0.8)
     rec_dir = synthesize_recording(walk, load_demo_scene(), root, REC, seed=3, calibration=small_calibration(), body_model=anny_model, progress=False)
     gt = read_amass(rec_dir / "gt.npz")
     out = tmp_path_factory.mktemp("view_demo")

@@ -11,7 +11,8 @@ message and exits with status 2; a traceback means a bug.
   not an existing file, not under a file, not in a folder without write permission.
   Output folders made by this check are removed again (when still empty) if the
   command fails, so a failed run leaves no empty ``--out`` behind;
-* :class:`lemo_phys.errors.LemoError` -> one ``error: ...`` line and exit 2;
+* :class:`lemo_phys.errors.LemoError` (bad input, :class:`~lemo_phys.errors.ConfigError`,
+  missing model files, a failed fit) -> one ``error: ...`` line and exit 2;
 * an operating-system refusal (permission denied, no space left, read-only file
   system, a path through a file) and a damaged zip/npz archive -> one line, exit 2
   (``--verbose`` also logs the traceback);

@@ -23,9 +23,12 @@ from __future__ import annotations
 
 import math
 import os
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from lemo_phys.errors import InputFileError, OptionError
+
+if TYPE_CHECKING:
+    from lemo_phys.io.amass import AmassMotion
 
 #: the longest axis-angle vector (radians) a pose may hold; |r| > 2*pi is a redundant but valid
 #: encoding, > 100 rad (16 turns) is a data error (degrees read as radians reach 180-360)
@@ -117,10 +120,10 @@ def check_motion_dtypes(path: str | os.PathLike[str]) -> None:
             )
 
 
-def check_motion_values(motion: Any, where: str = "") -> Any:
-    """:class:`InputError` when a motion's betas or rotations are outside their physical range.
+def check_motion_values(motion: AmassMotion, where: str = "") -> AmassMotion:
+    """:class:`InputFileError` when a motion's betas or rotations are outside their physical range.
 
-    ``motion`` is a :class:`lemo_phys.io.amass.AmassMotion`; returns it unchanged.
+    Returns ``motion`` unchanged.
     """
     import numpy as np
 
@@ -160,7 +163,7 @@ def check_motion_values(motion: Any, where: str = "") -> Any:
     return motion
 
 
-def read_motion_checked(path: str | os.PathLike[str]) -> Any:
+def read_motion_checked(path: str | os.PathLike[str]) -> AmassMotion:
     """Read a motion ``.npz`` for a command that puts the body into a scene, with every boundary check.
 
     :func:`lemo_phys.io.amass.read_amass`, then metres (:func:`~lemo_phys.io.amass.check_metres`),

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from lemo_phys.body.model import CANONICAL_JOINTS, CANONICAL_PARENTS, BodyModel, BodyOutput, BodyParams
-from lemo_phys.errors import InputError
+from lemo_phys.errors import OptionError
 
 BACKENDS = ("anny", "smplx")
 _CACHE: dict[tuple, BodyModel] = {}
@@ -34,7 +34,7 @@ def load_body_model(name: str = "anny", model_path: str | Path | None = None, ge
 
         model = SmplxBody(model_path, gender=gender, **kwargs)
     else:
-        raise InputError(f"unknown body model {name!r}; choose one of {', '.join(BACKENDS)}")
+        raise OptionError(f"unknown body model {name!r}; choose one of {', '.join(BACKENDS)}")
     if cache:
         _CACHE[key] = model
     return model

@@ -1,6 +1,6 @@
 """Foot-contact labels from marker trajectories (LEMO's rule).
 
-A foot marker is in contact in frame ``t`` when its speed is below ``speed_mps``
+A foot marker is in contact in frame ``t`` when its speed is below ``speed_m_per_s``
 (0.22 m/s) and its height is below ``floor_z + height_m`` (0.10 m). Speeds are central
 differences in metres per second (one-sided at the ends).
 """
@@ -9,9 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from lemo_phys.errors import InputError
 
-CONTACT_SPEED_MPS = 0.22
+CONTACT_SPEED_M_PER_S = 0.22
 CONTACT_HEIGHT_M = 0.10
 
 
@@ -19,7 +18,7 @@ def marker_speeds(positions: np.ndarray, fps: float) -> np.ndarray:
     """``(T, M)`` m/s: speed of each marker of ``positions (T, M, 3)`` metres."""
     positions = np.asarray(positions, dtype=np.float64)
     if positions.ndim != 3 or positions.shape[-1] != 3:
-        raise InputError(f"positions must be (T, M, 3), got {positions.shape}")
+        raise ValueError(f"positions must be (T, M, 3), got {positions.shape}")
     if positions.shape[0] < 2:
         return np.zeros(positions.shape[:2])
     vel = np.gradient(positions, axis=0) * fps
@@ -30,7 +29,7 @@ def foot_contact_labels(
     foot_markers: np.ndarray,
     fps: float,
     floor_z: float = 0.0,
-    speed_mps: float = CONTACT_SPEED_MPS,
+    speed_m_per_s: float = CONTACT_SPEED_M_PER_S,
     height_m: float = CONTACT_HEIGHT_M,
 ) -> np.ndarray:
     """``(T, M)`` bool contact labels of ``foot_markers (T, M, 3)`` metres, z-up.
@@ -40,4 +39,4 @@ def foot_contact_labels(
     """
     speed = marker_speeds(foot_markers, fps)
     height = np.asarray(foot_markers)[..., 2] - floor_z
-    return (speed < speed_mps) & (height < height_m)
+    return (speed < speed_m_per_s) & (height < height_m)

@@ -50,7 +50,7 @@ import torch
 
 from lemo_phys.body.markers import SMPLX_MARKER_IDS, SSM2_81
 from lemo_phys.body.model import CANONICAL_JOINTS, CANONICAL_PARENTS, BodyModel, BodyOutput, BodyParams, check_vertex_ids
-from lemo_phys.errors import InputError, MissingModelFilesError
+from lemo_phys.errors import InputError, InputFileError, MissingModelFilesError, OptionError
 
 log = logging.getLogger(__name__)
 
@@ -88,14 +88,14 @@ def resolve_smplx_file(model_path: str | Path | None, gender: str = "neutral") -
         InputError: unknown gender, or the path is a file that is not an ``.npz``.
     """
     if gender not in SMPLX_GENDERS:
-        raise InputError(f"unknown SMPL-X gender {gender!r}; choose one of {', '.join(SMPLX_GENDERS)}")
+        raise OptionError(f"unknown SMPL-X gender {gender!r}; choose one of {', '.join(SMPLX_GENDERS)}")
     fname = f"SMPLX_{gender.upper()}.npz"
     if model_path is None:
         raise MissingModelFilesError(f"no SMPL-X model path was given. {smplx_download_instructions(gender)}")
     path = Path(model_path).expanduser()
     if path.is_file():
         if path.suffix.lower() != ".npz":
-            raise InputError(
+            raise InputFileError(
                 f"SMPL-X model file {path} is not an .npz file; lemo-phys reads the NPZ release "
                 f"({fname}) of SMPL-X v1.1 from {SMPLX_URL}"
             )
@@ -147,7 +147,7 @@ class SmplxBody(BodyModel):
     ) -> None:
         super().__init__()
         if not isinstance(num_betas, int) or num_betas < 1:
-            raise InputError(f"num_betas must be a positive integer, got {num_betas!r}")
+            raise OptionError(f"num_betas must be a positive integer, got {num_betas!r}")
         self.model_file = resolve_smplx_file(model_path, gender)
         self.gender = gender
         self.dtype = dtype
@@ -175,12 +175,12 @@ class SmplxBody(BodyModel):
                 dtype=torch.float64,
             )
         except (AttributeError, KeyError, ValueError, EOFError, OSError, zipfile.BadZipFile, pickle.UnpicklingError) as exc:
-            raise InputError(
+            raise InputFileError(
                 f"{path} is not a readable SMPL-X model file ({type(exc).__name__}: {exc}); "
                 f"re-download SMPL-X v1.1 (NPZ) from {SMPLX_URL}"
             ) from exc
         if module.num_betas != num_betas:
-            raise InputError(
+            raise OptionError(
                 f"{path} has only {module.num_betas} shape components, {num_betas} were requested; "
                 f"use num_betas <= {module.num_betas} or the SMPL-X v1.1 files (300 components)"
             )
@@ -207,10 +207,10 @@ class SmplxBody(BodyModel):
         if tuple(parents[:NUM_BODY]) != CANONICAL_PARENTS:
             problems.append(f"kintree_table parents {parents[:NUM_BODY]} differ from SMPL-X's {list(CANONICAL_PARENTS)}")
         if problems:
-            raise InputError(f"{path} is not an SMPL-X model file: " + "; ".join(problems))
+            raise InputFileError(f"{path} is not an SMPL-X model file: " + "; ".join(problems))
         max_marker = max(SMPLX_MARKER_IDS.values())
         if max_marker >= V:
-            raise InputError(f"{path} has {V} vertices, fewer than SMPL-X's (marker vertex {max_marker} is out of range)")
+            raise InputFileError(f"{path} has {V} vertices, fewer than SMPL-X's (marker vertex {max_marker} is out of range)")
 
         # Joint-space shape basis: J_rest(betas) = J_template + J_shapedirs · betas (exact: linear).
         J_body = J_regressor[:NUM_BODY]

@@ -13,7 +13,7 @@ and scores each against the recording:
   ``PVE_m`` (all vertices);
 * motion naturalness: ``PSKL_J_PA``/``PSKL_J_AP`` and ``PSKL_M_PA``/``PSKL_M_AP`` against the
   shipped real-mocap reference (:class:`lemo_phys.fit.metrics.PSKLReference`), ``skating_ratio``,
-  ``mean_accel_m_s2``;
+  ``mean_accel_m_per_s2``;
 * the scene (an SDF: :class:`lemo_phys.scene.sdf.SceneSDF` or anything with
   ``query``/``query_numpy``): ``NonColl``.
 
@@ -28,14 +28,17 @@ import logging
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 import numpy as np
 import torch
 
 from lemo_phys.fit import metrics as M
 from lemo_phys.body.model import BodyModel, pose_chunks, pose_motion
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputError, InputFileError
+
+if TYPE_CHECKING:
+    from lemo_phys.io.camera import CameraIntrinsics
 
 log = logging.getLogger(__name__)
 
@@ -52,7 +55,7 @@ TABLE_COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("PVE_m", "PVE mm", "mm"),
     ("2DJE_gt_px", "2DJE-GT px", "{:.2f}"),
     ("skating_ratio", "skating", "{:.3f}"),
-    ("mean_accel_m_s2", "accel m/s^2", "{:.2f}"),
+    ("mean_accel_m_per_s2", "accel m/s^2", "{:.2f}"),
     ("seconds", "s", "{:.1f}"),
 )
 
@@ -84,9 +87,9 @@ class RecordingTruth:
 
     frame_names: tuple[str, ...] | None = None
     keypoints: np.ndarray | None = None  # (T, 25, 3) OpenPose pixels + confidence
-    camera: Any = None  # colour CameraIntrinsics
+    camera: CameraIntrinsics | None = None  # the colour camera
     T_world_camera: np.ndarray | None = None  # (4, 4)
-    gt: dict | None = None  # load_gt output
+    gt: dict[str, Any] | None = None  # load_gt output
     fps: float | None = None
 
 
@@ -97,7 +100,7 @@ def _open_recording(recording: Path | None) -> RecordingTruth:
         return truth
     recording = Path(recording)
     if not recording.is_dir():
-        raise InputError(f"{recording}: recording folder not found (expected <root>/recordings/<name>)")
+        raise InputFileError(f"{recording}: recording folder not found (expected <root>/recordings/<name>)")
     from lemo_phys.io.gt import GT_FILE, load_gt
 
     if (recording / GT_FILE).is_file():
@@ -124,7 +127,7 @@ def _open_recording(recording: Path | None) -> RecordingTruth:
                 idx = {n: i for i, n in enumerate(rec.frames)}
                 missing = [n for n in truth.frame_names if n not in idx]
                 if missing:
-                    raise InputError(f"{recording}: gt.npz frames {missing[:3]}... have no keypoint frames")
+                    raise InputFileError(f"{recording}: gt.npz frames {missing[:3]}... have no keypoint frames")
                 truth.keypoints = truth.keypoints[[idx[n] for n in truth.frame_names]]
             truth.fps = truth.fps or rec.fps
     if truth.camera is None and truth.gt is not None:
@@ -165,7 +168,7 @@ def check_fit_matches_recording(fit_dir: Path, recording: Path | None, truth: Re
         if diff > 1e-6:
             problems.append(f"its camera (cam2world) differs by up to {diff:.3g}")
     if problems:
-        raise InputError(f"--gt {recording}: not the recording this fit was made from ({'; '.join(problems)}; fit.json: {made_from}); "
+        raise InputFileError(f"--gt {recording}: not the recording this fit was made from ({'; '.join(problems)}; fit.json: {made_from}); "
                          "fit it again or give the recording it was made from")
 
 
@@ -177,10 +180,10 @@ def _frame_index(motion, truth: RecordingTruth, n_truth: int) -> np.ndarray:
         idx = {n: i for i, n in enumerate(truth.frame_names)}
         missing = [str(n) for n in names if str(n) not in idx]
         if missing:
-            raise InputError(f"{motion.source}: frames {missing[:3]} are not frames of the recording")
+            raise InputFileError(f"{motion.source}: frames {missing[:3]} are not frames of the recording")
         return np.array([idx[str(n)] for n in names])
     if T != n_truth:
-        raise InputError(
+        raise InputFileError(
             f"{motion.source}: {T} frames but the recording has {n_truth}; store 'frame_names' in the fit file "
             "to say which recording frames it covers"
         )
@@ -293,7 +296,7 @@ def evaluate_motion(
     if motion.n_frames >= 2:
         out["skating_ratio"] = M.skating_ratio(markers, fps, cfg.skating, marker_names=body.marker_names)
     if motion.n_frames >= 3:
-        out["mean_accel_m_s2"] = M.mean_acceleration(joints, fps)
+        out["mean_accel_m_per_s2"] = M.mean_acceleration(joints, fps)
     return out
 
 
@@ -323,10 +326,10 @@ def evaluate_fit(
     cfg = config or EvalConfig()
     fit_dir = Path(fit_dir)
     if not fit_dir.is_dir():
-        raise InputError(f"{fit_dir}: fit folder not found")
+        raise InputFileError(f"{fit_dir}: fit folder not found")
     names = list(cfg.files) if cfg.files is not None else sorted(p.name for p in fit_dir.glob("stage*.npz"))
     if not names:
-        raise InputError(f"{fit_dir}: no stage*.npz files; run `lemo-phys fit` first")
+        raise InputFileError(f"{fit_dir}: no stage*.npz files; run `lemo-phys fit` first")
     truth = _open_recording(recording)
     check_fit_matches_recording(fit_dir, recording, truth)
     try:
@@ -347,7 +350,7 @@ def evaluate_fit(
     for name in names:
         path = fit_dir / name
         if not path.is_file():
-            raise InputError(f"{path}: stage file not found")
+            raise InputFileError(f"{path}: stage file not found")
         t0 = time.perf_counter()
         motion = read_amass(path)
         stage = Path(name).stem
@@ -415,7 +418,7 @@ def markdown_table(rows: Mapping[str, Any] | Sequence[Mapping[str, Any]], column
     """
     if isinstance(rows, Mapping):
         if "stages" not in rows:
-            raise InputError("markdown_table needs evaluate_fit's output or a list of rows")
+            raise TypeError("markdown_table needs evaluate_fit's output or a list of rows")
         items = [{"name": k, **v} for k, v in rows["stages"].items()]
     else:
         items = [dict(r) for r in rows]

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
 import torch
 
 from lemo_phys.body.model import BodyParams
@@ -75,12 +74,3 @@ def anchor_weights(w: Window, dtype: torch.dtype = torch.float32) -> torch.Tenso
     if w.overlap > 0:
         out[: w.overlap] = torch.linspace(1.0, 0.0, w.overlap + 1, dtype=dtype)[:-1]
     return out
-
-
-def seam_jump(joints: np.ndarray, windows: list[Window]) -> float:
-    """Largest ratio of the frame-to-frame joint displacement at a window boundary to the
-    sequence's median displacement (1 = no visible seam)."""
-    d = np.linalg.norm(np.diff(joints, axis=0), axis=-1).mean(-1)
-    med = float(np.median(d)) + 1e-9
-    cuts = [w.start + w.overlap for w in windows[1:]] + [w.start for w in windows[1:]]
-    return max([float(d[min(c, len(d) - 1)] / med) for c in cuts] or [1.0])

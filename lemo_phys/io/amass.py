@@ -80,7 +80,7 @@ from typing import Any
 
 import numpy as np
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputError, InputFileError
 from lemo_phys.body.model import CANONICAL_JOINTS
 from lemo_phys.utils.atomic import write_npz
 
@@ -139,9 +139,9 @@ _EXTRA_KEY_RE = re.compile(r"^[A-Za-z0-9_]+$")
 
 def _check_name(value: Any, what: str, where: str, allow_empty: bool = False) -> str:
     if not isinstance(value, str):
-        raise InputError(f"{where}: {what} must be a string, got {type(value).__name__}")
+        raise InputFileError(f"{where}: {what} must be a string, got {type(value).__name__}")
     if "\x00" in value or (not value and not allow_empty):
-        raise InputError(f"{where}: {what} must be a non-empty string without NUL characters, got {value!r}")
+        raise InputFileError(f"{where}: {what} must be a non-empty string without NUL characters, got {value!r}")
     return value
 
 
@@ -150,7 +150,7 @@ def _check_names(values: Any, key: str, where: str) -> tuple[str, ...]:
     for name in names:
         _check_name(name, f"an entry of '{key}'", where)
     if len(set(names)) != len(names):
-        raise InputError(f"{where}: key '{key}' has duplicate names")
+        raise InputFileError(f"{where}: key '{key}' has duplicate names")
     return names
 
 
@@ -162,15 +162,15 @@ def _float_array(value: Any, key: str, where: str, shape: tuple[int | None, ...]
     """
     arr = np.ascontiguousarray(value)  # a view into a wider array (poses[:, 3:66]) would stay strided
     if arr.dtype.kind not in "fiu":
-        raise InputError(f"{where}: key '{key}' must be numeric, got dtype {arr.dtype}")
+        raise InputFileError(f"{where}: key '{key}' must be numeric, got dtype {arr.dtype}")
     if arr.dtype not in (np.float32, np.float64):
         arr = arr.astype(np.float64)
     if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape)):
         want = "(" + ", ".join("?" if s is None else str(s) for s in shape) + ")"
-        raise InputError(f"{where}: key '{key}' has shape {arr.shape}, expected {want}")
+        raise InputFileError(f"{where}: key '{key}' has shape {arr.shape}, expected {want}")
     if not np.isfinite(arr).all():
         idx = tuple(int(i) for i in np.argwhere(~np.isfinite(arr))[0])
-        raise InputError(f"{where}: key '{key}' has a non-finite value at index {idx}")
+        raise InputFileError(f"{where}: key '{key}' has a non-finite value at index {idx}")
     return arr
 
 
@@ -207,7 +207,7 @@ class AmassMotion:
         trans = _float_array(self.trans, "trans", where, (None, 3))
         n_frames = trans.shape[0]
         if n_frames < 1:
-            raise InputError(f"{where}: key 'trans' has no frames (T = 0)")
+            raise InputFileError(f"{where}: key 'trans' has no frames (T = 0)")
         setattr_(self, "trans", trans)
         setattr_(self, "root_orient", _float_array(self.root_orient, "root_orient", where, (n_frames, 3)))
         names = _check_names(self.joint_names, "joint_names", where)
@@ -221,10 +221,10 @@ class AmassMotion:
         setattr_(self, "poses", _float_array(poses, "poses", where, (n_frames, 3 * len(names))))
         setattr_(self, "betas", _float_array(self.betas, "betas", where, (None,)))
         if isinstance(self.fps, bool) or not isinstance(self.fps, (int, float, np.floating, np.integer)):
-            raise InputError(f"{where}: key 'mocap_frame_rate' must be a number, got {self.fps!r}")
+            raise InputFileError(f"{where}: key 'mocap_frame_rate' must be a number, got {self.fps!r}")
         fps = float(self.fps)
         if not math.isfinite(fps) or fps <= 0:
-            raise InputError(f"{where}: key 'mocap_frame_rate' must be positive and finite, got {fps}")
+            raise InputFileError(f"{where}: key 'mocap_frame_rate' must be positive and finite, got {fps}")
         setattr_(self, "fps", fps)
         _check_name(self.gender, "key 'gender'", where)
         _check_name(self.body_model, "key 'body_model'", where)
@@ -238,7 +238,7 @@ class AmassMotion:
         if values is None and names is None:
             return
         if values is None or names is None:
-            raise InputError(f"{where}: keys '{key}' and '{names_key}' must be given together")
+            raise InputFileError(f"{where}: keys '{key}' and '{names_key}' must be given together")
         names = _check_names(names, names_key, where)
         object.__setattr__(self, names_key, names)
         object.__setattr__(self, key, _float_array(values, key, where, (n_frames, len(names), 3)))
@@ -247,15 +247,15 @@ class AmassMotion:
         if self.contacts is None and self.contact_names is None:
             return
         if self.contacts is None or self.contact_names is None:
-            raise InputError(f"{where}: keys 'contacts' and 'contact_names' must be given together")
+            raise InputFileError(f"{where}: keys 'contacts' and 'contact_names' must be given together")
         names = _check_names(self.contact_names, "contact_names", where)
         contacts = np.asarray(self.contacts)
         if contacts.dtype.kind in "iu" and np.isin(contacts, (0, 1)).all():
             contacts = contacts.astype(bool)
         if contacts.dtype != np.bool_:
-            raise InputError(f"{where}: key 'contacts' must be boolean, got dtype {contacts.dtype}")
+            raise InputFileError(f"{where}: key 'contacts' must be boolean, got dtype {contacts.dtype}")
         if contacts.shape != (n_frames, len(names)):
-            raise InputError(f"{where}: key 'contacts' has shape {contacts.shape}, expected ({n_frames}, {len(names)})")
+            raise InputFileError(f"{where}: key 'contacts' has shape {contacts.shape}, expected ({n_frames}, {len(names)})")
         object.__setattr__(self, "contact_names", names)
         object.__setattr__(self, "contacts", contacts)
 
@@ -263,10 +263,10 @@ class AmassMotion:
         extras: dict[str, np.ndarray] = {}
         for key, value in dict(self.extras).items():
             if key in _KNOWN_KEYS or not _EXTRA_KEY_RE.match(key):
-                raise InputError(f"{where}: extra key {key!r} clashes with a standard key or is not a plain name")
+                raise InputFileError(f"{where}: extra key {key!r} clashes with a standard key or is not a plain name")
             arr = np.asarray(value)
             if arr.dtype.kind == "O":
-                raise InputError(f"{where}: extra key '{key}' holds Python objects; only plain arrays are supported")
+                raise InputFileError(f"{where}: extra key '{key}' holds Python objects; only plain arrays are supported")
             extras[key] = arr
         object.__setattr__(self, "extras", extras)
 
@@ -319,12 +319,12 @@ def from_root_first(full: Any, layout: tuple[str, ...], joint_names: tuple[str, 
     col = {n: i for i, n in enumerate(layout[1:], start=1)}
     missing = [n for n in joint_names if n not in col]
     if missing:
-        raise InputError(f"{where}: key 'joint_names' lists {missing}, which the columns of key 'poses' do not hold")
+        raise InputFileError(f"{where}: key 'joint_names' lists {missing}, which the columns of key 'poses' do not hold")
     root = np.asarray(root_orient)
     if root.shape == (len(full), 3) and root.dtype.kind in "fiu":
         bad = np.flatnonzero(~(np.abs(full[:, :3] - root.astype(full.dtype)) <= 1e-6 * (1 + np.abs(root))).all(axis=1))
         if bad.size:
-            raise InputError(
+            raise InputFileError(
                 f"{where}: key 'poses' root columns [:, :3] differ from key 'root_orient' at frame {int(bad[0])}; "
                 "the file was edited inconsistently"
             )
@@ -342,49 +342,49 @@ def _load_npz(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
             magic = fh.read(6)
         if not magic.startswith((b"PK", b"\x93NUMPY")):
             what = "an empty file" if not magic else "not a zip archive"
-            raise InputError(f"{path}: not a readable .npz archive ({what}; truncated, corrupt or another format?)")
+            raise InputFileError(f"{path}: not a readable .npz archive ({what}; truncated, corrupt or another format?)")
         npz = np.load(path, allow_pickle=False)
         if not isinstance(npz, np.lib.npyio.NpzFile):
-            raise InputError(f"{path}: is a single .npy array, not an .npz archive")
+            raise InputFileError(f"{path}: is a single .npy array, not an .npz archive")
         with npz:
             return {key: npz[key] for key in npz.files}
     except InputError:
         raise
     except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
+        raise InputFileError(f"{path}: no such file") from None
     except IsADirectoryError:
-        raise InputError(f"{path}: is a directory, not an .npz file") from None
+        raise InputFileError(f"{path}: is a directory, not an .npz file") from None
     except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, KeyError) as exc:
-        raise InputError(f"{path}: not a readable .npz archive (truncated or corrupt?): {exc}") from None
+        raise InputFileError(f"{path}: not a readable .npz archive (truncated or corrupt?): {exc}") from None
 
 
 def _required(arrays: Mapping[str, np.ndarray], key: str, where: str, layout: str) -> np.ndarray:
     if key not in arrays:
-        raise InputError(f"{where}: missing key '{key}' ({layout} layout); keys present: {', '.join(sorted(arrays))}")
+        raise InputFileError(f"{where}: missing key '{key}' ({layout} layout); keys present: {', '.join(sorted(arrays))}")
     return arrays[key]
 
 
 def _scalar_str(arr: np.ndarray, key: str, where: str) -> str:
     if arr.size != 1 or arr.dtype.kind not in "US":
-        raise InputError(f"{where}: key '{key}' must be a single string, got dtype {arr.dtype} shape {arr.shape}")
+        raise InputFileError(f"{where}: key '{key}' must be a single string, got dtype {arr.dtype} shape {arr.shape}")
     value = arr.reshape(()).item()
     if isinstance(value, bytes):
         try:
             value = value.decode("utf-8")
         except UnicodeDecodeError:
-            raise InputError(f"{where}: key '{key}' is not UTF-8 text") from None
+            raise InputFileError(f"{where}: key '{key}' is not UTF-8 text") from None
     return str(value)
 
 
 def _scalar_float(arr: np.ndarray, key: str, where: str) -> float:
     if arr.size != 1 or arr.dtype.kind not in "fiu":
-        raise InputError(f"{where}: key '{key}' must be a single number, got dtype {arr.dtype} shape {arr.shape}")
+        raise InputFileError(f"{where}: key '{key}' must be a single number, got dtype {arr.dtype} shape {arr.shape}")
     return float(arr.reshape(()).item())
 
 
 def _names(arr: np.ndarray, key: str, where: str) -> tuple[str, ...]:
     if arr.ndim != 1 or (arr.size and arr.dtype.kind not in "US"):
-        raise InputError(
+        raise InputFileError(
             f"{where}: key '{key}' must be a 1-D array of strings, got dtype {arr.dtype} shape {arr.shape}"
         )
     return tuple(v.decode("utf-8") if isinstance(v, bytes) else str(v) for v in arr.tolist())
@@ -394,10 +394,10 @@ def _frame_rate(arrays: Mapping[str, np.ndarray], where: str) -> float:
     """``mocap_frame_rate`` or ``mocap_framerate`` (they must agree when both are present)."""
     rates = {k: _scalar_float(arrays[k], k, where) for k in ("mocap_frame_rate", "mocap_framerate") if k in arrays}
     if not rates:
-        raise InputError(f"{where}: missing key 'mocap_frame_rate' (or 'mocap_framerate')")
+        raise InputFileError(f"{where}: missing key 'mocap_frame_rate' (or 'mocap_framerate')")
     values = list(rates.values())
     if len(values) == 2 and values[0] != values[1]:
-        raise InputError(f"{where}: 'mocap_frame_rate' {values[0]} and 'mocap_framerate' {values[1]} disagree")
+        raise InputFileError(f"{where}: 'mocap_frame_rate' {values[0]} and 'mocap_framerate' {values[1]} disagree")
     return values[0]
 
 
@@ -416,14 +416,14 @@ def _check_conventions(raw: np.ndarray, fps: float, where: str) -> None:
     try:
         conv = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise InputError(f"{where}: key 'conventions' is not valid JSON: {exc.msg}") from None
+        raise InputFileError(f"{where}: key 'conventions' is not valid JSON: {exc.msg}") from None
     if not isinstance(conv, dict):
-        raise InputError(f"{where}: key 'conventions' must be a JSON object")
+        raise InputFileError(f"{where}: key 'conventions' must be a JSON object")
     for name, expected in CONVENTIONS_FIXED.items():
         if name in conv and conv[name] != expected:
-            raise InputError(f"{where}: key 'conventions' says {name}={conv[name]!r}; only {expected!r} is supported")
+            raise InputFileError(f"{where}: key 'conventions' says {name}={conv[name]!r}; only {expected!r} is supported")
     if "fps" in conv and (not isinstance(conv["fps"], (int, float)) or abs(float(conv["fps"]) - fps) > 1e-9 * fps):
-        raise InputError(f"{where}: key 'conventions' fps {conv['fps']!r} differs from mocap_frame_rate {fps}")
+        raise InputFileError(f"{where}: key 'conventions' fps {conv['fps']!r} differs from mocap_frame_rate {fps}")
 
 
 def _format_version(arrays: Mapping[str, np.ndarray], where: str) -> int:
@@ -431,7 +431,7 @@ def _format_version(arrays: Mapping[str, np.ndarray], where: str) -> int:
         return 1
     value = _scalar_float(arrays["lemo_phys_format_version"], "lemo_phys_format_version", where)
     if value not in (1, 2):
-        raise InputError(
+        raise InputFileError(
             f"{where}: key 'lemo_phys_format_version' is {value:g}; this lemo-phys reads versions 1 and 2 (a newer lemo-phys wrote it?)"
         )
     return int(value)
@@ -447,19 +447,19 @@ def _our_poses(arrays: Mapping[str, np.ndarray], names: tuple[str, ...], where: 
     elif raw.ndim == 2 and (version >= 2 or raw.shape[1] != 3 * len(names)) and raw.shape[1] in _LAYOUT_BY_WIDTH:
         layout = AMASS_POSE_LAYOUTS[_LAYOUT_BY_WIDTH[raw.shape[1]]]  # detected by shape
     elif version >= 2:
-        raise InputError(f"{where}: key 'poses' has shape {raw.shape}, expected (T, 165), (T, 156) or (T, 72), or a 'poses_joint_names' key")
+        raise InputFileError(f"{where}: key 'poses' has shape {raw.shape}, expected (T, 165), (T, 156) or (T, 72), or a 'poses_joint_names' key")
     else:
         return raw  # version 1: the joint_names joints only
     n_frames = len(_float_array(_required(arrays, "trans", where, "lemo-phys"), "trans", where, (None, 3)))
     if n_frames < 1:
-        raise InputError(f"{where}: key 'trans' has no frames (T = 0)")
+        raise InputFileError(f"{where}: key 'trans' has no frames (T = 0)")
     full = _float_array(raw, "poses", where, (n_frames, 3 * len(layout)))
     root = _float_array(_required(arrays, "root_orient", where, "lemo-phys"), "root_orient", where, (n_frames, 3))
     if "pose_body" in arrays and tuple(layout[1:22]) == CANONICAL_JOINTS[1:]:
         body = _float_array(arrays["pose_body"], "pose_body", where, (n_frames, 63))
         bad = np.flatnonzero(~(np.abs(full[:, 3:66] - body.astype(full.dtype)) <= 1e-6 * (1 + np.abs(body))).all(axis=1))
         if bad.size:
-            raise InputError(f"{where}: key 'pose_body' differs from key 'poses' [:, 3:66] at frame {int(bad[0])}; the file was edited inconsistently")
+            raise InputFileError(f"{where}: key 'pose_body' differs from key 'poses' [:, 3:66] at frame {int(bad[0])}; the file was edited inconsistently")
     return from_root_first(full, layout, names, root, where)
 
 
@@ -500,7 +500,7 @@ def _read_amass_smplh(arrays: Mapping[str, np.ndarray], where: str) -> AmassMoti
         len(SMPL_JOINT_NAMES) * 3: ("smpl", SMPL_JOINT_NAMES),
     }
     if full.ndim != 2 or full.shape[1] not in widths:
-        raise InputError(
+        raise InputFileError(
             f"{where}: key 'poses' has shape {full.shape}, expected (T, 156) (SMPL-H) or (T, 72) (SMPL)"
         )
     body_model, names = widths[full.shape[1]]
@@ -529,18 +529,18 @@ def _read_amass_smplx(arrays: Mapping[str, np.ndarray], where: str) -> AmassMoti
         for key, part_names in parts:
             block = np.asarray(arrays[key])
             if block.ndim != 2 or block.shape[1] != 3 * len(part_names):
-                raise InputError(f"{where}: key '{key}' has shape {block.shape}, expected (T, {3 * len(part_names)})")
+                raise InputFileError(f"{where}: key '{key}' has shape {block.shape}, expected (T, {3 * len(part_names)})")
             blocks.append(block)
             names.extend(part_names)
             used.add(key)
         if len({b.shape[0] for b in blocks}) != 1:
-            raise InputError(f"{where}: pose blocks {[k for k, _ in parts]} have different frame counts")
+            raise InputFileError(f"{where}: pose blocks {[k for k, _ in parts]} have different frame counts")
         poses = np.concatenate(blocks, axis=1)
         root_orient = _required(arrays, "root_orient", where, layout)
     else:
         full = np.asarray(_required(arrays, "poses", where, layout))
         if full.ndim != 2 or full.shape[1] != 3 * len(SMPLX_JOINT_NAMES):
-            raise InputError(f"{where}: key 'poses' has shape {full.shape}, expected (T, 165) (SMPL-X)")
+            raise InputFileError(f"{where}: key 'poses' has shape {full.shape}, expected (T, 165) (SMPL-X)")
         poses, names = full[:, 3:], list(SMPLX_JOINT_NAMES[1:])
         root_orient = arrays["root_orient"] if "root_orient" in arrays else full[:, :3]
     body_model = "smplx"
@@ -570,7 +570,7 @@ def check_metres(motion: AmassMotion, where: str = "", max_trans_m: float = MAX_
     return ``motion``. For commands that put the body into a scene."""
     far = float(np.abs(motion.trans).max())
     if far > max_trans_m:
-        raise InputError(
+        raise InputFileError(
             f"{where or motion.source}: key 'trans' reaches {far:.0f} m from the origin; motion files are in metres "
             "(millimetres or centimetres? divide trans by 1000 or 100)"
         )
@@ -603,7 +603,7 @@ def read_amass(path: str | os.PathLike[str]) -> AmassMotion:
         return _warn_if_not_metres(_read_amass_smplx(arrays, where), where)
     if "poses" in arrays:
         return _warn_if_not_metres(_read_amass_smplh(arrays, where), where)
-    raise InputError(
+    raise InputFileError(
         f"{where}: neither an AMASS nor a lemo-phys motion file (no 'poses', 'pose_body' or 'body_model' key); "
         f"keys present: {', '.join(sorted(arrays)) or '(none)'}"
     )

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from lemo_phys.body.model import CANONICAL_JOINTS, BodyModel
-from lemo_phys.errors import InputError
+from lemo_phys.errors import OptionError
 from lemo_phys.io.keypoints import BODY25_NAMES
 
 #: BODY_25 keypoint -> canonical joint (the other keypoints are vertices)
@@ -68,7 +68,7 @@ def body25_vertex_ids(model: BodyModel) -> dict[str, int]:
         return dict(ANNY_BODY25_VERTICES)
     if model.name == "smplx":
         return dict(SMPLX_BODY25_VERTICES)
-    raise InputError(f"no BODY_25 vertex keypoints defined for body model {model.name!r}")
+    raise OptionError(f"no BODY_25 vertex keypoints defined for body model {model.name!r}")
 
 
 def body25_sources(model: BodyModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -123,7 +123,7 @@ def derive_anny_body25_vertices(model: BodyModel) -> dict[str, int]:
     from lemo_phys.body.segmentation import part_names, vertex_parts
 
     if model.name != "anny":
-        raise InputError("derive_anny_body25_vertices needs the Anny body model")
+        raise ValueError("derive_anny_body25_vertices needs the Anny body model")
     with torch.no_grad():
         V = model(model.empty_params(1)).vertices[0].double().numpy()
     faces = model.faces
@@ -140,7 +140,7 @@ def derive_anny_body25_vertices(model: BodyModel) -> dict[str, int]:
     def pick(mask: np.ndarray, key: np.ndarray) -> int:
         ids = np.flatnonzero(mask)
         if ids.size == 0:
-            raise InputError("a BODY_25 vertex rule matched no vertex")
+            raise AssertionError("a BODY_25 vertex rule matched no vertex")
         return int(ids[np.argmin(key[ids])])
 
     with torch.no_grad():

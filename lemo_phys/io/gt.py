@@ -44,7 +44,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from lemo_phys.body.model import BodyModel, pose_motion
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputFileError
 from lemo_phys.io.amass import AmassMotion, read_amass
 from lemo_phys.io.motion import motion_params
 from lemo_phys.utils import atomic
@@ -61,7 +61,7 @@ def write_npz_deterministic(path: str | Path, arrays: Mapping[str, Any]) -> Path
         for key in sorted(arrays):
             arr = np.asanyarray(arrays[key])
             if arr.dtype.kind == "O":
-                raise InputError(f"npz key {key!r} holds Python objects")
+                raise ValueError(f"npz key {key!r} holds Python objects")
             data = io.BytesIO()
             np.lib.format.write_array(data, arr, allow_pickle=False)
             info = zipfile.ZipInfo(f"{key}.npy", date_time=(1980, 1, 1, 0, 0, 0))
@@ -79,7 +79,7 @@ def load_gt(rec_dir: str | Path) -> dict[str, Any]:
     """The arrays of ``<rec_dir>/gt.npz`` (JSON-string keys decoded into Python objects)."""
     path = Path(rec_dir) / GT_FILE
     if not path.is_file():
-        raise InputError(f"{path}: ground-truth file not found")
+        raise InputFileError(f"{path}: ground-truth file not found")
     try:
         with np.load(path, allow_pickle=False) as data:
             out: dict[str, Any] = {k: data[k] for k in data.files}
@@ -87,14 +87,14 @@ def load_gt(rec_dir: str | Path) -> dict[str, Any]:
             if key.endswith("_json") or key == "conventions":
                 out[key] = json.loads(str(out[key]))
     except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as exc:
-        raise InputError(f"{path}: truncated or corrupt ground-truth file ({type(exc).__name__}: {exc}); synthesise the recording again") from None
+        raise InputFileError(f"{path}: truncated or corrupt ground-truth file ({type(exc).__name__}: {exc}); synthesise the recording again") from None
     return out
 
 
 def vertex_occlusion(gt: dict[str, Any]) -> np.ndarray:
     """``(T, V)`` bool per-vertex occlusion flags from :func:`load_gt` output (if stored)."""
     if "vertex_occluded_bits" not in gt:
-        raise InputError("this recording's gt.npz has no per-vertex occlusion (synthesise with vertex_occlusion=True)")
+        raise InputFileError("this recording's gt.npz has no per-vertex occlusion (synthesise with vertex_occlusion=True)")
     n = int(gt["vertex_count"])
     return np.unpackbits(gt["vertex_occluded_bits"], axis=1, count=n).astype(bool)
 
@@ -110,7 +110,7 @@ def gt_vertices(rec_dir: str | Path, frames: slice | None = None, body_model: Bo
     if frames is not None:
         start, stop, step = frames.indices(params.num_frames)
         if step != 1:
-            raise InputError("gt_vertices frames must be a contiguous slice")
+            raise ValueError("gt_vertices frames must be a contiguous slice")
         params = params.slice(start, stop)
     return pose_motion(body_model, params, all_vertices=True)[1]
 

@@ -25,7 +25,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputError, InputFileError, OptionError
 from lemo_phys.utils.atomic import write_json
 
 log = logging.getLogger(__name__)
@@ -126,13 +126,13 @@ def _load(path: Path) -> Any:
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise InputError(f"{path}: keypoint file not found") from None
+        raise InputFileError(f"{path}: keypoint file not found") from None
     except UnicodeDecodeError as exc:
-        raise InputError(f"{path}: not UTF-8 text ({exc})") from None
+        raise InputFileError(f"{path}: not UTF-8 text ({exc})") from None
     try:
         return json.loads(text)
     except json.JSONDecodeError as exc:
-        raise InputError(f"{path}: malformed JSON ({exc})") from None
+        raise InputFileError(f"{path}: malformed JSON ({exc})") from None
 
 
 def _parse_keypoint_list(values: Any, count: int, path: Path, key: str) -> np.ndarray:
@@ -140,30 +140,30 @@ def _parse_keypoint_list(values: Any, count: int, path: Path, key: str) -> np.nd
     if values is None or (isinstance(values, list) and len(values) == 0):
         return np.zeros((count, 3))
     if not isinstance(values, list):
-        raise InputError(f"{path}: key '{key}' must be a list of numbers, got {type(values).__name__}")
+        raise InputFileError(f"{path}: key '{key}' must be a list of numbers, got {type(values).__name__}")
     if len(values) % 3 != 0:
-        raise InputError(
+        raise InputFileError(
             f"{path}: key '{key}' has {len(values)} values, not a multiple of 3 (x, y, confidence)"
         )
     if len(values) != 3 * count:
-        raise InputError(
+        raise InputFileError(
             f"{path}: key '{key}' has {len(values) // 3} keypoints; expected {count} "
             f"({3 * count} values)"
         )
     if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
         bad = next(v for v in values if not isinstance(v, (int, float)) or isinstance(v, bool))
-        raise InputError(f"{path}: key '{key}' holds a non-number {bad!r}")
+        raise InputFileError(f"{path}: key '{key}' holds a non-number {bad!r}")
     if not all(math.isfinite(v) for v in values):
-        raise InputError(f"{path}: key '{key}' contains NaN or infinite values")
+        raise InputFileError(f"{path}: key '{key}' contains NaN or infinite values")
     arr = np.asarray(values, dtype=np.float64).reshape(count, 3)
     if np.any(arr[:, 2] < 0.0):
-        raise InputError(f"{path}: key '{key}' has a negative confidence {arr[:, 2].min()}")
+        raise InputFileError(f"{path}: key '{key}' has a negative confidence {arr[:, 2].min()}")
     return arr
 
 
 def _parse_person(person: Any, path: Path, where: str) -> Keypoints2D:
     if not isinstance(person, dict):
-        raise InputError(f"{path}: {where} must be a JSON object, got {type(person).__name__}")
+        raise InputFileError(f"{path}: {where} must be a JSON object, got {type(person).__name__}")
     arrays = {
         key: _parse_keypoint_list(person.get(key), count, path, f"{where}.{key}")
         for key, count in _PERSON_KEYS.items()
@@ -185,10 +185,10 @@ def read_people(path: str | os.PathLike[str]) -> list[Keypoints2D]:
     path = Path(path)
     data = _load(path)
     if not isinstance(data, dict) or "people" not in data:
-        raise InputError(f"{path}: not an OpenPose keypoint file (no top-level key 'people')")
+        raise InputFileError(f"{path}: not an OpenPose keypoint file (no top-level key 'people')")
     people = data["people"]
     if not isinstance(people, list):
-        raise InputError(f"{path}: key 'people' must be a list, got {type(people).__name__}")
+        raise InputFileError(f"{path}: key 'people' must be a list, got {type(people).__name__}")
     return [_parse_person(person, path, f"people[{j}]") for j, person in enumerate(people)]
 
 
@@ -236,9 +236,9 @@ def read_keypoints(
             log.debug("%s: %d people, using people[%d] (largest box)", path, len(people), chosen)
         return people[chosen]
     if isinstance(person, bool) or not isinstance(person, int):
-        raise InputError(f"person must be 'largest' or an integer index, got {person!r}")
+        raise OptionError(f"person must be 'largest' or an integer index, got {person!r}")
     if not -len(people) <= person < len(people):
-        raise InputError(f"{path}: person {person} requested but the file has {len(people)} people")
+        raise InputFileError(f"{path}: person {person} requested but the file has {len(people)} people")
     return people[person]
 
 
@@ -271,5 +271,5 @@ def write_keypoints(path: str | os.PathLike[str], kps: Keypoints2D | Sequence[Ke
     people = [kps] if isinstance(kps, Keypoints2D) else list(kps)
     for j, person in enumerate(people):
         if not isinstance(person, Keypoints2D):
-            raise InputError(f"write_keypoints: people[{j}] is a {type(person).__name__}, not Keypoints2D")
+            raise TypeError(f"write_keypoints: people[{j}] is a {type(person).__name__}, not Keypoints2D")
     return write_json(path, {"version": 1.3, "people": [_person_payload(p) for p in people]}, indent=None)

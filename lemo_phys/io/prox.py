@@ -66,7 +66,7 @@ from typing import Literal
 import cv2
 import numpy as np
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputError, InputFileError, OptionError
 from lemo_phys.io.camera import (
     KinectCalibration,
     check_rigid_transform,
@@ -115,16 +115,16 @@ def format_frame_name(index: int, seconds: float, prefix: str = "s001") -> str:
     's001_frame_00001__00.00.00.029'
     """
     if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or index < 1:
-        raise InputError(f"frame index must be an integer >= 1 (PROX counts from 1), got {index!r}")
+        raise OptionError(f"frame index must be an integer >= 1 (PROX counts from 1), got {index!r}")
     if not math.isfinite(seconds) or seconds < 0:
-        raise InputError(f"frame time must be a finite number of seconds >= 0, got {seconds!r}")
+        raise OptionError(f"frame time must be a finite number of seconds >= 0, got {seconds!r}")
     if not re.fullmatch(r"[A-Za-z0-9]+", prefix):
-        raise InputError(f"frame name prefix must be letters and digits, got {prefix!r}")
-    total_ms = int(round(seconds * 1000.0))
-    hours, rest = divmod(total_ms, 3_600_000)
+        raise OptionError(f"frame name prefix must be letters and digits, got {prefix!r}")
+    total_msec = int(round(seconds * 1000.0))
+    hours, rest = divmod(total_msec, 3_600_000)
     minutes, rest = divmod(rest, 60_000)
-    secs, ms = divmod(rest, 1000)
-    return f"{prefix}_frame_{int(index):05d}__{hours:02d}.{minutes:02d}.{secs:02d}.{ms:03d}"
+    secs, msec = divmod(rest, 1000)
+    return f"{prefix}_frame_{int(index):05d}__{hours:02d}.{minutes:02d}.{secs:02d}.{msec:03d}"
 
 
 def frame_name(index: int, fps: float = 30.0, prefix: str = "s001") -> str:
@@ -134,9 +134,9 @@ def frame_name(index: int, fps: float = 30.0, prefix: str = "s001") -> str:
     's001_frame_00001__00.00.00.033'
     """
     if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
-        raise InputError(f"fps must be a positive number, got {fps!r}")
+        raise OptionError(f"fps must be a positive number, got {fps!r}")
     if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or index < 1:
-        raise InputError(f"frame index must be an integer >= 1 (PROX counts from 1), got {index!r}")
+        raise OptionError(f"frame index must be an integer >= 1 (PROX counts from 1), got {index!r}")
     return format_frame_name(index, index / fps, prefix)
 
 
@@ -152,20 +152,20 @@ def parse_frame_name(name: str) -> tuple[int, float]:
             f"not a PROX frame name: {name!r} (expected like 's001_frame_00001__00.00.00.033')"
         )
     index = int(match["index"])
-    hours, minutes, secs, ms = (int(match[k]) for k in ("h", "m", "s", "ms"))
+    hours, minutes, secs, msec = (int(match[k]) for k in ("h", "m", "s", "ms"))
     if index < 1:
         raise InputError(f"frame name {name!r}: frame index must be >= 1")
     if minutes >= 60 or secs >= 60:
         raise InputError(f"frame name {name!r}: minutes and seconds must be below 60")
-    total_ms = ((hours * 60 + minutes) * 60 + secs) * 1000 + ms
-    return index, total_ms / 1000.0
+    total_msec = ((hours * 60 + minutes) * 60 + secs) * 1000 + msec
+    return index, total_msec / 1000.0
 
 
 def scene_from_recording(rec: str) -> str:
     """Scene of a recording name ``<Scene>_<subject>_<seq>``: the part before the first ``_``."""
     scene, sep, rest = rec.partition("_")
     if not sep or not scene or not rest:
-        raise InputError(
+        raise OptionError(
             f"recording name {rec!r} is not '<Scene>_<subject>_<seq>' (e.g. 'N3OpenArea_00157_01'); "
             "pass scene_name explicitly"
         )
@@ -195,21 +195,21 @@ def read_cam2world(path: str | os.PathLike[str]) -> np.ndarray:
     """
     path = Path(path)
     if not path.is_file():
-        raise InputError(f"{path}: camera-to-world file not found (needed for T_world_camera)")
+        raise InputFileError(f"{path}: camera-to-world file not found (needed for T_world_camera)")
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: malformed JSON ({exc})") from None
+        raise InputFileError(f"{path}: malformed JSON ({exc})") from None
     try:
         shape = np.asarray(data, dtype=np.float64).shape
     except (TypeError, ValueError):
-        raise InputError(f"{path}: cam2world must be a 4x4 numeric matrix (nested list)") from None
+        raise InputFileError(f"{path}: cam2world must be a 4x4 numeric matrix (nested list)") from None
     if shape != (4, 4):
-        raise InputError(f"{path}: cam2world must be a 4x4 matrix, got shape {shape}")
+        raise InputFileError(f"{path}: cam2world must be a 4x4 matrix, got shape {shape}")
     T_world_camera = check_rigid_transform(data, f"{path}: cam2world")
     distance_m = float(np.linalg.norm(T_world_camera[:3, 3]))
     if distance_m > MAX_CAMERA_DISTANCE_M:
-        raise InputError(
+        raise InputFileError(
             f"{path}: cam2world puts the camera {distance_m:.0f} m from the scene origin; PROX cam2world "
             f"translations are metres (millimetres or centimetres? divide the last column by 1000 or 100)"
         )
@@ -221,24 +221,24 @@ def _decode(path: Path, flags: int, what: str) -> np.ndarray:
     try:
         data = path.read_bytes()
     except FileNotFoundError:
-        raise InputError(f"{path}: {what} file not found") from None
+        raise InputFileError(f"{path}: {what} file not found") from None
     if len(data) == 0:
-        raise InputError(f"{path}: corrupt {what} (empty file)")
+        raise InputFileError(f"{path}: corrupt {what} (empty file)")
     if data[:2] == b"\xff\xd8" and b"\xff\xd9" not in data[-64:]:
-        raise InputError(f"{path}: corrupt {what} (JPEG ends without its end-of-image marker: truncated)")
+        raise InputFileError(f"{path}: corrupt {what} (JPEG ends without its end-of-image marker: truncated)")
     try:
         image = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), flags)
     except cv2.error as exc:
-        raise InputError(f"{path}: corrupt {what} (OpenCV: {str(exc).strip()})") from None
+        raise InputFileError(f"{path}: corrupt {what} (OpenCV: {str(exc).strip()})") from None
     if image is None:
-        raise InputError(f"{path}: corrupt {what} (cannot be decoded as an image)")
+        raise InputFileError(f"{path}: corrupt {what} (cannot be decoded as an image)")
     return image
 
 
 def _check_size(image: np.ndarray, size: tuple[int, int], path: Path, what: str) -> None:
     width, height = size
     if image.shape[:2] != (height, width):
-        raise InputError(
+        raise InputFileError(
             f"{path}: {what} is {image.shape[1]}x{image.shape[0]}, expected {width}x{height} "
             "(from the calibration)"
         )
@@ -255,7 +255,7 @@ def decode_depth(path: Path, size: tuple[int, int]) -> np.ndarray:
     """Read a PROX depth frame: ``(H, W)`` float32 metres (0 = missing), un-mirrored."""
     raw = _decode(path, cv2.IMREAD_UNCHANGED, "depth image")
     if raw.dtype != np.uint16 or raw.ndim != 2:
-        raise InputError(
+        raise InputFileError(
             f"{path}: depth image must be single-channel 16-bit, got {raw.dtype} with shape {raw.shape}"
         )
     _check_size(raw, size, path, "depth image")
@@ -297,9 +297,9 @@ def person_point_cloud(
     depth_cam, color_cam = calibration.depth, calibration.color
     depth_m = np.asarray(depth_m)
     if depth_m.shape != (depth_cam.height, depth_cam.width):
-        raise InputError(f"depth must have shape {(depth_cam.height, depth_cam.width)}, got {depth_m.shape}")
+        raise ValueError(f"depth must have shape {(depth_cam.height, depth_cam.width)}, got {depth_m.shape}")
     if person_mask.shape != (color_cam.height, color_cam.width) or person_mask.dtype != bool:
-        raise InputError(
+        raise ValueError(
             f"person mask must be bool with shape {(color_cam.height, color_cam.width)}, "
             f"got {person_mask.dtype} {person_mask.shape}"
         )
@@ -450,15 +450,15 @@ class ProxRecording:
         """
         root = Path(root)
         if not root.is_dir():
-            raise InputError(f"{root}: PROX dataset folder not found")
+            raise InputFileError(f"{root}: PROX dataset folder not found")
         rec_dir = root / "recordings" / rec
         if not rec_dir.is_dir():
-            raise InputError(f"{rec_dir}: recording folder not found{_available(root / 'recordings')}")
+            raise InputFileError(f"{rec_dir}: recording folder not found{_available(root / 'recordings')}")
         scene = scene_name if scene_name is not None else scene_from_recording(rec)
         if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
-            raise InputError(f"fps must be a positive number, got {fps!r}")
+            raise OptionError(f"fps must be a positive number, got {fps!r}")
         if person != "largest" and (isinstance(person, bool) or not isinstance(person, int)):
-            raise InputError(f"person must be 'largest' or an integer index, got {person!r}")
+            raise OptionError(f"person must be 'largest' or an integer index, got {person!r}")
         calibration = KinectCalibration.from_prox_dir(root / "calibration")
         T_world_camera = read_cam2world(root / "cam2world" / f"{scene}.json")
 
@@ -466,7 +466,7 @@ class ProxRecording:
         keypoint_dir = root / "keypoints" / rec
         for folder, what in ((color_dir, "colour"), (depth_dir, "depth"), (keypoint_dir, "keypoint")):
             if not folder.is_dir():
-                raise InputError(f"{folder}: {what} folder not found")
+                raise InputFileError(f"{folder}: {what} folder not found")
         has_masks = mask_dir.is_dir()
         if not has_masks:
             log.warning("%s: no BodyIndexColor folder; person masks and point clouds are unavailable", mask_dir)
@@ -477,7 +477,7 @@ class ProxRecording:
         keyps, p_keyp = _list_frame_files(keypoint_dir, (KEYPOINTS_SUFFIX,), "keypoint")
         names = sorted(set(colors) | set(depths) | set(masks) | set(keyps), key=frame_sort_key)
         if not names:
-            raise InputError(f"{rec_dir}: no frames found in {COLOR_DIR}, {DEPTH_DIR} or {keypoint_dir}")
+            raise InputFileError(f"{rec_dir}: no frames found in {COLOR_DIR}, {DEPTH_DIR} or {keypoint_dir}")
         files = [FrameFiles(colors.get(n), depths.get(n), masks.get(n), keyps.get(n)) for n in names]
 
         recording = cls(
@@ -537,7 +537,7 @@ class ProxRecording:
             j = select_person(people)
             return Keypoints2D.empty() if j is None else people[j]
         if not -len(people) <= self._person < len(people):
-            raise InputError(f"{path}: person {self._person} requested but the file has {len(people)} people")
+            raise InputFileError(f"{path}: person {self._person} requested but the file has {len(people)} people")
         return people[self._person]
 
     def _log_summary(self) -> None:
@@ -622,7 +622,7 @@ class ProxRecording:
         """``<root>/scenes/<Scene>.ply``; InputError when it does not exist."""
         path = self.root / "scenes" / f"{self._scene_name}.ply"
         if not path.is_file():
-            raise InputError(f"{path}: scene mesh not found")
+            raise InputFileError(f"{path}: scene mesh not found")
         return path
 
     @property
@@ -631,7 +631,7 @@ class ProxRecording:
         folder = self.root / "sdf"
         for path in (folder / f"{self._scene_name}.json", folder / f"{self._scene_name}_sdf.npy"):
             if not path.is_file():
-                raise InputError(f"{path}: scene SDF file not found")
+                raise InputFileError(f"{path}: scene SDF file not found")
         return folder
 
     @property
@@ -662,7 +662,7 @@ class ProxRecording:
         try:
             return self._frames.index(name)
         except ValueError:
-            raise InputError(f"{self.rec_dir}: no frame named {name!r}") from None
+            raise OptionError(f"{self.rec_dir}: no frame named {name!r}") from None
 
     def expected_path(self, i: int, kind: Literal["color", "depth", "mask", "keypoints"]) -> Path:
         """Where frame ``i``'s file of ``kind`` is (or would be, when missing)."""
@@ -689,10 +689,10 @@ class ProxRecording:
     def _file(self, i: int, kind: Literal["color", "depth", "mask", "keypoints"]) -> Path:
         i = self._check_index(i)
         if kind == "mask" and not self.has_masks:
-            raise InputError(f"{self.rec_dir / MASK_DIR}: no BodyIndexColor folder, so no person masks")
+            raise InputFileError(f"{self.rec_dir / MASK_DIR}: no BodyIndexColor folder, so no person masks")
         path = getattr(self.files[i], kind)
         if path is None:
-            raise InputError(
+            raise InputFileError(
                 f"{self.expected_path(i, kind)}: missing {_KIND_WORDS[kind]} file for frame {i} ({self._frames[i]})"
             )
         return path
@@ -719,10 +719,10 @@ class ProxRecording:
         """
         path = self._file(i, "keypoints")
         if i in self._keypoint_errors:
-            raise InputError(self._keypoint_errors[i])
+            raise InputFileError(self._keypoint_errors[i])
         kps = self._keypoints[i]
         if kps is None:  # pragma: no cover - every present file is parsed in open()
-            raise InputError(f"{path}: keypoints were not loaded")
+            raise InputFileError(f"{path}: keypoints were not loaded")
         return Keypoints2D(kps.body.copy(), kps.hands.copy(), kps.face.copy())
 
     def _stack_keypoints(self, part: Literal["body", "hands", "face"]) -> np.ndarray:
@@ -753,7 +753,7 @@ class ProxRecording:
             ``(N, 3)`` float64 points, metres.
         """
         if frame not in ("camera", "world"):
-            raise InputError(f"frame must be 'camera' or 'world', got {frame!r}")
+            raise OptionError(f"frame must be 'camera' or 'world', got {frame!r}")
         depth_m = self.read_depth(i)
         mask = self.read_mask(i)
         T = self._T_world_camera if frame == "world" else None
@@ -817,7 +817,7 @@ class ProxWriter:
         self.root = Path(root)
         self.rec = rec
         if scene_from_recording(rec) != scene_name:
-            raise InputError(
+            raise OptionError(
                 f"recording {rec!r} does not start with its scene name {scene_name!r} + '_' "
                 "(PROX derives the scene from the recording name)"
             )
@@ -825,7 +825,7 @@ class ProxWriter:
         self.calibration = calibration
         self.T_world_camera = check_rigid_transform(T_world_camera, "T_world_camera")
         if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
-            raise InputError(f"fps must be a positive number, got {fps!r}")
+            raise OptionError(f"fps must be a positive number, got {fps!r}")
         self.fps = float(fps)
         self.prefix = prefix
         self.rec_dir = self.root / "recordings" / rec
@@ -839,9 +839,9 @@ class ProxWriter:
         if all(present) and not overwrite:
             existing = KinectCalibration.from_prox_dir(calib_dir)
             if not existing.isclose(self.calibration, atol=1e-9):
-                raise InputError(f"{calib_dir}: holds a different calibration; pass overwrite=True to replace it")
+                raise InputFileError(f"{calib_dir}: holds a different calibration; pass overwrite=True to replace it")
         elif any(present) and not overwrite:
-            raise InputError(
+            raise InputFileError(
                 f"{calib_dir}: has only one of Color.json and IR.json; pass overwrite=True to write both"
             )
         else:
@@ -849,7 +849,7 @@ class ProxWriter:
         if cam2world.exists():
             same = np.allclose(read_cam2world(cam2world), self.T_world_camera, rtol=0.0, atol=1e-12)
             if not same and not overwrite:
-                raise InputError(f"{cam2world}: holds a different T_world_camera; pass overwrite=True to replace it")
+                raise InputFileError(f"{cam2world}: holds a different T_world_camera; pass overwrite=True to replace it")
             if same:
                 return
         write_json(cam2world, self.T_world_camera.tolist())
@@ -883,7 +883,7 @@ class ProxWriter:
             The frame name.
         """
         if isinstance(i, bool) or not isinstance(i, (int, np.integer)) or i < 0:
-            raise InputError(f"frame position must be an integer >= 0, got {i!r}")
+            raise OptionError(f"frame position must be an integer >= 0, got {i!r}")
         name = self.frame_name(i) if seconds is None else format_frame_name(i + 1, seconds, self.prefix)
         if color is not None:
             self._write_color(name, color)
@@ -899,7 +899,7 @@ class ProxWriter:
         color = np.asarray(color)
         width, height = self.calibration.color.size
         if color.dtype != np.uint8 or color.shape != (height, width, 3):
-            raise InputError(
+            raise ValueError(
                 f"colour frame {name}: expected uint8 {(height, width, 3)}, got {color.dtype} {color.shape}"
             )
         bgr_mirrored = np.ascontiguousarray(color[:, ::-1, ::-1])
@@ -909,11 +909,11 @@ class ProxWriter:
         depth_m = np.asarray(depth_m, dtype=np.float64)
         width, height = self.calibration.depth.size
         if depth_m.shape != (height, width):
-            raise InputError(f"depth frame {name}: expected shape {(height, width)}, got {depth_m.shape}")
+            raise ValueError(f"depth frame {name}: expected shape {(height, width)}, got {depth_m.shape}")
         if not np.all(np.isfinite(depth_m)):
-            raise InputError(f"depth frame {name}: contains NaN or infinite values (use 0 for missing)")
+            raise ValueError(f"depth frame {name}: contains NaN or infinite values (use 0 for missing)")
         if depth_m.min() < 0.0 or depth_m.max() > MAX_DEPTH_M:
-            raise InputError(
+            raise ValueError(
                 f"depth frame {name}: values must lie in [0, {MAX_DEPTH_M:.4f}] m, "
                 f"got [{depth_m.min():.4f}, {depth_m.max():.4f}]"
             )
@@ -924,7 +924,7 @@ class ProxWriter:
         mask = np.asarray(mask)
         width, height = self.calibration.color.size
         if mask.dtype != bool or mask.shape != (height, width):
-            raise InputError(f"mask frame {name}: expected bool {(height, width)}, got {mask.dtype} {mask.shape}")
+            raise ValueError(f"mask frame {name}: expected bool {(height, width)}, got {mask.dtype} {mask.shape}")
         raw = np.where(mask, 0, 255).astype(np.uint8)
         _imwrite(self.rec_dir / MASK_DIR / f"{name}.png", mirror(raw), [])
 
@@ -932,7 +932,7 @@ class ProxWriter:
         """Write ``scenes/<Scene>.ply`` from a PLY file path or PLY bytes (world frame)."""
         data = bytes(mesh) if isinstance(mesh, (bytes, bytearray)) else Path(mesh).read_bytes()
         if not data.startswith(b"ply"):
-            raise InputError("scene mesh is not a PLY file (it does not start with 'ply')")
+            raise ValueError("scene mesh is not a PLY file (it does not start with 'ply')")
         return write_bytes(self.root / "scenes" / f"{self.scene_name}.ply", data)
 
     def write_sdf(self, sdf: np.ndarray, grid_min: np.ndarray, grid_max: np.ndarray) -> tuple[Path, Path]:
@@ -944,12 +944,12 @@ class ProxWriter:
         """
         sdf = np.asarray(sdf, dtype=np.float32)
         if sdf.ndim != 3 or len(set(sdf.shape)) != 1:
-            raise InputError(f"SDF grid must be cubic (D, D, D), got {sdf.shape}")
+            raise ValueError(f"SDF grid must be cubic (D, D, D), got {sdf.shape}")
         if not np.all(np.isfinite(sdf)):
-            raise InputError("SDF grid contains NaN or infinite values")
+            raise ValueError("SDF grid contains NaN or infinite values")
         lo, hi = np.asarray(grid_min, dtype=np.float64), np.asarray(grid_max, dtype=np.float64)
         if lo.shape != (3,) or hi.shape != (3,) or not np.all(hi > lo):
-            raise InputError(f"SDF bounds must be (3,) with max > min, got {lo} and {hi}")
+            raise ValueError(f"SDF bounds must be (3,) with max > min, got {lo} and {hi}")
         folder = self.root / "sdf"
         buf = io.BytesIO()
         np.save(buf, sdf)

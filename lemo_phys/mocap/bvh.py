@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lemo_phys.errors import InputError, UnknownSkeletonError
+from lemo_phys.errors import InputError, InputFileError, OptionError, UnknownSkeletonError
 from lemo_phys.mocap.skeleton import R_ZUP_FROM_YUP, SkeletonMotion, snap_fps
 from lemo_phys.mocap.skeletons import detect_skeleton
 
@@ -241,30 +241,30 @@ def _find_motion_line(lines: list[str], path: str) -> int:
     for i, line in enumerate(lines):
         if line.strip() == "MOTION":
             return i
-    raise InputError(f"{path}: no 'MOTION' section (is this a BVH file?)")
+    raise InputFileError(f"{path}: no 'MOTION' section (is this a BVH file?)")
 
 
 def _parse_motion_header(lines: list[str], motion_idx: int, path: str) -> tuple[int, float, int]:
     """Parse ``Frames:`` and ``Frame Time:``; returns (n_frames, frame_time, first data line index)."""
     idx = motion_idx + 1
     if idx >= len(lines):
-        raise InputError(f"{path} line {motion_idx + 1}: file ends after 'MOTION'; expected 'Frames: N'")
+        raise InputFileError(f"{path} line {motion_idx + 1}: file ends after 'MOTION'; expected 'Frames: N'")
     m = _FRAMES_RE.match(lines[idx])
     if not m or not m.group(1).isdigit():
-        raise InputError(f"{path} line {idx + 1}: expected 'Frames: N', got '{lines[idx].strip()}'")
+        raise InputFileError(f"{path} line {idx + 1}: expected 'Frames: N', got '{lines[idx].strip()}'")
     n_frames = int(m.group(1))
     idx += 1
     if idx >= len(lines):
-        raise InputError(f"{path} line {idx}: file ends early; expected 'Frame Time: seconds'")
+        raise InputFileError(f"{path} line {idx}: file ends early; expected 'Frame Time: seconds'")
     m = _FRAME_TIME_RE.match(lines[idx])
     if not m:
-        raise InputError(f"{path} line {idx + 1}: expected 'Frame Time: seconds', got '{lines[idx].strip()}'")
+        raise InputFileError(f"{path} line {idx + 1}: expected 'Frame Time: seconds', got '{lines[idx].strip()}'")
     try:
         frame_time = float(m.group(1))
     except ValueError:
-        raise InputError(f"{path} line {idx + 1}: Frame Time '{m.group(1)}' is not a number") from None
+        raise InputFileError(f"{path} line {idx + 1}: Frame Time '{m.group(1)}' is not a number") from None
     if not math.isfinite(frame_time) or frame_time <= 0:
-        raise InputError(f"{path} line {idx + 1}: Frame Time must be a positive number of seconds, got {frame_time}")
+        raise InputFileError(f"{path} line {idx + 1}: Frame Time must be a positive number of seconds, got {frame_time}")
     return n_frames, frame_time, idx + 1
 
 
@@ -294,10 +294,10 @@ def _parse_motion(
 ) -> np.ndarray:
     """``(T, C)`` channel values of the data lines ``lines[first:]``; checks count and finiteness."""
     if n_channels == 0:
-        raise InputError(f"{path}: the hierarchy has no channels, so there is no motion to read")
+        raise InputFileError(f"{path}: the hierarchy has no channels, so there is no motion to read")
     text = "\n".join(lines[first:])
     if not text.strip():
-        raise InputError(f"{path} line {frames_line}: no frame lines after 'Frame Time' (Frames says {n_frames})")
+        raise InputFileError(f"{path} line {frames_line}: no frame lines after 'Frame Time' (Frames says {n_frames})")
     try:
         values = np.loadtxt(io.StringIO(text), dtype=np.float64, ndmin=2, comments=None)
     except ValueError:
@@ -305,14 +305,14 @@ def _parse_motion(
     if values.shape[1] != n_channels:
         raise _diagnose_motion(lines, first, n_channels, path)
     if values.shape[0] != n_frames:
-        raise InputError(
+        raise InputFileError(
             f"{path} line {frames_line}: frame count says {n_frames} but there are {values.shape[0]} frame lines"
         )
     finite = np.isfinite(values)
     if not finite.all():
         row, col = (int(v) for v in np.argwhere(~finite)[0])
         line_no = _data_line_numbers(lines, first)[row]
-        raise InputError(f"{path} line {line_no}: non-finite value {values[row, col]} in column {col + 1}")
+        raise InputFileError(f"{path} line {line_no}: non-finite value {values[row, col]} in column {col + 1}")
     return values
 
 
@@ -325,11 +325,11 @@ def parse_bvh(path: str | os.PathLike[str]) -> BvhData:
     try:
         text = Path(path).read_text(encoding="utf-8", errors="strict")
     except FileNotFoundError:
-        raise InputError(f"{path_str}: no such file") from None
+        raise InputFileError(f"{path_str}: no such file") from None
     except UnicodeDecodeError as exc:
-        raise InputError(f"{path_str}: not a text file ({exc.reason} at byte {exc.start})") from None
+        raise InputFileError(f"{path_str}: not a text file ({exc.reason} at byte {exc.start})") from None
     except OSError as exc:
-        raise InputError(f"{path_str}: cannot read: {exc}") from exc
+        raise InputFileError(f"{path_str}: cannot read: {exc}") from exc
     lines = text.splitlines()
     motion_idx = _find_motion_line(lines, path_str)
     joints = _HierarchyParser(_Tokens(lines[:motion_idx], path_str)).parse()
@@ -337,7 +337,7 @@ def parse_bvh(path: str | os.PathLike[str]) -> BvhData:
     if len(set(names)) != len(names):
         dup = next(n for n in names if names.count(n) > 1)
         line = next(j.line for j in joints[::-1] if j.name == dup)
-        raise InputError(f"{path_str} line {line}: joint name '{dup}' used twice")
+        raise InputFileError(f"{path_str} line {line}: joint name '{dup}' used twice")
     n_channels = sum(len(j.channels) for j in joints)
     n_frames, frame_time, first = _parse_motion_header(lines, motion_idx, path_str)
     motion = _parse_motion(lines, first, n_channels, n_frames, motion_idx + 2, path_str)
@@ -356,7 +356,7 @@ def drop_reference_frame(data: BvhData) -> BvhData:
         log.warning("%s: dropping %d all-zero blank frame(s) after the reference frame", data.path, n_blank)
     motion = motion[n_blank:]
     if motion.shape[0] == 0:
-        raise InputError(f"{data.path}: no motion frames after the reference frame")
+        raise InputFileError(f"{data.path}: no motion frames after the reference frame")
     log.debug("%s: dropped the reference frame 0", data.path)
     return BvhData(path=data.path, joints=data.joints, frame_time=data.frame_time, motion=motion)
 
@@ -465,7 +465,7 @@ def bvh_to_motion(
 ) -> SkeletonMotion:
     """Run forward kinematics on parsed ``data`` and return metres, world z-up positions."""
     if not (math.isfinite(scale) and scale > 0):
-        raise InputError(f"{data.path}: scale must be positive and finite, got {scale!r}")
+        raise OptionError(f"{data.path}: scale must be positive and finite, got {scale!r}")
     if reference_frame:
         data = drop_reference_frame(data)
     p_joint_in_world = to_world(forward_kinematics(data, scale, root_position), up_axis)
@@ -538,10 +538,10 @@ def detect_units_and_up(data: BvhData, mapping) -> tuple[float, str]:
     if scale is None:
         leg = _chain_length(data, ankle, hip)
         if leg <= 0:
-            raise InputError(f"{data.path}: joint {data.joint_names[hip]!r} is not above {data.joint_names[ankle]!r}: cannot measure the leg")
+            raise InputFileError(f"{data.path}: joint {data.joint_names[hip]!r} is not above {data.joint_names[ankle]!r}: cannot measure the leg")
         fits = [(name, m) for name, m in AUTO_UNITS.items() if 0.5 <= leg * m <= 1.2]
         if len(fits) != 1:
-            raise InputError(
+            raise InputFileError(
                 f"{data.path}: cannot tell the units: the leg ({data.joint_names[hip]} -> {data.joint_names[ankle]}) is {leg:.4g} file units long; "
                 f"declare units_to_metres in {mapping.path}"
             )
@@ -560,7 +560,7 @@ def detect_units_and_up(data: BvhData, mapping) -> tuple[float, str]:
             how = "median frame"
         axis = int(np.argmax(np.abs(v)))
         if axis == 0 or v[axis] >= 0 or abs(v[axis]) < 0.7 * np.linalg.norm(v):
-            raise InputError(f"{data.path}: cannot tell the up axis (the leg points along {np.round(v / np.linalg.norm(v), 2).tolist()}); declare up_axis in {mapping.path}")
+            raise InputFileError(f"{data.path}: cannot tell the up axis (the leg points along {np.round(v / np.linalg.norm(v), 2).tolist()}); declare up_axis in {mapping.path}")
         up = "yz"[axis - 1]
         log.info("%s: up axis detected: %s (leg direction in the %s)", data.path, up, how)
     return float(scale), up

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputFileError
 from lemo_phys.mocap.skeleton import R_ZUP_FROM_YUP, SkeletonMotion, snap_fps
 from lemo_phys.mocap.skeletons import detect_skeleton
 
@@ -91,54 +91,54 @@ class DeepMimicSkeleton:
 def _skeleton_from_joint_list(joints: Sequence[Any], path: str, from_character: bool) -> DeepMimicSkeleton:
     """Validate a list of joint dicts (character-file or committed-JSON form)."""
     if not isinstance(joints, Sequence) or not joints:
-        raise InputError(f"{path}: no joints")
+        raise InputFileError(f"{path}: no joints")
     names: list[str] = []
     parents: list[int] = []
     types: list[str] = []
     offsets: list[list[float]] = []
     for i, joint in enumerate(joints):
         if not isinstance(joint, Mapping):
-            raise InputError(f"{path}: joint {i} is not a JSON object")
+            raise InputFileError(f"{path}: joint {i} is not a JSON object")
         try:
             if from_character:
                 name, jtype, parent = joint["Name"], joint["Type"], joint["Parent"]
                 offset = [joint.get("AttachX", 0.0), joint.get("AttachY", 0.0), joint.get("AttachZ", 0.0)]
                 theta = [joint.get(k, 0.0) for k in ("AttachThetaX", "AttachThetaY", "AttachThetaZ")]
                 if "ID" in joint and joint["ID"] != i:
-                    raise InputError(f"{path}: joint {i} ({name!r}) has ID {joint['ID']}; IDs must be 0, 1, 2, ...")
+                    raise InputFileError(f"{path}: joint {i} ({name!r}) has ID {joint['ID']}; IDs must be 0, 1, 2, ...")
                 if any(float(t) != 0.0 for t in theta):
-                    raise InputError(
+                    raise InputFileError(
                         f"{path}: joint {name!r} has a non-zero AttachTheta {theta}; "
                         "rotated joint frames are not supported"
                     )
             else:
                 name, jtype, parent, offset = joint["name"], joint["type"], joint["parent"], joint["offset"]
         except KeyError as exc:
-            raise InputError(f"{path}: joint {i} lacks the key {exc.args[0]!r}") from None
+            raise InputFileError(f"{path}: joint {i} lacks the key {exc.args[0]!r}") from None
         if not isinstance(name, str) or not name:
-            raise InputError(f"{path}: joint {i} has no name")
+            raise InputFileError(f"{path}: joint {i} has no name")
         if jtype not in PARAM_SIZE:
-            raise InputError(
+            raise InputFileError(
                 f"{path}: joint {name!r} has unsupported type {jtype!r}; supported: {', '.join(PARAM_SIZE)}"
             )
         if (i == 0) != (jtype == "none") or (i == 0) != (parent == -1):
-            raise InputError(
+            raise InputFileError(
                 f"{path}: joint {name!r}: the first joint, and only it, must be the root (type 'none', parent -1)"
             )
         if not isinstance(parent, int) or not -1 <= parent < i:
-            raise InputError(f"{path}: joint {name!r} has parent {parent!r}; parents must come first")
+            raise InputFileError(f"{path}: joint {name!r} has parent {parent!r}; parents must come first")
         try:
             offset_arr = [float(v) for v in offset]
         except (TypeError, ValueError):
-            raise InputError(f"{path}: joint {name!r} has a non-numeric offset {offset!r}") from None
+            raise InputFileError(f"{path}: joint {name!r} has a non-numeric offset {offset!r}") from None
         if len(offset_arr) != 3 or not all(math.isfinite(v) for v in offset_arr):
-            raise InputError(f"{path}: joint {name!r} offset must be 3 finite numbers, got {offset!r}")
+            raise InputFileError(f"{path}: joint {name!r} offset must be 3 finite numbers, got {offset!r}")
         names.append(name)
         parents.append(parent)
         types.append(jtype)
         offsets.append(offset_arr)
     if len(set(names)) != len(names):
-        raise InputError(f"{path}: duplicate joint names")
+        raise InputFileError(f"{path}: duplicate joint names")
     offsets[0] = [0.0, 0.0, 0.0]  # DeepMimic ignores the root's attach point
     return DeepMimicSkeleton(
         names=tuple(names),
@@ -152,13 +152,13 @@ def _read_json(path: str | os.PathLike[str]) -> Any:
     try:
         text = Path(path).read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
+        raise InputFileError(f"{path}: no such file") from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: cannot read: {exc}") from None
+        raise InputFileError(f"{path}: cannot read: {exc}") from None
     try:
         return json.loads(text)
     except json.JSONDecodeError as exc:
-        raise InputError(f"{path} line {exc.lineno}: not valid JSON: {exc.msg}") from None
+        raise InputFileError(f"{path} line {exc.lineno}: not valid JSON: {exc.msg}") from None
 
 
 def parse_character_file(path: str | os.PathLike[str]) -> DeepMimicSkeleton:
@@ -167,7 +167,7 @@ def parse_character_file(path: str | os.PathLike[str]) -> DeepMimicSkeleton:
     try:
         joints = raw["Skeleton"]["Joints"]
     except (KeyError, TypeError):
-        raise InputError(f"{path}: no 'Skeleton': {{'Joints': [...]}} (is this a DeepMimic character file?)") from None
+        raise InputFileError(f"{path}: no 'Skeleton': {{'Joints': [...]}} (is this a DeepMimic character file?)") from None
     return _skeleton_from_joint_list(joints, str(path), from_character=True)
 
 
@@ -176,11 +176,11 @@ def load_skeleton_json(path: str | os.PathLike[str] | None = None) -> DeepMimicS
     path = SKELETON_JSON if path is None else Path(path)
     raw = _read_json(path)
     if not isinstance(raw, Mapping) or "joints" not in raw:
-        raise InputError(f"{path}: expected an object with 'joints' (see scripts/build_deepmimic_skeleton.py)")
+        raise InputFileError(f"{path}: expected an object with 'joints' (see scripts/build_deepmimic_skeleton.py)")
     if raw.get("units", "metres") != "metres" or raw.get("up_axis", "y") != "y":
-        raise InputError(f"{path}: only units 'metres' and up_axis 'y' are supported")
+        raise InputFileError(f"{path}: only units 'metres' and up_axis 'y' are supported")
     if tuple(raw.get("revolute_axis", REVOLUTE_AXIS)) != REVOLUTE_AXIS:
-        raise InputError(f"{path}: only revolute_axis {list(REVOLUTE_AXIS)} is supported")
+        raise InputFileError(f"{path}: only revolute_axis {list(REVOLUTE_AXIS)} is supported")
     return _skeleton_from_joint_list(raw["joints"], str(path), from_character=False)
 
 
@@ -214,10 +214,10 @@ def _unit_quaternions(q_wxyz: np.ndarray, joint: str, path: str) -> tuple[np.nda
         norm = np.linalg.norm(q_wxyz, axis=1)
     if not np.isfinite(norm).all():  # e.g. a 1e300 component: normalising would give a zero quaternion
         frame = int(np.argmax(~np.isfinite(norm)))
-        raise InputError(f"{path}: frame {frame}: quaternion of joint '{joint}' is too large to normalise ({q_wxyz[frame].tolist()})")
+        raise InputFileError(f"{path}: frame {frame}: quaternion of joint '{joint}' is too large to normalise ({q_wxyz[frame].tolist()})")
     if (norm < 1e-8).any():
         frame = int(np.argmax(norm < 1e-8))
-        raise InputError(f"{path}: frame {frame}: quaternion of joint '{joint}' is zero")
+        raise InputFileError(f"{path}: frame {frame}: quaternion of joint '{joint}' is zero")
     return q_wxyz / norm[:, None], norm
 
 
@@ -275,16 +275,16 @@ def _frame_rows(raw: Any, skeleton: DeepMimicSkeleton, path: str) -> np.ndarray:
     if not isinstance(raw, Mapping) or "Frames" not in raw:
         is_character = isinstance(raw, Mapping) and "Skeleton" in raw
         hint = " (this is a character file, not a motion clip)" if is_character else ""
-        raise InputError(f"{path}: no 'Frames' list; not a DeepMimic motion clip{hint}")
+        raise InputFileError(f"{path}: no 'Frames' list; not a DeepMimic motion clip{hint}")
     frames = raw["Frames"]
     if not isinstance(frames, list) or not frames:
-        raise InputError(f"{path}: 'Frames' must be a non-empty list of frame rows")
+        raise InputFileError(f"{path}: 'Frames' must be a non-empty list of frame rows")
     width = skeleton.row_length
     for i, row in enumerate(frames):
         if not isinstance(row, list):
-            raise InputError(f"{path}: frame {i} is a {type(row).__name__}, not a list of {width} numbers")
+            raise InputFileError(f"{path}: frame {i} is a {type(row).__name__}, not a list of {width} numbers")
         if len(row) != width:
-            raise InputError(
+            raise InputFileError(
                 f"{path}: frame {i} has {len(row)} numbers, expected {width} ({skeleton.row_layout()})"
             )
     try:
@@ -293,11 +293,11 @@ def _frame_rows(raw: Any, skeleton: DeepMimicSkeleton, path: str) -> np.ndarray:
         for i, row in enumerate(frames):
             for k, v in enumerate(row):
                 if isinstance(v, bool) or not isinstance(v, (int, float)):
-                    raise InputError(f"{path}: frame {i} value {k} is not a number: {v!r}") from None
-        raise InputError(f"{path}: 'Frames' holds non-numeric values") from None
+                    raise InputFileError(f"{path}: frame {i} value {k} is not a number: {v!r}") from None
+        raise InputFileError(f"{path}: 'Frames' holds non-numeric values") from None
     if not np.isfinite(rows).all():
         i, k = (int(v) for v in np.argwhere(~np.isfinite(rows))[0])
-        raise InputError(f"{path}: frame {i} value {k} is not finite ({rows[i, k]})")
+        raise InputFileError(f"{path}: frame {i} value {k} is not finite ({rows[i, k]})")
     return rows
 
 
@@ -308,12 +308,12 @@ def _frame_times(durations: np.ndarray, path: str) -> tuple[np.ndarray, float, b
     """
     if durations.shape[0] == 1:
         if durations[0] <= 0:
-            raise InputError(f"{path}: a single frame with duration {durations[0]}: the frame rate is unknown")
+            raise InputFileError(f"{path}: a single frame with duration {durations[0]}: the frame rate is unknown")
         return np.zeros(1), snap_fps(1.0 / durations[0]), True
     steps = durations[:-1]
     if (steps <= 0).any():
         i = int(np.argmax(steps <= 0))
-        raise InputError(f"{path}: frame {i} has duration {steps[i]}; durations before the last frame must be > 0")
+        raise InputFileError(f"{path}: frame {i} has duration {steps[i]}; durations before the last frame must be > 0")
     times = np.concatenate([[0.0], np.cumsum(steps)])
     step = float(np.median(steps))
     uniform = bool(np.all(np.abs(steps - step) <= DURATION_REL_TOL * step))

@@ -43,7 +43,7 @@ import torch
 
 from lemo_phys.body.model import POSE_CHUNK_FRAMES, BodyModel, BodyParams, pose_motion
 from lemo_phys.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
-from lemo_phys.errors import ConfigError, InputError
+from lemo_phys.errors import ConfigError, InputFileError
 
 log = logging.getLogger(__name__)
 
@@ -240,7 +240,7 @@ def fit_floor(left: np.ndarray, right: np.ndarray, fps: float, cfg: GroundingCon
             pts.append(lowest)
             tt.append(f / fps)
     if not pts:
-        raise InputError("the clip has no stance phase (no foot is ever still near the lowest point); cannot find its floor")
+        raise InputFileError("the clip has no stance phase (no foot is ever still near the lowest point); cannot find its floor")
     P, t = np.concatenate(pts), np.concatenate(tt)
     xy = P[:, :2] - P[:, :2].mean(axis=0)
     # slope only along the horizontal directions the stance points span
@@ -254,7 +254,7 @@ def fit_floor(left: np.ndarray, right: np.ndarray, fps: float, cfg: GroundingCon
         slope += c * d
     tilt = math.degrees(math.atan(float(np.linalg.norm(slope))))
     if tilt > cfg.max_tilt_deg:
-        raise InputError(
+        raise InputFileError(
             f"the clip's stance feet lie on a plane tilted {tilt:.1f} deg (limit {cfg.max_tilt_deg:.1f}): "
             "a slope or stairs, not a tilted capture floor; cannot ground it on a level floor"
         )

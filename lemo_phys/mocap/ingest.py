@@ -28,7 +28,7 @@ from typing import Iterable
 import numpy as np
 import yaml
 
-from lemo_phys.errors import InputError, LemoError
+from lemo_phys.errors import InputFileError, LemoError
 from lemo_phys.mocap.skeleton_fit import SkeletonFitConfig
 from lemo_phys.utils import atomic
 
@@ -103,12 +103,12 @@ def load_splits(path: Path = SPLITS_FILE) -> dict[str, str]:
 def discover_clips(src: Path) -> list[Path]:
     """All mocap files under ``src``: ``*.bvh`` and DeepMimic ``humanoid3d_*.txt`` clips."""
     if not src.is_dir():
-        raise InputError(f"mocap source folder {src} does not exist")
+        raise InputFileError(f"mocap source folder {src} does not exist")
     files = sorted(p for p in src.rglob("*.bvh"))
     files += sorted(p for p in src.rglob("humanoid3d_*.txt") if p.name not in _DEEPMIMIC_SKIP)
     files += sorted(p for p in src.rglob("*.json") if _looks_like_deepmimic(p))
     if not files:
-        raise InputError(f"no mocap clips (*.bvh, DeepMimic humanoid3d_*.txt) found under {src}")
+        raise InputFileError(f"no mocap clips (*.bvh, DeepMimic humanoid3d_*.txt) found under {src}")
     return files
 
 
@@ -309,7 +309,7 @@ def read_manifest(root: Path, split: str | None = None, accepted_only: bool = Tr
     """Clip entries of ``root/manifest.json`` (optionally one split, accepted only)."""
     path = Path(root) / "manifest.json"
     if not path.is_file():
-        raise InputError(f"{path} not found: run `lemo-phys ingest --src MOCAP --out {root}` first")
+        raise InputFileError(f"{path} not found: run `lemo-phys ingest --src MOCAP --out {root}` first")
     data = json.loads(path.read_text())
     clips: Iterable[dict] = data["clips"]
     return [c for c in clips if (split is None or c["split"] == split) and (c["accepted"] or not accepted_only)]

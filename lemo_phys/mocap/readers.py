@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputFileError
 from lemo_phys.mocap.bvh import load_bvh
 from lemo_phys.mocap.deepmimic import read_deepmimic
 from lemo_phys.mocap.skeleton import SkeletonMotion
@@ -26,9 +26,9 @@ def load_mocap(path: str | os.PathLike[str]) -> SkeletonMotion:
     ext = path.suffix.lower()
     if ext not in MOCAP_EXTENSIONS:
         kinds = ", ".join(f"{e} ({k})" for e, k in MOCAP_EXTENSIONS.items())
-        raise InputError(f"{path}: unsupported mocap file type '{ext or '(none)'}'; supported: {kinds}")
+        raise InputFileError(f"{path}: unsupported mocap file type '{ext or '(none)'}'; supported: {kinds}")
     if not path.is_file():
-        raise InputError(f"{path}: no such file")
+        raise InputFileError(f"{path}: no such file")
     if ext == ".bvh":
         return load_bvh(path)
     return read_deepmimic(path)

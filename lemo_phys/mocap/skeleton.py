@@ -13,13 +13,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputError, OptionError
 
 log = logging.getLogger(__name__)
 
 #: Rotation taking Y-up source coordinates to our z-up world: (x, y, z) -> (x, -z, y).
 R_ZUP_FROM_YUP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
-
 
 
 @dataclass(frozen=True, eq=False)
@@ -133,7 +132,7 @@ def resample(motion: SkeletonMotion, fps: float) -> SkeletonMotion:
     """
     fps = float(fps)
     if not math.isfinite(fps) or fps <= 0:
-        raise InputError(f"{motion.source}: resample fps must be positive and finite, got {fps!r}")
+        raise OptionError(f"{motion.source}: resample fps must be positive and finite, got {fps!r}")
     n_in = motion.n_frames
     # Number of output frames with i / fps <= duration (tolerate rounding of the product).
     n_out = int(math.floor((n_in - 1) * fps / motion.fps + 1e-9)) + 1

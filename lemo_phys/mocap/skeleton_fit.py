@@ -40,7 +40,6 @@ import torch
 
 from lemo_phys.body.model import CANONICAL_JOINTS, BodyModel, BodyParams
 from lemo_phys.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
-from lemo_phys.errors import InputError
 
 log = logging.getLogger(__name__)
 
@@ -244,14 +243,14 @@ def _fit(
     """One fit of all frames (see the module doc)."""
     targets_np = np.asarray(targets, dtype=np.float64)
     if targets_np.ndim != 3 or targets_np.shape[2] != 3 or targets_np.shape[0] < 1:
-        raise InputError(f"targets must have shape (T, K, 3) with T >= 1, got {targets_np.shape}")
+        raise ValueError(f"targets must have shape (T, K, 3) with T >= 1, got {targets_np.shape}")
     if not np.isfinite(targets_np).all():
-        raise InputError("targets contain NaN or infinite values")
+        raise ValueError("targets contain NaN or infinite values")
     unknown = [n for n in joint_names if n not in CANONICAL_JOINTS]
     if unknown:
-        raise InputError(f"unknown canonical joint names {unknown}; expected names from {CANONICAL_JOINTS}")
+        raise ValueError(f"unknown canonical joint names {unknown}; expected names from {CANONICAL_JOINTS}")
     if len(joint_names) != targets_np.shape[1]:
-        raise InputError(f"{len(joint_names)} joint names for {targets_np.shape[1]} target joints")
+        raise ValueError(f"{len(joint_names)} joint names for {targets_np.shape[1]} target joints")
     dtype = torch.float32
     tgt = torch.as_tensor(targets_np, dtype=dtype)
     T, K, _ = tgt.shape

@@ -56,7 +56,7 @@ from lemo_phys.body.model import CANONICAL_JOINTS, BodyModel
 from lemo_phys.body.rotations import euler_xyz_to_matrix, matrix_to_euler_xyz, matrix_to_quat_wxyz, quat_wxyz_to_matrix
 from lemo_phys.body.segmentation import part_names as segmentation_part_names
 from lemo_phys.body.segmentation import vertex_parts
-from lemo_phys.errors import ConfigError, InputError
+from lemo_phys.errors import ConfigError, InputError, InputFileError
 from lemo_phys.paths import PACKAGE_DATA_DIR
 
 log = logging.getLogger(__name__)
@@ -224,7 +224,7 @@ def _as_qpos(qpos: np.ndarray, nq: int) -> np.ndarray:
     if qpos.ndim == 1:
         qpos = qpos[None]
     if qpos.ndim != 2 or qpos.shape[1] < nq:
-        raise InputError(f"qpos has shape {qpos.shape}, expected (T, {nq}) for this humanoid")
+        raise ValueError(f"qpos has shape {qpos.shape}, expected (T, {nq}) for this humanoid")
     return qpos
 
 
@@ -346,7 +346,7 @@ def build_humanoid(body: BodyModel, betas=None, config: HumanoidConfig = Humanoi
     rest_joints, rest_verts = _rest_geometry(body, betas_t)
     names = tuple(segmentation_part_names(body))
     if names != tuple(CANONICAL_JOINTS):
-        raise InputError(f"segmentation parts {names} do not match the canonical joints")
+        raise ValueError(f"segmentation parts {names} do not match the canonical joints")
     parents = (-1,) + tuple(int(p) for p in body.joint_parents)
     labels = vertex_parts(body)
     offsets = rest_joints.copy()
@@ -507,10 +507,10 @@ def load_joint_limits(path: str | None = None) -> dict[str, np.ndarray]:
         data = yaml.safe_load(open(file, encoding="utf-8"))
         table = {name: np.array([axes[a] for a in HINGE_AXES], dtype=np.float64) for name, axes in data["joints"].items()}
     except (OSError, KeyError, TypeError, ValueError, yaml.YAMLError) as exc:
-        raise InputError(f"{file}: cannot read the joint-limit table ({exc})") from exc
+        raise InputFileError(f"{file}: cannot read the joint-limit table ({exc})") from exc
     for name, lim in table.items():
         if lim.shape != (3, 2) or np.any(lim[:, 0] > lim[:, 1]):
-            raise InputError(f"{file}: joint {name!r} needs x, y, z ranges [min, max] in degrees")
+            raise InputFileError(f"{file}: joint {name!r} needs x, y, z ranges [min, max] in degrees")
     return table
 
 

@@ -30,7 +30,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -222,7 +221,3 @@ def to_global(body: torch.Tensor, vel: torch.Tensor, anchor: torch.Tensor) -> to
     root = torch.cat([start, start + torch.cumsum(dworld, 1)], 1)
     pts = body.reshape(b, t, -1, 3)
     return torch.einsum("btij,btmj->btmi", rot, pts) + root[:, :, None]
-
-
-def markers_to_tensor(x: np.ndarray | torch.Tensor) -> torch.Tensor:
-    return torch.as_tensor(np.asarray(x) if not isinstance(x, torch.Tensor) else x, dtype=torch.float32)

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from lemo_phys.body.markers import SSM2_81
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputError, InputFileError
 from lemo_phys.io.amass import read_amass
 from lemo_phys.mocap.ingest import read_manifest
 
@@ -58,15 +58,15 @@ def load_clips(root: str | Path, split: str, exclude_sources: tuple[str, ...] = 
     root = Path(root)
     entries = [e for e in read_manifest(root, split=split) if e["source"].split("/")[0] not in exclude_sources]
     if not entries:
-        raise InputError(f"{root}: no accepted clips in split {split!r}" +
+        raise InputFileError(f"{root}: no accepted clips in split {split!r}" +
                          (f" (excluding sources {list(exclude_sources)})" if exclude_sources else ""))
     mk, ct, names, sources = [], [], [], []
     for e in entries:
         m = read_amass(root / e["file"])
         if m.markers is None or tuple(m.marker_names) != SSM2_81:
-            raise InputError(f"{e['file']}: needs the 81 SSM2 markers in LEMO order")
+            raise InputFileError(f"{e['file']}: needs the 81 SSM2 markers in LEMO order")
         if abs(m.fps - 30.0) > 1e-6:
-            raise InputError(f"{e['file']}: expected 30 fps, got {m.fps}")
+            raise InputFileError(f"{e['file']}: expected 30 fps, got {m.fps}")
         mk.append(m.markers.astype(np.float32))
         c = m.contacts if m.contacts is not None else np.zeros((m.n_frames, 4), bool)
         ct.append(c.astype(np.float32))

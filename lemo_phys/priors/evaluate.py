@@ -241,12 +241,12 @@ def table3(data: Path, body_model, infill_weights: Path | None = None, nocontact
     from lemo_phys.body.markers import SSM2_67
     from lemo_phys.body.model import BodyParams
     from lemo_phys.io.amass import read_amass
-    from lemo_phys.errors import InputError
+    from lemo_phys.errors import InputFileError, OptionError
     from lemo_phys.priors.infill import (IDX_67_IN_81, MotionInfiller, decode, heuristic_contacts,
                                          lower_body_all_frames_mask, lower_body_markers_mask)
 
     if mask not in ("legs", "lower_body"):
-        raise InputError(f"mask must be 'legs' or 'lower_body', got {mask!r}")
+        raise OptionError(f"mask must be 'legs' or 'lower_body', got {mask!r}")
     make_mask = lower_body_all_frames_mask if mask == "legs" else lower_body_markers_mask
     from lemo_phys.priors.marker_fit import MarkerFitConfig, fit_body_to_markers
 
@@ -257,7 +257,7 @@ def table3(data: Path, body_model, infill_weights: Path | None = None, nocontact
     heel = [SSM2_67.index("LHEE"), SSM2_67.index("RHEE")]
     wins = test_windows(data, split, 120, 1, max_windows)
     if not wins:
-        raise InputError(f"{data}: no {split!r} clip has 32 frames or more")
+        raise InputFileError(f"{data}: no {split!r} clip has 32 frames or more")
     acc: dict[str, dict[str, list[float]]] = {}
     contact_stats: dict[str, list[np.ndarray]] = {}
     for path, s, T in tqdm(wins, desc="table3", mininterval=5):

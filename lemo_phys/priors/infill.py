@@ -50,7 +50,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from lemo_phys.body.markers import SSM2_67, SSM2_81
-from lemo_phys.errors import InputError, MissingModelFilesError
+from lemo_phys.errors import InputError, InputFileError, MissingModelFilesError
 from lemo_phys.priors.smoothness import init_leaky
 from lemo_phys.priors.canonical import FOOT_IDX_67, N_LOCAL_BODY, NormStats, to_global, to_local
 from lemo_phys.paths import PRIORS_DIR
@@ -148,7 +148,7 @@ class InfillTCN(nn.Module):
         """``(B, C, R, T)`` -> ``(B, 1, R, T)``: channel 0 plus the predicted residual."""
         b, c, r, t = x.shape
         if r != self.rows or c != self.channels[0]:
-            raise InputError(f"infiller input must be (B, {self.channels[0]}, {self.rows}, T), got {tuple(x.shape)}")
+            raise ValueError(f"infiller input must be (B, {self.channels[0]}, {self.rows}, T), got {tuple(x.shape)}")
         h = self.inp(x.reshape(b, c * r, t))
         for blk in self.blocks:
             h = h + blk(F.leaky_relu(h, 0.2))
@@ -380,7 +380,7 @@ class MotionInfiller:
             raise MissingModelFilesError(f"infiller weights not found at {path}: {TRAIN_HINT}")
         ck = torch.load(path, map_location="cpu", weights_only=True)
         if tuple(ck.get("marker_names", ())) != SSM2_67:
-            raise InputError(f"{path}: marker_names do not match SSM2_67")
+            raise InputFileError(f"{path}: marker_names do not match SSM2_67")
         model = make_network(ck["config"])
         model.load_state_dict({k: v.float() for k, v in ck["state_dict"].items()})  # stored as float16
         return cls(model, InfillStats.from_dict(ck["norm"]), ck["config"])
@@ -390,11 +390,11 @@ class MotionInfiller:
         m = np.asarray(markers67, np.float32)
         vis = np.asarray(visible, bool)
         if m.ndim != 3 or m.shape[1:] != (67, 3) or vis.shape != m.shape[:2]:
-            raise InputError(f"markers67 must be (T, 67, 3) with visible (T, 67), got {m.shape}, {vis.shape}")
+            raise ValueError(f"markers67 must be (T, 67, 3) with visible (T, 67), got {m.shape}, {vis.shape}")
         if m.shape[0] < 16:
             raise InputError(f"infiller needs at least 16 frames, got {m.shape[0]}")
         if contacts is not None and np.shape(contacts) != (m.shape[0], 4):
-            raise InputError(f"contacts must be (T, 4) = ({m.shape[0]}, 4), got {np.shape(contacts)}")
+            raise ValueError(f"contacts must be (T, 4) = ({m.shape[0]}, 4), got {np.shape(contacts)}")
         vis = vis & np.isfinite(m).all(-1)
         if not vis.any(0).any():
             raise InputError("no marker is visible: the infiller needs some observed markers")

@@ -67,7 +67,7 @@ def fit_body_to_markers(
     markers must be among ``marker_names`` then. Returns the fitted :class:`BodyParams`."""
     tgt = torch.as_tensor(np.asarray(targets), dtype=torch.float32)
     if tgt.ndim != 3 or tgt.shape[1] != len(marker_names) or tgt.shape[2] != 3:
-        raise InputError(f"targets must be (T, {len(marker_names)}, 3), got {tuple(tgt.shape)}")
+        raise ValueError(f"targets must be (T, {len(marker_names)}, 3), got {tuple(tgt.shape)}")
     if not torch.isfinite(tgt).all():
         raise InputError("targets contain NaN or infinite values; infill them first")
     T = tgt.shape[0]
@@ -86,10 +86,10 @@ def fit_body_to_markers(
     if contacts is not None:
         c = torch.as_tensor(np.asarray(contacts, dtype=bool))
         if c.shape != (T, 4):
-            raise InputError(f"contacts must be (T, 4) = ({T}, 4), got {tuple(c.shape)}")
+            raise ValueError(f"contacts must be (T, 4) = ({T}, 4), got {tuple(c.shape)}")
         missing = [n for n in FOOT_CONTACT_MARKERS if n not in names]
         if missing:
-            raise InputError(f"contact term needs the foot markers {missing} among marker_names")
+            raise ValueError(f"contact term needs the foot markers {missing} among marker_names")
         foot_idx = [names.index(n) for n in FOOT_CONTACT_MARKERS]
         c_pair = (c[1:] & c[:-1]).float()
         c_now = c.float()

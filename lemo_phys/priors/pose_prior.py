@@ -62,7 +62,7 @@ import numpy as np
 import scipy.linalg
 import torch
 
-from lemo_phys.errors import InputError, MissingModelFilesError
+from lemo_phys.errors import ConfigError, InputFileError, MissingModelFilesError
 from lemo_phys.paths import PRIORS_DIR
 
 log = logging.getLogger(__name__)
@@ -172,14 +172,14 @@ def fit_gmm(x: np.ndarray, config: GMMConfig | None = None) -> GMM:
     """Fit a full-covariance Gaussian mixture to ``x (N, D)`` by EM (seeded, deterministic).
 
     Initialisation: k-means++ + Lloyd means, responsibilities from the hard assignment. Each
-    M-step adds ``reg_covar`` to the covariance diagonals. Raises :class:`InputError` if there
+    M-step adds ``reg_covar`` to the covariance diagonals. Raises :class:`ValueError` if there
     are fewer samples than components or non-finite samples.
     """
     cfg = config or GMMConfig()
     x = np.asarray(x, dtype=np.float64)
     x32 = x.astype(np.float32)  # the per-component GEMMs run in float32 (2x faster); sums in float64
     if x.ndim != 2 or len(x) < max(cfg.n_components, 2) or not np.isfinite(x).all():
-        raise InputError(
+        raise ValueError(
             f"fit_gmm needs finite samples (N, D) with N >= {cfg.n_components}; got shape {x.shape}"
         )
     n, d = x.shape
@@ -273,7 +273,7 @@ def shape_prior(betas: torch.Tensor, config: ShapePriorConfig | None = None) -> 
         betas = torch.as_tensor(betas, dtype=torch.float32)
     b = betas[None] if betas.ndim == 1 else betas
     if b.ndim != 2:
-        raise InputError(f"betas must have shape (B, S) or (S,), got {tuple(betas.shape)}")
+        raise ValueError(f"betas must have shape (B, S) or (S,), got {tuple(betas.shape)}")
     dist = (((b - cfg.default) / cfg.scale) ** 2).sum(-1)
     box = (torch.relu(-b) + torch.relu(b - 1.0)) ** 2
     return dist + cfg.box_weight * box.sum(-1)
@@ -327,7 +327,7 @@ class PosePrior(torch.nn.Module):
         modelled = np.asarray(modelled_joints, dtype=np.int64)
         unmodelled = np.setdiff1d(np.arange(self.num_joints), modelled)
         if means.shape[1] != 3 * len(modelled):
-            raise InputError(f"pose prior file inconsistent: means {means.shape} for {len(modelled)} modelled joints")
+            raise InputFileError(f"pose prior file inconsistent: means {means.shape} for {len(modelled)} modelled joints")
         consts = -np.log(weights) + 0.5 * log_det_cov
         consts = consts - consts.min()
         f64 = torch.float64
@@ -358,12 +358,12 @@ class PosePrior(torch.nn.Module):
             with np.load(path, allow_pickle=False) as z:
                 data = {k: z[k] for k in z.files}
         except Exception as exc:  # zip/format errors
-            raise InputError(f"{path} is not a readable pose-prior npz ({exc}): {TRAIN_HINT}") from exc
+            raise InputFileError(f"{path} is not a readable pose-prior npz ({exc}): {TRAIN_HINT}") from exc
         need = ("weights", "means", "precision_chol", "log_det_cov", "joint_names", "modelled_joints",
                 "unmodelled_sigma", "flexion_joints", "flexion_axes", "flexion_proximal", "flexion_distal")
         missing = [k for k in need if k not in data]
         if missing:
-            raise InputError(f"{path} lacks {missing}; it is not a pose_gmm file: {TRAIN_HINT}")
+            raise InputFileError(f"{path} lacks {missing}; it is not a pose_gmm file: {TRAIN_HINT}")
         info = json.loads(str(data["info"])) if "info" in data else {}
         return cls(
             data["weights"], data["means"], data["precision_chol"], data["log_det_cov"],
@@ -380,7 +380,7 @@ class PosePrior(torch.nn.Module):
         if body_pose.ndim == 2 and body_pose.shape[1] == 3 * J:
             body_pose = body_pose.reshape(-1, J, 3)
         if body_pose.ndim != 3 or tuple(body_pose.shape[1:]) != (J, 3):
-            raise InputError(
+            raise ValueError(
                 f"body_pose must be (T, {J}, 3) or (T, {3 * J}) axis-angle radians "
                 f"({', '.join(self.joint_names[:3])}, ...), got {tuple(body_pose.shape)}"
             )
@@ -440,7 +440,7 @@ class PosePrior(torch.nn.Module):
             return torch.exp(-phi).pow(2).sum(-1)
         if cfg.form == "hinge":
             return torch.relu(-phi - cfg.margin).pow(2).sum(-1)
-        raise InputError(f"unknown bending prior form {cfg.form!r}: use 'exp' or 'hinge'")
+        raise ConfigError(f"unknown bending prior form {cfg.form!r}: use 'exp' or 'hinge'")
 
     def shape_prior(self, betas: torch.Tensor, config: ShapePriorConfig | None = None) -> torch.Tensor:
         """``(B,)`` shape energy of Anny betas (see :func:`shape_prior`)."""

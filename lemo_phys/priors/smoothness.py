@@ -27,7 +27,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from lemo_phys.body.markers import SSM2_81
-from lemo_phys.errors import InputError, MissingModelFilesError
+from lemo_phys.errors import InputError, InputFileError, MissingModelFilesError
 from lemo_phys.priors.canonical import NormStats, smooth_features
 from lemo_phys.paths import PRIORS_DIR
 
@@ -137,7 +137,7 @@ class SmoothnessPrior(nn.Module):
             raise MissingModelFilesError(f"smoothness prior weights not found at {path}: {TRAIN_HINT}")
         ckpt = torch.load(path, map_location=map_location, weights_only=True)
         if tuple(ckpt.get("marker_names", ())) != SSM2_81:
-            raise InputError(f"{path}: marker_names do not match SSM2_81")
+            raise InputFileError(f"{path}: marker_names do not match SSM2_81")
         model = SmoothnessAE(tuple(ckpt["config"].get("channels", CHANNELS)))
         model.load_state_dict(ckpt["state_dict"])
         return cls(model, NormStats.from_dict(ckpt["norm"]), ckpt["config"])

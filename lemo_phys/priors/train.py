@@ -36,7 +36,7 @@ import numpy as np
 import torch
 
 from lemo_phys.body.markers import SSM2_81
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputFileError, OptionError
 from lemo_phys.mocap.ingest import read_manifest
 from lemo_phys.priors.data import Clips, WindowSampler, load_clips
 from lemo_phys.utils.atomic import atomic_path
@@ -231,7 +231,7 @@ def make_task(name: str) -> _Task:
         from lemo_phys.priors.infill import InfillTask
 
         return InfillTask()
-    raise InputError(f"unknown model {name!r} (smoothness|infill)")
+    raise OptionError(f"unknown model {name!r} (smoothness|infill)")
 
 
 #: per-model defaults of :func:`train_and_document` (see docs/priors.md)
@@ -247,10 +247,10 @@ def check_data(data: Path) -> None:
     """Raise :class:`InputError` unless ``data`` has a manifest with clips in train and val."""
     data = Path(data)
     if not data.is_dir():
-        raise InputError(f"{data} is not a folder: pass the output folder of `lemo-phys ingest` as --data")
+        raise InputFileError(f"{data} is not a folder: pass the output folder of `lemo-phys ingest` as --data")
     for split in ("train", "val"):
         if not read_manifest(data, split=split):
-            raise InputError(f"{data}/manifest.json has no accepted clips in the {split!r} split: "
+            raise InputFileError(f"{data}/manifest.json has no accepted clips in the {split!r} split: "
                              "ingest more mocap or check lemo_phys/mocap/splits.yaml")
 
 
@@ -270,7 +270,7 @@ def train_and_document(name: str, data: Path, out: Path, minutes: float = 20.0, 
     logger = logging.getLogger(__name__)
     log = log or logger.info
     if name not in MODEL_DEFAULTS:
-        raise InputError(f"unknown model {name!r} (smoothness|infill)")
+        raise OptionError(f"unknown model {name!r} (smoothness|infill)")
     data, out = Path(data), Path(out)
     check_data(data)
     out.mkdir(parents=True, exist_ok=True)
@@ -287,7 +287,7 @@ def train_and_document(name: str, data: Path, out: Path, minutes: float = 20.0, 
     t0 = time.monotonic()
     if card_only:
         if not weights.is_file():
-            raise InputError(f"{weights} not found: train first (without --card-only)")
+            raise InputFileError(f"{weights} not found: train first (without --card-only)")
         payload = torch.load(weights, map_location="cpu", weights_only=True)
         wall = payload["history"][-1]["elapsed_s"] / 60 if payload["history"] else 0.0
     else:

@@ -24,7 +24,7 @@ import numpy as np
 
 from lemo_phys.body.markers import MARKER_RADIUS_M
 from lemo_phys.body.model import BodyModel, BodyParams
-from lemo_phys.errors import InputError
+from lemo_phys.errors import OptionError
 from lemo_phys.utils.atomic import atomic_path
 
 log = logging.getLogger(__name__)
@@ -115,7 +115,7 @@ def marker_side(name: str) -> str:
         return "left"
     if name == "MTH7" or name.startswith("R"):
         return "right"
-    raise InputError(f"cannot tell the side of marker {name!r}")
+    raise ValueError(f"cannot tell the side of marker {name!r}")
 
 
 def contact_category(set_name: str) -> str:
@@ -123,7 +123,7 @@ def contact_category(set_name: str) -> str:
     for cat in ("heel", "toe", "sole", "gluteus"):
         if set_name.endswith(cat):
             return cat
-    raise InputError(f"unknown contact set {set_name!r}")
+    raise ValueError(f"unknown contact set {set_name!r}")
 
 
 def contact_colours(sets: Mapping[str, Sequence[int]]) -> dict[int, str]:
@@ -144,7 +144,7 @@ def _posed_vertices(model: BodyModel, params: BodyParams | None, frame: int) -> 
     if params is None:
         params = model.empty_params(1)
     if not 0 <= frame < params.num_frames:
-        raise InputError(f"frame {frame} out of range: the parameters have {params.num_frames} frames")
+        raise OptionError(f"frame {frame} out of range: the parameters have {params.num_frames} frames")
     with torch.no_grad():
         out = model(params.slice(frame, frame + 1))
     assert out.vertices is not None

@@ -15,9 +15,12 @@ import copy
 import io
 import logging
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import mujoco
 
 log = logging.getLogger(__name__)
 
@@ -42,7 +45,7 @@ def pick_frames(n_frames: int, count: int, series: dict[str, np.ndarray] | None 
 
 
 def render_frames(
-    model: Any,
+    model: mujoco.MjModel,
     qpos: np.ndarray,
     frames: Sequence[int],
     contacts: Sequence[dict[str, np.ndarray]] | None = None,
@@ -98,7 +101,7 @@ def render_frames(
     return images
 
 
-def _free_view(m: Any, d: Any, lookat: np.ndarray, elevation: float, distance: float, root: int) -> tuple[float, float]:
+def _free_view(m: mujoco.MjModel, d: mujoco.MjData, lookat: np.ndarray, elevation: float, distance: float, root: int) -> tuple[float, float]:
     """(azimuth deg, distance m) of a camera looking at ``lookat`` whose line of sight no
     static geom blocks: the azimuth (of 8, front-left first) with the most free space."""
     import mujoco
@@ -121,7 +124,7 @@ def _free_view(m: Any, d: Any, lookat: np.ndarray, elevation: float, distance: f
     return best[0], best[1]
 
 
-def _draw_contacts(scene: Any, record: dict[str, np.ndarray], weight: float | None) -> None:
+def _draw_contacts(scene: mujoco.MjvScene, record: dict[str, np.ndarray], weight: float | None) -> None:
     import mujoco
 
     pts = np.asarray(record.get("points", np.zeros((0, 3))))

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from lemo_phys.body.model import CANONICAL_PARENTS, BodyModel
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputError, InputFileError
 from lemo_phys.utils.atomic import write_bytes
 
 #: BGR colour per stage row
@@ -50,7 +50,7 @@ def overlay_sheet_png(
     from lemo_phys.io.motion import motion_params
 
     if not motions:
-        raise InputError("overlay sheet needs at least one motion")
+        raise ValueError("overlay sheet needs at least one motion")
     root, name = split_recording_path(rec)
     recording = ProxRecording.open(root, name)
     T = recording.num_frames
@@ -83,7 +83,7 @@ def overlay_sheet_png(
     for r, (label, path) in enumerate(motions.items()):
         motion = read_amass(path)
         if motion.n_frames != T:
-            raise InputError(f"{path}: {motion.n_frames} frames, the recording has {T}")
+            raise InputFileError(f"{path}: {motion.n_frames} frames, the recording has {T}")
         params = motion_params(motion, model)
         sel = params.slice(0, T)
         colour = STAGE_COLOURS[r % len(STAGE_COLOURS)]

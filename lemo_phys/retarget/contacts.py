@@ -18,8 +18,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from lemo_phys.errors import InputError
-from lemo_phys.retarget.robots import CONTACT_NAMES, Robot
+from lemo_phys.errors import ConfigError, InputFileError
+from lemo_phys.retarget.robots import Robot
 
 SurfaceFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 """``surface(xy (N, 2), z_from (N,)) -> (N,)`` height (m) of the highest surface below each point."""
@@ -101,7 +101,7 @@ def foot_geometry(robot: Robot) -> tuple[FootGeometry, ...]:
             corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half + center
             zs.append((data.geom_xpos[g] + corners @ data.geom_xmat[g].reshape(3, 3).T)[:, 2].min())
         if not zs:
-            raise InputError(f"{robot.config.source}: foot body {ft.body!r} has no collision geoms to find its sole")
+            raise ConfigError(f"{robot.config.source}: foot body {ft.body!r} has no collision geoms to find its sole")
         sole_z = float(min(zs))
         ankle = data.site(robot.config.frame(ft.ankle).site)
         toe = data.site(robot.config.frame(ft.toe).site)
@@ -175,7 +175,7 @@ def plant_feet(
     """
     T = points.shape[0]
     if contacts.shape[0] != T:
-        raise InputError(f"contact labels have {contacts.shape[0]} frames but the motion has {T}")
+        raise ValueError(f"contact labels have {contacts.shape[0]} frames but the motion has {T}")
     pts = points.copy()
     wscale = np.ones(points.shape[:2])
     flat = np.zeros((T, 2), bool)
@@ -193,7 +193,7 @@ def plant_feet(
             label_point[c] = g.toe_key
         missing = [c for c in heel + toe if c not in contact_names]
         if missing:
-            raise InputError(f"motion has no contact label(s) {missing} (it has {list(contact_names)}); cannot plant the {ft.side} foot")
+            raise InputFileError(f"motion has no contact label(s) {missing} (it has {list(contact_names)}); cannot plant the {ft.side} foot")
         on_heel = np.any(contacts[:, [contact_names.index(c) for c in heel]], axis=1) if heel else np.zeros(T, bool)
         on_toe = np.any(contacts[:, [contact_names.index(c) for c in toe]], axis=1) if toe else np.zeros(T, bool)
         on_heel, on_toe = close_gaps(on_heel, cfg.max_gap), close_gaps(on_toe, cfg.max_gap)
@@ -245,10 +245,3 @@ def flat_surface(floor_z: float = 0.0) -> SurfaceFn:
         return np.full(len(xy), float(floor_z))
 
     return surface
-
-
-def check_contact_names(names: tuple[str, ...]) -> None:
-    """Raise :class:`InputError` unless ``names`` are LEMO's foot contact labels."""
-    unknown = set(names) - set(CONTACT_NAMES)
-    if unknown:
-        raise InputError(f"unknown contact labels {sorted(unknown)}; expected a subset of {CONTACT_NAMES}")

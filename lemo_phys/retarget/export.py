@@ -31,7 +31,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputError, InputFileError, OptionError
 from lemo_phys.utils.atomic import write_bytes, write_json, write_npz, write_text
 
 CONVENTIONS = {
@@ -178,7 +178,7 @@ def resample_times(n_frames: int, fps_in: float, fps_out: float) -> np.ndarray:
     ``n_frames`` frames at ``fps_in``: ``0, fps_in/fps_out, ...``, the last one included
     when it lands on the output grid."""
     if not (np.isfinite(fps_out) and fps_out > 0):
-        raise InputError(f"--fps must be a positive frame rate, got {fps_out}")
+        raise OptionError(f"--fps must be a positive frame rate, got {fps_out}")
     if n_frames < 1:
         raise InputError("cannot resample a motion with no frames")
     duration = (n_frames - 1) / fps_in
@@ -268,7 +268,7 @@ def relocate_assets(spec: mujoco.MjSpec, out_dir: str | Path, assets: str = SCEN
         data = spec.assets.get(file) if spec.assets else None
         if data is None:
             if not src.is_file():
-                raise InputError(f"{src}: asset file of the robot MJCF not found; cannot write robot_scene.xml")
+                raise InputFileError(f"{src}: asset file of the robot MJCF not found; cannot write robot_scene.xml")
             data = src.read_bytes()
         written.append(write_bytes(out / name, bytes(data)))
         copied[src] = name

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputError, OptionError
 from lemo_phys.retarget.scaling import CANONICAL_PARENTS
 from lemo_phys.utils.atomic import atomic_path
 
@@ -87,7 +87,7 @@ def video_encoder(prefer: str = "auto") -> VideoEncoder:
     has libx264, else VP9 WebM, else VP8 WebM (OpenCV). ``prefer`` = ``h264|vp9|vp8`` forces one
     (:class:`InputError` when it is not available)."""
     if prefer not in ("auto", "h264", "vp9", "vp8"):
-        raise InputError(f"video encoder must be auto, h264, vp9 or vp8, not {prefer!r}")
+        raise OptionError(f"video encoder must be auto, h264, vp9 or vp8, not {prefer!r}")
     if prefer in ("auto", "h264") and _ffmpeg_h264() is not None:
         return H264
     if prefer == "h264":
@@ -124,7 +124,7 @@ class VideoWriter:
 
     def write(self, rgb: np.ndarray) -> None:
         if rgb.shape != (self.size[1], self.size[0], 3):
-            raise InputError(f"video frame of shape {rgb.shape}, expected {(self.size[1], self.size[0], 3)}")
+            raise ValueError(f"video frame of shape {rgb.shape}, expected {(self.size[1], self.size[0], 3)}")
         if self.encoder.backend == "ffmpeg":
             self._gen.send(np.ascontiguousarray(rgb, dtype=np.uint8))
         else:
@@ -221,7 +221,7 @@ def render_side_by_side(
     path = Path(path).with_suffix(enc.suffix)
 
     if len(qpos) != len(human_joints):
-        raise InputError(f"video: {len(qpos)} robot frames but {len(human_joints)} human frames")
+        raise ValueError(f"video: {len(qpos)} robot frames but {len(human_joints)} human frames")
     try:
         renderer = mujoco.Renderer(model, height=height, width=width)
     except Exception as exc:  # no GL context available

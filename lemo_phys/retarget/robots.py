@@ -42,7 +42,7 @@ import numpy as np
 import yaml
 
 from lemo_phys.body.model import CANONICAL_JOINTS
-from lemo_phys.errors import InputError, MissingModelFilesError
+from lemo_phys.errors import ConfigError, InputFileError, MissingModelFilesError, OptionError
 from lemo_phys.paths import PACKAGE_DATA_DIR, shared_dir
 
 log = logging.getLogger(__name__)
@@ -130,7 +130,7 @@ def _resolve_mjcf(spec: Any, yaml_path: Path, get_it: str, robot_path: str | os.
     where = str(yaml_path)
     if isinstance(spec, dict):
         if set(spec) - {"package", "file"} or "package" not in spec or "file" not in spec:
-            raise InputError(f"{where}: 'mjcf' as a mapping needs exactly the keys 'package' and 'file', got {sorted(spec)}")
+            raise ConfigError(f"{where}: 'mjcf' as a mapping needs exactly the keys 'package' and 'file', got {sorted(spec)}")
         found = importlib.util.find_spec(str(spec["package"]))
         if found is None or not found.submodule_search_locations:
             raise MissingModelFilesError(f"{where}: Python package {spec['package']!r} holding the robot MJCF is not installed; {get_it}")
@@ -139,7 +139,7 @@ def _resolve_mjcf(spec: Any, yaml_path: Path, get_it: str, robot_path: str | os.
             raise MissingModelFilesError(f"{where}: {path} is missing from package {spec['package']!r}; {get_it}")
         return path
     if not isinstance(spec, str) or not spec:
-        raise InputError(f"{where}: 'mjcf' must be a path string or {{package, file}}, got {spec!r}")
+        raise ConfigError(f"{where}: 'mjcf' must be a path string or {{package, file}}, got {spec!r}")
     rel = Path(spec).expanduser()
     if rel.is_absolute():
         if rel.is_file():
@@ -162,9 +162,9 @@ def _resolve_mjcf(spec: Any, yaml_path: Path, get_it: str, robot_path: str | os.
 
 def _number(value: Any, what: str, where: str, positive: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
-        raise InputError(f"{where}: {what} must be a finite number, got {value!r}")
+        raise ConfigError(f"{where}: {what} must be a finite number, got {value!r}")
     if positive and value <= 0:
-        raise InputError(f"{where}: {what} must be > 0, got {value!r}")
+        raise ConfigError(f"{where}: {what} must be > 0, got {value!r}")
     return float(value)
 
 
@@ -179,40 +179,40 @@ def load_robot_config(robot: str | os.PathLike[str], robot_path: str | os.PathLi
     if not (text.endswith((".yaml", ".yml")) or path.is_file()):
         path = ROBOTS_DATA_DIR / f"{text}.yaml"
         if not path.is_file():
-            raise InputError(f"unknown robot {text!r}: use one of {', '.join(shipped_robots())} or a path to a robot YAML file")
+            raise OptionError(f"unknown robot {text!r}: use one of {', '.join(shipped_robots())} or a path to a robot YAML file")
     if not path.is_file():
-        raise InputError(f"robot YAML {path} does not exist")
+        raise InputFileError(f"robot YAML {path} does not exist")
     where = str(path)
     try:
         raw = yaml.safe_load(path.read_text(encoding="utf-8"))
     except yaml.YAMLError as exc:
-        raise InputError(f"{where}: not valid YAML ({exc})") from None
+        raise ConfigError(f"{where}: not valid YAML ({exc})") from None
     if not isinstance(raw, dict):
-        raise InputError(f"{where}: expected a mapping at the top level, got {type(raw).__name__}")
+        raise ConfigError(f"{where}: expected a mapping at the top level, got {type(raw).__name__}")
     known = {"name", "description", "mjcf", "get_it", "root_body", "frames", "feet", "scale", "velocity_limit", "posture_weight"}
     unknown = set(raw) - known
     if unknown:
-        raise InputError(f"{where}: unknown keys {sorted(unknown)}; allowed: {sorted(known)}")
+        raise ConfigError(f"{where}: unknown keys {sorted(unknown)}; allowed: {sorted(known)}")
     for key in ("mjcf", "root_body", "frames", "feet"):
         if key not in raw:
-            raise InputError(f"{where}: missing required key '{key}'")
+            raise ConfigError(f"{where}: missing required key '{key}'")
     get_it = str(raw.get("get_it", "Get the robot's MJCF and meshes from its maker."))
     frames_raw = raw["frames"]
     if not isinstance(frames_raw, dict) or not frames_raw:
-        raise InputError(f"{where}: 'frames' must be a non-empty mapping of key -> {{body, human, ...}}")
+        raise ConfigError(f"{where}: 'frames' must be a non-empty mapping of key -> {{body, human, ...}}")
     frames = []
     for key, f in frames_raw.items():
         fw = f"{where}: frames.{key}"
         if not isinstance(f, dict) or "body" not in f or "human" not in f:
-            raise InputError(f"{fw} must be a mapping with at least 'body' and 'human'")
+            raise ConfigError(f"{fw} must be a mapping with at least 'body' and 'human'")
         bad = set(f) - {"body", "human", "weight", "orientation", "offset"}
         if bad:
-            raise InputError(f"{fw}: unknown keys {sorted(bad)}")
+            raise ConfigError(f"{fw}: unknown keys {sorted(bad)}")
         if f["human"] not in CANONICAL_JOINTS:
-            raise InputError(f"{fw}: human joint {f['human']!r} is not a canonical joint ({', '.join(CANONICAL_JOINTS)})")
+            raise ConfigError(f"{fw}: human joint {f['human']!r} is not a canonical joint ({', '.join(CANONICAL_JOINTS)})")
         offset = f.get("offset", [0.0, 0.0, 0.0])
         if not isinstance(offset, (list, tuple)) or len(offset) != 3:
-            raise InputError(f"{fw}: offset must be a list of 3 numbers (metres, body frame)")
+            raise ConfigError(f"{fw}: offset must be a list of 3 numbers (metres, body frame)")
         frames.append(
             FrameMap(
                 key=str(key),
@@ -225,29 +225,29 @@ def load_robot_config(robot: str | os.PathLike[str], robot_path: str | os.PathLi
         )
     keys = {f.key for f in frames}
     if raw["root_body"] not in {f.body for f in frames}:
-        raise InputError(f"{where}: root_body {raw['root_body']!r} must also appear as a body in 'frames'")
+        raise ConfigError(f"{where}: root_body {raw['root_body']!r} must also appear as a body in 'frames'")
     feet_raw = raw["feet"]
     if not isinstance(feet_raw, dict) or set(feet_raw) != {"left", "right"}:
-        raise InputError(f"{where}: 'feet' must have exactly the keys 'left' and 'right'")
+        raise ConfigError(f"{where}: 'feet' must have exactly the keys 'left' and 'right'")
     feet = []
     for side, ft in feet_raw.items():
         fw = f"{where}: feet.{side}"
         if not isinstance(ft, dict) or set(ft) != {"body", "ankle", "toe", "contacts"}:
-            raise InputError(f"{fw} must have exactly the keys body, ankle, toe, contacts")
+            raise ConfigError(f"{fw} must have exactly the keys body, ankle, toe, contacts")
         for k in ("ankle", "toe"):
             if ft[k] not in keys:
-                raise InputError(f"{fw}: {k} {ft[k]!r} is not a key of 'frames'")
+                raise ConfigError(f"{fw}: {k} {ft[k]!r} is not a key of 'frames'")
         contacts = tuple(str(c) for c in ft["contacts"])
         if not contacts or set(contacts) - set(CONTACT_NAMES):
-            raise InputError(f"{fw}: contacts must be a non-empty subset of {CONTACT_NAMES}")
+            raise ConfigError(f"{fw}: contacts must be a non-empty subset of {CONTACT_NAMES}")
         feet.append(FootMap(side=side, body=str(ft["body"]), ankle=str(ft["ankle"]), toe=str(ft["toe"]), contacts=contacts))
     scale_raw = raw.get("scale") or {}
     if not isinstance(scale_raw, dict):
-        raise InputError(f"{where}: 'scale' must be a mapping of frame key -> ratio")
+        raise ConfigError(f"{where}: 'scale' must be a mapping of frame key -> ratio")
     scale = {}
     for k, v in scale_raw.items():
         if k not in keys:
-            raise InputError(f"{where}: scale.{k} is not a key of 'frames'")
+            raise ConfigError(f"{where}: scale.{k} is not a key of 'frames'")
         scale[str(k)] = _number(v, f"scale.{k}", where, positive=True)
     mjcf_path = _resolve_mjcf(raw["mjcf"], path, get_it, robot_path)
     cfg = RobotConfig(
@@ -296,7 +296,7 @@ def robot_spec(config: RobotConfig) -> mujoco.MjSpec:
     try:
         spec = mujoco.MjSpec.from_file(str(config.mjcf_path))
     except Exception as exc:  # mujoco raises ValueError with the parser message
-        raise InputError(f"{where}: MuJoCo cannot parse the robot MJCF ({exc})") from None
+        raise InputFileError(f"{where}: MuJoCo cannot parse the robot MJCF ({exc})") from None
     mesh_root = config.mjcf_path.parent
     spec.meshdir = str((mesh_root / spec.meshdir).resolve()) if spec.meshdir else str(mesh_root.resolve())
     spec.texturedir = str((mesh_root / spec.texturedir).resolve()) if spec.texturedir else str(mesh_root.resolve())
@@ -309,7 +309,7 @@ def robot_spec(config: RobotConfig) -> mujoco.MjSpec:
     bodies = {b.name: b for b in spec.bodies}
     for f in config.frames:
         if f.body not in bodies:
-            raise InputError(f"{config.source}: frames.{f.key}: body {f.body!r} is not in {where} (bodies: {', '.join(sorted(n for n in bodies if n))})")
+            raise ConfigError(f"{config.source}: frames.{f.key}: body {f.body!r} is not in {where} (bodies: {', '.join(sorted(n for n in bodies if n))})")
         site = bodies[f.body].add_site()
         site.name = f.site
         site.pos = list(f.offset)
@@ -317,7 +317,7 @@ def robot_spec(config: RobotConfig) -> mujoco.MjSpec:
         site.group = 5
     for ft in config.feet:
         if ft.body not in bodies:
-            raise InputError(f"{config.source}: feet.{ft.side}: body {ft.body!r} is not in {where}")
+            raise ConfigError(f"{config.source}: feet.{ft.side}: body {ft.body!r} is not in {where}")
     return spec
 
 
@@ -328,11 +328,11 @@ def load_robot(robot: str | os.PathLike[str], robot_path: str | os.PathLike[str]
     try:
         model = spec.compile()
     except Exception as exc:
-        raise InputError(f"{config.mjcf_path}: MuJoCo cannot compile the robot ({exc})") from None
+        raise InputFileError(f"{config.mjcf_path}: MuJoCo cannot compile the robot ({exc})") from None
     if model.njnt == 0 or int(model.jnt_type[0]) != int(mujoco.mjtJoint.mjJNT_FREE):
-        raise InputError(f"{config.mjcf_path}: the robot's first joint must be a free joint (floating base)")
+        raise InputFileError(f"{config.mjcf_path}: the robot's first joint must be a free joint (floating base)")
     bad = [model.joint(j).name for j in range(1, model.njnt) if int(model.jnt_type[j]) not in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))]
     if bad:
-        raise InputError(f"{config.mjcf_path}: only hinge/slide joints after the root are supported, got {bad}")
+        raise InputFileError(f"{config.mjcf_path}: only hinge/slide joints after the root are supported, got {bad}")
     log.info("robot %s: %d joints, %d bodies from %s", config.name, model.njnt - 1, model.nbody - 1, config.mjcf_path)
     return Robot(config=config, spec=spec, model=model)

@@ -19,7 +19,7 @@ import mujoco
 import numpy as np
 
 from lemo_phys.body.model import CANONICAL_JOINTS
-from lemo_phys.errors import InputError
+from lemo_phys.errors import ConfigError
 from lemo_phys.retarget.robots import Robot
 
 #: SMPL parents of the 22 canonical joints (-1 = root).
@@ -58,7 +58,7 @@ def _tree(robot: Robot) -> tuple[tuple[str, ...], np.ndarray, np.ndarray]:
     human_ids = np.array([CANONICAL_JOINTS.index(f.human) for f in robot.config.frames])
     roots = [i for i, h in enumerate(human_ids) if h == 0]
     if len(roots) != 1:
-        raise InputError(f"{robot.config.source}: exactly one frame must map the human 'pelvis' (the root), found {len(roots)}")
+        raise ConfigError(f"{robot.config.source}: exactly one frame must map the human 'pelvis' (the root), found {len(roots)}")
     parents = np.full(len(keys), -1)
     for i, h in enumerate(human_ids):
         if i == roots[0]:
@@ -141,10 +141,3 @@ def frame_from_axes(left: np.ndarray, up: np.ndarray) -> np.ndarray:
     z = z / np.maximum(np.linalg.norm(z, axis=-1, keepdims=True), 1e-9)
     x = np.cross(y, z)
     return np.stack([x, y, z], axis=-1)
-
-
-def yaw_matrix(yaw: np.ndarray) -> np.ndarray:
-    """Rotations about world z ``(..., 3, 3)`` by ``yaw`` radians."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    z, o = np.zeros_like(yaw), np.ones_like(yaw)
-    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)

@@ -129,11 +129,11 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0,
     z = target - eye
     norm = np.linalg.norm(z)
     if norm < 1e-9:
-        raise InputError("camera position and target coincide")
+        raise ValueError("camera position and target coincide")
     z /= norm
     x = np.cross(z, up)
     if np.linalg.norm(x) < 1e-6:
-        raise InputError("camera looks straight along the up axis; cannot define its roll")
+        raise ValueError("camera looks straight along the up axis; cannot define its roll")
     x /= np.linalg.norm(x)
     y = np.cross(z, x)
     T = np.eye(4)
@@ -263,7 +263,7 @@ def choose_camera(
     """
     joints = np.asarray(joints, dtype=np.float64)
     if joints.ndim != 3 or joints.shape[1:] != (len(CANONICAL_JOINTS), 3):
-        raise InputError(f"joints must be (T, {len(CANONICAL_JOINTS)}, 3), got {joints.shape}")
+        raise ValueError(f"joints must be (T, {len(CANONICAL_JOINTS)}, 3), got {joints.shape}")
     rc = raycaster if raycaster is not None else MeshRaycaster(scene.mesh.vertices, scene.mesh.faces)
     sample = joints[_sample_frames(joints.shape[0], config.frame_samples)]
     pelvis = joints[:, 0]

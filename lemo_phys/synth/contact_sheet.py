@@ -15,7 +15,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputError, OptionError
 from lemo_phys.io.prox import ProxRecording
 from lemo_phys.io.body25 import BODY25_LIMBS
 from lemo_phys.utils.atomic import atomic_path
@@ -65,7 +65,7 @@ def contact_sheet_png(rec_root: str | Path, rec_name: str, out_png: str | Path, 
         ``out_png``.
     """
     if frames < 1:
-        raise InputError(f"frames must be >= 1, got {frames}")
+        raise OptionError(f"frames must be >= 1, got {frames}")
     rec = ProxRecording.open(rec_root, rec_name)
     idx = np.unique(np.linspace(0, rec.num_frames - 1, min(frames, rec.num_frames)).round().astype(int))
     depths = [rec.read_depth(int(i)) for i in idx]

@@ -14,7 +14,7 @@ import torch
 from lemo_phys.body.markers import FOOT_CONTACT_MARKERS
 from lemo_phys.body.model import CANONICAL_JOINTS, BodyModel, BodyParams, pose_motion
 from lemo_phys.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
-from lemo_phys.errors import InputError
+from lemo_phys.errors import OptionError
 from lemo_phys.io.amass import AmassMotion
 
 log = logging.getLogger(__name__)
@@ -81,7 +81,7 @@ def _smooth(x: np.ndarray, k: int) -> np.ndarray:
 def motion_statistics(joints: np.ndarray, fps: float, floor_z: float = 0.0) -> dict[str, float]:
     """Simple statistics of a motion from its canonical joints ``(T, 22, 3)`` (metres).
 
-    Returns ``root_speed_mps`` (median horizontal pelvis speed, 0.3 s smoothing),
+    Returns ``root_speed_m_per_s`` (median horizontal pelvis speed, 0.3 s smoothing),
     ``path_length_m``, ``extent_m`` (diagonal of the pelvis's horizontal bounding box),
     ``yaw_change_deg`` (|net heading change|), ``yaw_range_deg``, ``pelvis_height_m``
     (median above ``floor_z``), ``pelvis_min_m`` (2nd percentile), ``pelvis_drop_m`` (90th
@@ -101,7 +101,7 @@ def motion_statistics(joints: np.ndarray, fps: float, floor_z: float = 0.0) -> d
     ext = pelvis[:, :2].max(axis=0) - pelvis[:, :2].min(axis=0)
     return {
         "frames": float(T),
-        "root_speed_mps": float(np.median(speed)) if T > 1 else 0.0,
+        "root_speed_m_per_s": float(np.median(speed)) if T > 1 else 0.0,
         "path_length_m": float(step.sum()),
         "extent_m": float(np.hypot(*ext)),
         "yaw_change_deg": float(abs(math.degrees(heading[-1] - heading[0]))),
@@ -120,7 +120,7 @@ def classify_motion(stats: dict[str, float]) -> str:
         return "sit"
     if stats["yaw_change_deg"] >= 90.0:
         return "turn"
-    if stats["root_speed_mps"] >= 0.5:
+    if stats["root_speed_m_per_s"] >= 0.5:
         return "walk"
     return "idle"
 
@@ -129,7 +129,7 @@ def synthetic_walk(
     model: BodyModel,
     n_frames: int = 30,
     fps: float = 30.0,
-    speed_mps: float = 1.0,
+    speed_m_per_s: float = 1.0,
     heading: float = 0.0,
     arm_drop_rad: float = 0.9,
     swing_rad: float = 0.35,
@@ -137,10 +137,10 @@ def synthetic_walk(
     """A simple walking-like motion (legs and arms swinging, body gliding) standing on z = 0.
 
     Not mocap: for tests, benchmarks and examples. The body walks along its facing
-    direction rotated by ``heading`` (radians about z) at ``speed_mps``.
+    direction rotated by ``heading`` (radians about z) at ``speed_m_per_s``.
     """
     if n_frames < 1:
-        raise InputError(f"n_frames must be >= 1, got {n_frames}")
+        raise OptionError(f"n_frames must be >= 1, got {n_frames}")
     J = model.joint_names
     T = n_frames
     t = np.arange(T) / fps
@@ -166,7 +166,7 @@ def synthetic_walk(
     Rh = axis_angle_to_matrix([0.0, 0.0, heading])
     root = np.tile(matrix_to_axis_angle(Rh), (T, 1))
     direction = Rh @ fwd3
-    trans = np.outer(t * speed_mps, direction)
+    trans = np.outer(t * speed_m_per_s, direction)
     betas = model.default_betas().double().numpy()[0]
     params = BodyParams(
         torch.as_tensor(root, dtype=torch.float32), torch.as_tensor(trans, dtype=torch.float32),
@@ -185,12 +185,9 @@ __all__ = [
     "classify_motion",
     "clip_floor_height",
     "facing_directions",
-    "motion_params",
     "motion_statistics",
-    "pose_motion",
     "root_rest_position",
     "seat_points",
-    "slice_motion",
     "sole_points",
     "synthetic_walk",
 ]

@@ -38,7 +38,7 @@ import numpy as np
 
 from lemo_phys.body.model import CANONICAL_JOINTS, BodyModel
 from lemo_phys.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
-from lemo_phys.errors import ConfigError, InputError
+from lemo_phys.errors import ConfigError, InputError, InputFileError
 from lemo_phys.io.amass import AmassMotion
 from lemo_phys.scene.scene import Scene, SceneObject
 from lemo_phys.synth.camera_rig import floor_region
@@ -494,15 +494,15 @@ def place_motion(
             for the clip, or the requested seat/target does not exist.
     """
     if scene.mesh.n_faces == 0:
-        raise InputError(f"scene {scene.name!r} is empty (no triangles)")
+        raise InputFileError(f"scene {scene.name!r} is empty (no triangles)")
     if not any(o.category == "floor" for o in scene.objects):
-        raise InputError(f"scene {scene.name!r} has no floor object; a person needs a floor to stand on")
+        raise InputFileError(f"scene {scene.name!r} has no floor object; a person needs a floor to stand on")
     params = motion_params(motion, model)
     joints = pose_motion(model, params)[0]
     floor = clip_floor_height(model, params, motion.fps)
     where = motion.source or "motion"
     if abs(floor) > config.max_floor_offset_m:
-        raise InputError(
+        raise InputFileError(
             f"{where}: the motion's feet are {floor:+.2f} m from its floor z = 0 (median lowest sole point of its stance "
             f"frames, limit {config.max_floor_offset_m:.2f} m): it is not standing on a floor. Ingested clips stand on "
             "z = 0; re-run `lemo-phys ingest` or shift the clip"

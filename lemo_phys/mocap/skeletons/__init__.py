@@ -48,7 +48,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import yaml
 
-from lemo_phys.errors import InputError, UnknownSkeletonError
+from lemo_phys.errors import ConfigError, InputError, InputFileError, UnknownSkeletonError
 
 if TYPE_CHECKING:
     from lemo_phys.mocap.skeleton import SkeletonMotion
@@ -166,7 +166,7 @@ def _load_mapping_cached(path_str: str, mtime_ns: int) -> SkeletonMapping:
     try:
         raw = yaml.safe_load(path.read_text(encoding="utf-8"))
     except yaml.YAMLError as exc:
-        raise InputError(f"{path}: not valid YAML: {exc}") from exc
+        raise ConfigError(f"{path}: not valid YAML: {exc}") from exc
     return parse_mapping(raw, path)
 
 
@@ -176,16 +176,16 @@ def load_mapping_file(path: str | Path) -> SkeletonMapping:
     try:
         mtime_ns = path.stat().st_mtime_ns
     except OSError as exc:
-        raise InputError(f"{path}: cannot read skeleton mapping: {exc}") from exc
+        raise ConfigError(f"{path}: cannot read skeleton mapping: {exc}") from exc
     return _load_mapping_cached(str(path), mtime_ns)
 
 
 def _positive_number(value: Any, key: str, path: Path) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise InputError(f"{path}: '{key}' must be a number, got {value!r}")
+        raise ConfigError(f"{path}: '{key}' must be a number, got {value!r}")
     value = float(value)
     if not math.isfinite(value) or value <= 0:
-        raise InputError(f"{path}: '{key}' must be a positive finite number, got {value!r}")
+        raise ConfigError(f"{path}: '{key}' must be a positive finite number, got {value!r}")
     return value
 
 
@@ -193,16 +193,16 @@ def _name_list(value: Any, key: str, path: Path) -> tuple[str, ...]:
     if isinstance(value, str):
         value = [value]
     if not isinstance(value, list) or not value:
-        raise InputError(f"{path}: '{key}' must be a joint name or a non-empty list of joint names")
+        raise ConfigError(f"{path}: '{key}' must be a joint name or a non-empty list of joint names")
     for name in value:
         if not isinstance(name, str) or not name:
-            raise InputError(f"{path}: '{key}' has a non-string or empty joint name {name!r}")
+            raise ConfigError(f"{path}: '{key}' has a non-string or empty joint name {name!r}")
     return tuple(value)
 
 
 def _parse_joint(canonical: Any, spec: Any, path: Path) -> JointMapping:
     if canonical not in CANONICAL_JOINTS:
-        raise InputError(
+        raise ConfigError(
             f"{path}: unknown canonical joint {canonical!r} under 'joints'; "
             f"canonical names are: {', '.join(CANONICAL_JOINTS)}"
         )
@@ -210,16 +210,16 @@ def _parse_joint(canonical: Any, spec: Any, path: Path) -> JointMapping:
     if isinstance(spec, Mapping):
         unknown = set(spec) - {"source", "weight"}
         if unknown:
-            raise InputError(f"{path}: '{key}' has unknown keys {sorted(unknown)}; allowed: source, weight")
+            raise ConfigError(f"{path}: '{key}' has unknown keys {sorted(unknown)}; allowed: source, weight")
         if "source" not in spec:
-            raise InputError(f"{path}: '{key}' needs a 'source' joint name (or list of names)")
+            raise ConfigError(f"{path}: '{key}' needs a 'source' joint name (or list of names)")
         sources = _name_list(spec["source"], f"{key}.source", path)
         weight = _positive_number(spec.get("weight", 1.0), f"{key}.weight", path)
     else:
         sources = _name_list(spec, key, path)
         weight = 1.0
     if len(set(sources)) != len(sources):
-        raise InputError(f"{path}: '{key}' lists a source joint twice: {list(sources)}")
+        raise ConfigError(f"{path}: '{key}' lists a source joint twice: {list(sources)}")
     return JointMapping(canonical=canonical, sources=sources, weight=weight)
 
 
@@ -227,40 +227,40 @@ def parse_mapping(raw: Any, path: str | Path) -> SkeletonMapping:
     """Validate the YAML content ``raw`` of mapping file ``path`` into a :class:`SkeletonMapping`."""
     path = Path(path)
     if not isinstance(raw, Mapping):
-        raise InputError(f"{path}: a skeleton mapping must be a YAML mapping of keys, got {type(raw).__name__}")
+        raise ConfigError(f"{path}: a skeleton mapping must be a YAML mapping of keys, got {type(raw).__name__}")
     missing = [k for k in _REQUIRED_KEYS if k not in raw]
     if missing:
-        raise InputError(f"{path}: missing required keys {missing}")
+        raise ConfigError(f"{path}: missing required keys {missing}")
     unknown = sorted(set(raw) - set(_REQUIRED_KEYS) - set(_OPTIONAL_KEYS))
     if unknown:
-        raise InputError(
+        raise ConfigError(
             f"{path}: unknown keys {unknown}; allowed: {', '.join(_REQUIRED_KEYS + _OPTIONAL_KEYS)}"
         )
     mapping_id = raw["id"]
     if not isinstance(mapping_id, str) or mapping_id != path.stem:
-        raise InputError(f"{path}: 'id' must equal the file name '{path.stem}', got {mapping_id!r}")
+        raise ConfigError(f"{path}: 'id' must equal the file name '{path.stem}', got {mapping_id!r}")
     if not isinstance(raw["description"], str):
-        raise InputError(f"{path}: 'description' must be a string")
+        raise ConfigError(f"{path}: 'description' must be a string")
     up_axis = raw["up_axis"]
     if up_axis not in ("y", "z", "auto"):
-        raise InputError(f"{path}: 'up_axis' must be \"y\", \"z\" or \"auto\", got {up_axis!r}")
+        raise ConfigError(f"{path}: 'up_axis' must be \"y\", \"z\" or \"auto\", got {up_axis!r}")
     units = raw["units_to_metres"]
     units_to_metres = None if units == "auto" else _positive_number(units, "units_to_metres", path)
     strip_namespace = raw.get("strip_namespace", False)
     if not isinstance(strip_namespace, bool):
-        raise InputError(f"{path}: 'strip_namespace' must be true or false, got {strip_namespace!r}")
+        raise ConfigError(f"{path}: 'strip_namespace' must be true or false, got {strip_namespace!r}")
     root_mode = raw.get("bvh_root_position", "channels")
     if root_mode not in BVH_ROOT_POSITION_MODES:
-        raise InputError(
+        raise ConfigError(
             f"{path}: 'bvh_root_position' must be one of {list(BVH_ROOT_POSITION_MODES)}, got {root_mode!r}"
         )
     reference_frame = raw.get("bvh_reference_frame", False)
     if not isinstance(reference_frame, bool):
-        raise InputError(f"{path}: 'bvh_reference_frame' must be true or false, got {reference_frame!r}")
+        raise ConfigError(f"{path}: 'bvh_reference_frame' must be true or false, got {reference_frame!r}")
     signature = _name_list(raw["signature"], "signature", path)
     joints_raw = raw["joints"]
     if not isinstance(joints_raw, Mapping) or not joints_raw:
-        raise InputError(f"{path}: 'joints' must be a non-empty mapping canonical name -> source joint(s)")
+        raise ConfigError(f"{path}: 'joints' must be a non-empty mapping canonical name -> source joint(s)")
     parsed = {c: _parse_joint(c, spec, path) for c, spec in joints_raw.items()}
     joints = tuple(parsed[c] for c in CANONICAL_JOINTS if c in parsed)
     mapping = SkeletonMapping(
@@ -277,7 +277,7 @@ def parse_mapping(raw: Any, path: str | Path) -> SkeletonMapping:
         path=str(path),
     )
     if (mapping.units_to_metres is None or mapping.up_axis == "auto") and not {"left_hip", "left_ankle"} <= set(mapping.canonical_names):
-        raise InputError(f"{path}: 'auto' units or up axis measure the left leg: 'joints' needs left_hip and left_ankle")
+        raise ConfigError(f"{path}: 'auto' units or up axis measure the left leg: 'joints' needs left_hip and left_ankle")
     return mapping
 
 
@@ -294,7 +294,7 @@ def mapped_positions(
     index = mapping.resolve(motion.joint_names)
     missing = [s for s in mapping.source_joints if s not in index]
     if missing:
-        raise InputError(
+        raise InputFileError(
             f"{mapping.path}: source joints {missing} are not in {motion.source} "
             f"(skeleton '{motion.skeleton}', joints: {', '.join(motion.joint_names)})"
         )
