@@ -23,7 +23,7 @@ from lemo_phys.physics.world import build_world
 
 CONTACT_SITES = ("contact/l_heel", "contact/r_heel", "contact/l_toe", "contact/r_toe")
 #: few samples: the tests check the mechanics, not the calibration
-FAST = replace(default_config(), samples=6, horizon_s=0.1)
+FAST = replace(default_config(), samples=6, horizon_s=0.1, sigma_offset_rad=0.05)
 
 
 @pytest.fixture(scope="module")

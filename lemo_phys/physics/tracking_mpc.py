@@ -106,14 +106,14 @@ class MpcTrackingConfig:
     """
 
     nominal: TrackingControlConfig = field(default_factory=TrackingControlConfig)
-    horizon_s: float = 0.2
+    horizon_s: float = 0.3
     knots: int = 3
-    samples: int = 16
+    samples: int = 32
     iterations: int = 1
     replan_every_frames: int = 1
     temperature: float = 0.3
     offset_parts: tuple[str, ...] = DEFAULT_OFFSET_PARTS
-    sigma_offset_rad: float = 0.05
+    sigma_offset_rad: float = 0.1
     sigma_residual_m_g: float = 0.05
     sigma_residual_torque_m_g_m: float = 0.01
     residual_nominal: str = "feedforward"
