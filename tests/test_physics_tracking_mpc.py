@@ -14,7 +14,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import ConfigError
 from lemo_phys.physics.humanoid import build_humanoid
 from lemo_phys.physics.qpos import params_to_qpos
 from lemo_phys.physics.tracking import TrackingResult
@@ -65,9 +65,9 @@ def test_standing_body_needs_no_residual_and_a_floating_one_does(world):
 
 
 def test_config_is_checked_and_serialisable():
-    with pytest.raises(InputError):
+    with pytest.raises(ConfigError):
         MpcTrackingConfig(samples=0)
-    with pytest.raises(InputError):
+    with pytest.raises(ConfigError):
         MpcTrackingConfig(residual_nominal="half")
     d = default_config().with_floor_z(0.25).to_json()
     assert d["controller"] == "mpc" and d["nominal"]["floor_z_m"] == 0.25 and isinstance(d["offset_parts"], list)

@@ -56,7 +56,7 @@ import mujoco.rollout
 import numpy as np
 
 from lemo_phys.body.model import CANONICAL_JOINTS
-from lemo_phys.errors import InputError
+from lemo_phys.errors import ConfigError, InputError
 from lemo_phys.physics.checks.replay import analyse_model, finite_difference_qvel_qacc
 from lemo_phys.physics.tracking import (
     TrackingControlConfig,
@@ -134,15 +134,15 @@ class MpcTrackingConfig:
                      "w_root", "w_root_rot", "w_root_vel", "w_residual", "w_residual_torque", "w_offset", "timestep_s"):  # fmt: skip
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise InputError(f"MpcTrackingConfig.{name} must be a finite number >= 0, got {v!r}")
+                raise ConfigError(f"MpcTrackingConfig.{name} must be a finite number >= 0, got {v!r}")
         if self.horizon_s <= 0:
-            raise InputError(f"MpcTrackingConfig.horizon_s must be > 0, got {self.horizon_s}")
+            raise ConfigError(f"MpcTrackingConfig.horizon_s must be > 0, got {self.horizon_s}")
         for name, lo in (("knots", 2), ("samples", 1), ("iterations", 0), ("replan_every_frames", 1), ("threads", 1)):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= lo):
-                raise InputError(f"MpcTrackingConfig.{name} must be an integer >= {lo}, got {v!r}")
+                raise ConfigError(f"MpcTrackingConfig.{name} must be an integer >= {lo}, got {v!r}")
         if self.residual_nominal not in ("feedforward", "zero"):
-            raise InputError(f"MpcTrackingConfig.residual_nominal must be 'feedforward' or 'zero', got {self.residual_nominal!r}")
+            raise ConfigError(f"MpcTrackingConfig.residual_nominal must be 'feedforward' or 'zero', got {self.residual_nominal!r}")
 
     def with_floor_z(self, floor_z_m: float) -> MpcTrackingConfig:
         """The same options with the nominal controller's floor height set."""
