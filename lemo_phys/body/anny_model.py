@@ -40,9 +40,9 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from lemo_phys.body.model import CANONICAL_JOINTS, BodyModel, BodyOutput, BodyParams, check_vertex_ids
+from lemo_phys.body.model import CANONICAL_JOINTS, BodyModel, BodyOutput, BodyParams
 from lemo_phys.body.rotations import axis_angle_to_matrix
-from lemo_phys.errors import InputError, MissingModelFilesError
+from lemo_phys.errors import MissingModelFilesError, OptionError
 from lemo_phys.paths import cache_dir
 
 log = logging.getLogger(__name__)
@@ -187,10 +187,6 @@ class AnnyBody(BodyModel):
     def num_vertices(self) -> int:
         return int(self._bone_weights.shape[0])
 
-    @property
-    def faces(self) -> np.ndarray:
-        return self._faces
-
     def default_betas(self) -> torch.Tensor:
         return torch.full((1, len(ANNY_BETA_NAMES)), 0.5, dtype=self.dtype)
 
@@ -203,7 +199,7 @@ class AnnyBody(BodyModel):
         names = self.marker_names if names is None else names
         missing = [n for n in names if n not in self._marker_table]
         if missing:
-            raise InputError(f"unknown marker(s) {missing}; Anny has {len(self.marker_names)} markers: {', '.join(self.marker_names)}")
+            raise OptionError(f"unknown marker(s) {missing}; Anny has {len(self.marker_names)} markers: {', '.join(self.marker_names)}")
         return np.array([self._marker_table[n] for n in names], dtype=np.int64)
 
     # ---------------------------------------------------------------- rest model
@@ -358,19 +354,10 @@ class AnnyBody(BodyModel):
             T_bone = W_cat.new_zeros(T, 0, 4, 4)
         return W_cat, T_bone, coeffs, P, W0_inv
 
-    def forward(
-        self,
-        params: BodyParams,
-        vertex_ids: torch.Tensor | np.ndarray | None = None,
-        return_vertices: bool = True,
-        markers: Sequence[str] | None = None,
-    ) -> BodyOutput:
-        params.validate(self.num_joints, self.num_betas)
-        ids = check_vertex_ids(vertex_ids, self.num_vertices)
+    def _pose(self, params: BodyParams, ids: torch.Tensor | None, return_vertices: bool, marker_ids: torch.Tensor | None) -> BodyOutput:
         wanted: list[torch.Tensor | None] = []
         if return_vertices:
             wanted.append(ids)
-        marker_ids = torch.as_tensor(self.marker_vertex_ids(markers)) if markers is not None else None
         if marker_ids is not None:
             wanted.append(marker_ids)
         all_ids = None if any(w is None for w in wanted) else (torch.cat(wanted) if wanted else torch.zeros(0, dtype=torch.long))

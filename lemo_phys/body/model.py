@@ -25,7 +25,6 @@ from typing import Iterator, Sequence
 import numpy as np
 import torch
 
-from lemo_phys.errors import InputError
 
 #: The 22 body joints every backend exposes as ``joints`` (SMPL/SMPL-X body joint order).
 CANONICAL_JOINTS: tuple[str, ...] = (
@@ -54,7 +53,7 @@ class BodyParams:
         return int(self.global_orient.shape[0])
 
     def validate(self, num_joints: int, num_betas: int) -> None:
-        """Raise :class:`InputError` on wrong shapes or non-finite values."""
+        """Raise :class:`ValueError` on wrong shapes or non-finite values (a programming error)."""
         T = self.num_frames
         expected = {
             "global_orient": (T, 3),
@@ -64,14 +63,14 @@ class BodyParams:
         for name, shape in expected.items():
             value = getattr(self, name)
             if tuple(value.shape) != shape:
-                raise InputError(f"{name} has shape {tuple(value.shape)}, expected {shape}")
+                raise ValueError(f"{name} has shape {tuple(value.shape)}, expected {shape}")
         if self.betas.ndim != 2 or self.betas.shape[1] != num_betas or self.betas.shape[0] not in (1, T):
-            raise InputError(f"betas has shape {tuple(self.betas.shape)}, expected (1, {num_betas}) or ({T}, {num_betas})")
+            raise ValueError(f"betas has shape {tuple(self.betas.shape)}, expected (1, {num_betas}) or ({T}, {num_betas})")
         for f in fields(self):
             value = getattr(self, f.name)
             if not torch.isfinite(value).all():
                 bad = torch.nonzero(~torch.isfinite(value.reshape(value.shape[0], -1)).all(dim=1))
-                raise InputError(f"{f.name} has non-finite values (first bad frame {int(bad[0])})")
+                raise ValueError(f"{f.name} has non-finite values (first bad frame {int(bad[0])})")
 
     def to(self, dtype: torch.dtype | None = None, device: torch.device | str | None = None) -> "BodyParams":
         return BodyParams(*(getattr(self, f.name).to(dtype=dtype, device=device) for f in fields(self)))
@@ -138,10 +137,13 @@ class BodyModel(abc.ABC, torch.nn.Module):
     @abc.abstractmethod
     def num_vertices(self) -> int: ...
 
+    #: ``(F, 3)`` int triangle indices, set by the backend
+    _faces: np.ndarray
+
     @property
-    @abc.abstractmethod
     def faces(self) -> np.ndarray:
         """``(F, 3)`` int triangle indices."""
+        return self._faces
 
     @abc.abstractmethod
     def default_betas(self) -> torch.Tensor:
@@ -159,7 +161,6 @@ class BodyModel(abc.ABC, torch.nn.Module):
     def marker_vertex_ids(self, names: Sequence[str] | None = None) -> np.ndarray:
         """Vertex id of each named marker (all of ``marker_names`` when ``names`` is None)."""
 
-    @abc.abstractmethod
     def forward(
         self,
         params: BodyParams,
@@ -167,7 +168,7 @@ class BodyModel(abc.ABC, torch.nn.Module):
         return_vertices: bool = True,
         markers: Sequence[str] | None = None,
     ) -> BodyOutput:
-        """Pose the body.
+        """Pose the body (differentiable in all parameters).
 
         Args:
             params: ``T`` frames of parameters.
@@ -176,6 +177,15 @@ class BodyModel(abc.ABC, torch.nn.Module):
             return_vertices: skip skinning entirely when False (joints only).
             markers: names of markers to return as ``markers (T, M, 3)``.
         """
+        params.validate(self.num_joints, self.num_betas)
+        ids = check_vertex_ids(vertex_ids, self.num_vertices)
+        marker_ids = torch.as_tensor(self.marker_vertex_ids(markers)) if markers is not None else None
+        return self._pose(params, ids, return_vertices, marker_ids)
+
+    @abc.abstractmethod
+    def _pose(self, params: BodyParams, vertex_ids: torch.Tensor | None, return_vertices: bool, marker_ids: torch.Tensor | None) -> BodyOutput:
+        """:meth:`forward` after validation: ``vertex_ids`` checked long ids (or None = all),
+        ``marker_ids`` the vertex ids of the requested markers (or None)."""
 
     def empty_params(self, num_frames: int, dtype: torch.dtype = torch.float32) -> BodyParams:
         return BodyParams.zeros(num_frames, self.num_joints, self.default_betas(), dtype)
@@ -187,7 +197,7 @@ def check_vertex_ids(vertex_ids: torch.Tensor | np.ndarray | None, num_vertices:
         return None
     ids = torch.as_tensor(np.asarray(vertex_ids), dtype=torch.long).reshape(-1)
     if ids.numel() and (int(ids.min()) < 0 or int(ids.max()) >= num_vertices):
-        raise InputError(f"vertex ids out of range [0, {num_vertices})")
+        raise ValueError(f"vertex ids out of range [0, {num_vertices})")
     return ids
 
 

@@ -49,8 +49,8 @@ import numpy as np
 import torch
 
 from lemo_phys.body.markers import SMPLX_MARKER_IDS, SSM2_81
-from lemo_phys.body.model import CANONICAL_JOINTS, CANONICAL_PARENTS, BodyModel, BodyOutput, BodyParams, check_vertex_ids
-from lemo_phys.errors import InputError, InputFileError, MissingModelFilesError, OptionError
+from lemo_phys.body.model import CANONICAL_JOINTS, CANONICAL_PARENTS, BodyModel, BodyOutput, BodyParams
+from lemo_phys.errors import InputFileError, MissingModelFilesError, OptionError
 
 log = logging.getLogger(__name__)
 
@@ -239,10 +239,6 @@ class SmplxBody(BodyModel):
     def num_vertices(self) -> int:
         return int(self._v_template.shape[0])
 
-    @property
-    def faces(self) -> np.ndarray:
-        return self._faces
-
     def default_betas(self) -> torch.Tensor:
         """``(1, num_betas)`` zeros: SMPL-X's mean shape."""
         return torch.zeros(1, self.num_betas, dtype=self.dtype)
@@ -260,15 +256,15 @@ class SmplxBody(BodyModel):
         names = self.marker_names if names is None else names
         missing = [n for n in names if n not in SMPLX_MARKER_IDS]
         if missing:
-            raise InputError(f"unknown marker(s) {missing}; SMPL-X has {len(self.marker_names)} markers: {', '.join(self.marker_names)}")
+            raise OptionError(f"unknown marker(s) {missing}; SMPL-X has {len(self.marker_names)} markers: {', '.join(self.marker_names)}")
         return np.array([SMPLX_MARKER_IDS[n] for n in names], dtype=np.int64)
 
     # ---------------------------------------------------------------- rest model
     def _check_betas(self, betas: torch.Tensor) -> torch.Tensor:
         if betas.ndim != 2 or betas.shape[1] != self.num_betas:
-            raise InputError(f"betas has shape {tuple(betas.shape)}, expected (B, {self.num_betas})")
+            raise ValueError(f"betas has shape {tuple(betas.shape)}, expected (B, {self.num_betas})")
         if not torch.isfinite(betas).all():
-            raise InputError("betas has non-finite values")
+            raise ValueError("betas has non-finite values")
         return betas.to(self.dtype)
 
     def rest_vertices(self, betas: torch.Tensor) -> torch.Tensor:
@@ -299,26 +295,13 @@ class SmplxBody(BodyModel):
         joints, A = batch_rigid_transform(rot, J_rest.expand(T, -1, -1), self._parents, dtype=self.dtype)
         return rot, joints, A
 
-    def forward(
-        self,
-        params: BodyParams,
-        vertex_ids: torch.Tensor | np.ndarray | None = None,
-        return_vertices: bool = True,
-        markers: Sequence[str] | None = None,
-    ) -> BodyOutput:
-        """Pose the body (see :meth:`BodyModel.forward`).
-
-        Returns ``joints (T, 22, 3)`` (SMPL-X's first 22 joints, metres, world), and
-        optionally ``vertices (T, N, 3)`` (all ``V`` or the ``vertex_ids`` subset) and
-        ``markers (T, M, 3)``. Differentiable in all parameters.
-        """
-        params.validate(self.num_joints, self.num_betas)
+    def _pose(self, params: BodyParams, ids: torch.Tensor | None, return_vertices: bool, marker_ids: torch.Tensor | None) -> BodyOutput:
+        """Joints ``(T, 22, 3)`` (SMPL-X's first 22 joints, metres, world) and optionally the
+        vertices and markers (see :meth:`BodyModel.forward`)."""
         rot, joints_model, A = self.joint_transforms(params)
         transl = params.transl.to(self.dtype)
         out = BodyOutput(joints=joints_model + transl[:, None])
         out.joint_rotations = A[..., :3, :3]
-        ids = check_vertex_ids(vertex_ids, self.num_vertices)
-        marker_ids = torch.as_tensor(self.marker_vertex_ids(markers)) if markers is not None else None
         if not return_vertices and marker_ids is None:
             return out
         if return_vertices and ids is None:
