@@ -58,7 +58,7 @@ def test_observations_read_from_recording(tiny_rec):
     assert obs.num_frames == N_FRAMES
     assert obs.keypoints.shape == (N_FRAMES, 25, 3)
     assert obs.points_valid.any(1).all()  # the person is seen in depth in every frame
-    assert obs.masks is not None and obs.masks.any()
+    assert obs.masks is not None and obs.masks[:].any()  # streamed: [:] reads the frames
 
 
 def test_stages_1_2_write_outputs_and_resume(tiny_rec, tmp_path, anny_model, caplog):

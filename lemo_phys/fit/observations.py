@@ -1,8 +1,15 @@
-"""What the fit sees of a PROX-layout recording, loaded once into arrays.
+"""What the fit sees of a PROX-layout recording.
 
 Everything here comes from the recording itself (never from ``gt.npz``): BODY_25 keypoints,
 the person's depth point cloud per frame, the person masks and depth images (downsampled,
 for visibility tests), and the cameras.
+
+Memory: the per-frame arrays that are small (keypoints, point clouds, validity, names: a few
+KiB a frame) are loaded whole; the masks and depth images (~0.95 MiB a frame at Kinect
+resolution) are by default streamed: :func:`load_observations` reads every frame once (point
+clouds, digests) and keeps none of its images, and :class:`FrameImages` reads the frames a
+window asks for back from disk, holding one window's block (``cache_blocks``), so a long
+recording fits in a footprint set by the window length, not the recording's.
 
 Frames: ``T_world_camera`` maps colour-camera points (OpenCV axes: x right, y down,
 z forward, metres) to the scene's world frame (z up, metres).
@@ -10,6 +17,7 @@ z forward, metres) to the scene's world frame (z up, metres).
 
 from __future__ import annotations
 
+import hashlib
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,9 +25,9 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputError, InputFileError
 from lemo_phys.io.camera import KinectCalibration, invert_rigid, transform_points
-from lemo_phys.io.prox import ProxRecording
+from lemo_phys.io.prox import ProxRecording, decode_depth, decode_mask, person_point_cloud
 
 log = logging.getLogger(__name__)
 
@@ -41,6 +49,179 @@ class ObservationConfig:
     use_depth: bool = True
 
 
+#: frame blocks a streaming :class:`FrameImages` source keeps (the last window's; one more is
+#: held only while the next window's block is assembled from it and the disk)
+CACHE_BLOCKS = 1
+
+
+def _frame_digest(mask: np.ndarray, depth: np.ndarray) -> bytes:
+    """Digest of one frame's images as the fit sees them (downsampled mask, depth)."""
+    h = hashlib.blake2b(digest_size=16)
+    h.update(np.ascontiguousarray(mask).tobytes())
+    h.update(np.ascontiguousarray(depth).tobytes())
+    return h.digest()
+
+
+def images_digest(frame_digests: list[bytes], mask_shape: tuple[int, ...], depth_shape: tuple[int, ...]) -> str:
+    """Digest (32 hex digits) of a recording's masks and depth images from per-frame digests
+    (:func:`_frame_digest`); the same for streamed and eagerly loaded images."""
+    h = hashlib.sha256(repr(("masks", tuple(mask_shape), "depth", tuple(depth_shape), len(frame_digests))).encode())
+    for d in frame_digests:
+        h.update(d)
+    return h.hexdigest()[:32]
+
+
+class _ImageSource:
+    """Reads frames' (downsampled mask, depth) from disk in blocks; keeps the last
+    ``cache_blocks`` blocks, and fills a new block's frames from them where they overlap
+    (consecutive windows), so no frame is decoded twice in a row.
+
+    Each re-read frame is checked against the digest taken when the recording was loaded:
+    the fit's resume digest covers exactly what it read."""
+
+    def __init__(self, files: list[tuple[Path, Path] | None], calibration: KinectCalibration, mask_downsample: int,
+                 digests: list[bytes], cache_blocks: int = CACHE_BLOCKS):  # fmt: skip
+        self.files = files
+        self.calibration = calibration
+        self.ds = mask_downsample
+        self.mask_shape = (calibration.color.height // mask_downsample, calibration.color.width // mask_downsample)
+        self.depth_shape = (calibration.depth.height, calibration.depth.width)
+        self.digests = digests
+        self.cache_blocks = max(1, int(cache_blocks))
+        self._blocks: list[tuple[int, int, np.ndarray, np.ndarray]] = []
+        #: frames decoded from disk so far; the most frames of images held at once
+        self.frames_read = 0
+        self.peak_frames_held = 0
+
+    def __len__(self) -> int:
+        return len(self.files)
+
+    @property
+    def frames_held(self) -> int:
+        return sum(b[1] - b[0] for b in self._blocks)
+
+    def read_frame(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Frame ``i``'s downsampled mask and depth from disk (zeros for a flagged frame)."""
+        h, w = self.mask_shape
+        if self.files[i] is None:
+            return np.zeros(self.mask_shape, bool), np.zeros(self.depth_shape, np.float32)
+        mask_path, depth_path = self.files[i]
+        mask = decode_mask(mask_path, self.calibration.color.size)
+        depth = decode_depth(depth_path, self.calibration.depth.size)
+        return downsample_mask(mask, self.ds, (h, w)), depth
+
+    def _checked_read(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        m, d = self.read_frame(i)
+        self.frames_read += 1
+        if _frame_digest(m, d) != self.digests[i]:
+            raise InputFileError(
+                f"{self.files[i][1].parent.parent}: frame {i}'s depth image or person mask changed on disk while "
+                f"the fit ran ({self.files[i][1].name}, {self.files[i][0].name}); fit it again"
+            )
+        return m, d
+
+    def frame(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Frame ``i``'s mask and depth: from a held block, else from disk (not kept)."""
+        for b in self._blocks:
+            if b[0] <= i < b[1]:
+                return b[2][i - b[0]], b[3][i - b[0]]
+        if self.files[i] is None:
+            m, d = np.zeros(self.mask_shape, bool), np.zeros(self.depth_shape, np.float32)
+        else:
+            m, d = self._checked_read(i)
+        m.flags.writeable = False
+        d.flags.writeable = False
+        return m, d
+
+    def block(self, start: int, stop: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(masks (n, H', W'), depth (n, H_d, W_d))`` of frames ``start:stop`` (read-only)."""
+        for k, b in enumerate(self._blocks):
+            if b[0] == start and b[1] == stop:
+                self._blocks.append(self._blocks.pop(k))
+                return b[2], b[3]
+        n = stop - start
+        masks = np.zeros((n, *self.mask_shape), bool)
+        depth = np.zeros((n, *self.depth_shape), np.float32)
+        self.peak_frames_held = max(self.peak_frames_held, self.frames_held + n)
+        for i in range(start, stop):
+            cached = next((b for b in self._blocks if b[0] <= i < b[1]), None)
+            if cached is not None:
+                masks[i - start], depth[i - start] = cached[2][i - cached[0]], cached[3][i - cached[0]]
+                continue
+            if self.files[i] is None:
+                continue
+            masks[i - start], depth[i - start] = self._checked_read(i)
+        masks.flags.writeable = False
+        depth.flags.writeable = False
+        self._blocks.append((start, stop, masks, depth))
+        del self._blocks[: -self.cache_blocks]
+        return masks, depth
+
+
+def downsample_mask(mask: np.ndarray, ds: int, shape: tuple[int, int]) -> np.ndarray:
+    """``(H', W')`` bool: a colour-resolution person mask at 1/``ds`` resolution (any pixel of
+    a ``ds`` x ``ds`` cell)."""
+    h, w = shape
+    return mask[: h * ds, : w * ds].reshape(h, ds, w, ds).any(axis=(1, 3))
+
+
+class FrameImages:
+    """The masks or the depth images of frames ``start:stop`` of a recording, read from disk
+    when indexed: ``images[a:b]`` (a block, read-only), ``images[t]`` (one frame),
+    ``np.asarray(images)`` (all of them: only for short recordings and tests).
+
+    Attributes:
+        kind: ``"masks"`` (bool, 1/``mask_downsample`` colour resolution) or ``"depth"``
+            (float32 metres, depth camera).
+    """
+
+    def __init__(self, source: _ImageSource, kind: str, start: int = 0, stop: int | None = None):
+        self.source = source
+        self.kind = kind
+        self.start = start
+        self.stop = len(source) if stop is None else stop
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        frame = self.source.mask_shape if self.kind == "masks" else self.source.depth_shape
+        return (self.stop - self.start, *frame)
+
+    @property
+    def dtype(self) -> np.dtype:
+        return np.dtype(bool) if self.kind == "masks" else np.dtype(np.float32)
+
+    def __len__(self) -> int:
+        return self.stop - self.start
+
+    def view(self, start: int, stop: int) -> "FrameImages":
+        """Frames ``start:stop`` of this view (nothing is read)."""
+        start, stop, _ = slice(start, stop).indices(len(self))
+        return FrameImages(self.source, self.kind, self.start + start, self.start + max(start, stop))
+
+    def __getitem__(self, key) -> np.ndarray:
+        part = 0 if self.kind == "masks" else 1
+        if isinstance(key, slice):
+            start, stop, step = key.indices(len(self))
+            if step == 1:
+                if stop <= start:
+                    return np.zeros((0, *self.shape[1:]), self.dtype)
+                return self.source.block(self.start + start, self.start + stop)[part]
+            return np.stack([self[i] for i in range(start, stop, step)]) if len(range(start, stop, step)) else np.zeros((0, *self.shape[1:]), self.dtype)
+        if isinstance(key, (int, np.integer)):
+            i = int(key) + (len(self) if key < 0 else 0)
+            if not 0 <= i < len(self):
+                raise IndexError(f"frame {key} out of range for {len(self)} frames")
+            return self.source.frame(self.start + i)[part]
+        raise TypeError(f"FrameImages index must be an int or a slice, got {type(key).__name__}")
+
+    def __array__(self, dtype=None, copy=None) -> np.ndarray:
+        out = np.array(self[:]) if len(self) else np.zeros(self.shape, self.dtype)
+        return out if dtype is None else out.astype(dtype)
+
+    def __repr__(self) -> str:
+        return f"FrameImages({self.kind}, frames {self.start}:{self.stop} of {len(self.source)}, read from disk)"
+
+
 @dataclass
 class Observations:
     """A recording's evidence as arrays, frames ``0..T-1`` (all frames, bad ones flagged).
@@ -52,8 +233,11 @@ class Observations:
         keypoints: ``(T, 25, 3)`` BODY_25 pixels (u, v) of the colour image + confidence.
         points: ``(T, N, 3)`` person point cloud, colour-camera frame, metres (padded).
         points_valid: ``(T, N)`` bool, False for padding.
-        masks: ``(T, H', W')`` bool person masks at 1/``mask_downsample`` resolution, or None.
-        depth: ``(T, H_d, W_d)`` float32 depth images (depth camera, metres, 0 = none), or None.
+        masks: ``(T, H', W')`` bool person masks at 1/``mask_downsample`` resolution, or None:
+            an array, or a :class:`FrameImages` that reads the frames it is indexed with from
+            disk (``masks[a:b]`` is an array either way).
+        depth: ``(T, H_d, W_d)`` float32 depth images (depth camera, metres, 0 = none), or
+            None; an array or a :class:`FrameImages`.
         calibration: the Kinect calibration.
         T_world_camera: ``(4, 4)`` colour camera -> world.
         valid: ``(T,)`` bool, frames without known problems.
@@ -67,8 +251,8 @@ class Observations:
     keypoints: np.ndarray
     points: np.ndarray
     points_valid: np.ndarray
-    masks: np.ndarray | None
-    depth: np.ndarray | None
+    masks: np.ndarray | FrameImages | None
+    depth: np.ndarray | FrameImages | None
     calibration: KinectCalibration
     T_world_camera: np.ndarray
     valid: np.ndarray
@@ -91,12 +275,37 @@ class Observations:
         """``(T, N, 3)`` point clouds in the world frame (padding entries meaningless)."""
         return transform_points(self.T_world_camera, self.points.reshape(-1, 3)).reshape(self.points.shape)
 
+    @property
+    def streamed(self) -> bool:
+        """Whether the masks and depth images are read from disk per window."""
+        return isinstance(self.depth, FrameImages) or isinstance(self.masks, FrameImages)
+
+    def images_digest(self) -> str | None:
+        """Digest of the masks and depth images (None without them): the load pass's per-frame
+        digests when streamed, else computed from the arrays; equal for the two."""
+        if self.masks is None and self.depth is None:
+            return None
+        m, d = self.masks, self.depth
+        if isinstance(m, FrameImages) and isinstance(d, FrameImages) and m.source is d.source and (m.start, m.stop) == (d.start, d.stop):
+            digests = d.source.digests[d.start : d.stop]
+        else:
+            none = np.zeros(0, np.uint8)
+            digests = [_frame_digest(none if m is None else np.asarray(m[k]), none if d is None else np.asarray(d[k])) for k in range(self.num_frames)]
+        shape = lambda a: () if a is None else tuple(a.shape[1:])  # noqa: E731
+        return images_digest(digests, shape(m), shape(d))
+
     def slice(self, start: int, stop: int) -> "Observations":
-        """Frames ``start:stop``."""
+        """Frames ``start:stop`` (streamed images stay streamed: nothing is read)."""
         sl = slice(start, stop)
+
+        def part(images):
+            if images is None:
+                return None
+            return images.view(start, stop) if isinstance(images, FrameImages) else images[sl]
+
         return Observations(
             self.name, self.rec_dir, self.fps, self.keypoints[sl], self.points[sl], self.points_valid[sl],
-            None if self.masks is None else self.masks[sl], None if self.depth is None else self.depth[sl],
+            part(self.masks), part(self.depth),
             self.calibration, self.T_world_camera, self.valid[sl], self.frame_names[sl], self.mask_downsample,
         )  # fmt: skip
 
@@ -112,13 +321,23 @@ def split_recording_path(rec: str | Path) -> tuple[Path, str]:
     return rec.parent.parent, rec.name
 
 
-def load_observations(rec: str | Path, config: ObservationConfig = ObservationConfig(), frames: slice | None = None) -> Observations:
+def load_observations(
+    rec: str | Path, config: ObservationConfig = ObservationConfig(), frames: slice | None = None, *,
+    stream: bool = True, cache_blocks: int = CACHE_BLOCKS,
+) -> Observations:  # fmt: skip
     """Read a recording's keypoints, point clouds, masks and depth.
+
+    Every frame's mask and depth image is read once here (point clouds, digests). With
+    ``stream`` (default) none is kept: ``masks`` and ``depth`` are :class:`FrameImages` that
+    read the frames a window indexes back from disk (checked against the digests taken here;
+    the fit's results are the same as with ``stream=False``, which keeps all of them in memory).
 
     Args:
         rec: the recording folder ``<root>/recordings/<name>``.
         config: see :class:`ObservationConfig`.
         frames: optional contiguous frame range.
+        stream: read the images per window instead of keeping them all.
+        cache_blocks: streamed frame blocks kept (see :data:`CACHE_BLOCKS`).
     """
     root, name = split_recording_path(rec)
     recording = ProxRecording.open(root, name)
@@ -144,24 +363,32 @@ def load_observations(rec: str | Path, config: ObservationConfig = ObservationCo
     if recording.has_masks:
         cal = recording.calibration
         ds = config.mask_downsample
-        masks = np.zeros((T, cal.color.height // ds, cal.color.width // ds), bool)
-        depth = np.zeros((T, cal.depth.height, cal.depth.width), np.float32)
+        mask_shape, depth_shape = (cal.color.height // ds, cal.color.width // ds), (cal.depth.height, cal.depth.width)
+        if not stream:
+            masks = np.zeros((T, *mask_shape), bool)
+            depth = np.zeros((T, *depth_shape), np.float32)
+        zero = _frame_digest(np.zeros(mask_shape, bool), np.zeros(depth_shape, np.float32))
+        digests, files = [zero] * T, [None] * T
         for k, i in enumerate(tqdm(idx, desc=f"read {name}", unit="frame", leave=False, disable=None)):
             if not valid[k]:
                 continue
             mask = recording.read_mask(i)
             d = recording.read_depth(i)
-            h, w = masks.shape[1:]
-            masks[k] = mask[: h * ds, : w * ds].reshape(h, ds, w, ds).any(axis=(1, 3))
-            depth[k] = d
+            mask_ds = downsample_mask(mask, ds, mask_shape)
+            digests[k] = _frame_digest(mask_ds, d)
+            files[k] = (recording.files[i].mask, recording.files[i].depth)
+            if not stream:
+                masks[k] = mask_ds
+                depth[k] = d
             if use_depth:
-                from lemo_phys.io.prox import person_point_cloud
-
                 cloud = person_point_cloud(d, mask, cal)
                 if len(cloud) > N:
                     cloud = cloud[rng.choice(len(cloud), N, replace=False)]
                 points[k, : len(cloud)] = cloud
                 points_valid[k, : len(cloud)] = True
+        if stream:
+            source = _ImageSource(files, cal, ds, digests, cache_blocks)
+            masks, depth = FrameImages(source, "masks"), FrameImages(source, "depth")
     return Observations(
         name=name, rec_dir=recording.rec_dir, fps=recording.fps, keypoints=keypoints.astype(np.float64),
         points=points, points_valid=points_valid, masks=masks, depth=depth, calibration=recording.calibration,

@@ -191,14 +191,18 @@ def observation_digest(obs: Observations) -> str:
     transform), ``cam2world`` and the frame rate. Part of every stage's resume key, so a
     recording that was synthesised again (or another recording of the same name) is fitted
     anew instead of "already done"; stated in ``fit.json`` as ``inputs.digest``.
+
+    The images enter through :meth:`Observations.images_digest` (per-frame digests taken while
+    loading, so streamed observations are hashed without holding their images; a frame read
+    back later is checked against its digest); the value is the same for streamed and eagerly
+    loaded observations.
     """
     cal = obs.calibration
     arrays = [obs.keypoints, obs.points, obs.points_valid, obs.valid, np.asarray(obs.T_world_camera),
               np.asarray(cal.color.K), np.asarray(cal.color.dist), np.asarray(cal.depth.K), np.asarray(cal.depth.dist),
               np.asarray(cal.T_color_depth)]  # fmt: skip
-    arrays += [a for a in (obs.masks, obs.depth) if a is not None]
     sizes = (cal.color.width, cal.color.height, cal.depth.width, cal.depth.height)
-    return hash_arrays(arrays, tuple(obs.frame_names), float(obs.fps), sizes, obs.mask_downsample)
+    return hash_arrays(arrays, tuple(obs.frame_names), float(obs.fps), sizes, obs.mask_downsample, obs.images_digest())
 
 
 def _input_key(config_key: str, inputs: str) -> str:
