@@ -132,7 +132,7 @@ def _synthesise(work: Path, frames: int, depth_div: int = 4) -> Path:
         return rec
     model = load_body_model("anny")
     # a slow glide (0.02 m/s): 2000 frames cover 1.3 m, so the person stays in the room
-    walk = synthetic_walk(model, frames, speed_mps=0.02)
+    walk = synthetic_walk(model, frames, speed_m_per_s=0.02)
     return synthesize_recording(
         walk, load_demo_scene(), work, name, placement=PlacementConfig(mode="walk"), noise=NoiseConfig.none(),
         seed=3, calibration=small_calibration(depth_div=depth_div), body_model=model, progress=True,
