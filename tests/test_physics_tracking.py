@@ -14,7 +14,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import ConfigError, InputError
 from lemo_phys.physics.humanoid import build_humanoid
 from lemo_phys.physics.qpos import params_to_qpos
 from lemo_phys.physics.tracking import TrackingControlConfig, default_config, track_motion, write_simulated_npz
@@ -132,8 +132,10 @@ def test_bad_inputs(world):
         bad = q.copy()
         bad[2, 0] = np.nan
         track_motion(model, bad, 30.0)
-    with pytest.raises(InputError, match="kp_root"):
+    with pytest.raises(ConfigError, match="kp_root"):
         TrackingControlConfig(kp_root_per_s2=-1.0)
+    with pytest.raises(ConfigError, match="knee"):
+        TrackingControlConfig(torque_limits_n_m={"knee": -1.0})
 
 
 def test_tracking_check_judged_on_request(world):

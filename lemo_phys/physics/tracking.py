@@ -33,6 +33,12 @@ is in the root body's frame; normalised by body weight ``m g`` (force, dimension
 
 :func:`track_motion` is the entry point; :func:`write_simulated_npz` writes the trajectory the
 simulated body performed in the project's motion format.
+
+The set-up and the bookkeeping are shared with the MPC tracker
+(:mod:`lemo_phys.physics.tracking_mpc`): :func:`check_tracking_inputs`, :func:`prepare_tracking`
+(stepped model, reference, feed-forward, reference body kinematics) and :class:`TrackingRecorder`
+(applies torques and the budgeted residual per physics step, :func:`contact_force_on_body`, the
+fall rules of :func:`fall_reason`, the :class:`TrackingResult` fields).
 """
 
 from __future__ import annotations
@@ -51,7 +57,7 @@ import numpy as np
 from scipy.optimize import nnls
 
 from lemo_phys.body.model import CANONICAL_JOINTS
-from lemo_phys.errors import InputError
+from lemo_phys.errors import ConfigError, InputError
 from lemo_phys.physics.checks.replay import analyse_model, finite_difference_qvel_qacc, prune_contacts
 from lemo_phys.physics.contact_qp import friction_pyramid
 from lemo_phys.physics.simulate import KP_PER_KG
@@ -148,12 +154,12 @@ class TrackingControlConfig:
                      "fall_height_fraction", "fall_tilt_deg", "lost_error_m"):  # fmt: skip
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and not math.isnan(v) and v >= 0):
-                raise InputError(f"TrackingControlConfig.{name} must be a number >= 0, got {v!r}")
+                raise ConfigError(f"TrackingControlConfig.{name} must be a number >= 0, got {v!r}")
         if self.cone_facets < 3:
-            raise InputError(f"TrackingControlConfig.cone_facets must be >= 3, got {self.cone_facets}")
+            raise ConfigError(f"TrackingControlConfig.cone_facets must be >= 3, got {self.cone_facets}")
         for k, v in self.torque_limits_n_m.items():
             if not (isinstance(v, (int, float)) and v >= 0):
-                raise InputError(f"torque limit of {k!r} must be >= 0 N m, got {v!r}")
+                raise ConfigError(f"TrackingControlConfig.torque_limits_n_m: the limit of {k!r} must be >= 0 N m, got {v!r}")
 
     def to_json(self) -> dict[str, object]:
         d = {k: getattr(self, k) for k in self.__dataclass_fields__}
@@ -192,7 +198,7 @@ class TrackingResult:
             no friction-cone contact force supplies (the ghost force of inverse dynamics).
         root_height_m, torso_tilt_deg: ``(T,)`` of the simulated body.
         fall_frame, time_to_fall_s: first fallen frame and its time, or None.
-        fall_reason: "height", "tilt", "lost" or None.
+        fall_reason: "unstable" (non-finite state), "height", "tilt", "lost" or None.
         mass_kg, fps, seconds, n_substeps: body mass, frame rate, wall time, physics steps per frame.
         config: the configuration used.
     """
@@ -507,6 +513,247 @@ def reference_feedforward(
     return tau_ff, tau_id, f_tot, n_c
 
 
+def check_tracking_inputs(model: mujoco.MjModel, qpos: np.ndarray, fps: float) -> np.ndarray:
+    """``qpos`` as float64, checked: ``(T >= 3, 7 <= nq_h <= model.nq)``, finite; ``fps`` > 0.
+
+    Raises:
+        InputError: bad shape, non-finite values, bad fps.
+    """
+    qpos = np.asarray(qpos, dtype=np.float64)
+    if qpos.ndim != 2 or qpos.shape[0] < 3 or qpos.shape[1] > model.nq or qpos.shape[1] < 7:
+        raise InputError(f"qpos must be (T >= 3, 7 <= nq <= {model.nq}), got {qpos.shape}")
+    if not np.all(np.isfinite(qpos)):
+        raise InputError("qpos has non-finite values")
+    if not (math.isfinite(fps) and fps > 0):
+        raise InputError(f"fps must be positive and finite, got {fps}")
+    return qpos
+
+
+def _tilt_deg(d: mujoco.MjData, body: int) -> float:
+    """Tilt of ``body``'s up (z) axis from the world's, degrees."""
+    return math.degrees(math.acos(max(-1.0, min(1.0, d.xmat[body][8]))))
+
+
+@dataclass
+class TrackingSetup:
+    """What both controllers (:func:`track_motion`, :func:`lemo_phys.physics.tracking_mpc.track_motion_mpc`)
+    build before they simulate (:func:`prepare_tracking`).
+
+    Attributes:
+        m: the simulated model: the stepped copy plus joint damping ``kd_j`` on the actuated dofs
+            (a controller may change it further, e.g. joint springs).
+        nqh: the humanoid's qpos columns (the first).
+        substeps: physics steps per frame (``m.opt.timestep = 1 / (fps substeps)``).
+        act: the actuated joints and their torque limits; ``info``: the model analysis.
+        weight: body weight ``m g``, N.
+        ref, v_ref: ``(T, nq)`` reference qpos of the whole model, ``(T, nv)`` its velocity.
+        tau_ff, tau_id, f_ref: of :func:`reference_feedforward` (N, N m; ``f_ref (T, 3)`` N).
+        v_mid: ``(T - 1, nv)`` velocity along the geodesic from frame t to t + 1.
+        kp_j, kd_j: per actuated dof, N m/rad and N m s/rad.
+        body_ids, torso, root: the body-model joints' bodies, the tilt body, the root body.
+        ref_pos, ref_h, ref_tilt: ``(T, B, 3)`` reference body origins (m), ``(T,)`` root height
+            above ``floor_z_m`` (m), ``(T,)`` torso tilt (deg).
+    """
+
+    m: mujoco.MjModel
+    nqh: int
+    substeps: int
+    act: _Actuated
+    info: object
+    weight: float
+    ref: np.ndarray
+    v_ref: np.ndarray
+    tau_ff: np.ndarray
+    tau_id: np.ndarray
+    f_ref: np.ndarray
+    v_mid: np.ndarray
+    kp_j: np.ndarray
+    kd_j: np.ndarray
+    body_ids: np.ndarray
+    torso: int
+    root: int
+    ref_pos: np.ndarray
+    ref_h: np.ndarray
+    ref_tilt: np.ndarray
+
+    def start_data(self) -> mujoco.MjData:
+        """Simulation data at the reference's first frame (qpos, qvel), forwarded."""
+        data = mujoco.MjData(self.m)
+        data.qpos[:] = self.ref[0]
+        data.qvel[:] = self.v_ref[0]
+        mujoco.mj_forward(self.m, data)
+        return data
+
+
+def prepare_tracking(model: mujoco.MjModel, qpos: np.ndarray, fps: float, cfg: TrackingControlConfig, timestep_s: float) -> TrackingSetup:
+    """The simulated model, the reference and its feed-forward (:class:`TrackingSetup`).
+
+    Args:
+        model: compiled world (humanoid first); not modified (copies are used).
+        qpos: ``(T, nq_h)`` checked reference qpos (:func:`check_tracking_inputs`).
+        fps: frames per second.
+        cfg: gains, limits, contact-QP and body options.
+        timestep_s: physics step, s (rounded to whole steps per frame; 0: the model's).
+    """
+    base = copy.deepcopy(model)
+    if timestep_s > 0:
+        base.opt.timestep = timestep_s
+    substeps = max(1, int(round(1.0 / (fps * base.opt.timestep))))
+    base.opt.timestep = 1.0 / (fps * substeps)
+    act = _Actuated(base, cfg)
+    info = analyse_model(base)
+    T, nqh = qpos.shape
+    ref = np.tile(base.qpos0, (T, 1))
+    ref[:, :nqh] = qpos
+    v_ref, a_ref = finite_difference_qvel_qacc(base, ref, fps, cfg.smooth_window_s)
+    tau_ff, tau_id, f_ref, _ = reference_feedforward(base, ref, v_ref, a_ref, fps, cfg)
+    v_mid = np.zeros((T - 1, base.nv))
+    for t in range(T - 1):
+        mujoco.mj_differentiatePos(base, v_mid[t], 1.0 / fps, ref[t], ref[t + 1])
+    # the simulated model: joint damping kd (implicit, stable) on top of the model's own
+    # (no contact margin in the simulated model: a margin makes MuJoCo push at a distance)
+    m = copy.deepcopy(base)
+    kp_j, kd_j = act.gains(base, cfg)
+    m.dof_damping[act.dofs] += kd_j
+    body_ids = np.array([m.body(n).id for n in CANONICAL_JOINTS if _has_body(m, n)], dtype=int)
+    torso = m.body(cfg.torso_body).id if _has_body(m, cfg.torso_body) else act.root_id
+    root = act.root_id
+    d_ref = mujoco.MjData(m)
+    ref_pos = np.empty((T, len(body_ids), 3))
+    ref_h, ref_tilt = np.empty(T), np.empty(T)
+    for t in range(T):
+        d_ref.qpos[:] = ref[t]
+        mujoco.mj_kinematics(m, d_ref)
+        ref_pos[t] = d_ref.xpos[body_ids]
+        ref_h[t] = d_ref.xpos[root, 2] - cfg.floor_z_m
+        ref_tilt[t] = _tilt_deg(d_ref, torso)
+    return TrackingSetup(m=m, nqh=nqh, substeps=substeps, act=act, info=info, weight=info.mass_kg * info.gravity_m_per_s2, ref=ref, v_ref=v_ref,
+                         tau_ff=tau_ff, tau_id=tau_id, f_ref=f_ref, v_mid=v_mid, kp_j=kp_j, kd_j=kd_j, body_ids=body_ids, torso=torso,
+                         root=root, ref_pos=ref_pos, ref_h=ref_h, ref_tilt=ref_tilt)  # fmt: skip
+
+
+def contact_force_on_body(m: mujoco.MjModel, data: mujoco.MjData, info, acc: np.ndarray | None = None) -> np.ndarray:
+    """Sum of MuJoCo's body-environment contact forces on the body (world frame, N), ``(3,)``:
+    added contact by contact to ``acc`` (in place, returned) or to zeros."""
+    acc = np.zeros(3) if acc is None else acc
+    cforce = np.zeros(6)
+    for i in range(data.ncon):
+        c = data.contact[i]
+        if c.efc_address < 0:
+            continue
+        g1, g2 = int(c.geom[0]), int(c.geom[1])
+        sign = 1.0 if info.env_geom[g1] and info.robot_geom[g2] else -1.0 if info.robot_geom[g1] and info.env_geom[g2] else 0.0
+        if sign:
+            mujoco.mj_contactForce(m, data, i, cforce)
+            acc += sign * (np.asarray(c.frame).reshape(3, 3).T @ cforce[:3])
+    return acc
+
+
+def fall_reason(finite: bool, height_m: float, ref_height_m: float, tilt_deg: float, ref_tilt_deg: float, error_m: float,
+                cfg: TrackingControlConfig) -> str | None:  # fmt: skip
+    """Why a frame counts as fallen ("unstable": non-finite state, "height", "tilt", "lost"), or None."""
+    if not finite:
+        return "unstable"
+    if height_m < cfg.fall_height_fraction * ref_height_m:
+        return "height"
+    if tilt_deg - ref_tilt_deg > cfg.fall_tilt_deg:
+        return "tilt"
+    if error_m > cfg.lost_error_m:
+        return "lost"
+    return None
+
+
+class TrackingRecorder:
+    """Steps the simulation with a controller's torques and residual and records the per-frame
+    outputs of :class:`TrackingResult` (NaN where not simulated) and the fall.
+
+    Per frame ``t``: :meth:`step` for each physics step, then :meth:`end_frame`.
+    """
+
+    def __init__(self, s: TrackingSetup, cfg: TrackingControlConfig) -> None:
+        self.s, self.cfg = s, cfg
+        T, nd, P = s.ref.shape[0], len(s.act.dofs), len(s.act.part_names)
+        self.qpos = np.full((T, s.m.nq), np.nan)
+        self.err = np.full(T, np.nan)
+        self.tq = np.full((T, nd), np.nan)
+        self.sat = np.full((T, P), np.nan)
+        self.fc = np.full((T, 3), np.nan)
+        self.rf, self.rt = np.full((T, 3), np.nan), np.full((T, 3), np.nan)
+        self.req = np.full(T, np.nan)
+        self.height, self.tilt = np.full(T, np.nan), np.full(T, np.nan)
+        self.fall_frame: int | None = None
+        self.fall_reason: str | None = None
+        self.max_f = cfg.max_residual_force_m_g * s.weight
+        self.max_t = cfg.max_residual_torque_m_g_m * s.weight
+        self._sums(nd, P)
+
+    def _sums(self, nd: int, P: int) -> None:
+        self.acc, self.acc_sat = np.zeros(nd), np.zeros(P)
+        self.acc_fc, self.acc_rf, self.acc_rt = np.zeros(3), np.zeros(3), np.zeros(3)
+        self.acc_req = 0.0
+
+    def record(self, t: int, data: mujoco.MjData) -> None:
+        """Frame ``t``'s qpos, joint error, root height and torso tilt (kinematics of ``data`` current)."""
+        s = self.s
+        self.qpos[t] = data.qpos
+        self.err[t] = float(np.linalg.norm(data.xpos[s.body_ids] - s.ref_pos[t], axis=1).mean())
+        self.height[t] = data.xpos[s.root, 2] - self.cfg.floor_z_m
+        self.tilt[t] = _tilt_deg(data, s.torso)
+
+    def step(self, data: mujoco.MjData, w: np.ndarray, tj: np.ndarray, tj_applied: np.ndarray, step_sat: np.ndarray) -> None:
+        """One physics step: the root wrench ``w`` (6,) clipped to the residual budget, the
+        actuated dofs' ``qfrc_applied`` set to ``tj_applied``; sums ``tj`` (the joint torque
+        reported), ``step_sat``, the residual and MuJoCo's contact force on the body."""
+        s = self.s
+        self.acc_req += float(np.linalg.norm(w[:3])) / s.weight
+        res_f = _clip_norm(w[:3], self.max_f)
+        res_t = _clip_norm(w[3:6], self.max_t)
+        data.qfrc_applied[:] = 0.0
+        data.qfrc_applied[:3] = res_f
+        data.qfrc_applied[3:6] = res_t
+        data.qfrc_applied[s.act.dofs] = tj_applied
+        mujoco.mj_step(s.m, data)
+        contact_force_on_body(s.m, data, s.info, self.acc_fc)
+        self.acc += tj
+        self.acc_sat += step_sat
+        self.acc_rf += res_f
+        self.acc_rt += res_t
+
+    def end_frame(self, t: int, data: mujoco.MjData) -> bool:
+        """Frame ``t``'s means over its steps, frame ``t + 1`` recorded and judged; True: stop (fallen, ``stop_on_fall``)."""
+        n = self.s.substeps
+        self.tq[t], self.sat[t], self.fc[t] = self.acc / n, self.acc_sat / n, self.acc_fc / n
+        self.rf[t], self.rt[t], self.req[t] = self.acc_rf / n, self.acc_rt / n, self.acc_req / n
+        self._sums(len(self.acc), len(self.acc_sat))
+        mujoco.mj_kinematics(self.s.m, data)
+        k = t + 1
+        self.record(k, data)
+        why = fall_reason(bool(np.all(np.isfinite(data.qpos))), self.height[k], self.s.ref_h[k], self.tilt[k], self.s.ref_tilt[k],
+                          self.err[k], self.cfg)  # fmt: skip
+        if why is not None:
+            self.fall_frame, self.fall_reason = k, why
+        return self.fall_frame is not None and self.cfg.stop_on_fall
+
+    def result_fields(self, fps: float, seconds: float) -> dict[str, object]:
+        """The keyword arguments of :class:`TrackingResult` (the last frame holds the last control
+        unless the run stopped at a fall)."""
+        s, T = self.s, self.s.ref.shape[0]
+        if self.fall_frame is None or not self.cfg.stop_on_fall:
+            for arr in (self.tq, self.sat, self.fc, self.rf, self.rt, self.req):
+                arr[T - 1] = arr[T - 2]
+        w = s.weight
+        return dict(
+            qpos=self.qpos[:, : s.nqh], joint_error_m=self.err, joint_torques_n_m=self.tq, dof_names=s.act.dof_names,
+            part_names=s.act.part_names, torque_limit_n_m=s.act.part_limit.copy(), saturation=self.sat, contact_force_n=self.fc,
+            contact_force_qp_n=s.f_ref, residual_force_n=self.rf, residual_torque_n_m=self.rt,
+            residual_force_m_g=np.linalg.norm(self.rf, axis=1) / w, residual_torque_m_g_m=np.linalg.norm(self.rt, axis=1) / w,
+            required_residual_force_m_g=self.req, feedforward_residual_force_m_g=np.linalg.norm(s.tau_ff[:, :3], axis=1) / w,
+            root_height_m=self.height, torso_tilt_deg=self.tilt, fall_frame=self.fall_frame,
+            time_to_fall_s=None if self.fall_frame is None else self.fall_frame / float(fps), fall_reason=self.fall_reason,
+            mass_kg=s.info.mass_kg, fps=float(fps), seconds=seconds, n_substeps=s.substeps, config=self.cfg,
+        )  # fmt: skip
+
+
 def track_motion(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config: TrackingControlConfig | None = None) -> TrackingResult:
     """Track ``qpos`` in simulation: inverse-dynamics feed-forward, PD feedback on the joints,
     a budgeted residual wrench on the root (module doc).
@@ -526,84 +773,25 @@ def track_motion(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config: Tr
         InputError: bad shapes, non-finite values, bad fps, a model without the root body.
     """
     cfg = config if config is not None else default_config()
-    qpos = np.asarray(qpos, dtype=np.float64)
-    if qpos.ndim != 2 or qpos.shape[0] < 3 or qpos.shape[1] > model.nq or qpos.shape[1] < 7:
-        raise InputError(f"qpos must be (T >= 3, 7 <= nq <= {model.nq}), got {qpos.shape}")
-    if not np.all(np.isfinite(qpos)):
-        raise InputError("qpos has non-finite values")
-    if not (math.isfinite(fps) and fps > 0):
-        raise InputError(f"fps must be positive and finite, got {fps}")
+    qpos = check_tracking_inputs(model, qpos, fps)
     t_start = time.perf_counter()
-    base = copy.deepcopy(model)
-    if cfg.timestep_s > 0:
-        base.opt.timestep = cfg.timestep_s
-    substeps = max(1, int(round(1.0 / (fps * base.opt.timestep))))
-    base.opt.timestep = 1.0 / (fps * substeps)
-    act = _Actuated(base, cfg)
-    info = analyse_model(base)
-    T, nqh = qpos.shape
-    ref = np.tile(base.qpos0, (T, 1))
-    ref[:, :nqh] = qpos
-    v_ref, a_ref = finite_difference_qvel_qacc(base, ref, fps, cfg.smooth_window_s)
-    tau_ff, tau_id, f_ref, _ = reference_feedforward(base, ref, v_ref, a_ref, fps, cfg)
-    v_mid = np.zeros((T - 1, base.nv))
-    for t in range(T - 1):
-        mujoco.mj_differentiatePos(base, v_mid[t], 1.0 / fps, ref[t], ref[t + 1])
-    # the simulated model: joint damping kd (implicit, stable) on top of the model's own
-    m = copy.deepcopy(base)
-    kp_j, kd_j = act.gains(base, cfg)
-    m.dof_damping[act.dofs] += kd_j
-    # (no contact margin in the simulated model: a margin makes MuJoCo push at a distance)
-    body_ids = np.array([m.body(n).id for n in CANONICAL_JOINTS if _has_body(m, n)], dtype=int)
-    torso = m.body(cfg.torso_body).id if _has_body(m, cfg.torso_body) else act.root_id
-    root = act.root_id
-    d_ref = mujoco.MjData(m)
-    ref_pos = np.empty((T, len(body_ids), 3))
-    ref_h, ref_tilt = np.empty(T), np.empty(T)
-    for t in range(T):
-        d_ref.qpos[:] = ref[t]
-        mujoco.mj_kinematics(m, d_ref)
-        ref_pos[t] = d_ref.xpos[body_ids]
-        ref_h[t] = d_ref.xpos[root, 2] - cfg.floor_z_m
-        ref_tilt[t] = math.degrees(math.acos(max(-1.0, min(1.0, d_ref.xmat[torso][8]))))
-
-    weight = info.mass_kg * info.gravity_m_per_s2
-    nd, P, nv = len(act.dofs), len(act.part_names), m.nv
-    out_q = np.full((T, m.nq), np.nan)
-    err = np.full(T, np.nan)
-    tq = np.full((T, nd), np.nan)
-    sat = np.full((T, P), np.nan)
-    fc = np.full((T, 3), np.nan)
-    rf, rt = np.full((T, 3), np.nan), np.full((T, 3), np.nan)
-    req = np.full(T, np.nan)
-    height, tilt = np.full(T, np.nan), np.full(T, np.nan)
-    data = mujoco.MjData(m)
-    data.qpos[:] = ref[0]
-    data.qvel[:] = v_ref[0]
-    mujoco.mj_forward(m, data)
-    cforce = np.zeros(6)
+    setup = prepare_tracking(model, qpos, fps, cfg, cfg.timestep_s)
+    m, act, info, weight, substeps = setup.m, setup.act, setup.info, setup.weight, setup.substeps
+    ref, v_ref, tau_ff, tau_id, v_mid = setup.ref, setup.v_ref, setup.tau_ff, setup.tau_id, setup.v_mid
+    kp_j, kd_j = setup.kp_j, setup.kd_j
+    T = qpos.shape[0]
+    P, nv = len(act.part_names), m.nv
+    rec = TrackingRecorder(setup, cfg)
+    data = setup.start_data()
     jacp = np.zeros((3, nv))
     q_tgt = np.empty(m.nq)
     e = np.empty(nv)
     M = np.zeros((nv, nv))
-    fall_frame, fall_reason = None, None
-    max_f = cfg.max_residual_force_m_g * weight
-    max_t = cfg.max_residual_torque_m_g_m * weight
     kp_r = np.array([cfg.kp_root_per_s2] * 6)
     kd_r = np.array([cfg.kd_root_per_s] * 6)
 
-    def record(t: int) -> None:
-        out_q[t] = data.qpos
-        err[t] = float(np.linalg.norm(data.xpos[body_ids] - ref_pos[t], axis=1).mean())
-        height[t] = data.xpos[root, 2] - cfg.floor_z_m
-        tilt[t] = math.degrees(math.acos(max(-1.0, min(1.0, data.xmat[torso][8]))))
-
-    record(0)
+    rec.record(0, data)
     for t in range(T - 1):
-        acc = np.zeros(nd)
-        acc_sat = np.zeros(P)
-        acc_fc, acc_rf, acc_rt = np.zeros(3), np.zeros(3), np.zeros(3)
-        acc_req = 0.0
         _full_mass(m, data, M)
         M_root = M[:6, :6].copy()  # the root block: the residual's feedback acts through it
         for s in range(substeps):
@@ -626,57 +814,13 @@ def track_motion(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config: Tr
                 w = w - _cone_supply(m, data, info, cfg, w, weight, jacp)
             else:
                 w = ff[:6] + fb
-            acc_req += float(np.linalg.norm(w[:3])) / weight
-            res_f = _clip_norm(w[:3], max_f)
-            res_t = _clip_norm(w[3:6], max_t)
-            data.qfrc_applied[:] = 0.0
-            data.qfrc_applied[:3] = res_f
-            data.qfrc_applied[3:6] = res_t
-            data.qfrc_applied[act.dofs] = tj
-            mujoco.mj_step(m, data)
-            for i in range(data.ncon):  # MuJoCo's contact forces on the body (world frame)
-                c = data.contact[i]
-                if c.efc_address < 0:
-                    continue
-                g1, g2 = int(c.geom[0]), int(c.geom[1])
-                sign = 1.0 if info.env_geom[g1] and info.robot_geom[g2] else -1.0 if info.robot_geom[g1] and info.env_geom[g2] else 0.0
-                if sign:
-                    mujoco.mj_contactForce(m, data, i, cforce)
-                    acc_fc += sign * (np.asarray(c.frame).reshape(3, 3).T @ cforce[:3])
-            acc += tj
-            acc_sat += step_sat
-            acc_rf += res_f
-            acc_rt += res_t
-        tq[t], sat[t], fc[t] = acc / substeps, acc_sat / substeps, acc_fc / substeps
-        rf[t], rt[t], req[t] = acc_rf / substeps, acc_rt / substeps, acc_req / substeps
-        mujoco.mj_kinematics(m, data)
-        record(t + 1)
-        if not np.all(np.isfinite(data.qpos)):
-            fall_frame, fall_reason = t + 1, "unstable"
-        elif height[t + 1] < cfg.fall_height_fraction * ref_h[t + 1]:
-            fall_frame, fall_reason = t + 1, "height"
-        elif tilt[t + 1] - ref_tilt[t + 1] > cfg.fall_tilt_deg:
-            fall_frame, fall_reason = t + 1, "tilt"
-        elif err[t + 1] > cfg.lost_error_m:
-            fall_frame, fall_reason = t + 1, "lost"
-        if fall_frame is not None and cfg.stop_on_fall:
+            rec.step(data, w, tj, tj, step_sat)
+        if rec.end_frame(t, data):
             break
-    if fall_frame is None or not cfg.stop_on_fall:  # the last frame holds the last control
-        for arr in (tq, sat, fc, rf, rt, req):
-            arr[T - 1] = arr[T - 2]
     seconds = time.perf_counter() - t_start
-    res = TrackingResult(
-        qpos=out_q[:, :nqh], joint_error_m=err, joint_torques_n_m=tq, dof_names=act.dof_names, part_names=act.part_names,
-        torque_limit_n_m=act.part_limit.copy(), saturation=sat, contact_force_n=fc, contact_force_qp_n=f_ref,
-        residual_force_n=rf, residual_torque_n_m=rt, residual_force_m_g=np.linalg.norm(rf, axis=1) / weight,
-        residual_torque_m_g_m=np.linalg.norm(rt, axis=1) / weight, required_residual_force_m_g=req,
-        feedforward_residual_force_m_g=np.linalg.norm(tau_ff[:, :3], axis=1) / weight,
-        root_height_m=height, torso_tilt_deg=tilt, fall_frame=fall_frame,
-        time_to_fall_s=None if fall_frame is None else fall_frame / float(fps), fall_reason=fall_reason,
-        mass_kg=info.mass_kg, fps=float(fps), seconds=seconds, n_substeps=substeps, config=cfg,
-    )  # fmt: skip
+    res = TrackingResult(**rec.result_fields(fps, seconds))
     log.info("tracking of %d frames (%d steps/frame) in %.2f s: %s, median residual %.3f m g", T, substeps, seconds,
-             f"fell at {res.time_to_fall_s:.2f} s ({fall_reason})" if res.fell else "no fall", float(np.nanmedian(res.residual_force_m_g)))  # fmt: skip
+             f"fell at {res.time_to_fall_s:.2f} s ({res.fall_reason})" if res.fell else "no fall", float(np.nanmedian(res.residual_force_m_g)))  # fmt: skip
     return res
 
 
@@ -701,7 +845,7 @@ def write_simulated_npz(path: str | Path, humanoid, result: TrackingResult, body
 
     q = result.qpos[:, : humanoid.nq]
     n = result.valid_frames()
-    if n < 1:
-        raise InputError("the tracking result has no simulated frame to write")
+    if n < 1:  # frame 0 is the reference's own (finite): not a result of track_motion
+        raise ValueError("the tracking result has no simulated frame to write")
     motion = qpos_to_motion(humanoid, q[:n], result.fps, body, floor_z=floor_z)
     return write_motion_npz(path, motion)

@@ -45,7 +45,6 @@ torque root frame (rows 0-2 / 3-5 of the free joint), in body weights.
 
 from __future__ import annotations
 
-import copy
 import logging
 import math
 import time
@@ -55,16 +54,13 @@ import mujoco
 import mujoco.rollout
 import numpy as np
 
-from lemo_phys.body.model import CANONICAL_JOINTS
-from lemo_phys.errors import ConfigError, InputError
-from lemo_phys.physics.checks.replay import analyse_model, finite_difference_qvel_qacc
+from lemo_phys.errors import ConfigError
 from lemo_phys.physics.tracking import (
     TrackingControlConfig,
+    TrackingRecorder,
     TrackingResult,
-    _Actuated,
-    _clip_norm,
-    _has_body,
-    reference_feedforward,
+    check_tracking_inputs,
+    prepare_tracking,
 )
 
 log = logging.getLogger(__name__)
@@ -208,33 +204,16 @@ def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config
     """
     mc = config if config is not None else default_config()
     cfg = mc.nominal
-    qpos = np.asarray(qpos, dtype=np.float64)
-    if qpos.ndim != 2 or qpos.shape[0] < 3 or qpos.shape[1] > model.nq or qpos.shape[1] < 7:
-        raise InputError(f"qpos must be (T >= 3, 7 <= nq <= {model.nq}), got {qpos.shape}")
-    if not np.all(np.isfinite(qpos)):
-        raise InputError("qpos has non-finite values")
-    if not (math.isfinite(fps) and fps > 0):
-        raise InputError(f"fps must be positive and finite, got {fps}")
+    qpos = check_tracking_inputs(model, qpos, fps)
     t_start = time.perf_counter()
-    base = copy.deepcopy(model)
-    if mc.timestep_s > 0:
-        base.opt.timestep = mc.timestep_s
-    S = max(1, int(round(1.0 / (fps * base.opt.timestep))))  # physics steps per frame
-    base.opt.timestep = 1.0 / (fps * S)
-    act = _Actuated(base, cfg)
-    info = analyse_model(base)
-    T, nqh = qpos.shape
-    ref = np.tile(base.qpos0, (T, 1))
-    ref[:, :nqh] = qpos
-    v_ref, a_ref = finite_difference_qvel_qacc(base, ref, fps, cfg.smooth_window_s)
-    tau_ff, _, f_ref, _ = reference_feedforward(base, ref, v_ref, a_ref, fps, cfg)
-    nv = base.nv
-    weight = info.mass_kg * info.gravity_m_per_s2
+    setup = prepare_tracking(model, qpos, fps, cfg, mc.timestep_s)
+    m, act, weight, S = setup.m, setup.act, setup.weight, setup.substeps  # S: physics steps per frame
+    ref, v_ref, tau_ff, v_mid, kp_j, kd_j = setup.ref, setup.v_ref, setup.tau_ff, setup.v_mid, setup.kp_j, setup.kd_j
+    body_ids, ref_pos = setup.body_ids, setup.ref_pos
+    T = qpos.shape[0]
+    nv = m.nv
 
-    # the simulated model: joint damping kd (implicit) and joint springs kp towards qpos_spring
-    m = copy.deepcopy(base)
-    kp_j, kd_j = act.gains(base, cfg)
-    m.dof_damping[act.dofs] += kd_j
+    # the simulated model (joint damping kd, implicit) plus joint springs kp towards qpos_spring
     kp_dof = np.zeros(nv)
     kp_dof[act.dofs] = kp_j
     joints = [j for j in range(m.njnt) if int(m.jnt_bodyid[j]) in set(act.bodies.tolist()) and int(m.jnt_type[j]) != int(mujoco.mjtJoint.mjJNT_FREE)]
@@ -245,9 +224,6 @@ def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config
 
     # per physics step k (global, 0 .. (T-1) S): targets on the frames' geodesics, feed-forward
     n_steps = (T - 1) * S
-    v_mid = np.zeros((T - 1, nv))
-    for t in range(T - 1):
-        mujoco.mj_differentiatePos(m, v_mid[t], 1.0 / fps, ref[t], ref[t + 1])
     H = max(1, int(round(mc.horizon_s * fps * S)))  # horizon, steps
     q_tgt = np.empty((n_steps + H, m.nq))
     ff_step = np.empty((n_steps + H, nv))
@@ -268,18 +244,7 @@ def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config
     ref_vroot[:n_steps] = np.repeat(v_ref[:-1, :3], S, axis=0)
     ref_vroot[n_steps:] = v_ref[-1, :3]
 
-    body_ids = np.array([m.body(n).id for n in CANONICAL_JOINTS if _has_body(m, n)], dtype=int)
-    torso = m.body(cfg.torso_body).id if _has_body(m, cfg.torso_body) else act.root_id
-    root = act.root_id
-    d_k = mujoco.MjData(m)
-    ref_pos = np.empty((T, len(body_ids), 3))
-    ref_h, ref_tilt = np.empty(T), np.empty(T)
-    for t in range(T):
-        d_k.qpos[:] = ref[t]
-        mujoco.mj_kinematics(m, d_k)
-        ref_pos[t] = d_k.xpos[body_ids]
-        ref_h[t] = d_k.xpos[root, 2] - cfg.floor_z_m
-        ref_tilt[t] = math.degrees(math.acos(max(-1.0, min(1.0, d_k.xmat[torso][8]))))
+    d_k = mujoco.MjData(m)  # the rollouts' kinematics
 
     # decision variables: per knot, offsets on the chosen dofs (rad) and the residual (m g)
     def part_base(p: str) -> str:
@@ -318,8 +283,8 @@ def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config
     frames_h = np.arange(S - 1, H, S)  # steps at frame boundaries within the horizon
     if not len(frames_h):
         frames_h = np.array([H - 1])
-    max_f = cfg.max_residual_force_m_g * weight
-    max_t = cfg.max_residual_torque_m_g_m * weight
+    rec = TrackingRecorder(setup, cfg)
+    max_f, max_t = rec.max_f, rec.max_t
     plan = np.zeros((K, nz))
     state0 = np.empty(nstate)
     e = np.empty(nv)
@@ -363,31 +328,12 @@ def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config
             c += mc.w_offset * np.mean((z_knots / sigma) ** 2, axis=(1, 2))
         return c
 
-    out_q = np.full((T, m.nq), np.nan)
-    err = np.full(T, np.nan)
-    tq = np.full((T, len(act.dofs)), np.nan)
-    sat = np.full((T, len(act.part_names)), np.nan)
-    fc = np.full((T, 3), np.nan)
-    rf, rt = np.full((T, 3), np.nan), np.full((T, 3), np.nan)
-    req = np.full(T, np.nan)
-    height, tilt = np.full(T, np.nan), np.full(T, np.nan)
     pcost = np.full(T, np.nan)
-    data = mujoco.MjData(m)
-    data.qpos[:] = ref[0]
-    data.qvel[:] = v_ref[0]
-    mujoco.mj_forward(m, data)
-    cforce = np.zeros(6)
-    fall_frame, fall_reason = None, None
+    data = setup.start_data()
     n_roll, plan_s = 0, 0.0
     exec_u = np.zeros((0, nv))
 
-    def record(t: int) -> None:
-        out_q[t] = data.qpos
-        err[t] = float(np.linalg.norm(data.xpos[body_ids] - ref_pos[t], axis=1).mean())
-        height[t] = data.xpos[root, 2] - cfg.floor_z_m
-        tilt[t] = math.degrees(math.acos(max(-1.0, min(1.0, data.xmat[torso][8]))))
-
-    record(0)
+    rec.record(0, data)
     with mujoco.rollout.Rollout(nthread=mc.threads) as roller:
         for t in range(T - 1):
             k0 = t * S
@@ -433,10 +379,6 @@ def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config
                 plan = np.stack([np.array([np.interp(x, knot_t, plan[:, j]) for x in new_t]) for j in range(nz)], axis=1) if nz else plan
                 exec_k0 = k0
                 plan_s += time.perf_counter() - tp
-            acc = np.zeros(len(act.dofs))
-            acc_sat = np.zeros(len(act.part_names))
-            acc_fc, acc_rf, acc_rt = np.zeros(3), np.zeros(3), np.zeros(3)
-            acc_req = 0.0
             for s in range(S):
                 h = k0 + s - exec_k0
                 u = exec_u[min(h, H - 1)] if h < H else nominal_controls(k0 + s, qs)[0]
@@ -445,56 +387,11 @@ def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config
                 sp = kp_j * spring[act.dofs]
                 step_sat = np.zeros(len(act.part_names))
                 tj = act.clip(sp + u[act.dofs], step_sat)
-                acc_req += float(np.linalg.norm(u[:3])) / weight
-                res_f = _clip_norm(u[:3], max_f)
-                res_t = _clip_norm(u[3:6], max_t)
-                data.qfrc_applied[:] = 0.0
-                data.qfrc_applied[:3] = res_f
-                data.qfrc_applied[3:6] = res_t
-                data.qfrc_applied[act.dofs] = tj - sp
-                mujoco.mj_step(m, data)
-                for i in range(data.ncon):
-                    cc = data.contact[i]
-                    if cc.efc_address < 0:
-                        continue
-                    g1, g2 = int(cc.geom[0]), int(cc.geom[1])
-                    sign = 1.0 if info.env_geom[g1] and info.robot_geom[g2] else -1.0 if info.robot_geom[g1] and info.env_geom[g2] else 0.0
-                    if sign:
-                        mujoco.mj_contactForce(m, data, i, cforce)
-                        acc_fc += sign * (np.asarray(cc.frame).reshape(3, 3).T @ cforce[:3])
-                acc += tj
-                acc_sat += step_sat
-                acc_rf += res_f
-                acc_rt += res_t
-            tq[t], sat[t], fc[t] = acc / S, acc_sat / S, acc_fc / S
-            rf[t], rt[t], req[t] = acc_rf / S, acc_rt / S, acc_req / S
-            mujoco.mj_kinematics(m, data)
-            record(t + 1)
-            if not np.all(np.isfinite(data.qpos)):
-                fall_frame, fall_reason = t + 1, "unstable"
-            elif height[t + 1] < cfg.fall_height_fraction * ref_h[t + 1]:
-                fall_frame, fall_reason = t + 1, "height"
-            elif tilt[t + 1] - ref_tilt[t + 1] > cfg.fall_tilt_deg:
-                fall_frame, fall_reason = t + 1, "tilt"
-            elif err[t + 1] > cfg.lost_error_m:
-                fall_frame, fall_reason = t + 1, "lost"
-            if fall_frame is not None and cfg.stop_on_fall:
+                rec.step(data, u[:6], tj, tj - sp, step_sat)
+            if rec.end_frame(t, data):
                 break
-    if fall_frame is None or not cfg.stop_on_fall:
-        for arr in (tq, sat, fc, rf, rt, req):
-            arr[T - 1] = arr[T - 2]
     seconds = time.perf_counter() - t_start
-    res = MpcTrackingResult(
-        qpos=out_q[:, :nqh], joint_error_m=err, joint_torques_n_m=tq, dof_names=act.dof_names, part_names=act.part_names,
-        torque_limit_n_m=act.part_limit.copy(), saturation=sat, contact_force_n=fc, contact_force_qp_n=f_ref,
-        residual_force_n=rf, residual_torque_n_m=rt, residual_force_m_g=np.linalg.norm(rf, axis=1) / weight,
-        residual_torque_m_g_m=np.linalg.norm(rt, axis=1) / weight, required_residual_force_m_g=req,
-        feedforward_residual_force_m_g=np.linalg.norm(tau_ff[:, :3], axis=1) / weight,
-        root_height_m=height, torso_tilt_deg=tilt, fall_frame=fall_frame,
-        time_to_fall_s=None if fall_frame is None else fall_frame / float(fps), fall_reason=fall_reason,
-        mass_kg=info.mass_kg, fps=float(fps), seconds=seconds, n_substeps=S, config=cfg,
-        mpc_config=mc, rollouts=n_roll, plan_seconds=plan_s, plan_cost=pcost,
-    )  # fmt: skip
+    res = MpcTrackingResult(**rec.result_fields(fps, seconds), mpc_config=mc, rollouts=n_roll, plan_seconds=plan_s, plan_cost=pcost)
     log.info("MPC tracking of %d frames (%d steps/frame, %d rollouts) in %.2f s: %s, median residual %.3f m g", T, S, n_roll, seconds,
-             f"fell at {res.time_to_fall_s:.2f} s ({fall_reason})" if res.fell else "no fall", float(np.nanmedian(res.residual_force_m_g)))  # fmt: skip
+             f"fell at {res.time_to_fall_s:.2f} s ({res.fall_reason})" if res.fell else "no fall", float(np.nanmedian(res.residual_force_m_g)))  # fmt: skip
     return res
