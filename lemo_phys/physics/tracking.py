@@ -730,7 +730,7 @@ class TrackingRecorder:
         self.record(k, data)
         why = fall_reason(bool(np.all(np.isfinite(data.qpos))), self.height[k], self.s.ref_h[k], self.tilt[k], self.s.ref_tilt[k],
                           self.err[k], self.cfg)  # fmt: skip
-        if why is not None:
+        if why is not None and self.fall_frame is None:  # the first fall counts
             self.fall_frame, self.fall_reason = k, why
         return self.fall_frame is not None and self.cfg.stop_on_fall
 
