@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputFileError
 from lemo_phys.paths import PACKAGE_DATA_DIR, shared_dir
 from lemo_phys.scene.compose import AWS_ATTRIBUTION, AWS_ROOMS, load_aws_small_house
 from lemo_phys.scene.mesh import SceneMesh
@@ -77,7 +77,7 @@ def main() -> None:
     categories = {o.category for o in scene.objects}
     missing = [c for c in REQUIRED_CATEGORIES if c not in categories]
     if missing:
-        raise InputError(f"demo region {REGION} lacks {missing}")
+        raise InputFileError(f"demo region {REGION} lacks {missing}")
     scene.mesh = coloured(scene)
     scene.name = "demo_room"
     scene.source.update(
@@ -94,7 +94,7 @@ def main() -> None:
     ply, meta = scene.save(args.out)
     size = ply.stat().st_size + meta.stat().st_size
     if size > MAX_BYTES:
-        raise InputError(f"demo scene is {size} bytes, over the {MAX_BYTES} byte budget")
+        raise RuntimeError(f"demo scene is {size} bytes, over the {MAX_BYTES} byte budget")
     log.info("wrote %s and %s: %d bytes, %d faces, %d objects", ply, meta.name, size, scene.mesh.n_faces, len(scene.objects))
     for obj in scene.objects:
         seat = "" if obj.seat is None else f" seat h={obj.seat.height:.3f} m size={np.round(obj.seat.size, 2).tolist()}"

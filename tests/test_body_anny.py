@@ -125,13 +125,13 @@ def test_joint_rotations_move_fixed_points(anny_model) -> None:
 
 def test_bad_params_get_clear_errors(anny_model) -> None:
     p = anny_model.empty_params(2)
-    with pytest.raises(InputError, match="body_pose has shape"):
+    with pytest.raises(ValueError, match="body_pose has shape"):
         anny_model(BodyParams(p.global_orient, p.transl, p.body_pose[:, :5], p.betas))
     bad = p.body_pose.clone()
     bad[1, 0, 0] = float("nan")
-    with pytest.raises(InputError, match="non-finite.*frame 1"):
+    with pytest.raises(ValueError, match="non-finite.*frame 1"):
         anny_model(BodyParams(p.global_orient, p.transl, bad, p.betas))
-    with pytest.raises(InputError, match="out of range"):
+    with pytest.raises(ValueError, match="out of range"):
         anny_model(p, vertex_ids=[anny_model.num_vertices])
     with pytest.raises(InputError, match="unknown marker"):
         anny_model(p, markers=["NOPE"])

@@ -204,7 +204,7 @@ def test_rest_vertices(body: SmplxBody) -> None:
     assert rest.shape == (3, 10475, 3)
     torch.testing.assert_close(body.rest_vertices(torch.zeros(1, 10))[0], body._v_template)
     assert not torch.allclose(rest[0], rest[1])
-    with pytest.raises(InputError, match="betas"):
+    with pytest.raises(ValueError, match="betas"):
         body.rest_vertices(torch.zeros(1, 9))
 
 
@@ -286,13 +286,13 @@ def test_shapes_validated(body: SmplxBody) -> None:
         "transl": BodyParams(good.global_orient, torch.zeros(T + 1, 3), good.body_pose, good.betas),
     }
     for name, params in bad_cases.items():
-        with pytest.raises(InputError, match=name):
+        with pytest.raises(ValueError, match=name):
             body(params)
     nan_pose = good.body_pose.clone()
     nan_pose[2, 3, 1] = float("nan")
-    with pytest.raises(InputError, match="non-finite"):
+    with pytest.raises(ValueError, match="non-finite"):
         body(BodyParams(good.global_orient, good.transl, nan_pose, good.betas))
-    with pytest.raises(InputError, match="out of range"):
+    with pytest.raises(ValueError, match="out of range"):
         body(good, vertex_ids=[10475])
 
 

@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import ConfigError
 from lemo_phys.fit.stage3 import Stage3InfillConfig, window_unobserved
 
 
@@ -30,9 +30,9 @@ def test_window_unobserved_examples_and_bad_settings():
     out = window_unobserved(occ, 0.1)
     assert out[:, 0].all() and np.array_equal(out[:, 1], occ[:, 1]) and not out[:, 2].any()
     assert np.array_equal(window_unobserved(occ, None), occ)
-    with pytest.raises(InputError, match="window_hidden_fraction"):
+    with pytest.raises(ValueError, match="window_hidden_fraction"):
         window_unobserved(occ, 1.0)
-    with pytest.raises(InputError, match="window_hidden_fraction"):
+    with pytest.raises(ConfigError, match="window_hidden_fraction"):
         Stage3InfillConfig(window_hidden_fraction=-0.1)
-    with pytest.raises(InputError, match="hold_distance_m"):
+    with pytest.raises(ConfigError, match="hold_distance_m"):
         Stage3InfillConfig(hold_distance_m=0.0)

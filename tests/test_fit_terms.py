@@ -105,7 +105,7 @@ def test_windows_cover_every_frame(n, size, frac):
 def test_windows_reject_bad_arguments():
     with pytest.raises(InputError):
         make_windows(0)
-    with pytest.raises(InputError):
+    with pytest.raises(ValueError):
         make_windows(200, 100, 0)
 
 

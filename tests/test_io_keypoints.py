@@ -155,9 +155,9 @@ def test_missing_file(tmp_path: Path) -> None:
 
 
 def test_keypoints2d_validates_shapes() -> None:
-    with pytest.raises(InputError, match="body"):
+    with pytest.raises(ValueError, match="body"):
         Keypoints2D(np.zeros((18, 3)), np.zeros((2, 21, 3)), np.zeros((70, 3)))
-    with pytest.raises(InputError, match="NaN"):
+    with pytest.raises(ValueError, match="NaN"):
         Keypoints2D(np.full((25, 3), np.nan), np.zeros((2, 21, 3)), np.zeros((70, 3)))
     with pytest.raises(TypeError, match="Keypoints2D"):
         write_keypoints("unused.json", [np.zeros((25, 3))])  # type: ignore[list-item]

@@ -12,7 +12,6 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from lemo_phys.errors import InputError
 from lemo_phys.io.camera import CameraIntrinsics, PosedCamera, invert_rigid, project_world_points
 
 
@@ -43,7 +42,7 @@ def test_numpy_projection_matches_the_former_metric() -> None:
     from lemo_phys.fit import metrics
 
     assert metrics.project_world_points is project_world_points
-    with pytest.raises(InputError, match=r"T_world_camera must be \(4, 4\)"):
+    with pytest.raises(ValueError, match=r"T_world_camera must be \(4, 4\)"):
         project_world_points(p, T[:3], intr)
 
 

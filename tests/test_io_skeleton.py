@@ -240,7 +240,7 @@ def test_ambiguous_detection(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) ->
         raw.update(id=mapping_id, signature=["pelvis", "neck"])
         (tmp_path / f"{mapping_id}.yaml").write_text(yaml.safe_dump(raw))
     monkeypatch.setattr(skeletons, "MAPPINGS_DIR", tmp_path)
-    with pytest.raises(InputError, match="ambiguous"):
+    with pytest.raises(ConfigError, match="ambiguous"):
         detect_skeleton(["pelvis", "neck"])
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from lemo_phys.fit import metrics as M
-from lemo_phys.errors import InputError, MissingModelFilesError
+from lemo_phys.errors import InputFileError, MissingModelFilesError, OptionError
 from lemo_phys.io.camera import CameraIntrinsics
 from lemo_phys.io.keypoints import BODY25_NAMES
 
@@ -29,9 +29,9 @@ def test_mpjpe_pve_and_mask():
     assert M.mpjpe(pred2, gt, ~mask) == pytest.approx(0.0)
     assert np.isnan(M.occluded_mpjpe(pred2, gt, np.zeros((5, 22), bool)))
     assert M.pve(pred, gt) == pytest.approx(0.05)
-    with pytest.raises(InputError, match="must match"):
+    with pytest.raises(ValueError, match="must match"):
         M.mpjpe(pred[:, :21], gt)
-    with pytest.raises(InputError, match="mask"):
+    with pytest.raises(ValueError, match="mask"):
         M.mpjpe(pred, gt, mask[:, :3])
 
 
@@ -77,9 +77,9 @@ def test_joint_error_2d():
         kp2[:, i, :2] = M.project_world_points(joints[:, CANONICAL_JOINTS.index(j)], T, cam) + [0.0, 2.0]
         kp2[:, i, 2] = 0.9
     assert M.joint_error_2d(joints, T, cam, kp2) == pytest.approx(2.0)
-    with pytest.raises(InputError):
+    with pytest.raises(ValueError):
         M.joint_error_2d(pts, T, cam, kp[:, :18])
-    with pytest.raises(InputError, match="frames"):
+    with pytest.raises(ValueError, match="frames"):
         M.joint_error_2d(pts[:2], T, cam, kp)
 
 
@@ -111,9 +111,9 @@ def test_acceleration_and_skating():
     markers[:, SSM2_81.index("LHEE")] = heels[:, 0]
     markers[:, SSM2_81.index("RHEE")] = heels[:, 1]
     assert M.skating_ratio(markers, fps) == 1.0
-    with pytest.raises(InputError, match="LHEE"):
+    with pytest.raises(OptionError, match="LHEE"):
         M.skating_ratio(np.zeros((30, 5, 3)), fps)
-    with pytest.raises(InputError):
+    with pytest.raises(ValueError):
         M.mean_acceleration(x[:2], fps)
 
 
@@ -133,7 +133,7 @@ def test_non_collision():
     from lemo_phys.fit.scene_field import GroundPlane
 
     assert M.non_collision(v, GroundPlane(0.0)) == pytest.approx(0.6)  # torch query() field
-    with pytest.raises(InputError):
+    with pytest.raises(TypeError):
         M.non_collision(v, object())
 
 
@@ -159,9 +159,9 @@ def test_pskl_definition():
     # short sequences are zero-padded into one window; (T, K, 3) is flattened
     short = M.pskl(a[:20].reshape(20, 4, 3), ref, cfg)
     assert np.isfinite(short).all()
-    with pytest.raises(InputError, match="reference"):
+    with pytest.raises(ValueError, match="reference"):
         M.pskl(a[:, :6], ref, cfg)
-    with pytest.raises(InputError):
+    with pytest.raises(ValueError):
         M.power_spectrum(np.full((10, 3), np.nan), cfg)
 
 
@@ -178,7 +178,7 @@ def test_pskl_set_level_pools_power():
     assert pooled[0] == pytest.approx(float(M.kl_per_feature(manual, ref).mean()))
     per_seq = np.mean([M.pskl(s, ref, cfg) for s in seqs], axis=0)
     assert pooled[0] < per_seq[0] and pooled[1] < per_seq[1]
-    with pytest.raises(InputError):
+    with pytest.raises(ValueError):
         M.pskl([], ref, cfg)
 
 
@@ -204,7 +204,7 @@ def test_reference_errors(tmp_path):
     with pytest.raises(MissingModelFilesError, match="build_pskl_reference"):
         M.PSKLReference.load(tmp_path / "none.npz")
     np.savez(tmp_path / "bad.npz", joints=np.ones((3, 66)))
-    with pytest.raises(InputError, match="lacks"):
+    with pytest.raises(InputFileError, match="lacks"):
         M.PSKLReference.load(tmp_path / "bad.npz")
     ref = M.PSKLReference(np.full((33, 66), 1 / 33), np.full((33, 243), 1 / 33), M.PSKLConfig(), {"x": 1})
     back = M.PSKLReference.load(ref.save(tmp_path / "r.npz"))

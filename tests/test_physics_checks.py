@@ -9,7 +9,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputFileError, OptionError
 from lemo_phys.physics.checks import CheckConfig, check_motion, finite_difference_qvel_qacc, support_distance
 from lemo_phys.physics.contact_qp import ContactFrame, friction_pyramid, solve_contact_forces
 
@@ -203,16 +203,16 @@ def test_friction_pyramid_edges():
 def test_bad_input(model):
     q = traj(10)
     q[4, 1] = np.nan
-    with pytest.raises(InputError, match="frame 4"):
+    with pytest.raises(InputFileError, match="frame 4"):
         check_motion(model, q, FPS, contact_sites=SITES)
-    with pytest.raises(InputError, match="shape"):
+    with pytest.raises(ValueError, match="shape"):
         check_motion(model, np.zeros((10, 5)), FPS)
-    with pytest.raises(InputError, match="contact site"):
+    with pytest.raises(OptionError, match="contact site"):
         check_motion(model, traj(10), FPS, contact_sites=["nope"])
-    with pytest.raises(InputError, match="claimed_contacts"):
+    with pytest.raises(ValueError, match="claimed_contacts"):
         check_motion(model, traj(10), FPS, contact_sites=SITES, claimed_contacts=np.ones((10, 2), bool))
     fixed = mujoco.MjModel.from_xml_string("<mujoco><worldbody><body><joint type='hinge'/><geom size='0.1'/></body></worldbody></mujoco>")
-    with pytest.raises(InputError, match="free joint"):
+    with pytest.raises(ValueError, match="free joint"):
         check_motion(fixed, np.zeros((5, 1)), FPS)
 
 

@@ -12,7 +12,7 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputFileError, OptionError
 from lemo_phys.io.amass import motion_arrays, read_amass, write_motion_npz
 from lemo_phys.mocap.grounding import ground_params
 from lemo_phys.io.motion import body_motion
@@ -71,11 +71,11 @@ def test_refine_uses_the_smoothness_prior_and_scene_sdf(anny_model):
 def test_refine_bad_input(anny_model, sunk):
     import dataclasses
 
-    with pytest.raises(InputError, match="scene"):
+    with pytest.raises(OptionError, match="scene"):
         refine_motion(sunk, anny_model, None, smoothness_prior=False, cfg=RefineConfig(floor_z=None), progress=False)
-    with pytest.raises(InputError, match="body model"):
+    with pytest.raises(InputFileError, match="key 'body_model' is 'smplx'"):
         refine_motion(dataclasses.replace(sunk, body_model="smplx"), anny_model, None, smoothness_prior=False, progress=False)
-    with pytest.raises(InputError, match="3 frames"):
+    with pytest.raises(InputFileError, match="3 frames"):
         short = _standing(anny_model, T=2)
         refine_motion(short, anny_model, None, smoothness_prior=False, progress=False)
 

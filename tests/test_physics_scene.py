@@ -124,5 +124,5 @@ def test_world_scene_classes_and_names(tmp_cache):
     d2 = mujoco.MjData(m2)
     mujoco.mj_step(m2, d2, nstep=int(1.0 / m2.opt.timestep))
     assert d2.qpos[2] == pytest.approx(seat.height + 0.05, abs=0.03)
-    with pytest.raises(InputError, match="already"):
+    with pytest.raises(ValueError, match="already"):
         add_scene(spec, cs)

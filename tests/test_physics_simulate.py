@@ -15,7 +15,7 @@ import torch
 from typer.testing import CliRunner
 
 from lemo_phys.app.cli import app
-from lemo_phys.errors import InputError
+from lemo_phys.errors import OptionError
 from lemo_phys.io.amass import write_motion_npz
 from lemo_phys.io.motion import body_motion
 from lemo_phys.physics.humanoid import HumanoidConfig, build_humanoid
@@ -106,13 +106,13 @@ def test_gains_and_bad_inputs(world):
     weak = simulate_tracking(model, qpos, 30.0, kp=1.0, kd=0.1)
     stiff = simulate_tracking(model, qpos, 30.0)
     assert weak.joint_error[-1] > stiff.joint_error[-1]
-    with pytest.raises(InputError, match="qpos_ref"):
+    with pytest.raises(ValueError, match="qpos_ref"):
         simulate_tracking(model, qpos[:, :5].repeat(40, axis=1), 30.0)
-    with pytest.raises(InputError, match="fps"):
+    with pytest.raises(OptionError, match="fps"):
         simulate_tracking(model, qpos, 0.0)
-    with pytest.raises(InputError, match="kp"):
+    with pytest.raises(OptionError, match="kp"):
         simulate_tracking(model, qpos, 30.0, kp=np.ones(5))
-    with pytest.raises(InputError, match="no body"):
+    with pytest.raises(ValueError, match="no body"):
         simulate_tracking(mujoco.MjModel.from_xml_string("<mujoco/>"), np.zeros((3, 0)), 30.0)
 
 

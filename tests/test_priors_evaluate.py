@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 import torch
 
-from lemo_phys.errors import InputError
 from lemo_phys.priors.evaluate import contact_scores, skating_ratio
 from lemo_phys.priors.marker_fit import MarkerFitConfig, fit_body_to_markers
 
@@ -47,7 +46,7 @@ def test_marker_fit_recovers_pose(anny_model) -> None:
         got = anny_model(fit, markers=SSM2_67)
     assert np.linalg.norm(got.markers.numpy() - target, axis=-1).mean() < 0.02
     assert np.linalg.norm(got.joints.numpy() - out.joints.numpy(), axis=-1).mean() < 0.03
-    with pytest.raises(InputError, match="NaN"):
+    with pytest.raises(ValueError, match="NaN"):
         fit_body_to_markers(anny_model, np.full_like(target, np.nan), SSM2_67, p.betas)
     with pytest.raises(ValueError, match="contacts"):
         fit_body_to_markers(anny_model, target, SSM2_67, p.betas, contacts=np.zeros((2, 4), bool))

@@ -215,7 +215,7 @@ def test_torch_and_numpy_queries_agree_and_keep_shape(box_grid) -> None:
     np_values, np_normals = sdf.query_numpy(pts)
     np.testing.assert_allclose(values.numpy(), np_values, atol=1e-9)
     np.testing.assert_allclose(normals.numpy(), np_normals, atol=1e-9)
-    with pytest.raises(InputError, match=r"\(\.\.\., 3\)"):
+    with pytest.raises(ValueError, match=r"\(\.\.\., 3\)"):
         sdf.query(torch.zeros(5, 2))
 
 

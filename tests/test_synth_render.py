@@ -8,7 +8,6 @@ import pytest
 import torch
 
 from lemo_phys.body.model import CANONICAL_JOINTS
-from lemo_phys.errors import InputError
 from lemo_phys.io.camera import CameraIntrinsics, KinectCalibration
 from lemo_phys.scene import load_demo_scene
 from lemo_phys.io.body25 import ANNY_BODY25_VERTICES, body25_sources, derive_anny_body25_vertices
@@ -89,7 +88,7 @@ def test_raycaster_returns_z_depth():
     t, face, uv = rc.first_hit(np.array([0.0, 0.0, 2.0]), np.array([[0.0, 0.0, -1.0], [0.5, 0.0, -2.0], [0.0, 0.0, 1.0]]))
     np.testing.assert_allclose(t[:2], [2.0, 1.0], atol=1e-6)
     assert np.isinf(t[2]) and face[2] == -1 and face[0] >= 0
-    with pytest.raises(InputError):
+    with pytest.raises(ValueError):
         MeshRaycaster(np.zeros((0, 3)), np.zeros((0, 3), int))
 
 

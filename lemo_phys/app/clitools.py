@@ -38,7 +38,7 @@ from typing import Any, Callable
 
 import typer
 
-from lemo_phys.errors import InputError, LemoError
+from lemo_phys.errors import InputError, LemoError, OptionError
 
 log = logging.getLogger("lemo_phys")
 
@@ -86,10 +86,10 @@ def not_utf8(text: str) -> bool:
 
 
 def check_utf8_name(path: str | os.PathLike[str], flag: str) -> None:
-    """:class:`InputError` when the file name ``path`` is not valid UTF-8."""
+    """:class:`OptionError` when the file name ``path`` is not valid UTF-8."""
     if not_utf8(os.fspath(path)):
         shown = os.fsencode(path)
-        raise InputError(f"{flag} {shown!r}: the file name is not valid UTF-8 (reports are UTF-8); rename it, e.g. with `convmv -f latin1 -t utf8`")
+        raise OptionError(f"{flag} {shown!r}: the file name is not valid UTF-8 (reports are UTF-8); rename it, e.g. with `convmv -f latin1 -t utf8`")
 
 
 def _writable_probe(folder: Path, flag: str, path: Path) -> None:
@@ -98,7 +98,7 @@ def _writable_probe(folder: Path, flag: str, path: Path) -> None:
     try:
         fd, name = tempfile.mkstemp(prefix=".lemo-phys-write-test-", dir=folder)
     except OSError as exc:
-        raise InputError(f"{flag} {path}: cannot write into {folder} ({exc.strerror or exc})") from None
+        raise OptionError(f"{flag} {path}: cannot write into {folder} ({exc.strerror or exc})") from None
     os.close(fd)
     os.unlink(name)
 
@@ -112,13 +112,13 @@ def prepare_out_dir(path: str | os.PathLike[str], flag: str = "--out") -> list[P
         The folders this call created, deepest first (for :func:`remove_if_empty`).
 
     Raises:
-        InputError: ``path`` is an existing file, lies under a file, or cannot be created
+        OptionError: ``path`` is an existing file, lies under a file, or cannot be created
             or written (permission, read-only file system, ...).
     """
     path = Path(path).expanduser()
     check_utf8_name(path, flag)
     if path.exists() and not path.is_dir():
-        raise InputError(f"{flag} {path}: is an existing file, not a folder; give a folder path")
+        raise OptionError(f"{flag} {path}: is an existing file, not a folder; give a folder path")
     missing: list[Path] = []
     p = path
     while not p.exists():
@@ -127,18 +127,18 @@ def prepare_out_dir(path: str | os.PathLike[str], flag: str = "--out") -> list[P
             break
         p = p.parent
     if p.exists() and not p.is_dir():
-        raise InputError(f"{flag} {path}: {p} is a file, so no folder can be made under it")
+        raise OptionError(f"{flag} {path}: {p} is a file, so no folder can be made under it")
     created: list[Path] = []
     for d in reversed(missing):
         try:
             d.mkdir()
         except FileExistsError:
             if not d.is_dir():
-                raise InputError(f"{flag} {path}: {d} is an existing file, not a folder") from None
+                raise OptionError(f"{flag} {path}: {d} is an existing file, not a folder") from None
             continue
         except OSError as exc:
             remove_if_empty(created[::-1])
-            raise InputError(f"{flag} {path}: cannot create the folder {d} ({exc.strerror or exc})") from None
+            raise OptionError(f"{flag} {path}: cannot create the folder {d} ({exc.strerror or exc})") from None
         created.append(d)
     try:
         _writable_probe(path, flag, path)
@@ -156,7 +156,7 @@ def prepare_out_file(path: str | os.PathLike[str], flag: str = "--out") -> list[
     path = Path(path).expanduser()
     check_utf8_name(path, flag)
     if path.is_dir():
-        raise InputError(f"{flag} {path}: is a folder; give a file path")
+        raise OptionError(f"{flag} {path}: is a folder; give a file path")
     return prepare_out_dir(path.parent, flag) if str(path.parent) not in ("", ".") else []
 
 

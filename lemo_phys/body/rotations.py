@@ -274,22 +274,3 @@ def quat_xyzw_to_wxyz(quat: Array) -> Array:
 def quat_wxyz_to_xyzw(quat: Array) -> Array:
     """Reorder ``(..., 4)`` wxyz quaternions to xyzw (scalar last), for files that need it."""
     return quat[..., [1, 2, 3, 0]]
-
-
-def rotation_6d_to_matrix(d6: torch.Tensor) -> torch.Tensor:
-    """``(..., 6)`` continuous 6D representation (first two columns) -> ``(..., 3, 3)``."""
-    a1, a2 = d6[..., :3], d6[..., 3:]
-    b1 = torch.nn.functional.normalize(a1, dim=-1)
-    b2 = torch.nn.functional.normalize(a2 - (b1 * a2).sum(-1, keepdim=True) * b1, dim=-1)
-    b3 = torch.cross(b1, b2, dim=-1)
-    return torch.stack([b1, b2, b3], dim=-1)
-
-
-def matrix_to_rotation_6d(rotmat: torch.Tensor) -> torch.Tensor:
-    """``(..., 3, 3)`` -> ``(..., 6)``: the first two columns, concatenated."""
-    return torch.cat([rotmat[..., :, 0], rotmat[..., :, 1]], dim=-1)
-
-
-def yup_to_zup_matrix() -> np.ndarray:
-    """The rotation taking Y-up coordinates to lemo-phys' z-up world: (x, y, z) -> (x, -z, y)."""
-    return np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])

@@ -19,11 +19,12 @@ import json
 import logging
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Mapping, Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
-from lemo_phys.errors import InputError, MissingModelFilesError
+from lemo_phys.errors import InputFileError, MissingModelFilesError, OptionError
 from lemo_phys.io.camera import project_world_points  # (re-exported: the 2DJE projection)
 from lemo_phys.paths import PRIORS_DIR
 
@@ -35,17 +36,17 @@ DEFAULT_PSKL_REFERENCE = PRIORS_DIR / "pskl_reference_v1.npz"
 BODY25_2DJE_EXCLUDED: tuple[str, ...] = ("Neck", "RHip", "LHip")
 
 
-def _as_points(x: Any, name: str, last: int = 3, ndim: int = 3) -> np.ndarray:
+def _as_points(x: ArrayLike, name: str, last: int = 3, ndim: int = 3) -> np.ndarray:
     a = np.asarray(x, dtype=np.float64)
     if a.ndim != ndim or a.shape[-1] != last:
         shape = "(T, N, %d)" % last if ndim == 3 else f"(..., {last})"
-        raise InputError(f"{name} must have shape {shape}, got {a.shape}")
+        raise ValueError(f"{name} must have shape {shape}, got {a.shape}")
     return a
 
 
 def _same_shape(a: np.ndarray, b: np.ndarray, what: str) -> None:
     if a.shape != b.shape:
-        raise InputError(f"{what}: prediction has shape {a.shape}, ground truth {b.shape}; they must match")
+        raise ValueError(f"{what}: prediction has shape {a.shape}, ground truth {b.shape}; they must match")
 
 
 # --------------------------------------------------------------------------- 3D errors
@@ -66,7 +67,7 @@ def mpjpe(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None = None) -> f
     if mask is not None:
         m = np.asarray(mask, dtype=bool)
         if m.shape != err.shape:
-            raise InputError(f"mpjpe mask must have shape {err.shape}, got {m.shape}")
+            raise ValueError(f"mpjpe mask must have shape {err.shape}, got {m.shape}")
         return float(err[m].mean()) if m.any() else float("nan")
     return float(err.mean())
 
@@ -95,7 +96,7 @@ def body25_joint_index(mapping: Mapping[str, str] | None = None) -> np.ndarray:
     mapping = BODY25_JOINTS if mapping is None else mapping
     bad = [k for k, v in mapping.items() if k not in BODY25_NAMES or v not in CANONICAL_JOINTS]
     if bad:
-        raise InputError(f"BODY_25 mapping has unknown keypoints/joints: {bad}")
+        raise OptionError(f"BODY_25 mapping has unknown keypoints/joints: {bad}")
     return np.array([CANONICAL_JOINTS.index(mapping[n]) if n in mapping else -1 for n in BODY25_NAMES])
 
 
@@ -132,9 +133,9 @@ def joint_error_2d(
     pts = _as_points(points_world, "points_world")
     kp = np.asarray(keypoints, dtype=np.float64)
     if kp.ndim != 3 or kp.shape[1] != 25 or kp.shape[2] not in (2, 3):
-        raise InputError(f"keypoints must have shape (T, 25, 3) (pixels + confidence) or (T, 25, 2), got {kp.shape}")
+        raise ValueError(f"keypoints must have shape (T, 25, 3) (pixels + confidence) or (T, 25, 2), got {kp.shape}")
     if kp.shape[0] != pts.shape[0]:
-        raise InputError(f"{pts.shape[0]} frames of body points but {kp.shape[0]} frames of keypoints")
+        raise ValueError(f"{pts.shape[0]} frames of body points but {kp.shape[0]} frames of keypoints")
     if pts.shape[1] == 25:
         sel = np.arange(25)
         src = np.arange(25)
@@ -143,7 +144,7 @@ def joint_error_2d(
         sel = np.flatnonzero(idx >= 0)
         src = idx[sel]
     else:
-        raise InputError(f"points_world must hold 25 BODY_25 points or 22 canonical joints, got {pts.shape[1]}")
+        raise ValueError(f"points_world must hold 25 BODY_25 points or 22 canonical joints, got {pts.shape[1]}")
     keep = np.array([BODY25_NAMES[s] not in set(exclude) for s in sel])
     sel, src = sel[keep], src[keep]
     uv = project_world_points(pts[:, src], T_world_camera, camera)  # (T, n, 2)
@@ -165,9 +166,9 @@ def acceleration(x: np.ndarray, fps: float) -> np.ndarray:
     (metres -> m/s^2)."""
     a = np.asarray(x, dtype=np.float64)
     if a.shape[0] < 3:
-        raise InputError(f"acceleration needs at least 3 frames, got {a.shape[0]}")
+        raise ValueError(f"acceleration needs at least 3 frames, got {a.shape[0]}")
     if fps <= 0:
-        raise InputError(f"fps must be positive, got {fps}")
+        raise OptionError(f"fps must be positive, got {fps}")
     return (a[2:] - 2 * a[1:-1] + a[:-2]) * fps**2
 
 
@@ -202,7 +203,7 @@ def heel_positions(markers: np.ndarray, marker_names: Sequence[str] | None = Non
     m = _as_points(markers, "markers")
     names = list(marker_names) if marker_names is not None else (list(SSM2_81) if m.shape[1] == 81 else None)
     if names is None or "LHEE" not in names or "RHEE" not in names:
-        raise InputError("skating needs the LHEE and RHEE heel markers: pass marker_names (or the 81 SSM2 markers)")
+        raise OptionError("skating needs the LHEE and RHEE heel markers: pass marker_names (or the 81 SSM2 markers)")
     return m[:, [names.index("LHEE"), names.index("RHEE")]]
 
 
@@ -224,7 +225,7 @@ def skating_ratio(
     p = _as_points(points, "points")
     heels = p if p.shape[1] == 2 else heel_positions(p, marker_names)
     if heels.shape[0] < 2:
-        raise InputError("skating_ratio needs at least 2 frames")
+        raise ValueError("skating_ratio needs at least 2 frames")
     d = np.diff(heels, axis=0)
     if cfg.horizontal:
         d = d[..., :2]
@@ -251,7 +252,7 @@ def free_fraction(vertices: np.ndarray, sdf) -> np.ndarray:
             d, _ = sdf.query(torch.as_tensor(v))
         d = d.numpy()
     else:
-        raise InputError(f"non_collision needs a SceneSDF or a field with query(), got {type(sdf).__name__}")
+        raise TypeError(f"non_collision needs a SceneSDF or a field with query(), got {type(sdf).__name__}")
     return (np.asarray(d) >= 0).mean(axis=1)
 
 
@@ -306,7 +307,7 @@ def power_sum(features: np.ndarray, config: PSKLConfig | None = None) -> np.ndar
     if x.ndim == 3:
         x = x.reshape(x.shape[0], -1)
     if x.ndim != 2 or not np.isfinite(x).all():
-        raise InputError(f"PSKL features must be finite (T, F) or (T, K, 3), got shape {np.shape(features)}")
+        raise ValueError(f"PSKL features must be finite (T, F) or (T, K, 3), got shape {np.shape(features)}")
     acc = acceleration(x, cfg.fps)  # (T-2, F)
     n = acc.shape[0]
     segs = np.stack([acc[s : s + cfg.window] for s in _windows(n, cfg.window, cfg.stride)])  # (W, <=window, F)
@@ -326,7 +327,7 @@ def power_spectrum(sequences: np.ndarray | Sequence[np.ndarray], config: PSKLCon
     cfg = config or PSKLConfig()
     seqs = [sequences] if isinstance(sequences, np.ndarray) else list(sequences)
     if not seqs:
-        raise InputError("power_spectrum needs at least one sequence")
+        raise ValueError("power_spectrum needs at least one sequence")
     total = sum(power_sum(s, cfg) for s in seqs)
     return normalise_power(total, cfg.eps)
 
@@ -334,7 +335,7 @@ def power_spectrum(sequences: np.ndarray | Sequence[np.ndarray], config: PSKLCon
 def kl_per_feature(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     """``(F,)`` KL(p || q) = sum_f p log(p / q) over frequency, for distributions ``(nfreq, F)``."""
     if p.shape != q.shape:
-        raise InputError(f"spectra have different shapes {p.shape} vs {q.shape} (different window or features)")
+        raise ValueError(f"spectra have different shapes {p.shape} vs {q.shape} (different window or features)")
     return np.sum(p * np.log(p / q), axis=0)
 
 
@@ -366,7 +367,7 @@ class PSKLReference:
         with np.load(path, allow_pickle=False) as z:
             missing = [k for k in ("joints", "markers", "config") if k not in z.files]
             if missing:
-                raise InputError(f"{path} lacks {missing}: not a PSKL reference file")
+                raise InputFileError(f"{path} lacks {missing}: not a PSKL reference file")
             cfg = PSKLConfig(**json.loads(str(z["config"])))
             info = json.loads(str(z["info"])) if "info" in z.files else {}
             return cls(np.asarray(z["joints"], np.float64), np.asarray(z["markers"], np.float64), cfg, info)
@@ -406,7 +407,7 @@ def pskl(
     p = power_spectrum(seqs, cfg)
     ref = np.asarray(reference, dtype=np.float64)
     if ref.shape != p.shape:
-        raise InputError(
+        raise ValueError(
             f"motion spectrum {p.shape} does not match the reference {ref.shape}: "
             f"pass the reference's config and the same features (22 joints or 81 markers)"
         )

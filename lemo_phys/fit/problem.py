@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field, fields
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -29,6 +30,10 @@ from lemo_phys.fit.body_points import (
 from lemo_phys.fit.observations import Observations
 from lemo_phys.fit.scene_field import SceneField
 from lemo_phys.fit.terms import MIN_SMOOTH_FRAMES, TERMS, EvalContext
+
+if TYPE_CHECKING:
+    from lemo_phys.priors.pose_prior import PosePrior
+    from lemo_phys.priors.smoothness import SmoothnessPrior
 
 log = logging.getLogger(__name__)
 
@@ -100,8 +105,8 @@ class InfillTargets:
 class Priors:
     """The learned priors the energy uses (loaded once)."""
 
-    pose: object | None = None  # lemo_phys.priors.pose_prior.PosePrior
-    smooth: object | None = None  # lemo_phys.priors.smoothness.SmoothnessPrior
+    pose: PosePrior | None = None
+    smooth: SmoothnessPrior | None = None
 
 
 @dataclass

@@ -18,7 +18,6 @@ from pathlib import Path
 
 import torch
 
-from lemo_phys.errors import InputError
 from lemo_phys.scene.sdf import SceneSDF
 
 log = logging.getLogger(__name__)
@@ -41,7 +40,7 @@ class SceneField:
 
     def __post_init__(self) -> None:
         if self.sdf is None and not self.floor_plane:
-            raise InputError("a scene field needs a scene SDF or the floor plane")
+            raise ValueError("a scene field needs a scene SDF or the floor plane")
         self.floor_z = float(self.floor_z)
 
     def query(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

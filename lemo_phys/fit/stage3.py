@@ -28,7 +28,7 @@ import torch
 
 from lemo_phys.body.markers import SSM2_67, SSM2_81
 from lemo_phys.body.model import BodyParams
-from lemo_phys.errors import InputError
+from lemo_phys.errors import ConfigError
 from lemo_phys.fit.body_points import body25_points, depth_hidden, in_person_mask
 from lemo_phys.fit.problem import FitProblem, InfillTargets
 from lemo_phys.fit.windows import Window
@@ -57,6 +57,8 @@ class Stage3InfillConfig:
         window_hidden_fraction: a marker the depth test hides in more than this fraction of a
             window's frames counts as hidden in all of them, both for the infiller's input and
             for E_infill's L1 (:func:`window_unobserved`; not in LEMO); None = per frame, as LEMO.
+
+    How the defaults were chosen (on the v2 suite, which is also the benchmark): ``docs/fit.md``.
     """
 
     margin_m: float = 0.1
@@ -70,9 +72,9 @@ class Stage3InfillConfig:
 
     def __post_init__(self) -> None:
         if self.window_hidden_fraction is not None and not 0.0 <= self.window_hidden_fraction < 1.0:
-            raise InputError(f"window_hidden_fraction must be in [0, 1) or None, got {self.window_hidden_fraction}")
+            raise ConfigError(f"window_hidden_fraction must be in [0, 1) or None, got {self.window_hidden_fraction}")
         if self.hold_distance_m is not None and not self.hold_distance_m > 0:
-            raise InputError(f"hold_distance_m must be > 0 m or None, got {self.hold_distance_m}")
+            raise ConfigError(f"hold_distance_m must be > 0 m or None, got {self.hold_distance_m}")
 
 
 def marker_occlusion(problem: FitProblem, points: np.ndarray, frames: slice = slice(None), margin_m: float = 0.1) -> np.ndarray:
@@ -98,7 +100,7 @@ def window_unobserved(occluded: np.ndarray, fraction: float | None) -> np.ndarra
     if fraction is None:
         return occ.copy()
     if not 0.0 <= fraction < 1.0:
-        raise InputError(f"window_hidden_fraction must be in [0, 1), got {fraction}")
+        raise ValueError(f"window_hidden_fraction must be in [0, 1), got {fraction}")
     return occ | (occ.mean(0, keepdims=True) > fraction)
 
 

@@ -15,7 +15,7 @@ import torch
 
 from lemo_phys.body.model import BodyParams
 from lemo_phys.body.rotations import axis_angle_to_quat_wxyz, quat_wxyz_to_axis_angle
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputFileError
 
 
 @dataclass(frozen=True)
@@ -29,9 +29,9 @@ class Window:
 def make_windows(num_frames: int, size: int = 100, stride: int = 70) -> list[Window]:
     """The windows covering ``num_frames`` frames (one window when it fits)."""
     if num_frames < 1:
-        raise InputError("cannot fit an empty sequence")
+        raise InputFileError("cannot fit an empty sequence")
     if not (0 < stride <= size):
-        raise InputError(f"window stride must be in 1..size ({size}), got {stride}")
+        raise ValueError(f"window stride must be in 1..size ({size}), got {stride}")
     if num_frames <= size:
         return [Window(0, 0, num_frames, 0)]
     starts = list(range(0, num_frames - size + 1, stride))

@@ -40,19 +40,21 @@ import functools
 import json
 import logging
 import os
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import cv2
 import numpy as np
 import torch
+from numpy.typing import ArrayLike
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputError, InputFileError, OptionError
 from lemo_phys.utils.atomic import write_json
 
 log = logging.getLogger(__name__)
+
+_ArrayT = TypeVar("_ArrayT", np.ndarray, torch.Tensor)
 
 DIST_NAMES: tuple[str, ...] = ("k1", "k2", "p1", "p2", "k3")
 """Order of the distortion coefficients in :attr:`CameraIntrinsics.dist` (OpenCV's)."""
@@ -78,7 +80,7 @@ _ROTATION_TOLERANCE = 1e-3
 # --------------------------------------------------------------------------------------
 
 
-def _distort_xy(x: Any, y: Any, dist: Sequence[Any]) -> tuple[Any, Any]:
+def _distort_xy(x: _ArrayT, y: _ArrayT, dist: np.ndarray | torch.Tensor) -> tuple[_ArrayT, _ArrayT]:
     """OpenCV's distortion on normalised coordinates; works for numpy arrays and tensors."""
     k1, k2, p1, p2, k3 = (dist[i] for i in range(5))
     r2 = x * x + y * y
@@ -129,23 +131,23 @@ def undistort_normalized(xy_distorted: np.ndarray, dist: np.ndarray) -> np.ndarr
 # --------------------------------------------------------------------------------------
 
 
-def _parse_K(K: Any) -> np.ndarray:
-    """Check and convert a 3x3 camera matrix; raises :class:`InputError` with the reason."""
+def _parse_K(K: ArrayLike) -> np.ndarray:
+    """Check and convert a 3x3 camera matrix; raises :class:`OptionError` with the reason."""
     K = np.asarray(K, dtype=np.float64)
     if K.shape != (3, 3):
-        raise InputError(f"camera matrix must be 3x3, got shape {K.shape}")
+        raise OptionError(f"camera matrix must be 3x3, got shape {K.shape}")
     if not np.all(np.isfinite(K)):
-        raise InputError("camera matrix contains NaN or infinite values")
+        raise OptionError("camera matrix contains NaN or infinite values")
     if not np.allclose(K[2], [0.0, 0.0, 1.0], rtol=0.0, atol=1e-9) or abs(K[1, 0]) > 1e-9:
-        raise InputError(f"camera matrix must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], got {K.tolist()}")
+        raise OptionError(f"camera matrix must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], got {K.tolist()}")
     if abs(K[0, 1]) > 1e-9:
-        raise InputError(f"camera matrix has skew {K[0, 1]}; OpenCV's model (used here) has none")
+        raise OptionError(f"camera matrix has skew {K[0, 1]}; OpenCV's model (used here) has none")
     if K[0, 0] <= 0.0 or K[1, 1] <= 0.0:
-        raise InputError(f"focal lengths must be positive, got fx={K[0, 0]}, fy={K[1, 1]}")
+        raise OptionError(f"focal lengths must be positive, got fx={K[0, 0]}, fy={K[1, 1]}")
     return K
 
 
-def _parse_dist(dist: Any) -> np.ndarray:
+def _parse_dist(dist: ArrayLike) -> np.ndarray:
     """Convert a distortion list to ``(5,)`` ``k1 k2 p1 p2 k3``.
 
     OpenCV accepts 0, 4, 5, 8, 12 or 14 coefficients; 0 means none and 4 means ``k3 = 0``
@@ -154,7 +156,7 @@ def _parse_dist(dist: Any) -> np.ndarray:
     """
     dist = np.asarray(dist, dtype=np.float64).reshape(-1)
     if not np.all(np.isfinite(dist)):
-        raise InputError("distortion coefficients contain NaN or infinite values")
+        raise OptionError("distortion coefficients contain NaN or infinite values")
     n = dist.size
     if n == 0:
         return np.zeros(5)
@@ -164,12 +166,12 @@ def _parse_dist(dist: Any) -> np.ndarray:
         return dist.copy()
     if n in (8, 12, 14):
         if np.any(dist[5:] != 0.0):
-            raise InputError(
+            raise OptionError(
                 f"distortion has {n} coefficients with non-zero k4.. terms {dist[5:].tolist()}; "
                 "only OpenCV's 5-coefficient model (k1 k2 p1 p2 k3) is supported"
             )
         return dist[:5].copy()
-    raise InputError(f"distortion must have 0, 4, 5, 8, 12 or 14 coefficients, got {n}")
+    raise OptionError(f"distortion must have 0, 4, 5, 8, 12 or 14 coefficients, got {n}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -194,7 +196,7 @@ class CameraIntrinsics:
         for name in ("width", "height"):
             value = getattr(self, name)
             if isinstance(value, bool) or int(value) != value or int(value) <= 0:
-                raise InputError(f"image {name} must be a positive integer, got {value!r}")
+                raise OptionError(f"image {name} must be a positive integer, got {value!r}")
             object.__setattr__(self, name, int(value))
         self.K.setflags(write=False)
         self.dist.setflags(write=False)
@@ -247,7 +249,7 @@ class CameraIntrinsics:
         """
         p = np.asarray(p_point_in_camera, dtype=np.float64)
         if p.shape[-1:] != (3,):
-            raise InputError(f"points must have shape (..., 3), got {p.shape}")
+            raise ValueError(f"points must have shape (..., 3), got {p.shape}")
         z = p[..., 2]
         in_front = z > 0.0
         safe_z = np.where(in_front, z, 1.0)
@@ -282,7 +284,7 @@ class CameraIntrinsics:
         """
         uv = np.asarray(uv, dtype=np.float64)
         if uv.ndim != 2 or uv.shape[1] != 2:
-            raise InputError(f"pixel coordinates must have shape (N, 2), got {uv.shape}")
+            raise ValueError(f"pixel coordinates must have shape (N, 2), got {uv.shape}")
         if uv.shape[0] == 0:
             return np.zeros((0, 2))
         xy = cv2.undistortPoints(uv.reshape(-1, 1, 2), self.K, self.dist, criteria=_UNDISTORT_CRITERIA)
@@ -301,7 +303,7 @@ class CameraIntrinsics:
         depth = np.asarray(depth, dtype=np.float64).reshape(-1)
         xy = self.pixels_to_normalized(uv)
         if depth.shape[0] != xy.shape[0]:
-            raise InputError(f"got {xy.shape[0]} pixels but {depth.shape[0]} depths")
+            raise ValueError(f"got {xy.shape[0]} pixels but {depth.shape[0]} depths")
         return np.concatenate([xy * depth[:, None], depth[:, None]], axis=1)
 
     def pixel_grid_rays(self) -> np.ndarray:
@@ -382,7 +384,7 @@ def project_points_torch(
         ``(..., 2)`` pixel coordinates.
     """
     if p_point_in_camera.shape[-1] != 3:
-        raise InputError(f"points must have shape (..., 3), got {tuple(p_point_in_camera.shape)}")
+        raise ValueError(f"points must have shape (..., 3), got {tuple(p_point_in_camera.shape)}")
     z = p_point_in_camera[..., 2].clamp(min=min_z)
     x = p_point_in_camera[..., 0] / z
     y = p_point_in_camera[..., 1] / z
@@ -397,34 +399,36 @@ def project_points_torch(
 # --------------------------------------------------------------------------------------
 
 
-def check_rigid_transform(T: Any, what: str) -> np.ndarray:
+def check_rigid_transform(T: ArrayLike, what: str, error: type[InputError] = InputFileError) -> np.ndarray:
     """Validate a rigid transform given as 3x4 or 4x4 (nested lists accepted).
 
     Args:
         T: the matrix.
         what: where it came from, used in the error message (``"<file>: key 'view_mtx'"``).
+        error: the class raised: :class:`InputFileError` (the default) for a matrix read
+            from a file, :class:`OptionError` for one the user passed as an argument.
 
     Returns:
         ``(4, 4)`` float64 homogeneous transform.
 
     Raises:
-        InputError: wrong shape, NaN, a bottom row other than ``[0, 0, 0, 1]``, or a rotation
-            part that is not orthonormal with determinant +1 (tolerance 1e-3).
+        InputError: (``error``) wrong shape, NaN, a bottom row other than ``[0, 0, 0, 1]``,
+            or a rotation part that is not orthonormal with determinant +1 (tolerance 1e-3).
     """
     try:
         M = np.asarray(T, dtype=np.float64)
     except (TypeError, ValueError) as exc:
-        raise InputError(f"{what}: not a numeric matrix ({exc})") from None
+        raise error(f"{what}: not a numeric matrix ({exc})") from None
     if M.shape not in ((3, 4), (4, 4)):
-        raise InputError(f"{what}: expected a 3x4 or 4x4 matrix, got shape {M.shape}")
+        raise error(f"{what}: expected a 3x4 or 4x4 matrix, got shape {M.shape}")
     if not np.all(np.isfinite(M)):
-        raise InputError(f"{what}: contains NaN or infinite values")
+        raise error(f"{what}: contains NaN or infinite values")
     if M.shape == (4, 4) and not np.allclose(M[3], [0.0, 0.0, 0.0, 1.0], atol=1e-9):
-        raise InputError(f"{what}: bottom row must be [0, 0, 0, 1], got {M[3].tolist()}")
+        raise error(f"{what}: bottom row must be [0, 0, 0, 1], got {M[3].tolist()}")
     R = M[:3, :3]
     err = np.abs(R.T @ R - np.eye(3)).max()
     if err > _ROTATION_TOLERANCE or np.linalg.det(R) <= 0.0:
-        raise InputError(
+        raise error(
             f"{what}: rotation part is not a proper rotation (|R^T R - I| = {err:.2e}, "
             f"det = {np.linalg.det(R):.4f})"
         )
@@ -465,17 +469,17 @@ class PosedCamera:
         T_world_camera: ``(4, 4)``: maps camera-frame points to the world.
 
     Raises:
-        InputError: ``T_world_camera`` is not ``(4, 4)``.
+        ValueError: ``T_world_camera`` is not ``(4, 4)`` (a programming error).
     """
 
-    def __init__(self, intrinsics: CameraIntrinsics, T_world_camera: Any) -> None:
+    def __init__(self, intrinsics: CameraIntrinsics, T_world_camera: ArrayLike) -> None:
         T = np.asarray(T_world_camera, dtype=np.float64)
         if T.shape != (4, 4):
-            raise InputError(f"T_world_camera must be (4, 4), got {T.shape}")
+            raise ValueError(f"T_world_camera must be (4, 4), got {T.shape}")
         self.intrinsics = intrinsics
         self.T_world_camera = T
         self.T_camera_world = invert_rigid(T)
-        self._torch: dict[tuple[Any, Any], tuple[torch.Tensor, torch.Tensor]] = {}
+        self._torch: dict[tuple[torch.dtype, torch.device], tuple[torch.Tensor, torch.Tensor]] = {}
 
     @property
     def R_world_camera(self) -> np.ndarray:
@@ -552,38 +556,38 @@ class ProxCameraJson:
 
 def _load_json(path: Path) -> Any:
     if not path.is_file():
-        raise InputError(f"{path}: file not found")
+        raise InputFileError(f"{path}: file not found")
     try:
         return json.loads(path.read_text(encoding="utf-8"))
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: malformed JSON ({exc})") from None
+        raise InputFileError(f"{path}: malformed JSON ({exc})") from None
 
 
 def _key_array(data: dict[str, Any], key: str, path: Path, size: int | None = None) -> np.ndarray:
     """Fetch ``data[key]`` as a float array; with ``size``, flatten and check the count."""
     if key not in data:
-        raise InputError(f"{path}: missing key '{key}'")
+        raise InputFileError(f"{path}: missing key '{key}'")
     try:
         arr = np.asarray(data[key], dtype=np.float64)
     except (TypeError, ValueError):
-        raise InputError(f"{path}: key '{key}' is not a numeric array: {data[key]!r}") from None
+        raise InputFileError(f"{path}: key '{key}' is not a numeric array: {data[key]!r}") from None
     if size is not None:
         arr = arr.reshape(-1)
         if arr.size != size:
-            raise InputError(f"{path}: key '{key}' must have {size} values, got {arr.size}")
+            raise InputFileError(f"{path}: key '{key}' must have {size} values, got {arr.size}")
     if not np.all(np.isfinite(arr)):
-        raise InputError(f"{path}: key '{key}' contains NaN or infinite values")
+        raise InputFileError(f"{path}: key '{key}' contains NaN or infinite values")
     return arr
 
 
 def _image_size(data: dict[str, Any], path: Path, default_size: tuple[int, int] | None) -> tuple[int, int]:
     has_w, has_h = "width" in data, "height" in data
     if has_w != has_h:
-        raise InputError(f"{path}: has only one of the keys 'width' and 'height'")
+        raise InputFileError(f"{path}: has only one of the keys 'width' and 'height'")
     if has_w:
         return (data["width"], data["height"])
     if default_size is None:
-        raise InputError(f"{path}: no 'width'/'height' keys and no default image size given")
+        raise InputFileError(f"{path}: no 'width'/'height' keys and no default image size given")
     log.debug("%s: no width/height keys; using %dx%d", path, *default_size)
     return default_size
 
@@ -598,30 +602,30 @@ def read_prox_camera_json(
     logged and ``camera_mtx`` is used (PROX's code uses ``camera_mtx`` only).
 
     Raises:
-        InputError: missing file or key, malformed JSON, wrong shapes, NaN; the message
+        InputFileError: missing file or key, malformed JSON, wrong shapes, NaN; the message
             names the file and the key.
     """
     path = Path(path)
     data = _load_json(path)
     if not isinstance(data, dict):
-        raise InputError(f"{path}: expected a JSON object, got {type(data).__name__}")
+        raise InputFileError(f"{path}: expected a JSON object, got {type(data).__name__}")
     K_raw = _key_array(data, "camera_mtx", path)
     if K_raw.shape != (3, 3):
-        raise InputError(f"{path}: key 'camera_mtx' must be 3x3, got shape {K_raw.shape}")
+        raise InputFileError(f"{path}: key 'camera_mtx' must be 3x3, got shape {K_raw.shape}")
     dist_raw = _key_array(data, "k", path)
     width, height = _image_size(data, path, default_size)
     try:
         K = _parse_K(K_raw)
     except InputError as exc:
-        raise InputError(f"{path}: key 'camera_mtx': {exc}") from None
+        raise InputFileError(f"{path}: key 'camera_mtx': {exc}") from None
     try:
         dist = _parse_dist(dist_raw)
     except InputError as exc:
-        raise InputError(f"{path}: key 'k': {exc}") from None
+        raise InputFileError(f"{path}: key 'k': {exc}") from None
     try:
         intrinsics = CameraIntrinsics(K=K, dist=dist, width=width, height=height)
     except InputError as exc:
-        raise InputError(f"{path}: {exc}") from None
+        raise InputFileError(f"{path}: {exc}") from None
     _check_f_c(data, intrinsics, path)
 
     view = _key_array(data, "view_mtx", path)
@@ -652,7 +656,7 @@ def _read_rt(data: dict[str, Any], path: Path) -> np.ndarray:
         M[:3, :3] = R
         M[:3, 3] = T
         return check_rigid_transform(M, f"{path}: keys 'R'/'T'")
-    raise InputError(f"{path}: key 'R' must be a Rodrigues 3-vector or a 3x3 matrix, got shape {R.shape}")
+    raise InputFileError(f"{path}: key 'R' must be a Rodrigues 3-vector or a 3x3 matrix, got shape {R.shape}")
 
 
 def write_prox_camera_json(
@@ -663,11 +667,13 @@ def write_prox_camera_json(
 ) -> Path:
     """Write a PROX calibration file atomically (see :meth:`CameraIntrinsics.to_prox_json`)."""
     path = Path(path)
-    T_view = np.eye(4) if T_camera_reference is None else check_rigid_transform(T_camera_reference, "view_mtx")
+    T_view = (
+        np.eye(4) if T_camera_reference is None else check_rigid_transform(T_camera_reference, "view_mtx", OptionError)
+    )
     T_proj = (
         T_view
         if T_camera_reference_projection is None
-        else check_rigid_transform(T_camera_reference_projection, "R/T")
+        else check_rigid_transform(T_camera_reference_projection, "R/T", OptionError)
     )
     payload = {
         "camera_mtx": intrinsics.K.tolist(),
@@ -708,12 +714,12 @@ class KinectCalibration:
     T_color_depth_projection: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        T = check_rigid_transform(self.T_color_depth, "T_color_depth")
+        T = check_rigid_transform(self.T_color_depth, "T_color_depth", OptionError)
         object.__setattr__(self, "T_color_depth", T)
         if self.T_color_depth_projection is None:
             T_proj = T.copy()
         else:
-            T_proj = check_rigid_transform(self.T_color_depth_projection, "T_color_depth_projection")
+            T_proj = check_rigid_transform(self.T_color_depth_projection, "T_color_depth_projection", OptionError)
         object.__setattr__(self, "T_color_depth_projection", T_proj)
 
     def isclose(self, other: KinectCalibration, atol: float = 1e-9) -> bool:

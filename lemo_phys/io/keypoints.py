@@ -25,7 +25,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from lemo_phys.errors import InputError, InputFileError, OptionError
+from lemo_phys.errors import InputFileError, OptionError
 from lemo_phys.utils.atomic import write_json
 
 log = logging.getLogger(__name__)
@@ -70,9 +70,9 @@ class Keypoints2D:
         for name, shape in (("body", (NUM_BODY, 3)), ("hands", (2, NUM_HAND, 3)), ("face", (NUM_FACE, 3))):
             arr = np.asarray(getattr(self, name), dtype=np.float64)
             if arr.shape != shape:
-                raise InputError(f"Keypoints2D.{name} must have shape {shape}, got {arr.shape}")
+                raise ValueError(f"Keypoints2D.{name} must have shape {shape}, got {arr.shape}")
             if not np.all(np.isfinite(arr)):
-                raise InputError(f"Keypoints2D.{name} contains NaN or infinite values")
+                raise ValueError(f"Keypoints2D.{name} contains NaN or infinite values")
             setattr(self, name, arr)
 
     @classmethod

@@ -19,7 +19,7 @@ import torch
 from lemo_phys.body.contacts import foot_contact_labels
 from lemo_phys.body.markers import FOOT_CONTACT_MARKERS, SSM2_81
 from lemo_phys.body.model import CANONICAL_JOINTS, BodyModel, BodyParams, pose_motion
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputFileError
 from lemo_phys.io.amass import AmassMotion
 
 
@@ -70,21 +70,21 @@ def motion_poses(
 
     The motion's joints are matched by name (a file may list them in another order, or carry
     extra joints); every one of ``joint_names`` needs a rotation, and with ``num_betas`` the
-    shape vector must have that length. Raises :class:`InputError` naming the file
+    shape vector must have that length. Raises :class:`InputFileError` naming the file
     (``motion.source``) and the offending key; ``remedy`` is appended to the body-model message.
     Shapes and finite values are checked when the record is built (:class:`AmassMotion`).
     """
     what = motion.source or "motion"
     if motion.body_model != body_model:
-        raise InputError(f"{what}: key 'body_model' is {motion.body_model!r}, expected {body_model!r}{remedy}")
+        raise InputFileError(f"{what}: key 'body_model' is {motion.body_model!r}, expected {body_model!r}{remedy}")
     names = tuple(motion.joint_names)
     missing = [n for n in joint_names if n not in names]
     if missing:
-        raise InputError(f"{what}: key 'poses' has no rotation for the {body_model} model's joints {missing}")
+        raise InputFileError(f"{what}: key 'poses' has no rotation for the {body_model} model's joints {missing}")
     if num_betas is not None:
         n = np.asarray(motion.betas).size
         if n != num_betas:
-            raise InputError(f"{what}: key 'betas' has {n} betas, the {body_model} model needs {num_betas}")
+            raise InputFileError(f"{what}: key 'betas' has {n} betas, the {body_model} model needs {num_betas}")
     T = motion.n_frames
     poses = np.asarray(motion.poses, dtype=np.float64).reshape(T, len(names), 3)
     if names != tuple(joint_names):
@@ -93,7 +93,7 @@ def motion_poses(
 
 
 def motion_params(motion: AmassMotion, model: BodyModel, dtype: torch.dtype = torch.float32) -> BodyParams:
-    """Body-model parameters of ``motion``; InputError if they do not fit ``model``.
+    """Body-model parameters of ``motion``; :class:`InputFileError` if they do not fit ``model``.
 
     The motion's joints are matched to the model's by name (a file may list them in another
     order, or carry extra joints); every model joint needs a rotation.
@@ -111,7 +111,7 @@ def motion_params(motion: AmassMotion, model: BodyModel, dtype: torch.dtype = to
 def slice_motion(motion: AmassMotion, start: int, stop: int) -> AmassMotion:
     """Frames ``start:stop`` of ``motion`` (extras are dropped)."""
     if not 0 <= start < stop <= motion.n_frames:
-        raise InputError(f"frame range {start}:{stop} outside the motion's {motion.n_frames} frames")
+        raise ValueError(f"frame range {start}:{stop} outside the motion's {motion.n_frames} frames")
     s = slice(start, stop)
     return AmassMotion(
         trans=motion.trans[s], root_orient=motion.root_orient[s], poses=motion.poses[s], betas=motion.betas,

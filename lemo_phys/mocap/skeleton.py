@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lemo_phys.errors import InputError, OptionError
+from lemo_phys.errors import InputFileError, OptionError
 
 log = logging.getLogger(__name__)
 
@@ -47,37 +47,37 @@ class SkeletonMotion:
         where = self.source or self.name or "<motion>"
         names = tuple(self.joint_names)
         if not all(isinstance(n, str) and n for n in names):
-            raise InputError(f"{where}: joint names must be non-empty strings")
+            raise InputFileError(f"{where}: joint names must be non-empty strings")
         if len(set(names)) != len(names):
             dup = sorted({n for n in names if names.count(n) > 1})
-            raise InputError(f"{where}: duplicate joint names {dup}")
+            raise InputFileError(f"{where}: duplicate joint names {dup}")
         object.__setattr__(self, "joint_names", names)
         n_joints = len(names)
         parents = np.asarray(self.parents)
         if parents.shape != (n_joints,) or not np.issubdtype(parents.dtype, np.integer):
-            raise InputError(f"{where}: parents must be ({n_joints},) integers, got {parents.dtype} {parents.shape}")
+            raise InputFileError(f"{where}: parents must be ({n_joints},) integers, got {parents.dtype} {parents.shape}")
         parents = parents.astype(np.int64, copy=False)
         bad = [j for j in range(n_joints) if not (-1 <= parents[j] < j)]
         if bad:
-            raise InputError(
+            raise InputFileError(
                 f"{where}: joint {names[bad[0]]!r} has parent index {parents[bad[0]]}; need -1 <= parent < own index"
             )
         object.__setattr__(self, "parents", parents)
         positions = np.asarray(self.positions, dtype=np.float64)
         if positions.ndim != 3 or positions.shape[1:] != (n_joints, 3):
-            raise InputError(f"{where}: positions must be (T, {n_joints}, 3), got {positions.shape}")
+            raise InputFileError(f"{where}: positions must be (T, {n_joints}, 3), got {positions.shape}")
         if positions.shape[0] < 1:
-            raise InputError(f"{where}: motion has no frames")
+            raise InputFileError(f"{where}: motion has no frames")
         if not np.isfinite(positions).all():
             frame = int(np.argwhere(~np.isfinite(positions))[0, 0])
-            raise InputError(f"{where}: non-finite joint position at frame {frame}")
+            raise InputFileError(f"{where}: non-finite joint position at frame {frame}")
         object.__setattr__(self, "positions", positions)
         fps = float(self.fps)
         if not math.isfinite(fps) or fps <= 0:
-            raise InputError(f"{where}: fps must be positive and finite, got {self.fps!r}")
+            raise InputFileError(f"{where}: fps must be positive and finite, got {self.fps!r}")
         object.__setattr__(self, "fps", fps)
         if not isinstance(self.skeleton, str) or not isinstance(self.source, str):
-            raise InputError(f"{where}: skeleton and source must be strings")
+            raise TypeError(f"{where}: skeleton and source must be strings")
 
     @property
     def n_frames(self) -> int:
@@ -100,11 +100,11 @@ class SkeletonMotion:
         return np.arange(self.n_frames, dtype=np.float64) / self.fps
 
     def joint_index(self, name: str) -> int:
-        """Index of joint ``name``; :class:`InputError` naming the file if absent."""
+        """Index of joint ``name``; :class:`OptionError` naming the file if absent."""
         try:
             return self.joint_names.index(name)
         except ValueError:
-            raise InputError(f"{self.source}: no joint {name!r}; joints: {', '.join(self.joint_names)}") from None
+            raise OptionError(f"{self.source}: no joint {name!r}; joints: {', '.join(self.joint_names)}") from None
 
     def joint(self, name: str) -> np.ndarray:
         """``(T, 3)`` metres world z-up positions of joint ``name``."""

@@ -56,7 +56,7 @@ from lemo_phys.body.model import CANONICAL_JOINTS, BodyModel
 from lemo_phys.body.rotations import euler_xyz_to_matrix, matrix_to_euler_xyz, matrix_to_quat_wxyz, quat_wxyz_to_matrix
 from lemo_phys.body.segmentation import part_names as segmentation_part_names
 from lemo_phys.body.segmentation import vertex_parts
-from lemo_phys.errors import ConfigError, InputError, InputFileError
+from lemo_phys.errors import ConfigError, InputFileError, OptionError
 from lemo_phys.paths import PACKAGE_DATA_DIR
 
 log = logging.getLogger(__name__)
@@ -319,9 +319,9 @@ def _betas_tensor(body: BodyModel, betas) -> torch.Tensor:
         return body.default_betas()
     b = torch.as_tensor(np.asarray(betas, dtype=np.float64)).reshape(1, -1)
     if b.shape[1] != body.num_betas:
-        raise InputError(f"betas has {b.shape[1]} values, the {body.name} body model expects {body.num_betas}")
+        raise OptionError(f"betas has {b.shape[1]} values, the {body.name} body model expects {body.num_betas}")
     if not torch.isfinite(b).all():
-        raise InputError("betas has non-finite values")
+        raise OptionError("betas has non-finite values")
     return b
 
 
@@ -338,7 +338,7 @@ def build_humanoid(body: BodyModel, betas=None, config: HumanoidConfig = Humanoi
         The :class:`Humanoid`; its mass (kg) is logged.
     """
     if tuple(body.joint_names) != tuple(CANONICAL_JOINTS[1:]):
-        raise InputError(
+        raise ValueError(
             f"the {body.name} body model's joints {body.joint_names} are not the canonical 21 body joints; "
             "the MJCF humanoid needs the SMPL joint set"
         )

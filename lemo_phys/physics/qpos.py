@@ -17,7 +17,7 @@ import torch
 
 from lemo_phys.body.model import BodyModel, BodyParams
 from lemo_phys.body.rotations import axis_angle_to_matrix, axis_angle_to_quat_wxyz, matrix_to_axis_angle, matrix_to_euler_xyz, quat_wxyz_to_axis_angle
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputFileError
 from lemo_phys.io.amass import AmassMotion
 from lemo_phys.io.motion import body_motion, motion_poses, params_motion
 from lemo_phys.physics.humanoid import Humanoid, JointLimitReport, joint_limit_violations  # noqa: F401 (re-exported)
@@ -37,7 +37,7 @@ def _check_motion(humanoid: Humanoid, motion: AmassMotion) -> np.ndarray:
     poses = motion_poses(motion, humanoid.body_model, tuple(humanoid.actuated_parts), remedy=remedy)
     betas = np.asarray(motion.betas, dtype=np.float64).reshape(-1)
     if betas.shape != humanoid.betas.shape or not np.allclose(betas, humanoid.betas, atol=1e-6):
-        raise InputError(
+        raise InputFileError(
             f"{motion.source or 'motion'}: key 'betas' differs from the humanoid's: build the humanoid with the motion's betas"
         )
     return poses
@@ -72,10 +72,11 @@ def motion_to_qpos(humanoid: Humanoid, motion: AmassMotion, body: BodyModel | No
     ball -> wxyz quaternion, hinge3 -> 3 angles in radians).
 
     ``body`` (optional) is only checked for consistency with the humanoid's backend.
-    Raises :class:`InputError` when the motion's body model or betas differ from the humanoid's.
+    Raises :class:`InputFileError` when the motion's body model or betas differ from the humanoid's,
+    :class:`ValueError` when ``body`` is not the humanoid's body model (a programming error).
     """
     if body is not None and body.name != humanoid.body_model:
-        raise InputError(f"body model {body.name!r} differs from the humanoid's {humanoid.body_model!r}")
+        raise ValueError(f"body model {body.name!r} differs from the humanoid's {humanoid.body_model!r}")
     poses = _check_motion(humanoid, motion)
     return params_to_qpos(humanoid, motion.root_orient, motion.trans, poses)
 
@@ -86,7 +87,7 @@ def qpos_to_params(humanoid: Humanoid, qpos: np.ndarray, dtype: torch.dtype = to
     pos, quat = humanoid.root_pose(qpos)
     norm = np.linalg.norm(quat, axis=1, keepdims=True)
     if np.any(norm < 1e-9):
-        raise InputError("qpos has a zero root quaternion")
+        raise ValueError("qpos has a zero root quaternion")
     root = quat_wxyz_to_axis_angle(quat / norm)
     pose = matrix_to_axis_angle(humanoid.local_rotations(qpos))
     transl = pos - humanoid.rest_joints[0]
@@ -108,6 +109,6 @@ def qpos_to_motion(humanoid: Humanoid, qpos: np.ndarray, fps: float, body: BodyM
     params = qpos_to_params(humanoid, qpos, dtype=torch.float64 if body is None else getattr(body, "dtype", torch.float32))
     if body is not None:
         if body.name != humanoid.body_model:
-            raise InputError(f"body model {body.name!r} differs from the humanoid's {humanoid.body_model!r}")
+            raise ValueError(f"body model {body.name!r} differs from the humanoid's {humanoid.body_model!r}")
         return body_motion(body, params, fps, floor_z=floor_z)
     return params_motion(params, fps, humanoid.body_model, tuple(humanoid.actuated_parts))

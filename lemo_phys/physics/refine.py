@@ -45,18 +45,24 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 import torch
 
 from lemo_phys.body.markers import FOOT_CONTACT_MARKERS, SSM2_81
 from lemo_phys.body.model import BodyModel, BodyOutput, BodyParams
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputFileError, OptionError
 from lemo_phys.fit.scene_field import SceneField
 from lemo_phys.io.amass import AmassMotion
 from lemo_phys.physics.checks import support_distance
 from lemo_phys.io.motion import motion_params
+
+if TYPE_CHECKING:
+    from lemo_phys.priors.smoothness import SmoothnessPrior
+    from lemo_phys.scene import Scene
+    from lemo_phys.scene.mesh import SceneMesh
+    from lemo_phys.scene.sdf import SceneSDF
 
 log = logging.getLogger(__name__)
 
@@ -169,7 +175,7 @@ def _patches(body: BodyModel) -> list[np.ndarray]:
     return [np.asarray(body.marker_vertex_ids([m]), dtype=np.int64) for m in FOOT_CONTACT_MARKERS]
 
 
-def scene_distance(scene: Any, cfg: RefineConfig) -> SceneField:
+def scene_distance(scene: SceneMesh | Scene | SceneSDF | None, cfg: RefineConfig) -> SceneField:
     """The :class:`~lemo_phys.fit.scene_field.SceneField` (SDF and/or the floor plane
     ``z = cfg.floor_z``) of a ``SceneMesh`` / ``Scene`` / ``SceneSDF`` / None."""
     from lemo_phys.scene import Scene
@@ -180,7 +186,7 @@ def scene_distance(scene: Any, cfg: RefineConfig) -> SceneField:
     floor_z = 0.0 if cfg.floor_z is None else cfg.floor_z
     if scene is None:
         if not plane:
-            raise InputError("refinement needs a scene (mesh or SDF) or a floor height")
+            raise OptionError("refinement needs a scene (mesh or SDF) or a floor height")
         return SceneField(None, floor_z)
     if isinstance(scene, SceneSDF):
         return SceneField(scene, floor_z, floor_plane=plane)
@@ -188,7 +194,7 @@ def scene_distance(scene: Any, cfg: RefineConfig) -> SceneField:
         return SceneField(scene.sdf(cfg.sdf_dim), floor_z, floor_plane=plane)
     scene = getattr(scene, "mesh", scene)
     if not isinstance(scene, SceneMesh):
-        raise InputError(f"scene must be a SceneMesh, Scene or SceneSDF, got {type(scene).__name__}")
+        raise TypeError(f"scene must be a SceneMesh, Scene or SceneSDF, got {type(scene).__name__}")
     return SceneField(cached_sdf(scene, dim=cfg.sdf_dim), floor_z, floor_plane=plane)
 
 
@@ -235,9 +241,9 @@ def _chunks(T: int, size: int, overlap: int = 30) -> list[tuple[int, int]]:
 def refine_motion(
     motion: AmassMotion,
     body: BodyModel,
-    scene: Any = None,
+    scene: SceneMesh | Scene | SceneSDF | None = None,
     *,
-    smoothness_prior: Any | None = None,
+    smoothness_prior: SmoothnessPrior | Literal[False] | None = None,
     infilled: AmassMotion | None = None,
     keypoints: Callable[[BodyOutput], torch.Tensor] | None = None,
     cfg: RefineConfig = RefineConfig(),
@@ -276,11 +282,11 @@ def refine_motion(
     params_in = motion_params(motion, body)
     T = params_in.num_frames
     if T < 3:
-        raise InputError(f"refinement needs at least 3 frames, got {T}")
+        raise InputFileError(f"refinement needs at least 3 frames, got {T}")
     if infilled is not None and infilled.n_frames != T:
-        raise InputError(f"infilled motion has {infilled.n_frames} frames, the motion {T}")
+        raise OptionError(f"infilled motion has {infilled.n_frames} frames, the motion {T}")
     if infilled is not None and (infilled.joints is None or infilled.joints.shape[1] != 22):
-        raise InputError("infilled motion must carry joints (T, 22, 3) (write it with lemo_phys.io.motion.body_motion)")
+        raise OptionError("infilled motion must carry joints (T, 22, 3) (write it with lemo_phys.io.motion.body_motion)")
     dist_fn = scene_distance(scene, cfg).distance
     patches = _patches(body)
     sample = np.arange(0, body.num_vertices, max(1, cfg.vertex_stride))

@@ -14,7 +14,7 @@ Mesh repair: each object's degenerate and duplicate faces are removed, vertices 
 small (triangle/quad) holes filled and normals made consistent (trimesh). Components that
 stay open become one thin hull per planar patch when small (<= 400 faces, <= 32 patches),
 otherwise they are remeshed to a manifold by CoACD's preprocessing. A mesh with no solid geometry left raises
-:class:`InputError`.
+:class:`InputFileError`.
 
 :func:`add_scene` puts the hulls into an :class:`mujoco.MjSpec` as collision geoms of the
 default class ``scene_collision`` (group 3), the optional full mesh as a visual geom of
@@ -33,7 +33,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputFileError, OptionError
 from lemo_phys.paths import cache_dir
 from lemo_phys.physics import CONCAVITY_THRESHOLD
 from lemo_phys.scene import Scene, open_scene
@@ -205,9 +205,9 @@ def decompose_scene(
         :class:`ConvexScene`; ``stats`` has the hull count, volume coverage and seconds.
     """
     if not 0.0 < threshold <= 1.0:
-        raise InputError(f"threshold must be in (0, 1], got {threshold}")
+        raise OptionError(f"threshold must be in (0, 1], got {threshold}")
     if max_hulls is not None and max_hulls < 1:
-        raise InputError(f"max_hulls must be >= 1 or None, got {max_hulls}")
+        raise OptionError(f"max_hulls must be >= 1 or None, got {max_hulls}")
     scene_mesh, source = _as_mesh(mesh)
     key = hash_arrays(
         [scene_mesh.vertices, scene_mesh.faces, scene_mesh.face_labels],
@@ -286,7 +286,7 @@ def _decompose(scene_mesh: SceneMesh, threshold: float, max_hulls: int | None, s
             hulls.extend(parts)
             labels.extend([label] * len(parts))
     if not hulls:
-        raise InputError(
+        raise InputFileError(
             f"{scene_mesh.source}: the scene mesh has no solid geometry (all faces degenerate or collinear); "
             "check the file's units and faces"
         )
@@ -343,7 +343,7 @@ def add_scene(
       and its contacts are counted once.
     """
     if spec.find_default(SCENE_COLLISION_CLASS) is not None:
-        raise InputError("add_scene was already called on this spec (class 'scene_collision' exists); add one scene per world")
+        raise ValueError("add_scene was already called on this spec (class 'scene_collision' exists); add one scene per world")
     col = spec.add_default(SCENE_COLLISION_CLASS, spec.default)
     col.geom.contype = 1
     col.geom.conaffinity = 1

@@ -25,7 +25,7 @@ import numpy as np
 from tqdm import tqdm
 
 from lemo_phys.body.model import CANONICAL_JOINTS
-from lemo_phys.errors import InputError
+from lemo_phys.errors import OptionError
 
 log = logging.getLogger(__name__)
 
@@ -138,11 +138,11 @@ class _Layout:
         try:
             root_id = model.body(root_body).id
         except KeyError:
-            raise InputError(f"the world model has no body {root_body!r}: build it with build_world(humanoid, ...)") from None
+            raise ValueError(f"the world model has no body {root_body!r}: build it with build_world(humanoid, ...)") from None
         jtype = [int(t) for t in model.jnt_type]
         free = [j for j in range(model.njnt) if jtype[j] == _FREE and int(model.jnt_bodyid[j]) == root_id]
         if not free:
-            raise InputError(f"body {root_body!r} has no free joint; the humanoid root must be free")
+            raise ValueError(f"body {root_body!r} has no free joint; the humanoid root must be free")
         self.root_qpos = int(model.jnt_qposadr[free[0]])
         sub = {root_id}  # bodies of the root's subtree (parents precede children)
         for b in range(root_id + 1, model.nbody):
@@ -183,14 +183,14 @@ def _gains(value: float | np.ndarray | dict[str, float], layout: _Layout, what: 
             base = name.split("[")[0]
             part = base if base in value else _part_of_joint(base)
             if part not in value:
-                raise InputError(f"{what}: no gain for joint {part!r}")
+                raise OptionError(f"{what}: no gain for joint {part!r}")
             out[k] = value[part]
         return out
     arr = np.broadcast_to(np.asarray(value, dtype=np.float64), (n,)).copy() if np.ndim(value) == 0 else np.asarray(value, dtype=np.float64)
     if arr.shape != (n,):
-        raise InputError(f"{what} must be a scalar, a dict per joint or an array of {n} values, got shape {arr.shape}")
+        raise OptionError(f"{what} must be a scalar, a dict per joint or an array of {n} values, got shape {arr.shape}")
     if np.any(arr < 0) or not np.all(np.isfinite(arr)):
-        raise InputError(f"{what} must be finite and >= 0")
+        raise OptionError(f"{what} must be finite and >= 0")
     return arr
 
 
@@ -253,11 +253,11 @@ def simulate_tracking(
     """
     qpos_ref = np.asarray(qpos_ref, dtype=np.float64)
     if qpos_ref.ndim != 2 or qpos_ref.shape[0] < 2 or qpos_ref.shape[1] > world_model.nq:
-        raise InputError(f"qpos_ref must be (T >= 2, nq <= {world_model.nq}), got {qpos_ref.shape}")
+        raise ValueError(f"qpos_ref must be (T >= 2, nq <= {world_model.nq}), got {qpos_ref.shape}")
     if not np.all(np.isfinite(qpos_ref)):
-        raise InputError("qpos_ref has non-finite values")
+        raise ValueError("qpos_ref has non-finite values")
     if not fps > 0:
-        raise InputError(f"fps must be > 0, got {fps}")
+        raise OptionError(f"fps must be > 0, got {fps}")
     model = copy.deepcopy(world_model)
     layout = _Layout(model, config.root_body)
     if kp is None or kd is None:

@@ -12,7 +12,7 @@ import logging
 
 import mujoco
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import OptionError
 from lemo_phys.physics.humanoid import Humanoid
 from lemo_phys.physics import CONCAVITY_THRESHOLD
 from lemo_phys.physics.scene import ConvexScene, add_scene
@@ -45,11 +45,11 @@ def build_world(
         integrator: MuJoCo integrator name (``euler``, ``implicit``, ``implicitfast``, ``RK4``).
     """
     if not timestep > 0:
-        raise InputError(f"timestep must be > 0 s, got {timestep}")
+        raise OptionError(f"timestep must be > 0 s, got {timestep}")
     names = {"euler": mujoco.mjtIntegrator.mjINT_EULER, "implicit": mujoco.mjtIntegrator.mjINT_IMPLICIT,
              "implicitfast": mujoco.mjtIntegrator.mjINT_IMPLICITFAST, "rk4": mujoco.mjtIntegrator.mjINT_RK4}
     if integrator.lower() not in names:
-        raise InputError(f"unknown integrator {integrator!r}; use one of {sorted(names)}")
+        raise OptionError(f"unknown integrator {integrator!r}; use one of {sorted(names)}")
     spec = humanoid.spec.copy() if humanoid is not None else mujoco.MjSpec()
     spec.modelname = "lemo_world"
     spec.option.timestep = timestep
@@ -162,7 +162,7 @@ def standing_lift(humanoid: Humanoid) -> float:
     mujoco.mj_kinematics(model, data)
     soles = [i for i in range(model.nsite) if model.site(i).name.startswith("contact/")]
     if not soles:
-        raise InputError("the humanoid has no contact/ sole sites; cannot stand it on the floor")
+        raise ValueError("the humanoid has no contact/ sole sites; cannot stand it on the floor")
     return float(-min(data.site_xpos[i][2] for i in soles))
 
 
@@ -296,7 +296,7 @@ def export_mjcf(
     from lemo_phys.utils.atomic import write_npz, write_text
 
     if keyframes not in KEYFRAME_MODES:
-        raise InputError(f"keyframes must be one of {', '.join(KEYFRAME_MODES)}, got {keyframes!r}")
+        raise OptionError(f"keyframes must be one of {', '.join(KEYFRAME_MODES)}, got {keyframes!r}")
     motion = check_metres(read_amass(motion_path), str(motion_path))
     kwargs = {} if model_path is None else {"model_path": model_path}
     body = load_body_model(motion.body_model, **kwargs)

@@ -34,7 +34,6 @@ import torch
 import torch.nn.functional as F
 
 from lemo_phys.body.markers import FOOT_CONTACT_MARKERS, SSM2_67, SSM2_81
-from lemo_phys.errors import InputError
 
 FPS = 30.0
 WINDOW = 120
@@ -55,7 +54,7 @@ def _check(markers: torch.Tensor, n: int) -> torch.Tensor:
     if markers.ndim == 3:
         markers = markers[None]
     if markers.ndim != 4 or markers.shape[-2:] != (n, 3):
-        raise InputError(f"markers must be (B, T, {n}, 3) or (T, {n}, 3), got {tuple(markers.shape)}")
+        raise ValueError(f"markers must be (B, T, {n}, 3) or (T, {n}, 3), got {tuple(markers.shape)}")
     return markers
 
 

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from lemo_phys.body.markers import SSM2_81
-from lemo_phys.errors import InputError, InputFileError
+from lemo_phys.errors import InputFileError
 from lemo_phys.io.amass import read_amass
 from lemo_phys.mocap.ingest import read_manifest
 
@@ -90,7 +90,7 @@ class WindowSampler:
             (c, s) for c, m in enumerate(clips.markers) for s in range(0, len(m) - self.need + 1, stride)
         ]
         if not self.index:
-            raise InputError(f"no clip is long enough for {self.need}-frame windows")
+            raise InputFileError(f"no clip is long enough for {self.need}-frame windows")
         self.rng = np.random.default_rng(seed)
         self.p = None
         if balance_sources and clips.sources:

@@ -50,7 +50,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from lemo_phys.body.markers import SSM2_67, SSM2_81
-from lemo_phys.errors import InputError, InputFileError, MissingModelFilesError
+from lemo_phys.errors import InputFileError, MissingModelFilesError
 from lemo_phys.priors.smoothness import init_leaky
 from lemo_phys.priors.canonical import FOOT_IDX_67, N_LOCAL_BODY, NormStats, to_global, to_local
 from lemo_phys.paths import PRIORS_DIR
@@ -392,12 +392,12 @@ class MotionInfiller:
         if m.ndim != 3 or m.shape[1:] != (67, 3) or vis.shape != m.shape[:2]:
             raise ValueError(f"markers67 must be (T, 67, 3) with visible (T, 67), got {m.shape}, {vis.shape}")
         if m.shape[0] < 16:
-            raise InputError(f"infiller needs at least 16 frames, got {m.shape[0]}")
+            raise InputFileError(f"infiller needs at least 16 frames, got {m.shape[0]}")
         if contacts is not None and np.shape(contacts) != (m.shape[0], 4):
             raise ValueError(f"contacts must be (T, 4) = ({m.shape[0]}, 4), got {np.shape(contacts)}")
         vis = vis & np.isfinite(m).all(-1)
         if not vis.any(0).any():
-            raise InputError("no marker is visible: the infiller needs some observed markers")
+            raise InputFileError("no marker is visible: the infiller needs some observed markers")
         m = np.where(vis[..., None], m, 0.0).astype(np.float32)
         return build_input(m[None], vis[None], None if contacts is None else np.asarray(contacts, np.float32)[None],
                            self.stats, self.visibility_channel, self.contact_rows)

@@ -26,7 +26,6 @@ import torch
 from lemo_phys.body.markers import FOOT_CONTACT_MARKERS
 from lemo_phys.body.model import BodyModel, BodyParams
 from lemo_phys.body.rotations import matrix_to_axis_angle
-from lemo_phys.errors import InputError
 
 _TORSO = ("C7", "CLAV", "STRN", "T8", "T10", "LFWT", "RFWT", "LBWT", "RBWT", "LSHO", "RSHO", "LBAK", "RBAK")
 
@@ -69,7 +68,7 @@ def fit_body_to_markers(
     if tgt.ndim != 3 or tgt.shape[1] != len(marker_names) or tgt.shape[2] != 3:
         raise ValueError(f"targets must be (T, {len(marker_names)}, 3), got {tuple(tgt.shape)}")
     if not torch.isfinite(tgt).all():
-        raise InputError("targets contain NaN or infinite values; infill them first")
+        raise ValueError("targets contain NaN or infinite values; infill them first")
     T = tgt.shape[0]
     betas_t = torch.as_tensor(np.asarray(betas), dtype=torch.float32).reshape(1, -1)
     names = list(marker_names)

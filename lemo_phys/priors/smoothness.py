@@ -27,7 +27,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from lemo_phys.body.markers import SSM2_81
-from lemo_phys.errors import InputError, InputFileError, MissingModelFilesError
+from lemo_phys.errors import InputFileError, MissingModelFilesError
 from lemo_phys.priors.canonical import NormStats, smooth_features
 from lemo_phys.paths import PRIORS_DIR
 
@@ -85,7 +85,7 @@ class SmoothnessAE(nn.Module):
     @staticmethod
     def pad(x: torch.Tensor) -> torch.Tensor:
         if x.shape[-1] <= PAD_T:
-            raise InputError(f"smoothness prior needs at least {PAD_T + 2} frames, got {x.shape[-1] + 1}")
+            raise ValueError(f"smoothness prior needs at least {PAD_T + 2} frames, got {x.shape[-1] + 1}")
         return F.pad(x, (PAD_T, PAD_T, PAD_M, PAD_M), mode="reflect")
 
     def encode_padded(self, x: torch.Tensor) -> torch.Tensor:

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lemo_phys.errors import ConfigError, InputError, InputFileError, MissingModelFilesError
+from lemo_phys.errors import ConfigError, InputFileError, MissingModelFilesError
 from lemo_phys.paths import PRIORS_DIR
 from lemo_phys.utils.atomic import write_npz
 
@@ -89,7 +89,7 @@ def cluster_start_poses(
     from lemo_phys.priors.pose_prior import _kmeans_init
 
     if len(poses) < k:
-        raise InputError(f"need at least {k} poses to build {k} start poses, got {len(poses)}")
+        raise InputFileError(f"need at least {k} poses to build {k} start poses, got {len(poses)}")
     idx = [joint_names.index(n) for n in CLUSTER_JOINTS]
     feats = poses[:, idx].reshape(len(poses), -1)
     centres = _kmeans_init(feats, k, iters, np.random.default_rng(seed))

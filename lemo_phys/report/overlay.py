@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from lemo_phys.body.model import CANONICAL_PARENTS, BodyModel
-from lemo_phys.errors import InputError, InputFileError
+from lemo_phys.errors import InputFileError
 from lemo_phys.utils.atomic import write_bytes
 
 #: BGR colour per stage row
@@ -111,5 +111,5 @@ def overlay_sheet_png(
     sheet = np.concatenate(rows, axis=0)
     ok, buf = cv2.imencode(".png", sheet)
     if not ok:  # pragma: no cover - cv2 failure
-        raise InputError(f"could not encode {out_png}")
+        raise RuntimeError(f"could not encode {out_png}")
     return write_bytes(out_png, buf.tobytes())

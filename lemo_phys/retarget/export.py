@@ -31,7 +31,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from lemo_phys.errors import InputError, InputFileError, OptionError
+from lemo_phys.errors import InputFileError, OptionError
 from lemo_phys.utils.atomic import write_bytes, write_json, write_npz, write_text
 
 CONVENTIONS = {
@@ -180,7 +180,7 @@ def resample_times(n_frames: int, fps_in: float, fps_out: float) -> np.ndarray:
     if not (np.isfinite(fps_out) and fps_out > 0):
         raise OptionError(f"--fps must be a positive frame rate, got {fps_out}")
     if n_frames < 1:
-        raise InputError("cannot resample a motion with no frames")
+        raise InputFileError("cannot resample a motion with no frames")
     duration = (n_frames - 1) / fps_in
     n = int(np.floor(duration * fps_out + 1e-6)) + 1
     return np.minimum(np.arange(n) * (fps_in / fps_out), n_frames - 1)

@@ -23,7 +23,6 @@ import numpy as np
 from tqdm import tqdm
 
 from lemo_phys.body.rotations import log_so3
-from lemo_phys.errors import InputError
 
 log = logging.getLogger(__name__)
 
@@ -206,7 +205,7 @@ class Retargeter:
         robot_geoms: np.ndarray | None = None,
     ) -> None:
         if fps <= 0:
-            raise InputError(f"frame rate must be > 0, got {fps}")
+            raise ValueError(f"frame rate must be > 0, got {fps}")
         import copy
 
         model = copy.deepcopy(model)
@@ -347,7 +346,8 @@ def _gaussian_kernel(sigma: float) -> np.ndarray:
 
 
 def smooth_series(x: np.ndarray, sigma: float) -> np.ndarray:
-    """Gaussian low-pass of ``x (T, D)`` along time, edges padded by reflection."""
+    """Gaussian low-pass of ``x (T, D)`` along time (``sigma`` in frames); the edges are padded by
+    repeating the first and last frame (``np.pad`` mode ``"edge"``), so the ends are not pulled toward zero."""
     if sigma <= 0 or len(x) < 3:
         return x.copy()
     k = _gaussian_kernel(sigma)

@@ -20,7 +20,7 @@ import mujoco
 import numpy as np
 
 from lemo_phys.body.model import CANONICAL_JOINTS
-from lemo_phys.errors import InputError
+from lemo_phys.errors import ConfigError, InputFileError
 from lemo_phys.io.amass import AmassMotion
 from lemo_phys.retarget.contacts import ContactConfig, FootTargets, contact_runs, flat_surface, plant_feet
 from lemo_phys.retarget.ik import IKConfig, Retargeter, Targets, initial_qpos, qvel_from_qpos, smooth_qpos, smooth_series
@@ -145,10 +145,10 @@ def _orientation_targets(robot: Robot, joints: np.ndarray) -> tuple[np.ndarray, 
         if f.orientation <= 0:
             continue
         if f.human not in ORIENTATION_RULES:
-            raise InputError(f"{robot.config.source}: frames.{f.key}: orientation targets are supported for {sorted(ORIENTATION_RULES)}, not {f.human!r}")
+            raise ConfigError(f"{robot.config.source}: frames.{f.key}: orientation targets are supported for {sorted(ORIENTATION_RULES)}, not {f.human!r}")
         (lft, rgt), (a, b) = ORIENTATION_RULES[f.human]
         if lft not in by_human or rgt not in by_human:
-            raise InputError(f"{robot.config.source}: frames.{f.key}: orientation needs frames mapping {lft!r} and {rgt!r}")
+            raise ConfigError(f"{robot.config.source}: frames.{f.key}: orientation needs frames mapping {lft!r} and {rgt!r}")
         R_human = frame_from_axes(joints[:, J[lft]] - joints[:, J[rgt]], joints[:, J[b]] - joints[:, J[a]])
         R_rest = frame_from_axes(rest[by_human[lft]] - rest[by_human[rgt]], np.array([0.0, 0.0, 1.0]))
         R_site = data.site(f.site).xmat.reshape(3, 3)
@@ -230,7 +230,7 @@ def retarget_motion(
     if frames is not None:
         joints, contacts = joints[frames], contacts[frames]
     if len(joints) < 2:
-        raise InputError(f"motion has {len(joints)} frame(s); retargeting needs at least 2")
+        raise InputFileError(f"motion has {len(joints)} frame(s); retargeting needs at least 2")
     if world is None:
         world = build_world(robot, scene)
     t1 = time.perf_counter()

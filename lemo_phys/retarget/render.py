@@ -91,7 +91,7 @@ def video_encoder(prefer: str = "auto") -> VideoEncoder:
     if prefer in ("auto", "h264") and _ffmpeg_h264() is not None:
         return H264
     if prefer == "h264":
-        raise InputError("H.264 needs imageio-ffmpeg's ffmpeg with libx264: pip install imageio-ffmpeg")
+        raise OptionError("H.264 needs imageio-ffmpeg's ffmpeg with libx264: pip install imageio-ffmpeg")
     for enc in (VP9, VP8):
         if prefer in ("auto", enc.codec[:3].lower()) and _opencv_ok(enc.codec):
             return enc
@@ -105,7 +105,7 @@ class VideoWriter:
         self.path, self.encoder, self.size = Path(path), encoder, size
         w, h = size
         if w % 2 or h % 2:
-            raise InputError(f"video frames must have even width and height for yuv420p, got {w}x{h}")
+            raise OptionError(f"video frames must have even width and height for yuv420p, got {w}x{h}")
         if encoder.backend == "ffmpeg":
             import imageio_ffmpeg
 

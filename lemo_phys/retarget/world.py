@@ -17,7 +17,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputFileError
 from lemo_phys.physics import CONCAVITY_THRESHOLD
 from lemo_phys.retarget.robots import Robot
 
@@ -196,7 +196,7 @@ def build_world(robot: Robot, scene_path: str | Path | None = None, floor_z: flo
     try:
         model = spec.compile()
     except Exception as exc:
-        raise InputError(f"cannot compile the robot-in-scene model ({exc})") from None
+        raise InputFileError(f"cannot compile the robot-in-scene model ({exc})") from None
     robot_geoms, scene_geoms = [], []
     for g in range(model.ngeom):
         if model.geom_contype[g] == 0 and model.geom_conaffinity[g] == 0:

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from lemo_phys.errors import InputError
 from lemo_phys.paths import PACKAGE_DATA_DIR
 from lemo_phys.scene.mesh import SceneMesh, concatenate, load_scene_mesh
 from lemo_phys.scene.scene import Scene, SceneObject, SeatRegion, estimate_seat, load_scene, open_scene
@@ -28,10 +27,11 @@ DEMO_SCENE_PLY: Path = PACKAGE_DATA_DIR / "scenes" / "demo_room.ply"
 def load_demo_scene() -> Scene:
     """The demo living room (AWS small house crop: sofa, coffee table, chairs, floor).
 
-    Needs no external data. Raises InputError if the packaged files are missing.
+    Needs no external data. Raises :class:`FileNotFoundError` (a broken installation) if the
+    packaged files are missing.
     """
     if not DEMO_SCENE_PLY.is_file():
-        raise InputError(
+        raise FileNotFoundError(
             f"{DEMO_SCENE_PLY}: demo scene is missing from the installation; "
             "rebuild it with scripts/build_demo_scene.py"
         )

@@ -18,7 +18,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import OptionError
 from lemo_phys.scene.mesh import SceneMesh, concatenate
 
 log = logging.getLogger(__name__)
@@ -32,7 +32,7 @@ def crop_mesh(mesh: SceneMesh, box_min: np.ndarray, box_max: np.ndarray) -> Scen
     box_min = np.asarray(box_min, dtype=np.float64).reshape(3)
     box_max = np.asarray(box_max, dtype=np.float64).reshape(3)
     if np.isnan(box_min).any() or np.isnan(box_max).any() or (box_min >= box_max).any():
-        raise InputError(f"{mesh.source}: crop box must have min < max on every axis, got {box_min} .. {box_max}")
+        raise OptionError(f"{mesh.source}: crop box must have min < max on every axis, got {box_min} .. {box_max}")
     parts: list[SceneMesh] = []
     for label_id, name in enumerate(mesh.labels):
         faces = mesh.faces[mesh.face_labels == label_id]
@@ -56,7 +56,7 @@ def crop_mesh(mesh: SceneMesh, box_min: np.ndarray, box_max: np.ndarray) -> Scen
         if n_cut:
             log.debug("%s: cut %d part(s) of %r at the crop box", mesh.source, n_cut, name)
     if not parts:
-        raise InputError(f"{mesh.source}: the crop box {box_min} .. {box_max} contains no geometry")
+        raise OptionError(f"{mesh.source}: the crop box {box_min} .. {box_max} contains no geometry")
     out = concatenate(parts, source=mesh.source)
     order = [x for x in mesh.labels if x in out.labels]
     return out.select(order)

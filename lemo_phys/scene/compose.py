@@ -35,7 +35,7 @@ from typing import Literal
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputFileError, OptionError
 from lemo_phys.scene.mesh import SceneMesh, concatenate, load_scene_mesh
 from lemo_phys.scene.primitives import floor_slab
 from lemo_phys.scene.scene import Scene, object_metadata
@@ -68,7 +68,7 @@ def pose_matrix(pose: Sequence[float]) -> np.ndarray:
     """4x4 parent_from_child of an SDF pose (x y z roll pitch yaw; m, rad)."""
     values = np.asarray(pose, dtype=np.float64)
     if values.shape != (6,) or not np.isfinite(values).all():
-        raise InputError(f"an SDF pose needs 6 finite numbers, got {pose}")
+        raise InputFileError(f"an SDF pose needs 6 finite numbers, got {pose}")
     out = np.eye(4)
     out[:3, :3] = Rotation.from_euler("xyz", values[3:]).as_matrix()
     out[:3, 3] = values[:3]
@@ -79,7 +79,7 @@ def _parse_xml(path: Path) -> ET.Element:
     try:
         return ET.parse(path).getroot()
     except (ET.ParseError, OSError) as exc:
-        raise InputError(f"{path}: cannot parse XML ({exc})") from exc
+        raise InputFileError(f"{path}: cannot parse XML ({exc})") from exc
 
 
 def _numbers(elem: ET.Element | None, n: int, where: str, default: Sequence[float]) -> np.ndarray:
@@ -88,9 +88,9 @@ def _numbers(elem: ET.Element | None, n: int, where: str, default: Sequence[floa
     try:
         values = np.array([float(x) for x in elem.text.split()])
     except ValueError as exc:
-        raise InputError(f"{where}: <{elem.tag}> must hold {n} numbers, got {elem.text.strip()!r}") from exc
+        raise InputFileError(f"{where}: <{elem.tag}> must hold {n} numbers, got {elem.text.strip()!r}") from exc
     if values.shape != (n,):
-        raise InputError(f"{where}: <{elem.tag}> must hold {n} numbers, got {elem.text.strip()!r}")
+        raise InputFileError(f"{where}: <{elem.tag}> must hold {n} numbers, got {elem.text.strip()!r}")
     return values
 
 
@@ -99,7 +99,7 @@ def _pose(elem: ET.Element | None, where: str) -> np.ndarray:
     if elem is not None:
         frame = elem.get("relative_to") or elem.get("frame")
         if frame:
-            raise InputError(f"{where}: <pose> relative to frame {frame!r} is not supported (only the parent frame)")
+            raise InputFileError(f"{where}: <pose> relative to frame {frame!r} is not supported (only the parent frame)")
     return pose_matrix(_numbers(elem, 6, where, [0.0] * 6))
 
 
@@ -146,18 +146,23 @@ def _resolve_uri(uri: str, models_dir: Path, where: str) -> Path:
     else:
         path = Path(where).parent / uri
     if not path.is_file():
-        raise InputError(f"{where}: mesh {uri!r} not found (looked for {path})")
+        raise InputFileError(f"{where}: mesh {uri!r} not found (looked for {path})")
     return path
+
+
+def _top_element(path: Path, tag: str, what: str) -> ET.Element:
+    """The ``<tag>`` element under the root of the XML file ``path`` (InputFileError if absent)."""
+    if not path.is_file():
+        raise InputFileError(f"{path}: no such {what}")
+    element = _parse_xml(path).find(tag)
+    if element is None:
+        raise InputFileError(f"{path}: no <{tag}> element")
+    return element
 
 
 def parse_model_sdf(model_sdf: Path, models_dir: Path, kind: MeshKind = "collision") -> list[ModelMesh]:
     """The ``kind`` meshes of a Gazebo ``model.sdf`` with their scales and poses."""
-    if not model_sdf.is_file():
-        raise InputError(f"{model_sdf}: no such model.sdf")
-    root = _parse_xml(model_sdf)
-    model = root.find("model")
-    if model is None:
-        raise InputError(f"{model_sdf}: no <model> element")
+    model = _top_element(model_sdf, "model", "model.sdf")
     where = str(model_sdf)
     model_pose = _pose(model.find("pose"), where)
     out: list[ModelMesh] = []
@@ -170,7 +175,7 @@ def parse_model_sdf(model_sdf: Path, models_dir: Path, kind: MeshKind = "collisi
             if mesh is not None:
                 uri = mesh.findtext("uri")
                 if not uri:
-                    raise InputError(f"{model_sdf}: <{kind}> mesh has no <uri>")
+                    raise InputFileError(f"{model_sdf}: <{kind}> mesh has no <uri>")
                 scale = _numbers(mesh.find("scale"), 3, where, [1.0, 1.0, 1.0])
                 path = _resolve_uri(uri.strip(), models_dir, where)
                 out.append(ModelMesh(model_from_geom @ np.diag([*scale, 1.0]), path=path))
@@ -181,7 +186,7 @@ def parse_model_sdf(model_sdf: Path, models_dir: Path, kind: MeshKind = "collisi
                 continue
             out.append(ModelMesh(model_from_geom, primitive=primitive))
     if not out:
-        raise InputError(f"{model_sdf}: model has no <{kind}> mesh")
+        raise InputFileError(f"{model_sdf}: model has no <{kind}> mesh")
     return out
 
 
@@ -206,18 +211,13 @@ def _sdf_primitive(geometry: ET.Element | None, where: str) -> SceneMesh | None:
     else:
         return None
     if solid.is_empty():
-        raise InputError(f"{where}: degenerate primitive geometry")
+        raise InputFileError(f"{where}: degenerate primitive geometry")
     return solid_to_mesh(solid, "primitive")
 
 
 def parse_world(world_file: Path) -> list[WorldInstance]:
     """Model instances of a Gazebo world: ``<model><include>`` and plain ``<include>`` forms."""
-    if not world_file.is_file():
-        raise InputError(f"{world_file}: no such world file")
-    root = _parse_xml(world_file)
-    world = root.find("world")
-    if world is None:
-        raise InputError(f"{world_file}: no <world> element")
+    world = _top_element(world_file, "world", "world file")
     where = str(world_file)
     out: list[WorldInstance] = []
     for elem in world:
@@ -237,11 +237,11 @@ def parse_world(world_file: Path) -> list[WorldInstance]:
         else:
             continue
         if not uri or not uri.strip().startswith("model://"):
-            raise InputError(f"{world_file}: include {name!r} needs a model:// <uri>")
+            raise InputFileError(f"{world_file}: include {name!r} needs a model:// <uri>")
         model = uri.strip()[len("model://") :].strip("/")
         out.append(WorldInstance(name or model, model, pose))
     if not out:
-        raise InputError(f"{world_file}: the world includes no models")
+        raise InputFileError(f"{world_file}: the world includes no models")
     return out
 
 
@@ -260,16 +260,16 @@ def _region_box(rooms: None | str | Sequence[str] | Sequence[float]) -> tuple[np
     if all(isinstance(r, str) for r in rooms):
         unknown = [r for r in rooms if r not in AWS_ROOMS]
         if unknown:
-            raise InputError(f"unknown small-house room(s) {unknown}; known: {sorted(AWS_ROOMS)}")
+            raise OptionError(f"unknown small-house room(s) {unknown}; known: {sorted(AWS_ROOMS)}")
         rects = np.array([AWS_ROOMS[r] for r in rooms])
         rect = np.array([rects[:, 0].min(), rects[:, 1].min(), rects[:, 2].max(), rects[:, 3].max()])
     else:
         try:
             rect = np.asarray(rooms, dtype=np.float64)
         except (TypeError, ValueError) as exc:
-            raise InputError(f"rooms must be None, room name(s) or (xmin, ymin, xmax, ymax), got {rooms}") from exc
+            raise OptionError(f"rooms must be None, room name(s) or (xmin, ymin, xmax, ymax), got {rooms}") from exc
         if rect.shape != (4,) or not (rect[2] > rect[0] and rect[3] > rect[1]):
-            raise InputError(f"rooms box must be (xmin, ymin, xmax, ymax) with min < max, got {rooms}")
+            raise OptionError(f"rooms box must be (xmin, ymin, xmax, ymax) with min < max, got {rooms}")
     return np.array([rect[0], rect[1], -np.inf]), np.array([rect[2], rect[3], np.inf])
 
 
@@ -321,7 +321,7 @@ def load_aws_small_house(
         models[inst.name] = short
         yaws[inst.name] = inst.yaw
     if not parts:
-        raise InputError(f"{world_file}: nothing left after excluding {sorted(excluded)}")
+        raise OptionError(f"{world_file}: nothing left after excluding {sorted(excluded)}")
     mesh = concatenate(parts, source=str(world_file))
     if box is not None:
         from lemo_phys.scene.clip import crop_mesh
@@ -350,7 +350,7 @@ def _thicken_floors(mesh: SceneMesh, models: dict[str, str], thickness: float) -
     from lemo_phys.scene.scene import category_of
 
     if not np.isfinite(thickness) or thickness <= 0:
-        raise InputError(f"floor_thickness must be a positive length in metres, got {thickness}")
+        raise OptionError(f"floor_thickness must be a positive length in metres, got {thickness}")
     parts = []
     for label in mesh.labels:
         part = mesh.select([label])
@@ -379,7 +379,7 @@ def _polyhaven_file(root: Path, name: str) -> Path:
         path = root / candidate
         if path.is_file():
             return path
-    raise InputError(f"{root}: no glTF for Poly Haven asset {name!r} (looked for {name}_1k.gltf, {name}.gltf, .glb)")
+    raise InputFileError(f"{root}: no glTF for Poly Haven asset {name!r} (looked for {name}_1k.gltf, {name}.gltf, .glb)")
 
 
 def load_polyhaven(
@@ -406,9 +406,9 @@ def load_polyhaven(
     """
     root = Path(root)
     if len(names) != len(placements):
-        raise InputError(f"load_polyhaven: {len(names)} names but {len(placements)} placements")
+        raise OptionError(f"load_polyhaven: {len(names)} names but {len(placements)} placements")
     if not names:
-        raise InputError("load_polyhaven: no assets given")
+        raise OptionError("load_polyhaven: no assets given")
     parts: list[SceneMesh] = []
     yaws: dict[str, float] = {}
     models: dict[str, str] = {}
@@ -416,7 +416,7 @@ def load_polyhaven(
     for asset, place in zip(names, placements):
         values = np.asarray(place, dtype=np.float64)
         if values.shape not in ((2,), (3,)) or not np.isfinite(values).all():
-            raise InputError(f"load_polyhaven: placement of {asset!r} must be (x, y) or (x, y, yaw), got {place}")
+            raise OptionError(f"load_polyhaven: placement of {asset!r} must be (x, y) or (x, y, yaw), got {place}")
         x, y = values[:2]
         yaw = float(values[2]) if len(values) == 3 else 0.0
         count = seen.get(asset, 0)

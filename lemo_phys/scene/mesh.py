@@ -30,7 +30,7 @@ from typing import Literal
 
 import numpy as np
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputFileError, OptionError
 from lemo_phys.utils.atomic import write_bytes
 
 log = logging.getLogger(__name__)
@@ -106,15 +106,15 @@ class SceneMesh:
         return self.vertices[self.faces]
 
     def label_id(self, label: str | int) -> int:
-        """The integer id of ``label`` (a name or an id); InputError if unknown."""
+        """The integer id of ``label`` (a name or an id); :class:`OptionError` if unknown."""
         if isinstance(label, (int, np.integer)):
             if not 0 <= int(label) < len(self.labels):
-                raise InputError(f"{self.source}: label id {label} out of range 0..{len(self.labels) - 1}")
+                raise OptionError(f"{self.source}: label id {label} out of range 0..{len(self.labels) - 1}")
             return int(label)
         try:
             return self.labels.index(label)
         except ValueError:
-            raise InputError(
+            raise OptionError(
                 f"{self.source}: unknown object label {label!r}; labels are {list(self.labels)}"
             ) from None
 
@@ -154,7 +154,7 @@ class SceneMesh:
         """
         ids = sorted({self.label_id(x) for x in labels})
         if not ids:
-            raise InputError(f"{self.source}: select() needs at least one label")
+            raise OptionError(f"{self.source}: select() needs at least one label")
         keep = np.isin(self.face_labels, ids)
         remap = np.full(len(self.labels), -1, dtype=np.int64)
         remap[ids] = np.arange(len(ids))
@@ -175,7 +175,7 @@ class SceneMesh:
         """
         transform = np.asarray(transform, dtype=np.float64)
         if transform.shape != (4, 4):
-            raise InputError(f"{self.source}: transform must be 4x4, got {transform.shape}")
+            raise ValueError(f"{self.source}: transform must be 4x4, got {transform.shape}")
         verts = self.vertices @ transform[:3, :3].T + transform[:3, 3]
         faces = self.faces[:, ::-1] if np.linalg.det(transform[:3, :3]) < 0 else self.faces
         return SceneMesh(verts, faces.copy(), self.face_labels.copy(), self.labels, self.vertex_colors, self.source)
@@ -189,43 +189,47 @@ class SceneMesh:
 
 # ---------------------------------------------------------------------- validation
 def validate_mesh(mesh: SceneMesh) -> None:
-    """Raise InputError (naming ``mesh.source``) unless the arrays form a valid mesh."""
+    """Raise unless the arrays form a valid mesh; the message names ``mesh.source``.
+
+    :class:`InputFileError` for bad content (empty, NaN vertices, face indices or labels out
+    of range), :class:`ValueError` for arrays of the wrong shape (a programming error).
+    """
     where = mesh.source
     v, f, fl = mesh.vertices, mesh.faces, mesh.face_labels
     if v.ndim != 2 or v.shape[1] != 3:
-        raise InputError(f"{where}: vertices must have shape (V, 3), got {v.shape}")
+        raise ValueError(f"{where}: vertices must have shape (V, 3), got {v.shape}")
     if f.ndim != 2 or f.shape[1] != 3:
-        raise InputError(f"{where}: faces must have shape (F, 3), got {f.shape}")
+        raise ValueError(f"{where}: faces must have shape (F, 3), got {f.shape}")
     if f.shape[0] == 0 or v.shape[0] == 0:
-        raise InputError(f"{where}: the mesh is empty ({v.shape[0]} vertices, {f.shape[0]} faces)")
+        raise InputFileError(f"{where}: the mesh is empty ({v.shape[0]} vertices, {f.shape[0]} faces)")
     bad_v = ~np.isfinite(v).all(axis=1)
     if bad_v.any():
-        raise InputError(
+        raise InputFileError(
             f"{where}: {int(bad_v.sum())} vertices are NaN or infinite (first at index {int(np.argmax(bad_v))})"
         )
     if f.min() < 0 or f.max() >= v.shape[0]:
         bad = int(np.argmax((f < 0).any(axis=1) | (f >= v.shape[0]).any(axis=1)))
-        raise InputError(
+        raise InputFileError(
             f"{where}: face {bad} references vertex {f[bad].tolist()} but there are only {v.shape[0]} vertices"
         )
     if fl.shape != (f.shape[0],):
-        raise InputError(f"{where}: face_labels must have shape ({f.shape[0]},), got {fl.shape}")
+        raise ValueError(f"{where}: face_labels must have shape ({f.shape[0]},), got {fl.shape}")
     if len(mesh.labels) == 0:
-        raise InputError(f"{where}: a mesh needs at least one label")
+        raise InputFileError(f"{where}: a mesh needs at least one label")
     if fl.min() < 0 or fl.max() >= len(mesh.labels):
-        raise InputError(f"{where}: face label {int(fl.max())} out of range for {len(mesh.labels)} labels")
+        raise InputFileError(f"{where}: face label {int(fl.max())} out of range for {len(mesh.labels)} labels")
     if any("\n" in x or "\r" in x for x in mesh.labels):
-        raise InputError(f"{where}: labels must not contain line breaks")
+        raise InputFileError(f"{where}: labels must not contain line breaks")
     if mesh.vertex_colors is not None and mesh.vertex_colors.shape != (v.shape[0], 4):
-        raise InputError(f"{where}: vertex_colors must have shape ({v.shape[0]}, 4), got {mesh.vertex_colors.shape}")
+        raise ValueError(f"{where}: vertex_colors must have shape ({v.shape[0]}, 4), got {mesh.vertex_colors.shape}")
 
 
 def _as_rgba(colors: np.ndarray, where: str) -> np.ndarray:
     if colors.ndim != 2 or colors.shape[1] not in (3, 4):
-        raise InputError(f"{where}: vertex colours must have shape (V, 3) or (V, 4), got {colors.shape}")
+        raise InputFileError(f"{where}: vertex colours must have shape (V, 3) or (V, 4), got {colors.shape}")
     if np.issubdtype(colors.dtype, np.floating):
         if not np.isfinite(colors).all():
-            raise InputError(f"{where}: vertex colours contain NaN")
+            raise InputFileError(f"{where}: vertex colours contain NaN")
         colors = np.clip(np.round(colors * 255.0 if colors.max() <= 1.0 else colors), 0, 255)
     colors = colors.astype(np.uint8)
     if colors.shape[1] == 3:
@@ -259,7 +263,7 @@ def concatenate(meshes: Sequence[SceneMesh], source: str = "<concatenated>") -> 
     Vertex colours are kept if any input has them (others get grey 200).
     """
     if not meshes:
-        raise InputError("concatenate() needs at least one mesh")
+        raise ValueError("concatenate() needs at least one mesh")
     names: list[str] = []
     index: dict[str, int] = {}
     verts, faces, flabels, colors = [], [], [], []
@@ -334,7 +338,7 @@ def _read_ply_header(path: Path) -> list[str]:
             lines.append(line)
             if line == "end_header":
                 return lines
-    raise InputError(f"{path}: not a PLY file (no 'end_header' line)")
+    raise InputFileError(f"{path}: not a PLY file (no 'end_header' line)")
 
 
 # ---------------------------------------------------------------------- loading
@@ -359,17 +363,18 @@ def load_scene_mesh(
     A mesh larger than 50 m logs a warning naming the likely scale.
 
     Raises:
-        InputError: missing, unreadable, corrupt or empty file; NaN vertices; face
+        InputFileError: missing, unreadable, corrupt or empty file; NaN vertices; face
             indices out of range; unknown format. The message names the file.
+        OptionError: ``scale`` not a positive number, ``up`` not 'auto', 'z' or 'y'.
     """
     path = Path(path)
     if not path.is_file():
-        raise InputError(f"{path}: no such mesh file")
+        raise InputFileError(f"{path}: no such mesh file")
     suffix = path.suffix.lower()
     if suffix not in MESH_SUFFIXES:
-        raise InputError(f"{path}: unsupported mesh format {suffix!r}; expected one of {', '.join(MESH_SUFFIXES)}")
+        raise InputFileError(f"{path}: unsupported mesh format {suffix!r}; expected one of {', '.join(MESH_SUFFIXES)}")
     if not np.isfinite(scale) or scale <= 0:
-        raise InputError(f"{path}: scale must be a positive number, got {scale}")
+        raise OptionError(f"{path}: scale must be a positive number, got {scale}")
 
     unit_m = 1.0
     if suffix == ".ply":
@@ -390,7 +395,7 @@ def load_scene_mesh(
     elif up in ("z", "y"):
         up_resolved = up
     else:
-        raise InputError(f"{path}: up must be 'auto', 'z' or 'y', got {up!r}")
+        raise OptionError(f"{path}: up must be 'auto', 'z' or 'y', got {up!r}")
 
     world_from_source = np.eye(4)
     world_from_source[:3, :3] = unit_m * scale * (Y_UP_TO_Z_UP if up_resolved == "y" else np.eye(3))
@@ -425,24 +430,24 @@ def _load_ply(path: Path) -> SceneMesh:
             try:
                 labels = tuple(json.loads(line[len(f"comment {_PLY_LABEL_COMMENT} ") :]))
             except json.JSONDecodeError as exc:
-                raise InputError(f"{path}: corrupt '{_PLY_LABEL_COMMENT}' header comment: {exc}") from exc
+                raise InputFileError(f"{path}: corrupt '{_PLY_LABEL_COMMENT}' header comment: {exc}") from exc
     declared = _ply_declared_counts(header)
     try:
         tm = trimesh.load(path, file_type="ply", process=False, force="mesh")
     except Exception as exc:  # trimesh raises many types for corrupt files
-        raise InputError(f"{path}: cannot read PLY ({type(exc).__name__}: {exc})") from exc
+        raise InputFileError(f"{path}: cannot read PLY ({type(exc).__name__}: {exc})") from exc
     if not isinstance(tm, trimesh.Trimesh) or len(tm.faces) == 0:
-        raise InputError(f"{path}: the PLY has no triangle faces (a point cloud is not a scene mesh)")
+        raise InputFileError(f"{path}: the PLY has no triangle faces (a point cloud is not a scene mesh)")
     if labels is not None and declared.get("face", len(tm.faces)) != len(tm.faces):
         # our own files hold triangles only; other PLYs may have polygons that trimesh splits
-        raise InputError(f"{path}: header declares {declared['face']} faces but {len(tm.faces)} were read")
+        raise InputFileError(f"{path}: header declares {declared['face']} faces but {len(tm.faces)} were read")
     raw = tm.metadata.get("_ply_raw", {})
     face_labels = np.zeros(len(tm.faces), np.int64)
     if labels is not None:
         try:
             face_labels = np.asarray(raw["face"]["data"]["label"], dtype=np.int64).reshape(-1)
         except (KeyError, ValueError, TypeError) as exc:
-            raise InputError(f"{path}: header names labels but the faces have no 'label' property") from exc
+            raise InputFileError(f"{path}: header names labels but the faces have no 'label' property") from exc
     else:
         labels = (path.stem,)
     colors = None
@@ -470,7 +475,7 @@ def _load_scene_graph(path: Path) -> SceneMesh:
     try:
         scene = trimesh.load(path, force="scene", process=False)
     except Exception as exc:  # trimesh/pycollada raise many types for corrupt files
-        raise InputError(f"{path}: cannot read mesh ({type(exc).__name__}: {exc})") from exc
+        raise InputFileError(f"{path}: cannot read mesh ({type(exc).__name__}: {exc})") from exc
     parts: list[SceneMesh] = []
     for node in scene.graph.nodes_geometry:
         node_from_geom, geom_name = scene.graph[node]
@@ -491,7 +496,7 @@ def _load_scene_graph(path: Path) -> SceneMesh:
         )
         parts.append(part.transformed(np.asarray(node_from_geom, dtype=np.float64)))
     if not parts:
-        raise InputError(f"{path}: the file contains no triangle meshes")
+        raise InputFileError(f"{path}: the file contains no triangle meshes")
     if len(parts) == 1:
         return parts[0]
     return concatenate(parts, source=str(path))
@@ -513,15 +518,15 @@ def _collada_asset(path: Path) -> tuple[float, str]:
         try:
             unit_m = float(m.group(1))
         except ValueError as exc:
-            raise InputError(f"{path}: bad COLLADA <unit meter={m.group(1)!r}>") from exc
+            raise InputFileError(f"{path}: bad COLLADA <unit meter={m.group(1)!r}>") from exc
         if not np.isfinite(unit_m) or unit_m <= 0:
-            raise InputError(f"{path}: bad COLLADA <unit meter={unit_m}>")
+            raise InputFileError(f"{path}: bad COLLADA <unit meter={unit_m}>")
     up = "y"  # COLLADA's default up axis is Y_UP
     m = _COLLADA_UP.search(asset)
     if m:
         axis = m.group(1).decode()
         if axis == "X":
-            raise InputError(f"{path}: COLLADA X_UP files are not supported")
+            raise InputFileError(f"{path}: COLLADA X_UP files are not supported")
         up = axis.lower()
     return unit_m, up
 

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import OptionError
 from lemo_phys.scene.mesh import SceneMesh, concatenate
 from lemo_phys.scene.scene import Scene, SceneObject, SeatRegion
 
@@ -60,7 +60,7 @@ def _box(lo: Sequence[float], hi: Sequence[float]):
 
     lo_a, hi_a = np.asarray(lo, float), np.asarray(hi, float)
     if (hi_a <= lo_a).any():
-        raise InputError(f"box corners must satisfy lo < hi, got {lo_a} .. {hi_a}")
+        raise ValueError(f"box corners must satisfy lo < hi, got {lo_a} .. {hi_a}")
     return manifold3d.Manifold.cube(tuple(hi_a - lo_a)).translate(tuple(lo_a))
 
 
@@ -176,7 +176,7 @@ _MAKERS = {"sofa": make_sofa, "chair": make_chair, "stool": make_stool, "table":
 def make_piece(kind: str, rng: np.random.Generator) -> Piece:
     """One random piece of furniture of ``kind`` (see :data:`FURNITURE_KINDS`)."""
     if kind not in _MAKERS:
-        raise InputError(f"unknown furniture kind {kind!r}; choose from {', '.join(FURNITURE_KINDS)}")
+        raise OptionError(f"unknown furniture kind {kind!r}; choose from {', '.join(FURNITURE_KINDS)}")
     return _MAKERS[kind](rng)
 
 
@@ -230,7 +230,7 @@ def _place(
         bmin, bmax = center - ext / 2, center + ext / 2
         if all((bmin >= omax + clearance).any() or (bmax <= omin - clearance).any() for omin, omax in taken):
             return yaw, center, bmin, bmax
-    raise InputError(
+    raise OptionError(
         f"could not place a {footprint.round(2).tolist()} m piece without overlap after "
         f"{MAX_PLACEMENT_TRIES} tries; use a bigger room, less furniture or a smaller clearance"
     )
@@ -264,7 +264,7 @@ def make_room(
     """
     size_a = np.asarray(size, dtype=np.float64)
     if size_a.shape != (2,) or (size_a <= 0.5).any():
-        raise InputError(f"room size must be two lengths > 0.5 m, got {size}")
+        raise OptionError(f"room size must be two lengths > 0.5 m, got {size}")
     rng = np.random.default_rng(seed)
     inner_min, inner_max = -size_a / 2, size_a / 2
     rim = wall_thickness if walls else 0.0

@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputFileError, OptionError
 from lemo_phys.scene.mesh import SceneMesh, load_scene_mesh
 from lemo_phys.utils.atomic import write_json
 
@@ -237,11 +237,11 @@ class Scene:
         return self._sdf_by_dim[dim]
 
     def object(self, label: str) -> SceneObject:
-        """The object with ``label``; InputError if absent."""
+        """The object with ``label``; :class:`OptionError` if absent."""
         for obj in self.objects:
             if obj.label == label:
                 return obj
-        raise InputError(f"scene {self.name!r} has no object {label!r}; objects: {[o.label for o in self.objects]}")
+        raise OptionError(f"scene {self.name!r} has no object {label!r}; objects: {[o.label for o in self.objects]}")
 
     def sittable_objects(self) -> list[SceneObject]:
         """Objects with a seat rectangle."""
@@ -251,7 +251,7 @@ class Scene:
         """Write ``<stem>.ply`` and ``<stem>.json`` atomically; returns both paths."""
         ply_path = Path(ply_path)
         if ply_path.suffix.lower() != ".ply":
-            raise InputError(f"{ply_path}: a scene is saved as .ply (+ .json)")
+            raise OptionError(f"{ply_path}: a scene is saved as .ply (+ .json)")
         json_path = ply_path.with_suffix(".json")
         self.mesh.save_ply(ply_path)
         data: dict[str, Any] = {
@@ -278,20 +278,20 @@ def load_scene(ply_path: str | Path) -> Scene:
     ply_path = Path(ply_path)
     json_path = ply_path.with_suffix(".json")
     if not json_path.is_file():
-        raise InputError(f"{json_path}: scene metadata file is missing (expected beside {ply_path.name})")
+        raise InputFileError(f"{json_path}: scene metadata file is missing (expected beside {ply_path.name})")
     try:
         data = json.loads(json_path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(f"{json_path}: cannot read scene metadata ({exc})") from exc
+        raise InputFileError(f"{json_path}: cannot read scene metadata ({exc})") from exc
     if data.get("format") != SCENE_FORMAT:
-        raise InputError(f"{json_path}: not a {SCENE_FORMAT!r} file")
+        raise InputFileError(f"{json_path}: not a {SCENE_FORMAT!r} file")
     mesh = load_scene_mesh(ply_path, up="z")
     if list(mesh.labels) != list(data.get("labels", mesh.labels)):
-        raise InputError(f"{json_path}: labels differ from those stored in {ply_path.name}")
+        raise InputFileError(f"{json_path}: labels differ from those stored in {ply_path.name}")
     try:
         objects = [SceneObject.from_json(o) for o in data["objects"]]
     except (KeyError, TypeError, ValueError) as exc:
-        raise InputError(f"{json_path}: malformed object entry ({exc})") from exc
+        raise InputFileError(f"{json_path}: malformed object entry ({exc})") from exc
     return Scene(mesh, objects, float(data.get("floor_z", 0.0)), str(data.get("name", ply_path.stem)), data.get("source", {}))
 
 
@@ -314,7 +314,7 @@ def _sidecar(mesh_path: Path) -> dict[str, Any] | None:
     try:
         data = json.loads(json_path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(f"{json_path}: cannot read scene metadata ({exc})") from exc
+        raise InputFileError(f"{json_path}: cannot read scene metadata ({exc})") from exc
     if not isinstance(data, dict) or data.get("format") != SCENE_FORMAT:
         log.warning("%s: not a %r sidecar; ignored (floor z = 0)", json_path, SCENE_FORMAT)
         return None
@@ -340,17 +340,18 @@ def open_scene(path: str | Path, scale: float = 1.0) -> Scene:
             a lemo-phys scene is stored in metres and takes none.
 
     Raises:
-        InputError: missing or unreadable file or sidecar, or a scene more than
+        InputFileError: missing or unreadable file or sidecar, or a scene more than
             :data:`MAX_SCENE_EXTENT_M` across (likely millimetres: pass ``scale=0.001``
             or convert the file to metres). The check is not a rescale: a scene is never
             resized silently.
+        OptionError: a ``scale`` other than 1 for a lemo-phys scene (stored in metres).
     """
     path = Path(path)
     if not path.is_file():
-        raise InputError(f"{path}: scene file not found")
+        raise InputFileError(f"{path}: scene file not found")
     data = _sidecar(path)
     if data is not None and scale != 1.0:
-        raise InputError(f"{path}: a lemo-phys scene (with {path.with_suffix('.json').name}) is in metres; it takes no scale")
+        raise OptionError(f"{path}: a lemo-phys scene (with {path.with_suffix('.json').name}) is in metres; it takes no scale")
     if data is not None and path.suffix.lower() == ".ply":
         scene = load_scene(path)
     else:
@@ -359,7 +360,7 @@ def open_scene(path: str | Path, scale: float = 1.0) -> Scene:
             try:
                 objects = [SceneObject.from_json(o) for o in data.get("objects", [])]
             except (KeyError, TypeError, ValueError) as exc:
-                raise InputError(f"{path.with_suffix('.json')}: malformed object entry ({exc})") from exc
+                raise InputFileError(f"{path.with_suffix('.json')}: malformed object entry ({exc})") from exc
             scene = Scene(mesh, objects, float(data.get("floor_z", 0.0)), str(data.get("name", path.stem)), data.get("source", {}))
         else:
             scene = Scene(mesh, [], 0.0, path.stem)
@@ -371,7 +372,7 @@ def open_scene(path: str | Path, scale: float = 1.0) -> Scene:
                 log.info("%s: no scene sidecar (%s); the floor is taken as z = 0", path, path.with_suffix(".json").name)
     extent = float(scene.mesh.extents.max())
     if extent > MAX_SCENE_EXTENT_M:
-        raise InputError(f"{path}: the scene is {extent:.0f} m across (more than {MAX_SCENE_EXTENT_M:.0f} m): it is likely in "
+        raise InputFileError(f"{path}: the scene is {extent:.0f} m across (more than {MAX_SCENE_EXTENT_M:.0f} m): it is likely in "
                          "millimetres; convert it to metres (or open it with scale=0.001)")
     return scene
 

@@ -68,7 +68,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputError, InputFileError, OptionError
 from lemo_phys.paths import cache_dir
 from lemo_phys.scene.mesh import SceneMesh
 from lemo_phys.utils.atomic import write_bytes, write_json
@@ -76,6 +76,7 @@ from lemo_phys.utils.hashing import hash_arrays
 
 if TYPE_CHECKING:
     import torch
+    import trimesh
 
 log = logging.getLogger(__name__)
 
@@ -132,7 +133,9 @@ class SceneSDF:
     max: np.ndarray
     normals: np.ndarray | None = None
     info: dict[str, Any] = field(default_factory=dict)
-    _torch: dict[tuple[Any, Any], tuple[Any, Any]] = field(default_factory=dict, init=False, repr=False)
+    _torch: dict[tuple[torch.dtype, torch.device], tuple[torch.Tensor, torch.Tensor]] = field(
+        default_factory=dict, init=False, repr=False
+    )
 
     def __post_init__(self) -> None:
         self.grid = np.ascontiguousarray(self.grid, dtype=np.float32)
@@ -140,13 +143,13 @@ class SceneSDF:
         self.max = np.asarray(self.max, dtype=np.float64).reshape(3)
         d = self.grid.shape[0]
         if self.grid.ndim != 3 or self.grid.shape != (d, d, d) or d < 2:
-            raise InputError(f"SDF grid must have shape (D, D, D) with D >= 2, got {self.grid.shape}")
+            raise ValueError(f"SDF grid must have shape (D, D, D) with D >= 2, got {self.grid.shape}")
         if not (self.max > self.min).all():
-            raise InputError(f"SDF box must have min < max, got {self.min} .. {self.max}")
+            raise ValueError(f"SDF box must have min < max, got {self.min} .. {self.max}")
         if self.normals is not None:
             self.normals = np.ascontiguousarray(self.normals, dtype=np.float32)
             if self.normals.shape != (d, d, d, 3):
-                raise InputError(f"SDF normals must have shape ({d}, {d}, {d}, 3), got {self.normals.shape}")
+                raise ValueError(f"SDF normals must have shape ({d}, {d}, {d}, 3), got {self.normals.shape}")
 
     @property
     def dim(self) -> int:
@@ -196,7 +199,7 @@ class SceneSDF:
         import torch.nn.functional as F
 
         if points.shape[-1] != 3:
-            raise InputError(f"SDF query points must have shape (..., 3), got {tuple(points.shape)}")
+            raise ValueError(f"SDF query points must have shape (..., 3), got {tuple(points.shape)}")
         dtype = points.dtype if points.dtype in (torch.float32, torch.float64) else torch.float32
         pts = points.to(dtype).reshape(-1, 3)
         grid_t, normals_t = self._tensors(dtype, pts.device)
@@ -223,7 +226,7 @@ class SceneSDF:
         """Non-differentiable :meth:`query` for numpy (..., 3) points; float64 results."""
         pts = np.asarray(points, dtype=np.float64)
         if pts.shape[-1] != 3:
-            raise InputError(f"SDF query points must have shape (..., 3), got {pts.shape}")
+            raise ValueError(f"SDF query points must have shape (..., 3), got {pts.shape}")
         flat = pts.reshape(-1, 3)
         q = np.clip(flat, self.min, self.max)
         dist_to_box = np.linalg.norm(flat - q, axis=1)
@@ -303,16 +306,16 @@ def load_prox(directory: str | Path, name: str) -> SceneSDF:
     json_path = directory / f"{name}.json"
     sdf_path = directory / f"{name}_sdf.npy"
     if not json_path.is_file():
-        raise InputError(f"{json_path}: no such SDF description file")
+        raise InputFileError(f"{json_path}: no such SDF description file")
     try:
         meta = json.loads(json_path.read_text(encoding="utf-8"))
         lo = np.asarray(meta["min"], dtype=np.float64).reshape(3)
         hi = np.asarray(meta["max"], dtype=np.float64).reshape(3)
         dim = int(meta["dim"])
     except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
-        raise InputError(f"{json_path}: expected JSON with 'min' [3], 'max' [3] and 'dim' ({exc})") from exc
+        raise InputFileError(f"{json_path}: expected JSON with 'min' [3], 'max' [3] and 'dim' ({exc})") from exc
     if dim < 2 or not np.isfinite(lo).all() or not np.isfinite(hi).all() or not (hi > lo).all():
-        raise InputError(f"{json_path}: invalid SDF box min={lo.tolist()} max={hi.tolist()} dim={dim}")
+        raise InputFileError(f"{json_path}: invalid SDF box min={lo.tolist()} max={hi.tolist()} dim={dim}")
     grid = _load_npy(sdf_path, dim**3, (dim, dim, dim))
     normals = None
     normals_path = directory / f"{name}_normals.npy"
@@ -321,22 +324,22 @@ def load_prox(directory: str | Path, name: str) -> SceneSDF:
     info = meta.get("lemo_phys", {}) if isinstance(meta.get("lemo_phys"), dict) else {}
     try:
         return SceneSDF(grid, lo, hi, normals, dict(info))
-    except InputError as exc:
-        raise InputError(f"{json_path}: {exc}") from exc
+    except ValueError as exc:
+        raise InputFileError(f"{json_path}: {exc}") from exc
 
 
 def _load_npy(path: Path, size: int, shape: tuple[int, ...]) -> np.ndarray:
     if not path.is_file():
-        raise InputError(f"{path}: no such file")
+        raise InputFileError(f"{path}: no such file")
     try:
         arr = np.load(path, allow_pickle=False)
     except (OSError, ValueError, EOFError) as exc:
-        raise InputError(f"{path}: cannot read npy ({exc})") from exc
+        raise InputFileError(f"{path}: cannot read npy ({exc})") from exc
     if arr.size != size:
-        raise InputError(f"{path}: expected {size} values for shape {shape}, got {arr.size} (shape {arr.shape})")
+        raise InputFileError(f"{path}: expected {size} values for shape {shape}, got {arr.size} (shape {arr.shape})")
     arr = arr.reshape(shape).astype(np.float32, copy=False)
     if not np.isfinite(arr).all():
-        raise InputError(f"{path}: contains NaN or infinite values")
+        raise InputFileError(f"{path}: contains NaN or infinite values")
     return arr
 
 
@@ -427,7 +430,7 @@ def subdivide_triangles(tri: np.ndarray, max_edge: float) -> np.ndarray:
         mid = 0.5 * (p0 + p1)
         todo = np.concatenate([np.stack([p0, mid, p2], axis=1), np.stack([mid, p1, p2], axis=1)])
     else:
-        raise InputError("triangle subdivision did not converge (degenerate input?)")
+        raise ValueError("triangle subdivision did not converge (degenerate input?)")
     return np.concatenate(done)
 
 
@@ -518,7 +521,7 @@ def _far_distance(
 
     in_band = (dist < band).reshape(dim, dim, dim)
     if not in_band.any():
-        raise InputError("build_sdf: no grid node lies near the surface (dim too small?)")
+        raise OptionError("build_sdf: no grid node lies near the surface (dim too small?)")
     far = np.flatnonzero(~in_band.reshape(-1))
     if len(far) == 0:
         return 0
@@ -713,7 +716,7 @@ def _inside_votes(
 
 
 # ---------------------------------------------------------------------- builder
-def _triangles_of(mesh: SceneMesh | Any) -> np.ndarray:
+def _triangles_of(mesh: SceneMesh | trimesh.Trimesh | tuple[np.ndarray, np.ndarray]) -> np.ndarray:
     """(F, 3, 3) float64 triangles of a SceneMesh, a trimesh.Trimesh or a (vertices, faces) pair."""
     if isinstance(mesh, SceneMesh):
         return mesh.triangles
@@ -722,11 +725,11 @@ def _triangles_of(mesh: SceneMesh | Any) -> np.ndarray:
         return SceneMesh(vertices, faces, np.zeros(len(faces), np.int64), ("mesh",)).triangles
     if hasattr(mesh, "vertices") and hasattr(mesh, "faces"):
         return np.asarray(mesh.vertices, dtype=np.float64)[np.asarray(mesh.faces)]
-    raise InputError(f"build_sdf needs a SceneMesh, trimesh.Trimesh or (vertices, faces), got {type(mesh).__name__}")
+    raise TypeError(f"build_sdf needs a SceneMesh, trimesh.Trimesh or (vertices, faces), got {type(mesh).__name__}")
 
 
 def build_sdf(
-    mesh: SceneMesh | Any,
+    mesh: SceneMesh | trimesh.Trimesh | tuple[np.ndarray, np.ndarray],
     dim: int = 128,
     padding: float = 0.2,
     sign_method: SignMethod = "winding",
@@ -747,18 +750,18 @@ def build_sdf(
         A :class:`SceneSDF`; ``info`` holds timings and ``far_error_bound_m``.
     """
     if dim < 4 or dim > 1024:
-        raise InputError(f"SDF dim must be in 4..1024, got {dim}")
+        raise OptionError(f"SDF dim must be in 4..1024, got {dim}")
     if not np.isfinite(padding) or padding < 0:
-        raise InputError(f"SDF padding must be >= 0 metres, got {padding}")
+        raise OptionError(f"SDF padding must be >= 0 metres, got {padding}")
     if sign_method not in SIGN_METHODS:
-        raise InputError(f"sign_method must be one of {SIGN_METHODS}, got {sign_method!r}")
+        raise OptionError(f"sign_method must be one of {SIGN_METHODS}, got {sign_method!r}")
     t_start = time.perf_counter()
     tri = _triangles_of(mesh)
     area2 = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
     extent = float((tri.reshape(-1, 3).max(axis=0) - tri.reshape(-1, 3).min(axis=0)).max())
     tri = tri[area2 > 1e-12 * max(extent, 1e-9) ** 2]
     if len(tri) == 0:
-        raise InputError("build_sdf: the mesh has no non-degenerate triangles")
+        raise InputFileError("build_sdf: the mesh has no non-degenerate triangles")
     pts = tri.reshape(-1, 3)
     lo = pts.min(axis=0) - padding
     hi = pts.max(axis=0) + padding

@@ -32,7 +32,7 @@ from typing import Any, Literal
 import numpy as np
 
 from lemo_phys.body.model import CANONICAL_JOINTS
-from lemo_phys.errors import ConfigError, InputError
+from lemo_phys.errors import ConfigError, InputError, OptionError
 from lemo_phys.io.camera import KinectCalibration, check_rigid_transform
 from lemo_phys.scene.scene import Scene
 from lemo_phys.synth.render import CameraView, MeshRaycaster
@@ -259,7 +259,8 @@ def choose_camera(
         warn: log a warning when the occlusion level is not met.
 
     Raises:
-        InputError: no candidate sees the person (or a fixed camera does not).
+        CameraError: no candidate sees the person (or a fixed camera does not).
+        OptionError: a fixed ``T_world_camera`` that is not a rigid transform.
     """
     joints = np.asarray(joints, dtype=np.float64)
     if joints.ndim != 3 or joints.shape[1:] != (len(CANONICAL_JOINTS), 3):
@@ -271,10 +272,10 @@ def choose_camera(
     target = np.array([center_xy[0], center_xy[1], float(np.mean(joints[..., 2]))])
 
     if config.T_world_camera is not None:
-        T = check_rigid_transform(np.asarray(config.T_world_camera, dtype=np.float64), "T_world_camera")
+        T = check_rigid_transform(np.asarray(config.T_world_camera, dtype=np.float64), "T_world_camera", OptionError)
         stats = evaluate_camera(T, sample, calibration, rc, margin_m, config.image_margin_px)
         if stats["in_view"] < 0.5:
-            raise InputError(
+            raise CameraError(
                 f"the given camera cannot see the person: only {100 * stats['in_view']:.0f}% of the joint samples "
                 "fall inside the colour and depth images within the Kinect's 0.5-4.5 m range"
             )

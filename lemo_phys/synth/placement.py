@@ -38,7 +38,7 @@ import numpy as np
 
 from lemo_phys.body.model import CANONICAL_JOINTS, BodyModel
 from lemo_phys.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
-from lemo_phys.errors import ConfigError, InputError, InputFileError
+from lemo_phys.errors import ConfigError, InputError, InputFileError, OptionError
 from lemo_phys.io.amass import AmassMotion
 from lemo_phys.scene.scene import Scene, SceneObject
 from lemo_phys.synth.camera_rig import floor_region
@@ -309,7 +309,7 @@ def seat_frame(scene: Scene, obj: SceneObject) -> SeatFrame:
 
     seat = obj.seat
     if seat is None:
-        raise InputError(f"object {obj.label!r} has no seat")
+        raise OptionError(f"object {obj.label!r} has no seat")
     part = scene.mesh.select([obj.label])
     rc = MeshRaycaster(part.vertices, part.faces)
     top = float(obj.bbox_max[2]) + 0.5
@@ -368,7 +368,7 @@ def _place_sit(
     seats = [o for o in seats if o.seat is not None]
     if not seats:
         what = f"object {config.target!r} has no seat" if config.target else f"scene {scene.name!r} has no seat"
-        raise InputError(f"cannot place a sitting clip: {what}")
+        raise PlacementError(f"cannot place a sitting clip: {what}")
     face = facing_directions(joints[t_s : t_s + 1])[0]
     g = glut[t_s]
     g_zmin = float(g[:, 2].min())
@@ -406,7 +406,7 @@ def _place_sit(
     pl = best[1]
     if abs(pl.info["seat_mismatch_m"]) > config.max_seat_mismatch_m:
         if config.strict_seat:
-            raise InputError(
+            raise PlacementError(
                 f"no seat matches the clip's sitting height: {pl.target}'s seat is {abs(pl.info['seat_mismatch_m']):.2f} m "
                 f"off (more than max_seat_mismatch_m = {config.max_seat_mismatch_m:.2f} m); use another clip or seat"
             )
@@ -429,7 +429,7 @@ def _place_stand(
             if o.category not in _FLAT + ("wall",) and o.bbox_max[2] - scene.floor_z >= 0.35 and o.bbox_min[2] < top
         ]  # fmt: skip
         if not targets:
-            raise InputError(f"scene {scene.name!r} has no furniture to stand by (objects 0.35 m or taller)")
+            raise PlacementError(f"scene {scene.name!r} has no furniture to stand by (objects 0.35 m or taller)")
         targets = [targets[int(rng.integers(len(targets)))]]
     obj = targets[0]
     boxes, labels = obstacle_boxes(scene, top)

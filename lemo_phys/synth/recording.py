@@ -431,7 +431,7 @@ def check_shared_camera(out_root: str | Path, scene_name: str, rec_name: str, T_
 
     PROX keeps one ``cam2world`` per scene. Replacing it while other recordings of that scene
     are in the root would silently move their camera (their ``gt.npz`` keep the old one), so
-    every later fit and evaluation of them would be wrong. Raises :class:`InputError` naming
+    every later fit and evaluation of them would be wrong. Raises :class:`OptionError` naming
     them; a camera that is unchanged, or used by no other recording, is fine.
     """
     from lemo_phys.io.prox import read_cam2world
@@ -449,7 +449,7 @@ def check_shared_camera(out_root: str | Path, scene_name: str, rec_name: str, T_
     others = sorted(d.name for d in recs.iterdir() if d.is_dir() and d.name != rec_name
                     and scene_from_recording(d.name) == scene_name and any(d.iterdir())) if recs.is_dir() else []  # fmt: skip
     if others:
-        raise InputError(
+        raise OptionError(
             f"{path}: the camera of scene {scene_name} is shared by {len(others)} other recording(s) ({', '.join(others[:5])}); "
             f"writing {rec_name} with another camera would move theirs. Use another --out root or another scene name "
             f"(<Scene>_<subject>_<seq>), or delete those recordings first"

@@ -36,8 +36,8 @@ from typing import Literal
 import cv2
 import numpy as np
 
-from lemo_phys.errors import InputError
-from lemo_phys.io.camera import CameraIntrinsics, KinectCalibration, PosedCamera, invert_rigid
+from lemo_phys.errors import ConfigError
+from lemo_phys.io.camera import CameraIntrinsics, KinectCalibration, PosedCamera
 from lemo_phys.scene.scene import Scene
 
 log = logging.getLogger(__name__)
@@ -75,11 +75,11 @@ class RenderConfig:
 
     def __post_init__(self) -> None:
         if self.color_scale not in (1, 2):
-            raise InputError(f"color_scale must be 1 or 2, got {self.color_scale!r}")
+            raise ConfigError(f"color_scale must be 1 or 2, got {self.color_scale!r}")
         if self.body_backend not in ("raster", "embree"):
-            raise InputError(f"body_backend must be 'raster' or 'embree', got {self.body_backend!r}")
+            raise ConfigError(f"body_backend must be 'raster' or 'embree', got {self.body_backend!r}")
         if not self.occlusion_margin_m >= 0:
-            raise InputError(f"occlusion_margin_m must be >= 0, got {self.occlusion_margin_m!r}")
+            raise ConfigError(f"occlusion_margin_m must be >= 0, got {self.occlusion_margin_m!r}")
 
 
 # --------------------------------------------------------------------------- ray casting
@@ -94,7 +94,7 @@ class MeshRaycaster:
         vertices = np.asarray(vertices, dtype=np.float64)
         faces = np.asarray(faces, dtype=np.int64)
         if faces.size == 0:
-            raise InputError("cannot ray cast an empty mesh (no triangles)")
+            raise ValueError("cannot ray cast an empty mesh (no triangles)")
         self.vertices, self.faces = vertices, faces
         try:
             from embreex import rtcore_scene
@@ -617,11 +617,6 @@ class SceneRenderer:
 def depth_camera_pose(calibration: KinectCalibration, T_world_camera: np.ndarray) -> np.ndarray:
     """``T_world_depth = T_world_camera @ T_color_depth`` (4, 4)."""
     return np.asarray(T_world_camera, dtype=np.float64) @ calibration.T_color_depth
-
-
-def camera_from_depth(calibration: KinectCalibration) -> np.ndarray:
-    """``T_depth_color`` (4, 4): colour-camera points -> depth camera."""
-    return invert_rigid(calibration.T_color_depth)
 
 
 __all__ = [

@@ -52,7 +52,7 @@ from lemo_phys.io.motion import motion_params, slice_motion
 from lemo_phys.synth.motion import motion_statistics
 from lemo_phys.body.model import pose_motion
 from lemo_phys.synth.noise import NoiseConfig
-from lemo_phys.synth.placement import PlacementConfig
+from lemo_phys.synth.placement import PlacementConfig, PlacementError
 from lemo_phys.synth.recording import synthesize_recording
 from lemo_phys.io.gt import load_gt
 from lemo_phys.utils import atomic
@@ -312,7 +312,7 @@ def synthesize_suite(
                 if failed:
                     _remove_recording(out_root, rec_name)
                     rec_dir = None
-                    raise InputError("ground truth not physically sound in the scene: "
+                    raise PlacementError("ground truth not physically sound in the scene: "
                                      + "; ".join(f"{c}: {sound['reasons'].get(c, 'fails')}" for c in failed))  # fmt: skip
                 break
             except InputError as exc:
@@ -351,7 +351,7 @@ def synthesize_suite(
             "gt_physics": sound,
         })  # fmt: skip
     if not records:
-        raise InputError(f"no recording could be made from the clips in {clips_root}: no clip window qualifies for any suite entry")
+        raise InputFileError(f"no recording could be made from the clips in {clips_root}: no clip window qualifies for any suite entry")
     suite = {
         "version": SUITE_VERSION,
         "seed": seed,

@@ -1,7 +1,7 @@
 """An exclusive lock on an output folder: one writer at a time.
 
 ``with folder_lock(out, "fit"):`` takes ``flock(LOCK_EX | LOCK_NB)`` on ``out/.lock``; a second
-process that tries the same folder gets :class:`lemo_phys.errors.InputError` at once, naming the
+process that tries the same folder gets :class:`lemo_phys.errors.OptionError` at once, naming the
 folder and the holder's pid. The kernel releases the lock when the holder exits in any way
 (also SIGKILL), so a killed run never leaves a stale lock; the ``.lock`` file itself stays.
 """
@@ -13,7 +13,7 @@ import os
 from collections.abc import Iterator
 from pathlib import Path
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import OptionError
 
 LOCK_FILE = ".lock"
 
@@ -38,7 +38,7 @@ def folder_lock(folder: str | os.PathLike[str], what: str = "lemo-phys") -> Iter
                 holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "?"
             except OSError:
                 holder = "?"
-            raise InputError(
+            raise OptionError(
                 f"{folder}: another {what} (pid {holder}) is writing into this folder; wait for it to finish or give another --out"
             ) from None
         os.ftruncate(fd, 0)

@@ -134,12 +134,12 @@ def _ray_module():
     try:
         import ray
     except ImportError:
-        raise InputError("--executor ray needs Ray, which is not installed: pip install 'ray==2.60.1' (or use --executor local)") from None
+        raise OptionError("--executor ray needs Ray, which is not installed: pip install 'ray==2.60.1' (or use --executor local)") from None
     return ray
 
 
 def check_address(address: str, timeout_s: float = 5.0) -> None:
-    """Fail fast (:class:`InputError`) when a ``host:port`` Ray address does not accept TCP connections.
+    """Fail fast (:class:`OptionError`) when a ``host:port`` Ray address does not accept TCP connections.
 
     ``auto`` and ``ray://`` client addresses are left to Ray. Without this check ``ray.init``
     keeps retrying an unreachable address for minutes.
@@ -155,7 +155,7 @@ def check_address(address: str, timeout_s: float = 5.0) -> None:
         with socket.create_connection((host, int(port)), timeout=timeout_s):
             pass
     except OSError as exc:
-        raise InputError(f"no Ray cluster answers at {address} ({exc}); start one with `ray start --head --port={port}` or leave out --address") from None
+        raise OptionError(f"no Ray cluster answers at {address} ({exc}); start one with `ray start --head --port={port}` or leave out --address") from None
 
 
 def run_ray(items: Sequence[BatchItem], out: Path, cfg: BatchConfig, jobs: int, address: str | None, on_result: Callable[[dict], None]) -> None:
@@ -173,7 +173,7 @@ def run_ray(items: Sequence[BatchItem], out: Path, cfg: BatchConfig, jobs: int, 
             raise
         except (ConnectionError, RuntimeError, ValueError) as exc:
             where = f"the Ray cluster at {address}" if address else "a local Ray instance"
-            raise InputError(f"cannot start or connect to {where}: {exc}; start one with `ray start --head` or leave out --address") from None
+            raise OptionError(f"cannot start or connect to {where}: {exc}; start one with `ray start --head` or leave out --address") from None
         started = True
     try:
         task = ray.remote(num_cpus=1, max_retries=cfg.max_retries, retry_exceptions=False)(process_item)

@@ -9,7 +9,7 @@ from typing import Optional
 import typer
 
 from lemo_phys.app.clitools import BODY_MODELS, choice_option, user_errors
-from lemo_phys.errors import InputError, OptionError
+from lemo_phys.errors import InputFileError, OptionError
 
 log = logging.getLogger("lemo_phys")
 
@@ -42,7 +42,7 @@ def ingest(
                     len(unlisted), ", ".join(unlisted[:20]) + (" ..." if len(unlisted) > 20 else ""))  # fmt: skip
     if summary.records and not any(r.accepted for r in summary.records):
         first = summary.records[0]
-        raise InputError(f"no clip was accepted: all {len(summary.records)} rejected (e.g. {first.source}: {first.reason[:160]}); "
+        raise InputFileError(f"no clip was accepted: all {len(summary.records)} rejected (e.g. {first.source}: {first.reason[:160]}); "
                          f"every reason is in {out / 'manifest.json'}")  # fmt: skip
 
 

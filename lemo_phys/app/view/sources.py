@@ -104,7 +104,7 @@ def find_sources(
     recording: Path | None = None,
     scene: Path | None = None,
 ) -> ViewSources:
-    """Find what ``folder`` (and the options) hold; :class:`InputError` when it is nothing."""
+    """Find what ``folder`` (and the options) hold; :class:`InputFileError` when it is nothing."""
     src = ViewSources()
     fit_doc: dict[str, Any] = {}
     checks_doc: dict[str, Any] = {}
@@ -181,7 +181,7 @@ def find_sources(
         src.found.append(f"scene: {src.scene}")
     if src.empty:
         where = f"{folder}: " if folder is not None else ""
-        raise InputError(
+        raise InputFileError(
             f"{where}nothing to show: no fit stages (stage1-3.npz), physics/refined.npz, retarget/robot_motion.npz or recording found; "
             "give motion files with --motion or a recording with --recording"
         )

@@ -48,7 +48,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import yaml
 
-from lemo_phys.errors import ConfigError, InputError, InputFileError, UnknownSkeletonError
+from lemo_phys.errors import ConfigError, InputFileError, UnknownSkeletonError
 
 if TYPE_CHECKING:
     from lemo_phys.mocap.skeleton import SkeletonMotion
@@ -340,7 +340,7 @@ def detect_skeleton(joint_names: Sequence[str]) -> str:
             f"{', '.join(m.id for m in candidates) or '(none)'}. {how_to_add_mapping()}"
         )
     if len(matches) > 1 and len(matches[0].signature) == len(matches[1].signature):
-        raise InputError(
+        raise ConfigError(
             f"skeleton is ambiguous: mappings '{matches[0].id}' and '{matches[1].id}' both match; "
             "make one of their 'signature' lists more specific"
         )

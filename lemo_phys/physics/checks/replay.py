@@ -24,7 +24,7 @@ import mujoco
 import numpy as np
 from scipy.signal import savgol_filter
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import InputFileError, OptionError
 from lemo_phys.physics.checks.config import CheckConfig
 from lemo_phys.physics.contact_qp import ContactFrame
 
@@ -57,11 +57,11 @@ def analyse_model(
     """Root joint, robot/environment geoms and contact sites of ``model`` (see module doc)."""
     free = [j for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]
     if not free:
-        raise InputError("the MuJoCo model has no free joint; physics checks need a floating root (free joint)")
+        raise ValueError("the MuJoCo model has no free joint; physics checks need a floating root (free joint)")
     j = free[0]
     root_body = int(model.jnt_bodyid[j])
     if int(model.jnt_qposadr[j]) != 0 or int(model.jnt_dofadr[j]) != 0:
-        raise InputError("the model's free root joint must be its first joint (qpos[0:7], qvel[0:6])")
+        raise ValueError("the model's free root joint must be its first joint (qpos[0:7], qvel[0:6])")
     moving = model.body_weldid[model.geom_bodyid] != 0
     collides = (model.geom_contype | model.geom_conaffinity) != 0
     names = [object_name(model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in range(model.ngeom)]
@@ -73,7 +73,7 @@ def analyse_model(
         sid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, s)
         if sid < 0:
             present = [object_name(model, mujoco.mjtObj.mjOBJ_SITE, i) for i in range(model.nsite)][:20]
-            raise InputError(f"contact site {s!r} not in the model; sites present: {present}")
+            raise OptionError(f"contact site {s!r} not in the model; sites present: {present}")
         site_ids.append(sid)
     if not env.any():
         log.warning("the model has no static colliding geoms (no scene or floor): contact checks see nothing")
@@ -264,26 +264,29 @@ def replay_motion(
     """Replay ``qpos`` kinematically (see the module docstring).
 
     Raises:
-        InputError: wrong shapes, non-finite values, fewer than 3 frames, a bad fps.
+        InputFileError: the motion has fewer than 3 frames or a non-finite value.
+        OptionError: a bad fps, a contact site the model lacks.
+        ValueError: ``qpos`` or ``claimed_contacts`` of the wrong shape, a model without a
+            free root joint first (programming errors).
     """
     t0 = time.perf_counter()
     qpos = np.asarray(qpos, dtype=np.float64)
     if qpos.ndim != 2 or qpos.shape[1] != model.nq:
-        raise InputError(f"qpos must have shape (T, {model.nq}) for this model, got {qpos.shape}")
+        raise ValueError(f"qpos must have shape (T, {model.nq}) for this model, got {qpos.shape}")
     T = qpos.shape[0]
     if T < 3:
-        raise InputError(f"physics checks need at least 3 frames, got {T}")
+        raise InputFileError(f"physics checks need at least 3 frames, got {T}")
     bad = np.argwhere(~np.isfinite(qpos))
     if len(bad):
-        raise InputError(f"qpos has a non-finite value at frame {int(bad[0, 0])} (column {int(bad[0, 1])}); fix or drop that frame")
+        raise InputFileError(f"qpos has a non-finite value at frame {int(bad[0, 0])} (column {int(bad[0, 1])}); fix or drop that frame")
     if not (math.isfinite(fps) and fps > 0):
-        raise InputError(f"fps must be positive and finite, got {fps}")
+        raise OptionError(f"fps must be positive and finite, got {fps}")
     info = analyse_model(model, contact_sites, scene_geom_prefix, floor_geom)
     K = len(info.site_ids)
     if claimed_contacts is not None:
         claimed_contacts = np.asarray(claimed_contacts, dtype=bool)
         if claimed_contacts.shape != (T, K):
-            raise InputError(f"claimed_contacts must have shape ({T}, {K}) (frames x contact_sites), got {claimed_contacts.shape}")
+            raise ValueError(f"claimed_contacts must have shape ({T}, {K}) (frames x contact_sites), got {claimed_contacts.shape}")
 
     m_col = copy.deepcopy(model)
     m_col.geom_margin[info.robot_geom | info.env_geom] = cfg.contact_margin
