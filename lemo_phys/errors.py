@@ -48,6 +48,11 @@ class ConfigError(LemoError, ValueError):
     """A configuration is invalid: a config dataclass value or a config file."""
 
 
+class MissingDependencyError(LemoError, RuntimeError):
+    """An optional tool this feature needs is not installed or cannot start (a video encoder,
+    Chromium, the Rerun viewer, an offscreen GL context); the message says how to get it."""
+
+
 class MissingModelFilesError(LemoError, FileNotFoundError):
     """A body-model or robot backend needs files that are not on disk."""
 

@@ -18,7 +18,7 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import MissingDependencyError
 
 log = logging.getLogger(__name__)
 
@@ -56,7 +56,7 @@ def load_page(html_path: str | Path, screenshot: str | Path, *, width: int = 128
     """
     exe = find_chromium()
     if exe is None:
-        raise InputError("no Chromium found on PATH; install it with: apt-get install -y chromium")
+        raise MissingDependencyError("no Chromium found on PATH; install it with: apt-get install -y chromium")
     html_path = Path(html_path).resolve()
     screenshot = Path(screenshot).resolve()
     with tempfile.TemporaryDirectory(prefix="lemo-chromium-") as profile:

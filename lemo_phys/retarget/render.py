@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lemo_phys.errors import InputError, OptionError
+from lemo_phys.errors import OptionError, MissingDependencyError
 from lemo_phys.retarget.scaling import CANONICAL_PARENTS
 from lemo_phys.utils.atomic import atomic_path
 
@@ -95,7 +95,7 @@ def video_encoder(prefer: str = "auto") -> VideoEncoder:
     for enc in (VP9, VP8):
         if prefer in ("auto", enc.codec[:3].lower()) and _opencv_ok(enc.codec):
             return enc
-    raise InputError("no browser-playable video encoder: pip install imageio-ffmpeg (H.264) or an OpenCV build with libvpx (WebM)")
+    raise MissingDependencyError("no browser-playable video encoder: pip install imageio-ffmpeg (H.264) or an OpenCV build with libvpx (WebM)")
 
 
 class VideoWriter:
@@ -120,7 +120,7 @@ class VideoWriter:
 
             self._cv = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*encoder.codec), float(fps), (w, h))
             if not self._cv.isOpened():
-                raise InputError(f"OpenCV cannot open a {encoder.codec} writer for {self.path}")
+                raise MissingDependencyError(f"OpenCV cannot open a {encoder.codec} writer for {self.path}")
 
     def write(self, rgb: np.ndarray) -> None:
         if rgb.shape != (self.size[1], self.size[0], 3):
@@ -225,7 +225,7 @@ def render_side_by_side(
     try:
         renderer = mujoco.Renderer(model, height=height, width=width)
     except Exception as exc:  # no GL context available
-        raise InputError(f"cannot create an offscreen MuJoCo renderer ({exc}); set MUJOCO_GL=egl or osmesa, or pass --no-video") from None
+        raise MissingDependencyError(f"cannot create an offscreen MuJoCo renderer ({exc}); set MUJOCO_GL=egl or osmesa, or pass --no-video") from None
     data = mujoco.MjData(model)
     cam = mujoco.MjvCamera()
     cam.type = mujoco.mjtCamera.mjCAMERA_FREE

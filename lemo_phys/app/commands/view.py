@@ -10,7 +10,7 @@ from typing import Optional
 import typer
 
 from lemo_phys.app.clitools import user_errors
-from lemo_phys.errors import InputError, OptionError
+from lemo_phys.errors import OptionError, MissingDependencyError
 
 log = logging.getLogger(__name__)
 
@@ -24,7 +24,7 @@ def import_rerun():
     try:
         import rerun as rr
     except ImportError:
-        raise InputError(INSTALL_HINT) from None
+        raise MissingDependencyError(INSTALL_HINT) from None
     return rr
 
 
