@@ -11,7 +11,7 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from lemo_phys.errors import InputError
+from lemo_phys.errors import ConfigError, InputError
 from lemo_phys.fit.observations import load_observations
 from lemo_phys.fit.pipeline import FitConfig, fit_recording
 from lemo_phys.fit.stage1 import Stage1Config
@@ -30,7 +30,7 @@ def tiny_rec(tmp_path_factory, anny_model) -> Path:
     from lemo_phys.synth.testing import small_calibration
 
     root = tmp_path_factory.mktemp("fit_rec")
-    walk = synthetic_walk(anny_model, N_FRAMES, speed_mps=0.8)
+    walk = synthetic_walk(anny_model, N_FRAMES, speed_m_per_s=0.8)
     synthesize_recording(walk, load_demo_scene(), root, REC, seed=5, calibration=small_calibration(), body_model=anny_model, progress=False)
     return root / "recordings" / REC
 
@@ -129,9 +129,9 @@ def test_stage3_uses_recording_occlusion(tiny_rec, tmp_path, anny_model):
 
 
 def test_bad_stage_lists_are_rejected():
-    with pytest.raises(InputError, match="stages"):
+    with pytest.raises(ConfigError, match="stages"):
         FitConfig(stages=(2, 3))
-    with pytest.raises(InputError, match="stages"):
+    with pytest.raises(ConfigError, match="stages"):
         FitConfig(stages=(1, 4))
 
 

@@ -375,14 +375,7 @@ class AnnyBody(BodyModel):
         if not wanted:
             return out
         verts = self._skin(T_bone, W[:, used], coeffs, all_ids)
-        n_v = 0
-        if return_vertices:
-            n_v = self.num_vertices if ids is None else len(ids)
-            out.vertices = verts[:, :n_v]
-            out.vertex_ids = ids
-        if marker_ids is not None:
-            out.markers = verts[:, marker_ids] if all_ids is None else verts[:, n_v:]
-        return out
+        return self._attach_vertices(out, verts, ids, marker_ids, all_ids, return_vertices)
 
     def _skin(self, T_bone: torch.Tensor, W: torch.Tensor, coeffs: torch.Tensor, ids: torch.Tensor | None) -> torch.Tensor:
         """Linear blend skinning of vertices ``ids`` (all when None): ``(T, N, 3)``.

@@ -187,6 +187,27 @@ class BodyModel(abc.ABC, torch.nn.Module):
         """:meth:`forward` after validation: ``vertex_ids`` checked long ids (or None = all),
         ``marker_ids`` the vertex ids of the requested markers (or None)."""
 
+    def _attach_vertices(
+        self,
+        out: BodyOutput,
+        verts: torch.Tensor,
+        ids: torch.Tensor | None,
+        marker_ids: torch.Tensor | None,
+        all_ids: torch.Tensor | None,
+        return_vertices: bool,
+    ) -> BodyOutput:
+        """Put skinned ``verts (T, N, 3)`` into ``out``: the vertices asked for first (all, or
+        ``ids``), then the markers (``all_ids`` None: ``verts`` holds every vertex and the
+        markers are picked by ``marker_ids``; else they follow the vertex subset)."""
+        n_v = 0
+        if return_vertices:
+            n_v = self.num_vertices if ids is None else len(ids)
+            out.vertices = verts[:, :n_v]
+            out.vertex_ids = ids
+        if marker_ids is not None:
+            out.markers = verts[:, marker_ids] if all_ids is None else verts[:, n_v:]
+        return out
+
     def empty_params(self, num_frames: int, dtype: torch.dtype = torch.float32) -> BodyParams:
         return BodyParams.zeros(num_frames, self.num_joints, self.default_betas(), dtype)
 

@@ -310,14 +310,7 @@ class SmplxBody(BodyModel):
             parts = ([ids] if return_vertices else []) + ([marker_ids] if marker_ids is not None else [])
             all_ids = torch.cat(parts)
         verts = self._skin(rot, A, params.betas.to(self.dtype), transl, all_ids)
-        n_v = 0
-        if return_vertices:
-            n_v = self.num_vertices if ids is None else len(ids)
-            out.vertices = verts[:, :n_v]
-            out.vertex_ids = ids
-        if marker_ids is not None:
-            out.markers = verts[:, marker_ids] if all_ids is None else verts[:, n_v:]
-        return out
+        return self._attach_vertices(out, verts, ids, marker_ids, all_ids, return_vertices)
 
     def _skin(
         self, rot: torch.Tensor, A: torch.Tensor, betas: torch.Tensor, transl: torch.Tensor, ids: torch.Tensor | None

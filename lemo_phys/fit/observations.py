@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from lemo_phys.errors import InputError, InputFileError
+from lemo_phys.errors import InputFileError, OptionError
 from lemo_phys.io.camera import KinectCalibration, invert_rigid, transform_points
 from lemo_phys.io.prox import ProxRecording, decode_depth, decode_mask, person_point_cloud
 
@@ -314,10 +314,10 @@ def split_recording_path(rec: str | Path) -> tuple[Path, str]:
     """``<root>/recordings/<name>`` -> ``(root, name)``; InputError when the path is not one."""
     rec = Path(rec)
     if not rec.is_dir():
-        raise InputError(f"{rec}: recording folder not found (expected <root>/recordings/<name>)")
+        raise InputFileError(f"{rec}: recording folder not found (expected <root>/recordings/<name>)")
     rec = rec.resolve()
     if rec.parent.name != "recordings":
-        raise InputError(f"{rec}: a recording must sit in a 'recordings' folder of a PROX-layout root")
+        raise InputFileError(f"{rec}: a recording must sit in a 'recordings' folder of a PROX-layout root")
     return rec.parent.parent, rec.name
 
 
@@ -344,12 +344,12 @@ def load_observations(
     T_all = recording.num_frames
     start, stop, step = (frames or slice(None)).indices(T_all)
     if step != 1 or stop <= start:
-        raise InputError(f"frames must be a non-empty contiguous range of 0..{T_all}, got {frames}")
+        raise OptionError(f"frames must be a non-empty contiguous range of 0..{T_all}, got {frames}")
     idx = np.arange(start, stop)
     keypoints = recording.load_all_keypoints()[idx]
     valid = recording.valid[idx]
     if not valid.any():
-        raise InputError(f"{recording.rec_dir}: no usable frame ({'; '.join(list(recording.problems.values())[:3])})")
+        raise InputFileError(f"{recording.rec_dir}: no usable frame ({'; '.join(list(recording.problems.values())[:3])})")
     if (~valid).any():
         log.warning("%s: %d of %d frames are flagged and fitted from keypoints only where possible", name, int((~valid).sum()), len(idx))
     use_depth = config.use_depth and recording.has_masks

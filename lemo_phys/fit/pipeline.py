@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from lemo_phys.body.model import BodyModel, BodyParams
-from lemo_phys.errors import ConfigError, InputError
+from lemo_phys.errors import ConfigError
 from lemo_phys.fit.observations import ObservationConfig, Observations, load_observations
 from lemo_phys.fit.problem import FitProblem, Priors
 from lemo_phys.fit.scene_field import SceneField, load_scene_field
