@@ -6,7 +6,7 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
-from cli_errors import assert_one_error_line
+from tests.cli_errors import assert_one_error_line
 from lemo_phys.app.clitools import user_errors
 from lemo_phys.errors import (ConfigError, FitError, InputError, InputFileError, LemoError, MissingModelFilesError,
                               OptionError, UnknownSkeletonError)

@@ -10,10 +10,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import typer
 from typer.testing import CliRunner
 
-from cli_errors import assert_one_error_line  # noqa: E402
+from tests.cli_errors import assert_one_error_line  # noqa: E402
 from lemo_phys.app.cli import app
 from lemo_phys.body.anny_model import ANNY_JOINT_NAMES
 from lemo_phys.errors import ConfigError

@@ -189,7 +189,7 @@ def test_shipped_reference_and_real_clip(anny_model):
     np.testing.assert_allclose(ref.joints.sum(0), 1.0, atol=1e-5)
     assert ref.info["split"] == "test" and ref.info["clips"] > 0
     # a real test-split clip built from the repository's own data (CMU 07_01; tests/real_motion.py)
-    from real_motion import demo_walk_motion
+    from tests.real_motion import demo_walk_motion
 
     walk = demo_walk_motion(anny_model)
     joints, markers = walk.joints.astype(np.float64), walk.markers.astype(np.float64)

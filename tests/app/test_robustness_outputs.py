@@ -30,7 +30,7 @@ from lemo_phys.app.cli import app
 from lemo_phys.app.clitools import prepare_out_dir, prepare_out_file, printable
 from lemo_phys.errors import InputError
 from lemo_phys.io.amass import AmassMotion, write_motion_npz
-from cli_errors import assert_one_error_line  # noqa: E402
+from tests.cli_errors import assert_one_error_line  # noqa: E402
 
 
 def _motion(path: Path, T: int = 4) -> Path:

@@ -11,7 +11,7 @@ from lemo_phys.errors import MissingModelFilesError
 from lemo_phys.priors.canonical import NormStats
 from lemo_phys.priors.smoothness import DEFAULT_WEIGHTS, SmoothnessAE, SmoothnessPrior, smoothness_loss
 
-from tests.test_priors_canonical import _motion
+from tests.priors.test_canonical import _motion
 
 
 @pytest.mark.parametrize("t", [120, 40])
@@ -81,7 +81,7 @@ def test_shipped_weights_prefer_real_heldout_clip_over_jittered() -> None:
     import numpy as np
     from pathlib import Path
 
-    m = np.load(Path(__file__).parent / "data" / "priors_cmu07_05_window.npz")["markers81"].astype(np.float32)
+    m = np.load(Path(__file__).parents[1] / "data" / "priors_cmu07_05_window.npz")["markers81"].astype(np.float32)
     clean = torch.from_numpy(m)[None]
     prior = SmoothnessPrior.load()
     with torch.no_grad():

@@ -143,7 +143,7 @@ def test_motion_roundtrip_and_mismatch(anny_model, humanoids):
 
 def test_replay_real_clip_below_one_millimetre(anny_model):
     # CMU 07_01 fitted as `lemo-phys ingest` does, from the repository's embedded clip (tests/real_motion.py)
-    from real_motion import demo_walk_motion
+    from tests.real_motion import demo_walk_motion
 
     motion = demo_walk_motion(anny_model)
     hum = build_humanoid(anny_model, motion.betas)

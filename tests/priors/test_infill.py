@@ -30,9 +30,9 @@ from lemo_phys.priors.infill import (
     target_rows,
 )
 
-from tests.test_priors_canonical import _motion
+from tests.priors.test_canonical import _motion
 
-HELDOUT = Path(__file__).parent / "data" / "priors_cmu07_05_window.npz"
+HELDOUT = Path(__file__).parents[1] / "data" / "priors_cmu07_05_window.npz"
 
 
 @pytest.fixture(scope="module")

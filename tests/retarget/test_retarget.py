@@ -172,7 +172,7 @@ def test_cli_end_to_end_cmu(tmp_path: Path, demo_motion):
     assert gmr["local_body_pos"].shape == (24, len(gmr["link_body_list"]), 3)
     with open(out / "robot_motion.csv") as fh:
         rows = list(csv.reader(fh))
-    assert len(rows) == 24  # no header row: np.loadtxt(f, delimiter=",") reads it (tests/test_peer_unitree_csv.py)
+    assert len(rows) == 24  # no header row: np.loadtxt(f, delimiter=",") reads it (tests/peer/test_unitree_csv.py)
     side = json.loads((out / "robot_motion.csv.json").read_text())
     assert side["columns"] == csv_header(tuple(str(n) for n in npz["joint_names"])) and side["fps"] == demo_motion.fps
     np.testing.assert_allclose(np.array(rows[0], float)[3:7], wxyz_to_xyzw(npz["qpos"][0, 3:7]), atol=1e-5)

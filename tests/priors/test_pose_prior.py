@@ -29,7 +29,7 @@ def _heldout_poses(anny_model, n_clips: int = 4) -> np.ndarray:
     Always the embedded CMU 07_01 walk fitted as ``lemo-phys ingest`` does (tests/real_motion.py,
     no ../shared needed); plus up to ``n_clips`` test-split clips of a dev ingest folder when present.
     """
-    from real_motion import demo_walk_motion
+    from tests.real_motion import demo_walk_motion
 
     from lemo_phys.io.amass import read_amass
 

@@ -22,7 +22,7 @@ from lemo_phys.errors import InputError
 from lemo_phys.io.amass import AmassMotion, write_motion_npz
 from lemo_phys.utils.atomic import json_safe, write_json
 from lemo_phys.app.validate import check_count, check_motion_values, check_number, npz_dtypes, read_motion_checked
-from cli_errors import assert_one_error_line  # noqa: E402
+from tests.cli_errors import assert_one_error_line  # noqa: E402
 
 
 

@@ -49,8 +49,8 @@ CHILD = textwrap.dedent(
     """
     import sys, torch
     torch.set_num_threads(1)
-    sys.path.insert(0, {tests!r})
-    from test_robustness_interrupt import quick_config
+    sys.path.insert(0, {root!r})
+    from tests.app.test_robustness_interrupt import quick_config
     from lemo_phys.fit.pipeline import fit_recording
     fit_recording({rec!r}, {out!r}, {scene!r}, config=quick_config())
     """
@@ -81,7 +81,7 @@ def one_thread():
 
 def _run_and_kill(rec: Path, out: Path, scene: Path) -> list[Path]:
     """Start the fit in a subprocess; SIGKILL it once a Stage-2 window file exists. Returns the window files then."""
-    script = CHILD.format(tests=str(Path(__file__).parent), rec=str(rec), out=str(out), scene=str(scene))
+    script = CHILD.format(root=str(Path(__file__).resolve().parents[2]), rec=str(rec), out=str(out), scene=str(scene))
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     proc = subprocess.Popen([sys.executable, "-c", script], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     windows_dir = out / ".windows" / "stage2"

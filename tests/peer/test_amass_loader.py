@@ -11,7 +11,6 @@ build (``tests/smplx_synthetic.py``), and must match the joints and vertices lem
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -20,8 +19,7 @@ import torch
 
 smplx = pytest.importorskip("smplx")
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from smplx_synthetic import write_synthetic_smplx  # noqa: E402
+from tests.smplx_synthetic import write_synthetic_smplx  # noqa: E402
 
 from lemo_phys.body import load_body_model  # noqa: E402
 from lemo_phys.body.model import BodyParams  # noqa: E402

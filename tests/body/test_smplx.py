@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 import os
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -19,8 +18,7 @@ from hypothesis import strategies as st
 
 smplx = pytest.importorskip("smplx")
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from smplx_synthetic import SMPLX_PARENTS, write_synthetic_smplx  # noqa: E402
+from tests.smplx_synthetic import SMPLX_PARENTS, write_synthetic_smplx  # noqa: E402
 
 from lemo_phys.body import load_body_model  # noqa: E402
 from lemo_phys.body.markers import SMPLX_MARKER_IDS, SSM2_81  # noqa: E402

@@ -21,7 +21,7 @@ from typer.testing import CliRunner
 
 from lemo_phys.app.cli import app
 from lemo_phys.app.commands.fit import INFILL_MIN_FRAMES, _fit_scene
-from cli_errors import assert_one_error_line  # noqa: E402
+from tests.cli_errors import assert_one_error_line  # noqa: E402
 
 
 

@@ -22,7 +22,7 @@ from lemo_phys.mocap.deepmimic import (
 from lemo_phys.mocap.readers import load_mocap
 from lemo_phys.mocap.skeletons import load_mapping, mapped_positions
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def joint(i: int, name: str, jtype: str, parent: int, attach: tuple[float, float, float]) -> dict:

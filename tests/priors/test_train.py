@@ -15,7 +15,7 @@ from lemo_phys.errors import InputError
 from lemo_phys.priors.data import WindowSampler, load_clips
 from lemo_phys.priors.train import check_data
 
-HELDOUT = Path(__file__).parent / "data" / "priors_cmu07_05_window.npz"
+HELDOUT = Path(__file__).parents[1] / "data" / "priors_cmu07_05_window.npz"
 
 
 def _tiny_ingest(root: Path, splits=("train", "val")) -> Path:
