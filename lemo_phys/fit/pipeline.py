@@ -21,6 +21,7 @@ import hashlib
 import json
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -210,6 +211,21 @@ def _input_key(config_key: str, inputs: str) -> str:
     return hash_arrays([], config_key, inputs)
 
 
+def _holding_out_lock(fit: Callable[..., dict]) -> Callable[..., dict]:
+    """Run ``fit(rec, out, ...)`` holding an exclusive lock on ``out`` (``out/.lock``): a second
+    fit into the same folder fails at once with :class:`InputError` instead of mixing two
+    recordings' stages."""
+    from lemo_phys.utils.locks import folder_lock
+
+    @functools.wraps(fit)
+    def locked(rec: str | Path, out: str | Path, *args: object, **kwargs: object) -> dict:
+        with folder_lock(out, "fit"):
+            return fit(rec, out, *args, **kwargs)
+
+    return locked
+
+
+@_holding_out_lock
 def fit_recording(
     rec: str | Path,
     out: str | Path,
@@ -220,28 +236,8 @@ def fit_recording(
     model: BodyModel | None = None,
     scene_field: SceneField | None = None,
 ) -> dict:
-    """Run the configured stages on ``rec`` and write the outputs (see :func:`_fit_recording`).
-
-    Holds an exclusive lock on ``out`` (``out/.lock``) while it runs: a second fit into the same
-    folder fails at once with :class:`InputError` instead of mixing two recordings' stages.
-    """
-    from lemo_phys.utils.locks import folder_lock
-
-    with folder_lock(out, "fit"):
-        return _fit_recording(rec, out, scene, config=config, body_model=body_model, model=model, scene_field=scene_field)
-
-
-def _fit_recording(
-    rec: str | Path,
-    out: str | Path,
-    scene: str | Path | None = None,
-    *,
-    config: FitConfig = FitConfig(),
-    body_model: str = "anny",
-    model: BodyModel | None = None,
-    scene_field: SceneField | None = None,
-) -> dict:
-    """Run the configured stages on ``rec`` and write the outputs (see module docstring).
+    """Run the configured stages on ``rec`` and write the outputs (see module docstring),
+    holding an exclusive lock on ``out`` while it runs.
 
     Args:
         rec: recording folder ``<root>/recordings/<name>``.
