@@ -35,6 +35,7 @@ LAYERS: dict[str, int] = {
     "io": 2,
     "scene": 2,
     "mocap": 3,
+    "prepare": 3,
     "priors": 4,
     "fit": 5,
     "physics": 6,
