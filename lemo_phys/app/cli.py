@@ -11,7 +11,7 @@ import sys
 
 import typer
 
-from lemo_phys.app.commands import batch, demo, fit, mocap, physics, priors, report, retarget, synth, view
+from lemo_phys.app.commands import batch, demo, fit, mocap, physics, prepare, priors, report, retarget, synth, view
 from lemo_phys.utils.logs import setup_logging
 
 app = typer.Typer(
@@ -44,7 +44,7 @@ def main(
 
 # The commands, one module per stage in lemo_phys/app/commands/; each has ``register(app)``
 # and imports its heavy libraries inside the command, so ``--help`` stays fast.
-for _module in (mocap, report, synth, demo, priors, fit, physics, retarget, batch, view):
+for _module in (mocap, report, synth, demo, priors, prepare, fit, physics, retarget, batch, view):
     _module.register(app)
 
 

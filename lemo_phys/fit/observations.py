@@ -354,7 +354,7 @@ def load_observations(
         log.warning("%s: %d of %d frames are flagged and fitted from keypoints only where possible", name, int((~valid).sum()), len(idx))
     use_depth = config.use_depth and recording.has_masks
     if config.use_depth and not recording.has_masks:
-        log.warning("%s: no person masks; fitting without depth (E_D off)", name)
+        log.warning("%s: no person masks; fitting without depth (E_D off); `lemo-phys prepare` makes them from depth and the scan", name)
     rng = np.random.default_rng(config.seed)
     T, N = len(idx), config.max_points
     points = np.zeros((T, N, 3), np.float32)

@@ -460,16 +460,21 @@ class ProxRecording:
         if person != "largest" and (isinstance(person, bool) or not isinstance(person, int)):
             raise OptionError(f"person must be 'largest' or an integer index, got {person!r}")
         calibration = KinectCalibration.from_prox_dir(root / "calibration")
+        if not (root / "cam2world" / f"{scene}.json").is_file():
+            raise InputFileError(f"{root / 'cam2world' / f'{scene}.json'}: camera-to-world file not found "
+                                 "(run `lemo-phys prepare` to register the camera to the scan, docs/prepare.md)")
         T_world_camera = read_cam2world(root / "cam2world" / f"{scene}.json")
 
         color_dir, depth_dir, mask_dir = rec_dir / COLOR_DIR, rec_dir / DEPTH_DIR, rec_dir / MASK_DIR
         keypoint_dir = root / "keypoints" / rec
         for folder, what in ((color_dir, "colour"), (depth_dir, "depth"), (keypoint_dir, "keypoint")):
             if not folder.is_dir():
-                raise InputFileError(f"{folder}: {what} folder not found")
+                hint = " (run `lemo-phys prepare` to detect 2D keypoints, docs/prepare.md)" if what == "keypoint" else ""
+                raise InputFileError(f"{folder}: {what} folder not found{hint}")
         has_masks = mask_dir.is_dir()
         if not has_masks:
-            log.warning("%s: no BodyIndexColor folder; person masks and point clouds are unavailable", mask_dir)
+            log.warning("%s: no BodyIndexColor folder; person masks and point clouds are unavailable "
+                        "(`lemo-phys prepare` makes them)", mask_dir)
 
         colors, p_color = _list_frame_files(color_dir, _COLOR_SUFFIXES, "colour")
         depths, p_depth = _list_frame_files(depth_dir, (".png",), "depth")

@@ -1,0 +1,257 @@
+"""``prepare``: a raw RGB-D capture and a scan -> a PROX-layout recording ``fit`` reads.
+
+Steps (each timed, :class:`PrepareResult`):
+
+1. ``convert``: a plain capture is written in the PROX layout (colour re-encoded as JPEG
+   quality 95, depth as PROX's 1/8 mm PNG, frame names carrying the capture times); a PROX
+   capture written to another root has its Color/Depth files copied unchanged;
+   calibration, ``cam2world`` and ``scenes/<Scene>.ply`` (+ sidecar) are written;
+2. ``keypoints``: BlazePose -> BODY_25 OpenPose JSON (:mod:`lemo_phys.prepare.keypoints`);
+3. ``masks``: person masks from depth against the scan (:mod:`lemo_phys.prepare.masks`).
+
+``cam2world`` comes from ``--cam2world FILE`` or the PROX capture's own file; estimating it
+from the data (camera-to-scan registration, issue 18 item 4) is not implemented yet and
+its absence is an :class:`~lemo_phys.errors.OptionError` saying so.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from lemo_phys.errors import OptionError
+from lemo_phys.io.keypoints import Keypoints2D, write_keypoints
+from lemo_phys.io.prox import (
+    COLOR_DIR,
+    DEPTH_DIR,
+    KEYPOINTS_SUFFIX,
+    MASK_DIR,
+    MAX_DEPTH_M,
+    ProxWriter,
+    format_frame_name,
+    mirror,
+    read_cam2world,
+    scene_from_recording,
+)
+from lemo_phys.prepare.capture import RawCapture, open_capture
+from lemo_phys.prepare.keypoints import BlazePoseDetector, DetectorConfig
+from lemo_phys.prepare.masks import MaskConfig, PersonMasker
+from lemo_phys.utils.atomic import atomic_path
+
+log = logging.getLogger(__name__)
+
+STEPS: tuple[str, ...] = ("keypoints", "masks")
+"""The detection steps ``prepare`` can run (``convert`` always runs)."""
+
+
+@dataclass(frozen=True)
+class PrepareConfig:
+    """Settings of :func:`prepare_recording`.
+
+    Attributes:
+        detector: BlazePose settings.
+        masks: person-mask settings.
+        steps: detection steps to run (default both; a subset keeps existing files of the others).
+        overwrite: replace keypoints/masks (and calibration/cam2world) already in the output.
+    """
+
+    detector: DetectorConfig = DetectorConfig()
+    masks: MaskConfig = MaskConfig()
+    steps: tuple[str, ...] = STEPS
+    overwrite: bool = False
+
+    def __post_init__(self) -> None:
+        from lemo_phys.errors import ConfigError
+
+        bad = [s for s in self.steps if s not in STEPS]
+        if bad or not self.steps:
+            raise ConfigError(f"steps must be a non-empty subset of {STEPS}, got {self.steps!r}")
+
+
+@dataclass
+class PrepareResult:
+    """What :func:`prepare_recording` wrote.
+
+    Attributes:
+        root: the PROX dataset root written.
+        rec: recording name.
+        rec_dir: ``<root>/recordings/<rec>``.
+        n_frames: frames prepared.
+        n_detected: frames in which BlazePose found a person (None when not run).
+        n_masked: frames with a non-empty person mask (None when not run).
+        step_s: seconds spent per step (``read``, ``convert``, ``keypoints``, ``masks``, ``write``).
+    """
+
+    root: Path
+    rec: str
+    rec_dir: Path
+    n_frames: int
+    n_detected: int | None = None
+    n_masked: int | None = None
+    step_s: dict[str, float] = field(default_factory=dict)
+
+    def frames_per_s(self) -> dict[str, float]:
+        """Frames per second of each step (``total``: the whole run)."""
+        out = {k: self.n_frames / v for k, v in self.step_s.items() if v > 0}
+        total = sum(self.step_s.values())
+        out["total"] = self.n_frames / total if total > 0 else float("inf")
+        return out
+
+
+def default_name(scene_path: Path) -> str:
+    """``<Scene>_00001_01`` with the scan file's stem (letters and digits only) as the scene."""
+    stem = "".join(ch for ch in Path(scene_path).stem if ch.isalnum()) or "Scene"
+    return f"{stem}_00001_01"
+
+
+def _write_mask(path: Path, mask: np.ndarray) -> None:
+    raw = mirror(np.where(mask, 0, 255).astype(np.uint8))
+    with atomic_path(path, suffix=".png") as tmp:
+        if not cv2.imwrite(str(tmp), raw):
+            raise OSError(f"{path}: cv2.imwrite failed")
+
+
+def _same_path(a: Path, b: Path) -> bool:
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def prepare_recording(
+    raw: str | Path,
+    scene_path: str | Path,
+    out: str | Path,
+    name: str | None = None,
+    *,
+    cam2world: str | Path | None = None,
+    scene_scale: float = 1.0,
+    config: PrepareConfig = PrepareConfig(),
+    progress: bool = True,
+) -> PrepareResult:
+    """Turn a raw capture into a PROX-layout recording (see the module docstring).
+
+    Args:
+        raw: plain capture folder or PROX dataset root (``docs/prepare.md``).
+        scene_path: the room scan (PLY/OBJ/glTF, metres; :func:`lemo_phys.scene.open_scene`).
+        out: PROX dataset root to write (may be ``raw`` itself for a PROX capture).
+        name: recording name ``<Scene>_<subject>_<seq>`` (PROX capture: the recording to
+            prepare, default the only one; plain: default :func:`default_name`).
+        cam2world: a ``4x4`` JSON ``T_world_camera`` (colour camera -> scan), overriding the capture's.
+        scene_scale: factor for a scan not in metres (e.g. 0.001 for millimetres).
+        config: steps and their settings.
+        progress: show a progress bar on a terminal.
+
+    Raises:
+        InputError: a bad capture or scan; OptionError: no cam2world, a name that does not
+            fit the layout, existing outputs without ``overwrite``.
+        MissingDependencyError: MediaPipe missing (keypoint step).
+    """
+    from tqdm import tqdm
+
+    from lemo_phys.scene import open_scene
+
+    raw, out, scene_path = Path(raw), Path(out), Path(scene_path)
+    t0 = time.perf_counter()
+    capture = open_capture(raw, rec=name)
+    if name is None:
+        name = capture.rec if capture.rec is not None else default_name(scene_path)
+    scene_name = scene_from_recording(name)
+    scene = open_scene(scene_path, scale=scene_scale)
+    T_world_camera = read_cam2world(cam2world) if cam2world is not None else capture.T_world_camera
+    if T_world_camera is None:
+        raise OptionError(
+            f"{raw}: no camera-to-world transform (PROX cam2world/{scene_name}.json); camera-to-scan registration "
+            "is not implemented yet (issue 18 item 4): give --cam2world FILE (4x4 JSON, colour camera -> scan frame)"
+        )
+    in_place = capture.layout == "prox" and _same_path(raw, out) and capture.rec == name
+    rec_dir, kp_dir = out / "recordings" / name, out / "keypoints" / name
+    for step, folder in (("keypoints", kp_dir), ("masks", rec_dir / MASK_DIR)):
+        if step in config.steps and folder.is_dir() and any(folder.iterdir()) and not config.overwrite:
+            raise OptionError(f"{folder}: exists already; add --overwrite to replace it")
+    if not in_place and rec_dir.is_dir() and any((rec_dir / COLOR_DIR).glob("*")) and not config.overwrite:
+        raise OptionError(f"{rec_dir}: recording exists already; add --overwrite to replace it")
+    writer = ProxWriter(out, name, capture.calibration, T_world_camera, scene_name, fps=capture.fps, overwrite=config.overwrite)
+    scene_ply = out / "scenes" / f"{scene_name}.ply"
+    if not _same_path(scene_ply, scene_path):
+        scene.save(scene_ply, extra={"prepared_from": str(scene_path)})
+    step_s = {"read": time.perf_counter() - t0, "convert": 0.0, "keypoints": 0.0, "masks": 0.0, "write": 0.0}
+
+    names = _frame_names(capture, name, in_place)
+    detector = BlazePoseDetector(config.detector) if "keypoints" in config.steps else None
+    masker = None
+    if "masks" in config.steps:
+        t = time.perf_counter()
+        masker = PersonMasker(capture.calibration, T_world_camera, vertices=scene.mesh.vertices, faces=scene.mesh.faces, config=config.masks)
+        step_s["masks"] += time.perf_counter() - t
+    n_detected = n_masked = 0
+    n_clipped = 0
+    try:
+        for i in tqdm(range(capture.num_frames), desc=f"prepare {name}", unit="frame", disable=None if progress else True, leave=False):
+            t = time.perf_counter()
+            color = capture.read_color(i)
+            depth_m = capture.read_depth(i)
+            step_s["read"] += time.perf_counter() - t
+            fname = names[i]
+            t = time.perf_counter()
+            if not in_place:
+                if capture.layout == "prox":
+                    frame = capture.frames[i]
+                    for src, sub in ((frame.color, COLOR_DIR), (frame.depth, DEPTH_DIR)):
+                        (rec_dir / sub).mkdir(parents=True, exist_ok=True)
+                        shutil.copyfile(src, rec_dir / sub / f"{fname}{src.suffix}")
+                else:
+                    far = depth_m > MAX_DEPTH_M
+                    if far.any():
+                        n_clipped += 1
+                        depth_m = np.where(far, 0.0, depth_m).astype(np.float32)
+                    writer.write_frame(i, color=color, depth_m=depth_m, seconds=capture.frames[i].seconds)
+            step_s["convert"] += time.perf_counter() - t
+            kps: Keypoints2D | None = None
+            if detector is not None:
+                t = time.perf_counter()
+                kps = detector.detect(color)
+                step_s["keypoints"] += time.perf_counter() - t
+                n_detected += kps is not None
+                t = time.perf_counter()
+                write_keypoints(kp_dir / f"{fname}{KEYPOINTS_SUFFIX}", [] if kps is None else kps)
+                step_s["write"] += time.perf_counter() - t
+            if masker is not None:
+                t = time.perf_counter()
+                mask = masker.mask(depth_m, kps)
+                step_s["masks"] += time.perf_counter() - t
+                n_masked += bool(mask.any())
+                t = time.perf_counter()
+                _write_mask(rec_dir / MASK_DIR / f"{fname}.png", mask)
+                step_s["write"] += time.perf_counter() - t
+    finally:
+        if detector is not None:
+            detector.close()
+    if n_clipped:
+        log.warning("%s: %d frame(s) had depth beyond %.2f m (PROX's limit), written as 0 (no measurement)", raw, n_clipped, MAX_DEPTH_M)
+    n = capture.num_frames
+    result = PrepareResult(out, name, rec_dir, n, n_detected if detector else None, n_masked if masker else None, step_s)
+    if detector is not None and n_detected < n:
+        log.warning("%s: no person detected in %d of %d frames (their keypoint files list no people; fit skips them)", name, n - n_detected, n)
+    log.info(
+        "prepared %s: %d frames, person in %s, masks in %s; %s",
+        rec_dir, n, n_detected if detector else "-", n_masked if masker else "-",
+        ", ".join(f"{k} {v:.1f} frames/s" for k, v in result.frames_per_s().items()),
+    )  # fmt: skip
+    return result
+
+
+def _frame_names(capture: RawCapture, name: str, in_place: bool) -> list[str]:
+    if capture.layout == "prox":
+        return [f.color.stem for f in capture.frames]
+    return [format_frame_name(i + 1, f.seconds) for i, f in enumerate(capture.frames)]
+
+
+__all__ = ["PrepareConfig", "PrepareResult", "STEPS", "default_name", "prepare_recording"]

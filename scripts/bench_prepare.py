@@ -1,0 +1,147 @@
+"""Benchmark ``lemo-phys prepare`` on synthetic recordings with their keypoints and masks removed.
+
+For each PROX root/recording given: copy Color, Depth, calibration and cam2world into a
+scratch root (keypoints and masks stripped; cam2world kept, since registration is not
+implemented), run :func:`lemo_phys.prepare.pipeline.prepare_recording` against the
+recording's own scene, and compare with ``gt.npz`` and the recording's own files:
+
+* detection rate: frames with a detected person among frames where the person is visible
+  (ground-truth mask non-empty);
+* median 2D error (px) over visible BODY_25 keypoints (in view, not occluded by the scene)
+  that the detector reports (confidence > 0.1), and PCK@20px (a visible keypoint counts as
+  correct when reported within 20 px; unreported ones count as wrong). The two small toes
+  (no BlazePose landmark) are left out of both numbers; the same numbers for the
+  recording's own synthetic OpenPose noise are given for comparison;
+* mask IoU (median over frames with a visible person) against the recording's masks;
+* frames/s per step.
+
+Usage::
+
+    python scripts/bench_prepare.py ROOT:REC [ROOT:REC ...] [--json out.json]
+    python scripts/bench_prepare.py --astronaut          # smoke test on a real photograph
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from lemo_phys.io.keypoints import BODY25_NAMES, read_keypoints  # noqa: E402
+from lemo_phys.io.prox import ProxRecording, decode_mask, scene_from_recording  # noqa: E402
+
+SCORED = np.array([n not in ("LSmallToe", "RSmallToe") for n in BODY25_NAMES])
+PCK_PX = 20.0
+
+
+def _keypoint_scores(pred: np.ndarray, gt_uv: np.ndarray, visible: np.ndarray) -> tuple[np.ndarray, int, int]:
+    """Errors of reported visible keypoints, #correct within PCK_PX, #visible."""
+    reported = visible & (pred[..., 2] > 0.1)
+    err = np.linalg.norm(pred[..., :2] - gt_uv, axis=-1)
+    return err[reported], int((reported & (err < PCK_PX)).sum()), int(visible.sum())
+
+
+def bench_one(src_root: Path, rec: str, scratch: Path) -> dict:
+    from lemo_phys.prepare.pipeline import prepare_recording
+
+    src_rec = src_root / "recordings" / rec
+    raw = scratch / f"raw_{rec}"
+    (raw / "recordings" / rec).mkdir(parents=True)
+    for sub in ("Color", "Depth"):
+        shutil.copytree(src_rec / sub, raw / "recordings" / rec / sub)
+    for sub in ("calibration", "cam2world"):
+        shutil.copytree(src_root / sub, raw / sub)
+    out = scratch / f"out_{rec}"
+    scene = src_root / "scenes" / f"{scene_from_recording(rec)}.ply"
+    result = prepare_recording(raw, scene, out, rec, progress=False)
+
+    gt = np.load(src_rec / "gt.npz")
+    visible = gt["keypoint_in_view"] & ~gt["keypoint_occluded"] & SCORED[None]
+    person = gt["person_pixels"] > 0
+    orig = ProxRecording.open(src_root, rec)
+    prep = ProxRecording.open(out, rec)
+    T = orig.num_frames
+    detected = np.array([read_keypoints(prep.files[i].keypoints).has_person() for i in range(T)])
+    pred = np.stack([read_keypoints(prep.files[i].keypoints).body for i in range(T)])
+    noisy = np.stack([orig.read_keypoints(i).body for i in range(T)])
+    gt_uv = gt["keypoints_gt"]
+    e_p, c_p, n_p = _keypoint_scores(pred[person], gt_uv[person], visible[person])
+    e_n, c_n, n_n = _keypoint_scores(noisy[person], gt_uv[person], visible[person])
+    ious = []
+    for i in np.flatnonzero(person):
+        a = orig.read_mask(int(i))
+        b = decode_mask(prep.files[i].mask, orig.calibration.color.size)
+        ious.append((a & b).sum() / max(1, (a | b).sum()))
+    fps = result.frames_per_s()
+    return {
+        "recording": rec, "frames": T, "size": list(orig.calibration.color.size),
+        "detection_rate": float(detected[person].mean()),
+        "median_err_px": float(np.median(e_p)) if len(e_p) else float("nan"),
+        "pck20": c_p / max(1, n_p),
+        "synthetic_openpose_median_err_px": float(np.median(e_n)) if len(e_n) else float("nan"),
+        "synthetic_openpose_pck20": c_n / max(1, n_n),
+        "mask_iou_median": float(np.median(ious)) if ious else float("nan"),
+        "mask_iou_p10": float(np.percentile(ious, 10)) if ious else float("nan"),
+        "frames_per_s": {k: round(v, 1) for k, v in fps.items()},
+    }
+
+
+def astronaut() -> dict:
+    """BlazePose on scikit-image's astronaut photograph (upper body of a real person)."""
+    from skimage import data
+
+    from lemo_phys.prepare.keypoints import BlazePoseDetector
+
+    image = data.astronaut()
+    with BlazePoseDetector(video=False) as det:
+        kps = det.detect(image)
+    if kps is None:
+        return {"astronaut": "no person detected"}
+    conf = {n: round(float(c), 2) for n, c in zip(BODY25_NAMES, kps.body[:, 2])}
+    return {"astronaut_detected": True, "confident": [n for n, c in conf.items() if c > 0.5],
+            "keypoints_px": {n: [round(float(x)), round(float(y))] for n, (x, y, c) in zip(BODY25_NAMES, kps.body) if c > 0.5}}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("recordings", nargs="*", help="ROOT:REC of synthetic recordings (with gt.npz)")
+    ap.add_argument("--json", type=Path)
+    ap.add_argument("--astronaut", action="store_true", help="smoke test on skimage.data.astronaut()")
+    args = ap.parse_args()
+    logging.basicConfig(level=logging.WARNING)
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="bench_prepare-") as tmp:
+        for spec in args.recordings:
+            root, rec = spec.rsplit(":", 1)
+            rows.append(bench_one(Path(root), rec, Path(tmp)))
+            print(json.dumps(rows[-1]), flush=True)
+    if rows:
+        print("\n| recording | frames | detected | median 2D err px (synthetic OpenPose) | PCK@20px (synthetic OpenPose) | mask IoU median (p10) | frames/s keypoints / masks / total |")
+        print("|---|---|---|---|---|---|---|")
+        for r in rows:
+            f = r["frames_per_s"]
+            print(f"| {r['recording']} | {r['frames']} | {100 * r['detection_rate']:.0f} % | {r['median_err_px']:.1f} ({r['synthetic_openpose_median_err_px']:.1f}) "
+                  f"| {r['pck20']:.2f} ({r['synthetic_openpose_pck20']:.2f}) | {r['mask_iou_median']:.3f} ({r['mask_iou_p10']:.3f}) "
+                  f"| {f.get('keypoints', 0):.1f} / {f.get('masks', 0):.1f} / {f['total']:.1f} |")
+    extra = {}
+    if args.astronaut:
+        try:
+            extra = astronaut()
+        except ImportError as exc:
+            extra = {"astronaut": f"skipped: {exc}"}
+        print(json.dumps(extra))
+    if args.json:
+        args.json.write_text(json.dumps({"recordings": rows, **extra}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
