@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import abc
 from dataclasses import dataclass, field, fields
-from typing import Iterator, Sequence
+from typing import Iterator, Sequence, TypedDict, Unpack
 
 import numpy as np
 import torch
@@ -230,15 +230,17 @@ def check_vertex_ids(vertex_ids: torch.Tensor | np.ndarray | None, num_vertices:
 POSE_CHUNK_FRAMES = 256
 
 
-def pose_motion(
-    model: BodyModel,
-    params: BodyParams,
-    vertex_ids: np.ndarray | None = None,
-    all_vertices: bool = False,
-    markers: Sequence[str] | None = None,
-    chunk: int = POSE_CHUNK_FRAMES,
-    dtype: type[np.floating] | np.dtype = np.float64,
-) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+class PoseOptions(TypedDict, total=False):
+    """Keyword options of :func:`pose_motion` (defaults in :func:`pose_chunks`)."""
+
+    vertex_ids: np.ndarray | None
+    all_vertices: bool
+    markers: Sequence[str] | None
+    chunk: int
+    dtype: type[np.floating] | np.dtype
+
+
+def pose_motion(model: BodyModel, params: BodyParams, **options: Unpack[PoseOptions]) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
     """Pose ``params`` without gradients, ``chunk`` frames at a time (bounded memory on long motions).
 
     The one chunked body-model evaluator of lemo-phys: every stage that needs the posed body of
@@ -248,7 +250,7 @@ def pose_motion(
     gives the model's own float32 output unchanged and half the memory).
     """
     joints, verts, marks = [], [], []
-    for _, j, v, m in pose_chunks(model, params, vertex_ids, all_vertices, markers, chunk, dtype):
+    for _, j, v, m in pose_chunks(model, params, **options):
         joints.append(j)
         verts.append(v)
         marks.append(m)

@@ -29,10 +29,16 @@ import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TypedDict, Unpack
 
 import numpy as np
 
-from lemo_phys.errors import InputError, InputFileError, OptionError, UnknownSkeletonError
+from lemo_phys.errors import (
+    InputError,
+    InputFileError,
+    OptionError,
+    UnknownSkeletonError,
+)
 from lemo_phys.mocap.skeleton import R_ZUP_FROM_YUP, SkeletonMotion, snap_fps
 from lemo_phys.mocap.skeletons import detect_skeleton
 
@@ -454,6 +460,16 @@ def to_world(p_in_file: np.ndarray, up_axis: str) -> np.ndarray:
     raise ValueError(f"up_axis must be 'y' or 'z', got {up_axis!r}")
 
 
+class BvhSettings(TypedDict, total=False):
+    """Keyword settings of :func:`bvh_to_motion` / :func:`read_bvh` (defaults there)."""
+
+    scale: float
+    up_axis: str
+    root_position: str
+    reference_frame: bool
+    skeleton: str
+
+
 def bvh_to_motion(
     data: BvhData,
     *,
@@ -480,31 +496,15 @@ def bvh_to_motion(
     )
 
 
-def read_bvh(
-    path: str | os.PathLike[str],
-    *,
-    scale: float = 1.0,
-    up_axis: str = "y",
-    root_position: str = "channels",
-    reference_frame: bool = False,
-    skeleton: str = "unknown",
-) -> SkeletonMotion:
-    """Read a BVH file with explicit settings (no skeleton detection).
-
-    ``scale``: metres per file unit. ``up_axis``: the file's up axis ("y" or "z").
-    ``root_position``: ``"channels"`` or ``"offset_plus_channels"`` (see module doc).
-    ``reference_frame``: drop frame 0 and blank rows after it (see module doc).
-    ``skeleton``: the mapping id to record in the result.
-    Returns positions ``(T, J, 3)`` metres world z-up, End Sites included as ``<parent>_end``.
+def read_bvh(path: str | os.PathLike[str], **settings: Unpack[BvhSettings]) -> SkeletonMotion:
+    """Read a BVH file with explicit settings (no skeleton detection): :func:`parse_bvh`, then
+    :func:`bvh_to_motion` with ``settings`` (``scale``: metres per file unit; ``up_axis``: the
+    file's up axis, "y" or "z"; ``root_position``: ``"channels"`` or ``"offset_plus_channels"``;
+    ``reference_frame``: drop frame 0 and blank rows after it; ``skeleton``: the mapping id to
+    record). Returns positions ``(T, J, 3)`` metres world z-up, End Sites included as
+    ``<parent>_end``.
     """
-    return bvh_to_motion(
-        parse_bvh(path),
-        scale=scale,
-        up_axis=up_axis,
-        root_position=root_position,
-        reference_frame=reference_frame,
-        skeleton=skeleton,
-    )
+    return bvh_to_motion(parse_bvh(path), **settings)
 
 
 def _chain_length(data: BvhData, child: int, ancestor: int) -> float:
