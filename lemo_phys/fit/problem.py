@@ -211,13 +211,25 @@ class FitProblem:
             pelvis = self.model(params, return_vertices=False).joints[:, 0]
             self.depth_reference[frames] = self.projector.to_camera(pelvis)[:, 2]
 
-    def _compact_visible(self) -> None:
-        """Per-frame indices of the visible surface vertices, padded: ``vis_idx (T, M)``."""
-        counts = self.visible.sum(1)
-        m = max(1, int(counts.max()))
-        order = torch.argsort((~self.visible).to(torch.int8), dim=1, stable=True)[:, :m]
-        self.vis_idx = order
-        self.vis_valid = torch.arange(m)[None, :] < counts[:, None]
+    def _compact_visible(self, frames: slice = slice(None)) -> None:
+        """Per-frame indices of the visible surface vertices, padded to the most visible frame:
+        ``vis_idx (T, M)`` (visible ones first, in vertex order) and ``vis_valid (T, M)``.
+
+        Only the rows of ``frames`` are sorted again while ``M`` stays the same (a window's
+        refresh costs O(window), not O(T)); all rows are redone when ``M`` changes.
+        """
+        counts_fr = self.visible[frames].sum(1)
+        if frames == slice(None) or not hasattr(self, "_vis_counts"):
+            self._vis_counts = self.visible.sum(1)
+        else:
+            self._vis_counts[frames] = counts_fr
+        m = max(1, int(self._vis_counts.max()))
+        if not hasattr(self, "vis_idx") or self.vis_idx.shape[1] != m or frames == slice(None):
+            self.vis_idx = torch.argsort((~self.visible).to(torch.int8), dim=1, stable=True)[:, :m]
+            self.vis_valid = torch.arange(m)[None, :] < self._vis_counts[:, None]
+            return
+        self.vis_idx[frames] = torch.argsort((~self.visible[frames]).to(torch.int8), dim=1, stable=True)[:, :m]
+        self.vis_valid[frames] = torch.arange(m)[None, :] < counts_fr[:, None]
 
     # ------------------------------------------------------------------ evaluation
     def forward(self, params: BodyParams) -> BodyOutput:
@@ -239,7 +251,7 @@ class FitProblem:
         else:
             vis = facing
         self.visible[frames] = torch.as_tensor(vis)
-        self._compact_visible()
+        self._compact_visible(frames)
         cont = ids[self.points.contact.numpy()]
         self.contact_normals[frames] = torch.as_tensor(normals[:, cont])
 
