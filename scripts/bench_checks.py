@@ -177,6 +177,39 @@ def place(motion, model, rooms, seed: int, sdf_cache: dict | None = None, max_de
     raise last  # type: ignore[misc]
 
 
+def read_clips(roots: list[Path], splits: set[str], limit: int | None = None) -> list[dict]:
+    """The accepted clips of ``splits`` in the ingest folders ``roots`` (manifest, or the per-clip
+    records of an ingest still running), with ``file`` made absolute; the first ``limit``."""
+    clips = []
+    for root in roots:
+        if (root / "manifest.json").is_file():
+            entries = json.loads((root / "manifest.json").read_text())["clips"]
+        else:  # an ingest still running: its per-clip records
+            entries = [json.loads(p.read_text()) for p in sorted((root / "records").rglob("*.json"))]
+        clips += [dict(c, file=str(root / c["file"])) for c in entries
+                  if c.get("accepted") and c.get("split") in splits and (root / c["file"]).is_file()]  # fmt: skip
+    return clips[:limit] if limit else clips
+
+
+def read_done(path: Path) -> dict[str, dict]:
+    """Records already in the JSON-lines file ``path``, by window (a rerun resumes)."""
+    done: dict[str, dict] = {}
+    if path.is_file():
+        for line in path.read_text().splitlines():
+            if line.strip():
+                rec = json.loads(line)
+                done[rec["window"]] = rec
+    return done
+
+
+def bench_rooms() -> list:
+    """The rooms windows are placed in: the suite's demo and primitive rooms and a large room."""
+    from lemo_phys.scene.primitives import make_room
+    from lemo_phys.synth.suite import suite_room
+
+    return [suite_room("demo"), suite_room("primitive"), make_room(23, size=(14.0, 10.0), furniture=("sofa", "table", "chair", "bed"), name="room_23_large")]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--clips", type=Path, required=True, nargs="+", help="ingested clip folder(s) (manifest.json)")
@@ -201,9 +234,7 @@ def main() -> None:
     from lemo_phys.physics.qpos import motion_to_qpos
     from lemo_phys.physics.scene import decompose_scene
     from lemo_phys.physics.checks import check_motion
-    from lemo_phys.scene.primitives import make_room
     from lemo_phys.io.motion import slice_motion
-    from lemo_phys.synth.suite import suite_room
 
     overrides = json.loads(args.config)
     valid = {f.name for f in fields(CheckConfig)}
@@ -212,24 +243,10 @@ def main() -> None:
         raise SystemExit(f"unknown CheckConfig fields {sorted(bad)}; valid: {sorted(valid)}")
     cfg = replace(CheckConfig(), **overrides)
     splits = set(args.split.split(","))
-    clips = []
-    for root in args.clips:
-        if (root / "manifest.json").is_file():
-            entries = json.loads((root / "manifest.json").read_text())["clips"]
-        else:  # an ingest still running: its per-clip records
-            entries = [json.loads(p.read_text()) for p in sorted((root / "records").rglob("*.json"))]
-        clips += [dict(c, file=str(root / c["file"])) for c in entries
-                  if c.get("accepted") and c.get("split") in splits and (root / c["file"]).is_file()]  # fmt: skip
-    if args.limit:
-        clips = clips[: args.limit]
-    done: dict[str, dict] = {}
-    if args.out.is_file():
-        for line in args.out.read_text().splitlines():
-            if line.strip():
-                rec = json.loads(line)
-                done[rec["window"]] = rec
+    clips = read_clips(args.clips, splits, args.limit)
+    done = read_done(args.out)
     model = load_body_model("anny")
-    rooms = [suite_room("demo"), suite_room("primitive"), make_room(23, size=(14.0, 10.0), furniture=("sofa", "table", "chair", "bed"), name="room_23_large")]
+    rooms = bench_rooms()
     convex = {r.name: decompose_scene(r.mesh) for r in rooms}
     sdf_cache: dict = {}
     t_all = time.perf_counter()

@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_checks import corrupt, place, windows_of, world_with_box  # noqa: E402
+from bench_checks import bench_rooms, corrupt, place, read_clips, read_done, windows_of, world_with_box  # noqa: E402
 
 log = logging.getLogger("bench_tracking")
 
@@ -110,8 +110,6 @@ def main() -> None:
     from lemo_phys.physics.qpos import motion_to_qpos
     from lemo_phys.physics.scene import decompose_scene
     from lemo_phys.physics.tracking import TrackingControlConfig, track_motion
-    from lemo_phys.scene.primitives import make_room
-    from lemo_phys.synth.suite import suite_room
 
     over = json.loads(args.config)
     if args.controller == "mpc":
@@ -132,23 +130,12 @@ def main() -> None:
     ccfg = CheckConfig()
     max_err = args.max_error if args.max_error is not None else ccfg.max_tracking_error
     max_res = args.max_residual if args.max_residual is not None else ccfg.max_median_residual_force
-    splits = set(args.split.split(","))
     kinds = [k for k in ROWS if k in args.kinds.split(",")]
-    clips = []
-    for root in args.clips:
-        entries = json.loads((root / "manifest.json").read_text())["clips"]
-        clips += [dict(c, file=str(root / c["file"])) for c in entries
-                  if c.get("accepted") and c.get("split") in splits and (root / c["file"]).is_file()]  # fmt: skip
-    if args.limit:
-        clips = clips[: args.limit]
-    done: dict[str, dict] = {}
-    if args.out.is_file():
-        for line in args.out.read_text().splitlines():
-            if line.strip():
-                rec = json.loads(line)
-                done[rec["window"]] = rec
+    splits = set(args.split.split(","))
+    clips = read_clips(args.clips, splits, args.limit)
+    done = read_done(args.out)
     model = load_body_model("anny")
-    rooms = [suite_room("demo"), suite_room("primitive"), make_room(23, size=(14.0, 10.0), furniture=("sofa", "table", "chair", "bed"), name="room_23_large")]
+    rooms = bench_rooms()
     convex = {r.name: decompose_scene(r.mesh) for r in rooms}
     sdf_cache: dict = {}
     t_all = time.perf_counter()
