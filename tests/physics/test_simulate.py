@@ -22,28 +22,12 @@ from lemo_phys.physics.humanoid import HumanoidConfig, build_humanoid
 from lemo_phys.physics.qpos import params_to_qpos
 from lemo_phys.physics.simulate import TrackingConfig, simulate_tracking
 from lemo_phys.physics.world import build_world
-
-CONTACT_SITES = ("contact/l_heel", "contact/r_heel", "contact/l_toe", "contact/r_toe")
-
-
-@pytest.fixture(scope="module")
-def world(anny_model):
-    hum = build_humanoid(anny_model, None)
-    return hum, build_world(hum, None, floor_z=0.0).compile()
-
-
-def _standing_qpos(hum, model, T: int, lift: float = 0.0) -> np.ndarray:
-    """Rest pose with the soles on the floor (plus ``lift`` metres), ``T`` frames."""
-    data = mujoco.MjData(model)
-    mujoco.mj_kinematics(model, data)
-    sole = min(data.site_xpos[model.site(s).id][2] for s in CONTACT_SITES)
-    transl = np.tile([0.0, 0.0, lift - sole], (T, 1))
-    return params_to_qpos(hum, np.zeros((T, 3)), transl, np.zeros((T, 21, 3)))
+from tests.physics.floor_world import CONTACT_SITES, standing_qpos
 
 
 def test_standing_pose_does_not_fall_and_is_fast(world):
     hum, model = world
-    qpos = _standing_qpos(hum, model, T=100)
+    qpos = standing_qpos(hum, model, T=100)
     t0 = time.perf_counter()
     res = simulate_tracking(model, qpos, 30.0)
     assert time.perf_counter() - t0 < 5.0
@@ -58,7 +42,7 @@ def test_standing_pose_does_not_fall_and_is_fast(world):
 def test_standing_with_hinge3_joints(anny_model):
     hum = build_humanoid(anny_model, None, HumanoidConfig(joints="hinge3", geometry="hulls"))
     model = build_world(hum, None).compile()
-    res = simulate_tracking(model, _standing_qpos(hum, model, T=30), 30.0)
+    res = simulate_tracking(model, standing_qpos(hum, model, T=30), 30.0)
     assert not res.fell and res.joint_error.mean() < 0.05
     assert len(res.dof_names) == 63 and res.dof_names[0].endswith("_x")
 
@@ -68,7 +52,7 @@ def test_tracking_check_is_reported_not_judged(world):
     from lemo_phys.physics.checks import check_motion
 
     hum, model = world
-    r = check_motion(model, _standing_qpos(hum, model, T=20), 30.0, contact_sites=CONTACT_SITES, simulate=True,
+    r = check_motion(model, standing_qpos(hum, model, T=20), 30.0, contact_sites=CONTACT_SITES, simulate=True,
                      tracking_config=TrackingConfig(progress=False))  # fmt: skip
     assert r.verdicts["tracking"].status == "not judged" and "tracking" not in r.passed
     assert r.series["tracking_error_m"].shape == (20,) and r.summary["tracking_fell"] is False
@@ -78,7 +62,7 @@ def test_tracking_check_is_reported_not_judged(world):
 def test_floating_motion_cannot_be_tracked(world):
     """A reference hovering 0.8 m above the floor needs a root force: the body drops."""
     hum, model = world
-    qpos = _standing_qpos(hum, model, T=30, lift=0.8)
+    qpos = standing_qpos(hum, model, T=30, lift=0.8)
     res = simulate_tracking(model, qpos, 30.0)
     assert res.joint_error[-1] > 0.6
     assert res.root_height[-1] < res.root_height[0] - 0.6
@@ -102,7 +86,7 @@ def test_leaning_pose_falls(world):
 
 def test_gains_and_bad_inputs(world):
     hum, model = world
-    qpos = _standing_qpos(hum, model, T=10)
+    qpos = standing_qpos(hum, model, T=10)
     weak = simulate_tracking(model, qpos, 30.0, kp=1.0, kd=0.1)
     stiff = simulate_tracking(model, qpos, 30.0)
     assert weak.joint_error[-1] > stiff.joint_error[-1]

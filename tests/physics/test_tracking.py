@@ -10,40 +10,19 @@ import math
 import time
 from dataclasses import replace
 
-import mujoco
 import numpy as np
 import pytest
 
 from lemo_phys.errors import ConfigError, InputError
-from lemo_phys.physics.humanoid import build_humanoid
-from lemo_phys.physics.qpos import params_to_qpos
 from lemo_phys.physics.tracking import TrackingControlConfig, default_config, track_motion, write_simulated_npz
-from lemo_phys.physics.world import build_world
-
-CONTACT_SITES = ("contact/l_heel", "contact/r_heel", "contact/l_toe", "contact/r_toe")
-
-
-@pytest.fixture(scope="module")
-def world(anny_model):
-    hum = build_humanoid(anny_model, None)
-    return hum, build_world(hum, None, floor_z=0.0).compile()
-
-
-def standing(hum, model, T: int, lift: float = 0.0, vx: float = 0.0) -> np.ndarray:
-    """Rest pose with the soles on the floor (plus ``lift`` m), drifting at ``vx`` m/s."""
-    data = mujoco.MjData(model)
-    mujoco.mj_kinematics(model, data)
-    sole = min(data.site_xpos[model.site(s).id][2] for s in CONTACT_SITES)
-    transl = np.tile([0.0, 0.0, lift - sole], (T, 1))
-    transl[:, 0] += vx * np.arange(T) / 30.0
-    return params_to_qpos(hum, np.zeros((T, 3)), transl, np.zeros((T, 21, 3)))
+from tests.physics.floor_world import CONTACT_SITES, standing_qpos
 
 
 @pytest.fixture(scope="module")
 def stand_result(world):
     hum, model = world
     t0 = time.perf_counter()
-    res = track_motion(model, standing(hum, model, 45), 30.0)
+    res = track_motion(model, standing_qpos(hum, model, 45), 30.0)
     return res, time.perf_counter() - t0
 
 
@@ -65,11 +44,11 @@ def test_standing_body_needs_no_residual(stand_result):
 def test_floating_body_needs_its_weight(world):
     """A reference hovering 30 cm above the floor has no contact: the residual carries it."""
     hum, model = world
-    res = track_motion(model, standing(hum, model, 20, lift=0.3), 30.0)
+    res = track_motion(model, standing_qpos(hum, model, 20, lift=0.3), 30.0)
     assert not res.fell
     assert res.summary()["median_residual_force_m_g"] > 0.9
     # with a residual budget of 0.3 m g it cannot hover: it drops
-    low = track_motion(model, standing(hum, model, 20, lift=0.3), 30.0, replace(default_config(), max_residual_force_m_g=0.3))
+    low = track_motion(model, standing_qpos(hum, model, 20, lift=0.3), 30.0, replace(default_config(), max_residual_force_m_g=0.3))
     assert np.nanmax(low.residual_force_m_g) <= 0.3 + 1e-9
     assert low.root_height_m[-1] < res.root_height_m[-1] - 0.1
 
@@ -77,7 +56,7 @@ def test_floating_body_needs_its_weight(world):
 def test_torque_limits_are_applied_and_reported(world):
     hum, model = world
     cfg = TrackingControlConfig(torque_limits_n_m={"knee": 1.0, "hip": 1.0}, default_torque_limit_n_m=math.inf)
-    res = track_motion(model, standing(hum, model, 10), 30.0, cfg)
+    res = track_motion(model, standing_qpos(hum, model, 10), 30.0, cfg)
     parts = res.per_part()
     assert parts["left_knee"]["limit_n_m"] == 1.0 and parts["left_knee"]["peak_n_m"] <= 1.0 + 1e-6
     assert parts["left_knee"]["saturated_ratio"] > 0.5
@@ -123,7 +102,7 @@ def test_nnls_matches_the_contact_qp():
 
 def test_bad_inputs(world):
     hum, model = world
-    q = standing(hum, model, 5)
+    q = standing_qpos(hum, model, 5)
     with pytest.raises(InputError, match="qpos"):
         track_motion(model, q[:2], 30.0)
     with pytest.raises(InputError, match="fps"):
@@ -142,11 +121,11 @@ def test_tracking_check_judged_on_request(world):
     from lemo_phys.physics.checks import CheckConfig, check_motion
 
     hum, model = world
-    q = standing(hum, model, 20)
+    q = standing_qpos(hum, model, 20)
     r = check_motion(model, q, 30.0, contact_sites=CONTACT_SITES, simulate=True)
     assert r.verdicts["tracking"].status == "not judged" and "tracking" not in r.passed
     r = check_motion(model, q, 30.0, CheckConfig(judge_tracking=True), contact_sites=CONTACT_SITES, simulate=True)
     assert r.verdicts["tracking"].status == "pass", r.verdicts["tracking"]
     assert r.series["tracking_residual_force_m_g"].shape == (20,) and r.summary["tracking_fell"] is False
-    r = check_motion(model, standing(hum, model, 20, lift=0.3), 30.0, CheckConfig(judge_tracking=True), contact_sites=CONTACT_SITES, simulate=True)
+    r = check_motion(model, standing_qpos(hum, model, 20, lift=0.3), 30.0, CheckConfig(judge_tracking=True), contact_sites=CONTACT_SITES, simulate=True)
     assert r.verdicts["tracking"].status == "fail" and "root force" in r.verdicts["tracking"].reason

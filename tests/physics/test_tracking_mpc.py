@@ -10,41 +10,22 @@ from __future__ import annotations
 import time
 from dataclasses import replace
 
-import mujoco
 import numpy as np
 import pytest
 
 from lemo_phys.errors import ConfigError
-from lemo_phys.physics.humanoid import build_humanoid
-from lemo_phys.physics.qpos import params_to_qpos
 from lemo_phys.physics.tracking import TrackingResult
 from lemo_phys.physics.tracking_mpc import MpcTrackingConfig, default_config, track_motion_mpc
-from lemo_phys.physics.world import build_world
+from tests.physics.floor_world import standing_qpos
 
-CONTACT_SITES = ("contact/l_heel", "contact/r_heel", "contact/l_toe", "contact/r_toe")
 #: few samples: the tests check the mechanics, not the calibration
 FAST = replace(default_config(), samples=6, horizon_s=0.1, sigma_offset_rad=0.05)
-
-
-@pytest.fixture(scope="module")
-def world(anny_model):
-    hum = build_humanoid(anny_model, None)
-    return hum, build_world(hum, None, floor_z=0.0).compile()
-
-
-def standing(hum, model, T: int, lift: float = 0.0) -> np.ndarray:
-    """Rest pose with the soles on the floor (plus ``lift`` m)."""
-    data = mujoco.MjData(model)
-    mujoco.mj_kinematics(model, data)
-    sole = min(data.site_xpos[model.site(s).id][2] for s in CONTACT_SITES)
-    transl = np.tile([0.0, 0.0, lift - sole], (T, 1))
-    return params_to_qpos(hum, np.zeros((T, 3)), transl, np.zeros((T, 21, 3)))
 
 
 def test_standing_body_needs_no_residual_and_a_floating_one_does(world):
     hum, model = world
     t0 = time.perf_counter()
-    res = track_motion_mpc(model, standing(hum, model, 30), 30.0, FAST)
+    res = track_motion_mpc(model, standing_qpos(hum, model, 30), 30.0, FAST)
     stand_s = time.perf_counter() - t0
     assert isinstance(res, TrackingResult)
     s = res.summary()
@@ -55,10 +36,10 @@ def test_standing_body_needs_no_residual_and_a_floating_one_does(world):
     assert np.median(res.contact_force_n[:, 2]) / (res.mass_kg * 9.81) == pytest.approx(1.0, abs=0.2)
     assert res.qpos.shape == (30, 7 + 4 * 21) and res.residual_force_n.shape == (30, 3) and res.joint_torques_n_m.shape == (30, 63)
     # 30 cm above the floor no contact can carry the body: the residual does, or it drops
-    up = track_motion_mpc(model, standing(hum, model, 20, lift=0.3), 30.0, FAST)
+    up = track_motion_mpc(model, standing_qpos(hum, model, 20, lift=0.3), 30.0, FAST)
     assert up.fell or up.summary()["median_residual_force_m_g"] > 0.5
     # with a residual budget of 0.3 m g it cannot hover
-    low = track_motion_mpc(model, standing(hum, model, 20, lift=0.3), 30.0, replace(FAST, nominal=replace(FAST.nominal, max_residual_force_m_g=0.3)))
+    low = track_motion_mpc(model, standing_qpos(hum, model, 20, lift=0.3), 30.0, replace(FAST, nominal=replace(FAST.nominal, max_residual_force_m_g=0.3)))
     assert np.nanmax(low.residual_force_m_g) <= 0.3 + 1e-9
     assert low.fell or low.root_height_m[-1] < up.root_height_m[-1] - 0.1
     assert stand_s < 60.0
@@ -80,6 +61,6 @@ def test_check_selects_the_mpc_controller(world):
     hum, model = world
     with pytest.raises(ValueError):
         CheckConfig(tracking_controller="pid")
-    out = tracking_check.evaluate(model, standing(hum, model, 10), 30.0, CheckConfig(tracking_controller="mpc"))
+    out = tracking_check.evaluate(model, standing_qpos(hum, model, 10), 30.0, CheckConfig(tracking_controller="mpc"))
     assert out.details["tracking"]["controller"] == "mpc"
     assert out.summary["median_residual_force_m_g"] < 0.05
