@@ -55,3 +55,33 @@ def demo_walk_motion(model=None) -> AmassMotion:
     motion = body_motion(model, fit.params, fps, floor_z=0.0)
     write_motion_npz(path, motion)  # atomic: a concurrent test run never reads half a file
     return read_amass(path)
+
+
+def demo_joint_motion(n_frames: int) -> AmassMotion:
+    """The first ``n_frames`` of the embedded CMU 07_01 walk as a joint-only motion (no body fit):
+    canonical joints ``(T, 22, 3)`` with the ankles ~7 cm above z = 0 and LEMO foot contacts (a
+    slow heel/toe is in contact). Poses are zero; only the joints carry the motion."""
+    import numpy as np
+
+    from lemo_phys.body.contacts import foot_contact_labels
+    from lemo_phys.body.model import CANONICAL_JOINTS
+    from lemo_phys.paths import PACKAGE_DATA_DIR
+
+    d = np.load(PACKAGE_DATA_DIR / "demo" / "demo_walk_joints.npz")
+    names = [str(n) for n in d["joint_names"]]
+    src = d["joints"][:n_frames].astype(np.float64)
+    joints = np.empty((len(src), 22, 3))
+    for i, n in enumerate(CANONICAL_JOINTS):
+        if n == "spine3":  # not in the demo file: between spine2 and neck
+            joints[:, i] = 0.5 * (src[:, names.index("spine2")] + src[:, names.index("neck")])
+        else:
+            joints[:, i] = src[:, names.index(n)]
+    joints[..., 2] -= joints[..., 2].min() - 0.07  # ankles ~7 cm above the floor
+    feet = joints[:, [CANONICAL_JOINTS.index(n) for n in ("left_ankle", "right_ankle", "left_foot", "right_foot")]]
+    contacts = foot_contact_labels(feet, float(d["fps"]), speed_m_per_s=0.5, height_m=1.0)
+    T = len(joints)
+    return AmassMotion(
+        trans=joints[:, 0].copy(), root_orient=np.zeros((T, 3)), poses=np.zeros((T, 63)), betas=np.zeros(6),
+        fps=float(d["fps"]), gender="neutral", body_model="anny", joint_names=tuple(f"j{i}" for i in range(21)),
+        joints=joints, joint_positions_names=CANONICAL_JOINTS, contacts=contacts, contact_names=("LHEE", "RHEE", "LTOE", "RTOE"),
+    )

@@ -18,12 +18,10 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from lemo_phys.body.contacts import foot_contact_labels
-from lemo_phys.body.model import CANONICAL_JOINTS
 from lemo_phys.errors import InputError
 from lemo_phys.io.amass import AmassMotion, write_motion_npz
-from lemo_phys.paths import PACKAGE_DATA_DIR
 from lemo_phys.retarget.export import resample_qpos, resample_result, sidecar_path, write_csv
+from tests.real_motion import demo_joint_motion
 from lemo_phys.retarget.pipeline import RetargetConfig, retarget_motion
 from lemo_phys.retarget.robots import load_robot
 
@@ -94,21 +92,7 @@ class BeyondMimicMotionLoader:
 @pytest.fixture(scope="module")
 def walk() -> AmassMotion:
     """The embedded CMU 07_01 walk (first frames) with joints and contact labels."""
-    d = np.load(PACKAGE_DATA_DIR / "demo" / "demo_walk_joints.npz")
-    names = [str(n) for n in d["joint_names"]]
-    src = d["joints"][:N_FRAMES].astype(np.float64)
-    joints = np.empty((len(src), 22, 3))
-    for i, n in enumerate(CANONICAL_JOINTS):
-        joints[:, i] = 0.5 * (src[:, names.index("spine2")] + src[:, names.index("neck")]) if n == "spine3" else src[:, names.index(n)]
-    joints[..., 2] -= joints[..., 2].min() - 0.07
-    feet = joints[:, [CANONICAL_JOINTS.index(n) for n in ("left_ankle", "right_ankle", "left_foot", "right_foot")]]
-    contacts = foot_contact_labels(feet, float(d["fps"]), speed_m_per_s=0.5, height_m=1.0)
-    T = len(joints)
-    return AmassMotion(
-        trans=joints[:, 0].copy(), root_orient=np.zeros((T, 3)), poses=np.zeros((T, 63)), betas=np.zeros(6),
-        fps=float(d["fps"]), gender="neutral", body_model="anny", joint_names=tuple(f"j{i}" for i in range(21)),
-        joints=joints, joint_positions_names=CANONICAL_JOINTS, contacts=contacts, contact_names=("LHEE", "RHEE", "LTOE", "RTOE"),
-    )
+    return demo_joint_motion(N_FRAMES)
 
 
 @pytest.fixture(scope="module")

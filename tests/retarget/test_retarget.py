@@ -12,8 +12,6 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from lemo_phys.body.contacts import foot_contact_labels
-from lemo_phys.body.model import CANONICAL_JOINTS
 from lemo_phys.errors import ConfigError, InputError, MissingModelFilesError
 from lemo_phys.io.amass import AmassMotion, write_motion_npz
 from lemo_phys.paths import PACKAGE_DATA_DIR
@@ -21,6 +19,7 @@ from lemo_phys.retarget.contacts import ContactConfig, close_gaps, contact_runs,
 from lemo_phys.retarget.export import csv_header, wxyz_to_xyzw
 from lemo_phys.body.rotations import log_so3
 from lemo_phys.retarget.ik import smooth_qpos
+from tests.real_motion import demo_joint_motion
 from lemo_phys.retarget.pipeline import RetargetConfig, retarget_motion
 from lemo_phys.retarget.robots import load_robot, load_robot_config, shipped_robots
 from lemo_phys.retarget.scaling import fit_scaling, scale_joints
@@ -31,24 +30,7 @@ N_FRAMES = 40
 @pytest.fixture(scope="module")
 def demo_motion() -> AmassMotion:
     """The embedded CMU 07_01 walk (first 40 frames) as a motion with joints and contacts."""
-    d = np.load(PACKAGE_DATA_DIR / "demo" / "demo_walk_joints.npz")
-    names = [str(n) for n in d["joint_names"]]
-    src = d["joints"][:N_FRAMES].astype(np.float64)
-    joints = np.empty((len(src), 22, 3))
-    for i, n in enumerate(CANONICAL_JOINTS):
-        if n == "spine3":  # not in the demo file: between spine2 and neck
-            joints[:, i] = 0.5 * (src[:, names.index("spine2")] + src[:, names.index("neck")])
-        else:
-            joints[:, i] = src[:, names.index(n)]
-    joints[..., 2] -= joints[..., 2].min() - 0.07  # ankles ~7 cm above the floor
-    feet = joints[:, [CANONICAL_JOINTS.index(n) for n in ("left_ankle", "right_ankle", "left_foot", "right_foot")]]
-    contacts = foot_contact_labels(feet, float(d["fps"]), speed_m_per_s=0.5, height_m=1.0)  # slow heel/toe = contact
-    T = len(joints)
-    return AmassMotion(
-        trans=joints[:, 0].copy(), root_orient=np.zeros((T, 3)), poses=np.zeros((T, 63)), betas=np.zeros(6),
-        fps=float(d["fps"]), gender="neutral", body_model="anny", joint_names=tuple(f"j{i}" for i in range(21)),
-        joints=joints, joint_positions_names=CANONICAL_JOINTS, contacts=contacts, contact_names=("LHEE", "RHEE", "LTOE", "RTOE"),
-    )
+    return demo_joint_motion(N_FRAMES)
 
 
 @pytest.fixture(scope="module")
