@@ -219,12 +219,12 @@ class FitProblem:
         refresh costs O(window), not O(T)); all rows are redone when ``M`` changes.
         """
         counts_fr = self.visible[frames].sum(1)
-        if frames == slice(None) or not hasattr(self, "_vis_counts"):
-            self._vis_counts = self.visible.sum(1)
+        if frames == slice(None):  # the first call (__post_init__) comes here
+            self._vis_counts = counts_fr
         else:
             self._vis_counts[frames] = counts_fr
         m = max(1, int(self._vis_counts.max()))
-        if not hasattr(self, "vis_idx") or self.vis_idx.shape[1] != m or frames == slice(None):
+        if frames == slice(None) or self.vis_idx.shape[1] != m:
             self.vis_idx = torch.argsort((~self.visible).to(torch.int8), dim=1, stable=True)[:, :m]
             self.vis_valid = torch.arange(m)[None, :] < self._vis_counts[:, None]
             return
