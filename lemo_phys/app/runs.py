@@ -46,6 +46,7 @@ from lemo_phys.retarget.export import (
 from lemo_phys.retarget.pipeline import RetargetConfig, human_joints, retarget_motion
 from lemo_phys.retarget.render import render_side_by_side
 from lemo_phys.retarget.robots import load_robot, robot_search_dirs
+from lemo_phys.retarget.tracking import track_retarget, write_tracked_npz
 from lemo_phys.scene import open_scene
 from lemo_phys.utils.atomic import write_json
 
@@ -207,8 +208,13 @@ def run_retarget(
     video_stride: int = 3,
     physics_report: bool = True,
     fps: float | None = None,
+    track: bool = True,
 ) -> dict:
     """Retarget ``motion_path`` and write every output into ``out``; returns the checks dict.
+
+    ``track``: also track the robot motion in MuJoCo with the robot's own motors
+    (:func:`lemo_phys.retarget.tracking.track_retarget`): ``robot_tracked.npz`` (the simulated
+    qpos), ``checks["tracking"]`` and the ``robot_tracking`` verdict of the report.
 
     ``fps``: frame rate of the robot outputs (npz, pkl, csv), resampled from the motion's
     (:func:`lemo_phys.retarget.export.resample_result`); None keeps the motion's rate.
@@ -245,24 +251,32 @@ def run_retarget(
         # H.264 retarget.mp4 (imageio-ffmpeg), else retarget.webm (VP9/VP8): both play in browsers
         video_path = render_side_by_side(out / "retarget.mp4", result.world.model, result.qpos, joints, result.fps, stride=video_stride, titles=("human", rob.config.name))
         checks["video"] = video_path.name
+    tracking = None
+    if track:
+        tracking = track_retarget(result)
+        write_tracked_npz(out / "robot_tracked.npz", tracking, rob.config.name)
+        checks["tracking"] = tracking.to_json()
     if physics_report:
-        _physics_report(result, out, checks)
+        _physics_report(result, out, checks, tracking)
     write_json(out / "robot_checks.json", checks)
     return checks
 
 
-def _physics_report(result, out: Path, checks: dict) -> None:
+def _physics_report(result, out: Path, checks: dict, tracking=None) -> None:
     """The shared physics checks + HTML report (``lemo_phys.physics.checks``) of the robot motion."""
     order = {c: result.contact_points.get(c) for c in result.contact_names}
     sites = [result.robot.config.frame(k).site for k in order.values() if k]
     claimed = result.contacts[:, [i for i, c in enumerate(result.contact_names) if order.get(c)]]
 
     res = check_motion(result.world.model, result.qpos, result.fps, CheckConfig(), contact_sites=sites, claimed_contacts=claimed, name=result.robot.config.name)
-    for v in robot_verdicts(result.world.model, result.qpos, result.fps, checks, res.contacts):
+    for v in robot_verdicts(result.world.model, result.qpos, result.fps, checks, res.contacts, tracking):
         res.verdicts[v.check] = v
         if v.passed is not None:
             res.passed[v.check] = bool(v.passed)
-    extra = {"video": checks["video"]} if checks.get("video") else None  # the side-by-side video beside the report
+    extra = {"video": checks["video"]} if checks.get("video") else {}  # the side-by-side video beside the report
+    if tracking is not None:  # report.json "extra": the robot's tracking in simulation (summary, per joint)
+        extra["robot_tracking"] = checks["tracking"]
+    extra = extra or None
     write_report({result.robot.config.name: res}, out, title=f"Robot plausibility report: {result.robot.config.name}", extra=extra)
     checks["physics_summary"] = res.summary
     checks["verdicts"] = {k: v.to_json() for k, v in res.verdicts.items()}

@@ -229,10 +229,20 @@ def joint_torques(model: mujoco.MjModel, qpos: np.ndarray, fps: float, contacts:
     return out
 
 
-def robot_verdicts(model: mujoco.MjModel, qpos: np.ndarray, fps: float, checks: dict, contacts: list[dict[str, np.ndarray]]) -> list:
+def robot_verdicts(model: mujoco.MjModel, qpos: np.ndarray, fps: float, checks: dict, contacts: list[dict[str, np.ndarray]], tracking=None) -> list:
     """Verdicts of the robot-only checks (joint limits, velocity limits, self-collision,
-    actuator torque), in the physics report's layout; adds the torque numbers to ``checks``."""
+    actuator torque, and with ``tracking`` -- a :class:`lemo_phys.retarget.tracking.RobotTrackingResult`
+    -- whether the robot performs the motion in simulation), in the physics report's layout;
+    adds the torque numbers to ``checks``."""
     from lemo_phys.physics.checks import Criterion, Verdict
+
+    out = _robot_verdicts(model, qpos, fps, checks, contacts, Criterion, Verdict)
+    if tracking is not None:
+        out.append(tracking.verdict())
+    return out
+
+
+def _robot_verdicts(model, qpos, fps, checks, contacts, Criterion, Verdict) -> list:
 
     s = checks["summary"]
     T = int(s["frames"])

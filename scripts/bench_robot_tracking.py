@@ -1,0 +1,150 @@
+#!/usr/bin/env python
+"""Benchmark: does the robot perform the retargeted motion? (``lemo_phys.retarget.tracking``)
+
+For every motion (an ingested clip ``CLIPS/**/*.npz`` on a flat floor, or ``--motion
+NAME=MOTION.npz[@SCENE.ply]`` in its scene) and robot, it retargets the motion with the default
+method, tracks the robot qpos in MuJoCo with the robot's own motors (``track_retarget``) ``--runs``
+times, and reports per motion x robot: fell?, time-to-fall (s), mean joint error (rad), mean
+retarget-site error (cm), share of frames with a motor at its limit, the most saturated joint's
+share, the verdict and seconds per 100 frames (median of the runs). ``--corrupt`` adds the
+corrupted versions of each retargeted motion: the robot floated 10 cm (``float10``) and a 10 cm
+horizontal teleport at mid-clip (``teleport10``). Motions without contact labels get LEMO's
+foot-contact labels from the body model (so the retarget plants the feet).
+
+Prints a Markdown table (rows, then medians per robot and kind) and writes JSON (``--out``)::
+
+    OMP_NUM_THREADS=1 MUJOCO_GL=egl .venv/bin/python scripts/bench_robot_tracking.py --clips /tmp/h3/clips/tune \\
+        --robots g1 --corrupt --runs 3 --out /tmp/h3/track_tune.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import platform
+import statistics
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from lemo_phys.io.amass import AmassMotion, read_amass  # noqa: E402
+from lemo_phys.retarget.pipeline import RetargetConfig, retarget_motion  # noqa: E402
+from lemo_phys.retarget.robots import load_robot  # noqa: E402
+from lemo_phys.retarget.tracking import RobotTrackingConfig, track_retarget  # noqa: E402
+from lemo_phys.retarget.world import build_world  # noqa: E402
+from lemo_phys.utils.atomic import write_json  # noqa: E402
+
+log = logging.getLogger("bench_robot_tracking")
+
+
+def with_contacts(motion: AmassMotion) -> AmassMotion:
+    """The motion with joints and LEMO's foot-contact labels from its body model when it has none."""
+    if motion.contacts is not None and motion.joints is not None:
+        return motion
+    from lemo_phys.body import load_body_model
+    from lemo_phys.io.motion import body_motion, motion_params
+
+    body = load_body_model(motion.body_model or "anny")
+    full = body_motion(body, motion_params(motion, body), fps=motion.fps)
+    return replace(motion, joints=full.joints, joint_positions_names=full.joint_positions_names, contacts=full.contacts,
+                   contact_names=full.contact_names)  # fmt: skip
+
+
+def corrupted(qpos: np.ndarray) -> dict[str, np.ndarray]:
+    """Corrupted versions of a robot qpos: floated 10 cm, a 10 cm sideways teleport at mid-clip."""
+    fl = qpos.copy()
+    fl[:, 2] += 0.10
+    tp = qpos.copy()
+    tp[len(tp) // 2 :, 1] += 0.10
+    return {"float10": fl, "teleport10": tp}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--clips", type=Path, nargs="*", default=[], help="folders of ingested clips (flat floor)")
+    ap.add_argument("--motion", nargs="*", default=[], help="NAME=MOTION.npz[@SCENE.ply] (in its scene)")
+    ap.add_argument("--robots", default="g1", help="comma-separated robots")
+    ap.add_argument("--robot-path", type=Path, default=None)
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--corrupt", action="store_true", help="also track the corrupted motions (float10, teleport10)")
+    ap.add_argument("--config", default="", help="RobotTrackingConfig overrides, e.g. 'kp_per_limit_per_rad=3,kd_s=0.1'")
+    ap.add_argument("--out", type=Path, default=Path("bench_robot_tracking.json"))
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    overrides = {}
+    for kv in filter(None, args.config.split(",")):
+        k, v = kv.split("=")
+        overrides[k.strip()] = type(getattr(RobotTrackingConfig(), k.strip()))(eval(v))
+    tcfg = RobotTrackingConfig(**overrides)
+    items: list[tuple[str, Path, Path | None]] = []
+    for d in args.clips:
+        items += [(p.stem, p, None) for p in sorted(d.rglob("*.npz"))]
+    for spec in args.motion:
+        name, _, rest = spec.partition("=")
+        path, _, scene = rest.partition("@")
+        items.append((name, Path(path), Path(scene) if scene else None))
+    if not items:
+        print("no motions (--clips / --motion)", file=sys.stderr)
+        return 2
+    rows = []
+    for robot_name in args.robots.split(","):
+        robot = load_robot(robot_name, args.robot_path)
+        for name, path, scene in items:
+            motion = with_contacts(read_amass(path))
+            world = build_world(robot, scene)
+            res = retarget_motion(motion, robot, scene, RetargetConfig(), world=world)
+            kinds = {"clean": res.qpos}
+            if args.corrupt:
+                kinds.update(corrupted(res.qpos))
+            for kind, q in kinds.items():
+                rr = replace(res, qpos=q)
+                runs = [track_retarget(rr, tcfg) for _ in range(args.runs)]
+                secs = statistics.median(r.summary()["seconds_per_100_frames"] for r in runs)
+                s = dict(runs[-1].summary(), seconds_per_100_frames=secs)
+                v = runs[-1].verdict()
+                rows.append({"motion": name, "robot": robot_name, "kind": kind, "scene": str(scene) if scene else None, "summary": s,
+                             "verdict": v.status, "per_joint": runs[-1].per_joint()})  # fmt: skip
+                log.warning("%s %s %s: fell %s at %s, site err %.1f cm, sat %.2f, %s, %.1f s/100 frames", name, robot_name, kind, s["fell"],
+                            s["time_to_fall_s"], 100 * (s["mean_site_error_m"] or 0), s["saturated_frames_ratio"], v.status, secs)  # fmt: skip
+    machine = {"platform": platform.platform(), "processor": platform.processor() or platform.machine(), "cpus": os.cpu_count(), "python": platform.python_version()}
+
+    def fmt(x, scale=1.0, f="{:.2f}"):
+        return "-" if x is None else f.format(x * scale)
+
+    lines = ["| motion | robot | kind | frames | fell | time-to-fall s | joint err rad | site err cm | sat. frames % | max joint sat. % (joint) | verdict | s/100 frames |",
+             "|" + "---|" * 12]  # fmt: skip
+    for r in rows:
+        s = r["summary"]
+        lines.append(f"| {r['motion']} | {r['robot']} | {r['kind']} | {s['frames']} | {'yes' if s['fell'] else 'no'} | {fmt(s['time_to_fall_s'])} | "
+                     f"{fmt(s['mean_joint_error_rad'], 1, '{:.3f}')} | {fmt(s['mean_site_error_m'], 100, '{:.1f}')} | {fmt(s['saturated_frames_ratio'], 100, '{:.0f}')} | "
+                     f"{fmt(s['max_joint_saturation_ratio'], 100, '{:.0f}')} ({s['most_saturated_joint'] or '-'}) | {r['verdict']} | {fmt(s['seconds_per_100_frames'], 1, '{:.1f}')} |")  # fmt: skip
+    agg = {}
+    for key in sorted({(r["robot"], r["kind"]) for r in rows}):
+        rs = [r for r in rows if (r["robot"], r["kind"]) == key]
+        med = lambda k: float(np.median([r["summary"][k] if r["summary"][k] is not None else np.nan for r in rs]))  # noqa: E731
+        ttf = [r["summary"]["time_to_fall_s"] for r in rs if r["summary"]["fell"]]
+        a = {"n": len(rs), "fell_ratio": float(np.mean([r["summary"]["fell"] for r in rs])), "median_time_to_fall_s_of_falls": float(np.median(ttf)) if ttf else None,
+             "mean_joint_error_rad": med("mean_joint_error_rad"), "mean_site_error_m": med("mean_site_error_m"),
+             "saturated_frames_ratio": med("saturated_frames_ratio"), "max_joint_saturation_ratio": med("max_joint_saturation_ratio"),
+             "pass_ratio": float(np.mean([r["verdict"] == "pass" for r in rs])), "seconds_per_100_frames": med("seconds_per_100_frames")}  # fmt: skip
+        agg[f"{key[0]}/{key[1]}"] = a
+        lines.append(f"| **median ({a['n']})** | **{key[0]}** | **{key[1]}** | | {100 * a['fell_ratio']:.0f} % fell | {fmt(a['median_time_to_fall_s_of_falls'])} | "
+                     f"{fmt(a['mean_joint_error_rad'], 1, '{:.3f}')} | {fmt(a['mean_site_error_m'], 100, '{:.1f}')} | {fmt(a['saturated_frames_ratio'], 100, '{:.0f}')} | "
+                     f"{fmt(a['max_joint_saturation_ratio'], 100, '{:.0f}')} | {100 * a['pass_ratio']:.0f} % pass | {fmt(a['seconds_per_100_frames'], 1, '{:.1f}')} |")  # fmt: skip
+    table = "\n".join(lines)
+    print(f"robot tracking, {args.runs} runs each (seconds = median of runs), config overrides {overrides or 'none'}, machine: {machine}\n")
+    print(table)
+    write_json(args.out, {"runs": args.runs, "config": tcfg.to_json(), "machine": machine, "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                          "rows": rows, "aggregate": agg, "table_markdown": table})  # fmt: skip
+    print(f"\nwrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
