@@ -46,21 +46,25 @@ CORRUPTIONS = ("float +3 cm", "teleport 10 cm", "slide 0.15 m/s", "speed 1.5x")
 ROWS = ("clean",) + CORRUPTIONS
 
 
-def judge(s: dict, max_err: float, max_res: float) -> bool:
-    """Pass: tracked to the end without a fall, joint error and residual within their limits."""
-    return (not s["fell"]) and s["mean_joint_error_m"] is not None and s["mean_joint_error_m"] <= max_err \
-        and s["median_residual_force_m_g"] is not None and s["median_residual_force_m_g"] <= max_res
+#: the residual statistics a threshold may be put on (keys of ``TrackingResult.summary()``)
+STATISTICS = {"median": "median_residual_force_m_g", "mean": "mean_residual_force_m_g", "p90": "p90_residual_force_m_g"}
 
 
-def print_table(records: list[dict], max_err: float, max_res: float) -> None:
+def judge(s: dict, max_err: float, max_res: float, statistic: str = "median") -> bool:
+    """Pass: tracked to the end without a fall, joint error and the residual ``statistic`` within their limits."""
+    r = s.get(STATISTICS[statistic])
+    return (not s["fell"]) and s["mean_joint_error_m"] is not None and s["mean_joint_error_m"] <= max_err and r is not None and r <= max_res
+
+
+def print_table(records: list[dict], max_err: float, max_res: float, statistic: str = "median") -> None:
     recs = [r for r in records if "results" in r]
     if not recs:
         print("no windows tracked")
         return
     print(f"\n{len(recs)} windows from {len({r['clip'] for r in recs})} clips; medians over windows; "
-          f"pass = no fall, mean joint error <= {100 * max_err:.1f} cm, median residual <= {max_res:.3f} m g\n")
-    print("| motion | windows | fell % | mean joint error (cm) | median residual force (m g) | p95 residual (m g) | pass % | s per 100 frames |")
-    print("|---|---|---|---|---|---|---|---|")
+          f"pass = no fall, mean joint error <= {100 * max_err:.1f} cm, {statistic} residual <= {max_res:.3f} m g\n")
+    print("| motion | windows | fell % | mean joint error (cm) | median residual force (m g) | mean residual (m g) | p95 residual (m g) | pass % | s per 100 frames |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for row in ROWS:
         ss = [r["results"][row] for r in recs if row in r["results"]]
         if not ss:
@@ -68,15 +72,16 @@ def print_table(records: list[dict], max_err: float, max_res: float) -> None:
         err = np.array([np.nan if s["mean_joint_error_m"] is None else s["mean_joint_error_m"] for s in ss], dtype=float)
         res = np.array([np.nan if s["median_residual_force_m_g"] is None else s["median_residual_force_m_g"] for s in ss], dtype=float)
         p95 = np.array([np.nan if s["p95_residual_force_m_g"] is None else s["p95_residual_force_m_g"] for s in ss], dtype=float)
+        mres = np.array([np.nan if s.get("mean_residual_force_m_g") is None else s["mean_residual_force_m_g"] for s in ss], dtype=float)
         fell = 100.0 * np.mean([s["fell"] for s in ss])
-        ok = 100.0 * np.mean([judge(s, max_err, max_res) for s in ss])
+        ok = 100.0 * np.mean([judge(s, max_err, max_res, statistic) for s in ss])
         spd = np.median([s["seconds_per_100_frames"] for s in ss])
-        print(f"| {row} | {len(ss)} | {fell:.0f} | {100 * np.nanmedian(err):.1f} | {np.nanmedian(res):.3f} | {np.nanmedian(p95):.3f} | {ok:.0f} | {spd:.1f} |")
+        print(f"| {row} | {len(ss)} | {fell:.0f} | {100 * np.nanmedian(err):.1f} | {np.nanmedian(res):.3f} | {np.nanmedian(mres):.3f} | {np.nanmedian(p95):.3f} | {ok:.0f} | {spd:.1f} |")
     print("\nquantiles 5 / 50 / 95 % per row (for choosing thresholds):")
-    for key in ("mean_joint_error_m", "median_residual_force_m_g"):
+    for key in ("mean_joint_error_m", "max_joint_error_m") + tuple(STATISTICS.values()):
         cells = []
         for row in ROWS:
-            v = np.array([np.nan if r["results"][row][key] is None else r["results"][row][key] for r in recs if row in r["results"]], dtype=float)
+            v = np.array([np.nan if r["results"][row].get(key) is None else r["results"][row][key] for r in recs if row in r["results"]], dtype=float)
             q = np.nanpercentile(v, [5, 50, 95]) if np.isfinite(v).any() else [np.nan] * 3
             cells.append(f"{row}: " + " / ".join(f"{x:.3g}" for x in q))
         print(f"  {key}: " + "; ".join(cells))
@@ -90,13 +95,17 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=100, help="window length, frames (30 fps)")
     ap.add_argument("--windows", type=int, default=1, help="windows per clip")
     ap.add_argument("--limit", type=int, default=None, help="first N clips only")
+    ap.add_argument("--only", default=None, help="these clips only (comma-separated manifest clip names, e.g. 02_01,001_acted)")
     ap.add_argument("--config", default="{}", help="overrides as JSON: TrackingControlConfig fields, or with --controller mpc "
                     "MpcTrackingConfig fields (its nominal controller's as \"nominal\": {...})")
     ap.add_argument("--kinds", default=",".join(ROWS), help="motions to track, comma-separated (default: all rows)")
     ap.add_argument("--controller", choices=("feedforward", "mpc"), default="feedforward",
                     help="feedforward: physics/tracking.py; mpc: sampling-based MPC, physics/tracking_mpc.py")
     ap.add_argument("--max-error", type=float, default=None, help="judge with this mean joint error limit, m (default: CheckConfig)")
-    ap.add_argument("--max-residual", type=float, default=None, help="judge with this median residual limit, m g (default: CheckConfig)")
+    ap.add_argument("--max-residual", type=float, default=None, help="judge with this residual limit, m g (default: CheckConfig)")
+    ap.add_argument("--statistic", choices=tuple(STATISTICS), default=None,
+                    help="residual statistic judged over a window's frames (default: CheckConfig.tracking_residual_statistic)")
+    ap.add_argument("--series", action="store_true", help="also store each motion's per-frame joint error and residual force")
     args = ap.parse_args()
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
     for name in ("lemo_phys", "trimesh"):
@@ -130,9 +139,14 @@ def main() -> None:
     ccfg = CheckConfig()
     max_err = args.max_error if args.max_error is not None else ccfg.max_tracking_error
     max_res = args.max_residual if args.max_residual is not None else ccfg.max_median_residual_force
+    statistic = args.statistic or ccfg.tracking_residual_statistic
     kinds = [k for k in ROWS if k in args.kinds.split(",")]
     splits = set(args.split.split(","))
-    clips = read_clips(args.clips, splits, args.limit)
+    clips = read_clips(args.clips, splits)
+    if args.only:
+        wanted = set(args.only.split(","))
+        clips = [c for c in clips if c["clip"] in wanted or Path(c["file"]).stem in wanted]
+    clips = clips[: args.limit] if args.limit else clips
     done = read_done(args.out)
     model = load_body_model("anny")
     rooms = bench_rooms()
@@ -165,6 +179,9 @@ def main() -> None:
                     qpos = motion_to_qpos(humanoid, m, model)
                     res = track(world, qpos, m.fps, room.floor_z)
                     rec["results"][kind] = res.summary()
+                    if args.series:
+                        rec.setdefault("series", {})[kind] = {k: [None if not np.isfinite(x) else round(float(x), 4) for x in v]
+                                                              for k, v in (("joint_error_m", res.joint_error_m), ("residual_force_m_g", res.residual_force_m_g))}  # fmt: skip
                 rec["seconds"] = time.perf_counter() - t0
                 fh.write(json.dumps(rec) + "\n")
                 fh.flush()
@@ -172,7 +189,7 @@ def main() -> None:
                 c = rec["results"]["clean"]
                 log.info("%s in %s: clean %s err %.3f m res %.3f m g (%.1f s)", key, room.name, "FELL" if c["fell"] else "up",
                          c["mean_joint_error_m"] or float("nan"), c["median_residual_force_m_g"] or float("nan"), rec["seconds"])  # fmt: skip
-    print_table([r for r in done.values() if r.get("split") in splits], max_err, max_res)
+    print_table([r for r in done.values() if r.get("split") in splits], max_err, max_res, statistic)
     log.info("total %.0f s", time.perf_counter() - t_all)
 
 

@@ -260,6 +260,8 @@ class TrackingResult:
             "mean_joint_error_m": stat(self.joint_error_m, np.mean),
             "max_joint_error_m": stat(self.joint_error_m, np.max),
             "median_residual_force_m_g": stat(self.residual_force_m_g, np.median),
+            "mean_residual_force_m_g": stat(self.residual_force_m_g, np.mean),
+            "p90_residual_force_m_g": stat(self.residual_force_m_g, lambda x: np.percentile(x, 90)),
             "p95_residual_force_m_g": stat(self.residual_force_m_g, lambda x: np.percentile(x, 95)),
             "max_residual_force_m_g": stat(self.residual_force_m_g, np.max),
             "median_residual_torque_m_g_m": stat(self.residual_torque_m_g_m, np.median),
@@ -381,7 +383,7 @@ def _has_body(model: mujoco.MjModel, name: str) -> bool:
     return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, name) >= 0
 
 
-def _full_mass(m: mujoco.MjModel, d: mujoco.MjData, out: np.ndarray) -> None:
+def full_mass_matrix(m: mujoco.MjModel, d: mujoco.MjData, out: np.ndarray) -> None:
     """The dense mass matrix (MuJoCo 3.x ``mj_fullM(m, dst, qM)``, 4.x ``mj_fullM(m, d, dst)``)."""
     try:
         mujoco.mj_fullM(m, d, out)
@@ -792,7 +794,7 @@ def track_motion(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config: Tr
 
     rec.record(0, data)
     for t in range(T - 1):
-        _full_mass(m, data, M)
+        full_mass_matrix(m, data, M)
         M_root = M[:6, :6].copy()  # the root block: the residual's feedback acts through it
         for s in range(substeps):
             alpha = (s + 1) / substeps  # control towards the reference at the end of this step

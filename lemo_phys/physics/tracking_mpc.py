@@ -60,6 +60,7 @@ from lemo_phys.physics.tracking import (
     TrackingRecorder,
     TrackingResult,
     check_tracking_inputs,
+    full_mass_matrix,
     prepare_tracking,
 )
 
@@ -88,7 +89,16 @@ class MpcTrackingConfig:
         sigma_residual_m_g: sampling std of the residual force offset, body weights.
         sigma_residual_torque_m_g_m: ... of the residual torque offset, body weight x m.
         residual_nominal: "feedforward" (the reference's ghost wrench) or "zero".
-        plan_residual: False: no residual offsets are sampled (the residual is the nominal).
+        plan_residual: True: residual wrench offsets are MPPI decision variables (sampled, so
+            the applied residual carries sampling noise); False: none are sampled.
+        root_feedback: add the deterministic root residual: the root-inertia-weighted PD wrench
+            ``M_root (kp_r dead(e) + kd_r g de)`` that closes the part of the simulated root's
+            error beyond a tolerance (``dead(e)`` shrinks the position / orientation error vector by
+            ``root_tolerance_m`` / ``root_tolerance_rad``; ``g`` ramps the damping in from 0 at the
+            tolerance to 1 at twice it), gains ``nominal.kp_root_per_s2`` / ``kd_root_per_s``. Zero
+            while the root stays within tolerance: the minimal wrench that keeps it there.
+        root_tolerance_m: root position error the residual leaves alone, m.
+        root_tolerance_rad: root orientation error the residual leaves alone, rad.
         w_body: weight of the mean squared body-origin distance, 1/m^2.
         w_root: weight of the squared root position error, 1/m^2.
         w_root_rot: weight of the squared root orientation error, 1/rad^2.
@@ -113,7 +123,10 @@ class MpcTrackingConfig:
     sigma_residual_m_g: float = 0.05
     sigma_residual_torque_m_g_m: float = 0.01
     residual_nominal: str = "feedforward"
-    plan_residual: bool = True
+    plan_residual: bool = False
+    root_feedback: bool = True
+    root_tolerance_m: float = 0.05
+    root_tolerance_rad: float = 0.2
     w_body: float = 1000.0
     w_root: float = 1000.0
     w_root_rot: float = 10.0
@@ -127,7 +140,8 @@ class MpcTrackingConfig:
 
     def __post_init__(self) -> None:
         for name in ("horizon_s", "temperature", "sigma_offset_rad", "sigma_residual_m_g", "sigma_residual_torque_m_g_m", "w_body",
-                     "w_root", "w_root_rot", "w_root_vel", "w_residual", "w_residual_torque", "w_offset", "timestep_s"):  # fmt: skip
+                     "w_root", "w_root_rot", "w_root_vel", "w_residual", "w_residual_torque", "w_offset", "timestep_s",
+                     "root_tolerance_m", "root_tolerance_rad"):  # fmt: skip
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ConfigError(f"MpcTrackingConfig.{name} must be a finite number >= 0, got {v!r}")
@@ -187,6 +201,24 @@ def _quat_angle(qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
     return 2.0 * np.arccos(np.clip(dot, 0.0, 1.0))
 
 
+def deadband_root_wrench(M_root: np.ndarray, e: np.ndarray, de: np.ndarray, kp_per_s2: float, kd_per_s: float, tol_m: float,
+                         tol_rad: float) -> np.ndarray:  # fmt: skip
+    """The root residual wrench ``M_root (kp dead(e) + kd g de)`` (6,) for the root error ``e``
+    (6,: position m, world; orientation rad, root frame) and its rate ``de`` (m/s, rad/s).
+
+    ``dead`` shrinks each 3-vector block by its tolerance (zero inside it); ``g`` per block ramps
+    from 0 at the tolerance to 1 at twice it, so inside the tolerance the wrench is exactly zero
+    and it grows continuously beyond it."""
+    a = np.zeros(6)
+    for sl, tol in ((slice(0, 3), tol_m), (slice(3, 6), tol_rad)):
+        n = float(np.linalg.norm(e[sl]))
+        if n <= tol:
+            continue
+        g = min(1.0, (n - tol) / tol) if tol > 0 else 1.0
+        a[sl] = kp_per_s2 * e[sl] * (1.0 - tol / n) + kd_per_s * g * de[sl]
+    return M_root @ a if a.any() else a
+
+
 def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config: MpcTrackingConfig | None = None) -> MpcTrackingResult:
     """Track ``qpos`` in simulation with sampling-based MPC (module doc).
 
@@ -243,6 +275,13 @@ def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config
     ref_vroot = np.empty((n_steps + H, 3))
     ref_vroot[:n_steps] = np.repeat(v_ref[:-1, :3], S, axis=0)
     ref_vroot[n_steps:] = v_ref[-1, :3]
+    # the root's reference velocity (6: linear world, angular root frame) at the end of each step
+    kk = np.arange(n_steps + H)
+    tt, aa = np.minimum(kk // S, T - 2), ((kk % S) + 1) / S
+    aa[kk >= n_steps] = 1.0
+    v_root_step = (1.0 - aa)[:, None] * v_ref[tt, :6] + aa[:, None] * v_ref[tt + 1, :6]
+    M = np.zeros((nv, nv))
+    e_root = np.empty(nv)
 
     d_k = mujoco.MjData(m)  # the rollouts' kinematics
 
@@ -337,6 +376,9 @@ def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config
     with mujoco.rollout.Rollout(nthread=mc.threads) as roller:
         for t in range(T - 1):
             k0 = t * S
+            if mc.root_feedback:
+                full_mass_matrix(m, data, M)
+                M_root = M[:6, :6].copy()
             qs = ref[t].copy()
             m.qpos_spring[jnt_q] = qs[jnt_q]
             if t % mc.replan_every_frames == 0:
@@ -387,7 +429,12 @@ def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config
                 sp = kp_j * spring[act.dofs]
                 step_sat = np.zeros(len(act.part_names))
                 tj = act.clip(sp + u[act.dofs], step_sat)
-                rec.step(data, u[:6], tj, tj - sp, step_sat)
+                w = u[:6]
+                if mc.root_feedback:
+                    mujoco.mj_differentiatePos(m, e_root, 1.0, data.qpos, q_tgt[k0 + s])
+                    w = w + deadband_root_wrench(M_root, e_root[:6], v_root_step[k0 + s] - data.qvel[:6], cfg.kp_root_per_s2,
+                                                 cfg.kd_root_per_s, mc.root_tolerance_m, mc.root_tolerance_rad)  # fmt: skip
+                rec.step(data, w, tj, tj - sp, step_sat)
             if rec.end_frame(t, data):
                 break
     seconds = time.perf_counter() - t_start

@@ -64,3 +64,22 @@ def test_check_selects_the_mpc_controller(world):
     out = tracking_check.evaluate(model, standing_qpos(hum, model, 10), 30.0, CheckConfig(tracking_controller="mpc"))
     assert out.details["tracking"]["controller"] == "mpc"
     assert out.summary["median_residual_force_m_g"] < 0.05
+
+
+def test_deadband_root_wrench_is_zero_within_the_tolerance_and_grows_beyond():
+    from lemo_phys.physics.tracking_mpc import deadband_root_wrench
+
+    M = np.diag([70.0, 70.0, 70.0, 10.0, 10.0, 5.0])
+    de = np.array([0.3, 0.0, 0.0, 0.0, 0.5, 0.0])
+    inside = deadband_root_wrench(M, np.array([0.03, 0.03, 0.0, 0.1, 0.0, 0.0]), de, 100.0, 20.0, 0.05, 0.2)
+    assert np.all(inside == 0.0)
+    # 8 cm along x: 3 cm beyond a 5 cm tolerance, damping ramped in to 3/5
+    w = deadband_root_wrench(M, np.array([0.08, 0.0, 0.0, 0.0, 0.0, 0.0]), de, 100.0, 20.0, 0.05, 0.2)
+    assert w[:3] == pytest.approx([70.0 * (100.0 * 0.03 + 20.0 * 0.6 * 0.3), 0.0, 0.0])
+    assert np.all(w[3:] == 0.0)
+    # continuous at the tolerance
+    edge = deadband_root_wrench(M, np.array([0.0500001, 0, 0, 0, 0, 0]), de, 100.0, 20.0, 0.05, 0.2)
+    assert np.linalg.norm(edge) < 1e-2
+    # orientation beyond its tolerance: a torque through the rotational block
+    r = deadband_root_wrench(M, np.array([0.0, 0.0, 0.0, 0.0, 0.4, 0.0]), de, 100.0, 20.0, 0.05, 0.2)
+    assert r[4] == pytest.approx(10.0 * (100.0 * 0.2 + 20.0 * 1.0 * 0.5)) and np.all(r[:3] == 0.0)

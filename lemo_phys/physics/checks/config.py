@@ -106,8 +106,11 @@ class CheckConfig:
     # --- tracking (simulation, :mod:`lemo_phys.physics.tracking`; judged when ``judge_tracking``)
     #: pass: mean joint position error of the simulated body to the motion <=, m
     max_tracking_error: float = 0.1
-    #: pass: median residual root force the simulated body needed (no contact supplies it) <=, / (m g)
+    #: pass: the residual root force the simulated body needed (no contact supplies it), its
+    #: ``tracking_residual_statistic`` over the frames, <=, / (m g)
     max_median_residual_force: float = 0.35
+    #: statistic of the per-frame residual force judged: "median", "mean" or "p90" (90th percentile)
+    tracking_residual_statistic: str = "median"
     #: judge the tracking check (pass: tracked to the end without a fall and both limits met);
     #: False: reported, not judged
     judge_tracking: bool = False
@@ -126,6 +129,8 @@ class CheckConfig:
             raise ValueError(f"CheckConfig.cone_facets must be >= 3, got {self.cone_facets}")
         if self.tracking_controller not in ("feedforward", "mpc"):
             raise ValueError(f"CheckConfig.tracking_controller must be 'feedforward' or 'mpc', got {self.tracking_controller!r}")
+        if self.tracking_residual_statistic not in ("median", "mean", "p90"):
+            raise ValueError(f"CheckConfig.tracking_residual_statistic must be 'median', 'mean' or 'p90', got {self.tracking_residual_statistic!r}")
 
     def thresholds(self) -> dict[str, float | int | bool | str]:
         """Every field as a JSON-ready dict."""

@@ -4,8 +4,9 @@ Runs the tracking controller of :mod:`lemo_phys.physics.tracking` (inverse-dynam
 feed-forward with friction-cone contact forces, PD feedback on the joints, a residual root
 wrench whose size is measured) and reports the mean joint error, the median residual root
 force (body weights) and the time of a fall. Judged when ``CheckConfig.judge_tracking``: pass =
-tracked to the end without a fall, mean joint error <= ``max_tracking_error`` and median
-residual <= ``max_median_residual_force``; otherwise reported, not judged (the calibration in
+tracked to the end without a fall, mean joint error <= ``max_tracking_error`` and the residual's
+``tracking_residual_statistic`` (median, mean or 90th percentile over the frames) <=
+``max_median_residual_force``; otherwise reported, not judged (the calibration in
 ``docs/tracking.md`` says why the default is not judged).
 """
 
@@ -52,12 +53,15 @@ def evaluate(model: mujoco.MjModel, qpos: np.ndarray, fps: float, cfg: CheckConf
     s = res.summary()
     mean_err = float("nan") if s["mean_joint_error_m"] is None else float(s["mean_joint_error_m"])
     med_res = float("nan") if s["median_residual_force_m_g"] is None else float(s["median_residual_force_m_g"])
+    stat = cfg.tracking_residual_statistic
+    key = {"median": "median_residual_force_m_g", "mean": "mean_residual_force_m_g", "p90": "p90_residual_force_m_g"}[stat]
+    judged_res = float("nan") if s[key] is None else float(s[key])
     fall = res.time_to_fall_s
     duration = (T - 1) / float(fps)
     criteria = (
         Criterion("share of the motion lost to a fall", 100.0 * (1.0 - fall / duration) if fall is not None else 0.0, 0.0, "% of its duration"),
         Criterion("mean joint error of the simulated body", 1000.0 * mean_err, 1000.0 * cfg.max_tracking_error, "mm"),
-        Criterion("median residual root force", med_res, cfg.max_median_residual_force, "m g"),
+        Criterion(f"{stat} residual root force", judged_res, cfg.max_median_residual_force, "m g"),
     )
     fell = f"the simulated body falls at {fall:.2f} s ({res.fall_reason})" if fall is not None else ""
     if cfg.judge_tracking:
@@ -66,14 +70,15 @@ def evaluate(model: mujoco.MjModel, qpos: np.ndarray, fps: float, cfg: CheckConf
         elif not criteria[1].passed:
             fail = f"the simulated body stays {100 * mean_err:.1f} cm (mean) from the motion"
         else:
-            fail = f"the simulated body needs a root force of {med_res:.2f} body weights (median) no contact supplies"
-        ok = f"tracked to the end ({100 * mean_err:.1f} cm mean joint error, residual {med_res:.3f} m g median)"
+            fail = f"the simulated body needs a root force of {judged_res:.2f} body weights ({stat}) no contact supplies"
+        ok = f"tracked to the end ({100 * mean_err:.1f} cm mean joint error, residual {judged_res:.3f} m g {stat})"
         verdict = Verdict.judge("tracking", criteria, fail, ok)
     else:
         verdict = Verdict("tracking", "not judged", criteria, NOT_JUDGED + ("; " + fell if fell else ""))
     summary: dict[str, float | int | bool | None] = {
         "mean_tracking_error_m": mean_err,
         "median_residual_force_m_g": med_res,
+        "judged_residual_force_m_g": judged_res,
         "time_to_fall_s": fall,
         "tracking_fell": bool(res.fell),
         "seconds_tracking": float(res.seconds),
