@@ -12,8 +12,10 @@ and scores each against the recording:
   projections, ``MPJPE_m``, ``MPJPE_occluded_m`` (joints the scene hides, ``joint_occluded``),
   ``PVE_m`` (all vertices);
 * motion naturalness: ``PSKL_J_PA``/``PSKL_J_AP`` and ``PSKL_M_PA``/``PSKL_M_AP`` against the
-  shipped real-mocap reference (:class:`lemo_phys.fit.metrics.PSKLReference`), ``skating_ratio``,
-  ``mean_accel_m_per_s2``;
+  shipped real-mocap reference (:class:`lemo_phys.fit.metrics.PSKLReference`), ``skating_ratio``
+  (LEMO's rule), ``foot_skating_ratio`` (per foot), ``ankles_crossed_ratio``, ``mean_accel_m_per_s2``;
+* torso orientation against ground truth: ``facing_error_median_deg``, ``facing_wrong_frames`` and
+  ``facing_wrong_ratio`` (frames facing more than ``EvalConfig.facing_wrong_deg`` = 60° wrong);
 * the scene (an SDF: :class:`lemo_phys.scene.sdf.SceneSDF` or anything with
   ``query``/``query_numpy``): ``NonColl``.
 
@@ -55,6 +57,9 @@ TABLE_COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("PVE_m", "PVE mm", "mm"),
     ("2DJE_gt_px", "2DJE-GT px", "{:.2f}"),
     ("skating_ratio", "skating", "{:.3f}"),
+    ("foot_skating_ratio", "skating/foot", "{:.3f}"),
+    ("facing_wrong_frames", "facing >60° frames", "{:.0f}"),
+    ("ankles_crossed_ratio", "ankles crossed", "{:.3f}"),
     ("mean_accel_m_per_s2", "accel m/s^2", "{:.2f}"),
     ("seconds", "s", "{:.1f}"),
 )
@@ -69,6 +74,9 @@ class EvalConfig:
         include_gt: add a ``gt`` row scoring the ground-truth motion (synthetic recordings).
         conf_threshold: OpenPose confidence below which a keypoint is ignored by 2DJE.
         skating: the foot-skating rule (floor at z = 0 by default).
+        foot_skating: the per-foot skating rule (:class:`lemo_phys.fit.metrics.FootSkatingConfig`).
+        facing_wrong_deg: a frame faces wrong when its torso's horizontal facing direction is
+            more than this many degrees from the ground truth's (``facing_wrong_frames``).
         pskl_reference: reference spectra file (default ``priors/pskl_reference_v1.npz``).
         chunk_frames: frames posed at once when vertices are recomputed (bounds memory).
     """
@@ -77,6 +85,8 @@ class EvalConfig:
     include_gt: bool = True
     conf_threshold: float = 0.1
     skating: M.SkatingConfig = field(default_factory=M.SkatingConfig)
+    foot_skating: M.FootSkatingConfig = field(default_factory=M.FootSkatingConfig)
+    facing_wrong_deg: float = 60.0
     pskl_reference: Path | None = None
     chunk_frames: int = 32
 
@@ -285,6 +295,10 @@ def evaluate_motion(
         out["MPJPE_m"] = M.mpjpe(joints, gt_joints)
         if "joint_occluded" in gt:
             out["MPJPE_occluded_m"] = M.occluded_mpjpe(joints, gt_joints, gt["joint_occluded"][fidx])
+        facing = M.facing_error_deg(joints, gt_joints)
+        out["facing_error_median_deg"] = float(np.nanmedian(facing)) if np.isfinite(facing).any() else float("nan")
+        out["facing_wrong_frames"] = float(np.sum(facing > cfg.facing_wrong_deg))
+        out["facing_wrong_ratio"] = float(np.mean(facing > cfg.facing_wrong_deg))
 
     # naturalness
     if reference is not None and motion.n_frames >= 3:
@@ -295,6 +309,8 @@ def evaluate_motion(
             out["PSKL_M_PA"], out["PSKL_M_AP"] = M.pskl(markers, reference.markers, reference.config)
     if motion.n_frames >= 2:
         out["skating_ratio"] = M.skating_ratio(markers, fps, cfg.skating, marker_names=body.marker_names)
+        out["foot_skating_ratio"] = M.foot_skating_ratio(joints, fps, cfg.foot_skating)
+    out["ankles_crossed_ratio"] = float(M.ankles_crossed(joints).mean())
     if motion.n_frames >= 3:
         out["mean_accel_m_per_s2"] = M.mean_acceleration(joints, fps)
     return out

@@ -8,7 +8,8 @@ pixel at ``(0, 0)``. No rotations are used here (lemo-phys' quaternion order is 
 * :func:`joint_error_2d` -- 2DJE, pixels.
 * :func:`mpjpe`, :func:`occluded_mpjpe`, :func:`pve` -- metres, world frame, no alignment.
 * :func:`power_spectrum`, :func:`pskl`, :class:`PSKLReference` -- PSKL-J / PSKL-M.
-* :func:`skating_ratio` -- LEMO's foot-skating ratio (heel markers).
+* :func:`skating_ratio` -- LEMO's foot-skating ratio (heel markers); :func:`foot_skating_ratio` -- per foot.
+* :func:`facing_error_deg`, :func:`ankles_crossed` -- torso facing against ground truth, crossed ankles.
 * :func:`non_collision` -- fraction of body vertices with scene SDF >= 0.
 * :func:`mean_acceleration` -- m/s^2.
 """
@@ -236,6 +237,101 @@ def skating_ratio(
     return float(skate.mean())
 
 
+@dataclass
+class FootSkatingConfig:
+    """A per-foot skating rule: a foot skates between two frames when one of its joints is within
+    ``height_threshold`` of the floor at both and slides faster than ``speed_threshold`` along
+    the floor (horizontal speed: a heel landing or a toe lifting off moves vertically).
+
+    LEMO's rule (:class:`SkatingConfig`) needs *both* heels to slide at once, so a walk whose
+    stance foot slides while the other swings reads 0; this rule counts each foot on its own.
+
+    Attributes:
+        speed_threshold: m/s (default 0.25).
+        height_threshold: metres above ``floor_z`` (default 0.05).
+        floor_z: floor height in the world frame, metres.
+        joints: canonical joints taken as the feet, ``left_*`` and ``right_*`` (default the
+            toe-base joints: the ankles of a standing body are 6-8 cm up).
+    """
+
+    speed_threshold: float = 0.25
+    height_threshold: float = 0.05
+    floor_z: float = 0.0
+    joints: tuple[str, ...] = ("left_foot", "right_foot")
+
+
+def foot_skating_ratio(joints: np.ndarray, fps: float, config: FootSkatingConfig | None = None) -> float:
+    """Per-foot skating ratio: over the ``T - 1`` frame pairs and both feet, the fraction of
+    (frame pair, foot) in which any of that foot's joints (:class:`FootSkatingConfig`) is low at
+    both frames and faster than the threshold, among the pairs where the foot is low at all.
+
+    Args:
+        joints: ``(T, 22, 3)`` canonical joints (:data:`lemo_phys.body.model.CANONICAL_JOINTS`),
+            world metres, z up.
+        fps: frames per second.
+
+    Returns:
+        A ratio in [0, 1]; NaN when no foot is ever low (nothing to skate on).
+    """
+    from lemo_phys.body.model import CANONICAL_JOINTS
+
+    cfg = config or FootSkatingConfig()
+    j = _as_points(joints, "joints")
+    if j.shape[1] != len(CANONICAL_JOINTS):
+        raise ValueError(f"foot_skating_ratio needs the {len(CANONICAL_JOINTS)} canonical joints, got {j.shape[1]}")
+    if j.shape[0] < 2:
+        raise ValueError("foot_skating_ratio needs at least 2 frames")
+    if fps <= 0:
+        raise OptionError(f"fps must be positive, got {fps}")
+    idx = [CANONICAL_JOINTS.index(n) for n in cfg.joints]
+    feet = j[:, idx]  # (T, F, 3)
+    speed = np.linalg.norm(np.diff(feet[..., :2], axis=0), axis=-1) * fps  # (T-1, F) horizontal
+    h = feet[..., 2] - cfg.floor_z
+    low = np.maximum(h[1:], h[:-1]) < cfg.height_threshold  # (T-1, F)
+    side = np.array([0 if n.startswith("left") else 1 for n in cfg.joints])
+    low_foot = np.stack([low[:, side == s].any(axis=1) for s in (0, 1)], axis=1)  # (T-1, 2)
+    skate_foot = np.stack([(low & (speed > cfg.speed_threshold))[:, side == s].any(axis=1) for s in (0, 1)], axis=1)
+    n = int(low_foot.sum())
+    return float(skate_foot.sum() / n) if n else float("nan")
+
+
+def facing_direction(joints: np.ndarray) -> np.ndarray:
+    """``(T, 2)`` unit horizontal direction the torso faces (world xy, z up) from ``joints (T, 22, 3)``
+    (canonical joints): ``across x up`` with ``across`` the sum of the left-minus-right hip and
+    shoulder vectors. Rows whose ``across`` has no horizontal extent are NaN."""
+    from lemo_phys.body.model import CANONICAL_JOINTS
+
+    j = _as_points(joints, "joints")
+    ix = {n: CANONICAL_JOINTS.index(n) for n in ("left_hip", "right_hip", "left_shoulder", "right_shoulder")}
+    across = (j[:, ix["left_hip"]] - j[:, ix["right_hip"]]) + (j[:, ix["left_shoulder"]] - j[:, ix["right_shoulder"]])
+    fwd = np.stack([across[:, 1], -across[:, 0]], axis=-1)  # across x (0, 0, 1), horizontal part
+    norm = np.linalg.norm(fwd, axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(norm > 1e-9, fwd / norm, np.nan)
+
+
+def facing_error_deg(pred: np.ndarray, gt: np.ndarray) -> np.ndarray:
+    """``(T,)`` angle, degrees in [0, 180], between the horizontal facing directions
+    (:func:`facing_direction`) of ``pred`` and ``gt`` joints ``(T, 22, 3)``."""
+    a, b = facing_direction(pred), facing_direction(gt)
+    _same_shape(a, b, "joints")
+    cos = np.clip((a * b).sum(axis=-1), -1.0, 1.0)
+    return np.degrees(np.arccos(cos))
+
+
+def ankles_crossed(joints: np.ndarray) -> np.ndarray:
+    """``(T,)`` bool: the ankles lie on the wrong sides of the hip line (the left ankle to the
+    right of the right ankle, measured along the horizontal left-right hip axis) in
+    ``joints (T, 22, 3)``. Walks in ground truth almost never do; fits with a left/right flip do."""
+    from lemo_phys.body.model import CANONICAL_JOINTS
+
+    j = _as_points(joints, "joints")
+    ix = {n: CANONICAL_JOINTS.index(n) for n in ("left_hip", "right_hip", "left_ankle", "right_ankle")}
+    hips = (j[:, ix["left_hip"]] - j[:, ix["right_hip"]])[:, :2]
+    ankles = (j[:, ix["left_ankle"]] - j[:, ix["right_ankle"]])[:, :2]
+    return (hips * ankles).sum(axis=-1) < 0.0
+
+
 def free_fraction(vertices: np.ndarray, sdf) -> np.ndarray:
     """``(T,)`` fraction of the vertices ``(T, V, 3)`` (world metres) with SDF >= 0 in each frame.
 
@@ -416,7 +512,8 @@ def pskl(
 
 __all__ = [
     "BODY25_2DJE_EXCLUDED", "DEFAULT_PSKL_REFERENCE", "PSKLConfig", "PSKLReference", "SkatingConfig",
-    "acceleration", "body25_joint_index", "free_fraction", "heel_positions", "joint_error_2d", "kl_per_feature",
+    "FootSkatingConfig", "acceleration", "ankles_crossed", "body25_joint_index", "facing_direction", "facing_error_deg",
+    "foot_skating_ratio", "free_fraction", "heel_positions", "joint_error_2d", "kl_per_feature",
     "mean_acceleration", "mpjpe", "non_collision", "normalise_power", "occluded_mpjpe", "power_spectrum",
     "power_sum", "project_world_points", "pskl", "pve", "skating_ratio",
 ]

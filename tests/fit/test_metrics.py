@@ -210,3 +210,58 @@ def test_reference_errors(tmp_path):
     back = M.PSKLReference.load(ref.save(tmp_path / "r.npz"))
     assert back.info == {"x": 1} and back.config == M.PSKLConfig()
     np.testing.assert_allclose(back.joints, ref.joints, rtol=1e-6)
+
+
+def _yaw(points: np.ndarray, deg: float, about: np.ndarray) -> np.ndarray:
+    a = np.radians(deg)
+    R = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    return (points - about) @ R.T + about
+
+
+def test_facing_error_and_flips_on_a_real_walk():
+    from tests.real_motion import demo_joint_motion
+
+    j = demo_joint_motion(60).joints
+    # the torso faces where the walk goes (CMU 07_01 walks along -y here)
+    fwd = M.facing_direction(j)
+    step = np.diff(j[:, 0, :2], axis=0).mean(axis=0)
+    assert np.degrees(np.arccos(fwd.mean(axis=0) @ step / np.linalg.norm(step) / np.linalg.norm(fwd.mean(axis=0)))) < 10
+    assert M.facing_error_deg(j, j).max() < 1e-4
+    assert not M.ankles_crossed(j).any()
+    turned = j.copy()
+    for t in range(20, 35):  # a 15-frame stretch turned about the pelvis: 150° and 30°
+        turned[t] = _yaw(j[t], 150.0, j[t, 0])
+    err = M.facing_error_deg(turned, j)
+    assert np.allclose(err[20:35], 150.0, atol=1e-4)
+    assert np.allclose(err[:20], 0.0, atol=1e-4) and np.allclose(err[35:], 0.0, atol=1e-4)
+    assert int((err > 60).sum()) == 15
+    assert np.allclose(M.facing_error_deg(_yaw(j, 30.0, j[0, 0]), j), 30.0, atol=1e-4)
+    # a mirrored (left/right swapped) leg pair crosses the ankles
+    from lemo_phys.body.model import CANONICAL_JOINTS as C
+
+    swapped = j.copy()
+    la, ra = C.index("left_ankle"), C.index("right_ankle")
+    swapped[:, [la, ra]] = j[:, [ra, la]]
+    assert M.ankles_crossed(swapped).all()
+
+
+def test_foot_skating_ratio_counts_each_foot():
+    from lemo_phys.body.model import CANONICAL_JOINTS as C
+
+    T, fps = 31, 30.0
+    j = np.zeros((T, 22, 3))
+    j[:, :, 2] = 1.0  # everything high
+    lf, rf = C.index("left_foot"), C.index("right_foot")
+    j[:, lf, 2] = 0.02  # left foot planted
+    j[:, rf, 2] = 0.02
+    assert M.foot_skating_ratio(j, fps) == 0.0
+    j[:, rf, 0] = np.arange(T) * 0.5 / fps  # right foot slides at 0.5 m/s on the floor
+    assert M.foot_skating_ratio(j, fps) == pytest.approx(0.5)  # one foot of two, every pair
+    j[:, lf, 0] = np.arange(T) * 0.1 / fps  # 0.1 m/s: below the 0.25 m/s threshold
+    assert M.foot_skating_ratio(j, fps) == pytest.approx(0.5)
+    j[:, [lf, rf], 2] = 0.3  # both feet in the air: nothing to skate on
+    assert np.isnan(M.foot_skating_ratio(j, fps))
+    with pytest.raises(ValueError, match="canonical"):
+        M.foot_skating_ratio(j[:, :10], fps)
+    with pytest.raises(OptionError):
+        M.foot_skating_ratio(j, 0.0)
