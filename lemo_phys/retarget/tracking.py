@@ -30,9 +30,10 @@ Outputs (:class:`RobotTrackingResult`): time-to-fall (or None), joint angle erro
 retarget sites' position error (m), applied torques and the share of physics steps each joint
 spends at its limit (torque saturation), MuJoCo's contact force, the feed-forward's unsupplied
 root force, and the simulated qpos (:func:`write_tracked_npz`: root xyz, root quaternion
-**WXYZ**, joint angles in ``joint_names`` order). :meth:`RobotTrackingResult.verdict` judges
+**WXYZ**, joint angles in ``joint_names`` order). :meth:`RobotTrackingResult.verdict` states
 "the robot performs the motion" (no fall, mean site error within ``max_site_error_m``, joints
-at their limit in at most ``max_saturated_frames_ratio`` of frames).
+at their limit in at most ``max_saturated_frames_ratio`` of frames); it is "not judged" unless
+``RobotTrackingConfig.judge``, because clean walks fall too.
 
 World z up, metres, seconds, radians, newtons.
 """
@@ -102,6 +103,9 @@ class RobotTrackingConfig:
             stays within, m (default 0.10).
         max_saturated_frames_ratio: verdict: at most this share of frames with a joint at its
             torque limit (default 0.05, as the actuator-torque check).
+        judge: turn the measurement into a pass/fail verdict (default False: "not judged"). The
+            controller has no centre-of-mass planning, and on the tuning set every clean walk
+            falls after about 0.4 s (docs/retarget.md), so a verdict would fail clean mocap.
     """
 
     kp_per_limit_per_rad: float = 5.0
@@ -126,6 +130,7 @@ class RobotTrackingConfig:
     torso_body: str = "torso_link"
     max_site_error_m: float = 0.10
     max_saturated_frames_ratio: float = 0.05
+    judge: bool = False
 
     def __post_init__(self) -> None:
         for name in ("kp_per_limit_per_rad", "default_kp_n_m_per_rad", "kd_s", "kp_root_per_s2", "kd_root_per_s", "mu", "qp_reg", "contact_margin_m", "smooth_window_s",
@@ -290,7 +295,11 @@ class RobotTrackingResult:
             fail = f"the robot falls after {self.time_to_fall_s:.2f} s ({self.fall_reason}) with its own motors; {how}"
         else:
             fail = f"the robot stays up but does not perform the motion: {how}"
-        return Verdict.judge("robot_tracking", crit, fail, f"the robot performs the motion in simulation with its own motors ({how})")
+        verdict = Verdict.judge("robot_tracking", crit, fail, f"the robot performs the motion in simulation with its own motors ({how})")
+        if cfg.judge:
+            return verdict
+        return Verdict("robot_tracking", "not judged", crit,
+                       f"not judged (joint-PD tracking falls on clean walks too, docs/retarget.md); measured: {verdict.reason}")
 
     def to_json(self) -> dict[str, object]:
         """Summary, per-joint numbers and the config (``robot_checks.json`` ``tracking``)."""

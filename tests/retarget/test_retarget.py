@@ -179,7 +179,7 @@ def test_cli_end_to_end_cmu(tmp_path: Path, demo_motion):
         assert f"<th>{c}</th>" in checks_table, c  # the robot's own checks are columns of the checks table
     assert f'<source src="{checks["video"]}"' in page  # the side-by-side video plays in the report
     # the robot tracked in simulation with its own motors (on by default): verdict, numbers, trajectory
-    assert v["robot_tracking"]["status"] in ("pass", "fail") and "<th>robot_tracking</th>" in checks_table
+    assert v["robot_tracking"]["status"] == "not judged" and "<th>robot_tracking</th>" in checks_table
     t = checks["tracking"]["summary"]
     assert t["frames"] == 24 and t["mean_site_error_m"] is not None and checks["tracking"]["per_joint"]
     sim = np.load(out / "robot_tracked.npz")

@@ -48,7 +48,7 @@ def _track(robot, world, qpos, **kw):
 def test_standing_pose_is_held(g1_world):
     """Known answer: the G1 standing still on a flat floor stays up for 3 s, within millimetres."""
     robot, world = g1_world
-    res = _track(robot, world, standing_qpos(world, 90))
+    res = _track(robot, world, standing_qpos(world, 90), judge=True)
     s = res.summary()
     assert not res.fell and s["frames_simulated"] == 90
     assert s["mean_site_error_m"] < 0.01 and s["mean_joint_error_rad"] < 0.01
@@ -63,7 +63,7 @@ def test_floating_robot_is_flagged(g1_world):
     robot, world = g1_world
     q = standing_qpos(world, 60)
     q[:, 2] += 0.10
-    res = _track(robot, world, q)
+    res = _track(robot, world, q, judge=True)
     s = res.summary()
     assert res.fell or s["mean_site_error_m"] > 0.08
     assert res.verdict().status == "fail"
@@ -75,8 +75,11 @@ def test_teleported_robot_is_flagged(g1_world):
     robot, world = g1_world
     q = standing_qpos(world, 60)
     q[30:, 1] += 0.30
-    res = _track(robot, world, q)
+    res = _track(robot, world, q, judge=True)
     assert res.verdict().status == "fail"
+    # by default the measurement is reported, not judged (clean walks fall too)
+    default = _track(robot, world, q).verdict()
+    assert default.status == "not judged" and default.passed is None and "falls" in default.reason
     assert res.fell or res.summary()["mean_site_error_m"] > 0.1
 
 
