@@ -193,3 +193,43 @@ def in_person_mask(p_world: np.ndarray, masks: np.ndarray, downsample: int, proj
 def full_vertices(model: BodyModel, params: BodyParams, chunk: int = POSE_CHUNK_FRAMES) -> np.ndarray:
     """``(T, V, 3)`` all vertices without gradients (chunked by :func:`pose_motion`), float32."""
     return pose_motion(model, params, all_vertices=True, chunk=chunk, dtype=np.float32)[1]
+
+
+@dataclass(frozen=True)
+class NormalStencil:
+    """What the normals of a vertex subset need: the faces incident to those vertices and the
+    vertices of those faces.
+
+    Attributes:
+        pose_ids: ``(K,)`` body-model vertex ids to pose (every vertex of an incident face).
+        faces: ``(F', 3)`` the incident faces (in the mesh's order), indices into ``pose_ids``.
+        rows: ``(n,)`` position in ``pose_ids`` of each vertex of the subset, in its order.
+    """
+
+    pose_ids: np.ndarray
+    faces: np.ndarray
+    rows: np.ndarray
+
+
+def normal_stencil(faces: np.ndarray, ids: np.ndarray) -> NormalStencil:
+    """The :class:`NormalStencil` of vertex ids ``ids (n,)`` on the mesh ``faces (F, 3)``.
+
+    The area-weighted normal of a vertex sums over its incident faces only, so
+    :func:`vertex_normals` on the stencil gives the same normals at ``rows`` as on the whole
+    mesh, for a fraction of the vertices and faces."""
+    faces = np.asarray(faces, dtype=np.int64)
+    ids = np.asarray(ids, dtype=np.int64)
+    wanted = np.zeros(int(max(faces.max(), ids.max())) + 1, bool)
+    wanted[ids] = True
+    incident = faces[wanted[faces].any(1)]
+    pose_ids, local = np.unique(np.concatenate([incident.reshape(-1), ids]), return_inverse=True)
+    n_f = incident.size
+    return NormalStencil(pose_ids=pose_ids, faces=local[:n_f].reshape(-1, 3), rows=local[n_f:])
+
+
+def stencil_vertices_normals(model: BodyModel, params: BodyParams, stencil: NormalStencil, chunk: int = POSE_CHUNK_FRAMES) -> tuple[np.ndarray, np.ndarray]:
+    """``(vertices (T, n, 3), unit normals (T, n, 3))`` float32 of the stencil's vertex subset
+    (:func:`normal_stencil`), posed without gradients (chunked by :func:`pose_motion`)."""
+    posed = pose_motion(model, params, vertex_ids=stencil.pose_ids, chunk=chunk, dtype=np.float32)[1]
+    normals = vertex_normals(posed, stencil.faces)
+    return posed[:, stencil.rows], normals[:, stencil.rows]

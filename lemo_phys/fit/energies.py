@@ -11,6 +11,8 @@ import math
 
 import torch
 
+from lemo_phys.fit.nearest import FrameTree
+
 
 def gmof(squared: torch.Tensor, rho: float) -> torch.Tensor:
     """Geman-McClure of a squared residual: ``rho^2 r^2 / (r^2 + rho^2)`` (same units as ``rho^2``)."""
@@ -42,11 +44,13 @@ def depth_energy(
     points_valid: torch.Tensor,
     rho_s2m: float = 0.2,
     rho_m2s: float = 0.5,
+    points_tree: FrameTree | None = None,
 ) -> torch.Tensor:
     """E_D: both-direction robust distance between the person point cloud and the visible body.
 
-    Nearest neighbours are found without gradients; the gradient flows through the matched
-    pairs' distances (the usual ICP-style linearisation).
+    Nearest neighbours within each frame are found without gradients by a k-d tree
+    (:class:`lemo_phys.fit.nearest.FrameTree`); the gradient flows through the matched pairs'
+    distances (the usual ICP-style linearisation).
 
     Args:
         verts: ``(T, V, 3)`` body vertices (a subset), same frame as ``points``, metres.
@@ -54,16 +58,16 @@ def depth_energy(
         points: ``(T, N, 3)`` point cloud, metres.
         points_valid: ``(T, N)`` bool.
         rho_s2m, rho_m2s: Geman-McClure scales, metres (PROX: 0.2, 0.5).
+        points_tree: the tree of ``points`` where ``points_valid`` (built here when None; the
+            points do not move, so a caller evaluating many times builds it once).
 
     Returns:
         ``(T,)`` mean s2m + mean m2s robust squared distance, m^2 (0 for frames without points).
     """
     with torch.no_grad():
-        d2 = torch.cdist(points, verts.detach())  # (T, N, V)
-        d2.masked_fill_(~visible[:, None, :], float("inf"))
-        nn_v = d2.argmin(dim=2)  # (T, N) nearest visible vertex
-        d2.masked_fill_(~points_valid[:, :, None], float("inf"))
-        nn_p = d2.argmin(dim=1)  # (T, V) nearest point
+        nn_v = FrameTree(verts, visible).nearest(points, points_valid)  # (T, N) nearest visible vertex
+        tree = points_tree if points_tree is not None else FrameTree(points, points_valid)
+        nn_p = tree.nearest(verts, visible)  # (T, V) nearest point
     ok_s = (points_valid & visible.any(1, keepdim=True)).to(verts.dtype)
     ok_m = (visible & points_valid.any(1, keepdim=True)).to(verts.dtype)
     matched_v = torch.gather(verts, 1, nn_v[..., None].expand(-1, -1, 3))

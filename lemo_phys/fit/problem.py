@@ -23,10 +23,11 @@ from lemo_phys.fit.body_points import (
     CameraProjector,
     FitPoints,
     depth_hidden,
-    full_vertices,
     make_fit_points,
-    vertex_normals,
+    normal_stencil,
+    stencil_vertices_normals,
 )
+from lemo_phys.fit.nearest import FrameTree
 from lemo_phys.fit.observations import Observations
 from lemo_phys.fit.scene_field import SceneField
 from lemo_phys.fit.terms import MIN_SMOOTH_FRAMES, TERMS, EvalContext
@@ -147,11 +148,17 @@ class FitProblem:
         self.keypoints[~valid, :, 2] = 0.0
         self.points_world = torch.as_tensor(self.obs.points_in_world(), dtype=torch.float32)
         self.points_valid = torch.as_tensor(self.obs.points_valid)
+        self._points_trees: dict[tuple[int, int], FrameTree] = {}
         T, S = self.obs.num_frames, len(self.points.surface)
         self.visible = torch.zeros(T, S, dtype=torch.bool)
         self._compact_visible()
         self.contact_normals = torch.zeros(T, len(self.points.contact), 3)
         self.faces = np.asarray(self.model.faces, dtype=np.int64)
+        ids = self.points.ids.numpy()
+        #: the surface then the contact vertices (ids), whose positions and normals
+        #: :meth:`refresh_visibility` needs, and the mesh around them
+        self._refresh_ids = np.concatenate([ids[self.points.surface.numpy()], ids[self.points.contact.numpy()]])
+        self._stencil = normal_stencil(self.faces, self._refresh_ids)
         #: ``(T,)`` reference pelvis camera depth (m) for the ``depth_anchor`` term
         self.depth_reference: torch.Tensor | None = None
         #: ``(T, C)`` contact flags of E_fric, fixed per window (None: from the current iterate)
@@ -231,18 +238,25 @@ class FitProblem:
         self.vis_idx[frames] = torch.argsort((~self.visible[frames]).to(torch.int8), dim=1, stable=True)[:, :m]
         self.vis_valid[frames] = torch.arange(m)[None, :] < counts_fr[:, None]
 
+    def points_tree(self, frames: slice = slice(None)) -> FrameTree:
+        """The k-d tree of the person point clouds of ``frames`` (E_D's point side; the points
+        never move, so it is built once per frame range)."""
+        key = frames.indices(self.obs.num_frames)[:2]
+        tree = self._points_trees.get(key)
+        if tree is None:
+            tree = self._points_trees[key] = FrameTree(self.points_world[frames], self.points_valid[frames])
+        return tree
+
     # ------------------------------------------------------------------ evaluation
     def forward(self, params: BodyParams) -> BodyOutput:
         return self.model(params, vertex_ids=self.points.ids)
 
     def refresh_visibility(self, params: BodyParams, frames: slice = slice(None)) -> None:
         """Recompute (no gradients) which surface vertices the camera sees and the contact
-        vertices' normals, from the full mesh at ``params`` (frames ``frames`` of the problem)."""
-        verts = full_vertices(self.model, params)
-        normals = vertex_normals(verts, self.faces)
-        ids = self.points.ids.numpy()
-        surf = ids[self.points.surface.numpy()]
-        v_s, n_s = verts[:, surf], normals[:, surf]
+        vertices' normals (area-weighted over their faces) at ``params`` (frames ``frames`` of the problem)."""
+        verts, normals = stencil_vertices_normals(self.model, params, self._stencil)
+        n_surf = len(self.points.surface)
+        v_s, n_s = verts[:, :n_surf], normals[:, :n_surf]
         to_cam = self.projector.p_camera_in_world.numpy()[None, None] - v_s
         facing = (n_s * to_cam).sum(-1) > 0
         if self.obs.depth is not None:
@@ -252,8 +266,7 @@ class FitProblem:
             vis = facing
         self.visible[frames] = torch.as_tensor(vis)
         self._compact_visible(frames)
-        cont = ids[self.points.contact.numpy()]
-        self.contact_normals[frames] = torch.as_tensor(normals[:, cont])
+        self.contact_normals[frames] = torch.as_tensor(normals[:, n_surf:])
 
     def energy(
         self,

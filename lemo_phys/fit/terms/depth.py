@@ -25,4 +25,4 @@ class Depth(Term):
         verts = ctx.out.vertices[:, p.points.surface]
         idx = p.vis_idx[fr]
         verts = torch.gather(verts, 1, idx[..., None].expand(-1, -1, 3))
-        return E.depth_energy(verts, p.vis_valid[fr], p.points_world[fr], p.points_valid[fr]).mean()
+        return E.depth_energy(verts, p.vis_valid[fr], p.points_world[fr], p.points_valid[fr], points_tree=p.points_tree(fr)).mean()
