@@ -33,6 +33,7 @@ from lemo_phys.errors import ConfigError
 from lemo_phys.fit.observations import ObservationConfig, Observations, load_observations
 from lemo_phys.fit.problem import FitProblem, Priors
 from lemo_phys.fit.scene_field import SceneField, load_scene_field
+from lemo_phys.fit.flips import FlipConfig, repair_flips
 from lemo_phys.fit.stage1 import Stage1Config, fit_stage1
 from lemo_phys.fit.stage3 import InfillProvider, Stage3InfillConfig
 from lemo_phys.fit.temporal import SmoothTerm, TemporalConfig, WindowStore, fit_temporal
@@ -70,6 +71,7 @@ class FitConfig:
         stages: which stages to run (a later stage needs the earlier ones).
         observations: what is read from the recording.
         stage1: Stage 1's settings.
+        flips: the front/back flip repair between Stages 1 and 2 (:mod:`lemo_phys.fit.flips`).
         stage2, stage3: the temporal fit of Stages 2 and 3 (windows, iterations, weights; the
             smoothness term and E_fric from ``smooth`` and ``friction``, see :meth:`temporal`).
         stage3_infill: Stage 3's occlusion test and infiller.
@@ -82,6 +84,7 @@ class FitConfig:
     stages: tuple[int, ...] = (1, 2, 3)
     observations: ObservationConfig = field(default_factory=ObservationConfig)
     stage1: Stage1Config = field(default_factory=Stage1Config)
+    flips: FlipConfig = field(default_factory=FlipConfig)
     stage2: TemporalConfig = field(default_factory=TemporalConfig)
     stage3: TemporalConfig = field(default_factory=lambda: TemporalConfig(iterations=30, init_sigma_frames=0.0, high_frequency_floor=STAGE3_HIGH_FREQUENCY_FLOOR, weights=_stage3_weights()))
     stage3_infill: Stage3InfillConfig = field(default_factory=Stage3InfillConfig)
@@ -116,7 +119,7 @@ class FitConfig:
         return files
 
     def key(self, stage: int, body: str, scene: str) -> str:
-        parts = {"version": FIT_ALGO_VERSION, "body": body, "scene": scene, "obs": asdict(self.observations), "stage1": asdict(self.stage1), "seed": self.seed}
+        parts = {"version": FIT_ALGO_VERSION, "body": body, "scene": scene, "obs": asdict(self.observations), "stage1": asdict(self.stage1), "flips": asdict(self.flips), "seed": self.seed}
         parts["priors"] = [_file_digest(p) for p in self.prior_files(stage)]
         if stage >= 2:
             parts["stage2"] = asdict(self.temporal(2))
@@ -298,8 +301,10 @@ def fit_recording(
                 continue
         t1 = time.perf_counter()
         extras: dict[str, np.ndarray] = {"fit_key": np.array(key)}
+        flips = None
         if stage == 1:
             params = _fit_stage1_windows(problem, config, _window_store(out / ".windows" / "stage1", key))
+            params, flips = repair_flips(problem, params, config.stage1.schedule, config.flips)
         elif stage == 2:
             params = fit_temporal(problem, params, config.temporal(2), "stage 2", store=_window_store(out / ".windows" / "stage2", key))
         else:
@@ -313,6 +318,8 @@ def fit_recording(
         final_weights = config.temporal(stage).resolved_weights() if stage > 1 else config.stage1.schedule[-1]
         terms = _final_terms(problem, params, final_weights, config.stage2.window)
         record["stages"][str(stage)] = {"seconds": seconds, "file": path.name, "final_terms": terms}
+        if flips is not None:
+            record["stages"][str(stage)]["flips"] = flips.to_json()
         log.info("%s: stage %d done in %.1f s -> %s", obs.name, stage, seconds, path)
     record["total_seconds"] = time.perf_counter() - t0
     write_json(out / "fit.json", record)

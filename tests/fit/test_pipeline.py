@@ -18,21 +18,7 @@ from lemo_phys.fit.stage1 import Stage1Config
 from lemo_phys.fit.temporal import TemporalConfig
 from lemo_phys.paths import PRIORS_DIR
 
-N_FRAMES = 16
-REC = "SynDemo_s02_01"
-
-
-@pytest.fixture(scope="module")
-def tiny_rec(tmp_path_factory, anny_model) -> Path:
-    from lemo_phys.scene import load_demo_scene
-    from lemo_phys.synth.motion import synthetic_walk
-    from lemo_phys.synth.recording import synthesize_recording
-    from lemo_phys.synth.testing import small_calibration
-
-    root = tmp_path_factory.mktemp("fit_rec")
-    walk = synthetic_walk(anny_model, N_FRAMES, speed_m_per_s=0.8)
-    synthesize_recording(walk, load_demo_scene(), root, REC, seed=5, calibration=small_calibration(), body_model=anny_model, progress=False)
-    return root / "recordings" / REC
+from tests.fit.conftest import N_FRAMES
 
 
 def quick_config(stages=(1, 2), **kw) -> FitConfig:
