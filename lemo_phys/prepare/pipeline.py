@@ -2,16 +2,21 @@
 
 Steps (each timed, :class:`PrepareResult`):
 
-1. ``convert``: a plain capture is written in the PROX layout (colour re-encoded as JPEG
+1. ``registration`` (only when the capture has no ``cam2world`` and none is given):
+   ``T_world_camera`` from the depth's static background and the scan
+   (:mod:`lemo_phys.prepare.registration`); its residual goes to
+   ``recordings/<rec>/registration.json``;
+2. ``convert``: a plain capture is written in the PROX layout (colour re-encoded as JPEG
    quality 95, depth as PROX's 1/8 mm PNG, frame names carrying the capture times); a PROX
    capture written to another root has its Color/Depth files copied unchanged;
    calibration, ``cam2world`` and ``scenes/<Scene>.ply`` (+ sidecar) are written;
-2. ``keypoints``: BlazePose -> BODY_25 OpenPose JSON (:mod:`lemo_phys.prepare.keypoints`);
-3. ``masks``: person masks from depth against the scan (:mod:`lemo_phys.prepare.masks`).
+3. ``keypoints``: BlazePose -> BODY_25 OpenPose JSON (:mod:`lemo_phys.prepare.keypoints`);
+4. ``masks``: person masks from depth against the scan (:mod:`lemo_phys.prepare.masks`).
 
-``cam2world`` comes from ``--cam2world FILE`` or the PROX capture's own file; estimating it
-from the data (camera-to-scan registration, issue 18 item 4) is not implemented yet and
-its absence is an :class:`~lemo_phys.errors.OptionError` saying so.
+``cam2world`` comes from ``--cam2world FILE``, else the PROX capture's own file, else the
+registration; a registration that does not converge raises
+:class:`~lemo_phys.prepare.registration.RegistrationError` (an ``InputError``) before anything
+is written.
 """
 
 from __future__ import annotations
@@ -43,7 +48,8 @@ from lemo_phys.io.prox import (
 from lemo_phys.prepare.capture import RawCapture, open_capture
 from lemo_phys.prepare.keypoints import BlazePoseDetector, DetectorConfig
 from lemo_phys.prepare.masks import MaskConfig, PersonMasker
-from lemo_phys.utils.atomic import atomic_path
+from lemo_phys.prepare.registration import Registration, RegistrationConfig, register_depth
+from lemo_phys.utils.atomic import atomic_path, write_json
 
 log = logging.getLogger(__name__)
 
@@ -58,12 +64,14 @@ class PrepareConfig:
     Attributes:
         detector: BlazePose settings.
         masks: person-mask settings.
+        registration: camera-to-scan registration settings (used when cam2world is missing).
         steps: detection steps to run (default both; a subset keeps existing files of the others).
         overwrite: replace keypoints/masks (and calibration/cam2world) already in the output.
     """
 
     detector: DetectorConfig = DetectorConfig()
     masks: MaskConfig = MaskConfig()
+    registration: RegistrationConfig = RegistrationConfig()
     steps: tuple[str, ...] = STEPS
     overwrite: bool = False
 
@@ -86,7 +94,9 @@ class PrepareResult:
         n_frames: frames prepared.
         n_detected: frames in which BlazePose found a person (None when not run).
         n_masked: frames with a non-empty person mask (None when not run).
-        step_s: seconds spent per step (``read``, ``convert``, ``keypoints``, ``masks``, ``write``).
+        step_s: seconds spent per step (``read``, ``registration``, ``convert``, ``keypoints``,
+            ``masks``, ``write``).
+        registration: the camera-to-scan registration, when it ran.
     """
 
     root: Path
@@ -96,6 +106,7 @@ class PrepareResult:
     n_detected: int | None = None
     n_masked: int | None = None
     step_s: dict[str, float] = field(default_factory=dict)
+    registration: Registration | None = None
 
     def frames_per_s(self) -> dict[str, float]:
         """Frames per second of each step (``total``: the whole run)."""
@@ -144,14 +155,16 @@ def prepare_recording(
         out: PROX dataset root to write (may be ``raw`` itself for a PROX capture).
         name: recording name ``<Scene>_<subject>_<seq>`` (PROX capture: the recording to
             prepare, default the only one; plain: default :func:`default_name`).
-        cam2world: a ``4x4`` JSON ``T_world_camera`` (colour camera -> scan), overriding the capture's.
+        cam2world: a ``4x4`` JSON ``T_world_camera`` (colour camera -> scan), overriding the
+            capture's; without either, the camera is registered to the scan.
         scene_scale: factor for a scan not in metres (e.g. 0.001 for millimetres).
         config: steps and their settings.
         progress: show a progress bar on a terminal.
 
     Raises:
-        InputError: a bad capture or scan; OptionError: no cam2world, a name that does not
-            fit the layout, existing outputs without ``overwrite``.
+        InputError: a bad capture or scan; RegistrationError: the registration did not
+            converge; OptionError: a name that does not fit the layout, existing outputs
+            without ``overwrite``.
         MissingDependencyError: MediaPipe missing (keypoint step).
     """
     from tqdm import tqdm
@@ -166,11 +179,6 @@ def prepare_recording(
     scene_name = scene_from_recording(name)
     scene = open_scene(scene_path, scale=scene_scale)
     T_world_camera = read_cam2world(cam2world) if cam2world is not None else capture.T_world_camera
-    if T_world_camera is None:
-        raise OptionError(
-            f"{raw}: no camera-to-world transform (PROX cam2world/{scene_name}.json); camera-to-scan registration "
-            "is not implemented yet (issue 18 item 4): give --cam2world FILE (4x4 JSON, colour camera -> scan frame)"
-        )
     in_place = capture.layout == "prox" and _same_path(raw, out) and capture.rec == name
     rec_dir, kp_dir = out / "recordings" / name, out / "keypoints" / name
     for step, folder in (("keypoints", kp_dir), ("masks", rec_dir / MASK_DIR)):
@@ -178,11 +186,22 @@ def prepare_recording(
             raise OptionError(f"{folder}: exists already; add --overwrite to replace it")
     if not in_place and rec_dir.is_dir() and any((rec_dir / COLOR_DIR).glob("*")) and not config.overwrite:
         raise OptionError(f"{rec_dir}: recording exists already; add --overwrite to replace it")
+    step_s = {"read": time.perf_counter() - t0, "registration": 0.0, "convert": 0.0, "keypoints": 0.0, "masks": 0.0, "write": 0.0}
+    registration = None
+    if T_world_camera is None:
+        t = time.perf_counter()
+        log.info("%s: no cam2world (PROX cam2world/%s.json or --cam2world): registering the camera to the scan", raw, scene_name)
+        registration = register_depth(capture.read_depth, capture.num_frames, capture.calibration,
+                                      scene.mesh.vertices, scene.mesh.faces, config.registration)
+        T_world_camera = registration.T_world_camera
+        step_s["registration"] = time.perf_counter() - t
     writer = ProxWriter(out, name, capture.calibration, T_world_camera, scene_name, fps=capture.fps, overwrite=config.overwrite)
     scene_ply = out / "scenes" / f"{scene_name}.ply"
     if not _same_path(scene_ply, scene_path):
         scene.save(scene_ply, extra={"prepared_from": str(scene_path)})
-    step_s = {"read": time.perf_counter() - t0, "convert": 0.0, "keypoints": 0.0, "masks": 0.0, "write": 0.0}
+    if registration is not None:
+        rec_dir.mkdir(parents=True, exist_ok=True)
+        write_json(rec_dir / "registration.json", {"scan": str(scene_path), **registration.to_json()})
 
     names = _frame_names(capture, name, in_place)
     detector = BlazePoseDetector(config.detector) if "keypoints" in config.steps else None
@@ -237,7 +256,8 @@ def prepare_recording(
     if n_clipped:
         log.warning("%s: %d frame(s) had depth beyond %.2f m (PROX's limit), written as 0 (no measurement)", raw, n_clipped, MAX_DEPTH_M)
     n = capture.num_frames
-    result = PrepareResult(out, name, rec_dir, n, n_detected if detector else None, n_masked if masker else None, step_s)
+    result = PrepareResult(out, name, rec_dir, n, n_detected if detector else None, n_masked if masker else None, step_s,
+                           registration)
     if detector is not None and n_detected < n:
         log.warning("%s: no person detected in %d of %d frames (their keypoint files list no people; fit skips them)", name, n - n_detected, n)
     log.info(

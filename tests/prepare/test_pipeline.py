@@ -8,6 +8,7 @@ from lemo_phys.io.prox import ProxRecording, parse_frame_name
 from lemo_phys.prepare.capture import open_capture
 from lemo_phys.prepare.keypoints import mediapipe_available
 from lemo_phys.prepare.pipeline import PrepareConfig, prepare_recording
+from lemo_phys.prepare.registration import RegistrationError
 from tests.prepare.helpers import setup, write_plain
 
 
@@ -68,8 +69,10 @@ def test_prepare_masks_then_fit_reads_it(tmp_path, world):
     scene, cal, T, depth, gt = world
     raw = write_plain(tmp_path / "raw", cal, depth, n=3)
     scan = _scan(tmp_path, scene)
-    with pytest.raises(OptionError, match="registration is not implemented"):
+    # without cam2world the camera is registered; a floor, one crate and a 128x106 depth image do not pin it down
+    with pytest.raises(RegistrationError, match="did not converge"):
         prepare_recording(raw, scan, tmp_path / "out", "Room_00001_01", config=PrepareConfig(steps=("masks",)), progress=False)
+    assert not (tmp_path / "out").exists()  # nothing written
     res = prepare_recording(raw, scan, tmp_path / "out", "Room_00001_01", cam2world=_cam2world(tmp_path, T),
                             config=PrepareConfig(steps=("masks",)), progress=False)
     assert res.n_masked == 3 and res.n_detected is None

@@ -20,13 +20,13 @@ def prepare(
     scene: Path = typer.Option(..., "--scene", exists=True, dir_okay=False, help="Room scan (PLY/OBJ/glTF, metres)."),
     out: Path = typer.Option(..., "--out", help="PROX dataset root to write (may be RAW for a PROX capture)."),
     name: Optional[str] = typer.Option(None, "--name", help="Recording name <Scene>_<subject>_<seq>; PROX: which recording."),
-    cam2world: Optional[Path] = typer.Option(None, "--cam2world", exists=True, dir_okay=False, help="4x4 JSON colour camera -> scan (registration is not implemented yet)."),
+    cam2world: Optional[Path] = typer.Option(None, "--cam2world", exists=True, dir_okay=False, help="4x4 JSON colour camera -> scan; without it (and without the PROX file) the camera is registered to the scan."),
     scene_scale: float = typer.Option(1.0, "--scene-scale", help="Scale for a scan not in metres (0.001 for millimetres)."),
     steps: str = typer.Option("keypoints,masks", "--steps", help="Comma-separated detection steps: keypoints, masks."),
     max_side_px: int = typer.Option(960, "--max-side-px", min=64, help="Downscale frames to this longer side before BlazePose."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing keypoints/masks/recording."),
 ) -> None:
-    """Detect 2D keypoints (BlazePose -> BODY_25) and person masks (depth vs scan) so `lemo-phys fit` can read a raw capture."""
+    """Register the camera to the scan when cam2world is missing, detect 2D keypoints (BlazePose -> BODY_25) and person masks (depth vs scan) so `lemo-phys fit` can read a raw capture."""
     from lemo_phys.prepare.keypoints import DetectorConfig
     from lemo_phys.prepare.pipeline import STEPS, PrepareConfig, prepare_recording
 
@@ -39,6 +39,10 @@ def prepare(
     result = prepare_recording(raw, scene, out, name, cam2world=cam2world, scene_scale=scene_scale, config=config)
     fps = result.frames_per_s()
     typer.echo(f"wrote {result.rec_dir} ({result.n_frames} frames, {fps['total']:.1f} frames/s)")
+    if result.registration is not None:
+        reg = result.registration
+        typer.echo(f"  camera registered to the scan: median distance {1000 * reg.residual_m:.1f} mm, "
+                   f"{100 * reg.inlier_fraction:.0f} % of the background off the floor within 5 cm (registration.json)")
     if result.n_detected is not None:
         typer.echo(f"  person detected in {result.n_detected}/{result.n_frames} frames")
     if result.n_masked is not None:
