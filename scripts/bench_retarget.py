@@ -1,14 +1,19 @@
 #!/usr/bin/env python
-"""Benchmark: retargeting the synthetic suite's ground-truth motions, ours vs the GMR-like baseline.
+"""Benchmark: retargeting motions to a robot, ours vs the GMR-like baseline (and variants).
 
-For every recording ``SUITE/recordings/<name>/gt.npz`` (world-frame motion in the scene
-``SUITE/scenes/<scene>.ply``) and each method (``ours`` = contact- and scene-aware IK with
-smoothing and foot refinement; ``baseline`` = plain per-frame IK, same scaling and solver,
-no contact/scene handling, no smoothing) it retargets to the robot ``--runs`` times and
-reports the median IK throughput (frames/s) plus the robot checks
-(:mod:`lemo_phys.retarget.checks`): joint-limit violations, foot sliding during labelled
-contact (m/s), robot-scene penetration (m), floating ratio, jitter (mean |jerk|, m/s^3) and
-the mean end-effector error after scaling per retarget point.
+Motions: every recording ``SUITE/recordings/<name>/gt.npz`` (world-frame motion in the scene
+``SUITE/scenes/<scene>.ply``; ``--suite``, skipped when absent), ingested clips ``--clips DIR``
+(flat floor; LEMO's foot-contact labels from the body model when a clip has none) and
+``--motion NAME=MOTION.npz[@SCENE.ply]``. Methods: ``ours`` = contact- and scene-aware IK with
+the trajectory smoother (:mod:`lemo_phys.retarget.smoothing`); ``gaussian`` = the same IK with
+the earlier Gaussian smoothing + per-frame foot refinement; ``baseline`` = plain per-frame IK,
+same scaling and solver, no contact/scene handling, no smoothing; plus ``--variant
+NAME=KEY=VALUE;KEY=VALUE`` (dotted :class:`RetargetConfig` fields, e.g.
+``w3=trajectory.jerk_weight=3``). Each is retargeted ``--runs`` times; reported: the median IK
+throughput (frames/s, IK + smoothing) plus the robot checks (:mod:`lemo_phys.retarget.checks`):
+joint-limit violations, foot sliding during labelled contact (m/s), robot-scene penetration (m),
+floating ratio, jitter (mean |jerk| of the retarget points, m/s^3), self-collision frames and
+depth, and the mean end-effector error after scaling per retarget point.
 
 Prints a Markdown table and writes JSON (``--out``). Example::
 
@@ -24,6 +29,7 @@ import platform
 import statistics
 import sys
 import time
+from dataclasses import fields, is_dataclass, replace
 from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -47,17 +53,55 @@ METRICS = (
     ("labelled_contact_float_ratio", "floating %", 100.0, "{:.1f}"),
     ("contact_gap_mean_m", "contact gap cm", 100.0, "{:.2f}"),
     ("jitter_mean_jerk_m_s3", "jerk m/s^3", 1.0, "{:.0f}"),
+    ("self_collision_frames", "self-coll. frames", 1.0, "{:.0f}"),
+    ("self_collision_max_depth_m", "self-coll. max cm", 100.0, "{:.1f}"),
     ("ee_error_mean_m", "EE err cm", 100.0, "{:.1f}"),
 )
 
 
+def with_overrides(cfg, spec: str):
+    """``cfg`` with dotted-field overrides ``"a.b=1;c=2"`` (values parsed as Python literals)."""
+    import ast
+
+    for kv in filter(None, (x.strip() for x in spec.split(";"))):
+        key, _, value = kv.partition("=")
+        path = key.strip().split(".")
+
+        def put(obj, names, val):
+            if not is_dataclass(obj) or names[0] not in {f.name for f in fields(obj)}:
+                raise SystemExit(f"unknown config field {key!r}")
+            if len(names) == 1:
+                return replace(obj, **{names[0]: val})
+            return replace(obj, **{names[0]: put(getattr(obj, names[0]), names[1:], val)})
+
+        cfg = put(cfg, path, ast.literal_eval(value.strip()))
+    return cfg
+
+
+def with_contacts(motion):
+    """The motion with joints and LEMO's foot-contact labels from its body model when it has none."""
+    if motion.contacts is not None and motion.joints is not None:
+        return motion
+    from lemo_phys.body import load_body_model
+    from lemo_phys.io.motion import body_motion, motion_params
+
+    body = load_body_model(motion.body_model or "anny")
+    full = body_motion(body, motion_params(motion, body), fps=motion.fps)
+    return replace(motion, joints=full.joints, joint_positions_names=full.joint_positions_names, contacts=full.contacts,
+                   contact_names=full.contact_names)  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--suite", type=Path, default=Path("/tmp/suite_real"))
+    ap.add_argument("--suite", type=Path, default=None, help="synthetic suite (default /tmp/suite_real when no --clips/--motion)")
     ap.add_argument("--robot", default="g1")
     ap.add_argument("--robot-path", type=Path, default=None)
     ap.add_argument("--runs", type=int, default=3)
-    ap.add_argument("--recordings", nargs="*", default=None, help="names (default: all)")
+    ap.add_argument("--recordings", nargs="*", default=None, help="suite recording names (default: all)")
+    ap.add_argument("--clips", type=Path, nargs="*", default=[], help="folders of ingested clips (flat floor)")
+    ap.add_argument("--motion", nargs="*", default=[], help="NAME=MOTION.npz[@SCENE.ply] (in its scene)")
+    ap.add_argument("--methods", default="ours,gaussian,baseline", help="comma-separated: ours, gaussian, baseline")
+    ap.add_argument("--variant", nargs="*", default=[], help="NAME=KEY=VALUE;KEY=VALUE (dotted RetargetConfig fields)")
     ap.add_argument("--out", type=Path, default=Path("bench_retarget.json"))
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
@@ -67,20 +111,34 @@ def main(argv: list[str] | None = None) -> int:
         torch.set_num_threads(1)
     except ImportError:
         pass
-    recs = sorted(p.parent for p in (args.suite / "recordings").glob("*/gt.npz"))
-    if args.recordings:
-        recs = [r for r in recs if r.name in args.recordings]
-    if not recs:
-        print(f"no recordings under {args.suite}/recordings", file=sys.stderr)
+    items: list[tuple[str, Path, Path | None, float | None]] = []
+    if args.suite is None and not args.clips and not args.motion:
+        args.suite = Path("/tmp/suite_real")
+    if args.suite is not None and (args.suite / "recordings").is_dir():
+        for rec in sorted(p.parent for p in (args.suite / "recordings").glob("*/gt.npz")):
+            if args.recordings is None or rec.name in args.recordings:
+                gt = np.load(rec / "gt.npz")
+                items.append((rec.name, rec / "gt.npz", args.suite / "scenes" / f"{gt['scene_name']}.ply", float(np.asarray(gt["contacts"]).mean())))
+    for d in args.clips:
+        items += [(p.stem, p, None, None) for p in sorted(d.rglob("*.npz"))]
+    for spec in args.motion:
+        name, _, rest = spec.partition("=")
+        path, _, scene = rest.partition("@")
+        items.append((name, Path(path), Path(scene) if scene else None, None))
+    if not items:
+        print(f"no motions (no {args.suite}/recordings, --clips or --motion)", file=sys.stderr)
         return 2
     robot = load_robot(args.robot, args.robot_path)
-    methods = {"ours": RetargetConfig(), "baseline": RetargetConfig.baseline()}
+    known = {"ours": RetargetConfig(), "gaussian": RetargetConfig(smoother="gaussian"), "baseline": RetargetConfig.baseline()}
+    methods = {m: known[m] for m in args.methods.split(",") if m}
+    for spec in args.variant:
+        name, _, over = spec.partition("=")
+        methods[name] = with_overrides(RetargetConfig(), over)
     rows = []
-    for rec in recs:
-        gt = np.load(rec / "gt.npz")
-        scene_name = str(gt["scene_name"])
-        scene = args.suite / "scenes" / f"{scene_name}.ply"
-        motion = read_amass(rec / "gt.npz")
+    for name, path, scene, contact_ratio in items:
+        motion = with_contacts(read_amass(path))
+        if contact_ratio is None:
+            contact_ratio = float(np.asarray(motion.contacts).mean())
         world = build_world(robot, scene)
         for method, cfg in methods.items():
             runs = []
@@ -91,11 +149,11 @@ def main(argv: list[str] | None = None) -> int:
             checks = robot_checks(runs[-1][1])
             s = dict(checks["summary"], ik_frames_per_s=fps)
             rows.append({
-                "recording": rec.name, "scene": scene_name, "method": method, "frames": s["frames"],
-                "contact_ratio": float(np.asarray(gt["contacts"]).mean()), "summary": s,
+                "recording": name, "scene": str(scene) if scene else None, "method": method, "frames": s["frames"],
+                "contact_ratio": contact_ratio, "summary": s,
                 "per_point_error_m": checks["per_point_error_m"], "ik_fps_runs": [r[0] for r in runs],
             })
-            log.warning("%s %s: %s", rec.name, method, {k: round(s[k], 4) for k, *_ in METRICS})
+            log.warning("%s %s: %s", name, method, {k: round(s[k], 4) for k, *_ in METRICS})
     # Aggregate per method: medians over recordings (and over contact-labelled recordings for sliding).
     agg = {}
     for method in methods:
@@ -120,9 +178,10 @@ def main(argv: list[str] | None = None) -> int:
     table = "\n".join(lines)
     print(f"robot {robot.config.name}, {args.runs} runs each (IK fps = median of runs), machine: {machine}\n")
     print(table)
-    print("\nmean end-effector error after scaling per point (cm), ours:")
-    print(", ".join(f"{k} {100 * v:.1f}" for k, v in agg["ours"]["ee_error_per_point_m"].items()))
-    write_json(args.out, {"robot": robot.config.name, "runs": args.runs, "machine": machine, "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "rows": rows, "aggregate": agg, "walks_mean": walk, "table_markdown": table})
+    first = next(iter(methods))
+    print(f"\nmean end-effector error after scaling per point (cm), {first}:")
+    print(", ".join(f"{k} {100 * v:.1f}" for k, v in agg[first]["ee_error_per_point_m"].items()))
+    write_json(args.out, {"robot": robot.config.name, "runs": args.runs, "machine": machine, "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "methods": {m: repr(c) for m, c in methods.items()}, "rows": rows, "aggregate": agg, "walks_mean": walk, "table_markdown": table})
     print(f"\nwrote {args.out}")
     return 0
 

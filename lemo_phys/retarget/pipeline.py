@@ -25,6 +25,7 @@ from lemo_phys.io.amass import AmassMotion
 from lemo_phys.retarget.contacts import ContactConfig, FootTargets, contact_runs, flat_surface, plant_feet
 from lemo_phys.retarget.ik import IKConfig, Retargeter, Targets, initial_qpos, qvel_from_qpos, smooth_qpos, smooth_series
 from lemo_phys.retarget.robots import CONTACT_NAMES, Robot
+from lemo_phys.retarget.smoothing import TrajectorySmoothingConfig, smooth_trajectory
 from lemo_phys.retarget.scaling import Scaling, fit_scaling, frame_from_axes, robot_rest_points, scale_joints
 from lemo_phys.retarget.world import World, build_world
 
@@ -47,14 +48,18 @@ class RetargetConfig:
 
     contact_aware: plant feet from the contact labels (default True).
     scene_aware: resolve robot-scene penetration in the IK (default True).
-    smooth: smoothing + foot refinement pass (default True).
+    smooth: smoothing pass after the IK (default True).
+    smoother: ``"trajectory"`` (default): :func:`lemo_phys.retarget.smoothing.smooth_trajectory`,
+        one least-squares problem over all frames (point jerk, the IK targets with their contact
+        locks, scene and self-collision rows); ``"gaussian"``: Gaussian smoothing of ``qpos``
+        (``ik.smooth_sigma``) then one foot-refinement IK step per frame.
     target_sigma: Gaussian width (frames) of the temporal smoothing of the IK targets; planted
         (locked) points keep their exact value (default 2.0; 0 = off).
     root_follow_sigma: the body follows its planted feet: every point that is not locked is
         shifted by the mean correction of the locked foot points (interpolated between
         contacts, Gaussian-smoothed with this width in frames), so the pelvis stays reachable
         from the planted feet (default 3.0; 0 = off).
-    ik: solver settings; contacts: contact settings.
+    ik: solver settings; contacts: contact settings; trajectory: trajectory smoother settings.
     """
 
     contact_aware: bool = True
@@ -64,6 +69,12 @@ class RetargetConfig:
     root_follow_sigma: float = 3.0
     ik: IKConfig = field(default_factory=IKConfig)
     contacts: ContactConfig = field(default_factory=ContactConfig)
+    smoother: str = "trajectory"
+    trajectory: TrajectorySmoothingConfig = field(default_factory=TrajectorySmoothingConfig)
+
+    def __post_init__(self) -> None:
+        if self.smoother not in ("trajectory", "gaussian"):
+            raise ConfigError(f"RetargetConfig.smoother must be 'trajectory' or 'gaussian', got {self.smoother!r}")
 
     @staticmethod
     def baseline() -> "RetargetConfig":
@@ -257,13 +268,19 @@ def retarget_motion(
     q0 = initial_qpos(model, p_root, R_root)
     qpos = solver.run(targets, q0)
     t3 = time.perf_counter()
-    refine_s = 0.0
-    if cfg.smooth and cfg.ik.smooth_sigma > 0:
-        qpos = smooth_qpos(qpos, cfg.ik.smooth_sigma)
-    if cfg.smooth and cfg.ik.refine_iterations > 0:
-        t_r = time.perf_counter()
-        qpos = solver.refine(targets, qpos)
-        refine_s = time.perf_counter() - t_r
+    t_r = time.perf_counter()
+    if cfg.smooth and cfg.smoother == "trajectory":
+        scene_geoms = world.scene_geoms if cfg.scene_aware else np.zeros(0, int)
+        site_ids = np.array([model.site(f.site).id for f in robot.config.frames])
+        base_w = np.array([f.weight for f in robot.config.frames])
+        qpos, _ = smooth_trajectory(model, qpos, site_ids, targets.points, targets.weights, targets.rotations, targets.rot_weights,
+                                    world.robot_geoms, scene_geoms, cfg.trajectory, locked=targets.weights > base_w[None, :] * (1 + 1e-9))  # fmt: skip
+    else:
+        if cfg.smooth and cfg.ik.smooth_sigma > 0:
+            qpos = smooth_qpos(qpos, cfg.ik.smooth_sigma)
+        if cfg.smooth and cfg.ik.refine_iterations > 0:
+            qpos = solver.refine(targets, qpos)
+    refine_s = time.perf_counter() - t_r
     t4 = time.perf_counter()
     qvel = qvel_from_qpos(model, qpos, motion.fps)
     timings = {"prepare": t1 - t0, "targets": t2 - t1, "ik": t3 - t2, "refine": refine_s, "total": t4 - t0}
