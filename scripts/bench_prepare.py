@@ -1,9 +1,13 @@
 """Benchmark ``lemo-phys prepare`` on synthetic recordings with their keypoints and masks removed.
 
-For each PROX root/recording given: copy Color, Depth, calibration and cam2world into a
-scratch root (keypoints and masks stripped; cam2world kept, since registration is not
-implemented), run :func:`lemo_phys.prepare.pipeline.prepare_recording` against the
-recording's own scene, and compare with ``gt.npz`` and the recording's own files:
+For each PROX root/recording given: copy Color, Depth and calibration into a scratch root
+(keypoints, masks and cam2world stripped; ``--keep-cam2world`` keeps the true cam2world),
+run :func:`lemo_phys.prepare.pipeline.prepare_recording` against the recording's own scene
+(so the camera is registered to it), and compare with ``gt.npz`` and the recording's own files:
+
+* registration error: translation (cm) and rotation (deg) of the registered cam2world
+  against the recording's true one, and the registration's own residual (median
+  point-to-scan distance, mm);
 
 * detection rate: frames with a detected person among frames where the person is visible
   (ground-truth mask non-empty);
@@ -13,11 +17,12 @@ recording's own scene, and compare with ``gt.npz`` and the recording's own files
   (no BlazePose landmark) are left out of both numbers; the same numbers for the
   recording's own synthetic OpenPose noise are given for comparison;
 * mask IoU (median over frames with a visible person) against the recording's masks;
-* frames/s per step.
+* frames/s per step (registration: the recording's frame count over its one-off time).
 
-Usage::
+Prints one table row per recording and the medians over them. Usage::
 
-    python scripts/bench_prepare.py ROOT:REC [ROOT:REC ...] [--json out.json]
+    python scripts/bench_prepare.py ROOT:REC [ROOT:REC ...] [--json out.json] [--keep-cam2world]
+    python scripts/bench_prepare.py ROOT              # every recording of a root (with gt.npz)
     python scripts/bench_prepare.py --astronaut          # smoke test on a real photograph
 """
 
@@ -36,6 +41,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from lemo_phys.errors import InputError  # noqa: E402
 from lemo_phys.io.keypoints import BODY25_NAMES, read_keypoints  # noqa: E402
 from lemo_phys.io.prox import ProxRecording, decode_mask, scene_from_recording  # noqa: E402
 
@@ -50,19 +56,24 @@ def _keypoint_scores(pred: np.ndarray, gt_uv: np.ndarray, visible: np.ndarray) -
     return err[reported], int((reported & (err < PCK_PX)).sum()), int(visible.sum())
 
 
-def bench_one(src_root: Path, rec: str, scratch: Path) -> dict:
-    from lemo_phys.prepare.pipeline import prepare_recording
+def bench_one(src_root: Path, rec: str, scratch: Path, keep_cam2world: bool = False, steps: tuple[str, ...] = ("keypoints", "masks")) -> dict:
+    from lemo_phys.io.prox import read_cam2world
+    from lemo_phys.prepare.pipeline import PrepareConfig, prepare_recording
+    from lemo_phys.prepare.registration import pose_error
 
     src_rec = src_root / "recordings" / rec
     raw = scratch / f"raw_{rec}"
     (raw / "recordings" / rec).mkdir(parents=True)
     for sub in ("Color", "Depth"):
         shutil.copytree(src_rec / sub, raw / "recordings" / rec / sub)
-    for sub in ("calibration", "cam2world"):
+    for sub in ("calibration", "cam2world") if keep_cam2world else ("calibration",):
         shutil.copytree(src_root / sub, raw / sub)
     out = scratch / f"out_{rec}"
     scene = src_root / "scenes" / f"{scene_from_recording(rec)}.ply"
-    result = prepare_recording(raw, scene, out, rec, progress=False)
+    result = prepare_recording(raw, scene, out, rec, config=PrepareConfig(steps=steps), progress=False)
+    with_keypoints = "keypoints" in steps
+    if not with_keypoints:  # masks only (chosen without keypoints): the recording opens with its own keypoint files
+        shutil.copytree(src_root / "keypoints" / rec, out / "keypoints" / rec)
 
     gt = np.load(src_rec / "gt.npz")
     visible = gt["keypoint_in_view"] & ~gt["keypoint_occluded"] & SCORED[None]
@@ -72,6 +83,8 @@ def bench_one(src_root: Path, rec: str, scratch: Path) -> dict:
     T = orig.num_frames
     detected = np.array([read_keypoints(prep.files[i].keypoints).has_person() for i in range(T)])
     pred = np.stack([read_keypoints(prep.files[i].keypoints).body for i in range(T)])
+    if not with_keypoints:
+        detected, pred = np.full(T, np.nan), np.full_like(pred, np.nan)
     noisy = np.stack([orig.read_keypoints(i).body for i in range(T)])
     gt_uv = gt["keypoints_gt"]
     e_p, c_p, n_p = _keypoint_scores(pred[person], gt_uv[person], visible[person])
@@ -82,11 +95,20 @@ def bench_one(src_root: Path, rec: str, scratch: Path) -> dict:
         b = decode_mask(prep.files[i].mask, orig.calibration.color.size)
         ious.append((a & b).sum() / max(1, (a | b).sum()))
     fps = result.frames_per_s()
+    reg = {}
+    if result.registration is not None:
+        t_m, r_deg = pose_error(read_cam2world(out / "cam2world" / f"{scene_from_recording(rec)}.json"), orig.T_world_camera)
+        reg = {"registration_err_cm": 100 * t_m, "registration_err_deg": r_deg,
+               "registration_residual_mm": 1000 * result.registration.residual_m,
+               "registration_structure_residual_mm": 1000 * result.registration.structure_residual_m,
+               "registration_inlier_fraction": result.registration.inlier_fraction,
+               "registration_s": result.step_s["registration"]}
     return {
-        "recording": rec, "frames": T, "size": list(orig.calibration.color.size),
+        "recording": rec, "frames": T, "size": list(orig.calibration.color.size), **reg,
+        "steps": list(steps),
         "detection_rate": float(detected[person].mean()),
         "median_err_px": float(np.median(e_p)) if len(e_p) else float("nan"),
-        "pck20": c_p / max(1, n_p),
+        "pck20": c_p / max(1, n_p) if with_keypoints else float("nan"),
         "synthetic_openpose_median_err_px": float(np.median(e_n)) if len(e_n) else float("nan"),
         "synthetic_openpose_pck20": c_n / max(1, n_n),
         "mask_iou_median": float(np.median(ious)) if ious else float("nan"),
@@ -111,27 +133,69 @@ def astronaut() -> dict:
             "keypoints_px": {n: [round(float(x)), round(float(y))] for n, (x, y, c) in zip(BODY25_NAMES, kps.body) if c > 0.5}}
 
 
+def _specs(args: list[str]) -> list[tuple[Path, str]]:
+    out = []
+    for spec in args:
+        if ":" in spec:
+            root, rec = spec.rsplit(":", 1)
+            out.append((Path(root), rec))
+        else:
+            root = Path(spec)
+            out += [(root, d.name) for d in sorted((root / "recordings").iterdir()) if (d / "gt.npz").is_file()]
+    return out
+
+
+def _f(row: dict, key: str, fmt: str) -> str:
+    value = row.get(key)
+    return "-" if value is None else format(value, fmt)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("recordings", nargs="*", help="ROOT:REC of synthetic recordings (with gt.npz)")
+    ap.add_argument("recordings", nargs="*", help="ROOT:REC of synthetic recordings (with gt.npz), or ROOT for all of them")
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--keep-cam2world", action="store_true", help="keep the true cam2world (no registration)")
+    ap.add_argument("--steps", default="keypoints,masks", help="prepare steps (masks: registration and masks without BlazePose)")
     ap.add_argument("--astronaut", action="store_true", help="smoke test on skimage.data.astronaut()")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     rows = []
     with tempfile.TemporaryDirectory(prefix="bench_prepare-") as tmp:
-        for spec in args.recordings:
-            root, rec = spec.rsplit(":", 1)
-            rows.append(bench_one(Path(root), rec, Path(tmp)))
+        failed = []
+        for root, rec in _specs(args.recordings):
+            try:
+                rows.append(bench_one(root, rec, Path(tmp), keep_cam2world=args.keep_cam2world,
+                                      steps=tuple(s.strip() for s in args.steps.split(",") if s.strip())))
+            except InputError as exc:  # a registration that does not converge counts as a failure
+                failed.append({"recording": rec, "error": str(exc)})
+                print(json.dumps(failed[-1]), flush=True)
+                continue
             print(json.dumps(rows[-1]), flush=True)
+    if failed:
+        print(f"\n{len(failed)} of {len(failed) + len(rows)} recordings failed: " + ", ".join(f["recording"] for f in failed))
     if rows:
-        print("\n| recording | frames | detected | median 2D err px (synthetic OpenPose) | PCK@20px (synthetic OpenPose) | mask IoU median (p10) | frames/s keypoints / masks / total |")
-        print("|---|---|---|---|---|---|---|")
+        steps = ("registration", "keypoints", "masks", "total")
+        print("\n| recording | frames | registration err cm / deg (residual mm) | detected | median 2D err px (synthetic OpenPose) "
+              "| PCK@20px (synthetic OpenPose) | mask IoU median (p10) | frames/s " + " / ".join(steps) + " |")
+        print("|---|---|---|---|---|---|---|---|")
         for r in rows:
             f = r["frames_per_s"]
-            print(f"| {r['recording']} | {r['frames']} | {100 * r['detection_rate']:.0f} % | {r['median_err_px']:.1f} ({r['synthetic_openpose_median_err_px']:.1f}) "
+            print(f"| {r['recording']} | {r['frames']} | {_f(r, 'registration_err_cm', '.2f')} / {_f(r, 'registration_err_deg', '.3f')} "
+                  f"({_f(r, 'registration_residual_mm', '.1f')}) | {100 * r['detection_rate']:.0f} % "
+                  f"| {r['median_err_px']:.1f} ({r['synthetic_openpose_median_err_px']:.1f}) "
                   f"| {r['pck20']:.2f} ({r['synthetic_openpose_pck20']:.2f}) | {r['mask_iou_median']:.3f} ({r['mask_iou_p10']:.3f}) "
-                  f"| {f.get('keypoints', 0):.1f} / {f.get('masks', 0):.1f} / {f['total']:.1f} |")
+                  f"| " + " / ".join(f"{f.get(k, 0):.1f}" for k in steps) + " |")
+        med = {k: float(np.nanmedian([r.get(k, np.nan) for r in rows])) for k in (
+            "registration_err_cm", "registration_err_deg", "registration_residual_mm", "detection_rate", "median_err_px",
+            "synthetic_openpose_median_err_px", "pck20", "synthetic_openpose_pck20", "mask_iou_median", "mask_iou_p10")}
+        med_fps = {k: float(np.median([r["frames_per_s"].get(k, np.nan) for r in rows])) for k in steps}
+        print(f"| **median of {len(rows)}** | | {med['registration_err_cm']:.2f} / {med['registration_err_deg']:.3f} "
+              f"({med['registration_residual_mm']:.1f}) | {100 * med['detection_rate']:.0f} % | {med['median_err_px']:.1f} "
+              f"({med['synthetic_openpose_median_err_px']:.1f}) | {med['pck20']:.2f} ({med['synthetic_openpose_pck20']:.2f}) "
+              f"| {med['mask_iou_median']:.3f} ({med['mask_iou_p10']:.3f}) | " + " / ".join(f"{med_fps[k]:.1f}" for k in steps) + " |")
+        worst = max((r.get("registration_err_cm", 0) for r in rows), default=0)
+        worst_deg = max((r.get("registration_err_deg", 0) for r in rows), default=0)
+        print(f"worst registration error: {worst:.2f} cm, {worst_deg:.3f} deg")
     extra = {}
     if args.astronaut:
         try:
@@ -140,7 +204,7 @@ def main() -> None:
             extra = {"astronaut": f"skipped: {exc}"}
         print(json.dumps(extra))
     if args.json:
-        args.json.write_text(json.dumps({"recordings": rows, **extra}, indent=2))
+        args.json.write_text(json.dumps({"recordings": rows, "failed": failed, **extra}, indent=2))
 
 
 if __name__ == "__main__":

@@ -23,6 +23,21 @@ from lemo_phys.utils.atomic import write_bytes
 STAGE_COLOURS: tuple[tuple[int, int, int], ...] = ((60, 60, 230), (40, 180, 240), (70, 200, 70), (230, 120, 40), (200, 80, 200))
 
 
+def _motion_rows(motion, frames: Sequence[str], path: str | Path) -> np.ndarray:
+    """Motion row of each recording frame (-1: not in the motion). A motion with the
+    recording's frame count is row-aligned; a shorter one needs its ``frame_names``."""
+    T = len(frames)
+    names = motion.extras.get("frame_names") if motion.extras else None
+    if names is not None:
+        where = {str(n): k for k, n in enumerate(names)}
+        rows = np.array([where.get(f, -1) for f in frames])
+        if (rows >= 0).any():
+            return rows
+    if motion.n_frames != T:
+        raise InputFileError(f"{path}: {motion.n_frames} frames, the recording has {T} (and no frame names to match them)")
+    return np.arange(T)
+
+
 def overlay_sheet_png(
     rec: str | Path,
     motions: Mapping[str, str | Path],
@@ -36,7 +51,10 @@ def overlay_sheet_png(
 
     Args:
         rec: recording folder ``<root>/recordings/<name>``.
-        motions: row label -> AMASS-style npz (e.g. ``{"stage 1": ".../stage1.npz"}``), world frame.
+        motions: row label -> AMASS-style npz (e.g. ``{"stage 1": ".../stage1.npz"}``), world
+            frame; several fits of the recording (e.g. from other inputs) are rows like the
+            stages. Motions are matched to the recording's frames by their ``frame_names``
+            (frames a motion lacks show the image only), else row by row.
         out_png: output file.
         model: the body model of the motions.
         frames: frame indices, or how many evenly spaced frames.
@@ -82,22 +100,25 @@ def overlay_sheet_png(
     rows = []
     for r, (label, path) in enumerate(motions.items()):
         motion = read_amass(path)
-        if motion.n_frames != T:
-            raise InputFileError(f"{path}: {motion.n_frames} frames, the recording has {T}")
+        row_of = _motion_rows(motion, recording.frames, path)
         params = motion_params(motion, model)
-        sel = params.slice(0, T)
         colour = STAGE_COLOURS[r % len(STAGE_COLOURS)]
         panels = []
         with torch.no_grad():
             for k, i in enumerate(idx):
-                out = model(sel.slice(i, i + 1), vertex_ids=ids)
-                offset = offsets[k]
-                uv_v = (projector.project(out.vertices[0]).numpy() - offset) * scale
-                uv_j = (projector.project(out.joints[0]).numpy() - offset) * scale
                 img = cv2.resize(cv2.cvtColor(images[k], cv2.COLOR_RGB2BGR), (panel_width, ph), interpolation=cv2.INTER_AREA)
+                offset = offsets[k]
+                m = row_of[i]
+                if m < 0:  # a frame this motion does not have (e.g. no person detected there)
+                    cv2.putText(img, "not fitted", (6, 34), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
+                    uv_v = uv_j = np.zeros((0, 2))
+                else:
+                    out = model(params.slice(m, m + 1), vertex_ids=ids)
+                    uv_v = (projector.project(out.vertices[0]).numpy() - offset) * scale
+                    uv_j = (projector.project(out.joints[0]).numpy() - offset) * scale
                 for u, v in uv_v[np.isfinite(uv_v).all(1)]:
                     cv2.circle(img, (int(u), int(v)), 1, colour, -1, cv2.LINE_AA)
-                for j, p in enumerate(CANONICAL_PARENTS):
+                for j, p in enumerate(CANONICAL_PARENTS if len(uv_j) else ()):
                     if p >= 0 and np.isfinite(uv_j[[j, p]]).all():
                         cv2.line(img, tuple(int(x) for x in uv_j[j]), tuple(int(x) for x in uv_j[p]), (255, 255, 255), 2, cv2.LINE_AA)
                         cv2.line(img, tuple(int(x) for x in uv_j[j]), tuple(int(x) for x in uv_j[p]), colour, 1, cv2.LINE_AA)
