@@ -8,13 +8,13 @@ truth:
 
 1. **Facing** of every frame: the horizontal direction the torso faces
    (:func:`lemo_phys.fit.metrics.facing_direction` of the posed joints).
-2. **Parity:** consecutive frames whose facing differs by more than ``jump_deg`` start a flipped
-   stretch (each such jump toggles a parity bit; real turns are far slower: 180° in half a
-   second is 12° per frame at 30 fps). Of the two parities the one kept is the one the body
-   walks forward in: every frame whose pelvis moves faster than ``walking_speed_m_per_s``
-   votes for the parity that faces the way it moves; without such frames (idling), the parity
-   with more frames is kept. The frames of the other parity that face more than ``jump_deg``
-   away from their nearest kept frame are the suspects.
+2. **Reference direction:** the facing *axis* is the average of the doubled facing angles
+   over ``half_window_frames`` either side (a 180° flip leaves a doubled angle unchanged, so
+   flipped frames do not pull it), unwrapped to be continuous in time. Its sign is the one the
+   body walks forward along: every frame whose pelvis moves faster than
+   ``walking_speed_m_per_s`` votes for the sign pointing the way it moves; without such frames
+   (idling) the sign most frames face along wins. Frames facing more than ``suspect_deg`` from
+   that direction are the suspects.
 3. **Re-fit:** each run of suspect frames is fitted again with Stage 1's weight schedule
    (``iterations`` L-BFGS iterations per weight stage, visibility refreshed before each),
    starting from the root orientation and body pose of the nearest kept frame (its own
@@ -47,9 +47,10 @@ class FlipConfig:
 
     Attributes:
         enabled: run the pass (default True).
-        jump_deg: a change of facing between consecutive frames above this toggles the parity
-            (default 90°: 2700°/s at 30 fps, no real turn), and a suspect must face more than
-            this away from its nearest kept frame.
+        half_window_frames: the facing axis is averaged over this many frames either side
+            (default 5).
+        suspect_deg: a frame facing more than this from the reference direction is a suspect
+            (default 60°, the "facing wrong" threshold of ``lemo-phys eval``).
         walking_speed_m_per_s: frames whose pelvis moves faster than this horizontally vote by
             their direction of travel (default 0.3 m/s).
         iterations: L-BFGS iterations per Stage-1 weight stage of the re-fit (default 20).
@@ -61,17 +62,18 @@ class FlipConfig:
     """
 
     enabled: bool = True
-    jump_deg: float = 90.0
+    half_window_frames: int = 5
+    suspect_deg: float = 60.0
     walking_speed_m_per_s: float = 0.3
     iterations: int = 20
     energy_tolerance: float = 0.25
     max_run_frames: int = 60
 
     def __post_init__(self) -> None:
-        if not 90.0 <= self.jump_deg < 180.0:
-            raise ValueError(f"FlipConfig.jump_deg must be in [90, 180), got {self.jump_deg}")
-        if self.iterations < 1 or self.max_run_frames < 1:
-            raise ValueError("FlipConfig.iterations and max_run_frames must be >= 1")
+        if not 30.0 <= self.suspect_deg < 180.0:
+            raise ValueError(f"FlipConfig.suspect_deg must be in [30, 180), got {self.suspect_deg}")
+        if self.iterations < 1 or self.max_run_frames < 1 or self.half_window_frames < 1:
+            raise ValueError("FlipConfig.iterations, max_run_frames and half_window_frames must be >= 1")
         if self.energy_tolerance < 0 or self.walking_speed_m_per_s < 0:
             raise ValueError("FlipConfig.energy_tolerance and walking_speed_m_per_s must be >= 0")
 
@@ -113,42 +115,36 @@ def _wrapped(a: np.ndarray) -> np.ndarray:
 
 
 def flip_suspects(joints: np.ndarray, fps: float, config: FlipConfig | None = None) -> tuple[np.ndarray, str]:
-    """``(T,)`` bool suspects (frames of the facing parity not kept) and how the kept parity was
-    chosen, from the canonical joints ``(T, 22, 3)`` of Stage 1 (see the module docstring)."""
+    """``(T,)`` bool suspects (frames facing more than ``suspect_deg`` from the reference
+    direction) and how the reference's sign was chosen, from the canonical joints ``(T, 22, 3)``
+    of Stage 1 (see the module docstring)."""
     cfg = config or FlipConfig()
     fwd = facing_direction(joints)
     T = len(fwd)
     ok = np.isfinite(fwd).all(axis=1)
     if ok.sum() < 2:
         return np.zeros(T, dtype=bool), "frame count"
-    # carry the last finite facing over undefined frames
-    idx = np.maximum.accumulate(np.where(ok, np.arange(T), 0))
-    first = int(np.argmax(ok))
-    idx[:first] = first
-    yaw = _yaw_rad(fwd[idx])
-    jump = np.abs(_wrapped(np.diff(yaw))) > np.radians(cfg.jump_deg)
-    parity = np.concatenate([[0], np.cumsum(jump) % 2]).astype(bool)
+    yaw = np.where(ok, _yaw_rad(np.nan_to_num(fwd)), 0.0)
+    # the facing *axis*: doubled angles, blind to 180° flips, averaged over +-half_window frames
+    z = np.where(ok, np.exp(2j * yaw), 0.0)
+    k = np.ones(2 * cfg.half_window_frames + 1)
+    zs = np.convolve(z, k, mode="same")
+    axis = np.unwrap(np.angle(zs)) / 2.0  # continuous in time
+    ref = np.stack([np.cos(axis), np.sin(axis)], axis=1)
+    agrees = (fwd * ref).sum(axis=1) > 0  # the frame faces along +axis
     pelvis = np.asarray(joints, dtype=np.float64)[:, 0, :2]
-    vel = np.gradient(pelvis, axis=0) * fps if T >= 2 else np.zeros_like(pelvis)
-    speed = np.linalg.norm(vel, axis=1)
-    moving = (speed > cfg.walking_speed_m_per_s) & ok
-    if moving.any():
-        forward_way = (fwd[idx] * vel).sum(axis=1) > 0  # faces the way it moves
-        votes_for_true = np.sum(forward_way[moving] == parity[moving])  # parity 1 faces forward
-        votes_for_false = int(moving.sum()) - votes_for_true
-        keep = votes_for_true > votes_for_false
-        by = "walking direction"
-        if votes_for_true == votes_for_false:
-            keep, by = parity.sum() > T / 2, "frame count"
+    vel = np.gradient(pelvis, axis=0) * fps
+    moving = (np.linalg.norm(vel, axis=1) > cfg.walking_speed_m_per_s) & ok
+    plus_forward = (ref * vel).sum(axis=1) > 0  # +axis points the way the pelvis moves
+    votes = int(np.sum(plus_forward[moving])) - int(np.sum(~plus_forward[moving]))
+    if moving.any() and votes != 0:
+        sign, by = (1.0 if votes > 0 else -1.0), "walking direction"
     else:
-        keep, by = parity.sum() > T / 2, "frame count"
-    other = parity != keep
-    kept = np.flatnonzero(~other)
-    if len(kept) == 0:
-        return np.zeros(T, dtype=bool), by
-    nearest = kept[np.abs(np.arange(T)[:, None] - kept[None]).argmin(axis=1)]
-    away = np.abs(_wrapped(yaw - yaw[nearest])) > np.radians(cfg.jump_deg)
-    return other & away, by
+        n_plus = int(np.sum(agrees & ok))
+        sign, by = (1.0 if n_plus >= int(ok.sum()) - n_plus else -1.0), "frame count"
+    cos = np.clip(sign * (fwd * ref).sum(axis=1), -1.0, 1.0)
+    off = np.degrees(np.arccos(np.where(ok, cos, 1.0)))
+    return off > cfg.suspect_deg, by
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:

@@ -74,8 +74,8 @@ def test_idle_falls_back_to_frame_count(walk):
 def test_runs_and_config_validation():
     assert _runs(np.array([0, 1, 1, 0, 1], bool)) == [(1, 3), (4, 5)]
     assert _runs(np.zeros(4, bool)) == []
-    with pytest.raises(ValueError, match="jump_deg"):
-        FlipConfig(jump_deg=45.0)
+    with pytest.raises(ValueError, match="suspect_deg"):
+        FlipConfig(suspect_deg=10.0)
     with pytest.raises(ValueError):
         FlipConfig(iterations=0)
 
