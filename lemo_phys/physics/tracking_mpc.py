@@ -15,12 +15,18 @@ Nominal controller (the colleague's feed-forward, without the root feedback):
   target's motion within the horizon, so the rollouts are closed-loop PD (``mujoco.rollout``
   only takes open-loop controls); the ``-kd v`` half is MuJoCo joint damping (implicit).
 * root residual wrench: the reference's ghost wrench ``tau_ff[:6]`` (``residual_nominal =
-  "feedforward"``) or zero (``"zero"``); no root feedback.
+  "feedforward"``) or zero (``"zero"``), plus (``root_feedback``) a deterministic dead-band
+  feedback computed every physics step from the simulated state, :func:`deadband_root_wrench`:
+  ``M_root (kp_r dead(e) + kd_r g de)``, exactly zero while the root stays within
+  ``root_tolerance_m`` / ``root_tolerance_rad`` of the reference, the root-inertia-weighted PD
+  wrench on the excess beyond it (the least wrench that keeps the root within the tolerance; no
+  sampling noise).
 
 MPC (every ``replan_every_frames`` frames): decision variables are offsets on ``knots`` knots
 spanning ``horizon_s`` (linearly interpolated per physics step): joint torque offsets
-``kp * delta`` (``delta`` in rad, on the ``offset_parts``) and a residual wrench offset (force
-and torque, body-weight units). ``samples`` perturbations (Gaussian, ``sigma_*``; sample 0 is
+``kp * delta`` (``delta`` in rad, on the ``offset_parts``) and, with ``plan_residual``, a
+residual wrench offset (force and torque, body-weight units; off by default: sampled, it puts
+sampling noise of about ``sigma_residual_m_g`` into the residual). ``samples`` perturbations (Gaussian, ``sigma_*``; sample 0 is
 the plan itself) are rolled out from the simulated state in parallel (``mujoco.rollout``,
 ``threads`` threads), costed, and the plan moves to their exponentially weighted mean (MPPI,
 temperature ``temperature`` x the cost spread); ``iterations`` rounds per replan. The plan is
@@ -99,6 +105,9 @@ class MpcTrackingConfig:
             while the root stays within tolerance: the minimal wrench that keeps it there.
         root_tolerance_m: root position error the residual leaves alone, m.
         root_tolerance_rad: root orientation error the residual leaves alone, rad.
+        predict_root_feedback: the rollouts apply the dead-band residual too, open loop, computed
+            along the previous replan's best rollout (``mujoco.rollout`` takes no feedback), and
+            their cost counts it: the plans avoid needing it.
         w_body: weight of the mean squared body-origin distance, 1/m^2.
         w_root: weight of the squared root position error, 1/m^2.
         w_root_rot: weight of the squared root orientation error, 1/rad^2.
@@ -127,6 +136,7 @@ class MpcTrackingConfig:
     root_feedback: bool = True
     root_tolerance_m: float = 0.05
     root_tolerance_rad: float = 0.2
+    predict_root_feedback: bool = False
     w_body: float = 1000.0
     w_root: float = 1000.0
     w_root_rot: float = 10.0
@@ -371,6 +381,8 @@ def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config
     data = setup.start_data()
     n_roll, plan_s = 0, 0.0
     exec_u = np.zeros((0, nv))
+    pred: np.ndarray | None = None  # (H, nq + nv) the previous replan's best rollout states
+    pred_k0 = 0
 
     rec.record(0, data)
     with mujoco.rollout.Rollout(nthread=mc.threads) as roller:
@@ -385,13 +397,29 @@ def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config
                 tp = time.perf_counter()
                 u_nom = nominal_controls(k0, qs)
                 mujoco.mj_getState(m, data, state0, sspec)
+                u_roll = u_nom
+                if mc.root_feedback and mc.predict_root_feedback:
+                    # the rollouts get the dead-band residual along the previous best rollout's
+                    # states (the first step's from the simulated state): open-loop, so predicted
+                    u_roll = u_nom.copy()
+                    for h in range(H):
+                        if h == 0 or pred is None:
+                            qh, vh = data.qpos, data.qvel
+                        else:
+                            j = min(h - 1 + k0 - pred_k0, H - 1)
+                            qh, vh = pred[j, : m.nq], pred[j, m.nq :]
+                        mujoco.mj_differentiatePos(m, e_root, 1.0, qh, q_tgt[k0 + h])
+                        u_roll[h, :6] += deadband_root_wrench(M_root, e_root[:6], v_root_step[k0 + h] - vh[:6], cfg.kp_root_per_s2,
+                                                              cfg.kd_root_per_s, mc.root_tolerance_m, mc.root_tolerance_rad)  # fmt: skip
+                        if pred is None:
+                            break
                 best_cost = np.nan
                 for _ in range(mc.iterations if nz else 0):
                     eps = rng.standard_normal((N, K, nz)) * sigma
                     eps[0] = 0.0
                     z_knots = plan[None] + eps
                     z_steps = np.einsum("hk,nkz->nhz", W, z_knots)
-                    ctrl = np.repeat(u_nom[None], N, axis=0)
+                    ctrl = np.repeat(u_roll[None], N, axis=0)
                     ctrl[:, :, z_cols] += z_steps * scale
                     if n_res:  # the budget holds in the plans too
                         fn = np.linalg.norm(ctrl[:, :, :3], axis=-1, keepdims=True)
@@ -401,8 +429,11 @@ def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config
                     st, _ = roller.rollout(m, datas, np.tile(state0, (N, 1)), ctrl, control_spec=cspec, nstep=H,
                                            initial_warmstart=np.tile(data.qacc_warmstart, (N, 1)))  # fmt: skip
                     n_roll += N
-                    c = costs(st, z_steps, z_knots, u_nom, k0)
+                    c = costs(st, z_steps, z_knots, u_roll, k0)
                     best_cost = float(c[0])
+                    ib = int(np.argmin(np.where(np.isfinite(c), c, np.inf)))
+                    pred = np.concatenate([st[ib, :, iq : iq + m.nq], st[ib, :, iv : iv + nv]], axis=1)
+                    pred_k0 = k0
                     fin = np.isfinite(c)
                     if not fin.any():
                         break

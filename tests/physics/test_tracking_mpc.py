@@ -42,6 +42,10 @@ def test_standing_body_needs_no_residual_and_a_floating_one_does(world):
     low = track_motion_mpc(model, standing_qpos(hum, model, 20, lift=0.3), 30.0, replace(FAST, nominal=replace(FAST.nominal, max_residual_force_m_g=0.3)))
     assert np.nanmax(low.residual_force_m_g) <= 0.3 + 1e-9
     assert low.fell or low.root_height_m[-1] < up.root_height_m[-1] - 0.1
+    # without the reference's ghost wrench the dead-band root feedback alone holds the body up
+    fb = track_motion_mpc(model, standing_qpos(hum, model, 20, lift=0.3), 30.0, replace(FAST, residual_nominal="zero"))
+    assert not fb.fell and np.nanmedian(fb.residual_force_m_g[5:]) > 0.5
+    assert 0.05 < np.nanmax(np.abs(fb.root_height_m - up.root_height_m)) < 0.15  # it sags to the tolerance, no further
     assert stand_s < 60.0
 
 
