@@ -47,6 +47,8 @@ class TrajectorySmoothingConfig:
     """Trajectory smoothing settings (defaults chosen on the tuning clips, docs/retarget.md).
 
     iterations: Gauss-Newton iterations (default 3).
+    collision_iterations: extra iterations run while the previous one still had collision rows
+        (a step can create new contacts that only the next linearisation sees) (default 2).
     jerk_weight: weight of the retarget points' third difference (m per frame^3), relative to the
         IK's point weights (default 10.0).
     joint_jerk_weight: weight of the hinge joints' third difference (rad per frame^3) (default 0.1).
@@ -59,6 +61,7 @@ class TrajectorySmoothingConfig:
     """
 
     iterations: int = 3
+    collision_iterations: int = 2
     jerk_weight: float = 10.0
     joint_jerk_weight: float = 0.1
     track_weight: float = 1.0
@@ -73,12 +76,16 @@ def default_config() -> TrajectorySmoothingConfig:
     return TrajectorySmoothingConfig()
 
 
-def _clip_to_ranges(model: mujoco.MjModel, q: np.ndarray) -> np.ndarray:
+def _clip_to_ranges(model: mujoco.MjModel, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``q`` clipped into the joint ranges, and the mask ``(T, nv)`` of dofs that were clipped."""
+    at = np.zeros((len(q), model.nv), bool)
     for j in range(model.njnt):
         if model.jnt_limited[j] and int(model.jnt_type[j]) in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE)):
             a = model.jnt_qposadr[j]
-            q[:, a] = np.clip(q[:, a], model.jnt_range[j, 0], model.jnt_range[j, 1])
-    return q
+            lo, hi = model.jnt_range[j]
+            at[:, model.jnt_dofadr[j]] = (q[:, a] < lo) | (q[:, a] > hi)
+            q[:, a] = np.clip(q[:, a], lo, hi)
+    return q, at
 
 
 class _BlockBanded:
@@ -101,7 +108,8 @@ class _BlockBanded:
         """Residuals ``weight * sum_i c_i (J_(t+i) dq_(t+i)) + r_t`` for ``t = 0..T-4`` with the
         third-difference stencil ``c``; ``J (T, m, nv)``, ``r (T-3, m)`` (already times weight)."""
         T = self.T
-        P = [np.einsum("tki,tkj->tij", J[: T - d], J[d:]) for d in range(4)]
+        Jt = np.ascontiguousarray(np.swapaxes(J, 1, 2))
+        P = [Jt[: T - d] @ J[d:] for d in range(4)]
         s = np.arange(T)
         for d in range(4):
             coef = np.zeros(T - d)
@@ -111,7 +119,7 @@ class _BlockBanded:
             self.H[: T - d, d] += weight**2 * coef[:, None, None] * P[d]
         for i in range(4):
             # frame s = t + i receives c_i J_s^T r_t
-            self.g[i : i + T - 3] += weight * _D3[i] * np.einsum("tki,tk->ti", J[i : i + T - 3], r)
+            self.g[i : i + T - 3] += weight * _D3[i] * (Jt[i : i + T - 3] @ r[..., None])[..., 0]
 
     def solve(self, damping: float) -> np.ndarray:
         """``dq (T, nv)`` minimising the accumulated squares plus ``damping |dq|^2``."""
@@ -176,9 +184,6 @@ def smooth_trajectory(
     active: list[set[tuple[int, int]]] = [set() for _ in range(T)]
     robot_idx = np.asarray(robot_geoms, int)
     margin0 = model.geom_margin[robot_idx].copy()
-    if cfg.collisions.self_collision:
-        # contacts are reported within the margin, so a pushed pair is seen as it separates
-        model.geom_margin[robot_idx] = np.maximum(margin0, cfg.collisions.self_detect_m)
     try:
         q_bar = _iterate(model, data, q_ik, q_bar, site_ids, points, point_w, rotations, rot_weights, robot_set, scene_set,
                          rest, active, cfg, stats, sw, hinge, jacp, jacr)  # fmt: skip
@@ -193,7 +198,10 @@ def _iterate(model, data, q_ik, q_bar, site_ids, points, point_w, rotations, rot
     T = len(q_bar)
     nv = model.nv
     K = len(site_ids)
-    for _ in range(cfg.iterations):
+    it = 0
+    at_limit = np.zeros((T, nv), bool)
+    while it < cfg.iterations or (it < cfg.iterations + cfg.collision_iterations and stats["collision_rows"][-1] > 0):
+        it += 1
         S = np.empty((T, K, 3))
         J = np.empty((T, K, 3, nv))
         nrm = _BlockBanded(T, nv)
@@ -223,12 +231,22 @@ def _iterate(model, data, q_ik, q_bar, site_ids, points, point_w, rotations, rot
                 d = np.zeros(nv)
                 mujoco.mj_differentiatePos(model, d, 1.0, q_ik[t], q_bar[t])
                 nrm.add_frame(t, sw * np.eye(nv), sw * d)
+            # joints the previous step drove past their range stay where the clip put them
+            lim = np.flatnonzero(at_limit[t])
+            if len(lim):
+                wl = np.sqrt(cfg.collisions.weight)
+                nrm.add_frame(t, wl * np.eye(nv)[lim], np.zeros(len(lim)))
             # scene and self-collision rows
             mujoco.mj_collision(model, data)
             A_c, b_c = collision_rows(model, data, robot_set, scene_set, rest, cfg.collisions, active=active[t])
             ncoll += len(b_c)
             nrm.add_frame(t, A_c, b_c)
         stats["collision_rows"].append(ncoll)
+        # the geoms of pushed self-collision pairs report contacts within self_detect_m from now
+        # on, so a pushed pair is still seen as it separates (only those: margins cost detection)
+        pushed = [g for pairs in active for pair in pairs for g in pair]
+        if pushed:
+            model.geom_margin[pushed] = np.maximum(model.geom_margin[pushed], cfg.collisions.self_detect_m)
         # jerk of the retarget points (per frame^3)
         wj = np.sqrt(cfg.jerk_weight)
         if wj > 0:
@@ -243,11 +261,12 @@ def _iterate(model, data, q_ik, q_bar, site_ids, points, point_w, rotations, rot
             E = np.broadcast_to(np.eye(nv)[hinge], (T, len(hinge), nv))
             nrm.add_stencil(E, wq * jj, wq)
         dq = nrm.solve(cfg.damping)
+        log.debug("smoothing iteration %d: max |dq| %.3f", it, float(np.abs(dq).max()))
         q_new = np.empty_like(q_bar)
         for t in range(T):
             q_new[t] = q_bar[t]
             mujoco.mj_integratePos(model, q_new[t], dq[t], 1.0)
-        q_bar = _clip_to_ranges(model, q_new)
+        q_bar, at_limit = _clip_to_ranges(model, q_new)
     return q_bar
 
 
