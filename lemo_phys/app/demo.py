@@ -7,11 +7,20 @@ AMASS-style npz, and rendered offscreen with LEMO's markers and contact vertices
 fitted walk is then placed in the embedded demo room (``lemo_phys/data/scenes``) and a
 synthetic PROX-layout RGB-D recording is rendered from it into the cache
 (``<cache>/demo/``, made once and reused), with a contact sheet in the output folder.
+
+The recording is fitted twice: from its own keypoints, masks and cam2world (``fit/``), and
+from what ``lemo-phys prepare`` makes of its colour and depth frames alone (a copy without
+keypoints, masks and cam2world: BlazePose keypoints, depth masks, camera-to-scan
+registration; ``prepared/`` and ``fit_prepared/``), with the same fit settings. The overlay
+shows both, and the MPJPE of both is logged and written to ``summary.json``.
 """
 
 from __future__ import annotations
 
 import logging
+import os
+import shutil
+import tempfile
 import time
 from pathlib import Path
 
@@ -20,8 +29,8 @@ import numpy as np
 from lemo_phys.app.runs import run_physics, run_retarget
 from lemo_phys.body import load_body_model
 from lemo_phys.body.markers import FOOT_CONTACT_MARKERS
-from lemo_phys.errors import LemoError, MissingModelFilesError
-from lemo_phys.fit.evaluate import evaluate_fit, markdown_table, write_metrics
+from lemo_phys.errors import LemoError, MissingDependencyError, MissingModelFilesError
+from lemo_phys.fit.evaluate import EvalConfig, RecordingTruth, evaluate_fit, evaluate_motion, markdown_table, write_metrics
 from lemo_phys.fit.pipeline import FitConfig, fit_recording
 from lemo_phys.fit.scene_field import load_scene_field
 from lemo_phys.io.amass import write_motion_npz
@@ -75,21 +84,103 @@ def demo_recording(motion) -> tuple[Path, str]:
     return root, DEMO_RECORDING
 
 
-def _demo_fit(model, rec_dir: Path, out: Path, outputs: dict) -> dict:
-    """LEMO's three stages on the demo recording, an overlay sheet and the metrics table."""
+DEMO_FIT = FitConfig(stages=(1, 2, 3))
+"""The fit settings of both demo fits (the recording's own inputs and the prepared ones)."""
+
+
+def _demo_fit(model, rec_dir: Path, out: Path, outputs: dict, sdf) -> dict:
+    """LEMO's three stages on the demo recording and the metrics table."""
     fit_dir = out / "fit"
-    sdf = load_scene_field(DEMO_SCENE_PLY)
-    record = fit_recording(rec_dir, fit_dir, DEMO_SCENE_PLY, config=FitConfig(stages=(1, 2, 3)), model=model, scene_field=sdf)
-    stages = {f"stage {k}": fit_dir / f"stage{k}.npz" for k in (1, 2, 3)}
-    for label, path in stages.items():
-        outputs[f"fit {label} (AMASS-style npz)"] = path
-    outputs["fit overlay per stage (PNG)"] = overlay_sheet_png(rec_dir, stages, out / "fit_overlay.png", model)
+    record = fit_recording(rec_dir, fit_dir, DEMO_SCENE_PLY, config=DEMO_FIT, model=model, scene_field=sdf)
+    for k in (1, 2, 3):
+        outputs[f"fit stage {k} (AMASS-style npz)"] = fit_dir / f"stage{k}.npz"
     metrics = evaluate_fit(fit_dir, rec_dir, sdf, model)
     outputs["fit metrics (JSON)"] = write_metrics(metrics, fit_dir / "metrics.json")
     table = markdown_table(metrics)
     outputs["fit metrics table (markdown)"] = atomic.write_text(fit_dir / "metrics.md", table + "\n")
     log.info("fit metrics:\n%s", table)
     return {"seconds": {k: v.get("seconds") for k, v in record["stages"].items()}, "metrics": metrics["stages"]}
+
+
+def _stripped_capture(rec_root: Path, rec_name: str, dest: Path) -> Path:
+    """A PROX root at ``dest`` holding only the recording's Color and Depth frames and the
+    calibration: no keypoints, masks or cam2world (what a raw Kinect capture has)."""
+    from lemo_phys.io.prox import COLOR_DIR, DEPTH_DIR
+
+    rec = dest / "recordings" / rec_name
+    rec.mkdir(parents=True)
+    for sub in (COLOR_DIR, DEPTH_DIR):
+        src = rec_root / "recordings" / rec_name / sub
+        try:
+            os.symlink(src, rec / sub, target_is_directory=True)
+        except OSError:  # no symlinks here: copy
+            shutil.copytree(src, rec / sub)
+    shutil.copytree(rec_root / "calibration", dest / "calibration")
+    return dest
+
+
+def _demo_prepared_fit(model, rec_root: Path, rec_name: str, out: Path, outputs: dict, sdf) -> dict | None:
+    """``prepare`` on a stripped copy of the demo recording, then the same three-stage fit.
+
+    Returns the prepare/registration summary and the prepared fit's metrics against the
+    recording's ground truth, or None (with a warning) when MediaPipe is not installed.
+    """
+    from lemo_phys.io.amass import read_amass
+    from lemo_phys.io.gt import load_gt
+    from lemo_phys.prepare.pipeline import PrepareConfig, prepare_recording
+    from lemo_phys.prepare.registration import RegistrationError, pose_error
+
+    rec_dir = rec_root / "recordings" / rec_name
+    prepared_root, fit_dir = out / "prepared", out / "fit_prepared"
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="raw-", dir=out) as tmp:
+        raw = _stripped_capture(rec_root, rec_name, Path(tmp) / "capture")
+        try:
+            prepared = prepare_recording(raw, DEMO_SCENE_PLY, prepared_root, rec_name, config=PrepareConfig(overwrite=True), progress=False)
+        except (MissingDependencyError, RegistrationError) as exc:
+            log.warning("the fit from prepared inputs is skipped: %s", exc)
+            return None
+    prepare_s = time.perf_counter() - t0
+    outputs["prepared recording (PROX layout)"] = prepared.rec_dir
+    record = fit_recording(prepared.rec_dir, fit_dir, DEMO_SCENE_PLY, config=DEMO_FIT, model=model, scene_field=sdf)
+    for k in (1, 2, 3):
+        outputs[f"prepared fit stage {k} (npz)"] = fit_dir / f"stage{k}.npz"
+    # scored against the demo recording's ground truth (the prepared camera is the registered one,
+    # so the fit is compared in the scan's world frame, registration error included)
+    gt = load_gt(rec_dir)
+    truth = RecordingTruth(frame_names=tuple(str(n) for n in gt["frame_names"]), gt=gt,
+                           T_world_camera=np.asarray(gt["T_world_camera"], dtype=np.float64), fps=float(gt["mocap_frame_rate"]))
+    gt_motion = read_amass(rec_dir / "gt.npz")
+    stages = {f"stage{k}": evaluate_motion(read_amass(fit_dir / f"stage{k}.npz"), model, truth, sdf, None, EvalConfig(), gt_motion)
+              for k in (1, 2, 3)}
+    metrics = {"fit_dir": str(fit_dir), "recording": str(prepared.rec_dir), "ground_truth": str(rec_dir), "body_model": model.name, "stages": stages}
+    outputs["prepared fit metrics (JSON)"] = write_metrics(metrics, fit_dir / "metrics.json")
+    reg = prepared.registration
+    t_m, r_deg = pose_error(np.asarray(reg.T_world_camera), np.asarray(gt["T_world_camera"], dtype=np.float64))
+    return {
+        "prepare_seconds": prepare_s,
+        "prepare_frames_per_s": prepared.frames_per_s(),
+        "person_detected_frames": prepared.n_detected,
+        "frames": prepared.n_frames,
+        "registration": {**reg.to_json(), "error_m": t_m, "error_deg": r_deg},
+        "fit_seconds": {k: v.get("seconds") for k, v in record["stages"].items()},
+        "metrics": stages,
+    }
+
+
+def _log_mpjpe(own: dict, prepared: dict | None) -> None:
+    """The MPJPE of both fits per stage (the demo's headline comparison)."""
+    if prepared is None:
+        return
+    lines = ["| stage | MPJPE mm, own keypoints/masks/cam2world | MPJPE mm, from `prepare` | ratio |", "|---|---|---|---|"]
+    for k in (1, 2, 3):
+        a = own["metrics"].get(f"stage{k}", {}).get("MPJPE_m", float("nan"))
+        b = prepared["metrics"][f"stage{k}"].get("MPJPE_m", float("nan"))
+        lines.append(f"| stage {k} | {1000 * a:.1f} | {1000 * b:.1f} | {b / a:.2f} |")
+    reg = prepared["registration"]
+    log.info("fit from prepared inputs (BlazePose keypoints in %d/%d frames, depth masks, camera registered to the scan "
+             "%.1f cm / %.2f deg from the true one):\n%s", prepared["person_detected_frames"], prepared["frames"],
+             100 * reg["error_m"], reg["error_deg"], "\n".join(lines))
 
 
 def _demo_physics(rec_dir: Path, out: Path, outputs: dict) -> dict:
@@ -151,7 +242,17 @@ def run_demo(out: Path, body_model: str = "anny") -> dict[str, Path]:
     rec_dir = rec_root / "recordings" / rec_name
     outputs["synthetic recording (PROX layout)"] = rec_dir
     outputs["recording contact sheet (PNG)"] = contact_sheet_png(rec_root, rec_name, out / "recording_contact_sheet.png")
-    fit_info = _demo_fit(model, rec_dir, out, outputs)
+    sdf = load_scene_field(DEMO_SCENE_PLY)
+    fit_info = _demo_fit(model, rec_dir, out, outputs, sdf)
+    t_prepared = time.perf_counter()
+    prepared_info = _demo_prepared_fit(model, rec_root, rec_name, out, outputs, sdf)
+    if prepared_info is not None:
+        prepared_info["seconds"] = time.perf_counter() - t_prepared
+    _log_mpjpe(fit_info, prepared_info)
+    rows = {f"stage {k}": out / "fit" / f"stage{k}.npz" for k in (1, 2, 3)}
+    if prepared_info is not None:
+        rows["prepared: stage 3"] = out / "fit_prepared" / "stage3.npz"
+    outputs["fit overlay per stage (PNG)"] = overlay_sheet_png(rec_dir, rows, out / "fit_overlay.png", model)
     physics_info = _demo_physics(rec_dir, out, outputs)
     retarget_info = _demo_retarget(out, outputs)
     outputs["summary (JSON)"] = atomic.write_json(
@@ -164,6 +265,7 @@ def run_demo(out: Path, body_model: str = "anny") -> dict[str, Path]:
             "fit_max_joint_error_m": fit.max_error_m,
             "contact_fraction": {n: float(contacts[:, i].mean()) for i, n in enumerate(FOOT_CONTACT_MARKERS)},
             "fit": fit_info,
+            "fit_prepared": prepared_info,
             "physics": physics_info,
             "retarget": retarget_info,
             "seconds": time.perf_counter() - t0,
