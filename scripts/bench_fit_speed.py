@@ -1,16 +1,22 @@
 #!/usr/bin/env python
 """Seconds per fit stage on one recording, repeated from scratch; medians reported.
 
-    python scripts/bench_fit_speed.py REC [--scene SCENE.ply] [--repeats 3] [--threads 1] [--frames 100]
+    python scripts/bench_fit_speed.py REC [--scene SCENE.ply] [--repeats 3] [--threads 1] [--eval] [--json OUT.jsonl]
 
 Each repeat fits into a fresh temporary folder (no resuming); the scene SDF and the Anny
-cache are warm (built before the first repeat), as they are for any second run.
+cache are warm (built before the first repeat), as they are for any second run. ``--threads
+0`` keeps torch's default (what the CLI runs with). With ``--eval`` and a synthetic recording
+(``gt.npz``), the last repeat's stages are scored against the ground truth in the same run
+(MPJPE, occluded MPJPE, PSKL-J, skating), so a speed-up that costs accuracy shows. Compare two
+versions of the code by running this script alternately with each on ``PYTHONPATH`` (a loaded
+machine drifts): the medians of each are only comparable when interleaved.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import tempfile
@@ -19,35 +25,59 @@ from pathlib import Path
 
 import torch
 
+#: metrics printed per stage with --eval (keys of lemo_phys.fit.evaluate's stage rows)
+EVAL_KEYS = ("MPJPE_m", "MPJPE_occluded_m", "PSKL_J_PA", "PSKL_J_AP", "skating_ratio")
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("rec", type=Path)
     ap.add_argument("--scene", type=Path, default=None)
     ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (0 = torch's default, as the CLI)")
+    ap.add_argument("--eval", action="store_true", help="score the last repeat against the recording's gt.npz")
+    ap.add_argument("--json", type=Path, default=None, help="append one JSON line per repeat (and the metrics) here")
     args = ap.parse_args()
-    torch.set_num_threads(args.threads)
+    if args.threads > 0:
+        torch.set_num_threads(args.threads)
 
+    import lemo_phys
     from lemo_phys.body import load_body_model
     from lemo_phys.fit.pipeline import FitConfig, fit_recording
     from lemo_phys.fit.scene_field import load_scene_field
 
     model = load_body_model("anny")
     sdf = load_scene_field(args.scene)
+    machine = f"{platform.machine()}, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}, {torch.get_num_threads()} torch thread(s)"
+    code = str(Path(lemo_phys.__file__).parent)
     runs = []
+    metrics = None
     for r in range(args.repeats):
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
             rec = fit_recording(args.rec, Path(tmp), args.scene, config=FitConfig(), model=model, scene_field=sdf)
             total = time.perf_counter() - t0
+            if args.eval and r == args.repeats - 1:
+                from lemo_phys.fit.evaluate import evaluate_fit
+
+                metrics = evaluate_fit(Path(tmp), args.rec, sdf.sdf, model)["stages"]
         row = {f"stage{k}": v["seconds"] for k, v in rec["stages"].items()}
         row.update(read=rec["read_seconds"], total=total, frames=rec["frames"])
         runs.append(row)
-        print(json.dumps(row), flush=True)
+        line = {"rec": args.rec.name, "repeat": r, "code": code, "machine": machine, **row}
+        print(json.dumps(line), flush=True)
+        if args.json is not None:
+            with args.json.open("a") as f:
+                f.write(json.dumps(line) + "\n")
     med = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
-    machine = f"{platform.machine()}, {torch.get_num_threads()} torch thread(s)"
     print(f"median of {args.repeats} ({machine}): " + ", ".join(f"{k} {v:.1f}" for k, v in med.items()))
+    if metrics is not None:
+        for stage, m in metrics.items():
+            vals = {k: round(float(m[k]), 4) for k in EVAL_KEYS if k in m}
+            print(f"{stage}: " + ", ".join(f"{k} {v}" for k, v in vals.items()))
+            if args.json is not None:
+                with args.json.open("a") as f:
+                    f.write(json.dumps({"rec": args.rec.name, "code": code, "stage": stage, **vals}) + "\n")
 
 
 if __name__ == "__main__":

@@ -38,7 +38,7 @@ class FrameTree:
         self._local = local.astype(np.int64)
         self._frame_has = ok.any(1)
         pts = refs.detach().numpy()[frame, local]
-        self._tree = cKDTree(_lifted(pts, frame)) if len(pts) else None
+        self._tree = cKDTree(_lifted(pts, frame), leafsize=32, balanced_tree=False) if len(pts) else None
 
     def nearest(self, queries: torch.Tensor, queries_ok: torch.Tensor | None = None) -> torch.Tensor:
         """``(T, N)`` long: per query point ``(T, N, 3)``, the index in ``M`` of the nearest

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 import torch
 
 from lemo_phys.body.model import BodyParams
+from lemo_phys.errors import ConfigError
 from lemo_phys.fit.init import InitConfig, choose_start_poses, initialise_root
 from lemo_phys.fit.optim import minimise
 from lemo_phys.fit.problem import FitProblem, Weights
@@ -41,6 +42,8 @@ class Stage1Config:
     Attributes:
         root_iterations: L-BFGS iterations of the root-only phase.
         iterations: L-BFGS iterations per weight stage.
+        final_iterations: L-BFGS iterations of the last weight stage (None = ``iterations``;
+            what a cap saves and costs: docs/fit.md, Speed).
         schedule: weights of each stage (PROX anneals the priors down and the scene terms up).
         root_weights: weights of the root-only phase (torso keypoints and depth).
         init: initialisation settings.
@@ -51,10 +54,20 @@ class Stage1Config:
 
     root_iterations: int = 20
     iterations: int = 40
+    final_iterations: int | None = None
     schedule: tuple[Weights, ...] = field(default_factory=_stage1_schedule)
     root_weights: Weights = field(default_factory=lambda: Weights(joints=1.0, depth=2e5))
     init: InitConfig = field(default_factory=InitConfig)
     start_poses: bool = True
+
+    def __post_init__(self) -> None:
+        if self.iterations < 1 or self.root_iterations < 0 or (self.final_iterations is not None and self.final_iterations < 1):
+            raise ConfigError(f"stage-1 iterations must be >= 1 (root >= 0), got {self.root_iterations}, {self.iterations}, {self.final_iterations}")
+
+    def stage_iterations(self, k: int) -> int:
+        """L-BFGS iterations of weight stage ``k`` of ``schedule``."""
+        last = k == len(self.schedule) - 1
+        return self.final_iterations if last and self.final_iterations is not None else self.iterations
 
 
 @functools.lru_cache(maxsize=4)
@@ -100,7 +113,7 @@ def fit_stage1(
         torso[BODY25_NAMES.index(n)] = 1.0
     saved = problem.points.weights
     frames = problem.obs.num_frames
-    progress = OptimProgress(f"{name} stage 1 ({frames} frames)", config.root_iterations + len(config.schedule) * config.iterations)
+    progress = OptimProgress(f"{name} stage 1 ({frames} frames)", config.root_iterations + sum(config.stage_iterations(k) for k in range(len(config.schedule))))
     terms: dict[str, float] = {}
     try:
         problem.points.weights = torso
@@ -117,7 +130,7 @@ def fit_stage1(
                 log.info("%s stage 1: start poses from the bank in %d of %d frames", name, int((idx > 0).sum()), len(idx))
         for k, w in enumerate(config.schedule):
             problem.refresh_visibility(current().detach())
-            terms = minimise([go, tr, bp, be], lambda: problem.energy(current(), w), config.iterations, f"{name} stage 1.{k}", progress=progress, phase=f"1.{k}")
+            terms = minimise([go, tr, bp, be], lambda: problem.energy(current(), w), config.stage_iterations(k), f"{name} stage 1.{k}", progress=progress, phase=f"1.{k}")
             log.debug("%s stage 1.%d: %s", name, k, {a: f"{b:.4g}" for a, b in terms.items()})
     finally:
         progress.close()

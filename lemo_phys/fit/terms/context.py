@@ -66,8 +66,7 @@ class EvalContext:
     @cached_property
     def surface_sdf(self) -> torch.Tensor:
         """``(T, S)`` scene signed distance of the surface vertices, metres (positive outside)."""
-        sdf, _ = self.problem.scene.query(self.out.vertices[:, self.problem.points.surface])
-        return sdf
+        return self.problem.scene.distance(self.out.vertices[:, self.problem.points.surface])
 
     @cached_property
     def contact_sdf(self) -> tuple[torch.Tensor, torch.Tensor]:
