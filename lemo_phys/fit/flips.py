@@ -15,8 +15,8 @@ truth:
    ``walking_speed_m_per_s`` votes for the sign pointing the way it moves; without such frames
    (idling) the sign most frames face along wins. Frames facing more than ``suspect_deg`` from
    that direction are the suspects.
-3. **Re-fit:** each run of suspect frames is fitted again with Stage 1's weight schedule
-   (``iterations`` L-BFGS iterations per weight stage, visibility refreshed before each),
+3. **Re-fit:** each run of suspect frames is fitted again with the last ``weight_stages`` of
+   Stage 1's weight schedule (``iterations`` L-BFGS iterations each, visibility refreshed first),
    starting from the root orientation and body pose of the nearest kept frame (its own
    translation, the shared shape fixed). A frame takes the re-fit when the re-fit faces the kept
    way and its Stage-1 energy (the last schedule weights) is at most ``1 + energy_tolerance``
@@ -54,6 +54,9 @@ class FlipConfig:
         walking_speed_m_per_s: frames whose pelvis moves faster than this horizontally vote by
             their direction of travel (default 0.3 m/s).
         iterations: L-BFGS iterations per Stage-1 weight stage of the re-fit (default 20).
+        weight_stages: the re-fit runs the last this many weight stages of Stage 1's schedule
+            (default 1: the re-fit starts from a neighbour's converged pose, so the annealing
+            of the first stages is not needed).
         energy_tolerance: the re-fit replaces a flipped frame when its energy is at most
             ``1 + energy_tolerance`` times the flipped one's (default 0.25: temporal coherence
             wins near-ties, the data win clear cases).
@@ -66,14 +69,15 @@ class FlipConfig:
     suspect_deg: float = 60.0
     walking_speed_m_per_s: float = 0.3
     iterations: int = 20
+    weight_stages: int = 1
     energy_tolerance: float = 0.25
     max_run_frames: int = 60
 
     def __post_init__(self) -> None:
         if not 30.0 <= self.suspect_deg < 180.0:
             raise ValueError(f"FlipConfig.suspect_deg must be in [30, 180), got {self.suspect_deg}")
-        if self.iterations < 1 or self.max_run_frames < 1 or self.half_window_frames < 1:
-            raise ValueError("FlipConfig.iterations, max_run_frames and half_window_frames must be >= 1")
+        if min(self.iterations, self.max_run_frames, self.half_window_frames, self.weight_stages) < 1:
+            raise ValueError("FlipConfig.iterations, weight_stages, max_run_frames and half_window_frames must be >= 1")
         if self.energy_tolerance < 0 or self.walking_speed_m_per_s < 0:
             raise ValueError("FlipConfig.energy_tolerance and walking_speed_m_per_s must be >= 0")
 
@@ -215,7 +219,7 @@ def repair_flips(
         def current() -> BodyParams:
             return BodyParams(go, tr, bp, be)
 
-        for k, w in enumerate(schedule):
+        for k, w in enumerate(schedule[-cfg.weight_stages:]):
             sub.refresh_visibility(current().detach())
             minimise([go, tr, bp], lambda w=w: sub.energy(current(), w), cfg.iterations, f"{problem.obs.name} flip re-fit {a}-{b}.{k}")
         refit = current().detach()
