@@ -22,7 +22,6 @@ class Depth(Term):
 
     def value(self, ctx: EvalContext) -> torch.Tensor:
         p, fr = ctx.problem, ctx.frames
-        verts = ctx.out.vertices[:, p.points.surface]
-        idx = p.vis_idx[fr]
-        verts = torch.gather(verts, 1, idx[..., None].expand(-1, -1, 3))
+        idx = p.points.surface[p.vis_idx[fr]]  # (T, M) positions in the evaluated subset
+        verts = torch.gather(ctx.out.vertices, 1, idx[..., None].expand(-1, -1, 3))
         return E.depth_energy(verts, p.vis_valid[fr], p.points_world[fr], p.points_valid[fr], points_tree=p.points_tree(fr)).mean()
