@@ -111,6 +111,9 @@ class TrackingControlConfig:
             dynamics plus the root feedback) that the friction cones of the *simulated* body's
             current contacts cannot supply; False: the reference's own residual (feed-forward)
             plus the whole root feedback.
+        root_tolerance_m: the root feedback acts only on the root position error beyond this, m
+            (:func:`deadband_root_wrench`; 0: on all of it).
+        root_tolerance_rad: ... on the root orientation error beyond this, rad.
         timestep_s: physics step, s (rounded to a whole number of steps per frame; 0: the
             model's ``opt.timestep``).
         fall_height_fraction: fallen when the root height above ``floor_z_m`` drops below this
@@ -140,6 +143,8 @@ class TrackingControlConfig:
     smooth_window_s: float = 0.2
     timestep_s: float = 0.0
     residual_from_sim_contacts: bool = False
+    root_tolerance_m: float = 0.0
+    root_tolerance_rad: float = 0.0
     fall_height_fraction: float = 0.5
     fall_tilt_deg: float = 60.0
     lost_error_m: float = 0.5
@@ -151,6 +156,7 @@ class TrackingControlConfig:
     def __post_init__(self) -> None:
         for name in ("default_joint_kp_n_m_per_rad_per_kg", "joint_kd_s", "kp_root_per_s2", "kd_root_per_s", "default_torque_limit_n_m",
                      "max_residual_force_m_g", "max_residual_torque_m_g_m", "mu", "qp_reg", "contact_margin_m", "smooth_window_s",
+                     "root_tolerance_m", "root_tolerance_rad",
                      "fall_height_fraction", "fall_tilt_deg", "lost_error_m"):  # fmt: skip
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and not math.isnan(v) and v >= 0):
@@ -389,6 +395,24 @@ def full_mass_matrix(m: mujoco.MjModel, d: mujoco.MjData, out: np.ndarray) -> No
         mujoco.mj_fullM(m, d, out)
     except TypeError:
         mujoco.mj_fullM(m, out, d.qM)
+
+
+def deadband_root_wrench(M_root: np.ndarray, e: np.ndarray, de: np.ndarray, kp_per_s2: float, kd_per_s: float, tol_m: float,
+                         tol_rad: float) -> np.ndarray:  # fmt: skip
+    """The root residual wrench ``M_root (kp dead(e) + kd g de)`` (6,) for the root error ``e``
+    (6,: position m, world; orientation rad, root frame) and its rate ``de`` (m/s, rad/s).
+
+    ``dead`` shrinks each 3-vector block by its tolerance (zero inside it); ``g`` per block ramps
+    from 0 at the tolerance to 1 at twice it, so inside the tolerance the wrench is exactly zero
+    and it grows continuously beyond it."""
+    a = np.zeros(6)
+    for sl, tol in ((slice(0, 3), tol_m), (slice(3, 6), tol_rad)):
+        n = float(np.linalg.norm(e[sl]))
+        if n <= tol:
+            continue
+        g = min(1.0, (n - tol) / tol) if tol > 0 else 1.0
+        a[sl] = kp_per_s2 * e[sl] * (1.0 - tol / n) + kd_per_s * g * de[sl]
+    return M_root @ a if a.any() else a
 
 
 def _clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
@@ -810,7 +834,11 @@ def track_motion(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config: Tr
             tj = act.clip(tj, step_sat)
             # root: the wrench the reference needs plus PD feedback through the root inertia;
             # the friction cones of the current contacts supply what they can, the rest is residual
-            fb = M_root @ (kp_r * e[:6] + kd_r * (vr[:6] - data.qvel[:6]))
+            if cfg.root_tolerance_m > 0 or cfg.root_tolerance_rad > 0:
+                fb = deadband_root_wrench(M_root, e[:6], vr[:6] - data.qvel[:6], cfg.kp_root_per_s2, cfg.kd_root_per_s,
+                                          cfg.root_tolerance_m, cfg.root_tolerance_rad)  # fmt: skip
+            else:
+                fb = M_root @ (kp_r * e[:6] + kd_r * (vr[:6] - data.qvel[:6]))
             if cfg.residual_from_sim_contacts:
                 w = (1.0 - alpha) * tau_id[t, :6] + alpha * tau_id[t + 1, :6] + fb
                 w = w - _cone_supply(m, data, info, cfg, w, weight, jacp)

@@ -66,6 +66,7 @@ from lemo_phys.physics.tracking import (
     TrackingRecorder,
     TrackingResult,
     check_tracking_inputs,
+    deadband_root_wrench,
     full_mass_matrix,
     prepare_tracking,
 )
@@ -209,24 +210,6 @@ def _quat_angle(qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
     """Rotation angle between unit quaternions (..., 4) wxyz, rad."""
     dot = np.abs(np.sum(qa * qb, axis=-1))
     return 2.0 * np.arccos(np.clip(dot, 0.0, 1.0))
-
-
-def deadband_root_wrench(M_root: np.ndarray, e: np.ndarray, de: np.ndarray, kp_per_s2: float, kd_per_s: float, tol_m: float,
-                         tol_rad: float) -> np.ndarray:  # fmt: skip
-    """The root residual wrench ``M_root (kp dead(e) + kd g de)`` (6,) for the root error ``e``
-    (6,: position m, world; orientation rad, root frame) and its rate ``de`` (m/s, rad/s).
-
-    ``dead`` shrinks each 3-vector block by its tolerance (zero inside it); ``g`` per block ramps
-    from 0 at the tolerance to 1 at twice it, so inside the tolerance the wrench is exactly zero
-    and it grows continuously beyond it."""
-    a = np.zeros(6)
-    for sl, tol in ((slice(0, 3), tol_m), (slice(3, 6), tol_rad)):
-        n = float(np.linalg.norm(e[sl]))
-        if n <= tol:
-            continue
-        g = min(1.0, (n - tol) / tol) if tol > 0 else 1.0
-        a[sl] = kp_per_s2 * e[sl] * (1.0 - tol / n) + kd_per_s * g * de[sl]
-    return M_root @ a if a.any() else a
 
 
 def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config: MpcTrackingConfig | None = None) -> MpcTrackingResult:

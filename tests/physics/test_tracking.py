@@ -51,6 +51,12 @@ def test_floating_body_needs_its_weight(world):
     low = track_motion(model, standing_qpos(hum, model, 20, lift=0.3), 30.0, replace(default_config(), max_residual_force_m_g=0.3))
     assert np.nanmax(low.residual_force_m_g) <= 0.3 + 1e-9
     assert low.root_height_m[-1] < res.root_height_m[-1] - 0.1
+    # a dead-band root feedback leaves the hover to the reference's ghost wrench, within the tolerance
+    db = track_motion(model, standing_qpos(hum, model, 20, lift=0.3), 30.0, replace(default_config(), root_tolerance_m=0.05, root_tolerance_rad=0.2))
+    assert not db.fell and db.summary()["median_residual_force_m_g"] > 0.9
+    assert np.nanmax(np.abs(db.root_height_m - res.root_height_m)) < 0.06
+    with pytest.raises(ConfigError):
+        TrackingControlConfig(root_tolerance_m=-0.01)
 
 
 def test_torque_limits_are_applied_and_reported(world):
