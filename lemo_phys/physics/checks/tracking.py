@@ -20,8 +20,8 @@ import numpy as np
 from lemo_phys.physics.checks.config import CheckConfig
 from lemo_phys.physics.checks.result import CheckOutput, Criterion, Verdict
 
-NOT_JUDGED = ("not judged: on clean motion capture the tracked body still needs a residual root force of the size corrupted "
-              "motion needs (docs/tracking.md), so the numbers are no verdict on the motion")  # fmt: skip
+NOT_JUDGED = ("not judged: on clean motion-capture walks the tracked body still needs a residual root force of the size "
+              "corrupted motion needs, with either controller (docs/tracking.md), so the numbers are no verdict on the motion")  # fmt: skip
 
 
 def evaluate(model: mujoco.MjModel, qpos: np.ndarray, fps: float, cfg: CheckConfig, tracking_config=None) -> CheckOutput:
