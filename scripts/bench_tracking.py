@@ -23,6 +23,8 @@ Choose thresholds on the tuning split(s) (``--split train,val``); report ``--spl
 
 ``--controller mpc`` runs the sampling-based MPC of ``lemo_phys.physics.tracking_mpc`` instead
 (``--config`` then overrides ``MpcTrackingConfig`` fields; ``--kinds`` limits the motions).
+``--only`` picks clips by name, ``--statistic median|mean|p90`` judges another residual statistic
+over the frames, ``--series`` also stores each motion's per-frame joint error and residual force.
 """
 
 from __future__ import annotations
