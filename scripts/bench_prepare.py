@@ -56,9 +56,27 @@ def _keypoint_scores(pred: np.ndarray, gt_uv: np.ndarray, visible: np.ndarray) -
     return err[reported], int((reported & (err < PCK_PX)).sum()), int(visible.sum())
 
 
-def bench_one(src_root: Path, rec: str, scratch: Path, keep_cam2world: bool = False, steps: tuple[str, ...] = ("keypoints", "masks")) -> dict:
+def _config(steps: tuple[str, ...], overrides: list[str]):
+    """PrepareConfig with ``section.field=value`` overrides (e.g. ``detector.max_side_px=640``)."""
+    import dataclasses
+
+    from lemo_phys.prepare.pipeline import PrepareConfig
+
+    config = PrepareConfig(steps=steps)
+    for item in overrides:
+        key, value = item.split("=", 1)
+        section, name = key.split(".", 1)
+        sub = getattr(config, section)
+        current = getattr(sub, name)
+        parsed = value.lower() in ("1", "true", "yes") if isinstance(current, bool) else type(current)(value)
+        config = dataclasses.replace(config, **{section: dataclasses.replace(sub, **{name: parsed})})
+    return config
+
+
+def bench_one(src_root: Path, rec: str, scratch: Path, keep_cam2world: bool = False, steps: tuple[str, ...] = ("keypoints", "masks"),
+              overrides: list[str] | None = None) -> dict:
     from lemo_phys.io.prox import read_cam2world
-    from lemo_phys.prepare.pipeline import PrepareConfig, prepare_recording
+    from lemo_phys.prepare.pipeline import prepare_recording
     from lemo_phys.prepare.registration import pose_error
 
     src_rec = src_root / "recordings" / rec
@@ -70,7 +88,7 @@ def bench_one(src_root: Path, rec: str, scratch: Path, keep_cam2world: bool = Fa
         shutil.copytree(src_root / sub, raw / sub)
     out = scratch / f"out_{rec}"
     scene = src_root / "scenes" / f"{scene_from_recording(rec)}.ply"
-    result = prepare_recording(raw, scene, out, rec, config=PrepareConfig(steps=steps), progress=False)
+    result = prepare_recording(raw, scene, out, rec, config=_config(steps, overrides or []), progress=False)
     with_keypoints = "keypoints" in steps
     if not with_keypoints:  # masks only (chosen without keypoints): the recording opens with its own keypoint files
         shutil.copytree(src_root / "keypoints" / rec, out / "keypoints" / rec)
@@ -156,6 +174,8 @@ def main() -> None:
     ap.add_argument("--json", type=Path)
     ap.add_argument("--keep-cam2world", action="store_true", help="keep the true cam2world (no registration)")
     ap.add_argument("--steps", default="keypoints,masks", help="prepare steps (masks: registration and masks without BlazePose)")
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                    help="override a PrepareConfig setting, e.g. detector.max_side_px=640 or masks.use_segmentation=false")
     ap.add_argument("--astronaut", action="store_true", help="smoke test on skimage.data.astronaut()")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
@@ -165,7 +185,7 @@ def main() -> None:
         for root, rec in _specs(args.recordings):
             try:
                 rows.append(bench_one(root, rec, Path(tmp), keep_cam2world=args.keep_cam2world,
-                                      steps=tuple(s.strip() for s in args.steps.split(",") if s.strip())))
+                                      steps=tuple(s.strip() for s in args.steps.split(",") if s.strip()), overrides=args.set))
             except InputError as exc:  # a registration that does not converge counts as a failure
                 failed.append({"recording": rec, "error": str(exc)})
                 print(json.dumps(failed[-1]), flush=True)
@@ -174,7 +194,7 @@ def main() -> None:
     if failed:
         print(f"\n{len(failed)} of {len(failed) + len(rows)} recordings failed: " + ", ".join(f["recording"] for f in failed))
     if rows:
-        steps = ("registration", "keypoints", "masks", "total")
+        steps = ("registration", "read", "keypoints", "masks", "write", "total")
         print("\n| recording | frames | registration err cm / deg (residual mm) | detected | median 2D err px (synthetic OpenPose) "
               "| PCK@20px (synthetic OpenPose) | mask IoU median (p10) | frames/s " + " / ".join(steps) + " |")
         print("|---|---|---|---|---|---|---|---|")
@@ -184,11 +204,16 @@ def main() -> None:
                   f"({_f(r, 'registration_residual_mm', '.1f')}) | {100 * r['detection_rate']:.0f} % "
                   f"| {r['median_err_px']:.1f} ({r['synthetic_openpose_median_err_px']:.1f}) "
                   f"| {r['pck20']:.2f} ({r['synthetic_openpose_pck20']:.2f}) | {r['mask_iou_median']:.3f} ({r['mask_iou_p10']:.3f}) "
-                  f"| " + " / ".join(f"{f.get(k, 0):.1f}" for k in steps) + " |")
-        med = {k: float(np.nanmedian([r.get(k, np.nan) for r in rows])) for k in (
+                  f"| " + " / ".join("-" if k not in f else f"{f[k]:.1f}" for k in steps) + " |")
+
+        def _median(values: list) -> float:
+            values = [v for v in values if v is not None and np.isfinite(v)]
+            return float(np.median(values)) if values else float("nan")
+
+        med = {k: _median([r.get(k) for r in rows]) for k in (
             "registration_err_cm", "registration_err_deg", "registration_residual_mm", "detection_rate", "median_err_px",
             "synthetic_openpose_median_err_px", "pck20", "synthetic_openpose_pck20", "mask_iou_median", "mask_iou_p10")}
-        med_fps = {k: float(np.median([r["frames_per_s"].get(k, np.nan) for r in rows])) for k in steps}
+        med_fps = {k: _median([r["frames_per_s"].get(k) for r in rows]) for k in steps}
         print(f"| **median of {len(rows)}** | | {med['registration_err_cm']:.2f} / {med['registration_err_deg']:.3f} "
               f"({med['registration_residual_mm']:.1f}) | {100 * med['detection_rate']:.0f} % | {med['median_err_px']:.1f} "
               f"({med['synthetic_openpose_median_err_px']:.1f}) | {med['pck20']:.2f} ({med['synthetic_openpose_pck20']:.2f}) "

@@ -54,6 +54,7 @@ log = logging.getLogger(__name__)
 INTRINSICS_FILE = "intrinsics.json"
 TIMESTAMPS_FILE = "timestamps.txt"
 _COLOR_SUFFIXES = (".jpg", ".jpeg", ".png")
+_REDUCED_FLAGS = {1: cv2.IMREAD_COLOR, 2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}
 
 
 @dataclass(frozen=True)
@@ -95,13 +96,17 @@ class RawCapture:
     def num_frames(self) -> int:
         return len(self.frames)
 
-    def read_color(self, i: int) -> np.ndarray:
-        """``(H, W, 3)`` uint8 RGB, un-mirrored."""
+    def read_color(self, i: int, reduce: int = 1) -> np.ndarray:
+        """``(H, W, 3)`` uint8 RGB, un-mirrored; with ``reduce`` 2, 4 or 8 decoded at that
+        fraction of the size (``ceil(H / reduce)`` rows; JPEG decodes its DCT at the smaller
+        size, about twice as fast at 2 as decoding full size)."""
         path = self.frames[i].color
-        if self.layout == "prox":
+        if reduce not in _REDUCED_FLAGS:
+            raise ValueError(f"reduce must be one of {sorted(_REDUCED_FLAGS)}, got {reduce!r}")
+        if self.layout == "prox" and reduce == 1:
             return decode_color(path, self.calibration.color.size)
-        image = _imread(path, cv2.IMREAD_COLOR, "colour image")
-        _check_size(image, self.calibration.color, path, "colour image")
+        image = _imread(path, _REDUCED_FLAGS[reduce], "colour image")
+        _check_size(image, self.calibration.color, path, "colour image", reduce)
         rgb = image[:, :, ::-1]
         return np.ascontiguousarray(rgb[:, ::-1] if self.mirrored else rgb)
 
@@ -128,11 +133,11 @@ def _imread(path: Path, flags: int, what: str) -> np.ndarray:
     return image
 
 
-def _check_size(image: np.ndarray, cam: CameraIntrinsics, path: Path, what: str) -> None:
-    if image.shape[:2] != (cam.height, cam.width):
-        raise InputFileError(
-            f"{path}: {what} is {image.shape[1]}x{image.shape[0]}, {INTRINSICS_FILE} says {cam.width}x{cam.height}"
-        )
+def _check_size(image: np.ndarray, cam: CameraIntrinsics, path: Path, what: str, reduce: int = 1) -> None:
+    expected = (-(-cam.height // reduce), -(-cam.width // reduce))
+    if image.shape[:2] != expected and not (reduce > 1 and np.abs(np.subtract(image.shape[:2], expected)).max() <= 1):
+        size = f"{image.shape[1]}x{image.shape[0]}" + (f" at 1/{reduce}" if reduce > 1 else "")
+        raise InputFileError(f"{path}: {what} is {size}, {INTRINSICS_FILE} says {cam.width}x{cam.height}")
 
 
 def detect_layout(raw: Path) -> Literal["prox", "plain"]:

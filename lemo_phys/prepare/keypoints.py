@@ -107,12 +107,27 @@ class DetectorConfig:
         min_tracking_confidence: MediaPipe's tracking threshold (0.5); below it the
             detector runs again.
         smooth_landmarks: MediaPipe's temporal landmark filter (True).
+        segmentation: also return BlazePose's person segmentation (a probability per pixel,
+            from the same landmark model; True), which the masks refine their edges with.
+        smooth_segmentation: MediaPipe's temporal filter on the segmentation (False: it costs
+            ~10 ms a frame here and the masks' IoU did not gain from it on the tuning set).
+        roi_fallback: when the whole image gives no person and a region of interest is given
+            (the depth mask's person), run BlazePose once more on a square crop around it
+            (True): the person detector misses people that fill little of the image.
+        roi_scale: the crop's side over the region's longer side (1.6).
+        roi_side_px: the crop is resized to this side before detection (256, the landmark
+            model's input).
     """
 
     max_side_px: int = 960
     min_detection_confidence: float = 0.5
     min_tracking_confidence: float = 0.5
     smooth_landmarks: bool = True
+    segmentation: bool = True
+    smooth_segmentation: bool = False
+    roi_fallback: bool = True
+    roi_scale: float = 1.6
+    roi_side_px: int = 256
 
     def __post_init__(self) -> None:
         if not (isinstance(self.max_side_px, int) and self.max_side_px >= 64):
@@ -120,6 +135,39 @@ class DetectorConfig:
         for name in ("min_detection_confidence", "min_tracking_confidence"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ConfigError(f"{name} must be in [0, 1], got {getattr(self, name)!r}")
+        if not self.roi_scale >= 1.0:
+            raise ConfigError(f"roi_scale must be >= 1, got {self.roi_scale!r}")
+        if not (isinstance(self.roi_side_px, int) and self.roi_side_px >= 64):
+            raise ConfigError(f"roi_side_px must be an integer >= 64, got {self.roi_side_px!r}")
+
+
+def default_config() -> DetectorConfig:
+    """The default :class:`DetectorConfig`."""
+    return DetectorConfig()
+
+
+@dataclass(frozen=True)
+class Detection:
+    """What BlazePose found in one frame.
+
+    Attributes:
+        keypoints: BODY_25 keypoints in full-size image pixels, or None (no person).
+        segmentation: ``(h, w)`` float32 person probability covering the whole image at the
+            detector's working resolution (``w / h`` = the image's aspect), or None (no person
+            or segmentation off).
+        from_roi: the person was found by the crop around the region of interest.
+    """
+
+    keypoints: Keypoints2D | None
+    segmentation: np.ndarray | None = None
+    from_roi: bool = False
+
+
+def input_reduction(full_size: tuple[int, int], max_side_px: int) -> int:
+    """The largest of 1, 2, 4, 8 that a ``(width, height)`` frame can be decoded smaller by
+    and keep its longer side at least ``max_side_px`` (the detector's input size)."""
+    longer = max(full_size)
+    return max(f for f in (1, 2, 4, 8) if f == 1 or longer / f >= max_side_px)
 
 
 def mediapipe_available() -> bool:
@@ -150,21 +198,29 @@ def _import_pose():
 
 
 class BlazePoseDetector:
-    """BlazePose over a frame sequence (video mode); :meth:`detect` gives BODY_25 keypoints.
+    """BlazePose over a frame sequence (video mode); :meth:`detect_frame` gives BODY_25
+    keypoints and the person segmentation.
 
     Use as a context manager or call :meth:`close`.
     """
 
     def __init__(self, config: DetectorConfig = DetectorConfig(), video: bool = True) -> None:
-        mp_pose = _import_pose()
+        self._mp_pose = _import_pose()
         self.config = config
+        self._roi_pose = None
+        self._pose = self._start(static=not video)
+
+    def _start(self, static: bool):
+        c = self.config
         try:
-            self._pose = mp_pose.Pose(
-                static_image_mode=not video,
+            return self._mp_pose.Pose(
+                static_image_mode=static,
                 model_complexity=1,
-                smooth_landmarks=config.smooth_landmarks,
-                min_detection_confidence=config.min_detection_confidence,
-                min_tracking_confidence=config.min_tracking_confidence,
+                smooth_landmarks=c.smooth_landmarks,
+                enable_segmentation=c.segmentation,
+                smooth_segmentation=c.segmentation and c.smooth_segmentation and not static,
+                min_detection_confidence=c.min_detection_confidence,
+                min_tracking_confidence=c.min_tracking_confidence,
             )
         except Exception as exc:  # the graph fails to start: a broken install
             raise MissingDependencyError(f"MediaPipe's pose graph did not start ({exc}); reinstall: {MEDIAPIPE_INSTALL}") from None
@@ -176,22 +232,78 @@ class BlazePoseDetector:
         self.close()
 
     def close(self) -> None:
-        if self._pose is not None:
-            self._pose.close()
-            self._pose = None
+        for name in ("_pose", "_roi_pose"):
+            pose = getattr(self, name)
+            if pose is not None:
+                pose.close()
+                setattr(self, name, None)
 
     def detect(self, rgb: np.ndarray) -> Keypoints2D | None:
         """BODY_25 keypoints of the most prominent person in an RGB uint8 image, or None."""
+        return self.detect_frame(rgb).keypoints
+
+    def detect_frame(
+        self,
+        rgb: np.ndarray,
+        full_size: tuple[int, int] | None = None,
+        roi_box_px: tuple[float, float, float, float] | None = None,
+    ) -> Detection:
+        """Keypoints and segmentation of the most prominent person.
+
+        Args:
+            rgb: RGB uint8 image, possibly a downscaled copy of the frame.
+            full_size: ``(width, height)`` of the full frame the keypoints are given in
+                (default: ``rgb``'s own size).
+            roi_box_px: ``(x0, y0, x1, y1)`` full-frame pixels where the person probably is
+                (e.g. the depth mask's person); used only when the whole image gives nobody
+                and :attr:`DetectorConfig.roi_fallback` is on.
+        """
         height, width = rgb.shape[:2]
+        full_w, full_h = (width, height) if full_size is None else full_size
         scale = min(1.0, self.config.max_side_px / max(width, height))
         small = rgb if scale == 1.0 else cv2.resize(rgb, (round(width * scale), round(height * scale)), interpolation=cv2.INTER_AREA)
         result = self._pose.process(np.ascontiguousarray(small))
+        if result.pose_landmarks is not None:
+            seg = result.segmentation_mask if self.config.segmentation else None
+            return Detection(self._keypoints(result.pose_landmarks.landmark, full_w, full_h, (0.0, 0.0, full_w, full_h)), seg)
+        if roi_box_px is None or not self.config.roi_fallback:
+            return Detection(None)
+        return self._detect_roi(small, (full_w, full_h), roi_box_px)
+
+    def _detect_roi(self, small: np.ndarray, full_size: tuple[int, int], box_px: tuple[float, float, float, float]) -> Detection:
+        c = self.config
+        full_w, full_h = full_size
+        h, w = small.shape[:2]
+        s = w / full_w  # full-frame px -> small px
+        x0, y0, x1, y1 = box_px
+        side = c.roi_scale * max(x1 - x0, y1 - y0, 1.0)
+        cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+        bx0, by0 = cx - side / 2, cy - side / 2  # crop square, full-frame px
+        # the crop from the small image (outside it: black), resized to roi_side_px
+        n = c.roi_side_px
+        k = n / (side * s)  # small px -> crop px
+        A = np.array([[k, 0.0, -bx0 * s * k], [0.0, k, -by0 * s * k]])
+        crop = cv2.warpAffine(small, A, (n, n), flags=cv2.INTER_AREA if k < 1 else cv2.INTER_LINEAR, borderValue=(0, 0, 0))
+        if self._roi_pose is None:
+            self._roi_pose = self._start(static=True)
+        result = self._roi_pose.process(np.ascontiguousarray(crop))
         if result.pose_landmarks is None:
-            return None
-        lm = result.pose_landmarks.landmark
-        xy = np.array([[p.x * width, p.y * height] for p in lm])  # normalised -> full-size pixels
-        vis = np.array([p.visibility for p in lm])
-        body = blazepose_to_body25(xy, vis, width, height)
+            return Detection(None)
+        kps = self._keypoints(result.pose_landmarks.landmark, full_w, full_h, (bx0, by0, side, side))
+        seg = None
+        if c.segmentation and result.segmentation_mask is not None:
+            # back into the small image: dst(x) = crop(A x), A maps small px to crop px
+            seg = cv2.warpAffine(result.segmentation_mask.astype(np.float32), A, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                 borderValue=0.0)
+        return Detection(kps, seg, from_roi=True)
+
+    @staticmethod
+    def _keypoints(landmarks, full_w: int, full_h: int, box: tuple[float, float, float, float]) -> Keypoints2D:
+        """BODY_25 from normalised landmarks of an image covering ``box`` = (x0, y0, w, h) full-frame px."""
+        x0, y0, bw, bh = box
+        xy = np.array([[x0 + p.x * bw, y0 + p.y * bh] for p in landmarks])
+        vis = np.array([p.visibility for p in landmarks])
+        body = blazepose_to_body25(xy, vis, full_w, full_h)
         empty = Keypoints2D.empty()
         return Keypoints2D(body, empty.hands, empty.face)
 
@@ -200,7 +312,10 @@ __all__ = [
     "BLAZEPOSE_NAMES",
     "BODY25_FROM_BLAZEPOSE",
     "BlazePoseDetector",
+    "Detection",
     "DetectorConfig",
+    "default_config",
+    "input_reduction",
     "MEDIAPIPE_INSTALL",
     "blazepose_to_body25",
     "mediapipe_available",

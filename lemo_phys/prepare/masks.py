@@ -14,7 +14,15 @@ The camera is static, so the scan is ray cast once into the depth camera
 4. **one person**: the connected component holding the most confident keypoints (dilated
    keypoints count as "near"); with no keypoints, the largest; components smaller than
    :attr:`MaskConfig.min_component_px` are dropped;
-5. upsampled to full colour resolution (nearest) and written as BodyIndexColor.
+5. **segmentation** (when the detector gives BlazePose's person segmentation): the
+   segmentation's components (probability > :attr:`MaskConfig.segmentation_threshold`, at the
+   work resolution) that overlap the depth person are kept, and the mask is their pixels at
+   full colour resolution (the probability upsampled bilinearly) together with the depth
+   person's. The depth image's 512x424 pixels lose the silhouette's edge (the sensor drops
+   mixed pixels there) and the feet (within the floor's tolerance); the segmentation has the
+   colour image's edges, and the depth decides which person and that it stands in front of
+   the scan. Without a segmentation the depth person alone is the mask;
+6. upsampled to full colour resolution (nearest) and written as BodyIndexColor.
 """
 
 from __future__ import annotations
@@ -48,6 +56,10 @@ class MaskConfig:
         keypoint_radius_px: a keypoint within this distance (colour px) of a component
             counts as inside it (15).
         min_keypoint_confidence: keypoints above this confidence vote (0.3).
+        use_segmentation: refine the mask with the detector's person segmentation when it
+            is given (True).
+        segmentation_threshold: segmentation probability above which a pixel is the
+            person's (0.5).
     """
 
     tolerance_m: float = 0.05
@@ -59,6 +71,8 @@ class MaskConfig:
     min_component_px: int = 1500
     keypoint_radius_px: float = 15.0
     min_keypoint_confidence: float = 0.3
+    use_segmentation: bool = True
+    segmentation_threshold: float = 0.5
 
     def __post_init__(self) -> None:
         if not (self.tolerance_m >= 0 and self.tolerance_per_m >= 0):
@@ -67,6 +81,13 @@ class MaskConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or value < (1 if name == "work_scale" else 0):
                 raise ConfigError(f"{name} must be a non-negative integer (work_scale >= 1), got {value!r}")
+        if not 0.0 < self.segmentation_threshold < 1.0:
+            raise ConfigError(f"segmentation_threshold must be in (0, 1), got {self.segmentation_threshold!r}")
+
+
+def default_config() -> MaskConfig:
+    """The default :class:`MaskConfig`."""
+    return MaskConfig()
 
 
 def scene_depth_image(raycaster: MeshRaycaster, calibration: KinectCalibration, T_world_camera: np.ndarray) -> np.ndarray:
@@ -108,6 +129,7 @@ class PersonMasker:
         cw, ch = calibration.color.size
         self.work_size = (-(-cw // s), -(-ch // s))  # (w, h), ceil
         self.splat_px = max(1, int(np.ceil(calibration.color.fx / calibration.depth.fx / s)))
+        self._labelled: tuple | None = None  # (work image, n, labels, areas) of the last frame labelled
 
     def foreground(self, depth_m: np.ndarray) -> np.ndarray:
         """``(H_d, W_d)`` bool: depth pixels clearly in front of the scan, cleaned."""
@@ -125,44 +147,115 @@ class PersonMasker:
             fg = cv2.morphologyEx(fg, cv2.MORPH_CLOSE, k)
         return fg.astype(bool)
 
-    def mask(self, depth_m: np.ndarray, keypoints: Keypoints2D | None = None) -> np.ndarray:
-        """``(H_c, W_c)`` bool colour-image person mask (all False when no person is found)."""
+    def candidates(self, depth_m: np.ndarray) -> np.ndarray:
+        """``(h, w)`` uint8 foreground at the work resolution (1 = in front of the scan):
+        the cleaned depth foreground moved into the colour camera and splatted."""
         c, cal = self.config, self.calibration
         fg = self.foreground(depth_m)
         v, u = np.nonzero(fg)
-        cw, ch = cal.color.size
-        out = np.zeros((ch, cw), bool)
+        wu, wh = self.work_size
+        work = np.zeros((wh, wu), np.uint8)
         if len(v) == 0:
-            return out
+            return work
         z = np.asarray(depth_m, dtype=np.float64)[v, u]
         p_depth = np.column_stack([self._rays[v, u] * z[:, None], z])
         p_color = transform_points(cal.T_color_depth, p_depth)
         uv = cal.color.project(p_color)
         s = c.work_scale
-        wu, wh = self.work_size
         ij = np.round((uv + 0.5) / s - 0.5)
         ok = np.isfinite(ij).all(axis=1) & (p_color[:, 2] > 0.01)
         ij = ij[ok].astype(np.int64)
         ok = (ij[:, 0] >= 0) & (ij[:, 0] < wu) & (ij[:, 1] >= 0) & (ij[:, 1] < wh)
         ij = ij[ok]
-        work = np.zeros((wh, wu), np.uint8)
         work[ij[:, 1], ij[:, 0]] = 1
         k = _kernel(2 * self.splat_px + 1)
         if k is not None:
             work = cv2.morphologyEx(work, cv2.MORPH_CLOSE, k)
+        return work
+
+    def person_box(self, work: np.ndarray, keypoints: Keypoints2D | None = None) -> tuple[float, float, float, float] | None:
+        """``(x0, y0, x1, y1)`` colour pixels of the depth person in :meth:`candidates`'
+        output (chosen as in :meth:`mask`, e.g. with the previous frame's keypoints), or None."""
         chosen = self._component(work, keypoints)
         if chosen is None:
-            return out
+            return None
+        j, i, bw, bh = cv2.boundingRect(chosen.astype(np.uint8))
+        s = self.config.work_scale
+        return (float(j * s), float(i * s), float((j + bw) * s), float((i + bh) * s))
+
+    def mask(
+        self,
+        depth_m: np.ndarray,
+        keypoints: Keypoints2D | None = None,
+        segmentation: np.ndarray | None = None,
+        work: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """``(H_c, W_c)`` bool colour-image person mask (all False when no person is found).
+
+        Args:
+            depth_m: ``(H_d, W_d)`` depth, metres (0 = no measurement).
+            keypoints: the frame's keypoints (choose the component), or None.
+            segmentation: ``(h, w)`` person probability covering the colour image at any
+                resolution of its aspect (:class:`~lemo_phys.prepare.keypoints.Detection`), or None.
+            work: :meth:`candidates` of ``depth_m`` when already computed.
+        """
+        c, cal = self.config, self.calibration
+        cw, ch = cal.color.size
+        if work is None:
+            work = self.candidates(depth_m)
+        chosen = self._component(work, keypoints) if work.any() else None
+        if chosen is None:
+            return np.zeros((ch, cw), bool)
+        wu, wh = self.work_size
+        s = c.work_scale
+        if segmentation is not None and c.use_segmentation:
+            seg_work = cv2.resize(np.asarray(segmentation, np.float32), (wu, wh), interpolation=cv2.INTER_LINEAR)
+            n, labels = cv2.connectedComponents((seg_work > c.segmentation_threshold).astype(np.uint8), connectivity=8)
+            keep = np.unique(labels[chosen])
+            keep = keep[keep > 0]
+            if len(keep):
+                region = np.isin(labels, keep).astype(np.uint8)
+                region = cv2.dilate(region, np.ones((3, 3), np.uint8))  # the full-resolution edge may lie a work pixel out
+                return self._refine(chosen, region, np.asarray(segmentation, np.float32))
         full = cv2.resize(chosen.astype(np.uint8), (wu * s, wh * s), interpolation=cv2.INTER_NEAREST)
         return full[:ch, :cw].astype(bool)
+
+    def _refine(self, chosen: np.ndarray, region: np.ndarray, segmentation: np.ndarray) -> np.ndarray:
+        """Full-resolution mask: segmentation > threshold inside ``region`` (work px), or ``chosen``.
+
+        The probability is resampled bilinearly to colour pixels inside the region's box only."""
+        c, cal = self.config, self.calibration
+        cw, ch = cal.color.size
+        s = c.work_scale
+        wu, wh = self.work_size
+        out = np.zeros((ch, cw), bool)
+        j, i, bw, bh = cv2.boundingRect((region | chosen).astype(np.uint8))
+        x0, y0 = j * s, i * s
+        x1, y1 = min(cw, (j + bw) * s), min(ch, (i + bh) * s)
+        sh, sw = segmentation.shape
+        sx, sy = sw / cw, sh / ch  # colour px -> segmentation px (pixel centres)
+        M = np.array([[sx, 0.0, (x0 + 0.5) * sx - 0.5], [0.0, sy, (y0 + 0.5) * sy - 0.5]])
+        seg = cv2.warpAffine(segmentation, M, (x1 - x0, y1 - y0), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_REPLICATE)
+        j0, i0, j1, i1 = x0 // s, y0 // s, -(-x1 // s), -(-y1 // s)  # the box in work px (x0, y0 are multiples of s)
+
+        def up(a: np.ndarray) -> np.ndarray:
+            return np.repeat(np.repeat(a[i0:i1, j0:j1], s, axis=0), s, axis=1)[: y1 - y0, : x1 - x0] > 0
+
+        r_box, c_box = up(region), up(chosen)
+        out[y0:y1, x0:x1] = ((seg > c.segmentation_threshold) & r_box) | c_box
+        return out
 
     def _component(self, work: np.ndarray, keypoints: Keypoints2D | None) -> np.ndarray | None:
         c = self.config
         s = c.work_scale
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(work, connectivity=8)
+        if self._labelled is not None and self._labelled[0] is work:  # person_box then mask on one frame
+            _, n, labels, areas = self._labelled
+        else:
+            n, labels = cv2.connectedComponents(work, connectivity=8)  # (WithStats is ~10x slower here)
+            areas = np.bincount(labels.ravel(), minlength=n)[1:] * s * s
+            self._labelled = (work, n, labels, areas)
         if n <= 1:
             return None
-        areas = stats[1:, cv2.CC_STAT_AREA] * s * s
         big = np.flatnonzero(areas >= c.min_component_px) + 1
         if len(big) == 0:
             return None
@@ -171,16 +264,19 @@ class PersonMasker:
             body = keypoints.body
             kp = body[body[:, 2] > c.min_keypoint_confidence, :2]
             if len(kp):
-                r = max(1, int(round(c.keypoint_radius_px / s)))
-                grown = cv2.dilate(labels.astype(np.float32), _kernel(2 * r + 1) if r > 0 else None)
-                ij = np.round((kp + 0.5) / s - 0.5).astype(np.int64)
                 h, w = labels.shape
+                ij = np.round((kp + 0.5) / s - 0.5).astype(np.int64)
                 ij = ij[(ij[:, 0] >= 0) & (ij[:, 0] < w) & (ij[:, 1] >= 0) & (ij[:, 1] < h)]
-                for lab in labels[ij[:, 1], ij[:, 0]]:
-                    votes[lab] += 1
-                # a keypoint just outside every component: the dilated labels catch it
-                for lab in grown[ij[:, 1], ij[:, 0]].astype(np.int64):
-                    votes[lab] += 0.5
+                np.add.at(votes, labels[ij[:, 1], ij[:, 0]], 1.0)
+                # a keypoint just outside a component (within keypoint_radius_px) gives it half a vote
+                r = max(1, int(round(c.keypoint_radius_px / s)))
+                dy, dx = np.mgrid[-r : r + 1, -r : r + 1]
+                disc = dx**2 + dy**2 <= r * r
+                for x, y in ij:
+                    y0, x0 = max(0, y - r), max(0, x - r)
+                    window = labels[y0 : y + r + 1, x0 : x + r + 1]
+                    d = disc[y0 - (y - r) : y0 - (y - r) + window.shape[0], x0 - (x - r) : x0 - (x - r) + window.shape[1]]
+                    votes[np.unique(window[d])] += 0.5
                 votes[0] = 0
         score = [(votes[lab], areas[lab - 1]) for lab in big]
         best = big[max(range(len(big)), key=lambda j: score[j])]
@@ -189,4 +285,4 @@ class PersonMasker:
         return labels == best
 
 
-__all__ = ["MaskConfig", "PersonMasker", "scene_depth_image"]
+__all__ = ["MaskConfig", "PersonMasker", "default_config", "scene_depth_image"]

@@ -46,7 +46,7 @@ from lemo_phys.io.prox import (
     scene_from_recording,
 )
 from lemo_phys.prepare.capture import RawCapture, open_capture
-from lemo_phys.prepare.keypoints import BlazePoseDetector, DetectorConfig
+from lemo_phys.prepare.keypoints import BlazePoseDetector, Detection, DetectorConfig, input_reduction
 from lemo_phys.prepare.masks import MaskConfig, PersonMasker
 from lemo_phys.prepare.registration import Registration, RegistrationConfig, register_depth
 from lemo_phys.utils.atomic import atomic_path, write_json
@@ -210,12 +210,19 @@ def prepare_recording(
         t = time.perf_counter()
         masker = PersonMasker(capture.calibration, T_world_camera, vertices=scene.mesh.vertices, faces=scene.mesh.faces, config=config.masks)
         step_s["masks"] += time.perf_counter() - t
-    n_detected = n_masked = 0
+    n_detected = n_masked = n_from_roi = 0
     n_clipped = 0
+    full_size = capture.calibration.color.size
+    write_color = capture.layout == "plain" and not in_place
+    reduce = input_reduction(full_size, config.detector.max_side_px)
+    kps: Keypoints2D | None = None
     try:
         for i in tqdm(range(capture.num_frames), desc=f"prepare {name}", unit="frame", disable=None if progress else True, leave=False):
             t = time.perf_counter()
-            color = capture.read_color(i)
+            color = capture.read_color(i) if write_color else None
+            small = None
+            if detector is not None:  # decoded at the detector's size (JPEG: about twice as fast)
+                small = capture.read_color(i, reduce=reduce) if color is None else color
             depth_m = capture.read_depth(i)
             step_s["read"] += time.perf_counter() - t
             fname = names[i]
@@ -233,18 +240,27 @@ def prepare_recording(
                         depth_m = np.where(far, 0.0, depth_m).astype(np.float32)
                     writer.write_frame(i, color=color, depth_m=depth_m, seconds=capture.frames[i].seconds)
             step_s["convert"] += time.perf_counter() - t
-            kps: Keypoints2D | None = None
+            work = roi = None
+            if masker is not None:
+                t = time.perf_counter()
+                work = masker.candidates(depth_m)
+                if detector is not None:  # where BlazePose looks again when the whole frame gives nobody
+                    roi = masker.person_box(work, kps)
+                step_s["masks"] += time.perf_counter() - t
+            detection = Detection(None)
             if detector is not None:
                 t = time.perf_counter()
-                kps = detector.detect(color)
+                detection = detector.detect_frame(small, full_size, roi)
+                kps = detection.keypoints
                 step_s["keypoints"] += time.perf_counter() - t
                 n_detected += kps is not None
+                n_from_roi += detection.from_roi
                 t = time.perf_counter()
                 write_keypoints(kp_dir / f"{fname}{KEYPOINTS_SUFFIX}", [] if kps is None else kps)
                 step_s["write"] += time.perf_counter() - t
             if masker is not None:
                 t = time.perf_counter()
-                mask = masker.mask(depth_m, kps)
+                mask = masker.mask(depth_m, kps, detection.segmentation, work=work)
                 step_s["masks"] += time.perf_counter() - t
                 n_masked += bool(mask.any())
                 t = time.perf_counter()
@@ -258,6 +274,8 @@ def prepare_recording(
     n = capture.num_frames
     result = PrepareResult(out, name, rec_dir, n, n_detected if detector else None, n_masked if masker else None, step_s,
                            registration)
+    if n_from_roi:
+        log.info("%s: %d frame(s) found by a second look around the depth mask's person", name, n_from_roi)
     if detector is not None and n_detected < n:
         log.warning("%s: no person detected in %d of %d frames (their keypoint files list no people; fit skips them)", name, n - n_detected, n)
     log.info(
