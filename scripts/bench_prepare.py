@@ -17,7 +17,8 @@ run :func:`lemo_phys.prepare.pipeline.prepare_recording` against the recording's
   (no BlazePose landmark) are left out of both numbers; the same numbers for the
   recording's own synthetic OpenPose noise are given for comparison;
 * mask IoU (median over frames with a visible person) against the recording's masks;
-* frames/s per step (registration: the recording's frame count over its one-off time).
+* frames/s per step (registration: the recording's frame count over its one-off time); with
+  ``--repeat N`` the median over N runs of ``prepare`` on the recording.
 
 Prints one table row per recording and the medians over them. Usage::
 
@@ -29,6 +30,7 @@ Prints one table row per recording and the medians over them. Usage::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import shutil
@@ -58,8 +60,6 @@ def _keypoint_scores(pred: np.ndarray, gt_uv: np.ndarray, visible: np.ndarray) -
 
 def _config(steps: tuple[str, ...], overrides: list[str]):
     """PrepareConfig with ``section.field=value`` overrides (e.g. ``detector.max_side_px=640``)."""
-    import dataclasses
-
     from lemo_phys.prepare.pipeline import PrepareConfig
 
     config = PrepareConfig(steps=steps)
@@ -74,7 +74,7 @@ def _config(steps: tuple[str, ...], overrides: list[str]):
 
 
 def bench_one(src_root: Path, rec: str, scratch: Path, keep_cam2world: bool = False, steps: tuple[str, ...] = ("keypoints", "masks"),
-              overrides: list[str] | None = None) -> dict:
+              overrides: list[str] | None = None, repeat: int = 1) -> dict:
     from lemo_phys.io.prox import read_cam2world
     from lemo_phys.prepare.pipeline import prepare_recording
     from lemo_phys.prepare.registration import pose_error
@@ -88,7 +88,12 @@ def bench_one(src_root: Path, rec: str, scratch: Path, keep_cam2world: bool = Fa
         shutil.copytree(src_root / sub, raw / sub)
     out = scratch / f"out_{rec}"
     scene = src_root / "scenes" / f"{scene_from_recording(rec)}.ply"
-    result = prepare_recording(raw, scene, out, rec, config=_config(steps, overrides or []), progress=False)
+    config = _config(steps, overrides or [])
+    result = prepare_recording(raw, scene, out, rec, config=config, progress=False)
+    runs_fps = [result.frames_per_s()]
+    for _ in range(repeat - 1):  # speed only: the same inputs again, outputs overwritten
+        again = prepare_recording(raw, scene, out, rec, config=dataclasses.replace(config, overwrite=True), progress=False)
+        runs_fps.append(again.frames_per_s())
     with_keypoints = "keypoints" in steps
     if not with_keypoints:  # masks only (chosen without keypoints): the recording opens with its own keypoint files
         shutil.copytree(src_root / "keypoints" / rec, out / "keypoints" / rec)
@@ -112,7 +117,7 @@ def bench_one(src_root: Path, rec: str, scratch: Path, keep_cam2world: bool = Fa
         a = orig.read_mask(int(i))
         b = decode_mask(prep.files[i].mask, orig.calibration.color.size)
         ious.append((a & b).sum() / max(1, (a | b).sum()))
-    fps = result.frames_per_s()
+    fps = {k: float(np.median([r.get(k, np.nan) for r in runs_fps])) for k in runs_fps[0]}  # median over the runs
     reg = {}
     if result.registration is not None:
         t_m, r_deg = pose_error(read_cam2world(out / "cam2world" / f"{scene_from_recording(rec)}.json"), orig.T_world_camera)
@@ -132,6 +137,7 @@ def bench_one(src_root: Path, rec: str, scratch: Path, keep_cam2world: bool = Fa
         "mask_iou_median": float(np.median(ious)) if ious else float("nan"),
         "mask_iou_p10": float(np.percentile(ious, 10)) if ious else float("nan"),
         "frames_per_s": {k: round(v, 1) for k, v in fps.items()},
+        "runs": repeat,
     }
 
 
@@ -176,6 +182,7 @@ def main() -> None:
     ap.add_argument("--steps", default="keypoints,masks", help="prepare steps (masks: registration and masks without BlazePose)")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                     help="override a PrepareConfig setting, e.g. detector.max_side_px=640 or masks.use_segmentation=false")
+    ap.add_argument("--repeat", type=int, default=1, help="run prepare this many times per recording; frames/s = the median")
     ap.add_argument("--astronaut", action="store_true", help="smoke test on skimage.data.astronaut()")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
@@ -185,7 +192,7 @@ def main() -> None:
         for root, rec in _specs(args.recordings):
             try:
                 rows.append(bench_one(root, rec, Path(tmp), keep_cam2world=args.keep_cam2world,
-                                      steps=tuple(s.strip() for s in args.steps.split(",") if s.strip()), overrides=args.set))
+                                      steps=tuple(s.strip() for s in args.steps.split(",") if s.strip()), overrides=args.set, repeat=args.repeat))
             except InputError as exc:  # a registration that does not converge counts as a failure
                 failed.append({"recording": rec, "error": str(exc)})
                 print(json.dumps(failed[-1]), flush=True)

@@ -10,8 +10,14 @@ Steps (each timed, :class:`PrepareResult`):
    quality 95, depth as PROX's 1/8 mm PNG, frame names carrying the capture times); a PROX
    capture written to another root has its Color/Depth files copied unchanged;
    calibration, ``cam2world`` and ``scenes/<Scene>.ply`` (+ sidecar) are written;
-3. ``keypoints``: BlazePose -> BODY_25 OpenPose JSON (:mod:`lemo_phys.prepare.keypoints`);
-4. ``masks``: person masks from depth against the scan (:mod:`lemo_phys.prepare.masks`).
+3. ``keypoints``: BlazePose -> BODY_25 OpenPose JSON and BlazePose's person segmentation
+   (:mod:`lemo_phys.prepare.keypoints`), on the colour frame decoded at the detector's size; a
+   frame in which BlazePose finds nobody is looked at again in a crop around the depth mask's
+   person (chosen with the previous frame's keypoints);
+4. ``masks``: person masks from depth against the scan, their edges from the segmentation
+   (:mod:`lemo_phys.prepare.masks`).
+
+Keypoint files and masks are written (atomically, in frame order) by a background thread.
 
 ``cam2world`` comes from ``--cam2world FILE``, else the PROX capture's own file, else the
 registration; a registration that does not converge raises
@@ -25,6 +31,8 @@ import logging
 import os
 import shutil
 import time
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -129,6 +137,31 @@ def _write_mask(path: Path, mask: np.ndarray) -> None:
             raise OSError(f"{path}: cv2.imwrite failed")
 
 
+class _BackgroundWriter:
+    """Writes the per-frame outputs in one background thread, in order (encoding and fsync
+    overlap the next frame's detection); at most ``max_pending`` writes wait. Errors surface
+    on :meth:`submit` or :meth:`drain`."""
+
+    def __init__(self, max_pending: int = 8) -> None:
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="prepare-write")
+        self._pending: deque[Future] = deque()
+        self._max_pending = max_pending
+
+    def submit(self, fn, *args) -> None:
+        self._pending.append(self._pool.submit(fn, *args))
+        while len(self._pending) > self._max_pending:
+            self._pending.popleft().result()
+
+    def drain(self) -> None:
+        while self._pending:
+            self._pending.popleft().result()
+
+    def close(self) -> None:
+        for future in self._pending:
+            future.cancel()
+        self._pool.shutdown(wait=True)
+
+
 def _same_path(a: Path, b: Path) -> bool:
     try:
         return os.path.samefile(a, b)
@@ -216,6 +249,7 @@ def prepare_recording(
     write_color = capture.layout == "plain" and not in_place
     reduce = input_reduction(full_size, config.detector.max_side_px)
     kps: Keypoints2D | None = None
+    writer_thread = _BackgroundWriter()
     try:
         for i in tqdm(range(capture.num_frames), desc=f"prepare {name}", unit="frame", disable=None if progress else True, leave=False):
             t = time.perf_counter()
@@ -256,7 +290,7 @@ def prepare_recording(
                 n_detected += kps is not None
                 n_from_roi += detection.from_roi
                 t = time.perf_counter()
-                write_keypoints(kp_dir / f"{fname}{KEYPOINTS_SUFFIX}", [] if kps is None else kps)
+                writer_thread.submit(write_keypoints, kp_dir / f"{fname}{KEYPOINTS_SUFFIX}", [] if kps is None else kps)
                 step_s["write"] += time.perf_counter() - t
             if masker is not None:
                 t = time.perf_counter()
@@ -264,9 +298,13 @@ def prepare_recording(
                 step_s["masks"] += time.perf_counter() - t
                 n_masked += bool(mask.any())
                 t = time.perf_counter()
-                _write_mask(rec_dir / MASK_DIR / f"{fname}.png", mask)
+                writer_thread.submit(_write_mask, rec_dir / MASK_DIR / f"{fname}.png", mask)
                 step_s["write"] += time.perf_counter() - t
+        t = time.perf_counter()
+        writer_thread.drain()
+        step_s["write"] += time.perf_counter() - t
     finally:
+        writer_thread.close()
         if detector is not None:
             detector.close()
     if n_clipped:

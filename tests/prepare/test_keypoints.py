@@ -53,3 +53,79 @@ def test_detector_on_a_real_photograph():
     # her right shoulder is on the image's left
     assert kps.body[idx["RShoulder"], 0] < kps.body[idx["LShoulder"], 0]
     assert 150 < kps.body[idx["Nose"], 0] < 300 and 50 < kps.body[idx["Nose"], 1] < 200
+
+
+def test_input_reduction():
+    from lemo_phys.prepare.keypoints import input_reduction
+
+    assert input_reduction((1920, 1080), 960) == 2
+    assert input_reduction((1920, 1080), 961) == 1
+    assert input_reduction((3840, 2160), 960) == 4
+    assert input_reduction((640, 480), 960) == 1
+    assert input_reduction((20000, 10000), 960) == 8
+
+
+def test_detector_config_checked():
+    from lemo_phys.errors import ConfigError
+    from lemo_phys.prepare.keypoints import DetectorConfig
+
+    with pytest.raises(ConfigError):
+        DetectorConfig(roi_scale=0.5)
+    with pytest.raises(ConfigError):
+        DetectorConfig(roi_side_px=10)
+
+
+class _FakePose:
+    """Stands in for MediaPipe's Pose: "detects" the white square only when it fills at least
+    2 % of the image (BlazePose's person detector misses small people), all 33 landmarks at its
+    centre, the segmentation = the white pixels."""
+
+    def __init__(self, static_image_mode, **kwargs):
+        self.static = static_image_mode
+        self.calls = 0
+
+    def process(self, image):
+        from types import SimpleNamespace
+
+        self.calls += 1
+        white = image[:, :, 0] > 127
+        if white.mean() < 0.02:
+            return SimpleNamespace(pose_landmarks=None, segmentation_mask=None)
+        v, u = np.nonzero(white)
+        h, w = white.shape
+        x, y = (u.mean() + 0.5) / w, (v.mean() + 0.5) / h
+        lm = [SimpleNamespace(x=x, y=y, visibility=0.9) for _ in range(33)]
+        return SimpleNamespace(pose_landmarks=SimpleNamespace(landmark=lm), segmentation_mask=white.astype(np.float32))
+
+    def close(self):
+        pass
+
+
+def _fake_detector(config):
+    from types import SimpleNamespace
+
+    from lemo_phys.prepare.keypoints import BlazePoseDetector
+
+    det = BlazePoseDetector.__new__(BlazePoseDetector)  # no MediaPipe: the graph is the fake above
+    det._mp_pose, det.config, det._roi_pose = SimpleNamespace(Pose=_FakePose), config, None
+    det._pose = det._start(static=False)
+    return det
+
+
+def test_roi_fallback_finds_a_small_person():
+    from lemo_phys.prepare.keypoints import DetectorConfig
+
+    full = (1920, 1080)
+    small = np.zeros((540, 960, 3), np.uint8)  # decoded at half size
+    small[200:240, 700:720] = 255  # full-frame x 1400..1440, y 400..480: 0.15 % of the image
+    det = _fake_detector(DetectorConfig())
+    assert det.detect_frame(small, full).keypoints is None  # no region: nobody
+    found = det.detect_frame(small, full, roi_box_px=(1390.0, 390.0, 1450.0, 490.0))
+    assert found.from_roi and found.keypoints is not None
+    np.testing.assert_allclose(found.keypoints.body[1, :2], [1420, 440], atol=3)  # Neck, full-frame px
+    seg = found.segmentation
+    assert seg.shape == (540, 960)
+    inside = seg[205:235, 703:717]
+    assert inside.min() > 0.9 and seg[seg > 0.5].size < 1.3 * 40 * 20
+    off = _fake_detector(DetectorConfig(roi_fallback=False))
+    assert off.detect_frame(small, full, roi_box_px=(1390.0, 390.0, 1450.0, 490.0)).keypoints is None

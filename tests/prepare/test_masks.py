@@ -1,3 +1,4 @@
+import cv2
 import numpy as np
 import pytest
 
@@ -45,3 +46,42 @@ def test_config_checked():
         MaskConfig(tolerance_m=-1)
     with pytest.raises(ConfigError):
         MaskConfig(work_scale=0)
+
+
+def _masker():
+    scene, cal, T, depth, gt = setup()
+    return PersonMasker(cal, T, vertices=scene.mesh.vertices, faces=scene.mesh.faces), depth, gt
+
+
+def test_segmentation_sharpens_the_depth_mask():
+    masker, depth, gt = _masker()
+    depth_only = _iou(masker.mask(depth), gt)
+    # a segmentation at half resolution holding the true silhouette, plus a blob away from the person
+    h, w = gt.shape
+    seg = cv2.resize(gt.astype(np.float32), (w // 2, h // 2), interpolation=cv2.INTER_AREA)
+    seg[5:15, 5:15] = 1.0
+    refined = masker.mask(depth, segmentation=seg)
+    assert _iou(refined, gt) > max(0.95, depth_only + 0.05)
+    assert not refined[:20, :20].any()  # the blob touches no depth foreground: dropped
+    # the same with the work image computed beforehand
+    np.testing.assert_array_equal(masker.mask(depth, segmentation=seg, work=masker.candidates(depth)), refined)
+    # switched off: the depth mask
+    scene, cal, T, _, _ = setup()
+    off = PersonMasker(cal, T, vertices=scene.mesh.vertices, faces=scene.mesh.faces, config=MaskConfig(use_segmentation=False))
+    np.testing.assert_array_equal(off.mask(depth, segmentation=seg), masker.mask(depth))
+
+
+def test_segmentation_without_depth_person_gives_no_mask():
+    masker, depth, gt = _masker()
+    scan = np.where(np.isfinite(masker.scene_z), masker.scene_z, 0.0).astype(np.float32)
+    assert not masker.mask(scan, segmentation=gt.astype(np.float32)).any()
+
+
+def test_person_box_holds_the_person():
+    masker, depth, gt = _masker()
+    box = masker.person_box(masker.candidates(depth))
+    v, u = np.nonzero(gt)
+    x0, y0, x1, y1 = box
+    assert x0 <= u.min() + 4 and y0 <= v.min() + 4 and x1 >= u.max() - 4 and y1 >= v.max() - 4
+    assert (x1 - x0) < 1.3 * (np.ptp(u) + 1) and (y1 - y0) < 1.3 * (np.ptp(v) + 1)
+    assert masker.person_box(np.zeros_like(masker.candidates(depth))) is None
