@@ -161,6 +161,32 @@ def parse_frame_name(name: str) -> tuple[int, float]:
     return index, total_msec / 1000.0
 
 
+#: the rate PROX recordings are taken at (Kinect v2), frames per second
+PROX_FPS = 30.0
+#: nominal rates a rate measured from frame names snaps to when within ``_SNAP_TOLERANCE``
+NOMINAL_FPS: tuple[float, ...] = (10.0, 15.0, 24.0, 25.0, 30.0, 50.0, 60.0, 90.0, 100.0, 120.0)
+_SNAP_TOLERANCE = 0.02
+
+
+def rate_from_frame_names(names: Sequence[str]) -> float | None:
+    """Frame rate, frames per second, that the names' frame numbers and capture times imply:
+    ``(last number - first) / (last time - first)``, so dropped frames do not bias it. A rate
+    within 2 % of a nominal one (:data:`NOMINAL_FPS`, e.g. 29.97 or Kinect's jittered 30) is that
+    nominal rate; otherwise it is rounded to 0.01. None for fewer than 3 frames or times that do
+    not increase."""
+    if len(names) < 3:
+        return None
+    parsed = [parse_frame_name(n) for n in names]
+    (n0, t0), (n1, t1) = parsed[0], parsed[-1]
+    if t1 <= t0 or n1 <= n0:
+        return None
+    rate = (n1 - n0) / (t1 - t0)
+    for nominal in NOMINAL_FPS:
+        if abs(rate / nominal - 1.0) <= _SNAP_TOLERANCE:
+            return nominal
+    return round(rate, 2)
+
+
 def scene_from_recording(rec: str) -> str:
     """Scene of a recording name ``<Scene>_<subject>_<seq>``: the part before the first ``_``."""
     scene, sep, rest = rec.partition("_")
@@ -423,7 +449,7 @@ class ProxRecording:
         root: str | os.PathLike[str],
         rec: str,
         *,
-        fps: float = 30.0,
+        fps: float | None = None,
         scene_name: str | None = None,
         person: Literal["largest"] | int = "largest",
         check_images: bool = False,
@@ -442,7 +468,10 @@ class ProxRecording:
         Args:
             root: dataset folder holding ``recordings``, ``keypoints``, ``calibration``, ...
             rec: recording name ``<Scene>_<subject>_<seq>``.
-            fps: nominal frame rate (PROX: 30); the per-frame times are :attr:`timestamps`.
+            fps: frame rate; None (default) takes it from the frame names' numbers and times
+                (:func:`rate_from_frame_names`: 30 for PROX, the capture's rate for a recording
+                `lemo-phys prepare` wrote), or 30 when they do not say. The per-frame times are
+                :attr:`timestamps`.
             scene_name: override for recording names that do not follow the pattern.
             person: which OpenPose person to use per frame (``"largest"`` or an index).
             check_images: decode every image now to flag corrupt frames (slow on long
@@ -455,7 +484,7 @@ class ProxRecording:
         if not rec_dir.is_dir():
             raise InputFileError(f"{rec_dir}: recording folder not found{_available(root / 'recordings')}")
         scene = scene_name if scene_name is not None else scene_from_recording(rec)
-        if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
+        if fps is not None and not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
             raise OptionError(f"fps must be a positive number, got {fps!r}")
         if person != "largest" and (isinstance(person, bool) or not isinstance(person, int)):
             raise OptionError(f"person must be 'largest' or an integer index, got {person!r}")
@@ -484,6 +513,11 @@ class ProxRecording:
         if not names:
             raise InputFileError(f"{rec_dir}: no frames found in {COLOR_DIR}, {DEPTH_DIR} or {keypoint_dir}")
         files = [FrameFiles(colors.get(n), depths.get(n), masks.get(n), keyps.get(n)) for n in names]
+        if fps is None:
+            measured = rate_from_frame_names(names)
+            fps = PROX_FPS if measured is None else measured
+            if fps != PROX_FPS:
+                log.info("%s: %g frames/s, from the frame names' times", rec_dir, fps)
 
         recording = cls(
             root=root, rec=rec, scene_name=scene, calibration=calibration, T_world_camera=T_world_camera,

@@ -612,3 +612,36 @@ def test_scene_mesh_and_sdf(tmp_path: Path) -> None:
     assert meta == {"min": [-1.0, -1.0, -1.0], "max": [1.0, 1.0, 2.0], "dim": 4}
     assert np.load(tmp_path / "sdf" / f"{SCENE}_sdf.npy").shape == (4, 4, 4)
     assert not list(tmp_path.rglob(".tmp-*"))  # atomic writes leave no temporaries
+
+
+# ---- frame rate from the frame names --------------------------------------------------------
+
+
+def test_rate_from_frame_names_known_answers():
+    from lemo_phys.io.prox import format_frame_name, rate_from_frame_names
+
+    assert rate_from_frame_names([frame_name(i, 30.0) for i in range(1, 80)]) == 30.0
+    assert rate_from_frame_names([frame_name(i, 15.0) for i in range(1, 40)]) == 15.0
+    assert rate_from_frame_names([frame_name(i, 12.5) for i in range(1, 40)]) == 12.5  # no nominal rate near
+    # Kinect-style jittered times (ms precision, +-4 ms) and a dropped frame: still 30
+    rng = np.random.default_rng(0)
+    idx = [i for i in range(1, 120) if i != 50]
+    jittered = [format_frame_name(i, max(0.0, i / 30.0 + rng.uniform(-0.004, 0.004))) for i in idx]
+    assert rate_from_frame_names(jittered) == 30.0
+    assert rate_from_frame_names([frame_name(i, 29.97) for i in range(1, 300)]) == 30.0  # snaps (2 %)
+    assert rate_from_frame_names([frame_name(1), frame_name(2)]) is None  # too few
+    assert rate_from_frame_names([format_frame_name(i, 1.0) for i in (1, 2, 3)]) is None  # times do not increase
+
+
+def test_open_takes_the_rate_from_the_names(tmp_path):
+    calib = _small_calibration()
+    writer = ProxWriter(tmp_path, REC, calib, _camera_pose(), SCENE, fps=15.0)
+    w, h = calib.color.size
+    for i in range(6):
+        mask = np.zeros((h, w), dtype=bool)
+        mask[20:80, 60:120] = True
+        writer.write_frame(i, _asymmetric_color(calib, 10 * i), np.full((calib.depth.height, calib.depth.width), 1.5), mask, _person_keypoints(i))
+    assert ProxRecording.open(tmp_path, REC).fps == 15.0
+    assert ProxRecording.open(tmp_path, REC, fps=30.0).fps == 30.0  # an explicit rate wins
+    with pytest.raises(InputError):
+        ProxRecording.open(tmp_path, REC, fps=-1.0)
