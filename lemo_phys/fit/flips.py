@@ -16,7 +16,9 @@ truth:
    (idling) the sign most frames face along wins. Frames facing more than ``suspect_deg`` from
    that direction are the suspects.
 3. **Re-fit:** each run of suspect frames is fitted again with the last ``weight_stages`` of
-   Stage 1's weight schedule (``iterations`` L-BFGS iterations each, visibility refreshed first),
+   Stage 1's weight schedule (``iterations`` L-BFGS iterations each, visibility refreshed first;
+   Stage 1's frames are independent once the shape is fixed, so all suspects are re-fitted
+   together, ``batch_frames`` at a time),
    starting from the root orientation and body pose of the nearest kept frame (its own
    translation, the shared shape fixed). A frame takes the re-fit when the re-fit faces the kept
    way and its Stage-1 energy (the last schedule weights) is at most ``1 + energy_tolerance``
@@ -61,7 +63,8 @@ class FlipConfig:
             ``1 + energy_tolerance`` times the flipped one's (default 0.25: temporal coherence
             wins near-ties, the data win clear cases).
         max_run_frames: runs of suspects longer than this are left alone (default 60 frames: a
-            long stretch is more likely a real turn the parity misread than a flip).
+            long stretch is more likely a real turn the reference misread than a flip).
+        batch_frames: suspects re-fitted together at most (default 32; bounds memory).
     """
 
     enabled: bool = True
@@ -72,12 +75,13 @@ class FlipConfig:
     weight_stages: int = 1
     energy_tolerance: float = 0.25
     max_run_frames: int = 60
+    batch_frames: int = 32
 
     def __post_init__(self) -> None:
         if not 30.0 <= self.suspect_deg < 180.0:
             raise ValueError(f"FlipConfig.suspect_deg must be in [30, 180), got {self.suspect_deg}")
-        if min(self.iterations, self.max_run_frames, self.half_window_frames, self.weight_stages) < 1:
-            raise ValueError("FlipConfig.iterations, weight_stages, max_run_frames and half_window_frames must be >= 1")
+        if min(self.iterations, self.max_run_frames, self.half_window_frames, self.weight_stages, self.batch_frames) < 1:
+            raise ValueError("FlipConfig.iterations, weight_stages, max_run_frames, half_window_frames and batch_frames must be >= 1")
         if self.energy_tolerance < 0 or self.walking_speed_m_per_s < 0:
             raise ValueError("FlipConfig.energy_tolerance and walking_speed_m_per_s must be >= 0")
 
@@ -201,19 +205,25 @@ def repair_flips(
     kept_fwd = facing_direction(joints)
     out = BodyParams(params.global_orient.clone(), params.transl.clone(), params.body_pose.clone(), params.betas.clone())
     good = np.flatnonzero(~suspects)
+    todo: list[int] = []
     for a, b in _runs(suspects):
-        frames = list(range(a, b))
         if b - a > cfg.max_run_frames or len(good) == 0:
             report.skipped_runs.append((a, b))
-            report.kept.extend(frames)
-            continue
-        nearest = good[np.abs(np.arange(a, b)[:, None] - good[None]).argmin(axis=1)]
-        sub = FitProblem(problem.model, problem.obs.slice(a, b), problem.scene, problem.priors)
-        flipped = params.slice(a, b).detach()
+            report.kept.extend(range(a, b))
+        else:
+            todo.extend(range(a, b))
+    # the frames of Stage 1 are independent (the shape is fixed here), so the suspects are
+    # re-fitted together, in batches of at most batch_frames
+    for s0 in range(0, len(todo), cfg.batch_frames):
+        frames = np.asarray(todo[s0 : s0 + cfg.batch_frames])
+        nearest = good[np.abs(frames[:, None] - good[None]).argmin(axis=1)]
+        sub = FitProblem(problem.model, problem.obs.take(frames), problem.scene, problem.priors)
+        sel = torch.as_tensor(frames)
+        flipped = BodyParams(params.global_orient[sel], params.transl[sel], params.body_pose[sel], params.betas).detach()
         e_flipped = _per_frame_energy(sub, flipped, schedule[-1])
-        go = params.global_orient[nearest].clone()
-        tr = params.transl[a:b].clone()
-        bp = params.body_pose[nearest].clone()
+        go = params.global_orient[torch.as_tensor(nearest)].detach().clone()
+        tr = params.transl[sel].detach().clone()
+        bp = params.body_pose[torch.as_tensor(nearest)].detach().clone()
         be = params.betas.detach()
 
         def current() -> BodyParams:
@@ -221,14 +231,14 @@ def repair_flips(
 
         for k, w in enumerate(schedule[-cfg.weight_stages:]):
             sub.refresh_visibility(current().detach())
-            minimise([go, tr, bp], lambda w=w: sub.energy(current(), w), cfg.iterations, f"{problem.obs.name} flip re-fit {a}-{b}.{k}")
+            minimise([go, tr, bp], lambda w=w: sub.energy(current(), w), cfg.iterations, f"{problem.obs.name} flip re-fit {k}")
         refit = current().detach()
         e_refit = _per_frame_energy(sub, refit, schedule[-1])
         refit_fwd = facing_direction(_joints(sub, refit))
         # the re-fit must face like the kept neighbour (within 90°)
         agrees = (refit_fwd * kept_fwd[nearest]).sum(axis=1) > 0
         take = agrees & (e_refit <= (1.0 + cfg.energy_tolerance) * e_flipped)
-        for i, t in enumerate(frames):
+        for i, t in enumerate(frames.tolist()):
             if take[i]:
                 out.global_orient[t] = refit.global_orient[i]
                 out.transl[t] = refit.transl[i]
@@ -236,8 +246,11 @@ def repair_flips(
                 report.repaired.append(t)
             else:
                 report.kept.append(t)
-        log.info("%s: flip re-fit of frames %d-%d: %d of %d taken (energy re-fit/flipped median %.2f)",
-                 problem.obs.name, a, b - 1, int(take.sum()), b - a, float(np.median(e_refit / np.maximum(e_flipped, 1e-12))))
+        log.info("%s: flip re-fit of %d frames (%s): %d taken (energy re-fit/flipped median %.2f)", problem.obs.name, len(frames),
+                 ", ".join(map(str, frames[:8].tolist())) + (" ..." if len(frames) > 8 else ""), int(take.sum()),
+                 float(np.median(e_refit / np.maximum(e_flipped, 1e-12))))
+    report.repaired.sort()
+    report.kept.sort()
     return out, report
 
 

@@ -17,6 +17,8 @@ z forward, metres) to the scene's world frame (z up, metres).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import hashlib
 import logging
 from dataclasses import dataclass
@@ -293,6 +295,26 @@ class Observations:
             digests = [_frame_digest(none if m is None else np.asarray(m[k]), none if d is None else np.asarray(d[k])) for k in range(self.num_frames)]
         shape = lambda a: () if a is None else tuple(a.shape[1:])  # noqa: E731
         return images_digest(digests, shape(m), shape(d))
+
+    def take(self, frames: Sequence[int]) -> "Observations":
+        """The frames ``frames`` (0-based, any order) as a new recording of ``len(frames)``
+        frames; streamed images of those frames are read into arrays."""
+        idx = np.asarray(frames, dtype=np.int64)
+        if idx.ndim != 1 or (len(idx) and (idx.min() < 0 or idx.max() >= self.num_frames)):
+            raise ValueError(f"take: frames must be 0..{self.num_frames - 1}, got {idx.tolist()[:5]}...")
+
+        def part(images):
+            if images is None:
+                return None
+            if isinstance(images, FrameImages):
+                return np.stack([images[int(i)] for i in idx]) if len(idx) else np.zeros((0, *images.shape[1:]), images.dtype)
+            return images[idx]
+
+        return Observations(
+            self.name, self.rec_dir, self.fps, self.keypoints[idx], self.points[idx], self.points_valid[idx],
+            part(self.masks), part(self.depth),
+            self.calibration, self.T_world_camera, self.valid[idx], tuple(self.frame_names[i] for i in idx), self.mask_downsample,
+        )  # fmt: skip
 
     def slice(self, start: int, stop: int) -> "Observations":
         """Frames ``start:stop`` (streamed images stay streamed: nothing is read)."""

@@ -126,3 +126,20 @@ def test_fit_with_streamed_observations_is_bit_identical(tiny_rec, tmp_path, ann
             assert a.files == b.files
             for k in a.files:
                 np.testing.assert_array_equal(a[k], b[k], err_msg=f"stage {s} {k}")
+
+
+def test_take_gathers_frames_in_any_order(tiny_rec):
+    """Observations.take: the chosen frames of every per-frame field, streamed images read."""
+    import numpy as np
+
+    from lemo_phys.fit.observations import load_observations
+
+    obs = load_observations(tiny_rec)
+    sub = obs.take([5, 2, 9])
+    assert sub.num_frames == 3 and sub.frame_names == (obs.frame_names[5], obs.frame_names[2], obs.frame_names[9])
+    assert np.array_equal(sub.keypoints, obs.keypoints[[5, 2, 9]])
+    assert np.array_equal(sub.points_valid, obs.points_valid[[5, 2, 9]])
+    assert np.array_equal(np.asarray(sub.depth[1]), np.asarray(obs.depth[2]))
+    assert np.array_equal(np.asarray(sub.masks[0]), np.asarray(obs.masks[5]))
+    with pytest.raises(ValueError, match="take"):
+        obs.take([obs.num_frames])
