@@ -117,6 +117,9 @@ class DetectorConfig:
         roi_scale: the crop's side over the region's longer side (1.6).
         roi_side_px: the crop is resized to this side before detection (256, the landmark
             model's input).
+        roi_retry_frames: after a frame found by the crop, the next frames go to the crop
+            first, and the whole frame is tried again only every this many frames (5), or when
+            the crop finds nobody: a person hard to detect stays so for a while.
     """
 
     max_side_px: int = 960
@@ -128,6 +131,7 @@ class DetectorConfig:
     roi_fallback: bool = True
     roi_scale: float = 1.6
     roi_side_px: int = 256
+    roi_retry_frames: int = 5
 
     def __post_init__(self) -> None:
         if not (isinstance(self.max_side_px, int) and self.max_side_px >= 64):
@@ -139,6 +143,8 @@ class DetectorConfig:
             raise ConfigError(f"roi_scale must be >= 1, got {self.roi_scale!r}")
         if not (isinstance(self.roi_side_px, int) and self.roi_side_px >= 64):
             raise ConfigError(f"roi_side_px must be an integer >= 64, got {self.roi_side_px!r}")
+        if not (isinstance(self.roi_retry_frames, int) and self.roi_retry_frames >= 1):
+            raise ConfigError(f"roi_retry_frames must be an integer >= 1, got {self.roi_retry_frames!r}")
 
 
 def default_config() -> DetectorConfig:
@@ -208,6 +214,7 @@ class BlazePoseDetector:
         self._mp_pose = _import_pose()
         self.config = config
         self._roi_pose = None
+        self._roi_streak = 0  # consecutive frames found by the crop
         self._pose = self._start(static=not video)
 
     def _start(self, static: bool):
@@ -262,13 +269,23 @@ class BlazePoseDetector:
         full_w, full_h = (width, height) if full_size is None else full_size
         scale = min(1.0, self.config.max_side_px / max(width, height))
         small = rgb if scale == 1.0 else cv2.resize(rgb, (round(width * scale), round(height * scale)), interpolation=cv2.INTER_AREA)
+        use_roi = roi_box_px is not None and self.config.roi_fallback
+        if use_roi and self._roi_streak > 0 and self._roi_streak % self.config.roi_retry_frames != 0:
+            found = self._detect_roi(small, (full_w, full_h), roi_box_px)
+            if found.keypoints is not None:
+                self._roi_streak += 1
+                return found
         result = self._pose.process(np.ascontiguousarray(small))
         if result.pose_landmarks is not None:
+            self._roi_streak = 0
             seg = result.segmentation_mask if self.config.segmentation else None
             return Detection(self._keypoints(result.pose_landmarks.landmark, full_w, full_h, (0.0, 0.0, full_w, full_h)), seg)
-        if roi_box_px is None or not self.config.roi_fallback:
+        if not use_roi:
+            self._roi_streak = 0
             return Detection(None)
-        return self._detect_roi(small, (full_w, full_h), roi_box_px)
+        found = self._detect_roi(small, (full_w, full_h), roi_box_px)
+        self._roi_streak = self._roi_streak + 1 if found.keypoints is not None else 0
+        return found
 
     def _detect_roi(self, small: np.ndarray, full_size: tuple[int, int], box_px: tuple[float, float, float, float]) -> Detection:
         c = self.config

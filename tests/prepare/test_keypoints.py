@@ -127,5 +127,17 @@ def test_roi_fallback_finds_a_small_person():
     assert seg.shape == (540, 960)
     inside = seg[205:235, 703:717]
     assert inside.min() > 0.9 and seg[seg > 0.5].size < 1.3 * 40 * 20
+    # the next frames go to the crop first; the whole frame again every roi_retry_frames
+    box = (1390.0, 390.0, 1450.0, 490.0)
+    whole_calls = det._pose.calls
+    for _ in range(4):  # streak 1..4: the crop only
+        assert det.detect_frame(small, full, roi_box_px=box).from_roi
+    assert det._pose.calls == whole_calls
+    assert det.detect_frame(small, full, roi_box_px=box).from_roi  # streak 5: the whole frame is tried first
+    assert det._pose.calls == whole_calls + 1
+    big = np.zeros_like(small)
+    big[100:400, 300:600] = 255  # now large: the whole frame finds it on its next try
+    found = [det.detect_frame(big, full, roi_box_px=(600.0, 200.0, 1200.0, 800.0)).from_roi for _ in range(5)]
+    assert found[-1] is False and sum(found) <= 4
     off = _fake_detector(DetectorConfig(roi_fallback=False))
     assert off.detect_frame(small, full, roi_box_px=(1390.0, 390.0, 1450.0, 490.0)).keypoints is None
