@@ -10,7 +10,7 @@ synthetic PROX-layout RGB-D recording is rendered from it into the cache
 
 The recording is fitted twice: from its own keypoints, masks and cam2world (``fit/``), and
 from what ``lemo-phys prepare`` makes of its colour and depth frames alone (a copy without
-keypoints, masks and cam2world: BlazePose keypoints, depth masks, camera-to-scan
+keypoints, masks and cam2world: BlazePose keypoints, depth + segmentation masks, camera-to-scan
 registration; ``prepared/`` and ``fit_prepared/``), with the same fit settings. The overlay
 shows both, and the MPJPE of both is logged and written to ``summary.json``.
 """
@@ -178,7 +178,7 @@ def _log_mpjpe(own: dict, prepared: dict | None) -> None:
         b = prepared["metrics"][f"stage{k}"].get("MPJPE_m", float("nan"))
         lines.append(f"| stage {k} | {1000 * a:.1f} | {1000 * b:.1f} | {b / a:.2f} |")
     reg = prepared["registration"]
-    log.info("fit from prepared inputs (BlazePose keypoints in %d/%d frames, depth masks, camera registered to the scan "
+    log.info("fit from prepared inputs (BlazePose keypoints in %d/%d frames, depth + segmentation masks, camera registered to the scan "
              "%.1f cm / %.2f deg from the true one):\n%s", prepared["person_detected_frames"], prepared["frames"],
              100 * reg["error_m"], reg["error_deg"], "\n".join(lines))
 

@@ -403,7 +403,6 @@ def flatten_toes(model: BodyModel, params: BodyParams, floor_z: float = 0.0, ban
         out0 = model(rest, vertex_ids=np.concatenate([left_ids, right_ids]))
     rest_v = out0.vertices[0].double().numpy()
     rest_j = out0.joints[0].double().numpy()  # canonical joints: 0 pelvis, 7/8 ankles, 10/11 feet
-    T = params.num_frames
     pose = params.body_pose.detach().double().numpy().copy()  # (T, J, 3)
     root = axis_angle_to_matrix(params.global_orient.detach().double().numpy())  # (T, 3, 3)
     tips, d0s = [], []

@@ -168,7 +168,6 @@ def smooth_trajectory(
     if T < 4 or cfg.iterations <= 0:
         return qpos.copy(), {"collision_rows": []}
     data = mujoco.MjData(model)
-    K = len(site_ids)
     point_w = cfg.track_weight * np.asarray(weights, float)
     if locked is not None:
         point_w = np.where(locked, cfg.locked_weight * point_w, point_w)
