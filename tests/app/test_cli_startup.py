@@ -46,3 +46,25 @@ def test_help_is_fast(args: list[str]) -> None:
     assert best < 2.0, f"lemo-phys {' '.join(args)} took {best:.2f} s"
     if args == ["--version"]:
         assert proc.stdout.startswith("lemo-phys ")
+
+
+def test_path_mistakes_answer_without_heavy_imports(tmp_path) -> None:
+    """A mistyped recording, fit folder or scene is reported before torch, MuJoCo or SciPy load."""
+    code = (
+        "import sys\n"
+        "from typer.testing import CliRunner\n"
+        "from lemo_phys.app.cli import app\n"
+        f"missing = {str(tmp_path / 'nope')!r}\n"
+        f"rec = {str(tmp_path)!r}\n"
+        "cases = [(['fit', missing, '--out', missing + '_out'], 'recording folder not found'),\n"
+        "         (['fit', rec, '--out', missing + '_out', '--scene', missing + '.ply'], 'scene mesh not found'),\n"
+        "         (['eval', missing], 'fit output folder not found'),\n"
+        "         (['eval', rec, '--gt', missing], 'recording folder not found')]\n"
+        "for args, text in cases:\n"
+        "    r = CliRunner().invoke(app, args)\n"
+        "    assert r.exit_code == 2 and text in r.output, (args, r.exit_code, r.output)\n"
+        f"print(' '.join(m for m in {HEAVY!r} if m in sys.modules))\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=ENV, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "", f"a path mistake imported {proc.stdout.strip()}"

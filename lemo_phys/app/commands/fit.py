@@ -95,6 +95,10 @@ def register(app: typer.Typer) -> None:
         if model_path is not None and body_model != "smplx":
             raise OptionError("--model-path is for --body-model smplx (Anny needs no model files)")
         stage_list = _parse_stages(stages)
+        if not rec.is_dir():  # before the heavy imports: a mistyped path answers in well under a second
+            raise InputFileError(f"{rec}: recording folder not found (expected <root>/recordings/<name>)")
+        if scene is not None and not no_scene and not scene.is_file():
+            raise InputFileError(f"{scene}: scene mesh not found")
         from lemo_phys.fit.observations import ObservationConfig
         from lemo_phys.fit.observations import split_recording_path
         from lemo_phys.fit.pipeline import FitConfig, fit_recording
@@ -135,12 +139,14 @@ def register(app: typer.Typer) -> None:
         out: Optional[Path] = typer.Option(None, "--out", help="metrics.json path (default FIT_DIR/metrics.json)."),
     ) -> None:
         """Metrics of each fitted stage: 2DJE, MPJPE, PVE, PSKL, skating, non-collision, acceleration."""
+        if not fit_dir.is_dir():  # before the heavy imports
+            raise InputFileError(f"{fit_dir}: fit output folder not found")
+        if gt is not None and not gt.is_dir():
+            raise InputFileError(f"--gt {gt}: recording folder not found (expected <root>/recordings/<name>)")
         from lemo_phys.body import load_body_model
         from lemo_phys.fit.evaluate import evaluate_fit, markdown_table, write_metrics
         from lemo_phys.fit.scene_field import load_scene_field
 
-        if not fit_dir.is_dir():
-            raise InputFileError(f"{fit_dir}: fit output folder not found")
         if scene is None:
             scene = _fit_scene(fit_dir, gt)
         elif not scene.is_file():
