@@ -64,7 +64,7 @@ class SceneField:
         if self.sdf is None:
             assert height is not None
             return height
-        sdf, _ = self.sdf.query(points)
+        sdf = self.sdf.distance(points)
         return sdf if height is None else torch.minimum(sdf, height)
 
 

@@ -183,6 +183,36 @@ class SceneSDF:
             self._torch[key] = (grid_t, normals_t)
         return self._torch[key]
 
+    def _grid_coords(self, points: torch.Tensor):
+        """Flattened points, their distance to the grid box and ``grid_sample`` coordinates."""
+        import torch
+
+        if points.shape[-1] != 3:
+            raise ValueError(f"SDF query points must have shape (..., 3), got {tuple(points.shape)}")
+        dtype = points.dtype if points.dtype in (torch.float32, torch.float64) else torch.float32
+        pts = points.to(dtype).reshape(-1, 3)
+        lo = torch.as_tensor(self.min, dtype=dtype, device=pts.device)
+        hi = torch.as_tensor(self.max, dtype=dtype, device=pts.device)
+        inside_box = torch.maximum(torch.minimum(pts, hi), lo)
+        offset = pts - inside_box
+        sq = (offset * offset).sum(dim=-1)
+        positive = sq > 0
+        dist_to_box = torch.where(positive, torch.sqrt(torch.where(positive, sq, torch.ones_like(sq))), torch.zeros_like(sq))
+        unit = (inside_box - lo) / (hi - lo) * 2.0 - 1.0
+        # grid stored [x, y, z] -> grid_sample dims (D=x, H=y, W=z): coordinates (z, y, x)
+        coords = unit[:, [2, 1, 0]].view(1, -1, 1, 1, 3)
+        return pts, dist_to_box, coords
+
+    def distance(self, points: torch.Tensor) -> torch.Tensor:
+        """Signed distance at world ``points`` ``(..., 3)`` (metres, negative inside): the first
+        output of :meth:`query` without the normals, at a third of the cost; differentiable."""
+        import torch.nn.functional as F
+
+        pts, dist_to_box, coords = self._grid_coords(points)
+        grid_t, _ = self._tensors(pts.dtype, pts.device)
+        sdf = F.grid_sample(grid_t, coords, mode="bilinear", padding_mode="border", align_corners=True)
+        return (sdf.view(-1) + dist_to_box).view(points.shape[:-1])
+
     def query(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Signed distance and unit normal at world ``points``; differentiable w.r.t. points.
 
@@ -198,21 +228,8 @@ class SceneSDF:
         import torch
         import torch.nn.functional as F
 
-        if points.shape[-1] != 3:
-            raise ValueError(f"SDF query points must have shape (..., 3), got {tuple(points.shape)}")
-        dtype = points.dtype if points.dtype in (torch.float32, torch.float64) else torch.float32
-        pts = points.to(dtype).reshape(-1, 3)
-        grid_t, normals_t = self._tensors(dtype, pts.device)
-        lo = torch.as_tensor(self.min, dtype=dtype, device=pts.device)
-        hi = torch.as_tensor(self.max, dtype=dtype, device=pts.device)
-        inside_box = torch.maximum(torch.minimum(pts, hi), lo)
-        offset = pts - inside_box
-        sq = (offset * offset).sum(dim=-1)
-        positive = sq > 0
-        dist_to_box = torch.where(positive, torch.sqrt(torch.where(positive, sq, torch.ones_like(sq))), torch.zeros_like(sq))
-        unit = (inside_box - lo) / (hi - lo) * 2.0 - 1.0
-        # grid stored [x, y, z] -> grid_sample dims (D=x, H=y, W=z): coordinates (z, y, x)
-        coords = unit[:, [2, 1, 0]].view(1, -1, 1, 1, 3)
+        pts, dist_to_box, coords = self._grid_coords(points)
+        grid_t, normals_t = self._tensors(pts.dtype, pts.device)
         sdf = F.grid_sample(grid_t, coords, mode="bilinear", padding_mode="border", align_corners=True)
         sdf = sdf.view(-1) + dist_to_box
         nrm = F.grid_sample(normals_t, coords, mode="bilinear", padding_mode="border", align_corners=True)

@@ -217,6 +217,16 @@ def test_torch_and_numpy_queries_agree_and_keep_shape(box_grid) -> None:
     np.testing.assert_allclose(normals.numpy(), np_normals, atol=1e-9)
     with pytest.raises(ValueError, match=r"\(\.\.\., 3\)"):
         sdf.query(torch.zeros(5, 2))
+    # the distance-only query is the first output of query, gradients included
+    p = torch.tensor(pts, requires_grad=True)
+    d = sdf.distance(p)
+    assert d.shape == (4, 25) and torch.equal(d.detach(), values)
+    d.sum().backward()
+    q = torch.tensor(pts, requires_grad=True)
+    sdf.query(q)[0].sum().backward()
+    assert torch.equal(p.grad, q.grad)
+    with pytest.raises(ValueError, match=r"\(\.\.\., 3\)"):
+        sdf.distance(torch.zeros(5, 2))
 
 
 def test_outside_points_continue_with_distance_to_the_box(box_grid) -> None:
