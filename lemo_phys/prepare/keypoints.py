@@ -11,9 +11,13 @@ BlazePose -> BODY_25 (:data:`BODY25_FROM_BLAZEPOSE`; confidence = the landmark's
 
 * direct: nose, eyes (BlazePose's eye centres), ears, shoulders, elbows, wrists, hips, knees,
   ankles, heels;
-* ``Neck`` = midpoint of the shoulders and ``MidHip`` = midpoint of the hips (confidence the
-  smaller of the two). OpenPose's neck sits a little above the shoulder line, and BlazePose's
-  hips are not OpenPose's (both are approximations of the hip joint centres);
+* ``MidHip`` = midpoint of the hips (confidence the smaller of the two; BlazePose's hips are
+  not OpenPose's, both approximate the hip joint centres);
+* ``Neck`` is written as not detected (confidence 0). The shoulders' midpoint lies 27 px below
+  the body model's neck on the demo recording (BlazePose's shoulder points sit high on the
+  shoulders, OpenPose's neck above the shoulder line), and fitting to it cost 9-11 mm of joint
+  error: Stage-3 MPJPE 41.2 -> 32.6 mm on the demo recording (tuning) and 45.6 -> 35.1 mm on a
+  held-out one (docs/prepare.md) when the neck is left out;
 * ``BigToe`` = BlazePose's ``foot_index`` (the tip of the foot, between the first and second
   toe);
 * ``SmallToe`` has no BlazePose landmark: written with confidence 0 (not detected);
@@ -49,7 +53,7 @@ BLAZEPOSE_NAMES: tuple[str, ...] = (
 
 #: BODY_25 keypoint -> the BlazePose landmarks averaged for it (empty: not detected)
 BODY25_FROM_BLAZEPOSE: dict[str, tuple[str, ...]] = {
-    "Nose": ("nose",), "Neck": ("left_shoulder", "right_shoulder"),
+    "Nose": ("nose",), "Neck": (),
     "RShoulder": ("right_shoulder",), "RElbow": ("right_elbow",), "RWrist": ("right_wrist",),
     "LShoulder": ("left_shoulder",), "LElbow": ("left_elbow",), "LWrist": ("left_wrist",),
     "MidHip": ("left_hip", "right_hip"), "RHip": ("right_hip",), "RKnee": ("right_knee",),

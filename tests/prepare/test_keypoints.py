@@ -20,9 +20,9 @@ def test_blazepose_to_body25():
     idx = {n: i for i, n in enumerate(BODY25_NAMES)}
     b = {n: i for i, n in enumerate(BLAZEPOSE_NAMES)}
     np.testing.assert_allclose(body[idx["RWrist"]], [*xy[b["right_wrist"]], vis[b["right_wrist"]]])
-    np.testing.assert_allclose(body[idx["Neck"], :2], (xy[b["left_shoulder"]] + xy[b["right_shoulder"]]) / 2)
-    assert body[idx["Neck"], 2] == pytest.approx(min(vis[b["left_shoulder"]], vis[b["right_shoulder"]]))
+    assert np.all(body[idx["Neck"]] == 0)  # not detected: the shoulders' midpoint is no neck
     np.testing.assert_allclose(body[idx["MidHip"], :2], (xy[b["left_hip"]] + xy[b["right_hip"]]) / 2)
+    assert body[idx["MidHip"], 2] == pytest.approx(min(vis[b["left_hip"]], vis[b["right_hip"]]))
     np.testing.assert_allclose(body[idx["LBigToe"], :2], xy[b["left_foot_index"]])
     assert body[idx["LSmallToe"], 2] == 0 and body[idx["RSmallToe"], 2] == 0
     # outside the image: not detected, written as (0, 0, 0)
@@ -122,7 +122,7 @@ def test_roi_fallback_finds_a_small_person():
     assert det.detect_frame(small, full).keypoints is None  # no region: nobody
     found = det.detect_frame(small, full, roi_box_px=(1390.0, 390.0, 1450.0, 490.0))
     assert found.from_roi and found.keypoints is not None
-    np.testing.assert_allclose(found.keypoints.body[1, :2], [1420, 440], atol=3)  # Neck, full-frame px
+    np.testing.assert_allclose(found.keypoints.body[BODY25_NAMES.index("RShoulder"), :2], [1420, 440], atol=3)  # full-frame px
     seg = found.segmentation
     assert seg.shape == (540, 960)
     inside = seg[205:235, 703:717]
