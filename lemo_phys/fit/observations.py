@@ -54,6 +54,9 @@ class ObservationConfig:
 #: frame blocks a streaming :class:`FrameImages` source keeps (the last window's; one more is
 #: held only while the next window's block is assembled from it and the disk)
 CACHE_BLOCKS = 1
+#: frames a streamed load keeps from its own pass (the first window of a default fit: Stage 1's
+#: windows are 100 frames), so the fit's first visibility refresh does not decode them again
+KEEP_FIRST_FRAMES = 100
 
 
 def _frame_digest(mask: np.ndarray, depth: np.ndarray) -> bytes:
@@ -97,6 +100,15 @@ class _ImageSource:
 
     def __len__(self) -> int:
         return len(self.files)
+
+    def hold(self, start: int, masks: np.ndarray, depth: np.ndarray) -> None:
+        """Keep frames ``start : start + len(masks)`` already decoded (by the load pass, whose
+        digests they are) as a block, as if :meth:`block` had read them."""
+        masks.flags.writeable = False
+        depth.flags.writeable = False
+        self._blocks.append((start, start + len(masks), masks, depth))
+        del self._blocks[: -self.cache_blocks]
+        self.peak_frames_held = max(self.peak_frames_held, self.frames_held)
 
     @property
     def frames_held(self) -> int:
@@ -345,7 +357,7 @@ def split_recording_path(rec: str | Path) -> tuple[Path, str]:
 
 def load_observations(
     rec: str | Path, config: ObservationConfig = ObservationConfig(), frames: slice | None = None, *,
-    stream: bool = True, cache_blocks: int = CACHE_BLOCKS,
+    stream: bool = True, cache_blocks: int = CACHE_BLOCKS, keep_first_frames: int = KEEP_FIRST_FRAMES,
 ) -> Observations:  # fmt: skip
     """Read a recording's keypoints, point clouds, masks and depth.
 
@@ -360,6 +372,8 @@ def load_observations(
         frames: optional contiguous frame range.
         stream: read the images per window instead of keeping them all.
         cache_blocks: streamed frame blocks kept (see :data:`CACHE_BLOCKS`).
+        keep_first_frames: streamed: the first this many frames stay held from the load pass
+            (:data:`KEEP_FIRST_FRAMES`), so the first window is not decoded twice.
     """
     root, name = split_recording_path(rec)
     recording = ProxRecording.open(root, name)
@@ -386,9 +400,10 @@ def load_observations(
         cal = recording.calibration
         ds = config.mask_downsample
         mask_shape, depth_shape = (cal.color.height // ds, cal.color.width // ds), (cal.depth.height, cal.depth.width)
-        if not stream:
-            masks = np.zeros((T, *mask_shape), bool)
-            depth = np.zeros((T, *depth_shape), np.float32)
+        held = T if not stream else min(T, max(0, int(keep_first_frames)))
+        if held:
+            masks = np.zeros((held, *mask_shape), bool)
+            depth = np.zeros((held, *depth_shape), np.float32)
         zero = _frame_digest(np.zeros(mask_shape, bool), np.zeros(depth_shape, np.float32))
         digests, files = [zero] * T, [None] * T
         for k, i in enumerate(tqdm(idx, desc=f"read {name}", unit="frame", leave=False, disable=None)):
@@ -399,7 +414,7 @@ def load_observations(
             mask_ds = downsample_mask(mask, ds, mask_shape)
             digests[k] = _frame_digest(mask_ds, d)
             files[k] = (recording.files[i].mask, recording.files[i].depth)
-            if not stream:
+            if k < held:
                 masks[k] = mask_ds
                 depth[k] = d
             if use_depth:
@@ -410,6 +425,8 @@ def load_observations(
                 points_valid[k, : len(cloud)] = True
         if stream:
             source = _ImageSource(files, cal, ds, digests, cache_blocks)
+            if held:
+                source.hold(0, masks, depth)
             masks, depth = FrameImages(source, "masks"), FrameImages(source, "depth")
     return Observations(
         name=name, rec_dir=recording.rec_dir, fps=recording.fps, keypoints=keypoints.astype(np.float64),

@@ -62,9 +62,9 @@ def test_streamed_observations_equal_eager_ones(tiny_rec):
 def test_streamed_images_hold_a_bounded_number_of_frames(tiny_rec):
     """Sliding windows over a streamed recording: at most two windows' frames are held at
     once, and a frame shared by consecutive windows is decoded once."""
-    obs = load_observations(tiny_rec)
+    obs = load_observations(tiny_rec, keep_first_frames=0)
     source = obs.depth.source
-    assert source.frames_held == 0 and source.frames_read == 0  # the load pass keeps no image
+    assert source.frames_held == 0 and source.frames_read == 0  # this load pass keeps no image
     window, stride = 6, 4
     starts = list(range(0, N_FRAMES - window + 1, stride))
     for s in starts:
@@ -79,10 +79,28 @@ def test_streamed_images_hold_a_bounded_number_of_frames(tiny_rec):
     assert source.peak_frames_held <= 2 * window
     assert source.frames_read == starts[-1] + window  # each frame once
     # a larger cache keeps more blocks, still bounded by cache_blocks + 1 windows
-    obs3 = load_observations(tiny_rec, cache_blocks=2)
+    obs3 = load_observations(tiny_rec, cache_blocks=2, keep_first_frames=0)
     for s in starts:
         obs3.depth[s : s + window]
     assert obs3.depth.source.frames_held <= 2 * window and obs3.depth.source.peak_frames_held <= 3 * window
+
+
+def test_first_window_is_kept_from_the_load_pass(tiny_rec):
+    """The load pass keeps the first frames it decoded, so the first window is not read again;
+    the images are the same as an eager load's."""
+    window = 6
+    obs = load_observations(tiny_rec, keep_first_frames=window)
+    eager = load_observations(tiny_rec, stream=False)
+    source = obs.depth.source
+    assert source.frames_held == window and source.frames_read == 0
+    first = obs.depth[0:window]
+    assert source.frames_read == 0 and not first.flags.writeable
+    np.testing.assert_array_equal(first, eager.depth[0:window])
+    np.testing.assert_array_equal(obs.masks[0:window], eager.masks[0:window])
+    nxt = obs.depth[4 : 4 + window]  # overlaps the kept block: only frames 6..9 are decoded
+    assert source.frames_read == 4
+    np.testing.assert_array_equal(nxt, eager.depth[4 : 4 + window])
+    assert load_observations(tiny_rec).depth.source.frames_held == N_FRAMES  # default: up to 100 frames
 
 
 def test_streamed_frame_changed_on_disk_is_an_input_error(tiny_rec, tmp_path):
@@ -91,7 +109,7 @@ def test_streamed_frame_changed_on_disk_is_an_input_error(tiny_rec, tmp_path):
     root = tmp_path / "root"
     shutil.copytree(tiny_rec.parent.parent, root)
     rec = root / "recordings" / REC
-    obs = load_observations(rec)
+    obs = load_observations(rec, keep_first_frames=0)  # (frames kept from the load pass are what was digested)
     before = obs.images_digest()
     png = sorted((rec / "Depth").glob("*.png"))[5]
     raw = cv2.imread(str(png), cv2.IMREAD_UNCHANGED)
