@@ -36,7 +36,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from lemo_phys.io.amass import read_amass  # noqa: E402
+from lemo_phys.io.amass import AmassMotion, read_amass  # noqa: E402
 from lemo_phys.retarget.checks import robot_checks  # noqa: E402
 from lemo_phys.retarget.pipeline import RetargetConfig, retarget_motion  # noqa: E402
 from lemo_phys.retarget.robots import load_robot  # noqa: E402
@@ -78,7 +78,7 @@ def with_overrides(cfg, spec: str):
     return cfg
 
 
-def with_contacts(motion):
+def with_contacts(motion: AmassMotion) -> AmassMotion:
     """The motion with joints and LEMO's foot-contact labels from its body model when it has none."""
     if motion.contacts is not None and motion.joints is not None:
         return motion

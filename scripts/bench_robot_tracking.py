@@ -33,27 +33,17 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from lemo_phys.io.amass import AmassMotion, read_amass  # noqa: E402
+from lemo_phys.io.amass import read_amass  # noqa: E402
 from lemo_phys.retarget.pipeline import RetargetConfig, retarget_motion  # noqa: E402
 from lemo_phys.retarget.robots import load_robot  # noqa: E402
 from lemo_phys.retarget.tracking import RobotTrackingConfig, track_retarget  # noqa: E402
 from lemo_phys.retarget.world import build_world  # noqa: E402
 from lemo_phys.utils.atomic import write_json  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_retarget import with_contacts  # noqa: E402
+
 log = logging.getLogger("bench_robot_tracking")
-
-
-def with_contacts(motion: AmassMotion) -> AmassMotion:
-    """The motion with joints and LEMO's foot-contact labels from its body model when it has none."""
-    if motion.contacts is not None and motion.joints is not None:
-        return motion
-    from lemo_phys.body import load_body_model
-    from lemo_phys.io.motion import body_motion, motion_params
-
-    body = load_body_model(motion.body_model or "anny")
-    full = body_motion(body, motion_params(motion, body), fps=motion.fps)
-    return replace(motion, joints=full.joints, joint_positions_names=full.joint_positions_names, contacts=full.contacts,
-                   contact_names=full.contact_names)  # fmt: skip
 
 
 def corrupted(qpos: np.ndarray) -> dict[str, np.ndarray]:
