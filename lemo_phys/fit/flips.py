@@ -96,30 +96,27 @@ class FlipReport:
     """What :func:`repair_flips` found and changed (frame indices of the recording).
 
     Attributes:
-        suspects: frames of the minority facing parity.
+        suspects: frames facing more than ``suspect_deg`` from the reference direction.
         repaired: suspects whose re-fit was taken.
         kept: suspects whose flipped solution stayed (the re-fit was worse or faced wrong).
         skipped_runs: ``(start, stop)`` suspect runs longer than ``max_run_frames``, not re-fitted.
-        kept_parity_by: "walking direction" or "frame count".
+        direction_sign_by: what chose the reference direction's sign: "walking direction" or
+            "frame count".
     """
 
     suspects: list[int] = field(default_factory=list)
     repaired: list[int] = field(default_factory=list)
     kept: list[int] = field(default_factory=list)
     skipped_runs: list[tuple[int, int]] = field(default_factory=list)
-    kept_parity_by: str = "frame count"
+    direction_sign_by: str = "frame count"
 
     def to_json(self) -> dict[str, object]:
         return {"suspects": self.suspects, "repaired": self.repaired, "kept": self.kept,
-                "skipped_runs": [list(r) for r in self.skipped_runs], "kept_parity_by": self.kept_parity_by}
+                "skipped_runs": [list(r) for r in self.skipped_runs], "direction_sign_by": self.direction_sign_by}
 
 
 def _yaw_rad(forward_xy: np.ndarray) -> np.ndarray:
     return np.arctan2(forward_xy[:, 1], forward_xy[:, 0])
-
-
-def _wrapped(a: np.ndarray) -> np.ndarray:
-    return (a + np.pi) % (2 * np.pi) - np.pi
 
 
 def flip_suspects(joints: np.ndarray, fps: float, config: FlipConfig | None = None) -> tuple[np.ndarray, str]:
@@ -198,7 +195,7 @@ def repair_flips(
     if not cfg.enabled or T < 3:
         return params, report
     joints = _joints(problem, params)
-    suspects, report.kept_parity_by = flip_suspects(joints, problem.obs.fps, cfg)
+    suspects, report.direction_sign_by = flip_suspects(joints, problem.obs.fps, cfg)
     report.suspects = np.flatnonzero(suspects).tolist()
     if not suspects.any():
         return params, report

@@ -19,6 +19,14 @@ HEAVY = ("torch", "roma", "mujoco", "warp", "trimesh", "cv2", "scipy", "ray")
 ENV = {**os.environ, "MUJOCO_GL": "egl", "PYOPENGL_PLATFORM": "egl"}
 
 
+def _heavy_modules_after(code: str) -> str:
+    """Run ``code`` in a fresh interpreter; the :data:`HEAVY` modules it imported, space-separated."""
+    code += f"print(' '.join(m for m in {HEAVY!r} if m in sys.modules))\n"
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=ENV, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout.strip()
+
+
 def test_help_of_every_command_imports_nothing_heavy() -> None:
     code = (
         "import sys\n"
@@ -27,11 +35,9 @@ def test_help_of_every_command_imports_nothing_heavy() -> None:
         f"for args in [['--help']] + [[c, '--help'] for c in {COMMANDS!r}]:\n"
         "    r = CliRunner().invoke(app, args)\n"
         "    assert r.exit_code == 0, (args, r.output)\n"
-        f"print(' '.join(m for m in {HEAVY!r} if m in sys.modules))\n"
     )
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=ENV, timeout=120)
-    assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.strip() == "", f"--help imported {proc.stdout.strip()}"
+    heavy = _heavy_modules_after(code)
+    assert heavy == "", f"--help imported {heavy}"
 
 
 @pytest.mark.parametrize("args", [["--help"], ["physics", "--help"], ["--version"]])
@@ -63,8 +69,6 @@ def test_path_mistakes_answer_without_heavy_imports(tmp_path) -> None:
         "for args, text in cases:\n"
         "    r = CliRunner().invoke(app, args)\n"
         "    assert r.exit_code == 2 and text in r.output, (args, r.exit_code, r.output)\n"
-        f"print(' '.join(m for m in {HEAVY!r} if m in sys.modules))\n"
     )
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=ENV, timeout=120)
-    assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.strip() == "", f"a path mistake imported {proc.stdout.strip()}"
+    heavy = _heavy_modules_after(code)
+    assert heavy == "", f"a path mistake imported {heavy}"

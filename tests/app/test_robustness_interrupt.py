@@ -59,15 +59,9 @@ CHILD = textwrap.dedent(
 
 @pytest.fixture(scope="module")
 def rec(tmp_path_factory, anny_model) -> Path:
-    from lemo_phys.scene import load_demo_scene
-    from lemo_phys.synth.motion import synthetic_walk
-    from lemo_phys.synth.recording import synthesize_recording
-    from lemo_phys.synth.testing import small_calibration
+    from tests.tiny_recording import tiny_walk_recording
 
-    root = tmp_path_factory.mktemp("interrupt_rec")
-    walk = synthetic_walk(anny_model, N_FRAMES, speed_m_per_s=0.8)
-    synthesize_recording(walk, load_demo_scene(), root, REC, seed=7, calibration=small_calibration(), body_model=anny_model, progress=False)
-    return root / "recordings" / REC
+    return tiny_walk_recording(tmp_path_factory.mktemp("interrupt_rec"), anny_model, N_FRAMES, REC, seed=7)
 
 
 @pytest.fixture()

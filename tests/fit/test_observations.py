@@ -20,15 +20,9 @@ REC = "SynDemo_s03_01"
 
 @pytest.fixture(scope="module")
 def tiny_rec(tmp_path_factory, anny_model) -> Path:
-    from lemo_phys.scene import load_demo_scene
-    from lemo_phys.synth.motion import synthetic_walk
-    from lemo_phys.synth.recording import synthesize_recording
-    from lemo_phys.synth.testing import small_calibration
+    from tests.tiny_recording import tiny_walk_recording
 
-    root = tmp_path_factory.mktemp("obs_rec")
-    walk = synthetic_walk(anny_model, N_FRAMES, speed_m_per_s=0.8)
-    synthesize_recording(walk, load_demo_scene(), root, REC, seed=5, calibration=small_calibration(), body_model=anny_model, progress=False)
-    return root / "recordings" / REC
+    return tiny_walk_recording(tmp_path_factory.mktemp("obs_rec"), anny_model, N_FRAMES, REC, seed=5)
 
 
 def test_streamed_observations_equal_eager_ones(tiny_rec):
