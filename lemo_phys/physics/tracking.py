@@ -555,7 +555,7 @@ def check_tracking_inputs(model: mujoco.MjModel, qpos: np.ndarray, fps: float) -
     return qpos
 
 
-def _tilt_deg(d: mujoco.MjData, body: int) -> float:
+def body_tilt_deg(d: mujoco.MjData, body: int) -> float:
     """Tilt of ``body``'s up (z) axis from the world's, degrees."""
     return math.degrees(math.acos(max(-1.0, min(1.0, d.xmat[body][8]))))
 
@@ -652,7 +652,7 @@ def prepare_tracking(model: mujoco.MjModel, qpos: np.ndarray, fps: float, cfg: T
         mujoco.mj_kinematics(m, d_ref)
         ref_pos[t] = d_ref.xpos[body_ids]
         ref_h[t] = d_ref.xpos[root, 2] - cfg.floor_z_m
-        ref_tilt[t] = _tilt_deg(d_ref, torso)
+        ref_tilt[t] = body_tilt_deg(d_ref, torso)
     return TrackingSetup(m=m, nqh=nqh, substeps=substeps, act=act, info=info, weight=info.mass_kg * info.gravity_m_per_s2, ref=ref, v_ref=v_ref,
                          tau_ff=tau_ff, tau_id=tau_id, f_ref=f_ref, v_mid=v_mid, kp_j=kp_j, kd_j=kd_j, body_ids=body_ids, torso=torso,
                          root=root, ref_pos=ref_pos, ref_h=ref_h, ref_tilt=ref_tilt)  # fmt: skip
@@ -724,7 +724,7 @@ class TrackingRecorder:
         self.qpos[t] = data.qpos
         self.err[t] = float(np.linalg.norm(data.xpos[s.body_ids] - s.ref_pos[t], axis=1).mean())
         self.height[t] = data.xpos[s.root, 2] - self.cfg.floor_z_m
-        self.tilt[t] = _tilt_deg(data, s.torso)
+        self.tilt[t] = body_tilt_deg(data, s.torso)
 
     def step(self, data: mujoco.MjData, w: np.ndarray, tj: np.ndarray, tj_applied: np.ndarray, step_sat: np.ndarray) -> None:
         """One physics step: the root wrench ``w`` (6,) clipped to the residual budget, the

@@ -54,7 +54,9 @@ import numpy as np
 from lemo_phys.errors import ConfigError, InputError
 from lemo_phys.physics.checks import Criterion, Verdict, finite_difference_qvel_qacc
 from lemo_phys.physics.checks.replay import analyse_model
-from lemo_phys.physics.tracking import TrackingControlConfig, contact_force_on_body, fall_reason, reference_feedforward
+from lemo_phys.physics.tracking import (
+    TrackingControlConfig, body_tilt_deg, contact_force_on_body, fall_reason, full_mass_matrix, reference_feedforward,
+)
 from lemo_phys.retarget.checks import joint_torque_limits
 from lemo_phys.utils.atomic import write_npz
 
@@ -311,10 +313,6 @@ def _torso(model: mujoco.MjModel, name: str, root: int) -> int:
     return int(bid) if bid >= 0 else root
 
 
-def _tilt_deg(d: mujoco.MjData, body: int) -> float:
-    return math.degrees(math.acos(max(-1.0, min(1.0, float(d.xmat[body][8])))))
-
-
 def motor_limits(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The robot's 1-DoF joints after the free root: their dof indices ``(J,)``, whether a motor
     drives each (an actuator on the joint, or an ``actuatorfrcrange``), and each motor's torque
@@ -327,14 +325,6 @@ def motor_limits(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray, np.ndar
     lim_by_dof = joint_torque_limits(model)
     limit = np.array([lim_by_dof.get(int(d), math.inf) if m else 0.0 for d, m in zip(dofs, motor)])
     return dofs, motor, limit
-
-
-def _full_mass(m: mujoco.MjModel, d: mujoco.MjData, out: np.ndarray) -> None:
-    """The dense mass matrix (MuJoCo 3.x ``mj_fullM(m, dst, qM)``, 4.x ``mj_fullM(m, d, dst)``)."""
-    try:
-        mujoco.mj_fullM(m, d, out)
-    except TypeError:
-        mujoco.mj_fullM(m, out, d.qM)
 
 
 class _Legs:
@@ -474,7 +464,7 @@ def track_robot(model: mujoco.MjModel, qpos: np.ndarray, fps: float, site_names:
         mujoco.mj_kinematics(m, d_ref)
         ref_pts.append(points(d_ref).copy())
         ref_h[t] = d_ref.xpos[root, 2] - floor_z_m
-        ref_tilt[t] = _tilt_deg(d_ref, torso)
+        ref_tilt[t] = body_tilt_deg(d_ref, torso)
 
     q_out = np.full((T, m.nq), np.nan)
     site_err, joint_err = np.full(T, np.nan), np.full(T, np.nan)
@@ -489,7 +479,7 @@ def track_robot(model: mujoco.MjModel, qpos: np.ndarray, fps: float, site_names:
         site_err[k] = float(np.linalg.norm(points(d) - ref_pts[k], axis=1).mean())
         joint_err[k] = float(np.abs(d.qpos[qadr[motor]] - qpos[k, qadr[motor]]).mean()) if motor.any() else 0.0
         height[k] = d.xpos[root, 2] - floor_z_m
-        tilt[k] = _tilt_deg(d, torso)
+        tilt[k] = body_tilt_deg(d, torso)
         return fall_reason(bool(np.all(np.isfinite(d.qpos))), height[k], ref_h[k], tilt[k], ref_tilt[k], site_err[k], tcfg)
 
     data = mujoco.MjData(m)
@@ -505,7 +495,7 @@ def track_robot(model: mujoco.MjModel, qpos: np.ndarray, fps: float, site_names:
     for t in range(T - 1):
         acc_tq, acc_sat, acc_fc = np.zeros(len(md)), np.zeros(len(md)), np.zeros(3)
         if legs is not None:
-            _full_mass(m, data, M)
+            full_mass_matrix(m, data, M)
             M_root = M[:6, :6].copy()
             stance = legs.gains(m, data)
         for s in range(substeps):
