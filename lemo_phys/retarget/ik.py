@@ -6,8 +6,14 @@ tasks plus a posture task, under mink's configuration limit (joint ranges) and, 
 enabled, velocity limit (``|dq| <= v_max / fps`` per frame). When a scene is present, each
 frame's result is checked for robot-scene penetration with MuJoCo's collision detector and,
 where there is any, re-solved with :class:`PenetrationTask`, a mink task that pushes the
-penetrating robot points out along the contact normals. Afterwards :func:`smooth_qpos` low-passes the trajectory and a short refinement pass
-pulls the feet back onto their planted targets.
+penetrating robot points out along the contact normals.
+
+The per-frame solutions are then smoothed over the whole trajectory by
+:func:`lemo_phys.retarget.smoothing.smooth_trajectory` (the default,
+``RetargetConfig.smoother="trajectory"``: jerk, targets, contact locks and collision rows in
+one least-squares problem). With ``smoother="gaussian"``, :func:`smooth_qpos` low-passes the
+trajectory instead and a short refinement pass pulls the feet back onto their planted
+targets (``smooth_sigma``, ``refine_iterations`` below apply to that pass only).
 
 ``qpos`` layout: ``[root xyz (m), root quaternion WXYZ, hinge angles (rad)...]``.
 """
@@ -39,8 +45,8 @@ class IKConfig:
     scene_avoidance: re-solve frames whose robot geoms penetrate the scene (default True).
     penetration_tolerance: metres of scene penetration tolerated before re-solving (default 0.003).
     avoidance_iterations: QP steps of a re-solve (default 2).
-    refine_iterations: QP steps per frame of the post-smoothing foot refinement (default 1; 0 = off).
-    smooth_sigma: Gaussian smoothing width in frames (default 1.0; 0 = off).
+    refine_iterations: QP steps per frame of the foot refinement after the Gaussian smoothing (``smoother="gaussian"`` only; default 1; 0 = off).
+    smooth_sigma: Gaussian smoothing width in frames (``smoother="gaussian"`` only; default 1.0; 0 = off).
     first_frame_iterations: extra QP steps converging the first frame from the rest pose
         before tracking starts (default 20).
     push_step: metres a penetrating point is pushed out per re-solve step at most (default 0.01).
