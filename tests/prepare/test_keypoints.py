@@ -38,21 +38,39 @@ def test_detector_runs_offline_on_blank_image():
         assert det.detect(np.zeros((240, 320, 3), np.uint8)) is None
 
 
+#: hand-labelled pixels of scikit-image's astronaut photograph (512x512; labelled by eye on the
+#: image, not taken from a detection): nose tip, eye centres, the shoulder joints under the suit
+ASTRONAUT_PX: dict[str, tuple[tuple[float, float], float]] = {
+    "Nose": ((222.0, 130.0), 12.0), "REye": ((203.0, 104.0), 12.0), "LEye": ((247.0, 110.0), 12.0),
+    "RShoulder": ((112.0, 245.0), 40.0), "LShoulder": ((312.0, 255.0), 40.0),
+}  # fmt: skip
+
+
 @needs_mediapipe
 def test_detector_on_a_real_photograph():
+    """BlazePose on a real person (an upper-body portrait): the face and shoulders land at the
+    hand-labelled pixels, and on the mirrored photograph left and right trade places."""
     data = pytest.importorskip("skimage.data", reason="scikit-image not installed (real-photo smoke test)")
     from lemo_phys.prepare.keypoints import BlazePoseDetector
 
     image = data.astronaut()  # 512x512, upper body
+    width = image.shape[1]
+    idx = {n: i for i, n in enumerate(BODY25_NAMES)}
     with BlazePoseDetector(video=False) as det:
         kps = det.detect(image)
-    assert kps is not None
-    idx = {n: i for i, n in enumerate(BODY25_NAMES)}
-    for name in ("Nose", "LShoulder", "RShoulder"):
+        mirrored = det.detect(np.ascontiguousarray(image[:, ::-1]))
+    assert kps is not None and mirrored is not None
+    for name, ((x, y), tol_px) in ASTRONAUT_PX.items():
         assert kps.body[idx[name], 2] > 0.5, name
-    # her right shoulder is on the image's left
-    assert kps.body[idx["RShoulder"], 0] < kps.body[idx["LShoulder"], 0]
-    assert 150 < kps.body[idx["Nose"], 0] < 300 and 50 < kps.body[idx["Nose"], 1] < 200
+        assert np.hypot(kps.body[idx[name], 0] - x, kps.body[idx[name], 1] - y) < tol_px, (name, kps.body[idx[name]])
+        # mirrored: her right is now on the image's right, at the mirrored pixel
+        other = name.replace("R", "#").replace("L", "R").replace("#", "L") if name != "Nose" else name
+        mx, my = mirrored.body[idx[other], :2]
+        assert mirrored.body[idx[other], 2] > 0.5, other
+        assert np.hypot(width - 1 - mx - x, my - y) < tol_px, (other, mirrored.body[idx[other]])
+    # the legs are out of the picture: not reported as confident
+    for name in ("RKnee", "LKnee", "RAnkle", "LAnkle"):
+        assert kps.body[idx[name], 2] < 0.5, name
 
 
 def test_input_reduction():
