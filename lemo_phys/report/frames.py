@@ -53,6 +53,8 @@ def render_frames(
     width: int = 320,
     height: int = 320,
     weight: float | None = None,
+    ghost_qpos: np.ndarray | None = None,
+    ghost_rgba: Sequence[float] = (0.55, 0.55, 0.6, 0.35),
 ) -> list[np.ndarray]:
     """Render ``frames`` of ``qpos`` (T, nq) with ``model``; returns (H, W, 3) uint8 images.
 
@@ -64,6 +66,10 @@ def render_frames(
             (``points (C,3)``, ``forces (C,3)`` N, ``dist (C,)`` m) to draw, or None.
         width, height: pixels.
         weight: body weight (N) to scale force lines (1 m per body weight); None: no lines.
+        ghost_qpos: a second (T, nq) trajectory of the same model drawn at the same frames as
+            a translucent body in ``ghost_rgba`` (e.g. the kinematic motion behind its
+            simulated one), or None. The camera follows ``qpos``.
+        ghost_rgba: colour and opacity of the ghost body.
     """
     import mujoco
 
@@ -80,6 +86,7 @@ def render_frames(
         opt.geomgroup[g] = 1
     opt.sitegroup[:] = 0
     d = mujoco.MjData(m)
+    d_ghost = mujoco.MjData(m) if ghost_qpos is not None else None
     cam = mujoco.MjvCamera()
     cam.type = mujoco.mjtCamera.mjCAMERA_FREE
     cam.distance, cam.azimuth, cam.elevation = 3.2, 225.0, -20.0
@@ -93,12 +100,29 @@ def render_frames(
             cam.lookat[:] = d.subtree_com[root]
             cam.azimuth, cam.distance = _free_view(m, d, cam.lookat, cam.elevation, 3.2, root)
             renderer.update_scene(d, camera=cam, scene_option=opt)
+            if d_ghost is not None:
+                _add_ghost(m, d_ghost, np.asarray(ghost_qpos)[f], opt, renderer.scene, ghost_rgba)
             if contacts is not None and f < len(contacts):
                 _draw_contacts(renderer.scene, contacts[f], weight)
             images.append(renderer.render().copy())
     finally:
         renderer.close()
     return images
+
+
+def _add_ghost(m: mujoco.MjModel, d: mujoco.MjData, qpos: np.ndarray, opt: mujoco.MjvOption, scene: mujoco.MjvScene, rgba: Sequence[float]) -> None:
+    """Add the moving geoms of ``m`` posed at ``qpos`` to ``scene``, recoloured ``rgba``."""
+    import mujoco
+
+    if not np.isfinite(qpos).all():
+        return
+    d.qpos[:] = qpos
+    mujoco.mj_kinematics(m, d)
+    n0 = scene.ngeom
+    mujoco.mjv_addGeoms(m, d, opt, mujoco.MjvPerturb(), int(mujoco.mjtCatBit.mjCAT_DYNAMIC), scene)
+    col = np.asarray(rgba, dtype=np.float32)
+    for i in range(n0, scene.ngeom):
+        scene.geoms[i].rgba[:] = col
 
 
 def _free_view(m: mujoco.MjModel, d: mujoco.MjData, lookat: np.ndarray, elevation: float, distance: float, root: int) -> tuple[float, float]:

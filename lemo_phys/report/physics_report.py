@@ -8,7 +8,9 @@
   (penetration by part / scene geom, normal force by part, solver); with several motions
   a ``comparison`` table (metric -> value per motion);
 * ``report.html``: one file, no network: inline CSS, plots as inline SVG (matplotlib),
-  rendered frames as base64 PNG (MuJoCo offscreen, contacts drawn), a summary table, a
+  rendered frames as base64 PNG (MuJoCo offscreen, contacts drawn), for each simulated
+  motion the simulated body at the same frames and an animated view
+  (:mod:`lemo_phys.report.simulated`) with the tracking numbers, a summary table, a
   side-by-side comparison when several motions are given, and a small inline script
   (sortable tables) that logs ``lemo-phys report ready: errors=N`` to the console, N
   counting script/resource errors on the page (the browser test reads it).
@@ -28,6 +30,7 @@ from typing import Any
 from lemo_phys.physics.checks import CHECK_NAMES, CONVENTIONS, CheckResult, Criterion
 from lemo_phys.report.frames import pick_frames, render_frames, strip_png
 from lemo_phys.report.plots import PLOTS, plot_svg
+from lemo_phys.report.simulated import animation_bytes, has_simulation, render_simulated, tracking_facts
 from lemo_phys.utils.atomic import write_json, write_text
 
 log = logging.getLogger(__name__)
@@ -69,7 +72,7 @@ td.l,th.l{text-align:left}.pass{background:#d6f5d6;color:#135d13;font-weight:600
 .warn{background:#fff3cd;color:#6b4e00;border:1px solid #e6c96b;padding:6px 10px;border-radius:4px;margin:6px 0;font-size:13px}
 .nj{background:#eee;color:#555}
 .plot{background:#fff;border:1px solid #ddd;margin:6px 0;display:inline-block}
-img.strip{max-width:100%;border:1px solid #ccc;background:#fff}
+img.strip{max-width:100%;border:1px solid #ccc;background:#fff}img.anim{border:1px solid #ccc;background:#fff;display:block}
 """
 
 SCRIPT = """
@@ -272,7 +275,7 @@ def _table_html(title: str, table: Mapping[str, Mapping[str, Any]]) -> str:
     )
 
 
-def _frames_html(name: str, r: CheckResult, frames_to_render: int | Sequence[int]) -> str:
+def _frames_html(name: str, r: CheckResult, frames_to_render: int | Sequence[int], animate: bool = True) -> str:
     if r.model is None or r.qpos is None:
         return '<p class="note">no model attached to this result: frames not rendered</p>'
     if isinstance(frames_to_render, int):
@@ -291,11 +294,71 @@ def _frames_html(name: str, r: CheckResult, frames_to_render: int | Sequence[int
         return f'<p class="note">frames not rendered: {html.escape(type(exc).__name__)}: {html.escape(str(exc))}</p>'
     png = strip_png(images, [f"t={f / r.fps:.2f}s (#{f})" for f in frames])
     b64 = base64.b64encode(png).decode("ascii")
-    return (
+    kinematic = (
         f'<img class="strip" alt="frames of {html.escape(name)}" src="data:image/png;base64,{b64}">'
         '<p class="note">green: contacts within the margin; red: penetrating contacts; orange: QP contact '
         "forces (1 m = body weight).</p>"
     )
+    return kinematic + _simulated_html(name, r, frames, animate)
+
+
+def _tracking_facts_text(r: CheckResult) -> str:
+    """The tracking numbers of one motion in words (controller, verdict, error, residual, fall)."""
+    f = tracking_facts(r)
+    fall = f"falls at {f['time_to_fall_s']:.2f} s ({f['fall_reason']})" if f["time_to_fall_s"] is not None else "no fall"
+    return (f"controller: {f['controller']}; tracking verdict: {f['status']}; mean joint error {_fmt(f['mean_joint_error_mm'])} mm; "
+            f"median residual root force {_fmt(f['median_residual_force_m_g'])} m g; {fall}; "
+            f"{f['frames_simulated']} of {r.n_frames} frames simulated in {_fmt(f['seconds'])} s")  # fmt: skip
+
+
+def _simulated_html(name: str, r: CheckResult, frames: Sequence[int], animate: bool) -> str:
+    """The simulated body at the kinematic strip's frames (kinematic ghost), its numbers and an animation."""
+    if not has_simulation(r):
+        return ""
+    try:
+        images, labels = render_simulated(r, frames)
+        png = strip_png(images, labels)
+        anim = animation_bytes(r) if animate else None
+    except Exception as exc:  # noqa: BLE001 - offscreen GL may be missing; the report still has everything else
+        log.warning("could not render the simulated body of %s (%s: %s); set MUJOCO_GL=egl", name, type(exc).__name__, exc)
+        return f'<p class="note">simulated body not rendered: {html.escape(type(exc).__name__)}: {html.escape(str(exc))}</p>'
+    b64 = base64.b64encode(png).decode("ascii")
+    out = (
+        f'<h3>Simulated body ({html.escape(str(tracking_facts(r)["controller"]))} tracking)</h3>'
+        f'<p class="note sim-facts">{html.escape(_tracking_facts_text(r))}.</p>'
+        f'<img class="strip sim" alt="simulated body of {html.escape(name)}" src="data:image/png;base64,{b64}">'
+        '<p class="note">The body MuJoCo simulated with joint torques (and the reported residual root force), at the frames '
+        "of the strip above; grey ghost: the kinematic motion at the same frame. After a fall the last simulated frame is shown.</p>"
+    )
+    if anim is not None:
+        data, mime = anim
+        out += (f'<img class="anim" alt="kinematic and simulated {html.escape(name)}, animated" '
+                f'src="data:{mime};base64,{base64.b64encode(data).decode("ascii")}">'
+                '<p class="note">Animated: kinematic (left), simulated with the kinematic ghost (right), real time.</p>')  # fmt: skip
+    return out
+
+
+def _simulations_html(results: Mapping[str, CheckResult]) -> str:
+    """One row per simulated motion: which controller made the simulated body, and its numbers."""
+    rows = []
+    for name, r in results.items():
+        if getattr(r, "simulation", None) is None:
+            continue
+        f = tracking_facts(r)
+        fall = _fmt(f["time_to_fall_s"]) + (f" ({html.escape(str(f['fall_reason']))})" if f["fall_reason"] else "") if f["time_to_fall_s"] is not None else "no fall"
+        rows.append(f'<tr><td class="l"><a href="#motion-{html.escape(name)}">{html.escape(name)}</a></td><td class="l">{html.escape(str(f["controller"]))}</td>'
+                    f'<td class="l">{html.escape(str(f["status"]))}</td><td>{_fmt(f["mean_joint_error_mm"])}</td>'
+                    f'<td>{_fmt(f["median_residual_force_m_g"])}</td><td class="l">{fall}</td>'
+                    f'<td>{f["frames_simulated"]} / {r.n_frames}</td><td>{_fmt(f["seconds"])}</td></tr>')  # fmt: skip
+    if not rows:
+        return ""
+    return ('<h2>Simulated bodies</h2><table class="sortable" id="simulations"><thead><tr><th class="l">motion</th><th class="l">controller</th>'
+            '<th class="l">tracking verdict</th><th>mean joint error [mm]</th><th>median residual root force [m g]</th>'
+            '<th class="l">time of fall [s]</th><th>frames simulated</th><th>tracking [s]</th></tr></thead>'
+            f"<tbody>{''.join(rows)}</tbody></table>"
+            '<p class="note">Each motion was tracked in MuJoCo by the controller named (feedforward: inverse dynamics with '
+            "friction-cone contact forces plus PD feedback; mpc: sampling-based model-predictive tracking, docs/tracking.md); "
+            "each motion's section shows the simulated body beside the kinematic one.</p>")  # fmt: skip
 
 
 def _video_html(extra: Mapping[str, Any] | None) -> str:
@@ -332,8 +395,10 @@ def render_html(
     frames_to_render: int | Sequence[int] = 6,
     title: str = "Physics plausibility report",
     extra: Mapping[str, Any] | None = None,
+    animate: bool = True,
 ) -> str:
-    """The report page as one HTML string (see module doc)."""
+    """The report page as one HTML string (see module doc); ``animate``: an animated view of
+    each simulated motion (kinematic | simulated)."""
     runs = {n: (r.series["time_s"], r.series, r.thresholds) for n, r in results.items()}
     plots = []
     for spec in PLOTS:
@@ -346,7 +411,7 @@ def render_html(
             f'<section class="motion" id="motion-{html.escape(name)}"><h2>Motion: {html.escape(name)}</h2>'
             f'<p class="note">{r.n_frames} frames at {_fmt(r.fps)} fps, mass {_fmt(r.summary.get("mass_kg"))} kg, '
             f'{html.escape(_qp_text(r.details.get("qp", {})))}, checks took {_fmt(r.summary.get("seconds_total"))} s.</p>'
-            f"{_frames_html(name, r, frames_to_render)}"
+            f"{_frames_html(name, r, frames_to_render, animate)}"
             f'{_table_html("Penetration by body part", r.details.get("penetration_by_part", {}))}'
             f'{_table_html("Penetration by scene geom", r.details.get("penetration_by_scene_geom", {}))}'
             "</section>"
@@ -360,7 +425,7 @@ def render_html(
         f"<title>{html.escape(title)}</title><style>{CSS}</style></head><body>"
         f"<h1>{html.escape(title)}</h1><p class=\"note\">lemo-phys physics checks. Conventions: {html.escape(conv)}.</p>"
         f"<h2>Verdict</h2>{_verdict_html(results)}{_warnings_html(results, extra)}"
-        f"<h2>Checks</h2>{_summary_html(results)}{compare}{_video_html(extra)}"
+        f"<h2>Checks</h2>{_summary_html(results)}{compare}{_simulations_html(results)}{_video_html(extra)}"
         f"{_refinement_html((extra or {}).get('refinement'))}"
         f"<h2>Time series</h2>{''.join(plots)}"
         f"{''.join(sections)}"
@@ -376,6 +441,7 @@ def write_report(
     frames_to_render: int | Sequence[int] = 6,
     title: str = "Physics plausibility report",
     extra: Mapping[str, Any] | None = None,
+    animate: bool = True,
 ) -> tuple[Path, Path]:
     """Write ``out_dir/report.json`` and ``out_dir/report.html`` (atomically).
 
@@ -387,6 +453,8 @@ def write_report(
         title: page title.
         extra: more JSON-able data stored under ``"extra"`` in report.json (e.g. the
             refinement's before/after table).
+        animate: with each simulated motion (a result whose tracking check ran) an animated
+            image of the kinematic and the simulated body, besides the strip of the simulated body.
 
     Returns:
         (path of report.json, path of report.html).
@@ -409,7 +477,7 @@ def write_report(
     if extra:
         doc["extra"] = dict(extra)
     json_path = write_json(out / "report.json", doc)
-    html_path = write_text(out / "report.html", render_html(results, frames_to_render, title, extra))
+    html_path = write_text(out / "report.html", render_html(results, frames_to_render, title, extra, animate))
     log.info("wrote %s and %s", json_path, html_path)
     return json_path, html_path
 

@@ -89,17 +89,19 @@ def check_motion(
                      "smoothing": {"method": "savitzky-golay", "order": 2, "window_frames": odd_window(cfg.smooth_window_s, fps, T)}}  # fmt: skip
     contacts: list[dict[str, np.ndarray]] = []
     verdicts: dict[str, Verdict] = {}
+    simulation = None
     for out in outputs:
         series.update(out.series)
         summary.update(out.summary)
         extra = dict(out.details)
         contacts = extra.pop("_contacts", contacts)  # type: ignore[assignment]
+        simulation = extra.pop("_simulation", simulation)
         details.update(extra)
         verdicts[out.verdict.check] = out.verdict
     passed = {k: bool(v.passed) for k, v in verdicts.items() if v.passed is not None}
     summary["seconds_kinematics"] = t_replay
     summary["seconds_total"] = time.perf_counter() - t0
-    result = CheckResult(name, float(fps), series, summary, passed, cfg.thresholds(), details, verdicts, contacts, model, rp.qpos)
+    result = CheckResult(name, float(fps), series, summary, passed, cfg.thresholds(), details, verdicts, contacts, model, rp.qpos, simulation)
     log.info("%s (%d frames, %.2f s)", result.headline(), T, summary["seconds_total"])
     return result
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import mujoco
 import numpy as np
@@ -138,6 +138,10 @@ class CheckResult:
         verdicts: per check (judged or not), in :data:`CHECK_NAMES` order.
         contacts: per-frame active contacts (points, QP forces, normals, dist, body ids), not in JSON.
         model, qpos: the checked model and trajectory (for rendering), not in JSON.
+        simulation: the tracking check's :class:`lemo_phys.physics.tracking.TrackingResult`
+            (``simulation.qpos``: the ``(T, nq)`` trajectory the simulated body performed, root
+            quaternion wxyz, NaN after a stop at a fall; ``simulation.config``: the controller's
+            settings), or None when the motion was not simulated; not in JSON.
     """
 
     name: str
@@ -151,6 +155,7 @@ class CheckResult:
     contacts: list[dict[str, np.ndarray]] = field(default_factory=list, repr=False)
     model: mujoco.MjModel | None = field(default=None, repr=False)
     qpos: np.ndarray | None = field(default=None, repr=False)
+    simulation: Any = field(default=None, repr=False)
 
     @property
     def n_frames(self) -> int:

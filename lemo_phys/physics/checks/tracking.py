@@ -8,6 +8,11 @@ tracked to the end without a fall, mean joint error <= ``max_tracking_error`` an
 ``tracking_residual_statistic`` (median, mean or 90th percentile over the frames) <=
 ``max_median_residual_force``; otherwise reported, not judged (the calibration in
 ``docs/tracking.md`` says why the default is not judged).
+
+The controller's :class:`~lemo_phys.physics.tracking.TrackingResult` (the simulated
+trajectory ``qpos (T, nq)``, root quaternion wxyz) travels in the details under
+``"_simulation"``; :func:`lemo_phys.physics.checks.check_motion` moves it to
+:attr:`CheckResult.simulation <lemo_phys.physics.checks.result.CheckResult>` (not in JSON).
 """
 
 from __future__ import annotations
@@ -85,5 +90,6 @@ def evaluate(model: mujoco.MjModel, qpos: np.ndarray, fps: float, cfg: CheckConf
     }
     details = {"tracking": {"fell": bool(res.fell), "fall_frame": res.fall_frame, "time_to_fall_s": fall, "fall_reason": res.fall_reason,
                             "per_part_torque": res.per_part(), "config": tc.to_json(),
-                            "controller": "mpc" if isinstance(tc, MpcTrackingConfig) else "feedforward"}}  # fmt: skip
+                            "controller": "mpc" if isinstance(tc, MpcTrackingConfig) else "feedforward"},
+               "_simulation": res}  # fmt: skip
     return CheckOutput(verdict, {"tracking_error_m": err, "tracking_residual_force_m_g": resid}, summary, details)  # type: ignore[arg-type]
