@@ -24,9 +24,23 @@ the plausibility report uses; :data:`GATE_CHECKS`): a clip hanging from playgrou
 floating, skating or sitting at a height no seat of the room has is no reference for a
 scene-aware fit; otherwise the next candidate window is tried.
 
-Windows come from the ``test`` split; a category the test split lacks is taken from
-``val``, then ``train`` (logged, and recorded as ``split_used``/``fallback`` in
-``suite.json``). Entries of the same category use different clips where possible.
+Named suites (:data:`SUITES`, ``lemo-phys synth-suite --suite NAME``):
+
+=========  =========================================================================
+default    :data:`SUITE` (7 entries); windows from the ``test`` split, a category the test
+           split lacks is taken from ``val``, then ``train`` (logged, and recorded as
+           ``split_used``/``fallback`` in ``suite.json``)
+tuning     :data:`SPLIT_SUITE` (10 entries) from the ``val`` split ONLY: the suite every
+           default is chosen on
+test       :data:`SPLIT_SUITE` from the ``test`` split ONLY: the suite the benchmark
+           (``scripts/bench_fit.py``) reports on
+=========  =========================================================================
+
+A suite restricted to one split never takes a window from another one: an entry whose
+category the split lacks is skipped and listed under ``skipped`` in ``suite.json`` with the
+reason. Entries of the same category use different clips where possible; in the tuning and
+test suites no two recordings share a frame of the same clip (``distinct_windows``), so a
+long clip gives several windows instead of one window several times.
 """
 
 from __future__ import annotations
@@ -104,6 +118,46 @@ SUITE: tuple[SuiteEntry, ...] = (
 )
 CATEGORIES: tuple[str, ...] = ("walk", "turn", "sit", "idle")
 
+#: entries of the tuning and test suites: 3 walks, 2 turns, 2 sits, 3 idles over both rooms and
+#: occlusion none/partial/heavy (a split without sitting motion yields 8 recordings)
+SPLIT_SUITE: tuple[SuiteEntry, ...] = (
+    SuiteEntry("walk", "demo", "none", 100),
+    SuiteEntry("walk", "primitive", "partial", 100),
+    SuiteEntry("walk", "demo", "heavy", 100),
+    SuiteEntry("turn", "primitive", "none", 100),
+    SuiteEntry("turn", "demo", "partial", 100),
+    SuiteEntry("sit", "demo", "partial", 150, target="sofa"),
+    SuiteEntry("sit", "primitive", "none", 150),
+    SuiteEntry("idle", "primitive", "heavy", 150, target="sofa"),
+    SuiteEntry("idle", "demo", "partial", 150),
+    SuiteEntry("idle", "primitive", "none", 150),
+)
+
+
+@dataclass(frozen=True)
+class SuiteSpec:
+    """A named suite.
+
+    Attributes:
+        name: the ``--suite`` name.
+        splits: the manifest splits windows are drawn from, in order of preference; a category
+            the first split lacks is taken from the next one.
+        entries: the recordings to make.
+        distinct_windows: no two recordings use overlapping frames of the same clip.
+    """
+
+    name: str
+    splits: tuple[str, ...]
+    entries: tuple[SuiteEntry, ...]
+    distinct_windows: bool = False
+
+
+SUITES: dict[str, SuiteSpec] = {
+    "default": SuiteSpec("default", SPLIT_ORDER, SUITE),
+    "tuning": SuiteSpec("tuning", ("val",), SPLIT_SUITE, distinct_windows=True),
+    "test": SuiteSpec("test", ("test",), SPLIT_SUITE, distinct_windows=True),
+}
+
 
 #: windows tried per suite entry before it is skipped
 CANDIDATES = 4
@@ -144,9 +198,13 @@ class Window:
 
 
 def find_windows(
-    clips_root: Path, entries: list[dict], category: str, length: int, model: BodyModel, cache: dict[str, np.ndarray], step: int = 10
+    clips_root: Path, entries: list[dict], category: str, length: int, model: BodyModel, cache: dict[str, np.ndarray], step: int = 10,
+    exclude: dict[str, list[tuple[int, int]]] | None = None,
 ) -> list[Window]:
-    """All qualifying windows of ``length`` frames in the manifest ``entries``, best first."""
+    """The best qualifying window of ``length`` frames of each clip in the manifest ``entries``,
+    best first; a window overlapping a ``(start, stop)`` frame range of ``exclude[clip]`` is not
+    considered."""
+    exclude = exclude or {}
     out: list[Window] = []
     for e in sorted(entries, key=lambda c: c["clip"]):
         if e["frames"] < length:
@@ -158,7 +216,10 @@ def find_windows(
         joints = cache[e["file"]]
         fps = float(e.get("fps", 30.0))
         best: Window | None = None
+        taken = exclude.get(e["clip"], [])
         for start in range(0, joints.shape[0] - length + 1, step):
+            if any(start < b and a < start + length for a, b in taken):
+                continue
             stats = motion_statistics(joints[start : start + length], fps)
             score = window_score(category, stats, length)
             if score is not None and (best is None or score > best.score):
@@ -226,7 +287,7 @@ def synthesize_suite(
     clips_root: str | Path,
     out_root: str | Path,
     seed: int = 0,
-    entries: tuple[SuiteEntry, ...] = SUITE,
+    entries: tuple[SuiteEntry, ...] | None = None,
     noise: NoiseConfig = NoiseConfig(),
     contact_sheets: bool = True,
     progress: bool = True,
@@ -234,14 +295,15 @@ def synthesize_suite(
     body_model: BodyModel | None = None,
     calibration: KinectCalibration | None = None,
     gate_checks: tuple[str, ...] = GATE_CHECKS,
+    suite: str | SuiteSpec = "default",
 ) -> Path:
-    """Write the benchmark suite (see the module docstring) into ``out_root``.
+    """Write a benchmark suite (see the module docstring) into ``out_root``.
 
     Args:
         clips_root: an ingested clip folder (``manifest.json``, ``clips/...``).
         out_root: the PROX-layout dataset folder to write (``suite.json`` inside).
         seed: base seed of placements, cameras and noise (entry ``k`` uses ``seed + 101 k``).
-        entries: the recordings to make (default :data:`SUITE`).
+        entries: the recordings to make (default: those of ``suite``).
         noise: sensor effects of every recording.
         contact_sheets: also write ``contact_sheets/<rec>.png``.
         progress: progress bars.
@@ -250,16 +312,26 @@ def synthesize_suite(
         calibration: Kinect calibration (default: the nominal Kinect v2 at full size).
         gate_checks: the physics checks the ground truth must pass (see the module
             docstring; ``()`` keeps every recording).
+        suite: a name of :data:`SUITES` or a :class:`SuiteSpec`: the splits windows come
+            from, the entries (unless ``entries`` is given) and whether windows are distinct.
 
     Returns:
         The path of ``suite.json``.
 
     Raises:
-        InputError: no manifest, or no clip of any split qualifies for any entry.
+        InputError: no manifest, or no clip of the suite's splits qualifies for any entry.
+        OptionError: an unknown suite name.
     """
     clips_root, out_root = Path(clips_root), Path(out_root)
-    by_split = {split: read_manifest(clips_root, split=split) for split in SPLIT_ORDER}
-    if not any(by_split.values()):
+    if isinstance(suite, str):
+        if suite not in SUITES:
+            raise OptionError(f"unknown suite {suite!r}; choose from {', '.join(SUITES)}")
+        suite = SUITES[suite]
+    spec = suite
+    entries = spec.entries if entries is None else entries
+    split_names = " or ".join(spec.splits)
+    by_split = {split: read_manifest(clips_root, split=split) for split in spec.splits}
+    if not any(read_manifest(clips_root, split=split) for split in SPLIT_ORDER):
         raise InputFileError(f"{clips_root}/manifest.json lists no accepted clips")
     import json
 
@@ -268,21 +340,24 @@ def synthesize_suite(
     cache: dict[str, np.ndarray] = {}
     rooms: dict[str, Scene] = {}
     used_clips: dict[str, set[str]] = {c: set() for c in CATEGORIES}
+    used_frames: dict[str, list[tuple[int, int]]] = {}  # clip -> frame ranges taken (distinct_windows)
     records: list[dict[str, Any]] = []
     fallbacks: list[dict[str, Any]] = []
     skipped: list[dict[str, Any]] = []
     for k, entry in enumerate(entries):
         length = int(np.clip(entry.frames, MIN_FRAMES, MAX_FRAMES))
-        # candidate windows: test split first, unused clips first; a window whose
+        # candidate windows: the suite's first split first, unused clips first; a window whose
         # placement or camera fails is replaced by the next one (up to CANDIDATES)
         candidates: list[Window] = []
-        for split in SPLIT_ORDER:
-            wins = find_windows(clips_root, by_split[split], entry.category, length, model, cache)
+        exclude = used_frames if spec.distinct_windows else None
+        for split in spec.splits:
+            wins = find_windows(clips_root, by_split[split], entry.category, length, model, cache, exclude=exclude)
             candidates += [w for w in wins if w.clip not in used_clips[entry.category]]
             candidates += [w for w in wins if w.clip in used_clips[entry.category]]
         if not candidates:
-            log.warning("suite: no clip in any split has a %d-frame %s window; skipping entry %d", length, entry.category, k)
-            skipped.append({"entry": k, **asdict(entry), "reason": "no qualifying clip window in any split"})
+            log.warning("suite %s: no clip of the %s split has a %d-frame %s window; skipping entry %d",
+                        spec.name, split_names, length, entry.category, k)  # fmt: skip
+            skipped.append({"entry": k, **asdict(entry), "reason": f"no qualifying {length}-frame {entry.category} window in the {split_names} split"})
             continue
         if entry.room not in rooms:
             rooms[entry.room] = suite_room(entry.room)
@@ -322,8 +397,9 @@ def synthesize_suite(
             skipped.append({"entry": k, **asdict(entry), "reason": "; ".join(failures)})
             continue
         used_clips[entry.category].add(chosen.clip)
-        if chosen.split != "test":
-            log.warning("suite: no usable %s window of %d frames in the test split; used %s clip %s", entry.category, length, chosen.split, chosen.clip)
+        used_frames.setdefault(chosen.clip, []).append((chosen.start, chosen.stop))
+        if chosen.split != spec.splits[0]:
+            log.warning("suite: no usable %s window of %d frames in the %s split; used %s clip %s", entry.category, length, spec.splits[0], chosen.split, chosen.clip)
             fallbacks.append({"entry": k, "category": entry.category, "split_used": chosen.split, "clip": chosen.clip})
         gt = load_gt(rec_dir)
         cam = gt["camera_json"]
@@ -343,7 +419,7 @@ def synthesize_suite(
         records.append({
             "name": rec_name, "scene_name": scene_name, "room": entry.room, "room_scene": scene.name,
             "category": entry.category, "source_clip": chosen.clip, "source_file": chosen.file,
-            "split_requested": "test", "split_used": chosen.split, "fallback": chosen.split != "test",
+            "split_requested": spec.splits[0], "split_used": chosen.split, "fallback": chosen.split != spec.splits[0],
             "frames": [chosen.start, chosen.stop], "n_frames": chosen.stop - chosen.start, "statistics": chosen.stats,
             "occlusion_requested": entry.occlusion, "occlusion_achieved": achieved,
             "placement": gt["placement_json"], "camera": {k2: v for k2, v in cam.items() if k2 != "config"},
@@ -351,9 +427,12 @@ def synthesize_suite(
             "gt_physics": sound,
         })  # fmt: skip
     if not records:
-        raise InputFileError(f"no recording could be made from the clips in {clips_root}: no clip window qualifies for any suite entry")
-    suite = {
+        raise InputFileError(f"no recording could be made from the {split_names} clips in {clips_root}: no clip window qualifies for any suite entry")
+    suite_json = {
         "version": SUITE_VERSION,
+        "suite": spec.name,
+        "splits": list(spec.splits),
+        "distinct_windows": spec.distinct_windows,
         "seed": seed,
         "clips_root": str(clips_root),
         "body_model": model.name,
@@ -368,12 +447,14 @@ def synthesize_suite(
         "fallbacks": fallbacks,
         "skipped": skipped,
     }  # fmt: skip
-    path = atomic.write_json(out_root / "suite.json", suite)
-    log.info("suite: %d recordings (%d from fallback splits, %d skipped) -> %s", len(records), len(fallbacks), len(skipped), path)
+    path = atomic.write_json(out_root / "suite.json", suite_json)
+    log.info("suite %s: %d recordings (%d from fallback splits, %d skipped) -> %s", spec.name, len(records), len(fallbacks), len(skipped), path)
+    for skip in skipped:
+        log.warning("suite %s: entry %d (%s, %s room, %s occlusion) skipped: %s", spec.name, skip["entry"], skip["category"], skip["room"], skip["occlusion"], skip["reason"])
     return path
 
 
 __all__ = [
-    "CATEGORIES", "GATE_CHECKS", "SUITE", "SuiteEntry", "Window", "find_windows", "gt_physics", "suite_room", "synthesize_suite",
+    "CATEGORIES", "GATE_CHECKS", "SPLIT_SUITE", "SUITE", "SUITES", "SuiteEntry", "SuiteSpec", "Window", "find_windows", "gt_physics", "suite_room", "synthesize_suite",
     "window_score",
 ]  # fmt: skip

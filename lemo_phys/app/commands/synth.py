@@ -95,11 +95,14 @@ def synth_suite(
     clips: Path = typer.Option(..., "--clips", help="Ingested clip folder (manifest.json) from `lemo-phys ingest`."),
     out: Path = typer.Option(..., "--out", help="PROX-layout dataset root for the suite (suite.json inside)."),
     seed: int = typer.Option(0, "--seed"),
+    suite: str = choice_option("default", "--suite", ("default", "tuning", "test"),
+                               "default: the v3 suite (test split, fallback to val/train); tuning: val split only; "
+                               "test: test split only (what scripts/bench_fit.py reports)."),  # fmt: skip
 ) -> None:
-    """Write the fixed synthetic benchmark suite (walk, turn, sit, idle; occlusion none..heavy; two rooms)."""
+    """Write a synthetic benchmark suite (walk, turn, sit, idle; occlusion none..heavy; two rooms)."""
     from lemo_phys.synth.suite import synthesize_suite
 
-    log.info("wrote %s", synthesize_suite(clips, out, seed=seed))
+    log.info("wrote %s", synthesize_suite(clips, out, seed=seed, suite=suite))
 
 
 def register(app: typer.Typer) -> None:
