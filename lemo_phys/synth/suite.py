@@ -30,7 +30,7 @@ Named suites (:data:`SUITES`, ``lemo-phys synth-suite --suite NAME``):
 default    :data:`SUITE` (7 entries); windows from the ``test`` split, a category the test
            split lacks is taken from ``val``, then ``train`` (logged, and recorded as
            ``split_used``/``fallback`` in ``suite.json``)
-tuning     :data:`SPLIT_SUITE` (10 entries) from the ``val`` split ONLY: the suite every
+tuning     :data:`SPLIT_SUITE` (12 entries) from the ``val`` split ONLY: the suite every
            default is chosen on
 test       :data:`SPLIT_SUITE` from the ``test`` split ONLY: the suite the benchmark
            (``scripts/bench_fit.py``) reports on
@@ -118,12 +118,14 @@ SUITE: tuple[SuiteEntry, ...] = (
 )
 CATEGORIES: tuple[str, ...] = ("walk", "turn", "sit", "idle")
 
-#: entries of the tuning and test suites: 3 walks, 2 turns, 2 sits, 3 idles over both rooms and
-#: occlusion none/partial/heavy (a split without sitting motion yields 8 recordings)
+#: entries of the tuning and test suites: 4 walks, 2 turns, 2 sits, 4 idles over both rooms and
+#: occlusion none/partial/heavy; a split without sitting or turning motion (the test split has
+#: neither) still yields 8 recordings
 SPLIT_SUITE: tuple[SuiteEntry, ...] = (
     SuiteEntry("walk", "demo", "none", 100),
     SuiteEntry("walk", "primitive", "partial", 100),
     SuiteEntry("walk", "demo", "heavy", 100),
+    SuiteEntry("walk", "primitive", "none", 100),
     SuiteEntry("turn", "primitive", "none", 100),
     SuiteEntry("turn", "demo", "partial", 100),
     SuiteEntry("sit", "demo", "partial", 150, target="sofa"),
@@ -131,6 +133,7 @@ SPLIT_SUITE: tuple[SuiteEntry, ...] = (
     SuiteEntry("idle", "primitive", "heavy", 150, target="sofa"),
     SuiteEntry("idle", "demo", "partial", 150),
     SuiteEntry("idle", "primitive", "none", 150),
+    SuiteEntry("idle", "demo", "heavy", 150),
 )
 
 

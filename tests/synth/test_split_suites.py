@@ -19,6 +19,7 @@ def test_split_suites_design():
     assert len(SPLIT_SUITE) >= 8
     cats = [e.category for e in SPLIT_SUITE]
     assert cats.count("walk") >= 3 and cats.count("turn") >= 2 and cats.count("idle") >= 3
+    assert cats.count("walk") + cats.count("idle") >= 8  # a split without turns or sits still gives 8
     assert {e.occlusion for e in SPLIT_SUITE} == {"none", "partial", "heavy"}
     assert {e.room for e in SPLIT_SUITE} == {"demo", "primitive"}
 
