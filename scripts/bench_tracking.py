@@ -183,7 +183,11 @@ def main() -> None:
                     rec["results"][kind] = res.summary()
                     if args.series:
                         rec.setdefault("series", {})[kind] = {k: [None if not np.isfinite(x) else round(float(x), 4) for x in v]
-                                                              for k, v in (("joint_error_m", res.joint_error_m), ("residual_force_m_g", res.residual_force_m_g))}  # fmt: skip
+                                                              for k, v in (("joint_error_m", res.joint_error_m), ("residual_force_m_g", res.residual_force_m_g),
+                                                                           ("root_height_error_m", res.root_error_m[:, 2]),
+                                                                           ("root_error_m", np.linalg.norm(res.root_error_m, axis=1)),
+                                                                           ("support_height_error_m", res.support_height_error_m),
+                                                                           ("support_slip_m_per_s", res.support_slip_m_per_s()))}  # fmt: skip
                 rec["seconds"] = time.perf_counter() - t0
                 fh.write(json.dumps(rec) + "\n")
                 fh.flush()

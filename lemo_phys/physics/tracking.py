@@ -207,7 +207,25 @@ class TrackingResult:
         fall_reason: "unstable" (non-finite state), "height", "tilt", "lost" or None.
         mass_kg, fps, seconds, n_substeps: body mass, frame rate, wall time, physics steps per frame.
         config: the configuration used.
+        root_error_m: ``(T, 3)`` simulated minus reference root (pelvis) position, world frame, m.
+        support_height_error_m: ``(T,)`` simulated minus reference height of the support foot, m:
+            per frame the side (ankle and foot bodies) lower in the reference, mean of its two
+            bodies' vertical errors. A simulated foot cannot stand above the floor, so a reference
+            whose support foot hovers gives a negative value (the body sinks onto the floor).
+        support_error_xy_m: ``(T, 2)`` the same side's horizontal error (world x, y), m.
+        support_side: ``(T,)`` that side: 0 left, 1 right (-1: not simulated or no feet).
     """
+
+    def support_slip_m_per_s(self) -> np.ndarray:
+        """``(T - 1,)`` speed at which the support foot's horizontal error changes between
+        consecutive frames with the same support side (NaN elsewhere), m/s: a planted simulated
+        foot under a reference foot that slides at ``v`` gives ``v``; clean stance gives ~0."""
+        if len(self.support_side) < 2:
+            return np.zeros(0)
+        d = np.linalg.norm(np.diff(self.support_error_xy_m, axis=0), axis=1) * self.fps
+        same = (self.support_side[1:] == self.support_side[:-1]) & (self.support_side[1:] >= 0)
+        return np.where(same, d, np.nan)
+
 
     qpos: np.ndarray
     joint_error_m: np.ndarray
@@ -234,6 +252,10 @@ class TrackingResult:
     seconds: float
     n_substeps: int
     config: TrackingControlConfig = field(default_factory=TrackingControlConfig, repr=False)
+    root_error_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)), repr=False)
+    support_height_error_m: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
+    support_error_xy_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)), repr=False)
+    support_side: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int), repr=False)
 
     @property
     def fell(self) -> bool:
@@ -273,6 +295,12 @@ class TrackingResult:
             "median_residual_torque_m_g_m": stat(self.residual_torque_m_g_m, np.median),
             "median_required_residual_force_m_g": stat(self.required_residual_force_m_g, np.median),
             "median_feedforward_residual_force_m_g": stat(self.feedforward_residual_force_m_g, np.median),
+            "mean_root_height_error_m": stat(self.root_error_m[:, 2], np.mean) if self.root_error_m.size else None,
+            "max_root_error_m": stat(np.linalg.norm(self.root_error_m, axis=1), np.max) if self.root_error_m.size else None,
+            "mean_support_height_error_m": stat(self.support_height_error_m, np.mean),
+            "median_support_height_error_m": stat(self.support_height_error_m, np.median),
+            "median_support_slip_m_per_s": stat(self.support_slip_m_per_s(), np.median),
+            "mean_support_slip_m_per_s": stat(self.support_slip_m_per_s(), np.mean),
             "max_joint_torque_n_m": float(absmax.max()) if len(absmax) else 0.0,
             "torque_saturation_ratio": stat(self.saturation.mean(axis=1), np.mean) if self.saturation.size else 0.0,
             "mass_kg": self.mass_kg,
@@ -601,6 +629,8 @@ class TrackingSetup:
     ref_pos: np.ndarray
     ref_h: np.ndarray
     ref_tilt: np.ndarray
+    #: ``(T, 3)`` the reference's root body position (world, m)
+    ref_root_pos: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
     def start_data(self) -> mujoco.MjData:
         """Simulation data at the reference's first frame (qpos, qvel), forwarded."""
@@ -646,16 +676,17 @@ def prepare_tracking(model: mujoco.MjModel, qpos: np.ndarray, fps: float, cfg: T
     root = act.root_id
     d_ref = mujoco.MjData(m)
     ref_pos = np.empty((T, len(body_ids), 3))
-    ref_h, ref_tilt = np.empty(T), np.empty(T)
+    ref_h, ref_tilt, ref_root = np.empty(T), np.empty(T), np.empty((T, 3))
     for t in range(T):
         d_ref.qpos[:] = ref[t]
         mujoco.mj_kinematics(m, d_ref)
         ref_pos[t] = d_ref.xpos[body_ids]
         ref_h[t] = d_ref.xpos[root, 2] - cfg.floor_z_m
+        ref_root[t] = d_ref.xpos[root]
         ref_tilt[t] = body_tilt_deg(d_ref, torso)
     return TrackingSetup(m=m, nqh=nqh, substeps=substeps, act=act, info=info, weight=info.mass_kg * info.gravity_m_per_s2, ref=ref, v_ref=v_ref,
                          tau_ff=tau_ff, tau_id=tau_id, f_ref=f_ref, v_mid=v_mid, kp_j=kp_j, kd_j=kd_j, body_ids=body_ids, torso=torso,
-                         root=root, ref_pos=ref_pos, ref_h=ref_h, ref_tilt=ref_tilt)  # fmt: skip
+                         root=root, ref_pos=ref_pos, ref_h=ref_h, ref_tilt=ref_tilt, ref_root_pos=ref_root)  # fmt: skip
 
 
 def contact_force_on_body(m: mujoco.MjModel, data: mujoco.MjData, info, acc: np.ndarray | None = None) -> np.ndarray:
@@ -707,6 +738,11 @@ class TrackingRecorder:
         self.rf, self.rt = np.full((T, 3), np.nan), np.full((T, 3), np.nan)
         self.req = np.full(T, np.nan)
         self.height, self.tilt = np.full(T, np.nan), np.full(T, np.nan)
+        self.root_err, self.support_err = np.full((T, 3), np.nan), np.full(T, np.nan)
+        self.support_xy, self.support_side = np.full((T, 2), np.nan), np.full(T, -1, dtype=int)
+        names = [s.m.body(int(b)).name for b in s.body_ids]
+        side = [[k for k, n in enumerate(names) if n in (f"{lr}_ankle", f"{lr}_foot")] for lr in ("left", "right")]
+        self._feet = np.array(side, dtype=int) if all(len(x) == 2 for x in side) else None  # (2 sides, 2 bodies) into body_ids
         self.fall_frame: int | None = None
         self.fall_reason: str | None = None
         self.max_f = cfg.max_residual_force_m_g * s.weight
@@ -725,6 +761,14 @@ class TrackingRecorder:
         self.err[t] = float(np.linalg.norm(data.xpos[s.body_ids] - s.ref_pos[t], axis=1).mean())
         self.height[t] = data.xpos[s.root, 2] - self.cfg.floor_z_m
         self.tilt[t] = body_tilt_deg(data, s.torso)
+        self.root_err[t] = data.xpos[s.root] - s.ref_root_pos[t]
+        if self._feet is not None:
+            ref_z = s.ref_pos[t][self._feet, 2]  # (2, 2)
+            lo = int(np.argmin(ref_z.min(axis=1)))
+            err = data.xpos[s.body_ids[self._feet[lo]]] - s.ref_pos[t][self._feet[lo]]  # (2 bodies, 3)
+            self.support_err[t] = float(np.mean(err[:, 2]))
+            self.support_xy[t] = err[:, :2].mean(axis=0)
+            self.support_side[t] = lo
 
     def step(self, data: mujoco.MjData, w: np.ndarray, tj: np.ndarray, tj_applied: np.ndarray, step_sat: np.ndarray) -> None:
         """One physics step: the root wrench ``w`` (6,) clipped to the residual budget, the
@@ -774,7 +818,9 @@ class TrackingRecorder:
             contact_force_qp_n=s.f_ref, residual_force_n=self.rf, residual_torque_n_m=self.rt,
             residual_force_m_g=np.linalg.norm(self.rf, axis=1) / w, residual_torque_m_g_m=np.linalg.norm(self.rt, axis=1) / w,
             required_residual_force_m_g=self.req, feedforward_residual_force_m_g=np.linalg.norm(s.tau_ff[:, :3], axis=1) / w,
-            root_height_m=self.height, torso_tilt_deg=self.tilt, fall_frame=self.fall_frame,
+            root_height_m=self.height, torso_tilt_deg=self.tilt, root_error_m=self.root_err, support_height_error_m=self.support_err,
+            support_error_xy_m=self.support_xy, support_side=self.support_side,
+            fall_frame=self.fall_frame,
             time_to_fall_s=None if self.fall_frame is None else self.fall_frame / float(fps), fall_reason=self.fall_reason,
             mass_kg=s.info.mass_kg, fps=float(fps), seconds=seconds, n_substeps=s.substeps, config=self.cfg,
         )  # fmt: skip

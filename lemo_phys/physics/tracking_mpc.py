@@ -70,6 +70,7 @@ from lemo_phys.physics.tracking import (
     full_mass_matrix,
     prepare_tracking,
 )
+from lemo_phys.physics.tracking_balance import StanceLegs
 
 log = logging.getLogger(__name__)
 
@@ -109,6 +110,11 @@ class MpcTrackingConfig:
         predict_root_feedback: the rollouts apply the dead-band residual too, open loop, computed
             along the previous replan's best rollout (``mujoco.rollout`` takes no feedback), and
             their cost counts it: the plans avoid needing it.
+        balance_gain: stance-leg balance feedback (:mod:`lemo_phys.physics.tracking_balance`):
+            the legs of the feet in contact get the joint torques that make the ground push the
+            root with ``balance_gain x M_root (kp_r e + kd_r de)`` (the nominal config's root
+            gains, the root's whole error to the reference), every physics step, within the
+            torque limits; the rollouts get it held over their first frame. 0: off.
         w_body: weight of the mean squared body-origin distance, 1/m^2.
         w_root: weight of the squared root position error, 1/m^2.
         w_root_rot: weight of the squared root orientation error, 1/rad^2.
@@ -138,6 +144,7 @@ class MpcTrackingConfig:
     root_tolerance_m: float = 0.05
     root_tolerance_rad: float = 0.2
     predict_root_feedback: bool = False
+    balance_gain: float = 0.0
     w_body: float = 1000.0
     w_root: float = 1000.0
     w_root_rot: float = 10.0
@@ -152,7 +159,7 @@ class MpcTrackingConfig:
     def __post_init__(self) -> None:
         for name in ("horizon_s", "temperature", "sigma_offset_rad", "sigma_residual_m_g", "sigma_residual_torque_m_g_m", "w_body",
                      "w_root", "w_root_rot", "w_root_vel", "w_residual", "w_residual_torque", "w_offset", "timestep_s",
-                     "root_tolerance_m", "root_tolerance_rad"):  # fmt: skip
+                     "root_tolerance_m", "root_tolerance_rad", "balance_gain"):  # fmt: skip
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ConfigError(f"MpcTrackingConfig.{name} must be a finite number >= 0, got {v!r}")
@@ -367,13 +374,27 @@ def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config
     pred: np.ndarray | None = None  # (H, nq + nv) the previous replan's best rollout states
     pred_k0 = 0
 
+    legs = StanceLegs(m, setup.info.env_geom) if mc.balance_gain > 0 else None
+    stance: list = []
+    bal = np.zeros(nv)
+
+    def balance_torques(k: int) -> np.ndarray:
+        """(nv,) the stance legs' torques for the root's error at step k (module doc); zeros without stance."""
+        if not stance:
+            return np.zeros(nv)
+        mujoco.mj_differentiatePos(m, e_root, 1.0, data.qpos, q_tgt[k])
+        W = mc.balance_gain * (M_root @ (cfg.kp_root_per_s2 * e_root[:6] + cfg.kd_root_per_s * (v_root_step[k] - data.qvel[:6])))
+        return StanceLegs.torques(stance, W, nv)
+
     rec.record(0, data)
     with mujoco.rollout.Rollout(nthread=mc.threads) as roller:
         for t in range(T - 1):
             k0 = t * S
-            if mc.root_feedback:
+            if mc.root_feedback or legs is not None:
                 full_mass_matrix(m, data, M)
                 M_root = M[:6, :6].copy()
+            if legs is not None:
+                stance = legs.gains(m, data)
             qs = ref[t].copy()
             m.qpos_spring[jnt_q] = qs[jnt_q]
             if t % mc.replan_every_frames == 0:
@@ -381,10 +402,13 @@ def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config
                 u_nom = nominal_controls(k0, qs)
                 mujoco.mj_getState(m, data, state0, sspec)
                 u_roll = u_nom
+                if legs is not None and stance:  # the balance torques of now, held over the first frame
+                    u_roll = u_nom.copy()
+                    u_roll[:S] += balance_torques(k0)
                 if mc.root_feedback and mc.predict_root_feedback:
                     # the rollouts get the dead-band residual along the previous best rollout's
                     # states (the first step's from the simulated state): open-loop, so predicted
-                    u_roll = u_nom.copy()
+                    u_roll = u_roll.copy()
                     for h in range(H):
                         if h == 0 or pred is None:
                             qh, vh = data.qpos, data.qvel
@@ -442,7 +466,9 @@ def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config
                 mujoco.mj_differentiatePos(m, spring, 1.0, data.qpos, qs)
                 sp = kp_j * spring[act.dofs]
                 step_sat = np.zeros(len(act.part_names))
-                tj = act.clip(sp + u[act.dofs], step_sat)
+                if legs is not None:
+                    bal = balance_torques(k0 + s)
+                tj = act.clip(sp + u[act.dofs] + bal[act.dofs], step_sat)
                 w = u[:6]
                 if mc.root_feedback:
                     mujoco.mj_differentiatePos(m, e_root, 1.0, data.qpos, q_tgt[k0 + s])

@@ -1,0 +1,171 @@
+#!/usr/bin/env python
+"""Choose (on a tuning run) or apply (on a test run) the pass rule of the tracking check.
+
+Reads the JSON lines of ``scripts/bench_tracking.py`` (each window tracked clean and with the
+corruptions float +3 cm, teleport 10 cm, slide 0.15 m/s, speed 1.5x) and judges every tracked
+motion with a rule: pass = no fall, and each statistic of the tracking summary within its limit
+(``inf``: not used):
+
+| criterion | summary statistic | flags |
+| --- | --- | --- |
+| joint error | ``mean_joint_error_m`` | the body does not follow |
+| residual | the residual root force (median / mean / p90 over frames), m g | a force no contact gives |
+| sink | ``-(mean_support_height_error_m)``: how far the simulated support foot stands below the reference's, m | a hovering reference (the body stands on the floor) |
+| slip | ``median_support_slip_m_per_s``: how fast the reference's support foot moves away from the planted simulated one, m/s | a sliding reference |
+| root | ``max_root_error_m``: the largest root position error, m | a jump the body cannot make |
+
+``--search``: exhaustive search over the limits (candidates: midpoints between the pooled sorted
+values of each statistic, and ``inf``) for the rule that passes at least ``--min-clean-pass`` of
+the clean windows and flags the largest mean share of the corrupted ones (each corruption
+weighted alike); ties: fewer criteria, then the larger margin to the clean windows. ``--rule
+JSON`` applies a given rule (e.g. the one chosen on the tuning set, to the test set) and prints the
+table per motion, the limits as ``CheckConfig`` fields.
+
+    .venv/bin/python scripts/tracking_rule_search.py /tmp/h3b/tune.jsonl --search
+    .venv/bin/python scripts/tracking_rule_search.py /tmp/h3b/test.jsonl --rule '{"max_err": 0.12, ...}'
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+ROWS = ("clean", "float +3 cm", "teleport 10 cm", "slide 0.15 m/s", "speed 1.5x")
+RESIDUAL = {"median": "median_residual_force_m_g", "mean": "mean_residual_force_m_g", "p90": "p90_residual_force_m_g"}
+
+
+def statistics(s: dict, residual: str) -> dict[str, float]:
+    """The rule's statistics of one tracking summary (NaN where missing)."""
+    def g(k: str, sign: float = 1.0) -> float:
+        v = s.get(k)
+        return float("nan") if v is None else sign * float(v)
+
+    return {"err": g("mean_joint_error_m"), "res": g(RESIDUAL[residual]), "sink": g("mean_support_height_error_m", -1.0),
+            "slip": g("median_support_slip_m_per_s"), "root": g("max_root_error_m")}  # fmt: skip
+
+
+CRITERIA = ("err", "res", "sink", "slip", "root")
+
+
+def passes(s: dict, rule: dict) -> bool:
+    """The rule's verdict on one summary: no fall and every statistic within its limit (NaN fails)."""
+    if s["fell"]:
+        return False
+    st = statistics(s, rule.get("residual", "median"))
+    return all(st[c] <= rule.get(f"max_{c}", math.inf) for c in CRITERIA if math.isfinite(rule.get(f"max_{c}", math.inf)))
+
+
+def read(paths: list[Path]) -> list[dict]:
+    recs: dict[str, dict] = {}
+    for p in paths:
+        for line in p.read_text().splitlines():
+            r = json.loads(line)
+            if "results" in r:
+                recs[r["window"]] = r
+    return list(recs.values())
+
+
+def table(recs: list[dict], rule: dict) -> None:
+    print("| motion | windows | fell % | mean joint error (cm) | residual (m g, " + rule.get("residual", "median")
+          + ") | sink (cm) | slip (m/s) | max root error (cm) | pass % | s per 100 frames |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for row in ROWS:
+        ss = [r["results"][row] for r in recs if row in r["results"]]
+        if not ss:
+            continue
+        st = [statistics(s, rule.get("residual", "median")) for s in ss]
+        med = {c: float(np.nanmedian([x[c] for x in st])) for c in CRITERIA}
+        fell = 100.0 * np.mean([s["fell"] for s in ss])
+        ok = 100.0 * np.mean([passes(s, rule) for s in ss])
+        spd = float(np.median([s["seconds_per_100_frames"] for s in ss]))
+        print(f"| {row} | {len(ss)} | {fell:.0f} | {100 * med['err']:.1f} | {med['res']:.3f} | {100 * med['sink']:.1f} | {med['slip']:.3f} | "
+              f"{100 * med['root']:.1f} | {ok:.0f} | {spd:.1f} |")
+
+
+def per_window(recs: list[dict], rule: dict) -> None:
+    print("\nper window: mean joint error cm / residual m g / sink cm / slip m/s / max root error cm (F: fell, x: flagged)\n")
+    print("| window | " + " | ".join(ROWS) + " |")
+    print("|---" * (len(ROWS) + 1) + "|")
+    for r in recs:
+        cells = []
+        for row in ROWS:
+            s = r["results"].get(row)
+            if s is None:
+                cells.append("")
+                continue
+            st = statistics(s, rule.get("residual", "median"))
+            mark = "F " if s["fell"] else ""
+            cells.append(f"{mark}{100 * st['err']:.1f} / {st['res']:.3f} / {100 * st['sink']:.1f} / {st['slip']:.3f} / {100 * st['root']:.1f}"
+                         + ("" if passes(s, rule) else " x"))
+        print(f"| {r['window']} | " + " | ".join(cells) + " |")
+
+
+def search(recs: list[dict], min_clean: float, use: tuple[str, ...], max_cand: int = 6) -> dict:
+    best: tuple | None = None
+    for residual in RESIDUAL:
+        st = {row: [statistics(r["results"][row], residual) for r in recs if row in r["results"]] for row in ROWS}
+        fell = {row: np.array([r["results"][row]["fell"] for r in recs if row in r["results"]]) for row in ROWS}
+        vals = {row: {c: np.array([x[c] for x in st[row]]) for c in CRITERIA} for row in ROWS}
+        cand = {}
+        for c in CRITERIA:
+            if c not in use:
+                cand[c] = [math.inf]
+                continue
+            pooled = np.unique(np.concatenate([vals[row][c][np.isfinite(vals[row][c])] for row in ROWS]))
+            mids = (pooled[1:] + pooled[:-1]) / 2.0 if len(pooled) > 1 else np.zeros(0)
+            # limits below the k-th largest clean value fail more clean windows than allowed
+            cv = np.sort(np.nan_to_num(vals["clean"][c], nan=np.inf))[::-1]
+            k = int(math.floor((1.0 - min_clean) * len(cv) + 1e-9))
+            floor = cv[min(k, len(cv) - 1)] if len(cv) else -math.inf
+            cand[c] = list(mids[mids > floor][:max_cand]) + [math.inf]
+        # per criterion and candidate: (row -> bool array within)
+        within = {c: {row: np.stack([np.nan_to_num(vals[row][c], nan=np.inf) <= t for t in cand[c]]) for row in ROWS} for c in CRITERIA}
+        for idx in itertools.product(*[range(len(cand[c])) for c in CRITERIA]):
+            ok = {row: ~fell[row] for row in ROWS}
+            for c, i in zip(CRITERIA, idx):
+                for row in ROWS:
+                    ok[row] = ok[row] & within[c][row][i]
+            clean = float(ok["clean"].mean())
+            if clean < min_clean:
+                continue
+            flag = float(np.mean([1.0 - ok[row].mean() for row in ROWS[1:]]))
+            n_used = sum(1 for c, i in zip(CRITERIA, idx) if math.isfinite(cand[c][i]))
+            # margin: the smallest relative gap between a used limit and the largest clean value it passes
+            margin = min((cand[c][i] / max(np.nanmax(np.where(ok["clean"], vals["clean"][c], np.nan)), 1e-9) if ok["clean"].any() else 1.0)
+                         for c, i in zip(CRITERIA, idx) if math.isfinite(cand[c][i])) if n_used else math.inf
+            key = (flag, -n_used, margin)
+            if best is None or key > best[0]:
+                best = (key, {"residual": residual, **{f"max_{c}": cand[c][i] for c, i in zip(CRITERIA, idx)}}, clean)
+    if best is None:
+        raise SystemExit("no rule passes that share of the clean windows")
+    (flag, _, margin), rule, clean = best
+    print(f"best rule: clean pass {100 * clean:.0f} %, mean flagged share of the corruptions {100 * flag:.0f} %, margin x{margin:.2f}")
+    return rule
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("runs", type=Path, nargs="+", help="JSON lines of scripts/bench_tracking.py")
+    ap.add_argument("--search", action="store_true", help="choose the rule on these runs (tuning set)")
+    ap.add_argument("--min-clean-pass", type=float, default=0.9, help="share of clean windows the rule must pass")
+    ap.add_argument("--use", default=",".join(CRITERIA), help="criteria the search may use, comma-separated")
+    ap.add_argument("--rule", default=None, help="apply this rule (JSON: residual, max_err, max_res, max_sink, max_slip, max_root)")
+    args = ap.parse_args()
+    recs = read(args.runs)
+    if args.search:
+        rule = search(recs, args.min_clean_pass, tuple(args.use.split(",")))
+    else:
+        rule = json.loads(args.rule or "{}")
+    print("rule: " + json.dumps({k: (None if isinstance(v, float) and math.isinf(v) else (round(v, 4) if isinstance(v, float) else v))
+                                 for k, v in rule.items()}) + "\n")  # fmt: skip
+    table(recs, rule)
+    per_window(recs, rule)
+
+
+if __name__ == "__main__":
+    main()
