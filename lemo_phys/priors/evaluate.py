@@ -103,6 +103,107 @@ def evaluate_infill(weights: Path, data: Path, n: int = 24, seed: int = 0, finet
     return out
 
 
+def eval_windows(data: Path, split: str, length: int = 120, min_frames: int = 60, per_source: int = 12) -> list[dict]:
+    """Deterministic evaluation windows of ``split``: a clip of ``min_frames`` to ``length``
+    frames is one window; a longer clip gives non-overlapping ``length``-frame windows.
+    Sources are balanced: at most ``per_source`` windows from each manifest source (cmu,
+    reactidle, ...), taken round-robin over its clips so long clips do not crowd out short ones.
+    Each window: ``{"file", "clip", "source", "start", "frames"}``."""
+    from lemo_phys.mocap.ingest import read_manifest
+
+    by_source: dict[str, list[list[dict]]] = {}
+    for e in read_manifest(Path(data), split=split):
+        n = int(e["frames"])
+        if n < min_frames:
+            continue
+        starts = [0] if n <= length else list(range(0, n - length + 1, length))
+        src = e["source"].split("/")[0]
+        by_source.setdefault(src, []).append([{"file": Path(data) / e["file"], "clip": e["clip"], "source": src,
+                                               "start": s, "frames": min(n, length)} for s in starts])
+    out = []
+    for src in sorted(by_source):
+        clips, picked = by_source[src], []
+        while len(picked) < per_source and any(clips):
+            for c in clips:
+                if c and len(picked) < per_source:
+                    picked.append(c.pop(0))
+        out += picked
+    return out
+
+
+def finetune_study(weights: Path, data: Path, configs: dict, split: str = "val", masks: tuple[str, ...] = ("lower_body",
+                   "legs_all_frames"), masks_per_window: int = 2, per_source: int = 12, seed: int = 0) -> dict:
+    """Hidden-marker error of the infiller with and without per-instance fine-tuning, on
+    :func:`eval_windows` of ``split``. ``configs``: name -> :class:`lemo_phys.priors.infill.FinetuneConfig`.
+
+    Masks: ``"lower_body"`` (a random training-style lower-body occlusion; ``masks_per_window``
+    seeded draws per window) and ``"legs_all_frames"`` (shank and foot markers of both legs
+    hidden in every frame). Contacts are never given. For the ``"masked"`` objective the true
+    hidden error is also recorded at every held-out evaluation (``trace_m``: to read off how
+    the error moves with the step count; the result itself uses only the held-out entries).
+    Returns ``{"cases": [...], "summary": {config: {mask: stats}}}`` (metres)."""
+    from lemo_phys.io.amass import read_amass
+    from lemo_phys.priors.infill import (IDX_67_IN_81, MotionInfiller, decode, lower_body_all_frames_mask,
+                                         lower_body_mask)
+
+    inf = MotionInfiller.load(weights)
+    wins = eval_windows(data, split, per_source=per_source)
+    rng = np.random.default_rng(seed)
+    cases = []
+    for w in wins:
+        m = read_amass(w["file"])
+        gt = m.markers[w["start"] : w["start"] + w["frames"]][:, IDX_67_IN_81].astype(np.float32)
+        for mask in masks:
+            draws = [lower_body_mask(rng, gt) for _ in range(masks_per_window)] if mask == "lower_body" else \
+                [lower_body_all_frames_mask(gt)]
+            for vis in draws:
+                if vis.all():
+                    continue
+                hid = ~vis
+                obs = np.where(vis[..., None], gt, np.nan)
+                inp = inf.prepare(obs, vis)
+
+                def probe(net, inp=inp, hid=hid, gt=gt):
+                    with torch.no_grad():
+                        glob = decode(net(inp.x), inp, inf.stats)[0][0].numpy()
+                    return float(np.linalg.norm(glob - gt, axis=-1)[hid].mean())
+
+                case = {"clip": w["clip"], "source": w["source"], "start": w["start"], "frames": w["frames"],
+                        "mask": mask, "hidden_entries": int(hid.sum()), "err_m": {}}
+                case["err_m"]["none"] = probe(inf.model)
+                for name, cfg in configs.items():
+                    if cfg.objective == "masked":
+                        from lemo_phys.priors.infill import finetune_masked
+
+                        net, info = finetune_masked(inf.model, np.nan_to_num(obs), vis, inf.stats, cfg,
+                                                    inf.visibility_channel, inf.contact_rows, probe=probe)
+                        case.setdefault("trace_m", {})[name] = info["probe"]
+                        case.setdefault("heldout", {})[name] = info["heldout_err"]
+                        case.setdefault("chosen_step", {})[name] = info["chosen_step"]
+                        case.setdefault("eval_steps", {})[name] = info["eval_steps"]
+                    else:
+                        from lemo_phys.priors.infill import finetune
+
+                        net = finetune(inf.model, inp, cfg.steps, cfg.lr)
+                    case["err_m"][name] = probe(net)
+                cases.append(case)
+                log.info("%s %s@%d %s: %s", split, w["clip"], w["start"], mask,
+                         " ".join(f"{k}={100 * v:.2f}cm" for k, v in case["err_m"].items()))
+    summary: dict = {}
+    for name in ["none", *configs]:
+        for mask in masks:
+            e = np.array([c["err_m"][name] for c in cases if c["mask"] == mask])
+            e0 = np.array([c["err_m"]["none"] for c in cases if c["mask"] == mask])
+            if not len(e):
+                continue
+            summary.setdefault(name, {})[mask] = {
+                "cases": int(len(e)), "mean_m": float(e.mean()), "median_m": float(np.median(e)),
+                "mean_change_vs_none": float(e.mean() / e0.mean() - 1.0),
+                "frac_better": float(np.mean(e < e0 - 1e-9)), "frac_worse": float(np.mean(e > e0 + 1e-9))}
+    return {"split": split, "windows": len(wins), "masks": list(masks), "cases": cases, "summary": summary,
+            "configs": {k: {f: getattr(v, f) for f in v.__dataclass_fields__} for k, v in configs.items()}}
+
+
 def model_card(name: str, payload: dict, ev: dict | list[dict], wall_min: float, notes: str = "") -> str:
     """Markdown model card of a trained prior: data and split, training, losses, evaluation."""
     from collections import Counter

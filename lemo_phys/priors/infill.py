@@ -32,8 +32,11 @@ foot markers of one or both legs, over a random frame span of 30-100 % of the wi
 Loss (:func:`infill_loss`): 10 * L1(body) + 10 * L1(time-difference of body) + 1 * BCE(contacts)
 on all entries, as in LEMO, **plus** 10 * the mean squared errors of positions and time
 differences over the hidden body entries only (see :func:`infill_loss` for why).
-Per-instance fine-tuning (Eq. 7): ``finetune_steps`` (60) Adam steps at ``finetune_lr``
-(3e-6) of L1 on the visible body entries, on a copy of the network.
+Per-instance fine-tuning, on a copy of the network: LEMO's Eq. 7 (:func:`finetune`,
+``finetune_steps`` Adam steps at ``finetune_lr`` of L1 on the visible body entries), or the
+self-supervised masked objective (:func:`finetune_masked`, :class:`FinetuneConfig`): hide
+more of the visible markers with the training masks, reconstruct them, and stop early on
+held-out visible entries.
 
 Quaternions: none are used here (headings are yaw angles about world z).
 """
@@ -50,7 +53,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from lemo_phys.body.markers import SSM2_67, SSM2_81
-from lemo_phys.errors import InputFileError, MissingModelFilesError
+from lemo_phys.errors import ConfigError, InputFileError, MissingModelFilesError
 from lemo_phys.priors.smoothness import init_leaky
 from lemo_phys.priors.canonical import FOOT_IDX_67, N_LOCAL_BODY, NormStats, to_global, to_local
 from lemo_phys.paths import PRIORS_DIR
@@ -349,6 +352,7 @@ def decode(pred: torch.Tensor, inp: InfillInput, stats: InfillStats) -> tuple[to
 class InfillResult:
     markers: np.ndarray  #: (T, 67, 3) world z-up metres
     contact_prob: np.ndarray  #: (T, 4) [LHEE, RHEE, LTOE, RTOE]
+    finetune_info: dict | None = None  #: what :func:`finetune_masked` did (None: not used)
 
     @property
     def contacts(self) -> np.ndarray:
@@ -403,12 +407,14 @@ class MotionInfiller:
                            self.stats, self.visibility_channel, self.contact_rows)
 
     def infill(self, markers67, visible, contacts=None, finetune_steps: int = 60, finetune_lr: float = 3e-6,
-               keep_visible: bool = True) -> InfillResult:
+               keep_visible: bool = True, finetune_config: FinetuneConfig | None = None) -> InfillResult:
         """Infill one window: ``markers67 (T, 67, 3)`` world z-up metres (hidden entries may be
         NaN), ``visible (T, 67)`` bool, optional observed ``contacts (T, 4)`` in {0, 1} (NaN =
         unknown). Any ``T >= 16`` is processed as one window (fully convolutional; trained on
         120 frames at 30 fps). ``finetune_steps`` Adam steps at ``finetune_lr`` of per-instance
-        fine-tuning (Eq. 7) on a copy of the network; 0 disables it.
+        fine-tuning (Eq. 7) on a copy of the network; 0 disables it. ``finetune_config``, when
+        given, replaces ``finetune_steps`` and ``finetune_lr`` and chooses the objective
+        (:class:`FinetuneConfig`; ``"masked"``: :func:`finetune_masked`).
         ``keep_visible`` (default): the visible markers are returned as observed and only the
         hidden ones come from the network (the v1 network moves some visible markers, e.g. a
         swinging wrist, by up to ~0.4 m when the legs are hidden; observations are better).
@@ -417,8 +423,15 @@ class MotionInfiller:
         [LHEE, RHEE, LTOE, RTOE]; the contact-free variant returns LEMO's heuristic rule on
         the infilled foot markers (0 or 1)."""
         inp = self.prepare(markers67, visible, contacts)
-        net = self.model
-        if finetune_steps > 0:
+        net, info = self.model, None
+        if finetune_config is not None and finetune_config.objective == "masked":
+            vis = inp.visible_rows[0, 3:N_LOCAL_BODY].reshape(67, 3, -1)[:, 0].T.numpy()  # (T, 67)
+            net, info = finetune_masked(self.model, np.nan_to_num(np.asarray(markers67, np.float32)), vis, self.stats,
+                                        finetune_config, self.visibility_channel, self.contact_rows,
+                                        None if contacts is None else np.asarray(contacts, np.float32))
+        elif finetune_config is not None:
+            net = finetune(self.model, inp, finetune_config.steps, finetune_config.lr) if finetune_config.steps else net
+        elif finetune_steps > 0:
             net = finetune(self.model, inp, finetune_steps, finetune_lr)
         with torch.no_grad():
             glob, prob = decode(net(inp.x), inp, self.stats)
@@ -427,11 +440,14 @@ class MotionInfiller:
             vis = inp.visible_rows[0, 3 : N_LOCAL_BODY].reshape(67, 3, -1)[:, 0].T.numpy()  # (T, 67)
             markers = np.where(vis[..., None], np.asarray(markers67, np.float32), markers)
         prob = prob[0].numpy() if prob is not None else heuristic_contacts(markers).astype(np.float32)
-        return InfillResult(markers, prob)
+        return InfillResult(markers, prob, info)
 
 
-def finetune(model: nn.Module, inp: InfillInput, steps: int = 60, lr: float = 3e-6) -> InfillAE:
-    """Per-instance self-supervised fine-tuning (L1 on the visible body entries) of a copy."""
+def finetune(model: nn.Module, inp: InfillInput, steps: int = 60, lr: float = 3e-6) -> nn.Module:
+    """LEMO's per-instance fine-tuning (Eq. 7: L1 between the output and the input on the
+    visible body entries) of a copy of ``model``. With the v1 weights it moves the hidden
+    entries away from the truth (the net learns to copy its input); see
+    :func:`finetune_masked` for the objective that reconstructs entries it cannot see."""
     net = copy.deepcopy(model).train()
     opt = torch.optim.Adam(net.parameters(), lr=lr)
     vis = inp.visible_rows[:, :N_LOCAL_BODY].float()
@@ -443,6 +459,169 @@ def finetune(model: nn.Module, inp: InfillInput, steps: int = 60, lr: float = 3e
         loss.backward()
         opt.step()
     return net.eval()
+
+
+@dataclass(frozen=True)
+class FinetuneConfig:
+    """Per-instance fine-tuning of the infiller on one window (LEMO Alg. 2, step 1).
+
+    Attributes:
+        objective: ``"masked"`` (:func:`finetune_masked`: hide more of the *visible*
+            markers with the training masks and reconstruct them) or ``"visible_l1"``
+            (:func:`finetune`: LEMO's Eq. 7, L1 between output and input on the visible entries).
+        steps: Adam steps (0 = the network as it is).
+        lr: Adam learning rate.
+        batch: training-style masks per step (``"masked"`` only).
+        eval_every: steps between held-out evaluations (``"masked"`` only).
+        trainable: ``"all"`` parameters, or ``"head"`` (the last residual block and the
+            output layer of :class:`InfillTCN`; the last layer of :class:`InfillAE`).
+        min_gain: the fine-tuned copy is kept only if it lowers the held-out error by more
+            than this fraction of the error before fine-tuning (else the network is unchanged).
+        seed: seed of the masks (the same window gives the same result).
+    """
+
+    objective: str = "masked"
+    steps: int = 30
+    lr: float = 1e-5
+    batch: int = 4
+    eval_every: int = 5
+    trainable: str = "all"
+    min_gain: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.objective not in ("masked", "visible_l1"):
+            raise ConfigError(f"finetune objective must be 'masked' or 'visible_l1', got {self.objective!r}")
+        if self.trainable not in ("all", "head"):
+            raise ConfigError(f"finetune trainable must be 'all' or 'head', got {self.trainable!r}")
+        if self.steps < 0 or self.batch < 1 or self.eval_every < 1 or not self.lr > 0:
+            raise ConfigError(f"finetune needs steps >= 0, batch >= 1, eval_every >= 1, lr > 0: {self}")
+
+
+def training_mask(rng: np.random.Generator, markers67: np.ndarray) -> np.ndarray:
+    """Visible ``(T, 67)`` bool drawn like the training masks after the curriculum: 20 %
+    :func:`random_marker_mask`, 80 % :func:`lower_body_mask` (``markers67 (T, 67, 3)`` metres)."""
+    if rng.random() < 0.2:
+        return random_marker_mask(rng, markers67.shape[0])
+    return lower_body_mask(rng, markers67)
+
+
+def _head_parameters(net: nn.Module) -> list[nn.Parameter]:
+    if isinstance(net, InfillTCN):
+        return list(net.blocks[-1].parameters()) + list(net.out.parameters())
+    return list(net.decoder[-1].parameters())
+
+
+def masked_rows_loss(pred: torch.Tensor, target: torch.Tensor, observed: torch.Tensor, shown: torch.Tensor) -> torch.Tensor:
+    """Self-supervised loss of :func:`finetune_masked`: mean squared error of the body rows
+    (positions and time differences) over the entries that are ``observed`` in the sequence
+    but not ``shown`` to the network.
+
+    ``pred (B, 1, R, T)``; ``target (B or 1, R, T)`` rows of the observed sequence (its
+    entries where ``observed`` is False are interpolations and never count); ``observed``
+    ``(B or 1, R, T)`` and ``shown (B, R, T)`` bool. Time differences count where both frames
+    are observed and at least one is not shown."""
+    nb = N_LOCAL_BODY
+    p, tg = pred[:, 0, :nb], target[:, :nb]
+    obs, sh = observed[:, :nb], shown[:, :nb]
+    w = (obs & ~sh).float()
+    w_dt = (obs[..., 1:] & obs[..., :-1] & ~(sh[..., 1:] & sh[..., :-1])).float()
+    e = torch.where(w > 0, p - tg, torch.zeros_like(p))
+    de = torch.where(w_dt > 0, (p[..., 1:] - p[..., :-1]) - (tg[..., 1:] - tg[..., :-1]), torch.zeros_like(w_dt))
+    return (e**2).sum() / w.sum().clamp_min(1.0) + (de**2).sum() / w_dt.sum().clamp_min(1.0)
+
+
+def finetune_masked(model: nn.Module, markers67: np.ndarray, visible: np.ndarray, stats: InfillStats,
+                    config: FinetuneConfig = FinetuneConfig(), visibility_channel: bool = True,
+                    contact_rows: bool = True, contacts: np.ndarray | None = None,
+                    probe=None) -> tuple[nn.Module, dict]:
+    """Per-instance self-supervised fine-tuning of a copy of ``model`` on one window.
+
+    ``markers67 (T, 67, 3)`` world z-up metres (entries where ``visible (T, 67)`` is False
+    are never read). The sequence's visible entries are split once: a held-out part (the
+    visible entries that one :func:`training_mask` would hide) and the rest, V'. Each step
+    draws ``config.batch`` training masks, hides them on top of V', and minimises
+    :func:`masked_rows_loss`: reconstruct the V' entries the masks hid. Every
+    ``config.eval_every`` steps the held-out entries are predicted from V' (they never enter
+    the loss); the copy with the lowest held-out error is returned, or ``model`` itself
+    when no step beats the error before fine-tuning by ``config.min_gain`` (or nothing can be
+    held out). The truly hidden entries are neither input nor target.
+
+    ``probe`` (optional, for studies): a function of the network called at every held-out
+    evaluation, its values listed in ``info["probe"]`` (e.g. the error on the truly hidden
+    entries when the truth is known); it does not affect the result.
+
+    Returns ``(network, info)``: info has the held-out errors (normalised rows, mean
+    absolute) per evaluation, the chosen step and the number of held-out entries."""
+    m = np.where(visible[..., None], np.asarray(markers67, np.float32), 0.0).astype(np.float32)
+    vis = np.asarray(visible, bool)
+    filled, _ = fill_linear(m, vis)
+    rng = np.random.default_rng(config.seed)
+    info: dict = {"objective": "masked", "steps": config.steps, "chosen_step": 0, "heldout_err": [], "probe": [],
+                  "eval_steps": []}
+    hold_vis = None
+    for _ in range(8):  # a held-out part that hides something visible and leaves something
+        h = vis & training_mask(rng, filled)
+        if (vis & ~h).any() and h.any(0).any():
+            hold_vis = h
+            break
+    if hold_vis is None or config.steps == 0:
+        info["heldout_entries"] = 0
+        return model, info
+    info["heldout_entries"] = int((vis & ~hold_vis).sum())
+    info["heldout_mask"] = vis & ~hold_vis
+
+    def inputs(v: np.ndarray) -> InfillInput:
+        return build_input(np.broadcast_to(m, (len(v),) + m.shape).copy(), v,
+                           None if contacts is None else np.broadcast_to(contacts, (len(v),) + contacts.shape).copy(),
+                           stats, visibility_channel, contact_rows)
+
+    base = inputs(hold_vis[None])  # V' shown: the reference rows and the held-out evaluation input
+    full = inputs(vis[None])
+    target, observed_train = base.x[:, 0], base.visible_rows
+    held = full.visible_rows & ~base.visible_rows
+    held[:, N_LOCAL_BODY:] = False
+    full_target = full.x[:, 0]
+
+    def heldout_err(net: nn.Module) -> float:
+        with torch.no_grad():
+            p = net(base.x)[:, 0]
+        return float(((p - full_target).abs() * held).sum() / held.sum().clamp_min(1))
+
+    net = copy.deepcopy(model).train()
+    for prm in net.parameters():
+        prm.requires_grad_(config.trainable == "all")
+    params = list(net.parameters()) if config.trainable == "all" else _head_parameters(net)
+    for prm in params:
+        prm.requires_grad_(True)
+    opt = torch.optim.Adam(params, lr=config.lr)
+    best_err = heldout_err(net)
+    err0, best_state = best_err, None
+    info["heldout_err"].append(err0)
+    info["eval_steps"].append(0)
+    if probe is not None:
+        info["probe"].append(probe(net))
+    for step in range(1, config.steps + 1):
+        masks = np.stack([hold_vis & training_mask(rng, filled) for _ in range(config.batch)])
+        inp = inputs(masks)
+        loss = masked_rows_loss(net(inp.x), target, observed_train, inp.visible_rows)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        if step % config.eval_every == 0 or step == config.steps:
+            err = heldout_err(net)
+            info["heldout_err"].append(err)
+            info["eval_steps"].append(step)
+            if probe is not None:
+                info["probe"].append(probe(net))
+            if err < best_err:
+                best_err, info["chosen_step"] = err, step
+                best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
+    if best_state is None or best_err >= err0 * (1.0 - config.min_gain):
+        info["chosen_step"] = 0
+        return model, info
+    net.load_state_dict(best_state)
+    return net.eval(), info
 
 
 # ------------------------------------------------------------------ training task
@@ -485,10 +664,10 @@ class InfillTask:
         """``epoch=None`` (validation): the post-curriculum mix, so val losses are comparable."""
         out = []
         for i in range(m67.shape[0]):
-            if (epoch is not None and epoch <= self.early) or rng.random() < 0.2:
+            if epoch is not None and epoch <= self.early:
                 out.append(random_marker_mask(rng, m67.shape[1]))
             else:
-                out.append(lower_body_mask(rng, m67[i]))
+                out.append(training_mask(rng, m67[i]))
         return np.stack(out)
 
     def loss(self, xb, cb, epoch, rng):
