@@ -184,10 +184,15 @@ def main() -> None:
                     help="override a PrepareConfig setting, e.g. detector.max_side_px=640 or masks.use_segmentation=false")
     ap.add_argument("--repeat", type=int, default=1, help="run prepare this many times per recording; frames/s = the median")
     ap.add_argument("--astronaut", action="store_true", help="smoke test on skimage.data.astronaut()")
+    ap.add_argument("--keep", type=Path, metavar="DIR",
+                    help="write the scratch roots here and keep them (DIR/out_REC is the prepared root; default: a temporary folder)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     rows = []
-    with tempfile.TemporaryDirectory(prefix="bench_prepare-") as tmp:
+    if args.keep is not None:
+        args.keep.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="bench_prepare-") as scratch:
+        tmp = scratch if args.keep is None else args.keep
         failed = []
         for root, rec in _specs(args.recordings):
             try:

@@ -9,7 +9,7 @@ the full mesh without gradients, a few times per fit.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -18,7 +18,7 @@ from lemo_phys.body.markers import SSM2_67, SSM2_81
 from lemo_phys.body.model import POSE_CHUNK_FRAMES, BodyModel, BodyOutput, BodyParams, pose_motion
 from lemo_phys.io.camera import CameraIntrinsics, KinectCalibration, PosedCamera
 from lemo_phys.io.keypoints import BODY25_NAMES
-from lemo_phys.io.body25 import body25_sources
+from lemo_phys.io.body25 import body25_regressor, body25_sources
 
 #: BODY_25 weights of the reprojection term (PROX: 1 for body joints; face points lower)
 BODY25_WEIGHTS: dict[str, float] = {"Nose": 0.5, "REye": 0.3, "LEye": 0.3, "REar": 0.3, "LEar": 0.3}
@@ -37,6 +37,10 @@ class FitPoints:
         markers: ``(81,)`` positions in ``ids`` of the SSM2_81 markers.
         is_joint, joint_index: BODY_25 sources (see :func:`body25_sources`).
         weights: ``(25,)`` BODY_25 weights.
+        regressed: ``(R,)`` BODY_25 indices that are vertex blends instead (the keypoint
+            source's own points, :func:`lemo_phys.io.body25.body25_regressor`; empty for OpenPose).
+        regressor_cols, regressor_weights: ``(R, k)`` positions in ``ids`` and weights of each
+            blend (padded with weight 0).
     """
 
     ids: torch.Tensor
@@ -48,6 +52,9 @@ class FitPoints:
     is_joint: np.ndarray
     joint_index: np.ndarray
     weights: torch.Tensor
+    regressed: torch.Tensor = field(default_factory=lambda: torch.zeros(0, dtype=torch.long))
+    regressor_cols: torch.Tensor = field(default_factory=lambda: torch.zeros(0, 1, dtype=torch.long))
+    regressor_weights: torch.Tensor = field(default_factory=lambda: torch.zeros(0, 1))
 
     @property
     def markers67(self) -> torch.Tensor:
@@ -68,15 +75,23 @@ def contact_vertex_sets(model: BodyModel) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(foot_sole_ids(model)).astype(np.int64), np.zeros(0, dtype=np.int64)
 
 
-def make_fit_points(model: BodyModel, surface_stride: int = 12) -> FitPoints:
+def make_fit_points(model: BodyModel, surface_stride: int = 12, keypoints_source: str = "openpose") -> FitPoints:
     """The vertex subset for ``model``: every ``surface_stride``-th vertex plus keypoint,
-    contact and marker vertices (duplicates shared)."""
+    contact and marker vertices (duplicates shared); BODY_25 points as ``keypoints_source``
+    places them (:func:`lemo_phys.io.body25.body25_regressor`)."""
     is_joint, joint_index, vertex_id = body25_sources(model)
     kp_ids = vertex_id[~is_joint]
     feet, glut = contact_vertex_sets(model)
     marker_ids = np.asarray(model.marker_vertex_ids(SSM2_81), dtype=np.int64)
     surface_ids = np.arange(0, model.num_vertices, surface_stride, dtype=np.int64)
-    groups = [surface_ids, kp_ids, feet, glut, marker_ids]
+    blends = body25_regressor(model, keypoints_source)
+    width = max([len(v) for v, _ in blends.values()], default=1)
+    blend_ids = np.zeros((len(blends), width), np.int64)
+    blend_w = np.zeros((len(blends), width))
+    for r, (v, w) in enumerate(blends.values()):
+        blend_ids[r, : len(v)], blend_w[r, : len(v)] = v, w
+        blend_ids[r, len(v) :] = v[0]
+    groups = [surface_ids, kp_ids, feet, glut, marker_ids, blend_ids.reshape(-1)]
     ids, inverse = np.unique(np.concatenate(groups), return_inverse=True)
     bounds = np.cumsum([0] + [len(g) for g in groups])
     pos = [torch.as_tensor(inverse[a:b], dtype=torch.long) for a, b in zip(bounds[:-1], bounds[1:])]
@@ -86,6 +101,8 @@ def make_fit_points(model: BodyModel, surface_stride: int = 12) -> FitPoints:
         contact=torch.cat([pos[2], pos[3]]),
         contact_is_foot=torch.cat([torch.ones(len(feet), dtype=torch.bool), torch.zeros(len(glut), dtype=torch.bool)]),
         markers=pos[4], is_joint=is_joint, joint_index=joint_index, weights=weights,
+        regressed=torch.as_tensor([BODY25_NAMES.index(n) for n in blends], dtype=torch.long),
+        regressor_cols=pos[5].reshape(len(blends), width), regressor_weights=torch.as_tensor(blend_w, dtype=torch.float32),
     )  # fmt: skip
 
 
@@ -95,6 +112,9 @@ def body25_points(out: BodyOutput, pts: FitPoints) -> torch.Tensor:
     kp = out.joints.new_empty((T, 25, 3))
     kp[:, pts.is_joint] = out.joints[:, pts.joint_index[pts.is_joint]]
     kp[:, ~pts.is_joint] = out.vertices[:, pts.keypoint]
+    if len(pts.regressed):
+        w = pts.regressor_weights.to(out.vertices.dtype)
+        kp[:, pts.regressed] = torch.einsum("trkd,rk->trd", out.vertices[:, pts.regressor_cols], w)
     return kp
 
 

@@ -29,6 +29,7 @@ from tqdm import tqdm
 
 from lemo_phys.errors import InputFileError, OptionError
 from lemo_phys.io.camera import KinectCalibration, invert_rigid, transform_points
+from lemo_phys.io.body25 import read_keypoints_source
 from lemo_phys.io.prox import ProxRecording, decode_depth, decode_mask, person_point_cloud
 
 log = logging.getLogger(__name__)
@@ -257,6 +258,8 @@ class Observations:
         valid: ``(T,)`` bool, frames without known problems.
         frame_names: ``(T,)`` PROX frame names.
         mask_downsample: the mask scale factor.
+        keypoints_source: where the keypoints come from (``"openpose"`` or ``"blazepose"``,
+            :func:`lemo_phys.io.body25.read_keypoints_source`): which body points they are fitted to.
     """
 
     name: str
@@ -272,6 +275,7 @@ class Observations:
     valid: np.ndarray
     frame_names: tuple[str, ...]
     mask_downsample: int = 4
+    keypoints_source: str = "openpose"
 
     @property
     def num_frames(self) -> int:
@@ -326,6 +330,7 @@ class Observations:
             self.name, self.rec_dir, self.fps, self.keypoints[idx], self.points[idx], self.points_valid[idx],
             part(self.masks), part(self.depth),
             self.calibration, self.T_world_camera, self.valid[idx], tuple(self.frame_names[i] for i in idx), self.mask_downsample,
+            self.keypoints_source,
         )  # fmt: skip
 
     def slice(self, start: int, stop: int) -> "Observations":
@@ -341,6 +346,7 @@ class Observations:
             self.name, self.rec_dir, self.fps, self.keypoints[sl], self.points[sl], self.points_valid[sl],
             part(self.masks), part(self.depth),
             self.calibration, self.T_world_camera, self.valid[sl], self.frame_names[sl], self.mask_downsample,
+            self.keypoints_source,
         )  # fmt: skip
 
 
@@ -433,4 +439,5 @@ def load_observations(
         points=points, points_valid=points_valid, masks=masks, depth=depth, calibration=recording.calibration,
         T_world_camera=np.asarray(recording.T_world_camera, dtype=np.float64), valid=valid,
         frame_names=tuple(recording.frames[i] for i in idx), mask_downsample=config.mask_downsample,
+        keypoints_source=read_keypoints_source(root / "keypoints" / name),
     )  # fmt: skip

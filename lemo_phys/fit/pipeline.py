@@ -190,7 +190,7 @@ def load_stage_params(path: Path, model: BodyModel) -> BodyParams:
 def observation_digest(obs: Observations) -> str:
     """Digest (16 hex digits) of everything a fit reads from its recording.
 
-    The keypoints, the person point clouds, masks and depth images, the per-frame validity,
+    The keypoints (and their source, when not OpenPose), the person point clouds, masks and depth images, the per-frame validity,
     the frame names, the calibration (both cameras' K, distortion and size, the colour-depth
     transform), ``cam2world`` and the frame rate. Part of every stage's resume key, so a
     recording that was synthesised again (or another recording of the same name) is fitted
@@ -206,7 +206,8 @@ def observation_digest(obs: Observations) -> str:
               np.asarray(cal.color.K), np.asarray(cal.color.dist), np.asarray(cal.depth.K), np.asarray(cal.depth.dist),
               np.asarray(cal.T_color_depth)]  # fmt: skip
     sizes = (cal.color.width, cal.color.height, cal.depth.width, cal.depth.height)
-    return hash_arrays(arrays, tuple(obs.frame_names), float(obs.fps), sizes, obs.mask_downsample, obs.images_digest())
+    source = () if obs.keypoints_source == "openpose" else (obs.keypoints_source,)  # OpenPose recordings keep their digests
+    return hash_arrays(arrays, tuple(obs.frame_names), float(obs.fps), sizes, obs.mask_downsample, obs.images_digest(), *source)
 
 
 def _input_key(config_key: str, inputs: str) -> str:

@@ -141,7 +141,7 @@ class FitProblem:
     projector: CameraProjector = field(init=False)
 
     def __post_init__(self) -> None:
-        self.points = make_fit_points(self.model)
+        self.points = make_fit_points(self.model, keypoints_source=self.obs.keypoints_source)
         self.projector = CameraProjector(self.obs.calibration.color, self.obs.T_world_camera)
         self.keypoints = torch.as_tensor(self.obs.keypoints, dtype=torch.float32)
         valid = torch.as_tensor(self.obs.valid)

@@ -9,15 +9,38 @@ Anny vertices were chosen on the rest mesh of the average body (zero pose, all p
 (documented in ``docs/synth.md``); the ids are stored in :data:`ANNY_BODY25_VERTICES` and a
 test checks that the rules still give them. SMPL-X ids are the ones the ``smplx`` package
 uses for its OpenPose keypoints (``smplx.vertex_ids['smplx']``).
+
+**Keypoint sources.** OpenPose's keypoints are what the definitions above model. Keypoints that
+``lemo-phys prepare`` detected with MediaPipe BlazePose sit elsewhere on the body (BlazePose's
+shoulders high on the shoulders, its ears, hips and feet at other points: 2-8 cm from the
+OpenPose points); for them the Anny body's BODY_25 points are convex combinations of a few mesh
+vertices (:func:`body25_regressor`, ``lemo_phys/data/body/anny_blazepose_body25.json``, fitted by
+``scripts/fit_blazepose_keypoints.py`` to BlazePose's detections on synthetic recordings, see
+``docs/prepare.md``). Which source a recording's keypoints come from is the marker file
+:data:`KEYPOINTS_SOURCE_FILE` beside them (:func:`read_keypoints_source`; absent = OpenPose).
 """
 
 from __future__ import annotations
 
+import functools
+import json
+import logging
+from pathlib import Path
+
 import numpy as np
 
 from lemo_phys.body.model import CANONICAL_JOINTS, BodyModel
-from lemo_phys.errors import OptionError
+from lemo_phys.errors import InputFileError, OptionError
 from lemo_phys.io.keypoints import BODY25_NAMES
+
+log = logging.getLogger(__name__)
+
+#: where a recording's 2D keypoints can come from: OpenPose (or anything placing its points
+#: where OpenPose does: the synthetic recordings) or MediaPipe BlazePose (``lemo-phys prepare``)
+KEYPOINT_SOURCES: tuple[str, ...] = ("openpose", "blazepose")
+#: the marker file in ``<root>/keypoints/<rec>/`` naming the keypoints' source
+KEYPOINTS_SOURCE_FILE = "keypoints_source.json"
+_BLAZEPOSE_ANNY = Path(__file__).resolve().parents[1] / "data" / "body" / "anny_blazepose_body25.json"
 
 #: BODY_25 keypoint -> canonical joint (the other keypoints are vertices)
 BODY25_JOINTS: dict[str, str] = {
@@ -101,6 +124,71 @@ def body25_vertex_order(model: BodyModel) -> np.ndarray:
     return np.array([vids[n] for n in BODY25_VERTEX_KEYPOINTS], dtype=np.int64)
 
 
+def read_keypoints_source(keypoint_dir: str | Path) -> str:
+    """The source (one of :data:`KEYPOINT_SOURCES`) of the keypoints in ``keypoint_dir``
+    (``<root>/keypoints/<rec>``): its :data:`KEYPOINTS_SOURCE_FILE`, else ``"openpose"``.
+
+    Raises:
+        InputFileError: a marker that is not JSON or names an unknown source.
+    """
+    path = Path(keypoint_dir) / KEYPOINTS_SOURCE_FILE
+    if not path.is_file():
+        return "openpose"
+    try:
+        source = json.loads(path.read_text(encoding="utf-8"))["source"]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise InputFileError(f"{path}: unreadable keypoint-source marker ({exc}); expected {{\"source\": \"blazepose\"}}") from None
+    if source not in KEYPOINT_SOURCES:
+        raise InputFileError(f"{path}: unknown keypoint source {source!r} (known: {', '.join(KEYPOINT_SOURCES)})")
+    return str(source)
+
+
+def write_keypoints_source(keypoint_dir: str | Path, source: str, detector: str = "") -> Path:
+    """Write the :data:`KEYPOINTS_SOURCE_FILE` marker (atomically) naming ``source`` and,
+    for the record, the ``detector`` (model and version)."""
+    from lemo_phys.utils.atomic import write_json
+
+    if source not in KEYPOINT_SOURCES:
+        raise ValueError(f"unknown keypoint source {source!r}")
+    return write_json(Path(keypoint_dir) / KEYPOINTS_SOURCE_FILE, {"source": source, "detector": detector})
+
+
+@functools.lru_cache(maxsize=1)
+def _blazepose_anny() -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    data = json.loads(_BLAZEPOSE_ANNY.read_text(encoding="utf-8"))["keypoints"]
+    out = {}
+    for name, entry in data.items():
+        w = np.asarray(entry["weights"], dtype=np.float64)
+        out[name] = (np.asarray(entry["vertices"], dtype=np.int64), w / w.sum())
+    return out
+
+
+def body25_regressor(model: BodyModel, source: str = "openpose") -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """BODY_25 keypoints that ``source`` places at a blend of mesh vertices instead of the
+    definitions of :func:`body25_sources`: name -> ``(vertex ids (k,), weights (k,))``, the
+    weights non-negative and summing to one.
+
+    Empty for ``"openpose"``. For ``"blazepose"`` on Anny: the 21 keypoints BlazePose gives,
+    plus ``MidHip`` and ``Neck`` as the midpoints of the hips and shoulders (how ``prepare``
+    forms them). Another body model has no BlazePose points: the OpenPose definitions are used,
+    with a warning.
+    """
+    if source not in KEYPOINT_SOURCES:
+        raise OptionError(f"unknown keypoint source {source!r} (known: {', '.join(KEYPOINT_SOURCES)})")
+    if source == "openpose":
+        return {}
+    if model.name != "anny":
+        log.warning("no BlazePose keypoint model for body model %r: fitting BlazePose keypoints to the OpenPose points", model.name)
+        return {}
+    out = dict(_blazepose_anny())
+    for mid, (a, b) in {"MidHip": ("LHip", "RHip"), "Neck": ("LShoulder", "RShoulder")}.items():
+        ids = np.concatenate([out[a][0], out[b][0]])
+        w = np.concatenate([out[a][1], out[b][1]]) / 2
+        uniq, inv = np.unique(ids, return_inverse=True)
+        out[mid] = (uniq, np.bincount(inv, weights=w))
+    return {n: out[n] for n in BODY25_NAMES if n in out}
+
+
 def derive_anny_body25_vertices(model: BodyModel) -> dict[str, int]:
     """The geometric rules behind :data:`ANNY_BODY25_VERTICES`, on the zero-pose average body.
 
@@ -174,10 +262,15 @@ __all__ = [
     "BODY25_LIMBS",
     "BODY25_LR_PAIRS",
     "BODY25_VERTEX_KEYPOINTS",
+    "KEYPOINTS_SOURCE_FILE",
+    "KEYPOINT_SOURCES",
     "SMPLX_BODY25_VERTICES",
     "body25_points",
+    "body25_regressor",
     "body25_sources",
     "body25_vertex_ids",
     "body25_vertex_order",
     "derive_anny_body25_vertices",
+    "read_keypoints_source",
+    "write_keypoints_source",
 ]

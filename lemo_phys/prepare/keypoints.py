@@ -236,6 +236,17 @@ class BlazePoseDetector:
         except Exception as exc:  # the graph fails to start: a broken install
             raise MissingDependencyError(f"MediaPipe's pose graph did not start ({exc}); reinstall: {MEDIAPIPE_INSTALL}") from None
 
+    @staticmethod
+    def description() -> str:
+        """The detector and its version, for the record (``keypoints_source.json``)."""
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            v = version("mediapipe")
+        except PackageNotFoundError:
+            v = "unknown"
+        return f"MediaPipe BlazePose (mediapipe {v}, model_complexity=1)"
+
     def __enter__(self) -> BlazePoseDetector:
         return self
 

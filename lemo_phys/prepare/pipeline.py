@@ -13,7 +13,9 @@ Steps (each timed, :class:`PrepareResult`):
 3. ``keypoints``: BlazePose -> BODY_25 OpenPose JSON and BlazePose's person segmentation
    (:mod:`lemo_phys.prepare.keypoints`), on the colour frame decoded at the detector's size; a
    frame in which BlazePose finds nobody is looked at again in a crop around the depth mask's
-   person (chosen with the previous frame's keypoints);
+   person (chosen with the previous frame's keypoints); ``keypoints/<rec>/keypoints_source.json``
+   marks them as BlazePose's, so that ``fit`` fits them to BlazePose's body points
+   (:func:`lemo_phys.io.body25.body25_regressor`);
 4. ``masks``: person masks from depth against the scan, their edges from the segmentation
    (:mod:`lemo_phys.prepare.masks`).
 
@@ -40,6 +42,7 @@ import cv2
 import numpy as np
 
 from lemo_phys.errors import OptionError
+from lemo_phys.io.body25 import write_keypoints_source
 from lemo_phys.io.keypoints import Keypoints2D, write_keypoints
 from lemo_phys.io.prox import (
     COLOR_DIR,
@@ -302,6 +305,8 @@ def prepare_recording(
                 step_s["write"] += time.perf_counter() - t
         t = time.perf_counter()
         writer_thread.drain()
+        if detector is not None:  # the fit then uses BlazePose's own body points (io/body25.py)
+            write_keypoints_source(kp_dir, "blazepose", detector.description())
         step_s["write"] += time.perf_counter() - t
     finally:
         writer_thread.close()
