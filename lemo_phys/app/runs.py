@@ -11,7 +11,7 @@ World z-up, metres, seconds.
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -33,6 +33,8 @@ from lemo_phys.physics.human import (
     validate_motion,
 )
 from lemo_phys.physics.refine import RefineConfig, refine_motion
+from lemo_phys.physics.refine_sim import SimRefineConfig, refine_against_simulation, write_refined
+from lemo_phys.physics.tracking import write_simulated_npz
 from lemo_phys.report.physics_report import write_report
 from lemo_phys.retarget.checks import robot_checks, robot_verdicts
 from lemo_phys.retarget.export import (
@@ -64,6 +66,18 @@ def _labels(paths: Sequence[Path]) -> list[str]:
     return labels
 
 
+#: ``run_physics(refine_method=...)``: against the simulation, or today's proxy terms
+REFINE_METHODS: tuple[str, ...] = ("sim", "proxy")
+
+
+def _joint_displacement(a: AmassMotion, b: AmassMotion) -> tuple[float | None, float | None]:
+    """Mean and max distance between the joints of two motions of the same frames, m (None without joints)."""
+    if a.joints is None or b.joints is None:
+        return None, None
+    d = np.linalg.norm(np.asarray(a.joints, np.float64) - np.asarray(b.joints, np.float64), axis=-1)
+    return float(d.mean()), float(d.max())
+
+
 def run_physics(
     motion_paths: Sequence[str | Path],
     scene_path: str | Path | None,
@@ -75,13 +89,15 @@ def run_physics(
     simulate: bool = True,
     frames_to_render: int = 6,
     refine_iterations: int | None = None,
+    refine_method: str = "sim",
+    tracking_controllers: Mapping[str, str] | None = None,
 ) -> dict[str, Any]:
     """Check motions (side by side), optionally refine the last one, write the report.
 
     Args:
         motion_paths: motion ``.npz`` files (AMASS-style), compared in this order.
         scene_path: scene mesh (``.ply`` with its ``.json`` sidecar, or any mesh file).
-        out_dir: output folder: ``report.json``, ``report.html`` (+ ``refined.npz``).
+        out_dir: output folder: ``report.json``, ``report.html`` (+ ``refined.npz``, ``simulated_<label>.npz``).
         refine: refine the LAST motion and add it as ``refined``.
         recording: a synthetic PROX-layout recording folder; its ``gt.npz`` motion is added
             as ``ground_truth`` and, without ``scene_path``, its scene
@@ -89,13 +105,23 @@ def run_physics(
         mu: friction coefficient.
         simulate: run the PD-tracking simulation check.
         frames_to_render: frames per motion in the report's strip.
-        refine_iterations: override :class:`RefineConfig.iterations`.
+        refine_iterations: override the refinement's fit iterations (:class:`RefineConfig.iterations`).
+        refine_method: "sim" (:func:`lemo_phys.physics.refine_sim.refine_against_simulation`:
+            fitted to what the MuJoCo-simulated body performs; also writes
+            ``refined_simulated.npz``) or "proxy" (:func:`lemo_phys.physics.refine.refine_motion`).
+        tracking_controllers: ``{label: "feedforward" | "mpc"}``: the tracking controller of
+            those motions (labels as in the report: file stems, ``ground_truth``); the others
+            use :attr:`CheckConfig.tracking_controller`. Each simulated motion's trajectory is
+            written as ``simulated_<label>.npz``
+            (:func:`lemo_phys.physics.tracking.write_simulated_npz`).
 
     Returns:
         dict with the report paths, per-motion pass/fail and the refinement info.
     """
     if not motion_paths:
         raise OptionError("give at least one motion .npz file")
+    if refine and refine_method not in REFINE_METHODS:
+        raise OptionError(f"refine method {refine_method!r}: choose one of {', '.join(REFINE_METHODS)}")
     paths = [Path(p) for p in motion_paths]
 
     motions = [check_metres(read_amass(p), str(p)) for p in paths]
@@ -130,23 +156,50 @@ def run_physics(
             worlds[key] = build_human_world(body, m.betas, scene_mesh, floor_z=floor_z, cfg=cfg)
         return body, worlds[key]
 
+    controllers = dict(tracking_controllers or {})
+    unknown = sorted(set(controllers) - set(labels))
+    if unknown:
+        raise OptionError(f"tracking controllers given for {unknown}, which are not among the motions {labels}")
     for label, m in zip(labels, motions):
         body, world = world_for(m)
-        results[label] = check_human_motion(m, scene_mesh, body=body, world=world, floor_z=floor_z, cfg=cfg, name=label)
+        mcfg = replace(cfg, checks=replace(cfg.checks, tracking_controller=controllers[label])) if label in controllers else cfg
+        results[label] = check_human_motion(m, scene_mesh, body=body, world=world, floor_z=floor_z, cfg=mcfg, name=label)
     out = Path(out_dir)
     extra: dict[str, Any] = {"inputs": [str(p) for p in paths], "scene": None if scene_path is None else str(scene_path)}
+    simulated: dict[str, str] = {}
+    for label, m in zip(labels, motions):  # the trajectories the simulated bodies performed
+        sim = results[label].simulation
+        if sim is not None and sim.valid_frames() > 0:
+            body, world = world_for(m)
+            simulated[label] = write_simulated_npz(out / f"simulated_{label}.npz", world.humanoid, sim, body, floor_z=world.floor_z).name
+    if simulated:
+        extra["simulated"] = simulated
     refine_info = None
     if refine:
         target_label = _labels(paths)[-1]
         target = motions[len(paths) - 1]
         body, world = world_for(target)
-        rcfg = RefineConfig(floor_z=floor_z) if refine_iterations is None else RefineConfig(floor_z=floor_z, iterations=refine_iterations)
-        refined, refine_info = refine_motion(target, body, scene_mesh, cfg=rcfg)
-        write_motion_npz(out / "refined.npz", refined)
+        sim_summary = None
+        if refine_method == "sim":
+            scfg = replace(SimRefineConfig(), floor_z_m=floor_z)
+            if refine_iterations is not None:
+                scfg = replace(scfg, fit=replace(scfg.fit, iterations=refine_iterations))
+            sres = refine_against_simulation(target, body, world, scene_mesh, config=scfg, checks=cfg)
+            write_refined(out, sres, world, body)
+            refined, sim_summary = sres.motion, sres.summary()
+            last_fit = next((r["fit"] for r in reversed(sres.rounds[: sres.chosen + 1]) if "fit" in r), None)
+            disp = _joint_displacement(target, refined)
+            refine_info = {"seconds": sres.seconds, "mean_joint_displacement_m": disp[0], "max_joint_displacement_m": disp[1],
+                           "terms_before": last_fit and last_fit["terms_before"], "terms_after": last_fit and last_fit["terms_after"]}  # fmt: skip
+        else:
+            rcfg = RefineConfig(floor_z=floor_z) if refine_iterations is None else RefineConfig(floor_z=floor_z, iterations=refine_iterations)
+            refined, refine_info = refine_motion(target, body, scene_mesh, cfg=rcfg)
+            write_motion_npz(out / "refined.npz", refined)
         results["refined"] = check_human_motion(refined, scene_mesh, body=body, world=world, floor_z=floor_z, cfg=cfg, name="refined")
         before, after = results[target_label].summary, results["refined"].summary
         extra["refinement"] = {
             "input": target_label,
+            "method": refine_method,
             "mean_joint_displacement_m": refine_info["mean_joint_displacement_m"],
             "max_joint_displacement_m": refine_info["max_joint_displacement_m"],
             "seconds": refine_info["seconds"],
@@ -157,13 +210,21 @@ def run_physics(
                 "skating_ratio", "median_slide_speed_m_per_s", "floating_ratio", "unsupported_ratio", "unbalanced_ratio",
             )},
         }
+        if sim_summary is not None:
+            extra["refinement"]["simulation"] = sim_summary
+            extra["refinement"]["simulated_file"] = "refined_simulated.npz"
     json_path, html_path = write_report(results, out, frames_to_render=frames_to_render, extra=extra)
     return {
         "report_json": json_path,
         "report_html": html_path,
         "refined": (out / "refined.npz") if refine else None,
+        "refined_simulated": (out / "refined_simulated.npz") if refine and refine_method == "sim" else None,
         "passed": {k: r.passed for k, r in results.items()},
         "refinement": refine_info and extra.get("refinement"),
+        "simulated": {k: out / v for k, v in simulated.items()},
+        "tracking": {k: {"controller": r.details["tracking"]["controller"], "status": r.verdicts["tracking"].status,
+                         **{key: r.summary.get(key) for key in ("mean_tracking_error_m", "median_residual_force_m_g", "time_to_fall_s", "seconds_tracking")}}
+                     for k, r in results.items() if r.simulation is not None},  # fmt: skip
     }
 
 

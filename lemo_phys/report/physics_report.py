@@ -338,8 +338,10 @@ def _simulated_html(name: str, r: CheckResult, frames: Sequence[int], animate: b
     return out
 
 
-def _simulations_html(results: Mapping[str, CheckResult]) -> str:
-    """One row per simulated motion: which controller made the simulated body, and its numbers."""
+def _simulations_html(results: Mapping[str, CheckResult], extra: Mapping[str, Any] | None = None) -> str:
+    """One row per simulated motion: which controller made the simulated body, its numbers and
+    (``extra["simulated"]``: ``{label: file beside the report}``) its trajectory file."""
+    files = dict((extra or {}).get("simulated") or {})
     rows = []
     for name, r in results.items():
         if getattr(r, "simulation", None) is None:
@@ -349,16 +351,25 @@ def _simulations_html(results: Mapping[str, CheckResult]) -> str:
         rows.append(f'<tr><td class="l"><a href="#motion-{html.escape(name)}">{html.escape(name)}</a></td><td class="l">{html.escape(str(f["controller"]))}</td>'
                     f'<td class="l">{html.escape(str(f["status"]))}</td><td>{_fmt(f["mean_joint_error_mm"])}</td>'
                     f'<td>{_fmt(f["median_residual_force_m_g"])}</td><td class="l">{fall}</td>'
-                    f'<td>{f["frames_simulated"]} / {r.n_frames}</td><td>{_fmt(f["seconds"])}</td></tr>')  # fmt: skip
+                    f'<td>{f["frames_simulated"]} / {r.n_frames}</td><td>{_fmt(f["seconds"])}</td>'
+                    f'<td class="l">{_file_link(files.get(name))}</td></tr>')  # fmt: skip
     if not rows:
         return ""
     return ('<h2>Simulated bodies</h2><table class="sortable" id="simulations"><thead><tr><th class="l">motion</th><th class="l">controller</th>'
             '<th class="l">tracking verdict</th><th>mean joint error [mm]</th><th>median residual root force [m g]</th>'
-            '<th class="l">time of fall [s]</th><th>frames simulated</th><th>tracking [s]</th></tr></thead>'
+            '<th class="l">time of fall [s]</th><th>frames simulated</th><th>tracking [s]</th><th class="l">trajectory</th></tr></thead>'
             f"<tbody>{''.join(rows)}</tbody></table>"
             '<p class="note">Each motion was tracked in MuJoCo by the controller named (feedforward: inverse dynamics with '
             "friction-cone contact forces plus PD feedback; mpc: sampling-based model-predictive tracking, docs/tracking.md); "
-            "each motion's section shows the simulated body beside the kinematic one.</p>")  # fmt: skip
+            "each motion's section shows the simulated body beside the kinematic one. Trajectory: what the simulated body "
+            "performed, as a motion npz (AMASS-style, frames after a fall left out).</p>")  # fmt: skip
+
+
+def _file_link(name: str | None) -> str:
+    if not name:
+        return "–"
+    s = html.escape(str(name), quote=True)
+    return f'<a href="{s}">{s}</a>'
 
 
 def _video_html(extra: Mapping[str, Any] | None) -> str:
@@ -425,7 +436,7 @@ def render_html(
         f"<title>{html.escape(title)}</title><style>{CSS}</style></head><body>"
         f"<h1>{html.escape(title)}</h1><p class=\"note\">lemo-phys physics checks. Conventions: {html.escape(conv)}.</p>"
         f"<h2>Verdict</h2>{_verdict_html(results)}{_warnings_html(results, extra)}"
-        f"<h2>Checks</h2>{_summary_html(results)}{compare}{_simulations_html(results)}{_video_html(extra)}"
+        f"<h2>Checks</h2>{_summary_html(results)}{compare}{_simulations_html(results, extra)}{_video_html(extra)}"
         f"{_refinement_html((extra or {}).get('refinement'))}"
         f"<h2>Time series</h2>{''.join(plots)}"
         f"{''.join(sections)}"

@@ -32,8 +32,8 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-#: most frames of an animation (the frame stride grows to stay under it)
-MAX_ANIMATION_FRAMES = 48
+#: most pictures in an animation (the frame stride grows to stay under it; each costs two renders)
+MAX_ANIMATION_FRAMES = 32
 
 
 def has_simulation(r: CheckResult) -> bool:
@@ -83,12 +83,14 @@ def render_simulated(r: CheckResult, frames: Sequence[int], *, width: int = 320,
     return images, labels
 
 
-def animation_bytes(r: CheckResult, *, size_px: int = 200, max_frames: int = MAX_ANIMATION_FRAMES) -> tuple[bytes, str]:
+def animation_bytes(r: CheckResult, *, size_px: int = 200, max_frames: int | None = None) -> tuple[bytes, str]:
     """An animated image of the kinematic motion (left) and the simulated body with the
-    kinematic ghost (right), every ``stride``-th frame in real time; ``(bytes, mime)``:
-    animated WebP when Pillow writes it, else GIF."""
+    kinematic ghost (right), every ``stride``-th frame in real time, at most ``max_frames``
+    pictures (None: :data:`MAX_ANIMATION_FRAMES`); ``(bytes, mime)``: animated WebP when
+    Pillow writes it, else GIF."""
     from PIL import Image, ImageDraw
 
+    max_frames = MAX_ANIMATION_FRAMES if max_frames is None else max(1, int(max_frames))
     T = r.n_frames
     stride = max(1, int(np.ceil(T / max_frames)))
     frames = list(range(0, T, stride))
