@@ -83,3 +83,26 @@ def test_balance_feedback_keeps_a_standing_body_and_is_validated(world):
         MpcTrackingConfig(balance_gain=-1.0)
     with pytest.raises(ConfigError, match="balance_gain"):
         MpcTrackingConfig(balance_gain=float("nan"))
+
+
+def test_support_criteria_follow_the_check_config(runs):
+    import math
+
+    from lemo_phys.physics.checks import CheckConfig
+    from lemo_phys.physics.checks.tracking_rule import failure_reason, support_criteria
+
+    assert support_criteria(runs["stand"].summary(), CheckConfig()) == ()  # inf: no criterion
+    cfg = CheckConfig(max_tracking_support_sink=0.01, max_tracking_support_slip=0.1, max_tracking_root_error=0.2)
+    stand = support_criteria(runs["stand"].summary(), cfg)
+    assert len(stand) == 3 and all(c.passed for c in stand) and failure_reason(stand) is None
+    flt = support_criteria(runs["float"].summary(), cfg)
+    assert not flt[0].passed and flt[0].unit == "mm" and flt[0].limit == 10.0
+    assert "hovers" in failure_reason(flt)
+    slide = support_criteria(runs["slide"].summary(), cfg)
+    assert not slide[1].passed and "slides" in failure_reason(slide)
+    missing = support_criteria({}, cfg)
+    assert not any(c.passed for c in missing) and "not measured" in failure_reason(missing)
+    assert cfg.thresholds()["max_tracking_root_error"] == 0.2 and CheckConfig().thresholds()["max_tracking_support_sink"] is None
+    for bad in (-0.01, math.nan, -math.inf):
+        with pytest.raises(ValueError, match="max_tracking_support_slip must be a number >= 0 or inf"):
+            CheckConfig(max_tracking_support_slip=bad)

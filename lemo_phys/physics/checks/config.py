@@ -24,6 +24,10 @@ CONVENTIONS: dict[str, str] = {
 }
 
 
+#: fields whose ``inf`` means "not a criterion"
+_MAY_BE_INF = ("max_tracking_support_sink", "max_tracking_support_slip", "max_tracking_root_error")
+
+
 @dataclass(frozen=True)
 class CheckConfig:
     """Thresholds and options of :func:`lemo_phys.physics.checks.check_motion`."""
@@ -117,14 +121,27 @@ class CheckConfig:
     #: tracking controller: "feedforward" (:mod:`lemo_phys.physics.tracking`) or "mpc"
     #: (sampling-based MPC, :mod:`lemo_phys.physics.tracking_mpc`; docs/tracking.md)
     tracking_controller: str = "feedforward"
+    #: pass (judged tracking): the simulated support foot stands at most this far below the
+    #: motion's, mean over the frames (a hovering reference: the simulated body stands on the
+    #: floor), m; ``inf``: not a criterion (:mod:`lemo_phys.physics.checks.tracking_rule`)
+    max_tracking_support_sink: float = math.inf
+    #: pass: the motion's support foot moves away from the planted simulated one at most this
+    #: fast, median over the frames (a sliding reference), m/s; ``inf``: not a criterion
+    max_tracking_support_slip: float = math.inf
+    #: pass: the simulated root is never further than this from the motion's (a jump), m;
+    #: ``inf``: not a criterion
+    max_tracking_root_error: float = math.inf
 
     def __post_init__(self) -> None:
         for f in fields(self):
             v = getattr(self, f.name)
             if isinstance(v, bool) or isinstance(v, str):
                 continue
+            if f.name in _MAY_BE_INF and isinstance(v, (int, float)) and v == math.inf:
+                continue
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"CheckConfig.{f.name} must be a finite number >= 0, got {v!r}")
+                what = "a number >= 0 or inf" if f.name in _MAY_BE_INF else "a finite number >= 0"
+                raise ValueError(f"CheckConfig.{f.name} must be {what}, got {v!r}")
         if self.cone_facets < 3:
             raise ValueError(f"CheckConfig.cone_facets must be >= 3, got {self.cone_facets}")
         if self.tracking_controller not in ("feedforward", "mpc"):
@@ -132,6 +149,6 @@ class CheckConfig:
         if self.tracking_residual_statistic not in ("median", "mean", "p90"):
             raise ValueError(f"CheckConfig.tracking_residual_statistic must be 'median', 'mean' or 'p90', got {self.tracking_residual_statistic!r}")
 
-    def thresholds(self) -> dict[str, float | int | bool | str]:
-        """Every field as a JSON-ready dict."""
-        return asdict(self)
+    def thresholds(self) -> dict[str, float | int | bool | str | None]:
+        """Every field as a JSON-ready dict (``inf``: None)."""
+        return {k: (None if isinstance(v, float) and math.isinf(v) else v) for k, v in asdict(self).items()}

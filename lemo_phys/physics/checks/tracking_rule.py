@@ -1,0 +1,57 @@
+"""The tracking check's criteria that do not rest on the residual root force.
+
+A simulated body stands on the floor and its planted feet do not slide, so a reference whose
+support foot hovers or glides shows up in how the simulated support foot differs from the
+reference's, even when the dead-band residual (``docs/tracking.md``) lets the body follow at no
+cost. From a tracking summary (:meth:`lemo_phys.physics.tracking.TrackingResult.summary`):
+
+* **sink**: ``-mean_support_height_error_m``, how far (mean over the frames) the simulated support
+  foot stands below the reference's, m; limit ``CheckConfig.max_tracking_support_sink``;
+* **slip**: ``median_support_slip_m_per_s``, the median speed at which the reference's support
+  foot moves away from the simulated one while the support side stays the same, m/s; limit
+  ``CheckConfig.max_tracking_support_slip``;
+* **root jump**: ``max_root_error_m``, the largest root position error, m; limit
+  ``CheckConfig.max_tracking_root_error``.
+
+A limit of ``inf`` leaves its criterion out. The limits and their calibration: ``CheckConfig``
+and ``docs/tracking.md``.
+"""
+
+from __future__ import annotations
+
+import math
+
+from lemo_phys.physics.checks.config import CheckConfig
+from lemo_phys.physics.checks.result import Criterion
+
+#: summary key, criterion label, limit field, display scale, display unit, failure text
+_RULES = (
+    ("mean_support_height_error_m", "simulated support foot below the motion's (mean)", "max_tracking_support_sink", -1000.0, "mm",
+     "the motion's support foot hovers: the simulated foot stands {v:.0f} mm lower (mean)"),
+    ("median_support_slip_m_per_s", "speed of the motion's support foot over the planted simulated one (median)", "max_tracking_support_slip",
+     100.0, "cm/s", "the motion's support foot slides at {v:.0f} cm/s (median) where the simulated one holds"),
+    ("max_root_error_m", "largest root position error of the simulated body", "max_tracking_root_error", 1000.0, "mm",
+     "the simulated body cannot follow the motion's root: {v:.0f} mm off at worst"),
+)  # fmt: skip
+
+
+def support_criteria(summary: dict, cfg: CheckConfig) -> tuple[Criterion, ...]:
+    """The sink, slip and root-jump criteria of ``summary`` whose limits in ``cfg`` are finite
+    (display units; a missing statistic is NaN and fails)."""
+    out = []
+    for key, label, limit_field, scale, unit, _ in _RULES:
+        limit = float(getattr(cfg, limit_field))
+        if not math.isfinite(limit):
+            continue
+        v = summary.get(key)
+        out.append(Criterion(label, float("nan") if v is None else scale * float(v), abs(scale) * limit, unit))
+    return tuple(out)
+
+
+def failure_reason(criteria: tuple[Criterion, ...]) -> str | None:
+    """In words, the first of :func:`support_criteria`'s criteria that fails, or None."""
+    texts = {label: text for _, label, _, _, _, text in _RULES}
+    for c in criteria:
+        if c.label in texts and not c.passed:
+            return texts[c.label].format(v=c.value) if math.isfinite(c.value) else f"{c.label}: not measured"
+    return None
