@@ -18,12 +18,20 @@ run :func:`lemo_phys.prepare.pipeline.prepare_recording` against the recording's
   recording's own synthetic OpenPose noise are given for comparison;
 * mask IoU (median over frames with a visible person) against the recording's masks;
 * frames/s per step (registration: the recording's frame count over its one-off time); with
-  ``--repeat N`` the median over N runs of ``prepare`` on the recording.
+  ``--repeat N`` the median over N runs of ``prepare`` on the recording;
+* with ``--fit DIR``: the three-stage fit (``FitConfig()`` defaults) of the recording's own
+  keypoints, masks and cam2world and of the prepared recording, into ``DIR/REC/fit_own`` and
+  ``DIR/REC/fit_prepared``; their Stage-3 MPJPE against ``gt.npz`` (mm) and the ratio
+  prepared / own (the issue's target: <= 1.15). ``--fit-openpose-points`` fits the prepared
+  keypoints to the OpenPose body points instead of BlazePose's (the marker removed), for
+  comparison; ``--scan PLY`` registers and masks against another scan than the recording's
+  scene (e.g. the room without clutter the capture shows).
 
 Prints one table row per recording and the medians over them. Usage::
 
     python scripts/bench_prepare.py ROOT:REC [ROOT:REC ...] [--json out.json] [--keep-cam2world]
     python scripts/bench_prepare.py ROOT              # every recording of a root (with gt.npz)
+    python scripts/bench_prepare.py ROOT --fit DIR    # ... and the fit from prepared inputs against the own-input fit
     python scripts/bench_prepare.py --astronaut          # smoke test on a real photograph
 """
 
@@ -73,8 +81,36 @@ def _config(steps: tuple[str, ...], overrides: list[str]):
     return config
 
 
+def fit_ratio(src_root: Path, rec: str, prepared_root: Path, fit_dir: Path, openpose_points: bool = False, own: bool = True) -> dict:
+    """Stage-1/2/3 MPJPE (mm) of the fit from the recording's own inputs and from the prepared
+    ones (``FitConfig()`` defaults, the recording's scene), and the Stage-3 ratio."""
+    import time
+
+    from lemo_phys.fit.pipeline import FitConfig, fit_recording
+    from lemo_phys.io.body25 import KEYPOINTS_SOURCE_FILE
+
+    gt_joints = np.load(src_root / "recordings" / rec / "gt.npz")["joints"]
+    scene = src_root / "scenes" / f"{scene_from_recording(rec)}.ply"
+    marker = prepared_root / "keypoints" / rec / KEYPOINTS_SOURCE_FILE
+    if openpose_points and marker.is_file():
+        marker.unlink()
+    out = {}
+    for variant, rec_dir in (("own", src_root / "recordings" / rec), ("prepared", prepared_root / "recordings" / rec)):
+        if variant == "own" and not own:
+            continue
+        t0 = time.perf_counter()
+        dest = fit_dir / rec / (f"fit_{variant}" + ("_openpose_points" if variant == "prepared" and openpose_points else ""))
+        fit_recording(rec_dir, dest, scene, config=FitConfig())
+        out[f"fit_{variant}_mpjpe_mm"] = [1000 * float(np.linalg.norm(np.load(dest / f"stage{k}.npz")["joints"] - gt_joints, axis=-1).mean())
+                                          for k in (1, 2, 3)]
+        out[f"fit_{variant}_s"] = time.perf_counter() - t0
+    if own:
+        out["fit_ratio"] = out["fit_prepared_mpjpe_mm"][2] / out["fit_own_mpjpe_mm"][2]
+    return out
+
+
 def bench_one(src_root: Path, rec: str, scratch: Path, keep_cam2world: bool = False, steps: tuple[str, ...] = ("keypoints", "masks"),
-              overrides: list[str] | None = None, repeat: int = 1) -> dict:
+              overrides: list[str] | None = None, repeat: int = 1, scan: Path | None = None) -> dict:
     from lemo_phys.io.prox import read_cam2world
     from lemo_phys.prepare.pipeline import prepare_recording
     from lemo_phys.prepare.registration import pose_error
@@ -87,7 +123,7 @@ def bench_one(src_root: Path, rec: str, scratch: Path, keep_cam2world: bool = Fa
     for sub in ("calibration", "cam2world") if keep_cam2world else ("calibration",):
         shutil.copytree(src_root / sub, raw / sub)
     out = scratch / f"out_{rec}"
-    scene = src_root / "scenes" / f"{scene_from_recording(rec)}.ply"
+    scene = scan if scan is not None else src_root / "scenes" / f"{scene_from_recording(rec)}.ply"
     config = _config(steps, overrides or [])
     result = prepare_recording(raw, scene, out, rec, config=config, progress=False)
     runs_fps = [result.frames_per_s()]
@@ -138,6 +174,7 @@ def bench_one(src_root: Path, rec: str, scratch: Path, keep_cam2world: bool = Fa
         "mask_iou_p10": float(np.percentile(ious, 10)) if ious else float("nan"),
         "frames_per_s": {k: round(v, 1) for k, v in fps.items()},
         "runs": repeat,
+        "prepared_root": str(out),
     }
 
 
@@ -184,6 +221,9 @@ def main() -> None:
                     help="override a PrepareConfig setting, e.g. detector.max_side_px=640 or masks.use_segmentation=false")
     ap.add_argument("--repeat", type=int, default=1, help="run prepare this many times per recording; frames/s = the median")
     ap.add_argument("--astronaut", action="store_true", help="smoke test on skimage.data.astronaut()")
+    ap.add_argument("--fit", type=Path, metavar="DIR", help="also fit own and prepared inputs into DIR and compare their MPJPE")
+    ap.add_argument("--fit-openpose-points", action="store_true", help="with --fit: fit the prepared keypoints to the OpenPose points")
+    ap.add_argument("--scan", type=Path, help="register and mask against this scan instead of the recording's scene")
     ap.add_argument("--keep", type=Path, metavar="DIR",
                     help="write the scratch roots here and keep them (DIR/out_REC is the prepared root; default: a temporary folder)")
     args = ap.parse_args()
@@ -197,7 +237,10 @@ def main() -> None:
         for root, rec in _specs(args.recordings):
             try:
                 rows.append(bench_one(root, rec, Path(tmp), keep_cam2world=args.keep_cam2world,
-                                      steps=tuple(s.strip() for s in args.steps.split(",") if s.strip()), overrides=args.set, repeat=args.repeat))
+                                      steps=tuple(s.strip() for s in args.steps.split(",") if s.strip()), overrides=args.set, repeat=args.repeat,
+                                      scan=args.scan))
+                if args.fit is not None:
+                    rows[-1].update(fit_ratio(root, rec, Path(rows[-1]["prepared_root"]), args.fit, args.fit_openpose_points))
             except InputError as exc:  # a registration that does not converge counts as a failure
                 failed.append({"recording": rec, "error": str(exc)})
                 print(json.dumps(failed[-1]), flush=True)
@@ -230,6 +273,12 @@ def main() -> None:
               f"({med['registration_residual_mm']:.1f}) | {100 * med['detection_rate']:.0f} % | {med['median_err_px']:.1f} "
               f"({med['synthetic_openpose_median_err_px']:.1f}) | {med['pck20']:.2f} ({med['synthetic_openpose_pck20']:.2f}) "
               f"| {med['mask_iou_median']:.3f} ({med['mask_iou_p10']:.3f}) | " + " / ".join(f"{med_fps[k]:.1f}" for k in steps) + " |")
+        fitted = [r for r in rows if "fit_ratio" in r]
+        if fitted:
+            print("\n| recording | Stage-3 MPJPE mm own inputs | prepared | ratio |\n|---|---|---|---|")
+            for r in fitted:
+                print(f"| {r['recording']} | {r['fit_own_mpjpe_mm'][2]:.1f} | {r['fit_prepared_mpjpe_mm'][2]:.1f} | {r['fit_ratio']:.2f} |")
+            print(f"| **median of {len(fitted)}** | | | {_median([r['fit_ratio'] for r in fitted]):.2f} |")
         worst = max((r.get("registration_err_cm", 0) for r in rows), default=0)
         worst_deg = max((r.get("registration_err_deg", 0) for r in rows), default=0)
         print(f"worst registration error: {worst:.2f} cm, {worst_deg:.3f} deg")

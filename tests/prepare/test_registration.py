@@ -108,6 +108,45 @@ def test_background_drops_the_moving_person(room):
     assert np.degrees(np.arccos(np.clip(n_up @ up_camera, -1, 1))) < 0.5
 
 
+def _clutter(T: np.ndarray, boxes: list[tuple[float, float, float, float, float]]):
+    """Boxes standing on the floor in front of the camera ``T`` (not in the scan): each
+    ``(ahead_m, right_m, size_x_m, size_y_m, height_m)`` from the camera's floor position."""
+    eye, fwd, right = T[:3, 3], T[:3, 2].copy(), T[:3, 0].copy()
+    fwd[2] = right[2] = 0.0
+    fwd, right = fwd / np.linalg.norm(fwd), right / np.linalg.norm(right)
+    meshes = []
+    for ahead_m, right_m, sx, sy, h in boxes:
+        c = eye + ahead_m * fwd + right_m * right
+        meshes.append(_box_mesh(np.array([c[0] - sx / 2, c[1] - sy / 2, 0.0]), np.array([c[0] + sx / 2, c[1] + sy / 2, h]), "clutter"))
+    return meshes
+
+
+#: two boxes and a chair (seat + back) that the scan does not hold: ~14 % of the depth pixels
+CLUTTER = [(1.8, 1.0, 0.5, 0.5, 0.6), (3.3, -1.1, 0.6, 0.4, 0.9), (2.2, -0.9, 0.45, 0.45, 0.45), (2.45, -0.9, 0.45, 0.05, 0.95)]
+
+
+def test_clutter_missing_from_the_scan(room):
+    """Objects in the capture that the scan lacks are outliers the registration absorbs (within
+    2 cm / 1 deg, the clutter counted out of the inliers); clutter hiding the room (a screen
+    across the view) stops it with a RegistrationError instead of a wrong camera."""
+    from types import SimpleNamespace
+
+    scene, _ = room
+    cal = small_calibration(color_div=5, depth_div=2)  # 256x212 depth: the background is voxelised at 4 cm anyway
+    T_true = look_at(EYE_B, TARGET_B)
+    cluttered = SimpleNamespace(mesh=concatenate([scene.mesh, *_clutter(T_true, CLUTTER)]))
+    frames = _frames(cluttered, cal, T_true, n=4)
+    reg = register_depth(lambda i: frames[i], len(frames), cal, scene.mesh.vertices, scene.mesh.faces)
+    t_m, r_deg = pose_error(reg.T_world_camera, T_true)
+    assert t_m < 0.02 and r_deg < 1.0, (t_m, r_deg)
+    assert 0.5 < reg.inlier_fraction < 0.95, reg.inlier_fraction  # the clutter is not matched to the scan
+    T_a = look_at(EYE_A, TARGET_A)
+    screen = SimpleNamespace(mesh=concatenate([scene.mesh, *_clutter(T_a, [(1.2, 0.0, 2.5, 0.3, 2.2)])]))
+    frames = _frames(screen, cal, T_a, n=3)
+    with pytest.raises(RegistrationError, match="did not converge"):
+        register_depth(lambda i: frames[i], 3, cal, scene.mesh.vertices, scene.mesh.faces)
+
+
 def test_wrong_scan_raises(room):
     from lemo_phys.scene.primitives import make_room
 
