@@ -214,16 +214,20 @@ class TrackingResult:
             whose support foot hovers gives a negative value (the body sinks onto the floor).
         support_error_xy_m: ``(T, 2)`` the same side's horizontal error (world x, y), m.
         support_side: ``(T,)`` that side: 0 left, 1 right (-1: not simulated or no feet).
+        support_contact: ``(T,)`` the simulated foot of that side touches the environment.
     """
 
-    def support_slip_m_per_s(self) -> np.ndarray:
+    def support_slip_m_per_s(self, in_contact: bool = False) -> np.ndarray:
         """``(T - 1,)`` speed at which the support foot's horizontal error changes between
         consecutive frames with the same support side (NaN elsewhere), m/s: a planted simulated
-        foot under a reference foot that slides at ``v`` gives ``v``; clean stance gives ~0."""
+        foot under a reference foot that slides at ``v`` gives ``v``; clean stance gives ~0.
+        ``in_contact``: only where the simulated support foot touches the environment in both frames."""
         if len(self.support_side) < 2:
             return np.zeros(0)
         d = np.linalg.norm(np.diff(self.support_error_xy_m, axis=0), axis=1) * self.fps
         same = (self.support_side[1:] == self.support_side[:-1]) & (self.support_side[1:] >= 0)
+        if in_contact and len(self.support_contact) == len(self.support_side):
+            same &= self.support_contact[1:] & self.support_contact[:-1]
         return np.where(same, d, np.nan)
 
 
@@ -256,6 +260,7 @@ class TrackingResult:
     support_height_error_m: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
     support_error_xy_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)), repr=False)
     support_side: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int), repr=False)
+    support_contact: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool), repr=False)
 
     @property
     def fell(self) -> bool:
@@ -299,8 +304,11 @@ class TrackingResult:
             "max_root_error_m": stat(np.linalg.norm(self.root_error_m, axis=1), np.max) if self.root_error_m.size else None,
             "mean_support_height_error_m": stat(self.support_height_error_m, np.mean),
             "median_support_height_error_m": stat(self.support_height_error_m, np.median),
+            "mean_support_height_error_in_contact_m": (stat(self.support_height_error_m[self.support_contact], np.mean)
+                                                       if self.support_contact.any() else None),
             "median_support_slip_m_per_s": stat(self.support_slip_m_per_s(), np.median),
             "mean_support_slip_m_per_s": stat(self.support_slip_m_per_s(), np.mean),
+            "median_support_slip_in_contact_m_per_s": stat(self.support_slip_m_per_s(in_contact=True), np.median),
             "max_joint_torque_n_m": float(absmax.max()) if len(absmax) else 0.0,
             "torque_saturation_ratio": stat(self.saturation.mean(axis=1), np.mean) if self.saturation.size else 0.0,
             "mass_kg": self.mass_kg,
@@ -743,6 +751,12 @@ class TrackingRecorder:
         names = [s.m.body(int(b)).name for b in s.body_ids]
         side = [[k for k, n in enumerate(names) if n in (f"{lr}_ankle", f"{lr}_foot")] for lr in ("left", "right")]
         self._feet = np.array(side, dtype=int) if all(len(x) == 2 for x in side) else None  # (2 sides, 2 bodies) into body_ids
+        self.support_contact = np.zeros(T, dtype=bool)
+        self._foot_of_geom = None
+        if self._feet is not None:
+            from lemo_phys.physics.tracking_balance import StanceLegs
+
+            self._foot_of_geom = StanceLegs(s.m, s.info.env_geom, tuple(f"{lr}_ankle" for lr in ("left", "right"))).foot_of_geom
         self.fall_frame: int | None = None
         self.fall_reason: str | None = None
         self.max_f = cfg.max_residual_force_m_g * s.weight
@@ -769,6 +783,12 @@ class TrackingRecorder:
             self.support_err[t] = float(np.mean(err[:, 2]))
             self.support_xy[t] = err[:, :2].mean(axis=0)
             self.support_side[t] = lo
+            env = self.s.info.env_geom
+            for i in range(data.ncon):
+                g1, g2 = int(data.contact[i].geom[0]), int(data.contact[i].geom[1])
+                if (env[g2] and self._foot_of_geom[g1] == lo) or (env[g1] and self._foot_of_geom[g2] == lo):
+                    self.support_contact[t] = True
+                    break
 
     def step(self, data: mujoco.MjData, w: np.ndarray, tj: np.ndarray, tj_applied: np.ndarray, step_sat: np.ndarray) -> None:
         """One physics step: the root wrench ``w`` (6,) clipped to the residual budget, the
@@ -819,7 +839,7 @@ class TrackingRecorder:
             residual_force_m_g=np.linalg.norm(self.rf, axis=1) / w, residual_torque_m_g_m=np.linalg.norm(self.rt, axis=1) / w,
             required_residual_force_m_g=self.req, feedforward_residual_force_m_g=np.linalg.norm(s.tau_ff[:, :3], axis=1) / w,
             root_height_m=self.height, torso_tilt_deg=self.tilt, root_error_m=self.root_err, support_height_error_m=self.support_err,
-            support_error_xy_m=self.support_xy, support_side=self.support_side,
+            support_error_xy_m=self.support_xy, support_side=self.support_side, support_contact=self.support_contact,
             fall_frame=self.fall_frame,
             time_to_fall_s=None if self.fall_frame is None else self.fall_frame / float(fps), fall_reason=self.fall_reason,
             mass_kg=s.info.mass_kg, fps=float(fps), seconds=seconds, n_substeps=s.substeps, config=self.cfg,

@@ -50,6 +50,8 @@ def test_floating_reference_sinks_at_no_cost_and_the_sink_flags_it(runs):
     assert flt["median_residual_force_m_g"] < 0.01, flt  # the residual alone does not see it
     assert flt["mean_support_height_error_m"] == pytest.approx(-0.018, abs=0.006), flt
     assert flt["mean_root_height_error_m"] == pytest.approx(-0.018, abs=0.008), flt
+    assert flt["mean_support_height_error_in_contact_m"] == pytest.approx(-0.018, abs=0.006), flt
+    assert runs["float"].support_contact.mean() > 0.6 and runs["stand"].support_contact.mean() > 0.9
     assert -flt["mean_support_height_error_m"] > 0.01 > abs(stand["mean_support_height_error_m"])
 
 
@@ -57,6 +59,7 @@ def test_sliding_reference_is_flagged_by_the_slip(runs):
     """The reference glides at 0.15 m/s; the simulated feet stay planted (friction)."""
     stand, slide = runs["stand"].summary(), runs["slide"].summary()
     assert slide["median_support_slip_m_per_s"] > 0.1 > stand["median_support_slip_m_per_s"], (stand, slide)
+    assert slide["median_support_slip_in_contact_m_per_s"] > 0.1 > stand["median_support_slip_in_contact_m_per_s"], (stand, slide)
 
 
 def test_balance_feedback_keeps_a_standing_body_and_is_validated(world):
