@@ -91,7 +91,7 @@ def fit_ratio(src_root: Path, rec: str, prepared_root: Path, fit_dir: Path, open
 
     gt_joints = np.load(src_root / "recordings" / rec / "gt.npz")["joints"]
     scene = src_root / "scenes" / f"{scene_from_recording(rec)}.ply"
-    marker = prepared_root / "keypoints" / rec / KEYPOINTS_SOURCE_FILE
+    marker = prepared_root / "recordings" / rec / KEYPOINTS_SOURCE_FILE
     if openpose_points and marker.is_file():
         marker.unlink()
     out = {}

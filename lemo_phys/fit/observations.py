@@ -439,5 +439,5 @@ def load_observations(
         points=points, points_valid=points_valid, masks=masks, depth=depth, calibration=recording.calibration,
         T_world_camera=np.asarray(recording.T_world_camera, dtype=np.float64), valid=valid,
         frame_names=tuple(recording.frames[i] for i in idx), mask_downsample=config.mask_downsample,
-        keypoints_source=read_keypoints_source(root / "keypoints" / name),
+        keypoints_source=read_keypoints_source(recording.rec_dir),
     )  # fmt: skip

@@ -17,7 +17,8 @@ OpenPose points); for them the Anny body's BODY_25 points are convex combination
 vertices (:func:`body25_regressor`, ``lemo_phys/data/body/anny_blazepose_body25.json``, fitted by
 ``scripts/fit_blazepose_keypoints.py`` to BlazePose's detections on synthetic recordings, see
 ``docs/prepare.md``). Which source a recording's keypoints come from is the marker file
-:data:`KEYPOINTS_SOURCE_FILE` beside them (:func:`read_keypoints_source`; absent = OpenPose).
+:data:`KEYPOINTS_SOURCE_FILE` in the recording folder (:func:`read_keypoints_source`; absent =
+OpenPose; not among the keypoint files, which hold frames only).
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ log = logging.getLogger(__name__)
 #: where a recording's 2D keypoints can come from: OpenPose (or anything placing its points
 #: where OpenPose does: the synthetic recordings) or MediaPipe BlazePose (``lemo-phys prepare``)
 KEYPOINT_SOURCES: tuple[str, ...] = ("openpose", "blazepose")
-#: the marker file in ``<root>/keypoints/<rec>/`` naming the keypoints' source
+#: the marker file in ``<root>/recordings/<rec>/`` naming the source of the recording's keypoints
 KEYPOINTS_SOURCE_FILE = "keypoints_source.json"
 _BLAZEPOSE_ANNY = Path(__file__).resolve().parents[1] / "data" / "body" / "anny_blazepose_body25.json"
 
@@ -124,14 +125,14 @@ def body25_vertex_order(model: BodyModel) -> np.ndarray:
     return np.array([vids[n] for n in BODY25_VERTEX_KEYPOINTS], dtype=np.int64)
 
 
-def read_keypoints_source(keypoint_dir: str | Path) -> str:
-    """The source (one of :data:`KEYPOINT_SOURCES`) of the keypoints in ``keypoint_dir``
-    (``<root>/keypoints/<rec>``): its :data:`KEYPOINTS_SOURCE_FILE`, else ``"openpose"``.
+def read_keypoints_source(rec_dir: str | Path) -> str:
+    """The source (one of :data:`KEYPOINT_SOURCES`) of the keypoints of the recording
+    ``rec_dir`` (``<root>/recordings/<rec>``): its :data:`KEYPOINTS_SOURCE_FILE`, else ``"openpose"``.
 
     Raises:
         InputFileError: a marker that is not JSON or names an unknown source.
     """
-    path = Path(keypoint_dir) / KEYPOINTS_SOURCE_FILE
+    path = Path(rec_dir) / KEYPOINTS_SOURCE_FILE
     if not path.is_file():
         return "openpose"
     try:
@@ -143,14 +144,14 @@ def read_keypoints_source(keypoint_dir: str | Path) -> str:
     return str(source)
 
 
-def write_keypoints_source(keypoint_dir: str | Path, source: str, detector: str = "") -> Path:
+def write_keypoints_source(rec_dir: str | Path, source: str, detector: str = "") -> Path:
     """Write the :data:`KEYPOINTS_SOURCE_FILE` marker (atomically) naming ``source`` and,
     for the record, the ``detector`` (model and version)."""
     from lemo_phys.utils.atomic import write_json
 
     if source not in KEYPOINT_SOURCES:
         raise ValueError(f"unknown keypoint source {source!r}")
-    return write_json(Path(keypoint_dir) / KEYPOINTS_SOURCE_FILE, {"source": source, "detector": detector})
+    return write_json(Path(rec_dir) / KEYPOINTS_SOURCE_FILE, {"source": source, "detector": detector})
 
 
 @functools.lru_cache(maxsize=1)

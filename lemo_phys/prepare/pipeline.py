@@ -13,7 +13,7 @@ Steps (each timed, :class:`PrepareResult`):
 3. ``keypoints``: BlazePose -> BODY_25 OpenPose JSON and BlazePose's person segmentation
    (:mod:`lemo_phys.prepare.keypoints`), on the colour frame decoded at the detector's size; a
    frame in which BlazePose finds nobody is looked at again in a crop around the depth mask's
-   person (chosen with the previous frame's keypoints); ``keypoints/<rec>/keypoints_source.json``
+   person (chosen with the previous frame's keypoints); ``recordings/<rec>/keypoints_source.json``
    marks them as BlazePose's, so that ``fit`` fits them to BlazePose's body points
    (:func:`lemo_phys.io.body25.body25_regressor`);
 4. ``masks``: person masks from depth against the scan, their edges from the segmentation
@@ -306,7 +306,7 @@ def prepare_recording(
         t = time.perf_counter()
         writer_thread.drain()
         if detector is not None:  # the fit then uses BlazePose's own body points (io/body25.py)
-            write_keypoints_source(kp_dir, "blazepose", detector.description())
+            write_keypoints_source(rec_dir, "blazepose", detector.description())
         step_s["write"] += time.perf_counter() - t
     finally:
         writer_thread.close()

@@ -98,11 +98,10 @@ def test_observations_read_the_marker(tiny_rec):
     obs = load_observations(tiny_rec)
     assert obs.keypoints_source == "openpose" and obs.slice(0, 4).keypoints_source == "openpose"
     digest = observation_digest(obs)
-    kp_dir = tiny_rec.parent.parent / "keypoints" / tiny_rec.name
-    write_keypoints_source(kp_dir, "blazepose")
+    write_keypoints_source(tiny_rec, "blazepose")
     try:
         obs = load_observations(tiny_rec)
         assert obs.keypoints_source == "blazepose" and obs.take(np.arange(3)).keypoints_source == "blazepose"
         assert observation_digest(obs) != digest  # a fit of the other source is not resumed
     finally:
-        (kp_dir / KEYPOINTS_SOURCE_FILE).unlink()
+        (tiny_rec / KEYPOINTS_SOURCE_FILE).unlink()

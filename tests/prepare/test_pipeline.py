@@ -105,7 +105,7 @@ def test_prepare_prox_layout_in_place(tmp_path, world):
     assert rec.num_frames == 2 and not rec.valid.any()  # keypoint files with no person are flagged
     from lemo_phys.io.body25 import read_keypoints_source
 
-    assert read_keypoints_source(out / "keypoints" / "Room_00001_01") == "blazepose"  # the fit uses BlazePose's points
+    assert read_keypoints_source(out / "recordings" / "Room_00001_01") == "blazepose"  # the fit uses BlazePose's points
 
 
 def test_cli_prepare_help_and_bad_steps(tmp_path):
