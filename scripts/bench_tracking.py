@@ -187,7 +187,8 @@ def main() -> None:
                                                                            ("root_height_error_m", res.root_error_m[:, 2]),
                                                                            ("root_error_m", np.linalg.norm(res.root_error_m, axis=1)),
                                                                            ("support_height_error_m", res.support_height_error_m),
-                                                                           ("support_slip_m_per_s", res.support_slip_m_per_s()))}  # fmt: skip
+                                                                           ("support_slip_m_per_s", res.support_slip_m_per_s()),
+                                                                           ("support_slip_03s_m_per_s", res.support_slip_m_per_s(True, 0.3)))}  # fmt: skip
                 rec["seconds"] = time.perf_counter() - t0
                 fh.write(json.dumps(rec) + "\n")
                 fh.flush()

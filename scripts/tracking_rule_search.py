@@ -10,8 +10,8 @@ motion with a rule: pass = no fall, and each statistic of the tracking summary w
 | --- | --- | --- |
 | joint error | ``mean_joint_error_m`` | the body does not follow |
 | residual | the residual root force (median / mean / p90 over frames), m g | a force no contact gives |
-| sink | ``-(mean_support_height_error_m)``: how far the simulated support foot stands below the reference's, m (``sink: contact``: over the frames the simulated support foot touches the environment; the slip too) | a hovering reference (the body stands on the floor) |
-| slip | ``median_support_slip_m_per_s``: how fast the reference's support foot moves away from the planted simulated one, m/s | a sliding reference |
+| sink | ``-(mean_support_height_error_m)``: how far the simulated support foot stands below the reference's, m (``sink: contact``: over the frames the simulated support foot touches the environment) | a hovering reference (the body stands on the floor) |
+| slip | how fast the reference's support foot moves away from the simulated one, median, m/s (``slip``: ``frame`` frame to frame, ``contact`` ... while the simulated foot touches, ``window`` over 0.3 s while it touches) | a sliding reference |
 | root | ``max_root_error_m``: the largest root position error, m | a jump the body cannot make |
 
 ``--search``: exhaustive search over the limits (candidates: midpoints between the pooled sorted
@@ -39,7 +39,7 @@ ROWS = ("clean", "float +3 cm", "teleport 10 cm", "slide 0.15 m/s", "speed 1.5x"
 RESIDUAL = {"median": "median_residual_force_m_g", "mean": "mean_residual_force_m_g", "p90": "p90_residual_force_m_g"}
 
 
-def statistics(s: dict, residual: str, sink: str = "all") -> dict[str, float]:
+def statistics(s: dict, residual: str, sink: str = "all", slip: str = "frame") -> dict[str, float]:
     """The rule's statistics of one tracking summary (NaN where missing)."""
     def g(k: str, sign: float = 1.0) -> float:
         v = s.get(k)
@@ -47,20 +47,22 @@ def statistics(s: dict, residual: str, sink: str = "all") -> dict[str, float]:
 
     sink_key = "mean_support_height_error_m" if sink == "all" else "mean_support_height_error_in_contact_m"
     return {"err": g("mean_joint_error_m"), "res": g(RESIDUAL[residual]), "sink": g(sink_key, -1.0),
-            "slip": g("median_support_slip_m_per_s" if sink == "all" else "median_support_slip_in_contact_m_per_s"),
+            "slip": g(SLIPS[slip]),
             "root": g("max_root_error_m")}  # fmt: skip
 
 
 CRITERIA = ("err", "res", "sink", "slip", "root")
 #: the sink over all frames, or over the frames whose simulated support foot touches the environment
 SINKS = ("all", "contact")
+#: the slip: frame to frame (any support frames), frame to frame in contact, over 0.3 s in contact
+SLIPS = {"frame": "median_support_slip_m_per_s", "contact": "median_support_slip_in_contact_m_per_s", "window": "median_support_slip_03s_m_per_s"}
 
 
 def passes(s: dict, rule: dict) -> bool:
     """The rule's verdict on one summary: no fall and every statistic within its limit (NaN fails)."""
     if s["fell"]:
         return False
-    st = statistics(s, rule.get("residual", "median"), rule.get("sink", "all"))
+    st = statistics(s, rule.get("residual", "median"), rule.get("sink", "all"), rule.get("slip", "frame"))
     return all(st[c] <= rule.get(f"max_{c}", math.inf) for c in CRITERIA if math.isfinite(rule.get(f"max_{c}", math.inf)))
 
 
@@ -69,8 +71,11 @@ def read(paths: list[Path]) -> list[dict]:
     for p in paths:
         for line in p.read_text().splitlines():
             r = json.loads(line)
-            if "results" in r:
-                recs[r["window"]] = r
+            if "results" in r:  # runs of the same windows with other motions merge
+                if r["window"] in recs:
+                    recs[r["window"]]["results"].update(r["results"])
+                else:
+                    recs[r["window"]] = r
     return list(recs.values())
 
 
@@ -82,7 +87,7 @@ def table(recs: list[dict], rule: dict) -> None:
         ss = [r["results"][row] for r in recs if row in r["results"]]
         if not ss:
             continue
-        st = [statistics(s, rule.get("residual", "median"), rule.get("sink", "all")) for s in ss]
+        st = [statistics(s, rule.get("residual", "median"), rule.get("sink", "all"), rule.get("slip", "frame")) for s in ss]
         med = {c: float(np.nanmedian([x[c] for x in st])) for c in CRITERIA}
         fell = 100.0 * np.mean([s["fell"] for s in ss])
         ok = 100.0 * np.mean([passes(s, rule) for s in ss])
@@ -102,7 +107,7 @@ def per_window(recs: list[dict], rule: dict) -> None:
             if s is None:
                 cells.append("")
                 continue
-            st = statistics(s, rule.get("residual", "median"), rule.get("sink", "all"))
+            st = statistics(s, rule.get("residual", "median"), rule.get("sink", "all"), rule.get("slip", "frame"))
             mark = "F " if s["fell"] else ""
             cells.append(f"{mark}{100 * st['err']:.1f} / {st['res']:.3f} / {100 * st['sink']:.1f} / {st['slip']:.3f} / {100 * st['root']:.1f}"
                          + ("" if passes(s, rule) else " x"))
@@ -111,8 +116,8 @@ def per_window(recs: list[dict], rule: dict) -> None:
 
 def search(recs: list[dict], min_clean: float, use: tuple[str, ...], max_cand: int = 6) -> dict:
     best: tuple | None = None
-    for residual, sink in itertools.product(RESIDUAL, SINKS):
-        st = {row: [statistics(r["results"][row], residual, sink) for r in recs if row in r["results"]] for row in ROWS}
+    for residual, sink, slip in itertools.product(RESIDUAL, SINKS, SLIPS):
+        st = {row: [statistics(r["results"][row], residual, sink, slip) for r in recs if row in r["results"]] for row in ROWS}
         fell = {row: np.array([r["results"][row]["fell"] for r in recs if row in r["results"]]) for row in ROWS}
         vals = {row: {c: np.array([x[c] for x in st[row]]) for c in CRITERIA} for row in ROWS}
         cand = {}
@@ -144,7 +149,7 @@ def search(recs: list[dict], min_clean: float, use: tuple[str, ...], max_cand: i
                          for c, i in zip(CRITERIA, idx) if math.isfinite(cand[c][i])) if n_used else math.inf
             key = (flag, -n_used, margin)
             if best is None or key > best[0]:
-                best = (key, {"residual": residual, "sink": sink, **{f"max_{c}": cand[c][i] for c, i in zip(CRITERIA, idx)}}, clean)
+                best = (key, {"residual": residual, "sink": sink, "slip": slip, **{f"max_{c}": cand[c][i] for c, i in zip(CRITERIA, idx)}}, clean)
     if best is None:
         raise SystemExit("no rule passes that share of the clean windows")
     (flag, _, margin), rule, clean = best

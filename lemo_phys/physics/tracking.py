@@ -217,18 +217,21 @@ class TrackingResult:
         support_contact: ``(T,)`` the simulated foot of that side touches the environment.
     """
 
-    def support_slip_m_per_s(self, in_contact: bool = False) -> np.ndarray:
-        """``(T - 1,)`` speed at which the support foot's horizontal error changes between
-        consecutive frames with the same support side (NaN elsewhere), m/s: a planted simulated
-        foot under a reference foot that slides at ``v`` gives ``v``; clean stance gives ~0.
-        ``in_contact``: only where the simulated support foot touches the environment in both frames."""
-        if len(self.support_side) < 2:
+    def support_slip_m_per_s(self, in_contact: bool = False, window_s: float = 0.0) -> np.ndarray:
+        """``(T - w,)`` mean speed at which the support foot's horizontal error changes over
+        ``w`` frames (``window_s`` rounded, at least 1) with the same support side throughout (NaN
+        elsewhere), m/s: a planted simulated foot under a reference foot that slides at ``v``
+        gives ``v``; clean stance ~0 (plus the frame-to-frame jitter over ``w``).
+        ``in_contact``: only where the simulated support foot touches the environment throughout."""
+        w = max(1, int(round(window_s * self.fps)))
+        if len(self.support_side) <= w:
             return np.zeros(0)
-        d = np.linalg.norm(np.diff(self.support_error_xy_m, axis=0), axis=1) * self.fps
-        same = (self.support_side[1:] == self.support_side[:-1]) & (self.support_side[1:] >= 0)
+        ok = (self.support_side[1:] == self.support_side[:-1]) & (self.support_side[1:] >= 0)
         if in_contact and len(self.support_contact) == len(self.support_side):
-            same &= self.support_contact[1:] & self.support_contact[:-1]
-        return np.where(same, d, np.nan)
+            ok &= self.support_contact[1:] & self.support_contact[:-1]
+        breaks = np.concatenate([[0], np.cumsum(~ok)])  # frame t and t - w in one unbroken run: same count
+        d = np.linalg.norm(self.support_error_xy_m[w:] - self.support_error_xy_m[:-w], axis=1) * self.fps / w
+        return np.where(breaks[w:] == breaks[:-w], d, np.nan)
 
 
     qpos: np.ndarray
@@ -309,6 +312,7 @@ class TrackingResult:
             "median_support_slip_m_per_s": stat(self.support_slip_m_per_s(), np.median),
             "mean_support_slip_m_per_s": stat(self.support_slip_m_per_s(), np.mean),
             "median_support_slip_in_contact_m_per_s": stat(self.support_slip_m_per_s(in_contact=True), np.median),
+            "median_support_slip_03s_m_per_s": stat(self.support_slip_m_per_s(in_contact=True, window_s=0.3), np.median),
             "max_joint_torque_n_m": float(absmax.max()) if len(absmax) else 0.0,
             "torque_saturation_ratio": stat(self.saturation.mean(axis=1), np.mean) if self.saturation.size else 0.0,
             "mass_kg": self.mass_kg,
