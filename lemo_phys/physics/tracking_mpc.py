@@ -22,6 +22,11 @@ Nominal controller (the colleague's feed-forward, without the root feedback):
   wrench on the excess beyond it (the least wrench that keeps the root within the tolerance; no
   sampling noise).
 
+Optional stance-leg balance (``balance_gain`` > 0, :mod:`lemo_phys.physics.tracking_balance`): the
+legs of the feet in contact add the joint torques that make the ground push the root with
+``balance_gain x M_root (kp_r e + kd_r de)`` (the root's whole error), every physics step, inside
+the torque limits; the rollouts get the torques of the replan's state over their first frame.
+
 MPC (every ``replan_every_frames`` frames): decision variables are offsets on ``knots`` knots
 spanning ``horizon_s`` (linearly interpolated per physics step): joint torque offsets
 ``kp * delta`` (``delta`` in rad, on the ``offset_parts``) and, with ``plan_residual``, a
