@@ -27,7 +27,7 @@ from pathlib import Path
 
 import torch
 
-from lemo_phys.priors.evaluate import table3, table3_markdown
+from lemo_phys.priors.evaluate import finetune_study, table3, table3_markdown
 from lemo_phys.priors.marker_fit import MarkerFitConfig
 from lemo_phys.utils.atomic import write_json
 
@@ -51,9 +51,21 @@ def main(argv=None) -> int:
     ap.add_argument("--fit-iterations", type=int, default=150)
     ap.add_argument("--out", type=Path, default=None, help="JSON output (default: print only)")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--finetune-study", action="store_true",
+                    help="instead of Table 3: hidden-marker error with and without per-instance fine-tuning "
+                         "(LEMO's visible-entry L1 and the masked objective) on the split's eval windows")
+    ap.add_argument("--ft-lr", default="1e-5,3e-5", help="masked objective: learning rates (comma list)")
+    ap.add_argument("--ft-steps", type=int, default=40, help="masked objective: most Adam steps")
+    ap.add_argument("--ft-batch", type=int, default=2, help="masked objective: masks per step")
+    ap.add_argument("--ft-trainable", default="all", help="masked objective: all,head (comma list)")
+    ap.add_argument("--ft-eval-every", type=int, default=5)
+    ap.add_argument("--per-source", type=int, default=12, help="finetune study: windows per source")
+    ap.add_argument("--masks-per-window", type=int, default=1, help="finetune study: lower-body mask draws")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     torch.set_num_threads(args.threads)
+    if args.finetune_study:
+        return _finetune_study(args)
     from lemo_phys.body.anny_model import AnnyBody
 
     model = AnnyBody()
@@ -64,6 +76,46 @@ def main(argv=None) -> int:
     md = table3_markdown(res) + "\n\n" + NOTE
     print(md)
     if args.out:
+        write_json(args.out, res)
+    return 0
+
+
+def _finetune_study(args) -> int:
+    import numpy as np
+
+    from lemo_phys.priors.infill import FinetuneConfig
+
+    configs = {}
+    if args.finetune_steps > 0:
+        configs[f"visible_l1 {args.finetune_steps} steps lr {args.finetune_lr:g}"] = FinetuneConfig(
+            objective="visible_l1", steps=args.finetune_steps, lr=args.finetune_lr)
+    for tr in args.ft_trainable.split(","):
+        for lr in (float(x) for x in args.ft_lr.split(",")):
+            configs[f"masked {tr} lr {lr:g}"] = FinetuneConfig(steps=args.ft_steps, lr=lr, batch=args.ft_batch,
+                                                             eval_every=args.ft_eval_every, trainable=tr)
+    res = finetune_study(args.infill, args.data, configs, split=args.split, per_source=args.per_source,
+                         masks_per_window=args.masks_per_window)
+    lines = [f"{res['split']} split, {res['windows']} windows, {len(res['cases'])} window-masks; hidden-marker "
+             "error (cm), mean / median; change of the mean versus no fine-tuning; windows better / worse", "",
+             "| fine-tuning | mask | mean | median | change | better | worse |", "|---|---|---|---|---|---|---|"]
+    for name, by_mask in res["summary"].items():
+        for mask, st in by_mask.items():
+            lines.append(f"| {name} | {mask} | {100 * st['mean_m']:.2f} | {100 * st['median_m']:.2f} | "
+                         f"{100 * st['mean_change_vs_none']:+.1f} % | {st['frac_better']:.2f} | {st['frac_worse']:.2f} |")
+    # the masked objective's true hidden error at each evaluation step (no early stopping), per mask
+    lines += ["", "Masked objective, mean hidden error (cm) after k steps without early stopping (diagnostic):", ""]
+    for name in (n for n in configs if n.startswith("masked")):
+        for mask in res["masks"]:
+            tr = [c["trace_m"][name] for c in res["cases"] if c["mask"] == mask and name in c.get("trace_m", {})]
+            tr = [t for t in tr if len(t) == len(tr[0])] if tr else []
+            if tr:
+                steps = next(c["eval_steps"][name] for c in res["cases"] if c["mask"] == mask and name in c.get("eval_steps", {}))
+                mean = np.mean(np.array(tr), 0)
+                lines.append(f"- {name}, {mask}: " + ", ".join(f"{k}: {100 * v:.2f}" for k, v in zip(steps, mean)))
+    md = "\n".join(lines)
+    print(md)
+    if args.out:
+        res["markdown"] = md
         write_json(args.out, res)
     return 0
 

@@ -4,8 +4,9 @@ Marker visibility comes from the recording, never from ground truth: a marker of
 current body estimate is *occluded by the scene* when the measured depth at its pixel is
 nearer than the marker by more than ``margin_m`` (LEMO: 0.1 m) and that pixel is not on the
 person mask (so the body's own parts do not count as occluders). Per window, the infiller
-is fine-tuned on the visible markers of this sequence (self-supervised), predicts the
-hidden markers X-hat and the foot contacts C-hat once, and the temporal fit then adds
+(optionally fine-tuned on the visible markers of this sequence, LEMO's Alg. 2; off by
+default, ``finetune_steps`` 0, see the attribute) predicts the hidden markers X-hat and the
+foot contacts C-hat once, and the temporal fit then adds
 E_infill (Eq. 8): L1 between X-hat and the body's markers on occluded markers, and foot
 speed above 0.1 m/s penalised in frames with predicted contact. Not in LEMO: E_fric's contact
 set also holds the soles of feet predicted in contact (``Stage3InfillConfig.hold_distance_m``), a
@@ -43,7 +44,10 @@ class Stage3InfillConfig:
     Attributes:
         margin_m: depth margin of the occlusion test (LEMO: 0.1 m).
         finetune_steps, finetune_lr: per-instance fine-tuning of the infiller on the window's
-            visible markers (LEMO: 60 steps at 3e-6; 0 = the shipped infiller as it is).
+            visible markers (LEMO: 60 steps at 3e-6; 0 = the shipped infiller as it is, the
+            default: LEMO's objective and the masked one,
+            :func:`lemo_phys.priors.infill.finetune_masked`, both raised the hidden-marker
+            error on the test split, docs/priors.md).
         contact_speed_m_per_s: foot speed tolerated in predicted contact (LEMO: 0.1 m/s).
         infiller: weights file (None = the shipped ``priors/infill_v1.pt``).
         occluded_keypoint_weight: factor on the E_J confidence of BODY_25 keypoints the scene
