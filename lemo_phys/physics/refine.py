@@ -66,6 +66,9 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
+#: further refinement terms: ``f(BodyOutput of chunk frames start:stop, start, stop) -> {name: (weight, scalar)}``
+ExtraTerms = Callable[[BodyOutput, int, int], dict[str, tuple[float, torch.Tensor]]]
+
 GRAVITY = 9.81
 #: the smoothness prior needs this many frames (shorter chunks skip E_smooth)
 MIN_PRIOR_FRAMES = 10
@@ -248,6 +251,8 @@ def refine_motion(
     keypoints: Callable[[BodyOutput], torch.Tensor] | None = None,
     cfg: RefineConfig = RefineConfig(),
     progress: bool = True,
+    init: AmassMotion | None = None,
+    extra_terms: ExtraTerms | None = None,
 ) -> tuple[AmassMotion, dict[str, Any]]:
     """Refine ``motion`` against the scene (see the module docstring).
 
@@ -263,6 +268,11 @@ def refine_motion(
             (e.g. a 2-D keypoint reprojection loss); it receives chunk frames only.
         cfg: weights and optimiser settings.
         progress: tqdm bar over iterations.
+        init: optional start of the optimisation (same frames and shape); the data terms
+            (``joints``, ``pose``) still measure the distance to ``motion``. None: ``motion``.
+        extra_terms: optional ``f(BodyOutput of the chunk, start, stop) -> {name: (weight,
+            scalar)}``: further weighted terms on chunk frames ``start:stop`` of the motion
+            (e.g. targets from a simulation, :mod:`lemo_phys.physics.refine_sim`).
 
     Returns:
         (refined motion: parameters, joints, markers, the input's claimed contacts;
@@ -319,13 +329,17 @@ def refine_motion(
         airborne,
     )
 
-    refined = BodyParams(params_in.global_orient.clone(), params_in.transl.clone(), params_in.body_pose.clone(), params_in.betas.clone())
+    start = params_in if init is None else motion_params(init, body)
+    if start.num_frames != T:
+        raise OptionError(f"init motion has {start.num_frames} frames, the motion {T}")
+    refined = BodyParams(start.global_orient.clone(), start.transl.clone(), start.body_pose.clone(), params_in.betas.clone())
     history: list[dict[str, float]] = []
     first_terms: dict[str, float] | None = None
     last_terms: dict[str, float] = {}
     for s, e in _chunks(T, cfg.chunk_frames):
         terms0, terms1, hist = _optimise_chunk(
-            body, params_in.slice(s, e), refined, s, e, ids, n_s, patch_slices, dist_fn, prior, targets, keypoints, cfg, motion.fps, progress
+            body, params_in.slice(s, e), refined, s, e, ids, n_s, patch_slices, dist_fn, prior, targets, keypoints, cfg, motion.fps, progress,
+            extra_terms,
         )
         history.extend(hist)
         first_terms = first_terms or terms0
@@ -355,12 +369,13 @@ def refine_motion(
     return refined_motion, info
 
 
-def _optimise_chunk(body, p_in, refined, s, e, ids, n_s, patch_slices, dist_fn, prior, targets, keypoints, cfg, fps, progress):
+def _optimise_chunk(body, p_in, refined, s, e, ids, n_s, patch_slices, dist_fn, prior, targets, keypoints, cfg, fps, progress, extra_terms=None):
     T = e - s
     dt = 1.0 / fps
-    orient = p_in.global_orient.clone().requires_grad_(True)
-    transl = p_in.transl.clone().requires_grad_(True)
-    pose = p_in.body_pose.clone().requires_grad_(True)
+    orient = refined.global_orient[s:e].clone().requires_grad_(True)
+    transl = refined.transl[s:e].clone().requires_grad_(True)
+    pose = refined.body_pose[s:e].clone().requires_grad_(True)
+    extra_w: dict[str, float] = {}
     opt = torch.optim.Adam([orient, transl, pose], lr=cfg.lr)
     j_in = targets.joints[s:e]
     claimed = targets.claimed[s:e]
@@ -402,6 +417,10 @@ def _optimise_chunk(body, p_in, refined, s, e, ids, n_s, patch_slices, dist_fn, 
             t["keypoints"] = keypoints(out)
         if inf_j is not None:
             t["infilled"] = ((out.joints - inf_j) ** 2).sum(-1).mean() / 0.01**2
+        if extra_terms is not None:
+            for k, (w, v) in extra_terms(out, s, e).items():
+                extra_w[k] = float(w)
+                t[k] = v
         return t
 
     weights = {
@@ -419,7 +438,7 @@ def _optimise_chunk(body, p_in, refined, s, e, ids, n_s, patch_slices, dist_fn, 
     for i in it:
         opt.zero_grad()
         tt = terms()
-        loss = sum(weights[k] * v for k, v in tt.items())
+        loss = sum((weights[k] if k in weights else extra_w[k]) * v for k, v in tt.items())
         loss.backward()
         opt.step()
         rec = {k: float(v.detach()) for k, v in tt.items()}

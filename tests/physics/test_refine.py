@@ -102,7 +102,7 @@ def test_physics_cli(anny_model, tmp_path):
     write_motion_npz(sunk, _standing(anny_model, T=6, dz=-0.03))
     out = tmp_path / "out"
     res = CliRunner().invoke(app, ["physics", str(stand), str(sunk), "--out", str(out), "--no-simulate", "--frames", "1",
-                                   "--refine", "--iterations", "5"])
+                                   "--refine", "--refine-method", "proxy", "--iterations", "5"])
     assert res.exit_code == 0, res.output
     doc = json.loads((out / "report.json").read_text())
     assert list(doc["motions"]) == ["stand", "sunk", "refined"]

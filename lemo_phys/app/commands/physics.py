@@ -11,6 +11,8 @@ from lemo_phys.physics import CONCAVITY_THRESHOLD  # an import-free module: --he
 
 #: export-mjcf --keyframes (lemo_phys.physics.world.KEYFRAME_MODES; not imported here: --help stays light)
 KEYFRAME_MODES: tuple[str, ...] = ("first", "all")
+#: physics --refine-method (lemo_phys.app.runs.REFINE_METHODS; not imported here: --help stays light)
+REFINE_METHODS: tuple[str, ...] = ("sim", "proxy")
 
 
 def register(app: typer.Typer) -> None:
@@ -51,12 +53,13 @@ def register(app: typer.Typer) -> None:
         motions: list[Path] = typer.Argument(..., help="Motion .npz file(s) (AMASS-style); several are compared side by side."),
         scene: Path = typer.Option(None, "--scene", help="Scene mesh (.ply with its .json sidecar, or any mesh); omitted: floor only (or the recording's scene)."),
         out: Path = typer.Option(..., "--out", help="Output folder: report.json, report.html (+ refined.npz)."),
-        refine: bool = typer.Option(False, "--refine", help="Refine the last motion against the scene and re-check it."),
+        refine: bool = typer.Option(False, "--refine", help="Refine the last motion and re-check it (writes refined.npz; with --refine-method sim also refined_simulated.npz)."),
+        refine_method: str = choice_option("sim", "--refine-method", REFINE_METHODS, "Refinement: sim (fitted to what the MuJoCo-simulated body performs, rounds judged by MuJoCo) | proxy (torch terms: COM proxy, flight, SDF)."),
         recording: Path = typer.Option(None, "--recording", help="Synthetic PROX-layout recording: adds its gt.npz as 'ground_truth' (and its scene)."),
         mu: float = typer.Option(0.8, "--mu", help="Friction coefficient of the contact cones."),
         simulate: bool = typer.Option(True, "--simulate/--no-simulate", help="Run the PD-tracking simulation check."),
         frames: int = typer.Option(6, "--frames", help="Rendered frames per motion in the report (0: none)."),
-        iterations: int = typer.Option(None, "--iterations", help="Refinement iterations (default: RefineConfig)."),
+        iterations: int = typer.Option(None, "--iterations", help="Refinement fit iterations per round (default: RefineConfig / SimRefineConfig.fit)."),
     ) -> None:
         """Physics checks (penetration, ghost force, skating, floating, balance, tracking) -> report.json + report.html."""
         import json
@@ -73,8 +76,10 @@ def register(app: typer.Typer) -> None:
         from lemo_phys.utils.atomic import json_default
 
         res = run_physics(motions, scene, out, refine=refine, recording=recording, mu=mu, simulate=simulate,
-                          frames_to_render=frames, refine_iterations=iterations)
+                          frames_to_render=frames, refine_iterations=iterations, refine_method=refine_method)
         typer.echo(f"wrote {res['report_json']} and {res['report_html']}")
         if res["refined"] is not None:
             typer.echo(f"wrote {res['refined']}")
+        if res.get("refined_simulated") is not None:
+            typer.echo(f"wrote {res['refined_simulated']}")
         typer.echo(json.dumps(res["passed"], default=json_default))

@@ -1,0 +1,387 @@
+"""Refinement against the MuJoCo simulation: the motion is fitted to what a simulated body performs.
+
+:func:`refine_against_simulation` alternates tracking in MuJoCo and a kinematic fit:
+
+1. **Track** the current motion in the scene (:func:`lemo_phys.physics.tracking_mpc.track_motion_mpc`,
+   sampling MPC with the dead-band root residual, or the feed-forward tracker
+   :func:`lemo_phys.physics.tracking.track_motion`). The simulated trajectory is physically valid
+   up to the residual root wrench, which is reported.
+2. **Fit** the body parameters (torch, Adam; :func:`lemo_phys.physics.refine.refine_motion` with
+   its proxy dynamics terms -- ``flight``, ``balance`` -- off) to the *input* motion's data and to
+   what the simulation achieved where it matters physically:
+
+   ====================  ================================================================  ======
+   term                  definition (means over frames)                                      scale
+   ====================  ================================================================  ======
+   ``joints``            squared joint distance to the input motion (Stage 3: its joints)    1 cm
+   ``pose``              squared change of the axis-angle parameters from the input          1 rad
+   ``smooth``            LEMO's learned ``E_smooth`` of the 81 markers                       0.1
+   ``infilled``          joints towards an infilled motion's joints (when given)             1 cm
+   ``keypoints``         a 2-D keypoint term of the recording (when given)                   as given
+   ``contact``           enforced foot contacts: the simulated body's (heel/toe patch within   1 cm
+                         ``sim_contact_height_m`` of the surface and slow, or LEMO's marker
+                         rule) combined with the input's labels (``contacts``: either, both,
+                         simulation only), OR refine_motion's patch rule on the input: the
+                         lowest patch vertex on the surface
+   ``slide``             those contacts in consecutive frames: horizontal patch velocity     5 cm/s
+   ``penetration``       body vertices inside the scene SDF / below the floor (saturating)   5 mm
+   ``accel``             joint accelerations (second differences)                            10 m/s^2
+   ``dynamics``          the high-pass part of the tracked joints' trajectories (``x - G x``,  1 cm
+                         ``G`` a Gaussian low-pass of ``highpass_sigma_s``) equal to the
+                         simulated body's: the observations decide the slow path, MuJoCo's
+                         dynamics its accelerations
+   ====================  ================================================================  ======
+
+3. **Judge** every round with MuJoCo: the kinematic checks (:func:`lemo_phys.physics.human.check_human_motion`:
+   replay, inverse dynamics, contact QP) and the tracking of the new motion (its residual). The
+   result is the round with the fewest failed checks, then the smallest mean residual (the input,
+   round 0, is a candidate: refinement never returns a motion the checks judge worse).
+
+Outputs: :class:`SimRefineResult` (refined motion in the project's motion record, its simulated
+counterpart, per-round residual / tracking error / check summaries, seconds);
+:func:`write_refined` writes ``refined.npz`` and ``refined_simulated.npz`` (atomic writes).
+
+Conventions: world z-up, metres, seconds, newtons; residual force in body weights (m g).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Callable
+
+import numpy as np
+import torch
+
+from lemo_phys.body.markers import FOOT_CONTACT_MARKERS
+from lemo_phys.errors import ConfigError, InputFileError, OptionError
+from lemo_phys.io.amass import AmassMotion, write_motion_npz
+from lemo_phys.physics.human import HumanWorld, PipelineConfig, check_human_motion
+from lemo_phys.physics.qpos import motion_to_qpos, qpos_to_motion, qpos_to_params
+from lemo_phys.physics.refine import RefineConfig, _contact_labels, _patches, refine_motion, scene_distance
+from lemo_phys.physics.tracking import TrackingControlConfig, TrackingResult, track_motion, write_simulated_npz
+from lemo_phys.physics.tracking_mpc import MpcTrackingConfig, track_motion_mpc
+
+if TYPE_CHECKING:
+    from lemo_phys.body.model import BodyModel, BodyOutput
+    from lemo_phys.physics.checks import CheckResult
+    from lemo_phys.priors.smoothness import SmoothnessPrior
+    from lemo_phys.scene.mesh import SceneMesh
+
+log = logging.getLogger(__name__)
+
+#: trackers :func:`refine_against_simulation` can use
+CONTROLLERS: tuple[str, ...] = ("mpc", "feedforward")
+#: which foot contacts the fit enforces: the simulated body's, those it shares with the input's
+#: labels, or either's
+CONTACT_SOURCES: tuple[str, ...] = ("simulation", "both", "either")
+
+
+def _fit_defaults() -> RefineConfig:
+    """The kinematic fit's terms: today's refinement without its proxy dynamics (flight, COM
+    balance), a smaller step and more iterations (Adam's intermediate iterates carry per-frame
+    jitter that raises PSKL; tuning recording, ``docs/physics_refine.md``)."""
+    return RefineConfig(w_flight=0.0, w_balance=0.0, iterations=100, lr=0.002)
+
+
+@dataclass(frozen=True)
+class SimRefineConfig:
+    """Options of :func:`refine_against_simulation` (module doc; defaults chosen on the tuning
+    recording of ``scripts/bench_refine.py``, see ``docs/physics_refine.md``).
+
+    Attributes:
+        controller: "mpc" (sampling MPC, dead-band root residual) or "feedforward".
+        rounds: fit-and-track rounds after the first tracking (0: track only; the result is
+            then the input and its simulation).
+        fit: the kinematic fit's weights and optimiser (``RefineConfig``; ``floor_z`` is set
+            from ``floor_z_m``).
+        w_dynamics: weight of the ``dynamics`` term (dimensionless).
+        dynamics_scale_m: its scale, m.
+        highpass_sigma_s: standard deviation of the Gaussian low-pass whose residual is the
+            high-pass part, s.
+        dynamics_joints: body-model joint indices the ``dynamics`` term acts on (0 = pelvis);
+            empty: all 22.
+        contacts: the foot contacts the fit enforces (``contact`` and ``slide`` terms):
+            "simulation" (the simulated body's), "both" (the simulated body's that the input's
+            labels claim too) or "either" (the union).
+        sim_contact_height_m: a simulated foot patch is in contact when its lowest vertex is
+            closer than this to the surface (and slower than ``fit.contact_rule_speed``), or by
+            LEMO's marker rule, m.
+        mpc: the MPC tracker's options (its floor height is set from ``floor_z_m``).
+        feedforward: the feed-forward tracker's options (idem).
+        floor_z_m: floor height, m.
+    """
+
+    controller: str = "mpc"
+    rounds: int = 1
+    fit: RefineConfig = field(default_factory=_fit_defaults)
+    w_dynamics: float = 0.3
+    dynamics_scale_m: float = 0.01
+    highpass_sigma_s: float = 0.1
+    dynamics_joints: tuple[int, ...] = ()
+    contacts: str = "either"
+    sim_contact_height_m: float = 0.03
+    mpc: MpcTrackingConfig = field(default_factory=MpcTrackingConfig)
+    feedforward: TrackingControlConfig = field(default_factory=lambda: TrackingControlConfig(root_tolerance_m=0.05, root_tolerance_rad=0.2))
+    floor_z_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.contacts not in CONTACT_SOURCES:
+            raise ConfigError(f"SimRefineConfig.contacts must be one of {', '.join(CONTACT_SOURCES)}, got {self.contacts!r}")
+        if self.controller not in CONTROLLERS:
+            raise ConfigError(f"SimRefineConfig.controller must be one of {', '.join(CONTROLLERS)}, got {self.controller!r}")
+        if not (isinstance(self.rounds, int) and self.rounds >= 0):
+            raise ConfigError(f"SimRefineConfig.rounds must be an integer >= 0, got {self.rounds!r}")
+        for name in ("w_dynamics", "dynamics_scale_m", "highpass_sigma_s", "floor_z_m", "sim_contact_height_m"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v)):
+                raise ConfigError(f"SimRefineConfig.{name} must be a finite number, got {v!r}")
+        for name in ("w_dynamics", "dynamics_scale_m", "highpass_sigma_s"):
+            if getattr(self, name) < 0 or (name != "w_dynamics" and getattr(self, name) == 0):
+                raise ConfigError(f"SimRefineConfig.{name} must be > 0 (w_dynamics >= 0), got {getattr(self, name)!r}")
+        if any(not (0 <= j < 22) for j in self.dynamics_joints):
+            raise ConfigError(f"SimRefineConfig.dynamics_joints must be joint indices 0..21, got {self.dynamics_joints!r}")
+
+    def to_json(self) -> dict[str, Any]:
+        d: dict[str, Any] = {k: getattr(self, k) for k in ("controller", "rounds", "w_dynamics", "dynamics_scale_m", "highpass_sigma_s",
+                                                          "contacts", "sim_contact_height_m", "floor_z_m")}  # fmt: skip
+        d["dynamics_joints"] = list(self.dynamics_joints)
+        d["fit"] = dataclasses.asdict(self.fit)
+        d["tracker"] = self.mpc.to_json() if self.controller == "mpc" else self.feedforward.to_json()
+        return d
+
+
+def default_config() -> SimRefineConfig:
+    """The defaults (see ``docs/physics_refine.md``)."""
+    return SimRefineConfig()
+
+
+@dataclass
+class SimRefineResult:
+    """Outcome of :func:`refine_against_simulation`.
+
+    Attributes:
+        motion: the refined motion (project motion record: parameters, joints, markers, the
+            enforced foot contacts).
+        simulated: the tracking of ``motion`` in MuJoCo (its ``qpos`` is the trajectory the
+            simulated body performed; residual, torques, fall).
+        rounds: per round (0 = the input): ``round``, ``tracking`` (the tracker's summary:
+            mean joint error m, residual force m g, fall), ``checks_passed`` (per judged check),
+            ``failed`` (names), ``headline``, ``fit`` (the fit's terms before/after; rounds >= 1),
+            ``seconds``.
+        chosen: the round returned.
+        seconds: wall time, s.
+        config: the options used.
+    """
+
+    motion: AmassMotion
+    simulated: TrackingResult
+    rounds: list[dict[str, Any]]
+    chosen: int
+    seconds: float
+    config: SimRefineConfig
+    checks: CheckResult | None = field(default=None, repr=False)
+
+    def summary(self) -> dict[str, Any]:
+        """JSON-ready: the chosen round, per-round numbers, the simulation's summary, seconds."""
+        return {
+            "method": "sim",
+            "chosen_round": self.chosen,
+            "seconds": self.seconds,
+            "rounds": [{k: v for k, v in r.items() if k != "fit_history"} for r in self.rounds],
+            "simulated": self.simulated.summary(),
+            "config": self.config.to_json(),
+        }
+
+
+def lowpass_matrix(n_frames: int, sigma_frames: float) -> np.ndarray:
+    """``(T, T)`` Gaussian low-pass ``G`` (rows sum to 1; renormalised at the ends, so a
+    constant and, away from the ends, a line pass unchanged)."""
+    t = np.arange(n_frames, dtype=np.float64)
+    G = np.exp(-0.5 * ((t[:, None] - t[None, :]) / max(sigma_frames, 1e-6)) ** 2)
+    return G / G.sum(axis=1, keepdims=True)
+
+
+def highpass(x: np.ndarray, sigma_frames: float) -> np.ndarray:
+    """``x - G x`` over the first axis (:func:`lowpass_matrix`)."""
+    G = lowpass_matrix(x.shape[0], sigma_frames)
+    return x - np.tensordot(G, x, axes=(1, 0))
+
+
+def _track(world: HumanWorld, motion: AmassMotion, body: BodyModel, cfg: SimRefineConfig) -> TrackingResult:
+    qpos = motion_to_qpos(world.humanoid, motion, body)
+    if cfg.controller == "mpc":
+        return track_motion_mpc(world.model, qpos, motion.fps, cfg.mpc.with_floor_z(cfg.floor_z_m))
+    return track_motion(world.model, qpos, motion.fps, dataclasses.replace(cfg.feedforward, floor_z_m=cfg.floor_z_m))
+
+
+def _simulated_joints_contacts(world: HumanWorld, sim: TrackingResult, body: BodyModel, scene, cfg: SimRefineConfig, fps: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """Joints ``(n, 22, 3)`` of the simulated body (frames before a fall), its foot contacts
+    ``(n, 4)`` (LEMO order; the refinement's patch rule or LEMO's marker rule on the simulated
+    body) and ``n``."""
+    n = sim.valid_frames()
+    q = sim.qpos[:n, : world.humanoid.nq]
+    m_sim = qpos_to_motion(world.humanoid, q, fps, body, floor_z=cfg.floor_z_m)
+    params = qpos_to_params(world.humanoid, q, dtype=getattr(body, "dtype", torch.float32))
+    patches = _patches(body)
+    ids = np.concatenate(patches)
+    fit = dataclasses.replace(cfg.fit, floor_z=cfg.floor_z_m, contact_rule_height=cfg.sim_contact_height_m)
+    dist = scene_distance(scene, fit).distance
+    with torch.no_grad():
+        out = body(params, vertex_ids=ids)
+        v = out.vertices
+        low, cent, off = [], [], 0
+        for p in patches:
+            sl = slice(off, off + len(p))
+            low.append(dist(v[:, sl]).min(dim=1).values)
+            cent.append(v[:, sl].mean(dim=1))
+            off += len(p)
+    labels = _contact_labels(m_sim, torch.stack(low, 1).numpy(), torch.stack(cent, 1).numpy(), fit)
+    return np.asarray(m_sim.joints, np.float64), labels, n
+
+
+def _dynamics_term(target_hp: np.ndarray, valid: np.ndarray, cfg: SimRefineConfig, fps: float) -> Callable[[BodyOutput, int, int], dict[str, tuple[float, torch.Tensor]]]:
+    """The ``dynamics`` term: high-pass joints of the chunk equal to the simulation's (``target_hp (T, J, 3)``, m)."""
+    joints = list(cfg.dynamics_joints) or list(range(target_hp.shape[1]))
+    sigma = cfg.highpass_sigma_s * fps
+
+    def term(out: BodyOutput, s: int, e: int) -> dict[str, tuple[float, torch.Tensor]]:
+        G = torch.as_tensor(lowpass_matrix(e - s, sigma), dtype=out.joints.dtype)
+        x = out.joints[:, joints]
+        hp = x - torch.einsum("ts,sjc->tjc", G, x)
+        tgt = torch.as_tensor(highpass(target_hp[s:e], sigma)[:, joints], dtype=x.dtype)
+        w = torch.as_tensor(valid[s:e], dtype=x.dtype)
+        err = ((hp - tgt) ** 2).sum(-1).mean(-1)
+        return {"dynamics": (cfg.w_dynamics, (w * err).sum() / w.sum().clamp_min(1.0) / cfg.dynamics_scale_m**2)}
+
+    return term
+
+
+def _judge(motion: AmassMotion, scene_mesh, body, world: HumanWorld, checks: PipelineConfig, label: str) -> CheckResult:
+    return check_human_motion(motion, scene_mesh, body=body, world=world, floor_z=world.floor_z, cfg=dataclasses.replace(checks, simulate=False), name=label)
+
+
+def refine_against_simulation(
+    motion: AmassMotion,
+    body: BodyModel,
+    world: HumanWorld,
+    scene_mesh: SceneMesh | None = None,
+    *,
+    smoothness_prior: SmoothnessPrior | None = None,
+    infilled: AmassMotion | None = None,
+    keypoints: Callable[[BodyOutput], torch.Tensor] | None = None,
+    config: SimRefineConfig | None = None,
+    checks: PipelineConfig | None = None,
+    progress: bool = False,
+) -> SimRefineResult:
+    """Refine ``motion`` against the MuJoCo simulation (module doc).
+
+    Args:
+        motion: the fitted motion (e.g. Stage 3: its joints, markers and foot contacts are the
+            data terms' targets and the input's claimed contacts).
+        body: the body model it was fitted with.
+        world: the compiled humanoid + scene world of the motion's body shape
+            (:func:`lemo_phys.physics.human.build_human_world`).
+        scene_mesh: the scene mesh (SDF of the fit's penetration/contact terms; None: floor only).
+        smoothness_prior: the smoothness prior (None: the shipped one).
+        infilled: optional infilled motion (same frames) whose joints are a further target.
+        keypoints: optional 2-D keypoint term on chunk frames (``refine_motion``'s ``keypoints``).
+        config: options; None = :func:`default_config` with ``floor_z_m`` = the world's.
+        checks: the checks that judge each round (None: the default ``PipelineConfig``).
+        progress: tqdm bars of the fit.
+
+    Returns:
+        :class:`SimRefineResult`.
+
+    Raises:
+        InputFileError: a motion shorter than 3 frames; OptionError: a bad ``infilled``.
+    """
+    t0 = time.perf_counter()
+    cfg = config if config is not None else dataclasses.replace(default_config(), floor_z_m=world.floor_z)
+    pcfg = checks if checks is not None else PipelineConfig()
+    if motion.n_frames < 3:
+        raise InputFileError(f"refinement needs at least 3 frames, got {motion.n_frames}")
+    if body.name != world.humanoid.body_model:
+        raise OptionError(f"the motion's body model {body.name!r} is not the world's {world.humanoid.body_model!r}")
+    if smoothness_prior is None and cfg.fit.w_smooth > 0:
+        from lemo_phys.priors.smoothness import SmoothnessPrior
+
+        smoothness_prior = SmoothnessPrior.load()
+    fit = dataclasses.replace(cfg.fit, floor_z=cfg.floor_z_m)
+    fps = float(motion.fps)
+    T = motion.n_frames
+
+    def evaluate(m: AmassMotion, r: int, sim: TrackingResult, t_round: float, fit_info: dict | None) -> dict[str, Any]:
+        res = _judge(m, scene_mesh, body, world, pcfg, f"round{r}")
+        row = {
+            "round": r,
+            "tracking": {k: sim.summary()[k] for k in ("fell", "time_to_fall_s", "mean_joint_error_m", "median_residual_force_m_g",
+                                                       "mean_residual_force_m_g", "p95_residual_force_m_g", "seconds")},  # fmt: skip
+            "checks_passed": dict(res.passed),
+            "failed": sorted(k for k, ok in res.passed.items() if not ok),
+            "headline": res.headline(),
+            "seconds": time.perf_counter() - t_round,
+        }
+        if fit_info is not None:
+            row["fit"] = {"terms_before": fit_info["terms_before"], "terms_after": fit_info["terms_after"],
+                          "mean_joint_displacement_m": fit_info["mean_joint_displacement_m"]}  # fmt: skip
+        return row | {"_checks": res}
+
+    t_round = time.perf_counter()
+    sim = _track(world, motion, body, cfg)
+    rows = [evaluate(motion, 0, sim, t_round, None)]
+    candidates: list[tuple[AmassMotion, TrackingResult]] = [(motion, sim)]
+    current = motion
+    for r in range(1, cfg.rounds + 1):
+        t_round = time.perf_counter()
+        sim_j, sim_c, n = _simulated_joints_contacts(world, sim, body, scene_mesh, cfg, fps)
+        target = np.zeros((T, sim_j.shape[1], 3))
+        target[:n] = sim_j
+        target[n:] = sim_j[-1]  # after a fall: not used (weight 0)
+        valid = np.zeros(T)
+        valid[:n] = 1.0
+        c = np.zeros((T, 4), dtype=bool)
+        c[:n] = sim_c
+        names = tuple(motion.contact_names or ())
+        if cfg.contacts != "simulation" and motion.contacts is not None and set(FOOT_CONTACT_MARKERS) <= set(names):
+            c_in = np.stack([np.asarray(motion.contacts[:, names.index(k)], bool) for k in FOOT_CONTACT_MARKERS], axis=1)
+            c = (c & c_in) if cfg.contacts == "both" else (c | c_in)
+        fit_input = dataclasses.replace(motion, contacts=c, contact_names=tuple(FOOT_CONTACT_MARKERS))
+        extra = _dynamics_term(target, valid, cfg, fps) if cfg.w_dynamics > 0 else None
+        refined, info = refine_motion(fit_input, body, scene_mesh, smoothness_prior=smoothness_prior if fit.w_smooth > 0 else False,
+                                      infilled=infilled, keypoints=keypoints, cfg=fit, progress=progress, init=current,
+                                      extra_terms=extra)  # fmt: skip
+        keep = {k: v for k, v in (motion.extras or {}).items() if k == "frame_names"}  # which recording frames
+        refined = dataclasses.replace(refined, extras=keep, source=motion.source)
+        sim = _track(world, refined, body, cfg)
+        rows.append(evaluate(refined, r, sim, t_round, info))
+        candidates.append((refined, sim))
+        current = refined
+        log.info("refinement round %d: %s; tracking %.1f cm, mean residual %.3f m g", r, rows[-1]["headline"],
+                 100 * (rows[-1]["tracking"]["mean_joint_error_m"] or float("nan")), rows[-1]["tracking"]["mean_residual_force_m_g"] or float("nan"))  # fmt: skip
+
+    def rank(i: int) -> tuple[float, float]:
+        tr = rows[i]["tracking"]
+        resid = tr["mean_residual_force_m_g"]
+        return (len(rows[i]["failed"]) + (1 if tr["fell"] else 0), float("inf") if resid is None else resid)
+
+    chosen = min(range(len(rows)), key=rank)
+    checks_chosen = rows[chosen]["_checks"]
+    for row in rows:
+        row.pop("_checks")
+    m_out, sim_out = candidates[chosen]
+    return SimRefineResult(m_out, sim_out, rows, chosen, time.perf_counter() - t0, cfg, checks_chosen)
+
+
+def write_refined(out_dir: str | Path, result: SimRefineResult, world: HumanWorld, body: BodyModel | None = None) -> tuple[Path, Path]:
+    """Write ``refined.npz`` (the refined motion) and ``refined_simulated.npz`` (its simulated
+    counterpart, :func:`lemo_phys.physics.tracking.write_simulated_npz`) into ``out_dir``; atomic."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    a = write_motion_npz(out / "refined.npz", result.motion)
+    b = write_simulated_npz(out / "refined_simulated.npz", world.humanoid, result.simulated, body, floor_z=world.floor_z)
+    return a, b

@@ -1,0 +1,166 @@
+#!/usr/bin/env python
+"""Refinement before/after per recording: Stage 3 vs its refinement, judged by the checks and the ground truth.
+
+For each synthetic recording (``--suite ROOT``: ``ROOT/recordings/<name>`` with ``gt.npz``) and its
+fit (``--fits DIR``: ``DIR/<name>/<fit-subdir>/stage3.npz``), in the recording's scene:
+
+* the ground truth and Stage 3 are checked (``lemo_phys.physics.human.check_human_motion``);
+* Stage 3 is refined, ``--method sim`` (:func:`lemo_phys.physics.refine_sim.refine_against_simulation`)
+  or ``--method proxy`` (:func:`lemo_phys.physics.refine.refine_motion`, today's proxy terms), and
+  checked again;
+* per motion: each judged check's verdict, MPJPE to the ground truth (``lemo_phys.fit.metrics.mpjpe``
+  at the recording frames of the fit), PSKL-J (P,A) and (A,P) against the shipped real-mocap
+  reference (``lemo_phys.fit.metrics.pskl``), seconds; with ``--method sim`` also the tracking of
+  each round (mean joint error, residual force).
+
+Writes one JSON line per recording to ``--out`` and prints a Markdown table. ``--config JSON``
+overrides :class:`SimRefineConfig` fields (``{"w_dynamics": 2, "fit": {"iterations": 40}}``).
+
+    OMP_NUM_THREADS=1 MUJOCO_GL=egl .venv/bin/python scripts/bench_refine.py --suite /tmp/lead/suite \\
+        --fits /tmp/lead/ab --fit-subdir repair --recordings SynDemo12_00002_01 --out /tmp/refine_tune.jsonl
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from lemo_phys.body import load_body_model
+from lemo_phys.fit import metrics as M
+from lemo_phys.io.amass import read_amass
+from lemo_phys.io.gt import load_gt, motion_from_gt
+from lemo_phys.physics.checks import CheckConfig
+from lemo_phys.physics.human import PipelineConfig, build_human_world, check_human_motion
+from lemo_phys.physics.refine import RefineConfig, refine_motion
+from lemo_phys.physics.refine_sim import SimRefineConfig, refine_against_simulation
+from lemo_phys.scene import open_scene
+from lemo_phys.utils.atomic import json_default
+
+log = logging.getLogger("bench_refine")
+
+
+def frame_index(motion, gt: dict) -> np.ndarray:
+    """Recording frame of each motion frame (by ``frame_names`` when the fit stored them)."""
+    names = (motion.extras or {}).get("frame_names")
+    if names is None:
+        return np.arange(motion.n_frames)
+    idx = {str(n): i for i, n in enumerate(gt["frame_names"])}
+    return np.array([idx[str(n)] for n in names])
+
+
+def scores(motion, checks, gt_joints: np.ndarray, ref: M.PSKLReference) -> dict:
+    j = np.asarray(motion.joints, np.float64)
+    pa, ap = M.pskl(j, ref.joints, ref.config)
+    return {"passed": dict(checks.passed), "plausible": all(checks.passed.values()), "headline": checks.headline(),
+            "MPJPE_m": M.mpjpe(j, gt_joints), "PSKL_J_PA": pa, "PSKL_J_AP": ap,
+            "summary": {k: checks.summary.get(k) for k in ("max_penetration_m", "mean_contact_penetration_m", "median_ghost_force",
+                                                          "peak_ghost_force", "skating_ratio", "floating_ratio", "unbalanced_ratio")}}  # fmt: skip
+
+
+def merge(cfg, over: dict):
+    """``cfg`` (a dataclass) with the fields of ``over`` (nested dicts for nested dataclasses)."""
+    kw = {}
+    for k, v in over.items():
+        cur = getattr(cfg, k)
+        if dataclasses.is_dataclass(cur) and isinstance(v, dict):
+            kw[k] = merge(cur, v)
+        elif isinstance(cur, tuple):
+            kw[k] = tuple(v)
+        else:
+            kw[k] = v
+    return dataclasses.replace(cfg, **kw)
+
+
+def run_one(name: str, args, body, ref, over: dict) -> dict:
+    rec = args.suite / "recordings" / name
+    gt = load_gt(rec)
+    scene = open_scene(args.suite / "scenes" / f"{gt['scene_name']}.ply") if args.scene is None else open_scene(args.scene)
+    s3 = read_amass(args.fits / name / args.fit_subdir / "stage3.npz")
+    gt_motion = motion_from_gt(rec)
+    fidx = frame_index(s3, gt)
+    gt_j = np.asarray(gt["joints"], np.float64)[fidx]
+    pcfg = PipelineConfig(checks=CheckConfig(), simulate=False)
+    world = build_human_world(body, s3.betas, scene.mesh, floor_z=scene.floor_z, cfg=pcfg)
+    gworld = build_human_world(body, gt_motion.betas, scene.mesh, floor_z=scene.floor_z, cfg=pcfg)
+    rg = check_human_motion(gt_motion, scene.mesh, body=body, world=gworld, floor_z=scene.floor_z, cfg=pcfg, name="ground_truth")
+    rb = check_human_motion(s3, scene.mesh, body=body, world=world, floor_z=scene.floor_z, cfg=pcfg, name="stage3")
+    row = {"recording": name, "method": args.method, "frames": s3.n_frames, "gt": {"passed": dict(rg.passed), "plausible": all(rg.passed.values())},
+           "before": scores(s3, rb, gt_j, ref)}  # fmt: skip
+    t0 = time.perf_counter()
+    if args.method == "sim":
+        cfg = merge(dataclasses.replace(SimRefineConfig(), floor_z_m=scene.floor_z), over)
+        res = refine_against_simulation(s3, body, world, scene.mesh, config=cfg, checks=pcfg)
+        refined = res.motion
+        row["rounds"] = []
+        for m_r in res.rounds:
+            row["rounds"].append({"round": m_r["round"], "failed": m_r["failed"], "tracking": m_r["tracking"], "seconds": m_r["seconds"]})
+        row["chosen_round"] = res.chosen
+        row["config"] = cfg.to_json()
+    else:
+        rcfg = merge(RefineConfig(floor_z=scene.floor_z), over)
+        refined, _info = refine_motion(s3, body, scene.mesh, cfg=rcfg, progress=False)
+    row["seconds"] = time.perf_counter() - t0
+    ra = check_human_motion(refined, scene.mesh, body=body, world=world, floor_z=scene.floor_z, cfg=pcfg, name="refined")
+    row["after"] = scores(refined, ra, gt_j, ref)
+    return row
+
+
+def table(rows: list[dict]) -> str:
+    checks = ("penetration", "ghost_force", "skating", "floating", "balance")
+    head = "| recording | gt plausible | " + " | ".join(checks) + " | MPJPE mm | PSKL-J (P,A) | PSKL-J (A,P) | round | s |"
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+
+    def v(p: dict, c: str) -> str:
+        return "-" if c not in p else ("pass" if p[c] else "FAIL")
+
+    for r in rows:
+        b, a = r["before"], r["after"]
+        cells = [f"{v(b['passed'], c)} → {v(a['passed'], c)}" for c in checks]
+        lines.append(f"| {r['recording']} | {'yes' if r['gt']['plausible'] else 'no'} | " + " | ".join(cells)
+                     + f" | {1000 * b['MPJPE_m']:.1f} → {1000 * a['MPJPE_m']:.1f} | {b['PSKL_J_PA']:.3f} → {a['PSKL_J_PA']:.3f}"
+                     f" | {b['PSKL_J_AP']:.3f} → {a['PSKL_J_AP']:.3f} | {r.get('chosen_round', '-')} | {r['seconds']:.0f} |")  # fmt: skip
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--suite", type=Path, required=True, help="suite root (recordings/, scenes/)")
+    ap.add_argument("--fits", type=Path, required=True, help="folder of fits: FITS/<recording>/<fit-subdir>/stage3.npz")
+    ap.add_argument("--fit-subdir", default="repair")
+    ap.add_argument("--recordings", nargs="+", required=True)
+    ap.add_argument("--scene", type=Path, default=None, help="scene .ply (default: the suite's scene of the recording)")
+    ap.add_argument("--method", choices=("sim", "proxy"), default="sim")
+    ap.add_argument("--config", default="{}", help="JSON overrides of SimRefineConfig (sim) or RefineConfig (proxy)")
+    ap.add_argument("--out", type=Path, default=None, help="JSON lines, one per recording (appended)")
+    ap.add_argument("--verbose", action="store_true")
+    args = ap.parse_args()
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    torch.set_num_threads(1)
+    body = load_body_model("anny")
+    ref = M.PSKLReference.load()
+    over = json.loads(args.config)
+    rows = []
+    for name in args.recordings:
+        row = run_one(name, args, body, ref, over)
+        row["overrides"] = over
+        rows.append(row)
+        if args.out is not None:
+            with open(args.out, "a", encoding="utf-8") as f:
+                f.write(json.dumps(row, default=json_default) + "\n")
+        for rr in row.get("rounds", []):
+            t = rr["tracking"]
+            print(f"  {name} round {rr['round']}: failed {rr['failed'] or 'none'}; tracking {100 * (t['mean_joint_error_m'] or np.nan):.1f} cm, "
+                  f"residual median {t['median_residual_force_m_g']:.3f} / mean {t['mean_residual_force_m_g']:.3f} m g, fell {t['fell']}")  # fmt: skip
+        print(f"  {name}: {row['before']['headline']}\n  -> {row['after']['headline']}", flush=True)
+    print(table(rows))
+
+
+if __name__ == "__main__":
+    main()

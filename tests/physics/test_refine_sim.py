@@ -1,0 +1,125 @@
+"""Refinement against the MuJoCo simulation (``lemo_phys.physics.refine_sim``) on tiny motions.
+
+A standing Anny body on the floor plane (``tests/physics/floor_world.py`` world), a few frames,
+the feed-forward tracker (fast) or a short MPC; fit iterations kept small. World z-up, metres,
+seconds; qpos root quaternion wxyz.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from lemo_phys.errors import ConfigError, InputFileError
+from lemo_phys.io.amass import read_amass, write_motion_npz
+from lemo_phys.io.motion import body_motion
+from lemo_phys.mocap.grounding import ground_params
+from lemo_phys.physics.human import HumanWorld
+from lemo_phys.physics.refine import RefineConfig
+from lemo_phys.physics.refine_sim import (
+    SimRefineConfig,
+    default_config,
+    highpass,
+    lowpass_matrix,
+    refine_against_simulation,
+    write_refined,
+)
+
+FPS = 30.0
+
+
+def _standing(body, T: int, dz: float = 0.0):
+    p = body.empty_params(T)
+    ground_params(body, p, FPS)
+    p.transl[:, 2] += dz
+    return body_motion(body, p, FPS)
+
+
+@pytest.fixture(scope="module")
+def floor(anny_model, world) -> HumanWorld:
+    hum, model = world
+    return HumanWorld(hum, model, 0.0)
+
+
+def _cfg(**kw) -> SimRefineConfig:
+    fit = RefineConfig(iterations=25, lr=0.01, vertex_stride=25, w_flight=0.0, w_balance=0.0)
+    return dataclasses.replace(SimRefineConfig(controller="feedforward", rounds=1, fit=fit), **kw)
+
+
+def test_lowpass_keeps_constants_and_highpass_removes_them():
+    G = lowpass_matrix(20, 3.0)
+    assert np.allclose(G.sum(axis=1), 1.0)
+    x = np.full((20, 2, 3), 0.7)
+    assert np.allclose(highpass(x, 3.0), 0.0)
+    spike = np.zeros((20, 1, 3))
+    spike[10] = 1.0
+    assert highpass(spike, 3.0)[10, 0, 0] > 0.8  # a one-frame jump is high-pass
+
+
+def test_a_floating_motion_comes_down_to_the_floor(anny_model, floor):
+    motion = _standing(anny_model, T=12, dz=0.06)  # hovering 6 cm
+    res = refine_against_simulation(motion, anny_model, floor, None, smoothness_prior=None, config=_cfg(), progress=False)
+    assert [r["round"] for r in res.rounds] == [0, 1]
+    assert "floating" in res.rounds[0]["failed"] or "ghost_force" in res.rounds[0]["failed"]
+    assert res.chosen == 1
+    drop = float(np.mean(motion.trans[:, 2] - res.motion.trans[:, 2]))
+    assert 0.03 < drop < 0.09, drop
+    assert len(res.rounds[1]["failed"]) < len(res.rounds[0]["failed"])
+    # the simulated counterpart exists and the simulated body stands too
+    assert res.simulated.valid_frames() == 12 and not res.simulated.fell
+    s = res.summary()
+    assert s["method"] == "sim" and s["chosen_round"] == 1 and s["simulated"]["frames"] == 12
+
+
+def test_a_clean_standing_motion_is_left_almost_unchanged(anny_model, floor, tmp_path):
+    motion = _standing(anny_model, T=12)
+    res = refine_against_simulation(motion, anny_model, floor, None, smoothness_prior=None, config=_cfg(), progress=False)
+    assert res.rounds[0]["failed"] == []
+    d = np.linalg.norm(np.asarray(res.motion.joints) - np.asarray(motion.joints), axis=-1)
+    assert d.mean() < 0.005 and d.max() < 0.02, (d.mean(), d.max())
+    a, b = write_refined(tmp_path, res, floor, anny_model)
+    assert read_amass(a).n_frames == 12 and read_amass(b).n_frames == 12
+    assert not list(tmp_path.glob("*.tmp*"))  # atomic: no temporary file left
+
+
+def test_bad_options_and_inputs(anny_model, floor):
+    with pytest.raises(ConfigError, match="controller"):
+        SimRefineConfig(controller="pid")
+    with pytest.raises(ConfigError, match="rounds"):
+        SimRefineConfig(rounds=-1)
+    with pytest.raises(ConfigError, match="highpass_sigma_s"):
+        SimRefineConfig(highpass_sigma_s=0.0)
+    with pytest.raises(ConfigError, match="dynamics_joints"):
+        SimRefineConfig(dynamics_joints=(30,))
+    assert default_config().controller in ("mpc", "feedforward")
+    with pytest.raises(InputFileError, match="3 frames"):
+        refine_against_simulation(_standing(anny_model, T=2), anny_model, floor, None, config=_cfg())
+
+
+def test_physics_cli_refine_method(anny_model, tmp_path):
+    from lemo_phys.app.cli import app
+
+    hover = tmp_path / "hover.npz"
+    write_motion_npz(hover, _standing(anny_model, T=10, dz=0.05))
+    out = tmp_path / "out"
+    res = CliRunner().invoke(app, ["physics", str(hover), "--out", str(out), "--no-simulate", "--frames", "0",
+                                   "--refine", "--refine-method", "sim", "--iterations", "5"])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    doc = json.loads((out / "report.json").read_text())
+    ref = doc["extra"]["refinement"]
+    assert ref["method"] == "sim" and "simulation" in ref and ref["simulation"]["rounds"][0]["round"] == 0
+    assert (out / "refined_simulated.npz").is_file() and read_amass(out / "refined.npz").n_frames == 10
+    bad = CliRunner().invoke(app, ["physics", str(hover), "--out", str(tmp_path / "o2"), "--refine", "--refine-method", "pid"])
+    assert bad.exit_code == 2 and "--refine-method" in bad.output
+
+
+def test_run_physics_refuses_an_unknown_method(tmp_path):
+    from lemo_phys.app.runs import run_physics
+    from lemo_phys.errors import OptionError
+
+    with pytest.raises(OptionError, match="refine method 'pid'"):
+        run_physics([tmp_path / "m.npz"], None, tmp_path / "o", refine=True, refine_method="pid")
