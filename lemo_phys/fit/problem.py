@@ -141,7 +141,10 @@ class FitProblem:
     projector: CameraProjector = field(init=False)
 
     def __post_init__(self) -> None:
-        self.points = make_fit_points(self.model, keypoints_source=self.obs.keypoints_source)
+        # BlazePose keypoints (obs.keypoints_source) are fitted to the OpenPose points too: fitting them to
+        # BlazePose's own points (make_fit_points(..., keypoints_source=...)) lowered the 2D mismatch but
+        # raised the 3D error on held-out recordings (docs/prepare.md, "BlazePose's body points")
+        self.points = make_fit_points(self.model)
         self.projector = CameraProjector(self.obs.calibration.color, self.obs.T_world_camera)
         self.keypoints = torch.as_tensor(self.obs.keypoints, dtype=torch.float32)
         valid = torch.as_tensor(self.obs.valid)
