@@ -163,9 +163,12 @@ def main() -> None:
     ap.add_argument("--search", action="store_true", help="choose the rule on these runs (tuning set)")
     ap.add_argument("--min-clean-pass", type=float, default=0.9, help="share of clean windows the rule must pass")
     ap.add_argument("--use", default=",".join(CRITERIA), help="criteria the search may use, comma-separated")
+    ap.add_argument("--exclude", default="", help="leave out windows whose name contains one of these (comma-separated), e.g. cmu09/ (runs)")
     ap.add_argument("--rule", default=None, help="apply this rule (JSON: residual, max_err, max_res, max_sink, max_slip, max_root)")
     args = ap.parse_args()
     recs = read(args.runs)
+    drop = [x for x in args.exclude.split(",") if x]
+    recs = [r for r in recs if not any(x in r["window"] for x in drop)]
     if args.search:
         rule = search(recs, args.min_clean_pass, tuple(args.use.split(",")))
     else:
