@@ -176,6 +176,7 @@ class SimRefineResult:
         chosen: the round returned.
         seconds: wall time, s.
         config: the options used.
+        checks: the kinematic checks of ``motion`` (the chosen round's).
     """
 
     motion: AmassMotion
@@ -192,7 +193,7 @@ class SimRefineResult:
             "method": "sim",
             "chosen_round": self.chosen,
             "seconds": self.seconds,
-            "rounds": [{k: v for k, v in r.items() if k != "fit_history"} for r in self.rounds],
+            "rounds": list(self.rounds),
             "simulated": self.simulated.summary(),
             "config": self.config.to_json(),
         }
