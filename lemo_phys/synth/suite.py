@@ -333,9 +333,10 @@ def synthesize_suite(
     spec = suite
     entries = spec.entries if entries is None else entries
     split_names = " or ".join(spec.splits)
-    by_split = {split: read_manifest(clips_root, split=split) for split in spec.splits}
-    if not any(read_manifest(clips_root, split=split) for split in SPLIT_ORDER):
+    all_splits = {split: read_manifest(clips_root, split=split) for split in dict.fromkeys(SPLIT_ORDER + spec.splits)}
+    if not any(all_splits.values()):
         raise InputFileError(f"{clips_root}/manifest.json lists no accepted clips")
+    by_split = {split: all_splits[split] for split in spec.splits}
     import json
 
     manifest = json.loads((clips_root / "manifest.json").read_text())
