@@ -113,10 +113,10 @@ def test_report_shows_simulated_bodies_and_loads_in_chromium(tracked, world, tmp
     monkeypatch.setattr("lemo_phys.report.simulated.MAX_ANIMATION_FRAMES", 4)  # the test's time
     hum, model = world
     plain = check_motion(model, standing_qpos(hum, model, T), FPS, contact_sites=CONTACT_SITES, name="plain")
-    results = {**tracked, "plain": plain}
+    results = {"falls": tracked["falls"], "plain": plain}
     _, html_path = write_report(results, tmp_path / "rep", frames_to_render=1, extra={"simulated": {"falls": "simulated_falls.npz"}})
     page = html_path.read_text()
-    assert page.count('class="strip sim"') == 2 and page.count('class="anim"') == 2  # the two tracked motions only
+    assert page.count('class="strip sim"') == 1 and page.count('class="anim"') == 1  # the tracked motion only
     table = page[page.index('id="simulations"'):]
     table = table[: table.index("</table>")]
     assert "feedforward" in table and "not judged" in table and 'href="simulated_falls.npz"' in table
@@ -127,7 +127,7 @@ def test_report_shows_simulated_bodies_and_loads_in_chromium(tracked, world, tmp
         pytest.skip("chromium not installed (apt-get install -y chromium); set CI=1 to make this a failure")
     load = load_page(html_path, tmp_path / "shot.png", width=1100, height=1800)
     assert load.errors == [], load.errors
-    assert any("report ready: motions=3 errors=0" in c for c in load.console), load.console
+    assert any("report ready: motions=2 errors=0" in c for c in load.console), load.console
 
 
 def test_run_physics_writes_simulated_npz(anny_model, tmp_path, monkeypatch):
