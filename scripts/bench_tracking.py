@@ -193,8 +193,9 @@ def main() -> None:
                 fh.write(json.dumps(rec) + "\n")
                 fh.flush()
                 done[key] = rec
-                c = rec["results"]["clean"]
-                log.info("%s in %s: clean %s err %.3f m res %.3f m g (%.1f s)", key, room.name, "FELL" if c["fell"] else "up",
+                first = kinds[0]  # the first motion tracked (clean unless --kinds leaves it out)
+                c = rec["results"][first]
+                log.info("%s in %s: %s %s err %.3f m res %.3f m g (%.1f s)", key, room.name, first, "FELL" if c["fell"] else "up",
                          c["mean_joint_error_m"] or float("nan"), c["median_residual_force_m_g"] or float("nan"), rec["seconds"])  # fmt: skip
     print_table([r for r in done.values() if r.get("split") in splits], max_err, max_res, statistic)
     log.info("total %.0f s", time.perf_counter() - t_all)
