@@ -94,7 +94,8 @@ def score(weights: Path, test: Path, per_source: int) -> dict:
     from lemo_phys.priors.evaluate import finetune_study
 
     res = finetune_study(weights, test, {}, split="test", per_source=per_source)
-    return {mask: res["summary"]["none"][mask] for mask in res["masks"]} | {"windows": res["windows"]}
+    return {mask: res["summary"]["none"][mask] | {"linear_mean_m": res["summary"]["linear"][mask]["mean_m"]}
+            for mask in res["masks"]} | {"windows": res["windows"]}
 
 
 def plot(results: dict, path: Path) -> None:

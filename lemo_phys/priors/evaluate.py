@@ -141,6 +141,7 @@ def finetune_study(weights: Path, data: Path, configs: dict, split: str = "val",
     hidden in every frame). Contacts are never given. For the ``"masked"`` objective the true
     hidden error is also recorded at every held-out evaluation (``trace_m``: to read off how
     the error moves with the step count; the result itself uses only the held-out entries).
+    ``"none"`` is the network without fine-tuning, ``"linear"`` the interpolation it starts from.
     Returns ``{"cases": [...], "summary": {config: {mask: stats}}}`` (metres)."""
     from lemo_phys.io.amass import read_amass
     from lemo_phys.priors.infill import (IDX_67_IN_81, MotionInfiller, decode, lower_body_all_frames_mask,
@@ -171,6 +172,8 @@ def finetune_study(weights: Path, data: Path, configs: dict, split: str = "val",
                 case = {"clip": w["clip"], "source": w["source"], "start": w["start"], "frames": w["frames"],
                         "mask": mask, "hidden_entries": int(hid.sum()), "err_m": {}}
                 case["err_m"]["none"] = probe(inf.model)
+                lin = decode(inp.x[:, :1], inp, inf.stats)[0][0].numpy()  # the interpolation the net starts from
+                case["err_m"]["linear"] = float(np.linalg.norm(lin - gt, axis=-1)[hid].mean())
                 for name, cfg in configs.items():
                     if cfg.objective == "masked":
                         from lemo_phys.priors.infill import finetune_masked
@@ -190,7 +193,7 @@ def finetune_study(weights: Path, data: Path, configs: dict, split: str = "val",
                 log.info("%s %s@%d %s: %s", split, w["clip"], w["start"], mask,
                          " ".join(f"{k}={100 * v:.2f}cm" for k, v in case["err_m"].items()))
     summary: dict = {}
-    for name in ["none", *configs]:
+    for name in ["none", "linear", *configs]:
         for mask in masks:
             e = np.array([c["err_m"][name] for c in cases if c["mask"] == mask])
             e0 = np.array([c["err_m"]["none"] for c in cases if c["mask"] == mask])
