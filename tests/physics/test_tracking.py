@@ -135,3 +135,18 @@ def test_tracking_check_judged_on_request(world):
     assert r.series["tracking_residual_force_m_g"].shape == (20,) and r.summary["tracking_fell"] is False
     r = check_motion(model, standing_qpos(hum, model, 20, lift=0.3), 30.0, CheckConfig(judge_tracking=True), contact_sites=CONTACT_SITES, simulate=True)
     assert r.verdicts["tracking"].status == "fail" and "root force" in r.verdicts["tracking"].reason
+
+
+def test_tracking_check_reads_the_support_criteria(world):
+    """With a finite sink limit the judged check (MPC, dead-band residual) fails a hovering motion
+    on the sink (1.8 cm: inside the dead band, no residual); a standing motion passes the same limits."""
+    from lemo_phys.physics.checks import CheckConfig, check_motion
+
+    hum, model = world
+    cfg = CheckConfig(judge_tracking=True, tracking_controller="mpc", max_median_residual_force=10.0, max_tracking_error=1.0, max_tracking_support_sink=0.01)
+    r = check_motion(model, standing_qpos(hum, model, 20), 30.0, cfg, contact_sites=CONTACT_SITES, simulate=True)
+    assert r.verdicts["tracking"].status == "pass", r.verdicts["tracking"]
+    assert any("support foot" in c.label for c in r.verdicts["tracking"].criteria)
+    r = check_motion(model, standing_qpos(hum, model, 30, lift=0.018), 30.0, cfg, contact_sites=CONTACT_SITES, simulate=True)
+    v = r.verdicts["tracking"]
+    assert v.status == "fail" and "hovers" in v.reason, v

@@ -24,6 +24,7 @@ import numpy as np
 
 from lemo_phys.physics.checks.config import CheckConfig
 from lemo_phys.physics.checks.result import CheckOutput, Criterion, Verdict
+from lemo_phys.physics.checks.tracking_rule import failure_reason, support_criteria
 
 NOT_JUDGED = ("not judged: on clean motion-capture walks the tracked body still needs a residual root force of the size "
               "corrupted motion needs, with either controller (docs/tracking.md), so the numbers are no verdict on the motion")  # fmt: skip
@@ -67,15 +68,17 @@ def evaluate(model: mujoco.MjModel, qpos: np.ndarray, fps: float, cfg: CheckConf
         Criterion("share of the motion lost to a fall", 100.0 * (1.0 - fall / duration) if fall is not None else 0.0, 0.0, "% of its duration"),
         Criterion("mean joint error of the simulated body", 1000.0 * mean_err, 1000.0 * cfg.max_tracking_error, "mm"),
         Criterion(f"{stat} residual root force", judged_res, cfg.max_median_residual_force, "m g"),
-    )
+    ) + support_criteria(s, cfg)
     fell = f"the simulated body falls at {fall:.2f} s ({res.fall_reason})" if fall is not None else ""
     if cfg.judge_tracking:
         if fall is not None:
             fail = fell
         elif not criteria[1].passed:
             fail = f"the simulated body stays {100 * mean_err:.1f} cm (mean) from the motion"
-        else:
+        elif not criteria[2].passed:
             fail = f"the simulated body needs a root force of {judged_res:.2f} body weights ({stat}) no contact supplies"
+        else:
+            fail = failure_reason(criteria[3:]) or ""
         ok = f"tracked to the end ({100 * mean_err:.1f} cm mean joint error, residual {judged_res:.3f} m g {stat})"
         verdict = Verdict.judge("tracking", criteria, fail, ok)
     else:
