@@ -110,8 +110,9 @@ def run_physics(
             fitted to what the MuJoCo-simulated body performs; also writes
             ``refined_simulated.npz``) or "proxy" (:func:`lemo_phys.physics.refine.refine_motion`).
         tracking_controllers: ``{label: "feedforward" | "mpc"}``: the tracking controller of
-            those motions (labels as in the report: file stems, ``ground_truth``); the others
-            use :attr:`CheckConfig.tracking_controller`. Each simulated motion's trajectory is
+            those motions (labels as in the report: file stems, ``ground_truth``, ``refined``;
+            the refined motion by default takes its input's); the others use
+            :attr:`CheckConfig.tracking_controller`. Each simulated motion's trajectory is
             written as ``simulated_<label>.npz``
             (:func:`lemo_phys.physics.tracking.write_simulated_npz`).
 
@@ -157,7 +158,7 @@ def run_physics(
         return body, worlds[key]
 
     controllers = dict(tracking_controllers or {})
-    unknown = sorted(set(controllers) - set(labels))
+    unknown = sorted(set(controllers) - set(labels) - ({"refined"} if refine else set()))
     if unknown:
         raise OptionError(f"tracking controllers given for {unknown}, which are not among the motions {labels}")
     for label, m in zip(labels, motions):
@@ -195,7 +196,9 @@ def run_physics(
             rcfg = RefineConfig(floor_z=floor_z) if refine_iterations is None else RefineConfig(floor_z=floor_z, iterations=refine_iterations)
             refined, refine_info = refine_motion(target, body, scene_mesh, cfg=rcfg)
             write_motion_npz(out / "refined.npz", refined)
-        results["refined"] = check_human_motion(refined, scene_mesh, body=body, world=world, floor_z=floor_z, cfg=cfg, name="refined")
+        ctrl = controllers.get("refined", controllers.get(target_label))  # by default as its input was simulated
+        rcheck = replace(cfg, checks=replace(cfg.checks, tracking_controller=ctrl)) if ctrl is not None else cfg
+        results["refined"] = check_human_motion(refined, scene_mesh, body=body, world=world, floor_z=floor_z, cfg=rcheck, name="refined")
         before, after = results[target_label].summary, results["refined"].summary
         extra["refinement"] = {
             "input": target_label,
