@@ -33,14 +33,22 @@ class StanceLegs:
     """The feet of the simulated body and the leg dofs between its root and each foot.
 
     Args:
-        m: the simulated model (humanoid first, its free root joint at dof 0).
+        m: the simulated model (humanoid or robot first, its free root joint at dof 0).
         env_geom: ``(ngeom,)`` bool, the environment's geoms (contacts with them support a foot).
         feet: foot body names (each foot's contacts are those of its subtree's geoms).
+        actuated_dofs: only these dofs make up the legs (a robot's motor dofs); None: every
+            non-free joint dof between the root and the foot.
+
+    Attributes:
+        feet: foot body ids; dofs: per foot, its leg's dofs (sorted); cols: per foot, the
+            positions of those dofs in ``actuated_dofs`` (None without it).
     """
 
-    def __init__(self, m: mujoco.MjModel, env_geom: np.ndarray, feet: tuple[str, ...] = DEFAULT_FEET) -> None:
+    def __init__(self, m: mujoco.MjModel, env_geom: np.ndarray, feet: tuple[str, ...] = DEFAULT_FEET,
+                 actuated_dofs: np.ndarray | None = None) -> None:  # fmt: skip
         self.feet: list[int] = []
         self.dofs: list[np.ndarray] = []
+        where = None if actuated_dofs is None else {int(d): i for i, d in enumerate(actuated_dofs)}
         for name in feet:
             b = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, name)
             if b < 0:
@@ -50,7 +58,7 @@ class StanceLegs:
                 for j in range(int(m.body_jntadr[k]), int(m.body_jntadr[k]) + int(m.body_jntnum[k])):
                     if int(m.jnt_type[j]) != int(mujoco.mjtJoint.mjJNT_FREE):
                         n = 3 if int(m.jnt_type[j]) == int(mujoco.mjtJoint.mjJNT_BALL) else 1
-                        chain += list(range(int(m.jnt_dofadr[j]), int(m.jnt_dofadr[j]) + n))
+                        chain += [d for d in range(int(m.jnt_dofadr[j]), int(m.jnt_dofadr[j]) + n) if where is None or d in where]
                 k = int(m.body_parentid[k])
             self.feet.append(int(b))
             self.dofs.append(np.array(sorted(chain), dtype=int))
@@ -61,13 +69,17 @@ class StanceLegs:
                 if int(m.body_parentid[c]) in sub:
                     sub.add(c)
             self.foot_of_geom[np.isin(m.geom_bodyid, list(sub))] = i
+        self.cols = None if where is None else [np.array([where[int(d)] for d in dofs], dtype=int) for dofs in self.dofs]
         self.env_geom = np.asarray(env_geom, dtype=bool)
         self._jacp, self._jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
         self._f = np.zeros(6)
 
-    def gains(self, m: mujoco.MjModel, d: mujoco.MjData) -> list[tuple[np.ndarray, np.ndarray]]:
+    def gains(self, m: mujoco.MjModel, d: mujoco.MjData, columns: bool = False) -> list[tuple[np.ndarray, np.ndarray]]:
         """Per foot in contact now: ``(leg dofs, share x (-B^T A^-T))`` with the ``(n_leg, 6)``
-        matrix mapping a root wrench to the leg's joint torques; [] when no foot touches."""
+        matrix mapping a root wrench to the leg's joint torques; [] when no foot touches.
+        ``columns``: the leg as positions in ``actuated_dofs`` (:attr:`cols`) instead of dofs."""
+        if columns and self.cols is None:
+            raise ValueError("StanceLegs.gains(columns=True) needs actuated_dofs")
         force = np.zeros(len(self.feet))
         for i in range(d.ncon):
             c = d.contact[i]
@@ -88,7 +100,7 @@ class StanceLegs:
             mujoco.mj_jacBody(m, d, self._jacp, self._jacr, b)
             J6 = np.vstack([self._jacp, self._jacr])
             A, B = J6[:, :6], J6[:, self.dofs[i]]
-            out.append((self.dofs[i], (force[i] / total) * (-B.T @ np.linalg.pinv(A.T))))
+            out.append((self.cols[i] if columns else self.dofs[i], (force[i] / total) * (-B.T @ np.linalg.pinv(A.T))))
         return out
 
     @staticmethod

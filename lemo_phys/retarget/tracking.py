@@ -54,6 +54,7 @@ import numpy as np
 from lemo_phys.errors import ConfigError, InputError
 from lemo_phys.physics.checks import Criterion, Verdict, finite_difference_qvel_qacc
 from lemo_phys.physics.checks.replay import analyse_model
+from lemo_phys.physics.tracking_balance import StanceLegs
 from lemo_phys.physics.tracking import (
     TrackingControlConfig, body_tilt_deg, contact_force_on_body, fall_reason, full_mass_matrix, reference_feedforward,
 )
@@ -327,68 +328,6 @@ def motor_limits(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray, np.ndar
     return dofs, motor, limit
 
 
-class _Legs:
-    """The feet and their legs (the dofs between the root and each foot), for the balance feedback."""
-
-    def __init__(self, m: mujoco.MjModel, foot_bodies: tuple[str, ...], motor_dofs: np.ndarray, env_geom: np.ndarray) -> None:
-        self.feet: list[int] = []
-        self.cols: list[np.ndarray] = []  # per foot: leg dofs' positions in motor_dofs
-        self.dofs: list[np.ndarray] = []
-        where = {int(d): i for i, d in enumerate(motor_dofs)}
-        for name in foot_bodies:
-            b = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, name)
-            if b < 0:
-                raise InputError(f"foot body {name!r} is not in the robot model")
-            chain, k = [], b
-            while k > 0:
-                for j in range(int(m.body_jntadr[k]), int(m.body_jntadr[k]) + int(m.body_jntnum[k])):
-                    d = int(m.jnt_dofadr[j])
-                    if d in where:
-                        chain.append(d)
-                k = int(m.body_parentid[k])
-            self.feet.append(int(b))
-            self.dofs.append(np.array(sorted(chain), dtype=int))
-            self.cols.append(np.array([where[d] for d in sorted(chain)], dtype=int))
-        # geoms of each foot's subtree
-        self.foot_of_geom = np.full(m.ngeom, -1, dtype=int)
-        for i, b in enumerate(self.feet):
-            sub = {b}
-            for c in range(b + 1, m.nbody):
-                if int(m.body_parentid[c]) in sub:
-                    sub.add(c)
-            for g in range(m.ngeom):
-                if int(m.geom_bodyid[g]) in sub:
-                    self.foot_of_geom[g] = i
-        self.env_geom = env_geom
-        self._jacp, self._jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
-        self._f = np.zeros(6)
-
-    def gains(self, m: mujoco.MjModel, d: mujoco.MjData) -> list[tuple[np.ndarray, np.ndarray]]:
-        """Per foot in contact: (its leg's positions in the motor dofs, ``share x (-B^T A^-T)``
-        (n_leg, 6)): the leg torques that make the ground push the root with a wrench ``W``."""
-        force = np.zeros(len(self.feet))
-        for i in range(d.ncon):
-            c = d.contact[i]
-            g1, g2 = int(c.geom[0]), int(c.geom[1])
-            foot = self.foot_of_geom[g1] if self.env_geom[g2] else self.foot_of_geom[g2] if self.env_geom[g1] else -1
-            if foot >= 0 and c.efc_address >= 0:
-                mujoco.mj_contactForce(m, d, i, self._f)
-                force[foot] += abs(self._f[0])
-        total = force.sum()
-        out = []
-        if total <= 0:
-            return out
-        for i, b in enumerate(self.feet):
-            if force[i] <= 0 or not len(self.dofs[i]):
-                continue
-            mujoco.mj_jacBody(m, d, self._jacp, self._jacr, b)
-            J6 = np.vstack([self._jacp, self._jacr])
-            A, B = J6[:, :6], J6[:, self.dofs[i]]
-            G = -B.T @ np.linalg.pinv(A.T)
-            out.append((self.cols[i], (force[i] / total) * G))
-        return out
-
-
 def track_robot(model: mujoco.MjModel, qpos: np.ndarray, fps: float, site_names: tuple[str, ...] = (), floor_z_m: float = 0.0,
                 config: RobotTrackingConfig | None = None, foot_bodies: tuple[str, ...] = ()) -> RobotTrackingResult:  # fmt: skip
     """Track the retargeted ``qpos`` with the robot's own motors (module doc).
@@ -490,14 +429,14 @@ def track_robot(model: mujoco.MjModel, qpos: np.ndarray, fps: float, site_names:
     q_tgt = np.empty(m.nq)
     e = np.empty(m.nv)
     ff_lo = np.isfinite(lim)
-    legs = _Legs(m, foot_bodies, md, info.env_geom) if (cfg.balance and foot_bodies) else None
+    legs = StanceLegs(m, info.env_geom, foot_bodies, actuated_dofs=md) if (cfg.balance and foot_bodies) else None
     M = np.zeros((m.nv, m.nv))
     for t in range(T - 1):
         acc_tq, acc_sat, acc_fc = np.zeros(len(md)), np.zeros(len(md)), np.zeros(3)
         if legs is not None:
             full_mass_matrix(m, data, M)
             M_root = M[:6, :6].copy()
-            stance = legs.gains(m, data)
+            stance = legs.gains(m, data, columns=True)  # legs as positions in the motor dofs
         for s in range(substeps):
             alpha = (s + 1) / substeps  # control towards the reference at the end of this step
             q_tgt[:] = qpos[t]
