@@ -88,6 +88,12 @@ class RegistrationConfig:
         inlier_m: a point within this of the scan is an inlier (0.05).
         max_residual_m: largest accepted median point-to-mesh distance (0.03).
         min_inlier_fraction: smallest accepted inlier fraction (0.5).
+        ambiguity_margin: a second pose (more than 10 cm or 5 degrees away) whose inlier
+            fraction comes within this of the best one's makes the view ambiguous (0.05).
+        allow_ambiguous: accept an ambiguous view with a warning (False: RegistrationError;
+            on the 16 recordings of the tuning and test suites the one ambiguous view was
+            registered 1.5 m / 90 degrees off at a 1.2 mm residual, so the residual cannot
+            vouch for it).
         seed: random seed (RANSAC, subsets).
     """
 
@@ -117,6 +123,8 @@ class RegistrationConfig:
     inlier_m: float = 0.05
     max_residual_m: float = 0.03
     min_inlier_fraction: float = 0.5
+    ambiguity_margin: float = 0.05
+    allow_ambiguous: bool = False
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -129,7 +137,7 @@ class RegistrationConfig:
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ConfigError(f"{name} must be a positive number of metres, got {value!r}")
-        for name in ("stable_fraction", "min_floor_fraction", "min_inlier_fraction"):
+        for name in ("stable_fraction", "min_floor_fraction", "min_inlier_fraction", "ambiguity_margin"):
             value = getattr(self, name)
             if not 0 <= value <= 1:
                 raise ConfigError(f"{name} must be in [0, 1], got {value!r}")
@@ -561,11 +569,17 @@ def register_cloud(points_camera: np.ndarray, scan: ScanSurface, config: Registr
             f"{100 * config.inlier_m:g} cm (at least {100 * config.min_inlier_fraction:g} % needed); is the scan this "
             "room, in metres, covering the view? Otherwise give --cam2world FILE"
         )
-    if runner_up >= inlier - 0.05:
-        log.warning("camera-to-scan registration: a second pose, %.0f cm / %.0f deg away, fits almost as well (%.0f %% vs "
-                    "%.0f %% of the points within %.0f cm): the view may be ambiguous; check the cam2world",
-                    100 * np.linalg.norm(T[:3, 3] - best_T[:3, 3]), np.degrees(_rotation_angle(T[:3, :3].T @ best_T[:3, :3])),
-                    100 * runner_up, 100 * inlier, 100 * config.inlier_m)
+    if runner_up >= inlier - config.ambiguity_margin:
+        text = (f"a second camera pose, {100 * np.linalg.norm(T[:3, 3] - best_T[:3, 3]):.0f} cm / "
+                f"{np.degrees(_rotation_angle(T[:3, :3].T @ best_T[:3, :3])):.0f} deg away, fits almost as well "
+                f"({100 * runner_up:.0f} % vs {100 * inlier:.0f} % of the points off the floor within {100 * config.inlier_m:g} cm)")
+        if not config.allow_ambiguous:
+            raise RegistrationError(
+                f"camera-to-scan registration is ambiguous: {text}; the room looks alike from both poses (symmetric, or "
+                "a person standing still hides what tells them apart). Give --cam2world FILE, or a capture whose first "
+                "frames show more of the room"
+            )
+        log.warning("camera-to-scan registration: %s: the view may be ambiguous; check the cam2world", text)
     log.info("camera-to-scan registration: residual %.1f mm (median point-to-scan; off the floor %.1f mm, %.0f %% within "
              "%.0f cm), camera %.2f m above the floor, %d points, %.1f s", 1000 * residual_m, 1000 * structure_m,
              100 * inlier, 100 * config.inlier_m, height_m, len(pts), seconds)

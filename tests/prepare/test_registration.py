@@ -195,3 +195,29 @@ def test_config_checked():
         RegistrationConfig(max_residual_m=-1.0)
     with pytest.raises(ConfigError):
         RegistrationConfig(icp_gate_m=0.01, icp_final_gate_m=0.05)
+
+
+def _square_room():
+    """An empty 4 m x 4 m room, 2.5 m high: the same from every quarter turn about its centre."""
+    boxes = [_box_mesh([-2.0, -2.0, -0.1], [2.0, 2.0, 0.0], "floor")]
+    for k, (lo, hi) in enumerate((([-2.1, -2.0, 0.0], [-2.0, 2.0, 2.5]), ([2.0, -2.0, 0.0], [2.1, 2.0, 2.5]),
+                                  ([-2.0, -2.1, 0.0], [2.0, -2.0, 2.5]), ([-2.0, 2.0, 0.0], [2.0, 2.1, 2.5]))):  # fmt: skip
+        boxes.append(_box_mesh(lo, hi, f"wall{k}"))
+    return concatenate(boxes)
+
+
+def test_ambiguous_view_raises_unless_allowed():
+    """A camera in the middle of a square room sees the same walls after a quarter turn: a clear
+    error (not a pose that may be 90 degrees off), or with ``allow_ambiguous`` a pose and a warning."""
+    mesh = _square_room()
+    cal = default_kinect_calibration()
+    T_true = look_at(np.array([0.0, 0.0, 1.5]), np.array([1.5, 1.5, 0.6]))
+    z = scene_depth_image(MeshRaycaster(mesh.vertices, mesh.faces), cal, T_true)
+    frames = [np.where(np.isfinite(z) & (z < 8.0), z, 0.0).astype(np.float32)] * 3
+    with pytest.raises(RegistrationError, match="ambiguous") as info:
+        register_depth(lambda i: frames[i], 3, cal, mesh.vertices, mesh.faces)
+    assert isinstance(info.value, InputError) and "--cam2world" in str(info.value)
+    reg = register_depth(lambda i: frames[i], 3, cal, mesh.vertices, mesh.faces, RegistrationConfig(allow_ambiguous=True))
+    assert reg.runner_up_inlier_fraction >= reg.inlier_fraction - 0.05
+    with pytest.raises(ConfigError):
+        RegistrationConfig(ambiguity_margin=1.5)
