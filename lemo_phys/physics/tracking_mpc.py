@@ -64,6 +64,7 @@ from dataclasses import dataclass, field, replace
 import mujoco
 import mujoco.rollout
 import numpy as np
+from tqdm import tqdm
 
 from lemo_phys.errors import ConfigError
 from lemo_phys.physics.tracking import (
@@ -393,7 +394,7 @@ def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config
 
     rec.record(0, data)
     with mujoco.rollout.Rollout(nthread=mc.threads) as roller:
-        for t in range(T - 1):
+        for t in tqdm(range(T - 1), desc="MPC tracking", unit="frame", leave=False, disable=None):  # a bar on a terminal only
             k0 = t * S
             if mc.root_feedback or legs is not None:
                 full_mass_matrix(m, data, M)
