@@ -35,6 +35,7 @@ from lemo_phys.physics.human import (
 from lemo_phys.physics.refine import RefineConfig, refine_motion
 from lemo_phys.physics.refine_sim import SimRefineConfig, refine_against_simulation, write_refined
 from lemo_phys.physics.tracking import write_simulated_npz
+from lemo_phys.physics.tracking_mpc import MpcTrackingConfig
 from lemo_phys.report.physics_report import write_report
 from lemo_phys.retarget.checks import robot_checks, robot_verdicts
 from lemo_phys.retarget.export import (
@@ -180,7 +181,7 @@ def run_physics(
         target_label = _labels(paths)[-1]
         target = motions[len(paths) - 1]
         body, world = world_for(target)
-        sim_summary = None
+        sim_summary, sres = None, None
         if refine_method == "sim":
             scfg = replace(SimRefineConfig(), floor_z_m=floor_z)
             if refine_iterations is not None:
@@ -198,7 +199,14 @@ def run_physics(
             write_motion_npz(out / "refined.npz", refined)
         ctrl = controllers.get("refined", controllers.get(target_label))  # by default as its input was simulated
         rcheck = replace(cfg, checks=replace(cfg.checks, tracking_controller=ctrl)) if ctrl is not None else cfg
-        results["refined"] = check_human_motion(refined, scene_mesh, body=body, world=world, floor_z=floor_z, cfg=rcheck, name="refined")
+        # the sim refinement tracked its result already; where the check would run the same
+        # tracker (MPC, same settings), that tracking is judged instead of being run again
+        done = None
+        if sres is not None and sres.config.controller == "mpc" == rcheck.checks.tracking_controller:
+            if sres.config.mpc.with_floor_z(sres.config.floor_z_m) == MpcTrackingConfig().with_floor_z(world.floor_z):
+                done = sres.simulated
+        results["refined"] = check_human_motion(refined, scene_mesh, body=body, world=world, floor_z=floor_z, cfg=rcheck, name="refined",
+                                                tracking_result=done)  # fmt: skip
         before, after = results[target_label].summary, results["refined"].summary
         extra["refinement"] = {
             "input": target_label,

@@ -32,6 +32,7 @@ if TYPE_CHECKING:
     from lemo_phys.body.model import BodyModel
     from lemo_phys.physics.humanoid import Humanoid
     from lemo_phys.physics.simulate import TrackingConfig
+    from lemo_phys.physics.tracking import TrackingResult
     from lemo_phys.scene.mesh import SceneMesh
 
 log = logging.getLogger(__name__)
@@ -140,6 +141,7 @@ def check_human_motion(
     floor_z: float | None = 0.0,
     cfg: PipelineConfig = PipelineConfig(),
     name: str = "motion",
+    tracking_result: TrackingResult | None = None,
 ) -> CheckResult:
     """Physics checks of a body motion in a scene (see the module docstring).
 
@@ -151,6 +153,9 @@ def check_human_motion(
         floor_z: floor plane height, metres (None: no plane).
         cfg: options.
         name: label of the result.
+        tracking_result: with ``cfg.simulate``, a tracking of this motion in ``world`` already run
+            (e.g. by :func:`lemo_phys.physics.refine_sim.refine_against_simulation`), judged
+            instead of simulating again.
     """
     from lemo_phys.physics.qpos import motion_to_qpos
 
@@ -173,6 +178,7 @@ def check_human_motion(
         name=name,
         simulate=cfg.simulate,
         tracking_config=_tracking_config(world.floor_z) if cfg.simulate else None,
+        tracking_result=tracking_result,
     )
 
 

@@ -318,9 +318,10 @@ def refine_against_simulation(
 
     def evaluate(m: AmassMotion, r: int, sim: TrackingResult, t_round: float, fit_info: dict | None) -> dict[str, Any]:
         res = _judge(m, scene_mesh, body, world, pcfg, f"round{r}")
+        tracked = sim.summary()
         row = {
             "round": r,
-            "tracking": {k: sim.summary()[k] for k in ("fell", "time_to_fall_s", "mean_joint_error_m", "median_residual_force_m_g",
+            "tracking": {k: tracked[k] for k in ("fell", "time_to_fall_s", "mean_joint_error_m", "median_residual_force_m_g",
                                                        "mean_residual_force_m_g", "p95_residual_force_m_g", "seconds")},  # fmt: skip
             "checks_passed": dict(res.passed),
             "failed": sorted(k for k, ok in res.passed.items() if not ok),

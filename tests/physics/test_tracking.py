@@ -150,3 +150,21 @@ def test_tracking_check_reads_the_support_criteria(world):
     r = check_motion(model, standing_qpos(hum, model, 30, lift=0.018), 30.0, cfg, contact_sites=CONTACT_SITES, simulate=True)
     v = r.verdicts["tracking"]
     assert v.status == "fail" and "hovers" in v.reason, v
+
+
+def test_tracking_check_judges_a_given_tracking(world):
+    """A tracking already run (as the refinement against the simulation does) is judged as the
+    check would judge its own run of the same tracker; a tracking of other frames is a bug."""
+    from lemo_phys.physics.checks import CheckConfig, check_motion
+    from lemo_phys.physics.tracking_mpc import MpcTrackingConfig, track_motion_mpc
+
+    hum, model = world
+    q = standing_qpos(hum, model, 20, lift=0.018)
+    cfg = CheckConfig(judge_tracking=True, tracking_controller="mpc", max_tracking_support_sink=0.01)
+    own = check_motion(model, q, 30.0, cfg, contact_sites=CONTACT_SITES, simulate=True)
+    given = track_motion_mpc(model, q, 30.0, MpcTrackingConfig().with_floor_z(0.0))
+    reused = check_motion(model, q, 30.0, cfg, contact_sites=CONTACT_SITES, simulate=True, tracking_result=given)
+    assert reused.simulation is given
+    assert reused.verdicts["tracking"] == own.verdicts["tracking"] and reused.verdicts["tracking"].status == "fail"
+    with pytest.raises(ValueError, match="frames"):
+        check_motion(model, q[:10], 30.0, cfg, contact_sites=CONTACT_SITES, simulate=True, tracking_result=given)

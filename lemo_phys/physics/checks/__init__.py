@@ -23,6 +23,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
@@ -33,6 +34,9 @@ from lemo_phys.physics.checks.config import CHECK_NAMES, CONVENTIONS, CheckConfi
 from lemo_phys.physics.checks.replay import analyse_model, finite_difference_qvel_qacc, odd_window, prune_contacts, replay_motion
 from lemo_phys.physics.checks.result import SERIES_DOC, CheckOutput, CheckResult, Criterion, Verdict, jsonable
 from lemo_phys.physics.simulate import TrackingConfig
+
+if TYPE_CHECKING:
+    from lemo_phys.physics.tracking import TrackingResult
 
 log = logging.getLogger(__name__)
 
@@ -50,6 +54,7 @@ def check_motion(
     name: str = "motion",
     simulate: bool = False,
     tracking_config: TrackingConfig | None = None,
+    tracking_result: TrackingResult | None = None,
     progress: bool = False,
 ) -> CheckResult:
     """Run every check on ``qpos`` in ``model``.
@@ -67,6 +72,7 @@ def check_motion(
         name: label stored in the result.
         simulate: also run the PD-tracking simulation (reported, not judged).
         tracking_config: options of that simulation.
+        tracking_result: a tracking of ``qpos`` already run, judged instead of simulating again.
         progress: show a bar over frames.
 
     Returns:
@@ -81,7 +87,7 @@ def check_motion(
     if simulate:
         from lemo_phys.physics.checks import tracking
 
-        outputs.append(tracking.evaluate(model, rp.qpos, fps, cfg, tracking_config))
+        outputs.append(tracking.evaluate(model, rp.qpos, fps, cfg, tracking_config, result=tracking_result))
     T = rp.n_frames
     series: dict[str, np.ndarray] = {"time_s": np.arange(T) / float(fps), "n_active_contacts": rp.n_active}
     summary: dict[str, float | int | bool | None] = {"n_frames": T, "duration_s": T / float(fps), "mass_kg": rp.info.mass_kg}

@@ -18,6 +18,7 @@ trajectory ``qpos (T, nq)``, root quaternion wxyz) travels in the details under
 from __future__ import annotations
 
 from dataclasses import replace
+from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
@@ -26,12 +27,19 @@ from lemo_phys.physics.checks.config import CheckConfig
 from lemo_phys.physics.checks.result import CheckOutput, Criterion, Verdict
 from lemo_phys.physics.checks.tracking_rule import failure_reason, support_criteria
 
+if TYPE_CHECKING:
+    from lemo_phys.physics.tracking import TrackingResult
+
 NOT_JUDGED = ("not judged: on clean motion-capture walks the tracked body still needs a residual root force of the size "
               "corrupted motion needs, with either controller (docs/tracking.md), so the numbers are no verdict on the motion")  # fmt: skip
 
 
-def evaluate(model: mujoco.MjModel, qpos: np.ndarray, fps: float, cfg: CheckConfig, tracking_config=None) -> CheckOutput:
+def evaluate(model: mujoco.MjModel, qpos: np.ndarray, fps: float, cfg: CheckConfig, tracking_config=None,
+             result: TrackingResult | None = None) -> CheckOutput:  # fmt: skip
     """Track ``qpos`` in simulation and judge (or report) it.
+
+    ``result``: a tracking of this ``qpos`` already run (e.g. by the refinement against the
+    simulation), judged instead of tracking again.
 
     The controller is ``cfg.tracking_controller`` ("feedforward": :mod:`lemo_phys.physics.tracking`,
     "mpc": :mod:`lemo_phys.physics.tracking_mpc`), or the one ``tracking_config`` belongs to.
@@ -50,7 +58,12 @@ def evaluate(model: mujoco.MjModel, qpos: np.ndarray, fps: float, cfg: CheckConf
     else:
         floor = float(getattr(tracking_config, "floor_z", 0.0)) if tracking_config is not None else 0.0
         tc = MpcTrackingConfig().with_floor_z(floor) if cfg.tracking_controller == "mpc" else TrackingControlConfig(floor_z_m=floor)
-    res = track_motion_mpc(model, qpos, fps, tc) if isinstance(tc, MpcTrackingConfig) else track_motion(model, qpos, fps, replace(tc))
+    if result is not None:
+        if result.n_frames != qpos.shape[0]:
+            raise ValueError(f"the given tracking has {result.n_frames} frames, the motion {qpos.shape[0]}")
+        res = result
+    else:
+        res = track_motion_mpc(model, qpos, fps, tc) if isinstance(tc, MpcTrackingConfig) else track_motion(model, qpos, fps, replace(tc))
     T = qpos.shape[0]
     err = np.full(T, np.nan)
     err[: min(T, res.n_frames)] = res.joint_error_m[:T]
