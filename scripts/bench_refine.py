@@ -13,8 +13,14 @@ fit (``--fits DIR``: ``DIR/<name>/<fit-subdir>/stage3.npz``), in the recording's
   reference (``lemo_phys.fit.metrics.pskl``), seconds; with ``--method sim`` also the tracking of
   each round (mean joint error, residual force).
 
-Writes one JSON line per recording to ``--out`` and prints a Markdown table. ``--config JSON``
-overrides :class:`SimRefineConfig` fields (``{"w_dynamics": 2, "fit": {"iterations": 40}}``).
+Writes one JSON line per recording to ``--out`` (resumable: recordings already in ``--out`` with the
+same overrides are skipped) and prints a Markdown table. ``--config JSON`` overrides
+:class:`SimRefineConfig` fields (``{"w_dynamics": 2, "fit": {"iterations": 40}}``).
+
+The MPC tracker is pinned so that numbers stay interpretable while its defaults change:
+``--tracking-config FILE`` reads :class:`MpcTrackingConfig` from the JSON its ``to_json`` writes
+(``--write-tracking-config FILE`` writes today's defaults there and exits); every row records the
+tracker configuration used and a hash of the physics modules' source.
 
     OMP_NUM_THREADS=1 MUJOCO_GL=egl .venv/bin/python scripts/bench_refine.py --suite /tmp/lead/suite \\
         --fits /tmp/lead/ab --fit-subdir repair --recordings SynDemo12_00002_01 --out /tmp/refine_tune.jsonl
@@ -24,7 +30,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import json
+import math
 import logging
 import time
 from pathlib import Path
@@ -40,6 +48,8 @@ from lemo_phys.physics.checks import CheckConfig
 from lemo_phys.physics.human import PipelineConfig, build_human_world, check_human_motion
 from lemo_phys.physics.refine import RefineConfig, refine_motion
 from lemo_phys.physics.refine_sim import SimRefineConfig, refine_against_simulation
+from lemo_phys.physics.tracking import TrackingControlConfig
+from lemo_phys.physics.tracking_mpc import MpcTrackingConfig
 from lemo_phys.scene import open_scene
 from lemo_phys.utils.atomic import json_default
 
@@ -62,6 +72,40 @@ def scores(motion, checks, gt_joints: np.ndarray, ref: M.PSKLReference) -> dict:
             "MPJPE_m": M.mpjpe(j, gt_joints), "PSKL_J_PA": pa, "PSKL_J_AP": ap,
             "summary": {k: checks.summary.get(k) for k in ("max_penetration_m", "mean_contact_penetration_m", "median_ghost_force",
                                                           "peak_ghost_force", "skating_ratio", "floating_ratio", "unbalanced_ratio")}}  # fmt: skip
+
+
+def _from_json(cls, d: dict):
+    """A config dataclass from its ``to_json`` dict (None -> inf for float fields, lists -> tuples)."""
+    kw = {}
+    for f in dataclasses.fields(cls):
+        if f.name not in d:
+            continue
+        v = d[f.name]
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+        if v is None and isinstance(default, float):
+            v = math.inf
+        elif isinstance(default, tuple):
+            v = tuple(v)
+        kw[f.name] = v
+    return cls(**kw)
+
+
+def tracking_config_from_json(d: dict) -> MpcTrackingConfig:
+    """:class:`MpcTrackingConfig` from :meth:`MpcTrackingConfig.to_json` output."""
+    d = dict(d)
+    nominal = _from_json(TrackingControlConfig, d.pop("nominal", {}))
+    d.pop("controller", None)
+    return dataclasses.replace(_from_json(MpcTrackingConfig, d), nominal=nominal)
+
+
+def source_hashes() -> dict[str, str]:
+    """sha256 (first 12 hex digits) of the source of the modules the refinement's numbers depend on."""
+    import lemo_phys.physics.refine as a
+    import lemo_phys.physics.refine_sim as b
+    import lemo_phys.physics.tracking as c
+    import lemo_phys.physics.tracking_mpc as d
+
+    return {m.__name__: hashlib.sha256(Path(m.__file__).read_bytes()).hexdigest()[:12] for m in (a, b, c, d)}
 
 
 def merge(cfg, over: dict):
@@ -91,11 +135,14 @@ def run_one(name: str, args, body, ref, over: dict) -> dict:
     gworld = build_human_world(body, gt_motion.betas, scene.mesh, floor_z=scene.floor_z, cfg=pcfg)
     rg = check_human_motion(gt_motion, scene.mesh, body=body, world=gworld, floor_z=scene.floor_z, cfg=pcfg, name="ground_truth")
     rb = check_human_motion(s3, scene.mesh, body=body, world=world, floor_z=scene.floor_z, cfg=pcfg, name="stage3")
-    row = {"recording": name, "method": args.method, "frames": s3.n_frames, "gt": {"passed": dict(rg.passed), "plausible": all(rg.passed.values())},
+    gsum = {k: rg.summary.get(k) for k in ("median_ghost_force", "peak_ghost_force", "max_penetration_m", "skating_ratio", "floating_ratio")}
+    row = {"recording": name, "method": args.method, "frames": s3.n_frames,
+           "gt": {"passed": dict(rg.passed), "plausible": all(rg.passed.values()), "headline": rg.headline(), "summary": gsum},
            "before": scores(s3, rb, gt_j, ref)}  # fmt: skip
     t0 = time.perf_counter()
     if args.method == "sim":
-        cfg = merge(dataclasses.replace(SimRefineConfig(), floor_z_m=scene.floor_z), over)
+        base = SimRefineConfig() if args.tracker is None else dataclasses.replace(SimRefineConfig(), mpc=args.tracker)
+        cfg = merge(dataclasses.replace(base, floor_z_m=scene.floor_z), over)
         res = refine_against_simulation(s3, body, world, scene.mesh, config=cfg, checks=pcfg)
         refined = res.motion
         row["rounds"] = []
@@ -112,9 +159,14 @@ def run_one(name: str, args, body, ref, over: dict) -> dict:
     return row
 
 
+def _g(s: dict) -> str:
+    p, m = s["summary"].get("peak_ghost_force"), s["summary"].get("median_ghost_force")
+    return "-" if p is None else f"{p:.3f} / {m:.3f}"
+
+
 def table(rows: list[dict]) -> str:
     checks = ("penetration", "ghost_force", "skating", "floating", "balance")
-    head = "| recording | gt plausible | " + " | ".join(checks) + " | MPJPE mm | PSKL-J (P,A) | PSKL-J (A,P) | round | s |"
+    head = "| recording | gt plausible | " + " | ".join(checks) + " | MPJPE mm | PSKL-J (P,A) | PSKL-J (A,P) | peak / median ghost m g | round | s |"
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
 
     def v(p: dict, c: str) -> str:
@@ -125,7 +177,7 @@ def table(rows: list[dict]) -> str:
         cells = [f"{v(b['passed'], c)} → {v(a['passed'], c)}" for c in checks]
         lines.append(f"| {r['recording']} | {'yes' if r['gt']['plausible'] else 'no'} | " + " | ".join(cells)
                      + f" | {1000 * b['MPJPE_m']:.1f} → {1000 * a['MPJPE_m']:.1f} | {b['PSKL_J_PA']:.3f} → {a['PSKL_J_PA']:.3f}"
-                     f" | {b['PSKL_J_AP']:.3f} → {a['PSKL_J_AP']:.3f} | {r.get('chosen_round', '-')} | {r['seconds']:.0f} |")  # fmt: skip
+                     f" | {b['PSKL_J_AP']:.3f} → {a['PSKL_J_AP']:.3f} | {_g(b)} → {_g(a)} | {r.get('chosen_round', '-')} | {r['seconds']:.0f} |")  # fmt: skip
     return "\n".join(lines)
 
 
@@ -133,23 +185,44 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--suite", type=Path, required=True, help="suite root (recordings/, scenes/)")
     ap.add_argument("--fits", type=Path, required=True, help="folder of fits: FITS/<recording>/<fit-subdir>/stage3.npz")
-    ap.add_argument("--fit-subdir", default="repair")
+    ap.add_argument("--fit-subdir", default="ours")
     ap.add_argument("--recordings", nargs="+", required=True)
     ap.add_argument("--scene", type=Path, default=None, help="scene .ply (default: the suite's scene of the recording)")
     ap.add_argument("--method", choices=("sim", "proxy"), default="sim")
     ap.add_argument("--config", default="{}", help="JSON overrides of SimRefineConfig (sim) or RefineConfig (proxy)")
     ap.add_argument("--out", type=Path, default=None, help="JSON lines, one per recording (appended)")
+    ap.add_argument("--tracking-config", type=Path, default=None, help="JSON of MpcTrackingConfig (its to_json) to pin the tracker")
+    ap.add_argument("--write-tracking-config", type=Path, default=None, help="write today's MpcTrackingConfig defaults as JSON and exit")
     ap.add_argument("--verbose", action="store_true")
     args = ap.parse_args()
+    if args.write_tracking_config is not None:
+        args.write_tracking_config.write_text(json.dumps(MpcTrackingConfig().to_json(), indent=1, default=json_default) + "\n", encoding="utf-8")
+        print(f"wrote {args.write_tracking_config}")
+        return
+    args.tracker = None if args.tracking_config is None else tracking_config_from_json(json.loads(args.tracking_config.read_text(encoding="utf-8")))
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     torch.set_num_threads(1)
     body = load_body_model("anny")
     ref = M.PSKLReference.load()
     over = json.loads(args.config)
+    done: dict[str, dict] = {}
+    if args.out is not None and args.out.exists():
+        for line in args.out.read_text(encoding="utf-8").splitlines():
+            if line.strip():
+                r = json.loads(line)
+                if r.get("overrides") == over and r.get("method") == args.method:
+                    done[r["recording"]] = r
+    hashes = source_hashes()
     rows = []
     for name in args.recordings:
+        if name in done:
+            print(f"  {name}: already in {args.out}, skipped", flush=True)
+            rows.append(done[name])
+            continue
         row = run_one(name, args, body, ref, over)
         row["overrides"] = over
+        row["source_sha256"] = hashes
+        row["tracking_config_file"] = None if args.tracking_config is None else str(args.tracking_config)
         rows.append(row)
         if args.out is not None:
             with open(args.out, "a", encoding="utf-8") as f:
