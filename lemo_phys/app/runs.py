@@ -24,6 +24,7 @@ from lemo_phys.body.model import BodyModel
 from lemo_phys.errors import InputFileError, OptionError
 from lemo_phys.io.amass import AmassMotion, check_metres, read_amass, write_motion_npz
 from lemo_phys.io.gt import load_gt, motion_from_gt
+from lemo_phys.io.prox import scene_from_recording
 from lemo_phys.physics.checks import CheckConfig, CheckResult, check_motion
 from lemo_phys.physics.human import (
     HumanWorld,
@@ -33,6 +34,7 @@ from lemo_phys.physics.human import (
     validate_motion,
 )
 from lemo_phys.physics.refine import RefineConfig, refine_motion
+from lemo_phys.physics.refine_observations import recording_terms
 from lemo_phys.physics.refine_sim import SimRefineConfig, refine_against_simulation, write_refined
 from lemo_phys.physics.tracking import write_simulated_npz
 from lemo_phys.physics.tracking_mpc import MpcTrackingConfig
@@ -100,9 +102,12 @@ def run_physics(
         scene_path: scene mesh (``.ply`` with its ``.json`` sidecar, or any mesh file).
         out_dir: output folder: ``report.json``, ``report.html`` (+ ``refined.npz``, ``simulated_<label>.npz``).
         refine: refine the LAST motion and add it as ``refined``.
-        recording: a synthetic PROX-layout recording folder; its ``gt.npz`` motion is added
-            as ``ground_truth`` and, without ``scene_path``, its scene
-            (``<root>/scenes/<scene_name>.ply``) is used.
+        recording: a PROX-layout recording folder; its ``gt.npz`` motion (synthetic recordings)
+            is added as ``ground_truth`` and, without ``scene_path``, its scene
+            (``<root>/scenes/<scene_name>.ply``) is used. With ``refine``, the recording's 2-D
+            keypoints are a data term of the refinement
+            (:func:`lemo_phys.physics.refine_observations.recording_terms`; the motion must be
+            fitted to it: its frames are matched by name), and ``gt.npz`` is optional.
         mu: friction coefficient.
         simulate: run the PD-tracking simulation check.
         frames_to_render: frames per motion in the report's strip.
@@ -131,14 +136,20 @@ def run_physics(
         validate_motion(m)
     labels = _labels(paths)
     scene_mesh, floor_z = None, 0.0
+    rec_terms = None
     if recording is not None:
         rec = Path(recording)
-        if not (rec / "gt.npz").is_file():
+        has_gt = (rec / "gt.npz").is_file()
+        if not has_gt and not refine:
             raise InputFileError(f"{rec}: not a synthetic recording folder (no gt.npz)")
-        motions.append(motion_from_gt(rec))
-        labels.append("ground_truth")
+        if refine:  # the recording's keypoints (and depth) are data terms of the refinement; fails fast on a mismatch
+            target = motions[-1]
+            rec_terms = recording_terms(rec, target, load_body_model(target.body_model))
+        if has_gt:
+            motions.append(motion_from_gt(rec))
+            labels.append("ground_truth")
         if scene_path is None:
-            name = str(load_gt(rec)["scene_name"])
+            name = str(load_gt(rec)["scene_name"]) if has_gt else scene_from_recording(rec.name)
             scene_path = rec.parent.parent / "scenes" / f"{name}.ply"
     if scene_path is not None:
         scene_path = Path(scene_path)
@@ -186,7 +197,7 @@ def run_physics(
             scfg = replace(SimRefineConfig(), floor_z_m=floor_z)
             if refine_iterations is not None:
                 scfg = replace(scfg, fit=replace(scfg.fit, iterations=refine_iterations))
-            sres = refine_against_simulation(target, body, world, scene_mesh, config=scfg, checks=cfg)
+            sres = refine_against_simulation(target, body, world, scene_mesh, config=scfg, checks=cfg, observations=rec_terms)
             write_refined(out, sres, world, body)
             refined, sim_summary = sres.motion, sres.summary()
             last_fit = next((r["fit"] for r in reversed(sres.rounds[: sres.chosen + 1]) if "fit" in r), None)
@@ -195,7 +206,8 @@ def run_physics(
                            "terms_before": last_fit and last_fit["terms_before"], "terms_after": last_fit and last_fit["terms_after"]}  # fmt: skip
         else:
             rcfg = RefineConfig(floor_z=floor_z) if refine_iterations is None else RefineConfig(floor_z=floor_z, iterations=refine_iterations)
-            refined, refine_info = refine_motion(target, body, scene_mesh, cfg=rcfg)
+            refined, refine_info = refine_motion(target, body, scene_mesh, cfg=rcfg, extra_terms=rec_terms,
+                                                 extra_vertex_ids=None if rec_terms is None else rec_terms.vertex_ids)
             write_motion_npz(out / "refined.npz", refined)
         ctrl = controllers.get("refined", controllers.get(target_label))  # by default as its input was simulated
         rcheck = replace(cfg, checks=replace(cfg.checks, tracking_controller=ctrl)) if ctrl is not None else cfg
@@ -221,6 +233,8 @@ def run_physics(
                 "skating_ratio", "median_slide_speed_m_per_s", "floating_ratio", "unsupported_ratio", "unbalanced_ratio",
             )},
         }
+        if rec_terms is not None:
+            extra["refinement"]["recording_terms"] = rec_terms.info
         if sim_summary is not None:
             extra["refinement"]["simulation"] = sim_summary
             extra["refinement"]["simulated_file"] = "refined_simulated.npz"

@@ -253,6 +253,7 @@ def refine_motion(
     progress: bool = True,
     init: AmassMotion | None = None,
     extra_terms: ExtraTerms | None = None,
+    extra_vertex_ids: np.ndarray | None = None,
 ) -> tuple[AmassMotion, dict[str, Any]]:
     """Refine ``motion`` against the scene (see the module docstring).
 
@@ -273,6 +274,9 @@ def refine_motion(
         extra_terms: optional ``f(BodyOutput of the chunk, start, stop) -> {name: (weight,
             scalar)}``: further weighted terms on chunk frames ``start:stop`` of the motion
             (e.g. targets from a simulation, :mod:`lemo_phys.physics.refine_sim`).
+        extra_vertex_ids: body vertex ids that ``extra_terms`` reads: appended last to the
+            evaluated vertices, so they are ``out.vertices[:, -len(extra_vertex_ids):]``
+            (e.g. keypoint vertices, :mod:`lemo_phys.physics.refine_observations`).
 
     Returns:
         (refined motion: parameters, joints, markers, the input's claimed contacts;
@@ -300,7 +304,8 @@ def refine_motion(
     dist_fn = scene_distance(scene, cfg).distance
     patches = _patches(body)
     sample = np.arange(0, body.num_vertices, max(1, cfg.vertex_stride))
-    ids = np.concatenate([sample] + patches)
+    extra_ids = [] if extra_vertex_ids is None else [np.asarray(extra_vertex_ids, dtype=np.int64).reshape(-1)]
+    ids = np.concatenate([sample] + patches + extra_ids)
     n_s = len(sample)
     patch_slices, off = [], n_s
     for p in patches:

@@ -69,6 +69,7 @@ from lemo_phys.physics.tracking_mpc import MpcTrackingConfig, track_motion_mpc
 if TYPE_CHECKING:
     from lemo_phys.body.model import BodyModel, BodyOutput
     from lemo_phys.physics.checks import CheckResult
+    from lemo_phys.physics.refine_observations import RecordingTerms
     from lemo_phys.priors.smoothness import SmoothnessPrior
     from lemo_phys.scene.mesh import SceneMesh
 
@@ -262,6 +263,21 @@ def _dynamics_term(target_hp: np.ndarray, valid: np.ndarray, cfg: SimRefineConfi
     return term
 
 
+def _combine(terms: list) -> Callable[[BodyOutput, int, int], dict[str, tuple[float, torch.Tensor]]] | None:
+    """One extra-terms function from several (None entries skipped; None when none is left)."""
+    live = [t for t in terms if t is not None]
+    if not live:
+        return None
+
+    def term(out: BodyOutput, s: int, e: int) -> dict[str, tuple[float, torch.Tensor]]:
+        d: dict[str, tuple[float, torch.Tensor]] = {}
+        for t in live:
+            d.update(t(out, s, e))
+        return d
+
+    return term
+
+
 def _judge(motion: AmassMotion, scene_mesh, body, world: HumanWorld, checks: PipelineConfig, label: str) -> CheckResult:
     return check_human_motion(motion, scene_mesh, body=body, world=world, floor_z=world.floor_z, cfg=dataclasses.replace(checks, simulate=False), name=label)
 
@@ -275,6 +291,7 @@ def refine_against_simulation(
     smoothness_prior: SmoothnessPrior | None = None,
     infilled: AmassMotion | None = None,
     keypoints: Callable[[BodyOutput], torch.Tensor] | None = None,
+    observations: RecordingTerms | None = None,
     config: SimRefineConfig | None = None,
     checks: PipelineConfig | None = None,
     progress: bool = False,
@@ -291,6 +308,9 @@ def refine_against_simulation(
         smoothness_prior: the smoothness prior (None: the shipped one).
         infilled: optional infilled motion (same frames) whose joints are a further target.
         keypoints: optional 2-D keypoint term on chunk frames (``refine_motion``'s ``keypoints``).
+        observations: the recording's 2-D keypoint (and depth) terms
+            (:func:`lemo_phys.physics.refine_observations.recording_terms`), added to the fit
+            of every round.
         config: options; None = :func:`default_config` with ``floor_z_m`` = the world's.
         checks: the checks that judge each round (None: the default ``PipelineConfig``).
         progress: tqdm bars of the fit.
@@ -353,10 +373,10 @@ def refine_against_simulation(
             c_in = np.stack([np.asarray(motion.contacts[:, names.index(k)], bool) for k in FOOT_CONTACT_MARKERS], axis=1)
             c = (c & c_in) if cfg.contacts == "both" else (c | c_in)
         fit_input = dataclasses.replace(motion, contacts=c, contact_names=tuple(FOOT_CONTACT_MARKERS))
-        extra = _dynamics_term(target, valid, cfg, fps) if cfg.w_dynamics > 0 else None
+        extra = _combine([_dynamics_term(target, valid, cfg, fps) if cfg.w_dynamics > 0 else None, observations])
         refined, info = refine_motion(fit_input, body, scene_mesh, smoothness_prior=smoothness_prior if fit.w_smooth > 0 else False,
                                       infilled=infilled, keypoints=keypoints, cfg=fit, progress=progress, init=current,
-                                      extra_terms=extra)  # fmt: skip
+                                      extra_terms=extra, extra_vertex_ids=None if observations is None else observations.vertex_ids)  # fmt: skip
         keep = {k: v for k, v in (motion.extras or {}).items() if k == "frame_names"}  # which recording frames
         refined = dataclasses.replace(refined, extras=keep, source=motion.source)
         sim = _track(world, refined, body, cfg)

@@ -55,7 +55,7 @@ def register(app: typer.Typer) -> None:
         out: Path = typer.Option(..., "--out", help="Output folder: report.json, report.html (+ refined.npz)."),
         refine: bool = typer.Option(False, "--refine", help="Refine the last motion and re-check it (writes refined.npz; with --refine-method sim also refined_simulated.npz)."),
         refine_method: str = choice_option("sim", "--refine-method", REFINE_METHODS, "Refinement: sim (fitted to what the MuJoCo-simulated body performs, rounds judged by MuJoCo) | proxy (torch terms: COM proxy, flight, SDF)."),
-        recording: Path = typer.Option(None, "--recording", help="Synthetic PROX-layout recording: adds its gt.npz as 'ground_truth' (and its scene)."),
+        recording: Path = typer.Option(None, "--recording", help="PROX-layout recording: adds its gt.npz as 'ground_truth' (synthetic recordings) and its scene; with --refine, its 2D keypoints are a data term of the refinement (the motion must be fitted to it)."),
         mu: float = typer.Option(0.8, "--mu", help="Friction coefficient of the contact cones."),
         simulate: bool = typer.Option(True, "--simulate/--no-simulate", help="Run the PD-tracking simulation check."),
         frames: int = typer.Option(6, "--frames", help="Rendered frames per motion in the report (0: none)."),
