@@ -47,6 +47,7 @@ from lemo_phys.io.gt import load_gt, motion_from_gt
 from lemo_phys.physics.checks import CheckConfig
 from lemo_phys.physics.human import PipelineConfig, build_human_world, check_human_motion
 from lemo_phys.physics.refine import RefineConfig, refine_motion
+from lemo_phys.physics.refine_observations import ObservationTermsConfig, recording_terms
 from lemo_phys.physics.refine_sim import SimRefineConfig, refine_against_simulation
 from lemo_phys.physics.tracking import TrackingControlConfig
 from lemo_phys.physics.tracking_mpc import MpcTrackingConfig
@@ -139,11 +140,15 @@ def run_one(name: str, args, body, ref, over: dict) -> dict:
     row = {"recording": name, "method": args.method, "frames": s3.n_frames,
            "gt": {"passed": dict(rg.passed), "plausible": all(rg.passed.values()), "headline": rg.headline(), "summary": gsum},
            "before": scores(s3, rb, gt_j, ref)}  # fmt: skip
+    terms = None
+    if args.recording_terms:
+        terms = recording_terms(rec, s3, body, merge(ObservationTermsConfig(), json.loads(args.obs_config)))
+        row["recording_terms"] = terms.info
     t0 = time.perf_counter()
     if args.method == "sim":
         base = SimRefineConfig() if args.tracker is None else dataclasses.replace(SimRefineConfig(), mpc=args.tracker)
         cfg = merge(dataclasses.replace(base, floor_z_m=scene.floor_z), over)
-        res = refine_against_simulation(s3, body, world, scene.mesh, config=cfg, checks=pcfg)
+        res = refine_against_simulation(s3, body, world, scene.mesh, config=cfg, checks=pcfg, observations=terms)
         refined = res.motion
         row["rounds"] = []
         for m_r in res.rounds:
@@ -152,7 +157,8 @@ def run_one(name: str, args, body, ref, over: dict) -> dict:
         row["config"] = cfg.to_json()
     else:
         rcfg = merge(RefineConfig(floor_z=scene.floor_z), over)
-        refined, _info = refine_motion(s3, body, scene.mesh, cfg=rcfg, progress=False)
+        refined, _info = refine_motion(s3, body, scene.mesh, cfg=rcfg, progress=False, extra_terms=terms,
+                                       extra_vertex_ids=None if terms is None else terms.vertex_ids)
     row["seconds"] = time.perf_counter() - t0
     ra = check_human_motion(refined, scene.mesh, body=body, world=world, floor_z=scene.floor_z, cfg=pcfg, name="refined")
     row["after"] = scores(refined, ra, gt_j, ref)
@@ -191,6 +197,8 @@ def main() -> None:
     ap.add_argument("--method", choices=("sim", "proxy"), default="sim")
     ap.add_argument("--config", default="{}", help="JSON overrides of SimRefineConfig (sim) or RefineConfig (proxy)")
     ap.add_argument("--out", type=Path, default=None, help="JSON lines, one per recording (appended)")
+    ap.add_argument("--recording-terms", action="store_true", help="the recording's 2-D keypoints (and depth) as data terms (refine_observations)")
+    ap.add_argument("--obs-config", default="{}", help="JSON overrides of ObservationTermsConfig (with --recording-terms)")
     ap.add_argument("--tracking-config", type=Path, default=None, help="JSON of MpcTrackingConfig (its to_json) to pin the tracker")
     ap.add_argument("--write-tracking-config", type=Path, default=None, help="write today's MpcTrackingConfig defaults as JSON and exit")
     ap.add_argument("--verbose", action="store_true")
@@ -205,12 +213,13 @@ def main() -> None:
     body = load_body_model("anny")
     ref = M.PSKLReference.load()
     over = json.loads(args.config)
+    obs_over = json.loads(args.obs_config) if args.recording_terms else None
     done: dict[str, dict] = {}
     if args.out is not None and args.out.exists():
         for line in args.out.read_text(encoding="utf-8").splitlines():
             if line.strip():
                 r = json.loads(line)
-                if r.get("overrides") == over and r.get("method") == args.method:
+                if r.get("overrides") == over and r.get("method") == args.method and r.get("obs_overrides") == obs_over:
                     done[r["recording"]] = r
     hashes = source_hashes()
     rows = []
@@ -221,6 +230,7 @@ def main() -> None:
             continue
         row = run_one(name, args, body, ref, over)
         row["overrides"] = over
+        row["obs_overrides"] = obs_over
         row["source_sha256"] = hashes
         row["tracking_config_file"] = None if args.tracking_config is None else str(args.tracking_config)
         rows.append(row)

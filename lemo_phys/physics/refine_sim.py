@@ -112,6 +112,12 @@ class SimRefineConfig:
         sim_contact_height_m: a simulated foot patch is in contact when its lowest vertex is
             closer than this to the surface (and slower than ``fit.contact_rule_speed``), or by
             LEMO's marker rule, m.
+        w_ghost: weight of the ``ghost`` term (0: off): joint accelerations at the frames where
+            the previous round's motion needs a ghost force (the ghost-force check's unsmoothed
+            series, MuJoCo inverse dynamics and the friction-cone QP), each frame weighted by
+            ``max(0, ghost / max_peak_ghost_force - ghost_onset)`` spread over +-1 frame.
+        ghost_accel_scale_m_per_s2: its scale, m/s^2.
+        ghost_onset: ghost force, as a fraction of the check's peak limit, where the term starts.
         mpc: the MPC tracker's options (its floor height is set from ``floor_z_m``).
         feedforward: the feed-forward tracker's options (idem).
         floor_z_m: floor height, m.
@@ -126,6 +132,9 @@ class SimRefineConfig:
     dynamics_joints: tuple[int, ...] = ()
     contacts: str = "either"
     sim_contact_height_m: float = 0.03
+    w_ghost: float = 0.0
+    ghost_accel_scale_m_per_s2: float = 1.0
+    ghost_onset: float = 0.5
     mpc: MpcTrackingConfig = field(default_factory=MpcTrackingConfig)
     feedforward: TrackingControlConfig = field(default_factory=lambda: TrackingControlConfig(root_tolerance_m=0.05, root_tolerance_rad=0.2))
     floor_z_m: float = 0.0
@@ -137,19 +146,21 @@ class SimRefineConfig:
             raise ConfigError(f"SimRefineConfig.controller must be one of {', '.join(CONTROLLERS)}, got {self.controller!r}")
         if not (isinstance(self.rounds, int) and self.rounds >= 0):
             raise ConfigError(f"SimRefineConfig.rounds must be an integer >= 0, got {self.rounds!r}")
-        for name in ("w_dynamics", "dynamics_scale_m", "highpass_sigma_s", "floor_z_m", "sim_contact_height_m"):
+        for name in ("w_dynamics", "dynamics_scale_m", "highpass_sigma_s", "floor_z_m", "sim_contact_height_m", "w_ghost",
+                     "ghost_accel_scale_m_per_s2", "ghost_onset"):  # fmt: skip
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v)):
                 raise ConfigError(f"SimRefineConfig.{name} must be a finite number, got {v!r}")
-        for name in ("w_dynamics", "dynamics_scale_m", "highpass_sigma_s"):
-            if getattr(self, name) < 0 or (name != "w_dynamics" and getattr(self, name) == 0):
-                raise ConfigError(f"SimRefineConfig.{name} must be > 0 (w_dynamics >= 0), got {getattr(self, name)!r}")
+        for name in ("w_dynamics", "dynamics_scale_m", "highpass_sigma_s", "w_ghost", "ghost_accel_scale_m_per_s2", "ghost_onset"):
+            if getattr(self, name) < 0 or (name in ("dynamics_scale_m", "highpass_sigma_s", "ghost_accel_scale_m_per_s2") and getattr(self, name) == 0):
+                raise ConfigError(f"SimRefineConfig.{name} must be > 0 (weights and ghost_onset >= 0), got {getattr(self, name)!r}")
         if any(not (0 <= j < 22) for j in self.dynamics_joints):
             raise ConfigError(f"SimRefineConfig.dynamics_joints must be joint indices 0..21, got {self.dynamics_joints!r}")
 
     def to_json(self) -> dict[str, Any]:
         d: dict[str, Any] = {k: getattr(self, k) for k in ("controller", "rounds", "w_dynamics", "dynamics_scale_m", "highpass_sigma_s",
-                                                          "contacts", "sim_contact_height_m", "floor_z_m")}  # fmt: skip
+                                                          "contacts", "sim_contact_height_m", "floor_z_m", "w_ghost",
+                                                          "ghost_accel_scale_m_per_s2", "ghost_onset")}  # fmt: skip
         d["dynamics_joints"] = list(self.dynamics_joints)
         d["fit"] = dataclasses.asdict(self.fit)
         d["tracker"] = self.mpc.to_json() if self.controller == "mpc" else self.feedforward.to_json()
@@ -259,6 +270,31 @@ def _dynamics_term(target_hp: np.ndarray, valid: np.ndarray, cfg: SimRefineConfi
         w = torch.as_tensor(valid[s:e], dtype=x.dtype)
         err = ((hp - tgt) ** 2).sum(-1).mean(-1)
         return {"dynamics": (cfg.w_dynamics, (w * err).sum() / w.sum().clamp_min(1.0) / cfg.dynamics_scale_m**2)}
+
+    return term
+
+
+def ghost_frame_weights(ghost_raw: np.ndarray, limit: float, onset: float) -> np.ndarray:
+    """``(T,)`` frame weights of the ``ghost`` term: ``max(0, ghost / limit - onset)``, spread
+    over +-1 frame (a central difference spans the neighbours)."""
+    from scipy.ndimage import maximum_filter1d
+
+    g = np.clip(np.nan_to_num(np.asarray(ghost_raw, np.float64)) / limit - onset, 0.0, None)
+    return maximum_filter1d(g, size=3, mode="nearest") if len(g) >= 3 else g
+
+
+def _ghost_term(weights: np.ndarray, cfg: SimRefineConfig, fps: float) -> Callable[[BodyOutput, int, int], dict[str, tuple[float, torch.Tensor]]]:
+    """The ``ghost`` term: joint accelerations (second differences, m/s^2) at the frames
+    ``weights (T,)`` marks, mean over joints, weighted sum over frames / sum of weights."""
+    total = max(float(weights.sum()), 1e-9)
+
+    def term(out: BodyOutput, s: int, e: int) -> dict[str, tuple[float, torch.Tensor]]:
+        x = out.joints
+        if e - s < 3:
+            return {}
+        acc2 = (((x[2:] - 2 * x[1:-1] + x[:-2]) * fps**2) ** 2).sum(-1).mean(-1)  # (T-2,) centred at s+1..e-2
+        w = torch.as_tensor(weights[s + 1 : e - 1], dtype=x.dtype)
+        return {"ghost": (cfg.w_ghost, (w * acc2).sum() / total / cfg.ghost_accel_scale_m_per_s2**2)}
 
     return term
 
@@ -373,7 +409,13 @@ def refine_against_simulation(
             c_in = np.stack([np.asarray(motion.contacts[:, names.index(k)], bool) for k in FOOT_CONTACT_MARKERS], axis=1)
             c = (c & c_in) if cfg.contacts == "both" else (c | c_in)
         fit_input = dataclasses.replace(motion, contacts=c, contact_names=tuple(FOOT_CONTACT_MARKERS))
-        extra = _combine([_dynamics_term(target, valid, cfg, fps) if cfg.w_dynamics > 0 else None, observations])
+        ghost = None
+        if cfg.w_ghost > 0:
+            series = rows[-1]["_checks"].series.get("ghost_force_raw")
+            if series is not None and len(series) == T:
+                gw = ghost_frame_weights(series, pcfg.checks.max_peak_ghost_force, cfg.ghost_onset)
+                ghost = _ghost_term(gw, cfg, fps) if gw.sum() > 0 else None
+        extra = _combine([_dynamics_term(target, valid, cfg, fps) if cfg.w_dynamics > 0 else None, ghost, observations])
         refined, info = refine_motion(fit_input, body, scene_mesh, smoothness_prior=smoothness_prior if fit.w_smooth > 0 else False,
                                       infilled=infilled, keypoints=keypoints, cfg=fit, progress=progress, init=current,
                                       extra_terms=extra, extra_vertex_ids=None if observations is None else observations.vertex_ids)  # fmt: skip

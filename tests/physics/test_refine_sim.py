@@ -123,3 +123,18 @@ def test_run_physics_refuses_an_unknown_method(tmp_path):
 
     with pytest.raises(OptionError, match="refine method 'pid'"):
         run_physics([tmp_path / "m.npz"], None, tmp_path / "o", refine=True, refine_method="pid")
+
+
+def test_ghost_frame_weights_mark_the_burst_and_its_neighbours():
+    from lemo_phys.physics.refine_sim import ghost_frame_weights
+
+    g = np.zeros(12)
+    g[6] = 0.3  # twice a 0.15 m g limit
+    g[2] = 0.05  # below the onset (half the limit)
+    w = ghost_frame_weights(g, 0.15, 0.5)
+    assert np.flatnonzero(w).tolist() == [5, 6, 7]
+    assert np.isclose(w[6], 1.5)
+    with pytest.raises(ConfigError):
+        SimRefineConfig(w_ghost=-1.0)
+    with pytest.raises(ConfigError):
+        SimRefineConfig(ghost_accel_scale_m_per_s2=0.0)
