@@ -136,3 +136,21 @@ def test_motion_fitted_to_another_recording_is_refused(recording, anny_model):
     m = dataclasses.replace(gt, extras=dict(gt.extras) | {"recording": np.array("SynRoom02_x_01")})
     with pytest.raises(InputFileError, match="fitted to recording 'SynRoom02_x_01'"):
         recording_terms(recording, m, anny_model)
+
+
+def test_cli_refine_with_recording_uses_its_keypoints(recording, tmp_path):
+    import json
+
+    gt = read_amass(recording / "gt.npz")
+    shifted = dataclasses.replace(gt, trans=gt.trans + np.array([0.03, 0.0, 0.0]), markers=None, marker_names=None, joints=None,
+                                  joint_positions_names=None)  # fmt: skip
+    path = _motion_file(tmp_path, shifted, "stage3.npz")
+    out = tmp_path / "out"
+    res = _invoke(["physics", str(path), "--recording", str(recording), "--refine", "--iterations", "3", "--frames", "0",
+                   "--no-simulate", "--out", str(out)])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    report = json.loads((out / "report.json").read_text())
+    ref = report["extra"]["refinement"]
+    assert ref["recording_terms"]["terms"] == ["reproject"]
+    assert ref["recording_terms"]["frames"] == [0, N_FRAMES - 1]
+    assert (out / "refined.npz").is_file()
