@@ -187,12 +187,32 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def targets(rows: list[dict]) -> str:
+    """Issue 16 item 2's targets per recording: every check passes after refinement where the
+    ground truth passes; MPJPE change <= +1 cm; PSKL-J within 10 % of Stage 3's."""
+    head = "| recording | gt passes | checks after | ΔMPJPE mm | ΔPSKL-J (P,A) % | ΔPSKL-J (A,P) % | targets met |"
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    met_n = 0
+    for r in rows:
+        b, a = r["before"], r["after"]
+        d_mm = 1000 * (a["MPJPE_m"] - b["MPJPE_m"])
+        pa, ap = 100 * (a["PSKL_J_PA"] / b["PSKL_J_PA"] - 1), 100 * (a["PSKL_J_AP"] / b["PSKL_J_AP"] - 1)
+        failed = sorted(k for k, ok in a["passed"].items() if not ok)
+        ok = (a["plausible"] or not r["gt"]["plausible"]) and d_mm <= 10 and pa <= 10 and ap <= 10
+        met_n += ok
+        lines.append(f"| {r['recording']} | {'yes' if r['gt']['plausible'] else 'no'} | {'all pass' if not failed else 'FAIL ' + ', '.join(failed)}"
+                     f" | {d_mm:+.1f} | {pa:+.1f} | {ap:+.1f} | {'yes' if ok else 'no'} |")  # fmt: skip
+    lines.append(f"\n{met_n} of {len(rows)} recordings meet every target.")
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--suite", type=Path, required=True, help="suite root (recordings/, scenes/)")
     ap.add_argument("--fits", type=Path, required=True, help="folder of fits: FITS/<recording>/<fit-subdir>/stage3.npz")
     ap.add_argument("--fit-subdir", default="ours")
-    ap.add_argument("--recordings", nargs="+", required=True)
+    ap.add_argument("--recordings", nargs="+", default=None, help="recordings to run (required unless --report)")
+    ap.add_argument("--report", type=Path, nargs="+", default=None, help="print the tables of these JSON-lines files and exit (runs nothing)")
     ap.add_argument("--scene", type=Path, default=None, help="scene .ply (default: the suite's scene of the recording)")
     ap.add_argument("--method", choices=("sim", "proxy"), default="sim")
     ap.add_argument("--config", default="{}", help="JSON overrides of SimRefineConfig (sim) or RefineConfig (proxy)")
@@ -203,6 +223,13 @@ def main() -> None:
     ap.add_argument("--write-tracking-config", type=Path, default=None, help="write today's MpcTrackingConfig defaults as JSON and exit")
     ap.add_argument("--verbose", action="store_true")
     args = ap.parse_args()
+    if args.report is not None:
+        for path in args.report:
+            rows = [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines() if line.strip()]
+            print(f"### {path}\n\n{table(rows)}\n\n{targets(rows)}\n")
+        return
+    if args.recordings is None and args.write_tracking_config is None:
+        ap.error("--recordings is required")
     if args.write_tracking_config is not None:
         args.write_tracking_config.write_text(json.dumps(MpcTrackingConfig().to_json(), indent=1, default=json_default) + "\n", encoding="utf-8")
         print(f"wrote {args.write_tracking_config}")
@@ -243,6 +270,7 @@ def main() -> None:
                   f"residual median {t['median_residual_force_m_g']:.3f} / mean {t['mean_residual_force_m_g']:.3f} m g, fell {t['fell']}")  # fmt: skip
         print(f"  {name}: {row['before']['headline']}\n  -> {row['after']['headline']}", flush=True)
     print(table(rows))
+    print(targets(rows))
 
 
 if __name__ == "__main__":
