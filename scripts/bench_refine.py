@@ -13,7 +13,7 @@ fit (``--fits DIR``: ``DIR/<name>/<fit-subdir>/stage3.npz``), in the recording's
   reference (``lemo_phys.fit.metrics.pskl``), seconds; with ``--method sim`` also the tracking of
   each round (mean joint error, residual force).
 
-Writes one JSON line per recording to ``--out`` (resumable: recordings already in ``--out`` with the
+Writes one JSON line per recording to ``--out`` (and the refined motion to ``OUT-without-suffix/<recording>_refined.npz``; resumable: recordings already in ``--out`` with the
 same overrides are skipped) and prints a Markdown table. ``--config JSON`` overrides
 :class:`SimRefineConfig` fields (``{"w_dynamics": 2, "fit": {"iterations": 40}}``).
 
@@ -162,6 +162,10 @@ def run_one(name: str, args, body, ref, over: dict) -> dict:
     row["seconds"] = time.perf_counter() - t0
     ra = check_human_motion(refined, scene.mesh, body=body, world=world, floor_z=scene.floor_z, cfg=pcfg, name="refined")
     row["after"] = scores(refined, ra, gt_j, ref)
+    if args.out is not None:  # the refined motion, for later analysis: OUT without its suffix / <recording>_refined.npz
+        from lemo_phys.io.amass import write_motion_npz
+
+        row["refined_file"] = str(write_motion_npz(args.out.with_suffix("") / f"{name}_refined.npz", refined))
     return row
 
 
