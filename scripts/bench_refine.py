@@ -165,6 +165,7 @@ def run_one(name: str, args, body, ref, over: dict) -> dict:
     if args.out is not None:  # the refined motion, for later analysis: OUT without its suffix / <recording>_refined.npz
         from lemo_phys.io.amass import write_motion_npz
 
+        (args.out.with_suffix("")).mkdir(parents=True, exist_ok=True)
         row["refined_file"] = str(write_motion_npz(args.out.with_suffix("") / f"{name}_refined.npz", refined))
     return row
 
