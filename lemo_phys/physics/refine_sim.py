@@ -17,7 +17,10 @@
    ``pose``              squared change of the axis-angle parameters from the input          1 rad
    ``smooth``            LEMO's learned ``E_smooth`` of the 81 markers                       0.1
    ``infilled``          joints towards an infilled motion's joints (when given)             1 cm
-   ``keypoints``         a 2-D keypoint term of the recording (when given)                   as given
+   ``keypoints``         a user 2-D keypoint term (when given)                               as given
+   ``reproject``,        the recording's BODY_25 keypoints through the fit's camera and its  5 px,
+   ``depth``             person point cloud (``observations``, when given;                   2 cm
+                         :mod:`lemo_phys.physics.refine_observations`)
    ``contact``           enforced foot contacts: the simulated body's (heel/toe patch within   1 cm
                          ``sim_contact_height_m`` of the surface and slow, or LEMO's marker
                          rule) combined with the input's labels (``contacts``: either, both,
@@ -30,6 +33,9 @@
                          ``G`` a Gaussian low-pass of ``highpass_sigma_s``) equal to the
                          simulated body's: the observations decide the slow path, MuJoCo's
                          dynamics its accelerations
+   ``ghost``             joint accelerations at the frames where the previous round's        1 m/s^2
+                         motion needs a ghost force (the ghost-force check's series;
+                         ``w_ghost``, off by default)
    ====================  ================================================================  ======
 
 3. **Judge** every round with MuJoCo: the kinematic checks (:func:`lemo_phys.physics.human.check_human_motion`:
