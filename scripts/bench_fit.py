@@ -13,7 +13,8 @@ Per recording: LEMO's stages 1, 2, 3 (rows Stage 1, S2, S3), and unless ``--no-v
 Stage 1 followed by a temporal stage with another smoothness term and no friction (rows DCT,
 L2-A, L2-V and Ours-SP = Stage 1 + the learned smoothness prior only). Every fit is
 resumable, so a rerun only evaluates; LEMO's stages are fitted into ``FITS/<rec>/`` (default
-``DIR/<rec>/ours/``). Metrics (``lemo_phys.fit.evaluate``) are averaged over recordings (mean
+``DIR/<rec>/ours/``; with ``--stage1-from BENCH`` they start from BENCH's saved Stage 1, whose
+flip repair and later stages are rerun, and the Stage-1 seconds are the repair's). Metrics (``lemo_phys.fit.evaluate``) are averaged over recordings (mean
 of per-recording values), except PSKL in the mean table: it is the set-level PSKL of the
 common implementation (power summed over all recordings, then normalised; LEMO's Table 1
 scores all PROX sequences at once). The mean of per-recording PSKL is kept in the JSON as
@@ -247,6 +248,9 @@ def main() -> None:
     ap.add_argument("--suite", type=Path, help="suite root (lemo-phys synth-suite --out)")
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--fits", type=Path, default=None, help="fit LEMO's stages into FITS/<rec>/ (default OUT/<rec>/ours/)")
+    ap.add_argument("--stage1-from", type=Path, default=None,
+                    help="a bench_fit.py output: LEMO's stages start from its REC/ours/stage1.npz (flip repair and Stages 2-3 rerun; "
+                         "the same fits as scripts/sweep_stage3.py --from-stage1, which this then only evaluates)")
     ap.add_argument("--tables-from", type=Path, default=None, help="a bench_fit.json: rewrite its tables into OUT, fit nothing")
     ap.add_argument("--recordings", default=None, help="comma-separated names (default: all)")
     ap.add_argument("--threads", type=int, default=1)
@@ -298,7 +302,8 @@ def main() -> None:
         files: dict[str, Path] = {"gt": rec / "gt.npz"}
         ours = args.fits / rec.name if args.fits is not None else base / "ours"
         stages = (1, 2) if args.no_stage3 else (1, 2, 3)
-        fit_recording(rec, ours, scene_path, config=FitConfig(stages=stages), model=model, scene_field=sdf)
+        start = args.stage1_from / rec.name / "ours" / "stage1.npz" if args.stage1_from is not None else None
+        fit_recording(rec, ours, scene_path, config=FitConfig(stages=stages), model=model, scene_field=sdf, stage1_from=start)
         ev = evaluate_fit(ours, rec, sdf, model, EvalConfig(files=tuple(f"stage{s}.npz" for s in stages)))
         rows["Stage 1"], rows["S2"] = ev["stages"]["stage1"], ev["stages"]["stage2"]
         if "stage3" in ev["stages"]:

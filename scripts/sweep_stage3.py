@@ -1,15 +1,20 @@
 #!/usr/bin/env python
-"""Rerun Stage 3 alone, from a benchmark's saved Stage 2, with other Stage-3 settings.
+"""Rerun Stage 3 alone (or the flip repair and Stages 2-3) from a benchmark's saved stages, with other settings.
 
     python scripts/sweep_stage3.py --suite SUITE_ROOT --bench BENCH_DIR --out DIR \\
         [--hold-distance 0.03 | --no-hold] [--dct-floor 6e5] [--infill 2000] [--window-hidden-fraction 0.1] ...
+    python scripts/sweep_stage3.py --suite SUITE_ROOT --bench BENCH_DIR --out DIR --from-stage1 [--flip-sign-by ...]
 
 ``BENCH_DIR`` is a ``scripts/bench_fit.py`` output (``BENCH_DIR/REC/ours/stage{1,2}.npz``). Per
 recording, Stages 1 and 2 are copied into ``DIR/REC`` and Stage 3 is fitted with the given
 settings (the rest are :class:`lemo_phys.fit.pipeline.FitConfig`'s defaults), then evaluated
-against ``gt.npz``. Prints one markdown row of means over the recordings -- MPJPE and occluded
-MPJPE (mm), skating, NonColl, and set-level PSKL-J (P,A) as in ``bench_fit.py`` -- and writes
-``DIR/sweep.json``. This is how the Stage-3 tables in docs/fit.md were measured.
+against ``gt.npz``. With ``--from-stage1`` only Stage 1 is taken from ``BENCH_DIR``
+(``fit_recording(stage1_from=...)``): the flip repair runs again with the given settings, then
+Stages 2 and 3 are fitted. Prints one markdown row of means over the recordings -- MPJPE and
+occluded MPJPE (mm), skating (LEMO's rule and per foot), NonColl, frames facing > 60° wrong
+(sum), and set-level PSKL-J (P,A) as in ``bench_fit.py`` -- and writes ``DIR/sweep.json``. This
+is how the Stage-3 tables in docs/fit.md were measured; ``scripts/bench_fit.py --fits DIR``
+then tabulates ``DIR`` per recording.
 """
 
 from __future__ import annotations
@@ -22,6 +27,10 @@ from pathlib import Path
 
 import numpy as np
 import torch
+
+
+#: per-recording metrics averaged over recordings (facing_wrong_frames: summed)
+KEYS = ("MPJPE_m", "MPJPE_occluded_m", "skating_ratio", "foot_skating_ratio", "NonColl", "facing_wrong_frames")
 
 
 def main() -> None:
@@ -45,6 +54,9 @@ def main() -> None:
     ap.add_argument("--window-hidden-fraction", type=float, default=base.stage3_infill.window_hidden_fraction)
     ap.add_argument("--per-frame-visibility", action="store_true", help="window_hidden_fraction = None (LEMO)")
     ap.add_argument("--occluded-keypoint-weight", type=float, default=base.stage3_infill.occluded_keypoint_weight)
+    ap.add_argument("--from-stage1", action="store_true", help="take only Stage 1 from BENCH_DIR; rerun the flip repair and Stages 2-3")
+    ap.add_argument("--flip-sign-by", default=base.flips.sign_by, choices=("frame count", "walking direction"))
+    ap.add_argument("--flip-energy-tolerance", type=float, default=base.flips.energy_tolerance)
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
@@ -58,9 +70,10 @@ def main() -> None:
     from lemo_phys.fit.metrics import PSKLReference, pskl
     from lemo_phys.utils.atomic import write_json
 
-    names = args.recordings.split(",") if args.recordings else sorted(p.parent.parent.name for p in args.bench.glob("*/ours/stage2.npz"))
+    need = "stage1.npz" if args.from_stage1 else "stage2.npz"
+    names = args.recordings.split(",") if args.recordings else sorted(p.parent.parent.name for p in args.bench.glob(f"*/ours/{need}"))
     if not names:
-        raise SystemExit(f"no REC/ours/stage2.npz under {args.bench}: run scripts/bench_fit.py first")
+        raise SystemExit(f"no REC/ours/{need} under {args.bench}: run scripts/bench_fit.py first")
     cfg = replace(
         base,
         stage3=replace(base.stage3, high_frequency_floor=args.dct_floor, latent_acceleration=args.acceleration_floor,
@@ -68,6 +81,7 @@ def main() -> None:
         stage3_infill=replace(base.stage3_infill, hold_distance_m=None if args.no_hold else args.hold_distance,
                               contact_speed_m_per_s=args.contact_speed, occluded_keypoint_weight=args.occluded_keypoint_weight,
                               window_hidden_fraction=None if args.per_frame_visibility else args.window_hidden_fraction),
+        flips=replace(base.flips, sign_by=args.flip_sign_by, energy_tolerance=args.flip_energy_tolerance),
     )  # fmt: skip
     model = load_body_model("anny")
     reference = PSKLReference.load()
@@ -77,27 +91,34 @@ def main() -> None:
         scene = args.suite / "scenes" / f"{name.split('_')[0]}.ply"
         if not (rec / "gt.npz").is_file() or not scene.is_file():
             raise SystemExit(f"{name}: {rec / 'gt.npz'} or {scene} missing: --suite must be the suite --bench was run on")
-        out = args.out / name
+        out = args.out / name  # the layout of bench_fit.py's --fits
         out.mkdir(parents=True, exist_ok=True)
-        for s in (1, 2):
-            if not (out / f"stage{s}.npz").exists():
-                shutil.copy(args.bench / name / "ours" / f"stage{s}.npz", out / f"stage{s}.npz")
+        start = None
+        if args.from_stage1:
+            start = args.bench / name / "ours" / "stage1.npz"
+        else:
+            for s in (1, 2):
+                if not (out / f"stage{s}.npz").exists():
+                    shutil.copy(args.bench / name / "ours" / f"stage{s}.npz", out / f"stage{s}.npz")
         sdf = load_scene_field(scene)
         try:
-            fit_recording(rec, out, scene, config=cfg, model=model, scene_field=sdf)
+            fit_recording(rec, out, scene, config=cfg, model=model, scene_field=sdf, stage1_from=start)
         except InputError as e:
             raise SystemExit(f"{name}: {e}") from None
         ev = evaluate_fit(out, rec, sdf, model, EvalConfig(files=("stage3.npz",)))
         per[name] = ev["stages"]["stage3"]
+        print(f"{name}: " + ", ".join(f"{k} {per[name].get(k, float('nan')):.4g}" for k in KEYS), flush=True)
         joints.append(np.load(out / "stage3.npz")["joints"])
-    mean = {k: float(np.nanmean([per[n][k] for n in names])) for k in ("MPJPE_m", "MPJPE_occluded_m", "skating_ratio", "NonColl")}
+    mean = {k: float(np.nanmean([per[n].get(k, np.nan) for n in names])) for k in KEYS}
+    mean["facing_wrong_frames"] = float(np.nansum([per[n].get("facing_wrong_frames", np.nan) for n in names]))
     mean["PSKL_J_PA"], mean["PSKL_J_AP"] = pskl(joints, reference.joints, reference.config)
     settings = {k: v for k, v in vars(args).items() if k not in ("suite", "bench", "out", "recordings", "threads")}
     write_json(args.out / "sweep.json", {"settings": settings, "recordings": names, "mean": mean, "per_recording": per})
-    print("| settings | MPJPE mm | occl. MPJPE mm | skating | NonColl | PSKL-J (P,A) |")
-    print("|---|---|---|---|---|---|")
+    print("| settings | MPJPE mm | occl. MPJPE mm | skating | skating/foot | NonColl | facing >60° frames | PSKL-J (P,A) |")
+    print("|---|---|---|---|---|---|---|---|")
     print(f"| {settings} | {1000 * mean['MPJPE_m']:.1f} | {1000 * mean['MPJPE_occluded_m']:.1f} | "
-          f"{mean['skating_ratio']:.4f} | {mean['NonColl']:.4f} | {mean['PSKL_J_PA']:.3f} |")  # fmt: skip
+          f"{mean['skating_ratio']:.4f} | {mean['foot_skating_ratio']:.4f} | {mean['NonColl']:.4f} | "
+          f"{mean['facing_wrong_frames']:.0f} | {mean['PSKL_J_PA']:.3f} |")  # fmt: skip
 
 
 if __name__ == "__main__":

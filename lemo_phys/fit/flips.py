@@ -45,7 +45,7 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class FlipConfig:
-    """Settings of :func:`repair_flips` (chosen before measuring; not tuned on any benchmark).
+    """Settings of :func:`repair_flips` (``sign_by`` chosen on the tuning suite, docs/fit.md; the others chosen before measuring).
 
     Attributes:
         enabled: run the pass (default True).
@@ -53,8 +53,12 @@ class FlipConfig:
             (default 5).
         suspect_deg: a frame facing more than this from the reference direction is a suspect
             (default 60°, the "facing wrong" threshold of ``lemo-phys eval``).
-        walking_speed_m_per_s: frames whose pelvis moves faster than this horizontally vote by
-            their direction of travel (default 0.3 m/s).
+        sign_by: what decides the reference direction's sign: ``"frame count"`` (default: the
+            sign most frames face along) or ``"walking direction"`` (moving frames vote by their
+            direction of travel; wrong on a backward walk).
+        walking_speed_m_per_s: with ``sign_by="walking direction"``, frames whose pelvis moves
+            faster than this horizontally (over ``half_window_frames`` either side) vote by their
+            direction of travel (default 0.3 m/s).
         iterations: L-BFGS iterations per Stage-1 weight stage of the re-fit (default 20).
         weight_stages: the re-fit runs the last this many weight stages of Stage 1's schedule
             (default 1: the re-fit starts from a neighbour's converged pose, so the annealing
@@ -65,23 +69,31 @@ class FlipConfig:
         max_run_frames: runs of suspects longer than this are left alone (default 60 frames: a
             long stretch is more likely a real turn the reference misread than a flip).
         batch_frames: suspects re-fitted together at most (default 32; bounds memory).
+        fill_temporal_start: Stages 2 and 3 start with the frames that are still suspects in
+            their starting motion (a flip whose re-fit the data did not take, or one a stage
+            left) filled from their neighbours (:func:`lemo_phys.fit.temporal.fill_frames`), so
+            the low-pass and E_smooth do not spread them into a segment (default True).
     """
 
     enabled: bool = True
     half_window_frames: int = 5
     suspect_deg: float = 60.0
+    sign_by: str = "frame count"
     walking_speed_m_per_s: float = 0.3
     iterations: int = 20
     weight_stages: int = 1
     energy_tolerance: float = 0.25
     max_run_frames: int = 60
     batch_frames: int = 32
+    fill_temporal_start: bool = True
 
     def __post_init__(self) -> None:
         if not 30.0 <= self.suspect_deg < 180.0:
             raise ValueError(f"FlipConfig.suspect_deg must be in [30, 180), got {self.suspect_deg}")
         if min(self.iterations, self.max_run_frames, self.half_window_frames, self.weight_stages, self.batch_frames) < 1:
             raise ValueError("FlipConfig.iterations, weight_stages, max_run_frames, half_window_frames and batch_frames must be >= 1")
+        if self.sign_by not in ("frame count", "walking direction"):
+            raise ValueError(f"FlipConfig.sign_by must be 'frame count' or 'walking direction', got {self.sign_by!r}")
         if self.energy_tolerance < 0 or self.walking_speed_m_per_s < 0:
             raise ValueError("FlipConfig.energy_tolerance and walking_speed_m_per_s must be >= 0")
 
@@ -137,19 +149,36 @@ def flip_suspects(joints: np.ndarray, fps: float, config: FlipConfig | None = No
     axis = np.unwrap(np.angle(zs)) / 2.0  # continuous in time
     ref = np.stack([np.cos(axis), np.sin(axis)], axis=1)
     agrees = (fwd * ref).sum(axis=1) > 0  # the frame faces along +axis
-    pelvis = np.asarray(joints, dtype=np.float64)[:, 0, :2]
-    vel = np.gradient(pelvis, axis=0) * fps
-    moving = (np.linalg.norm(vel, axis=1) > cfg.walking_speed_m_per_s) & ok
-    plus_forward = (ref * vel).sum(axis=1) > 0  # +axis points the way the pelvis moves
-    votes = int(np.sum(plus_forward[moving])) - int(np.sum(~plus_forward[moving]))
-    if moving.any() and votes != 0:
-        sign, by = (1.0 if votes > 0 else -1.0), "walking direction"
-    else:
-        n_plus = int(np.sum(agrees & ok))
-        sign, by = (1.0 if n_plus >= int(ok.sum()) - n_plus else -1.0), "frame count"
+    n_plus = int(np.sum(agrees & ok))
+    sign, by = (1.0 if n_plus >= int(ok.sum()) - n_plus else -1.0), "frame count"
+    if cfg.sign_by == "walking direction":
+        pelvis = np.asarray(joints, dtype=np.float64)[:, 0, :2]
+        h = min(cfg.half_window_frames, T - 1)
+        ahead, behind = np.minimum(np.arange(T) + h, T - 1), np.maximum(np.arange(T) - h, 0)
+        vel = (pelvis[ahead] - pelvis[behind]) * fps / np.maximum(ahead - behind, 1)[:, None]
+        moving = (np.linalg.norm(vel, axis=1) > cfg.walking_speed_m_per_s) & ok
+        plus_forward = (ref * vel).sum(axis=1) > 0  # +axis points the way the pelvis moves
+        votes = int(np.sum(plus_forward[moving])) - int(np.sum(~plus_forward[moving]))
+        if moving.any() and votes != 0:
+            sign, by = (1.0 if votes > 0 else -1.0), "walking direction"
     cos = np.clip(sign * (fwd * ref).sum(axis=1), -1.0, 1.0)
     off = np.degrees(np.arccos(np.where(ok, cos, 1.0)))
     return off > cfg.suspect_deg, by
+
+
+def start_suspects(problem: FitProblem, params: BodyParams, config: FlipConfig | None = None) -> np.ndarray | None:
+    """Frames of ``params`` (all frames of ``problem``) a temporal stage should not start from:
+    the :func:`flip_suspects` of its posed joints, in runs of at most ``max_run_frames``
+    (longer runs are more likely a turn the reference misread); None when the pass or
+    ``fill_temporal_start`` is off or nothing is suspect."""
+    cfg = config or FlipConfig()
+    if not (cfg.enabled and cfg.fill_temporal_start) or params.num_frames < 3:
+        return None
+    suspects, _ = flip_suspects(_joints(problem, params), problem.obs.fps, cfg)
+    for a, b in _runs(suspects):
+        if b - a > cfg.max_run_frames:
+            suspects[a:b] = False
+    return np.flatnonzero(suspects) if suspects.any() else None
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -251,4 +280,4 @@ def repair_flips(
     return out, report
 
 
-__all__ = ["FlipConfig", "FlipReport", "default_config", "flip_suspects", "repair_flips"]
+__all__ = ["FlipConfig", "FlipReport", "default_config", "flip_suspects", "repair_flips", "start_suspects"]

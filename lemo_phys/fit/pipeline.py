@@ -6,12 +6,18 @@ Outputs in ``out``:
   metres, axis-angle; see :mod:`lemo_phys.io.amass`) with ``joints (T, 22, 3)``,
   ``markers (T, 81, 3)``, ``contacts (T, 4)`` (LEMO's rule on the fitted markers) and extras
   ``frame_names``, ``stage``, ``fit_config`` (JSON), and for Stage 3 ``marker_occluded
-  (T, 81)`` (occlusion seen in the recording) and ``infill_contacts (T, 4)``.
+  (T, 81)`` (occlusion seen in the recording) and ``infill_contacts (T, 4)``; Stages 2 and 3
+  ``start_filled`` when frames of their starting motion faced away from their neighbours and
+  started from them instead (:func:`lemo_phys.fit.flips.start_suspects`).
 * ``fit.json``: timings per stage, the configuration and the final energy terms.
 * ``.windows/``: finished windows of each stage (a rerun resumes from them; a changed
   configuration invalidates them).
 
 A stage whose output exists with the same configuration is not refitted.
+
+``stage1_from`` starts from a saved Stage-1 result instead of fitting Stage 1 (the flip repair
+and the later stages run as configured): how settings of the flip repair and of Stages 2-3 are
+compared on a suite without refitting Stage 1 (``scripts/sweep_stage3.py --from-stage1``).
 """
 
 from __future__ import annotations
@@ -29,11 +35,11 @@ import numpy as np
 import torch
 
 from lemo_phys.body.model import BodyModel, BodyParams
-from lemo_phys.errors import ConfigError
+from lemo_phys.errors import ConfigError, InputFileError
 from lemo_phys.fit.observations import ObservationConfig, Observations, load_observations
 from lemo_phys.fit.problem import FitProblem, Priors
 from lemo_phys.fit.scene_field import SceneField, load_scene_field
-from lemo_phys.fit.flips import FlipConfig, repair_flips
+from lemo_phys.fit.flips import FlipConfig, repair_flips, start_suspects
 from lemo_phys.fit.stage1 import Stage1Config, fit_stage1
 from lemo_phys.fit.stage3 import InfillProvider, Stage3InfillConfig
 from lemo_phys.fit.temporal import SmoothTerm, TemporalConfig, WindowStore, fit_temporal
@@ -46,7 +52,7 @@ from lemo_phys.utils.hashing import hash_arrays
 log = logging.getLogger(__name__)
 
 #: bumped when the fitting code changes results, so older stage files are not resumed
-FIT_ALGO_VERSION = 4
+FIT_ALGO_VERSION = 5
 
 
 def _stage3_weights():
@@ -239,6 +245,7 @@ def fit_recording(
     body_model: str = "anny",
     model: BodyModel | None = None,
     scene_field: SceneField | None = None,
+    stage1_from: str | Path | None = None,
 ) -> dict:
     """Run the configured stages on ``rec`` and write the outputs (see module docstring),
     holding an exclusive lock on ``out`` while it runs.
@@ -251,6 +258,10 @@ def fit_recording(
         body_model: ``anny`` or ``smplx`` (ignored when ``model`` is given).
         model: an already constructed body model.
         scene_field: an already built SDF (else built from ``scene``, cached).
+        stage1_from: a ``stage1.npz`` of this recording (another fit's, fitted with
+            ``config.stage1``'s settings; its own flip repair is run again): Stage 1 starts from
+            its parameters instead of being fitted. Its content digest enters every stage's
+            resume key, so these stages never pass for a fit of their own.
 
     Returns:
         The ``fit.json`` record.
@@ -261,6 +272,12 @@ def fit_recording(
     t0 = time.perf_counter()
     obs = load_observations(rec, config.observations)  # first: a bad recording fails before the model loads
     inputs = observation_digest(obs)
+    start = None
+    if stage1_from is not None:
+        start = Path(stage1_from)
+        if not start.is_file():
+            raise InputFileError(f"{start}: no such Stage-1 file (stage1_from)")
+        inputs = hash_arrays([], inputs, "stage1_from", _file_digest(start))
     t_read = time.perf_counter() - t0
     if model is None:
         from lemo_phys.body import load_body_model
@@ -302,15 +319,28 @@ def fit_recording(
                 continue
         t1 = time.perf_counter()
         extras: dict[str, np.ndarray] = {"fit_key": np.array(key)}
-        flips = None
+        flips, filled = None, None
         if stage == 1:
-            params = _fit_stage1_windows(problem, config, _window_store(out / ".windows" / "stage1", key))
+            if start is not None:
+                params = load_stage_params(start, model)
+                if params.num_frames != obs.num_frames:
+                    raise InputFileError(f"{start}: {params.num_frames} frames, the recording {obs.name} has {obs.num_frames} (stage1_from)")
+                record["stage1_from"] = str(start.resolve())
+            else:
+                params = _fit_stage1_windows(problem, config, _window_store(out / ".windows" / "stage1", key))
             params, flips = repair_flips(problem, params, config.stage1.schedule, config.flips)
-        elif stage == 2:
-            params = fit_temporal(problem, params, config.temporal(2), "stage 2", store=_window_store(out / ".windows" / "stage2", key))
         else:
+            # frames of the starting motion still facing away from their neighbours start from them
+            filled = start_suspects(problem, params, config.flips)
+            if filled is not None:
+                log.info("%s: stage %d starts frames %s from their neighbours (facing suspects)", obs.name, stage, filled.tolist())
+                extras["start_filled"] = filled
+        if stage == 2:
+            params = fit_temporal(problem, params, config.temporal(2), "stage 2", store=_window_store(out / ".windows" / "stage2", key), exclude_frames=filled)
+        elif stage == 3:
             provider = InfillProvider(problem, config.stage3_infill)
-            params = fit_temporal(problem, params, config.temporal(3), "stage 3", infill=provider, store=_window_store(out / ".windows" / "stage3", key))
+            params = fit_temporal(problem, params, config.temporal(3), "stage 3", infill=provider, store=_window_store(out / ".windows" / "stage3", key),
+                                  exclude_frames=filled)  # fmt: skip
             extras["marker_occluded"] = provider.occluded_all
         seconds = time.perf_counter() - t1
         cfg_json = json.dumps(asdict(config), default=json_default, sort_keys=True)
@@ -321,6 +351,8 @@ def fit_recording(
         record["stages"][str(stage)] = {"seconds": seconds, "file": path.name, "final_terms": terms}
         if flips is not None:
             record["stages"][str(stage)]["flips"] = flips.to_json()
+        if stage > 1:
+            record["stages"][str(stage)]["start_filled"] = [] if filled is None else filled.tolist()
         log.info("%s: stage %d done in %.1f s -> %s", obs.name, stage, seconds, path)
     record["total_seconds"] = time.perf_counter() - t0
     write_json(out / "fit.json", record)

@@ -152,6 +152,44 @@ def window_variables(
     return z, lambda: BodyParams(offset(go0, z[0]), offset(tr0, z[1]), offset(bp0, z[2]), betas)
 
 
+def fill_frames(params: BodyParams, frames: np.ndarray) -> BodyParams:
+    """A copy of ``params`` whose ``frames`` (indices, or a ``(T,)`` bool mask) take their root
+    orientation and body pose from the nearest other frames: interpolated (normalised linear
+    blend of sign-aligned unit quaternions, by frame distance) between the previous and the
+    next frame not in ``frames``, or copied from the one there is at an end. Translations and
+    the shape are kept. With every frame in ``frames`` (nothing to take from) or none, a copy.
+
+    The temporal stages start from this where Stage 1 left a frame facing away from its
+    neighbours (:func:`lemo_phys.fit.flips.flip_suspects`): the starting motion's low-pass and
+    E_smooth would otherwise spread the flipped frame into its neighbours.
+    """
+    from lemo_phys.body.rotations import axis_angle_to_quat_wxyz, quat_wxyz_to_axis_angle
+
+    T = params.num_frames
+    mask = np.zeros(T, bool)
+    mask[np.asarray(frames)] = True
+    out = BodyParams(params.global_orient.clone(), params.transl.clone(), params.body_pose.clone(), params.betas.clone())
+    if not mask.any() or mask.all():
+        return out
+    good = np.flatnonzero(~mask)
+    bad = np.flatnonzero(mask)
+    pos = np.searchsorted(good, bad)
+    prev = good[np.clip(pos - 1, 0, len(good) - 1)]
+    nxt = good[np.clip(pos, 0, len(good) - 1)]
+    span = np.where(nxt != prev, nxt - prev, 1)
+    a = torch.as_tensor(np.where(nxt != prev, (bad - prev) / span, 0.0), dtype=torch.float64)
+    for name in ("global_orient", "body_pose"):
+        x = getattr(params, name)
+        q0 = axis_angle_to_quat_wxyz(x[torch.as_tensor(prev)].double())
+        q1 = axis_angle_to_quat_wxyz(x[torch.as_tensor(nxt)].double())
+        q1 = torch.where(((q0 * q1).sum(-1, keepdim=True) < 0), -q1, q1)
+        w = a.reshape(-1, *([1] * (q0.ndim - 1)))
+        q = (1 - w) * q0 + w * q1
+        q = q / q.norm(dim=-1, keepdim=True)
+        getattr(out, name)[torch.as_tensor(bad)] = quat_wxyz_to_axis_angle(q).to(x.dtype)
+    return out
+
+
 WindowStore = Callable[[Window, BodyParams | None], BodyParams | None]
 """``store(window, None)`` returns a saved result or None; ``store(window, params)`` saves one."""
 
@@ -163,6 +201,7 @@ def fit_temporal(
     what: str,
     infill: Callable[[Window, BodyParams], InfillTargets] | None = None,
     store: WindowStore | None = None,
+    exclude_frames: np.ndarray | None = None,
 ) -> BodyParams:
     """Fit all windows in order; returns the blended sequence (detached).
 
@@ -173,8 +212,12 @@ def fit_temporal(
         what: stage name for progress and messages.
         infill: Stage 3 only: the window's infill targets given its starting parameters.
         store: optional per-window persistence (resume).
+        exclude_frames: frames (indices or ``(T,)`` bool) whose starting orientation and pose
+            are taken from their neighbours (:func:`fill_frames`) before the low-pass; None = none.
     """
     weights = config.resolved_weights()
+    if exclude_frames is not None:
+        init = fill_frames(init, exclude_frames)
     init = smooth_params(init, config.init_sigma_frames)
     problem.set_depth_reference(init)
     T = init.num_frames

@@ -24,31 +24,65 @@ def walk():
 
 def test_clean_walk_has_no_suspects(walk):
     j, fps = walk
-    sus, by = flip_suspects(j, fps)
-    assert not sus.any() and by == "walking direction"
+    for by_rule in ("frame count", "walking direction"):
+        sus, by = flip_suspects(j, fps, FlipConfig(sign_by=by_rule))
+        assert not sus.any() and by == by_rule
 
 
+@pytest.mark.parametrize("sign_by", ["frame count", "walking direction"])
 @pytest.mark.parametrize("start,stop", [(20, 43), (0, 12), (70, 79), (40, 41)])
-def test_flipped_stretch_is_found_by_walking_direction(walk, start, stop):
+def test_flipped_stretch_is_found(walk, start, stop, sign_by):
     """Corrupted on purpose: frames turned 170° about the pelvis are exactly the suspects,
-    wherever the stretch lies (start, middle, end, one frame)."""
+    wherever the stretch lies (start, middle, end, one frame), whichever rule picks the sign."""
     j, fps = walk
     bad = j.copy()
     for t in range(start, stop):
         bad[t] = _yaw(j[t], 170.0, j[t, 0])
-    sus, by = flip_suspects(bad, fps)
-    assert by == "walking direction"
+    sus, by = flip_suspects(bad, fps, FlipConfig(sign_by=sign_by))
+    assert by == sign_by
     assert np.flatnonzero(sus).tolist() == list(range(start, stop))
 
 
-def test_majority_flipped_walk_still_keeps_the_forward_facing_frames(walk):
-    """When most frames are flipped, the walking direction (not the frame count) decides."""
+def test_backward_walk_with_a_flipped_stretch(walk):
+    """A walk done backwards (every frame faces against the direction of travel, as the
+    tuning suite's cmu09_01) with a flipped stretch: the frame count finds exactly the
+    stretch; the walking-direction rule takes the stretch for the right way and flags the rest."""
+    j, fps = walk
+    backward = np.stack([_yaw(j[t], 180.0, j[t, 0]) for t in range(len(j))])
+    bad = backward.copy()
+    for t in range(30, 38):
+        bad[t] = j[t]
+    sus, by = flip_suspects(bad, fps)
+    assert by == "frame count" and np.flatnonzero(sus).tolist() == list(range(30, 38))
+    sus_w, by_w = flip_suspects(bad, fps, FlipConfig(sign_by="walking direction"))
+    assert by_w == "walking direction" and sus_w.sum() == len(j) - 8
+
+
+def test_majority_flipped_walk_with_walking_direction_keeps_the_forward_facing_frames(walk):
+    """When most frames are flipped, the walking-direction rule (not the frame count) decides."""
     j, fps = walk
     bad = j.copy()
     for t in range(10, 79):
         bad[t] = _yaw(j[t], 180.0, j[t, 0])
-    sus, _ = flip_suspects(bad, fps)
+    sus, _ = flip_suspects(bad, fps, FlipConfig(sign_by="walking direction"))
     assert np.flatnonzero(sus).tolist() == list(range(10, 79))
+    sus_c, _ = flip_suspects(bad, fps)  # the frame count keeps the majority
+    assert np.flatnonzero(sus_c).tolist() == list(range(10))
+
+
+def test_jittering_idle_does_not_vote_by_walking_direction(walk):
+    """Stage-1 jitter of an idle (1.5 cm per frame, 0.45 m/s frame to frame) is not walking:
+    the pelvis displacement over the window decides, so the frame count picks the sign and only
+    the flipped frames are suspects."""
+    j, fps = walk
+    rng = np.random.default_rng(0)
+    still = np.repeat(j[:1], 60, axis=0) + np.concatenate([rng.normal(0, 0.015, (60, 1, 2)), np.zeros((60, 1, 1))], axis=2)
+    bad = still.copy()
+    for t in range(20, 26):
+        bad[t] = _yaw(still[t], 175.0, still[t, 0])
+    assert np.median(np.linalg.norm(np.diff(still[:, 0, :2], axis=0), axis=1)) * fps > 0.3
+    sus, by = flip_suspects(bad, fps, FlipConfig(sign_by="walking direction"))
+    assert by == "frame count" and np.flatnonzero(sus).tolist() == list(range(20, 26))
 
 
 def test_real_turn_is_not_a_flip(walk):
@@ -78,6 +112,8 @@ def test_runs_and_config_validation():
         FlipConfig(suspect_deg=10.0)
     with pytest.raises(ValueError):
         FlipConfig(iterations=0)
+    with pytest.raises(ValueError, match="sign_by"):
+        FlipConfig(sign_by="majority")
 
 
 def test_repair_refits_frames_turned_around(tiny_rec, anny_model, tmp_path):
@@ -123,3 +159,80 @@ def test_repair_refits_frames_turned_around(tiny_rec, anny_model, tmp_path):
     others = [t for t in range(params.num_frames) if t not in flipped]
     assert torch.equal(fixed.global_orient[others], bad.global_orient[others])
     assert torch.equal(bad.global_orient[flipped], bad.global_orient[flipped])  # the input is not modified
+
+
+@pytest.fixture(scope="module")
+def walk_params(anny_model):
+    from lemo_phys.io.motion import motion_params
+    from tests.real_motion import demo_walk_motion
+
+    m = demo_walk_motion()
+    return motion_params(m, anny_model), float(m.fps)
+
+
+def _facing(model, params):
+    import torch
+
+    from lemo_phys.fit.metrics import facing_direction
+
+    with torch.no_grad():
+        return facing_direction(model(params, return_vertices=False).joints.double().numpy())
+
+
+def test_temporal_start_fills_a_flipped_stretch_and_leaves_a_clean_walk(walk_params, anny_model):
+    """Corrupted on purpose: a stretch of the fitted demo walk turned 180° about the vertical
+    (a front/back flip Stage 1 kept) is flagged by :func:`start_suspects` and, filled from its
+    neighbours (:func:`fill_frames`), faces like the clean walk again; every other frame is
+    unchanged. The clean walk has no suspects and is not touched."""
+    from types import SimpleNamespace
+
+    import torch
+
+    from lemo_phys.body.model import BodyParams
+    from lemo_phys.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+    from lemo_phys.fit.flips import start_suspects
+    from lemo_phys.fit.temporal import fill_frames
+
+    clean, fps = walk_params
+    problem = SimpleNamespace(model=anny_model, obs=SimpleNamespace(fps=fps))
+    assert start_suspects(problem, clean) is None
+    same = fill_frames(clean, np.zeros(clean.num_frames, bool))
+    assert torch.equal(same.global_orient, clean.global_orient) and torch.equal(same.body_pose, clean.body_pose)
+
+    flipped = list(range(30, 37))
+    Rz = torch.tensor([[-1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]])
+    go = clean.global_orient.clone()
+    go[flipped] = matrix_to_axis_angle(Rz @ axis_angle_to_matrix(go[flipped])).float()
+    bad = BodyParams(go, clean.transl.clone(), clean.body_pose.clone(), clean.betas.clone())
+    ref = _facing(anny_model, clean)
+    cos_bad = (_facing(anny_model, bad) * ref).sum(1)
+    assert (cos_bad[flipped] < -0.9).all()
+
+    found = start_suspects(problem, bad)
+    assert found is not None and found.tolist() == flipped
+    assert start_suspects(problem, bad, FlipConfig(fill_temporal_start=False)) is None
+    fixed = fill_frames(bad, found)
+    cos = (_facing(anny_model, fixed) * ref).sum(1)
+    assert (cos[flipped] > np.cos(np.radians(20.0))).all(), np.degrees(np.arccos(np.clip(cos[flipped], -1, 1)))
+    others = [t for t in range(clean.num_frames) if t not in flipped]
+    assert torch.equal(fixed.global_orient[others], bad.global_orient[others])
+    assert torch.equal(fixed.body_pose[others], bad.body_pose[others]) and torch.equal(fixed.transl, bad.transl)
+    assert (_facing(anny_model, bad) * ref).sum(1)[flipped].max() < -0.9  # the input is not modified
+
+
+def test_fill_frames_interpolates_between_neighbours_and_copies_at_the_ends():
+    """Known answer: a frame midway between two root rotations about z (0° and 90°) gets 45°;
+    frames at the start copy the first kept frame."""
+    import torch
+
+    from lemo_phys.body.model import BodyParams
+    from lemo_phys.fit.temporal import fill_frames
+
+    yaw = torch.tensor([0.0, 0.0, 0.0, 0.7, np.pi / 2, np.pi / 2])
+    go = torch.stack([torch.zeros(6), torch.zeros(6), yaw], 1)
+    p = BodyParams(go, torch.zeros(6, 3), torch.zeros(6, 2, 3), torch.zeros(1, 4))
+    out = fill_frames(p, np.array([0, 3]))
+    assert out.global_orient[3, 2].item() == pytest.approx(np.pi / 4, abs=1e-5)
+    assert out.global_orient[0, 2].item() == pytest.approx(0.0, abs=1e-6)
+    assert torch.equal(out.global_orient[[1, 2, 4, 5]], go[[1, 2, 4, 5]])
+    assert torch.equal(fill_frames(p, np.arange(6)).global_orient, go)  # nothing to take from
