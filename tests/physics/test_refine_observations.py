@@ -82,6 +82,25 @@ def test_recording_term_small_at_the_true_pose_larger_when_offset(recording, ann
     assert at_truth < shifted[0] < shifted[1]
 
 
+def test_depth_term_grows_when_offset(recording, anny_model):
+    from lemo_phys.io.motion import motion_params
+
+    gt = read_amass(recording / "gt.npz")
+    terms = recording_terms(recording, gt, anny_model, ObservationTermsConfig(w_reproject=0.0, w_depth=1.0))
+    assert terms.info["terms"] == ["depth"]
+    ids = torch.as_tensor(terms.vertex_ids)
+
+    def value(d: float) -> float:
+        m = dataclasses.replace(gt, trans=gt.trans + np.array([d, 0.0, 0.0]))
+        with torch.no_grad():
+            out = anny_model(motion_params(m, anny_model), vertex_ids=ids)
+        return float(terms(out, 0, N_FRAMES)["depth"][1])
+
+    v = [value(d) for d in (0.0, 0.03, 0.1)]
+    assert v[0] < v[1] < v[2]
+    assert v[0] < 0.25 * v[2]
+
+
 def _motion_file(tmp_path, motion, name="motion.npz"):
     path = tmp_path / name
     write_motion_npz(path, motion)
