@@ -10,7 +10,10 @@ run :func:`lemo_phys.prepare.pipeline.prepare_recording` against the recording's
   point-to-scan distance, mm);
 
 * detection rate: frames with a detected person among frames where the person is visible
-  (ground-truth mask non-empty);
+  (ground-truth mask non-empty); a frame whose keypoints failed the check against the depth
+  person (:mod:`lemo_phys.prepare.keypoint_check`) is written as no detection and counts as
+  undetected; ``flagged`` / ``recovered``: frames that failed it / were found again by the
+  second look in a crop around the depth person;
 * median 2D error (px) over visible BODY_25 keypoints (in view, not occluded by the scene)
   that the detector reports (confidence > 0.1), and PCK@20px (a visible keypoint counts as
   correct when reported within 20 px; unreported ones count as wrong). The two small toes
@@ -161,11 +164,16 @@ def bench_one(src_root: Path, rec: str, scratch: Path, keep_cam2world: bool = Fa
                "registration_residual_mm": 1000 * result.registration.residual_m,
                "registration_structure_residual_mm": 1000 * result.registration.structure_residual_m,
                "registration_inlier_fraction": result.registration.inlier_fraction,
+               "registration_runner_up_inlier_fraction": result.registration.runner_up_inlier_fraction,
                "registration_s": result.step_s["registration"]}
+        report = json.loads((out / "recordings" / rec / "registration.json").read_text())
+        if report.get("person_excluded"):
+            reg["registration_person_excluded"] = report["person_excluded"]
     return {
         "recording": rec, "frames": T, "size": list(orig.calibration.color.size), **reg,
         "steps": list(steps),
         "detection_rate": float(detected[person].mean()),
+        "flagged": result.n_inconsistent, "recovered": result.n_recovered,
         "median_err_px": float(np.median(e_p)) if len(e_p) else float("nan"),
         "pck20": c_p / max(1, n_p) if with_keypoints else float("nan"),
         "synthetic_openpose_median_err_px": float(np.median(e_n)) if len(e_n) else float("nan"),
@@ -251,15 +259,15 @@ def main() -> None:
     if rows:
         steps = ("registration", "read", "keypoints", "masks", "write", "total")
         print("\n| recording | frames | registration err cm / deg (residual mm) | detected | median 2D err px (synthetic OpenPose) "
-              "| PCK@20px (synthetic OpenPose) | mask IoU median (p10) | frames/s " + " / ".join(steps) + " |")
-        print("|---|---|---|---|---|---|---|---|")
+              "| PCK@20px (synthetic OpenPose) | mask IoU median (p10) | flagged / recovered | frames/s " + " / ".join(steps) + " |")
+        print("|---|---|---|---|---|---|---|---|---|")
         for r in rows:
             f = r["frames_per_s"]
             print(f"| {r['recording']} | {r['frames']} | {_f(r, 'registration_err_cm', '.2f')} / {_f(r, 'registration_err_deg', '.3f')} "
                   f"({_f(r, 'registration_residual_mm', '.1f')}) | {100 * r['detection_rate']:.0f} % "
                   f"| {r['median_err_px']:.1f} ({r['synthetic_openpose_median_err_px']:.1f}) "
                   f"| {r['pck20']:.2f} ({r['synthetic_openpose_pck20']:.2f}) | {r['mask_iou_median']:.3f} ({r['mask_iou_p10']:.3f}) "
-                  f"| " + " / ".join("-" if k not in f else f"{f[k]:.1f}" for k in steps) + " |")
+                  f"| {r.get('flagged', 0)} / {r.get('recovered', 0)} | " + " / ".join("-" if k not in f else f"{f[k]:.1f}" for k in steps) + " |")
 
         def _median(values: list) -> float:
             values = [v for v in values if v is not None and np.isfinite(v)]
@@ -272,7 +280,7 @@ def main() -> None:
         print(f"| **median of {len(rows)}** | | {med['registration_err_cm']:.2f} / {med['registration_err_deg']:.3f} "
               f"({med['registration_residual_mm']:.1f}) | {100 * med['detection_rate']:.0f} % | {med['median_err_px']:.1f} "
               f"({med['synthetic_openpose_median_err_px']:.1f}) | {med['pck20']:.2f} ({med['synthetic_openpose_pck20']:.2f}) "
-              f"| {med['mask_iou_median']:.3f} ({med['mask_iou_p10']:.3f}) | " + " / ".join(f"{med_fps[k]:.1f}" for k in steps) + " |")
+              f"| {med['mask_iou_median']:.3f} ({med['mask_iou_p10']:.3f}) | | " + " / ".join(f"{med_fps[k]:.1f}" for k in steps) + " |")
         fitted = [r for r in rows if "fit_ratio" in r]
         if fitted:
             print("\n| recording | Stage-3 MPJPE mm own inputs | prepared | ratio |\n|---|---|---|---|")

@@ -302,6 +302,14 @@ class BlazePoseDetector:
         self._roi_streak = self._roi_streak + 1 if found.keypoints is not None else 0
         return found
 
+    def detect_roi(self, rgb: np.ndarray, full_size: tuple[int, int], roi_box_px: tuple[float, float, float, float]) -> Detection:
+        """Keypoints and segmentation from a square crop around ``roi_box_px`` (full-frame px)
+        only, with a still-image detector (the video tracker is left as it is): a second look."""
+        height, width = rgb.shape[:2]
+        scale = min(1.0, self.config.max_side_px / max(width, height))
+        small = rgb if scale == 1.0 else cv2.resize(rgb, (round(width * scale), round(height * scale)), interpolation=cv2.INTER_AREA)
+        return self._detect_roi(small, full_size, roi_box_px)
+
     def _detect_roi(self, small: np.ndarray, full_size: tuple[int, int], box_px: tuple[float, float, float, float]) -> Detection:
         c = self.config
         full_w, full_h = full_size

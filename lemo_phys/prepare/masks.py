@@ -183,6 +183,11 @@ class PersonMasker:
         s = self.config.work_scale
         return (float(j * s), float(i * s), float((j + bw) * s), float((i + bh) * s))
 
+    def depth_person(self, work: np.ndarray, keypoints: Keypoints2D | None = None) -> np.ndarray | None:
+        """``(h, w)`` bool at the work resolution: the depth person of :meth:`candidates`' output
+        (the component chosen as in :meth:`mask`, without the segmentation), or None."""
+        return self._component(work, keypoints) if work.any() else None
+
     def mask(
         self,
         depth_m: np.ndarray,

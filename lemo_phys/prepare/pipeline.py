@@ -57,8 +57,10 @@ from lemo_phys.io.prox import (
     scene_from_recording,
 )
 from lemo_phys.prepare.capture import RawCapture, open_capture
-from lemo_phys.prepare.keypoints import BlazePoseDetector, Detection, DetectorConfig, input_reduction
+from lemo_phys.prepare.keypoint_check import KeypointCheckConfig, is_consistent, keypoint_support
+from lemo_phys.prepare.keypoints import BlazePoseDetector, Detection, DetectorConfig, MEDIAPIPE_INSTALL, input_reduction, mediapipe_available
 from lemo_phys.prepare.masks import MaskConfig, PersonMasker
+from lemo_phys.prepare.person_region import PersonExcluder, PersonRegionConfig
 from lemo_phys.prepare.registration import Registration, RegistrationConfig, register_depth
 from lemo_phys.utils.atomic import atomic_path, write_json
 
@@ -76,6 +78,10 @@ class PrepareConfig:
         detector: BlazePose settings.
         masks: person-mask settings.
         registration: camera-to-scan registration settings (used when cam2world is missing).
+        person_region: the person's region left out of the registration's background.
+        keypoint_check: the check that a frame's keypoints sit on the depth person (with both
+            the keypoint and the mask steps; a frame that fails it, also after a second look in a
+            crop around the depth person, is written as no detection).
         steps: detection steps to run (default both; a subset keeps existing files of the others).
         overwrite: replace keypoints/masks (and calibration/cam2world) already in the output.
     """
@@ -83,6 +89,8 @@ class PrepareConfig:
     detector: DetectorConfig = DetectorConfig()
     masks: MaskConfig = MaskConfig()
     registration: RegistrationConfig = RegistrationConfig()
+    person_region: PersonRegionConfig = PersonRegionConfig()
+    keypoint_check: KeypointCheckConfig = KeypointCheckConfig()
     steps: tuple[str, ...] = STEPS
     overwrite: bool = False
 
@@ -105,6 +113,10 @@ class PrepareResult:
         n_frames: frames prepared.
         n_detected: frames in which BlazePose found a person (None when not run).
         n_masked: frames with a non-empty person mask (None when not run).
+        n_inconsistent: frames whose detection failed the keypoints-on-the-depth-person check
+            (:mod:`lemo_phys.prepare.keypoint_check`); ``n_recovered`` of them were found again by
+            the second look, the others are written as no detection (not in ``n_detected``).
+        n_recovered: see ``n_inconsistent``.
         step_s: seconds spent per step (``read``, ``registration``, ``convert``, ``keypoints``,
             ``masks``, ``write``).
         registration: the camera-to-scan registration, when it ran.
@@ -116,6 +128,8 @@ class PrepareResult:
     n_frames: int
     n_detected: int | None = None
     n_masked: int | None = None
+    n_inconsistent: int = 0
+    n_recovered: int = 0
     step_s: dict[str, float] = field(default_factory=dict)
     registration: Registration | None = None
 
@@ -223,12 +237,26 @@ def prepare_recording(
     if not in_place and rec_dir.is_dir() and any((rec_dir / COLOR_DIR).glob("*")) and not config.overwrite:
         raise OptionError(f"{rec_dir}: recording exists already; add --overwrite to replace it")
     step_s = {"read": time.perf_counter() - t0, "registration": 0.0, "convert": 0.0, "keypoints": 0.0, "masks": 0.0, "write": 0.0}
-    registration = None
+    registration = person_excluded = None
     if T_world_camera is None:
         t = time.perf_counter()
         log.info("%s: no cam2world (PROX cam2world/%s.json or --cam2world): registering the camera to the scan", raw, scene_name)
-        registration = register_depth(capture.read_depth, capture.num_frames, capture.calibration,
-                                      scene.mesh.vertices, scene.mesh.faces, config.registration)
+        excluder = None
+        if config.registration.exclude_person:
+            if mediapipe_available():
+                excluder = PersonExcluder(capture.read_color, capture.calibration, config.detector, config.person_region)
+            else:
+                log.warning("MediaPipe is missing: the registration's background keeps a person who stands still "
+                            "(install it: %s)", MEDIAPIPE_INSTALL)
+        try:
+            registration = register_depth(capture.read_depth, capture.num_frames, capture.calibration,
+                                          scene.mesh.vertices, scene.mesh.faces, config.registration, exclude=excluder)
+        finally:
+            if excluder is not None:
+                excluder.close()
+        if excluder is not None:
+            person_excluded = {"frames": excluder.n_frames, "detected": excluder.n_detected,
+                               "median_depth_fraction": float(np.median(excluder.excluded_fraction)) if excluder.excluded_fraction else 0.0}
         T_world_camera = registration.T_world_camera
         step_s["registration"] = time.perf_counter() - t
     writer = ProxWriter(out, name, capture.calibration, T_world_camera, scene_name, fps=capture.fps, overwrite=config.overwrite)
@@ -237,7 +265,7 @@ def prepare_recording(
         scene.save(scene_ply, extra={"prepared_from": str(scene_path)})
     if registration is not None:
         rec_dir.mkdir(parents=True, exist_ok=True)
-        write_json(rec_dir / "registration.json", {"scan": str(scene_path), **registration.to_json()})
+        write_json(rec_dir / "registration.json", {"scan": str(scene_path), **registration.to_json(), "person_excluded": person_excluded})
 
     names = _frame_names(capture, name, in_place)
     detector = BlazePoseDetector(config.detector) if "keypoints" in config.steps else None
@@ -246,7 +274,9 @@ def prepare_recording(
         t = time.perf_counter()
         masker = PersonMasker(capture.calibration, T_world_camera, vertices=scene.mesh.vertices, faces=scene.mesh.faces, config=config.masks)
         step_s["masks"] += time.perf_counter() - t
-    n_detected = n_masked = n_from_roi = 0
+    n_detected = n_masked = n_from_roi = n_inconsistent = n_recovered = 0
+    check = config.keypoint_check if detector is not None and masker is not None and config.keypoint_check.enabled else None
+    last_good: Keypoints2D | None = None  # the last keypoints that passed the check
     n_clipped = 0
     full_size = capture.calibration.color.size
     write_color = capture.layout == "plain" and not in_place
@@ -285,11 +315,28 @@ def prepare_recording(
                     roi = masker.person_box(work, kps)
                 step_s["masks"] += time.perf_counter() - t
             detection = Detection(None)
+            flagged = False
             if detector is not None:
                 t = time.perf_counter()
                 detection = detector.detect_frame(small, full_size, roi)
                 kps = detection.keypoints
                 step_s["keypoints"] += time.perf_counter() - t
+                if check is not None and kps is not None:
+                    t = time.perf_counter()
+                    s = masker.config.work_scale
+                    if not is_consistent(keypoint_support(kps, masker.depth_person(work, kps), s, check), check):
+                        n_inconsistent, flagged = n_inconsistent + 1, True
+                        box = masker.person_box(work, last_good)
+                        second = detector.detect_roi(small, full_size, box) if box is not None else Detection(None)
+                        if second.keypoints is not None and is_consistent(
+                                keypoint_support(second.keypoints, masker.depth_person(work, second.keypoints), s, check), check):
+                            detection, n_recovered = second, n_recovered + 1
+                        else:
+                            detection = Detection(None)
+                        kps = detection.keypoints
+                    step_s["keypoints"] += time.perf_counter() - t
+                if kps is not None:
+                    last_good = kps
                 n_detected += kps is not None
                 n_from_roi += detection.from_roi
                 t = time.perf_counter()
@@ -297,7 +344,9 @@ def prepare_recording(
                 step_s["write"] += time.perf_counter() - t
             if masker is not None:
                 t = time.perf_counter()
-                mask = masker.mask(depth_m, kps, detection.segmentation, work=work)
+                # a frame whose detection failed the check: the depth person near the last good keypoints
+                chooser = last_good if flagged and kps is None else kps
+                mask = masker.mask(depth_m, chooser, detection.segmentation, work=work)
                 step_s["masks"] += time.perf_counter() - t
                 n_masked += bool(mask.any())
                 t = time.perf_counter()
@@ -315,8 +364,11 @@ def prepare_recording(
     if n_clipped:
         log.warning("%s: %d frame(s) had depth beyond %.2f m (PROX's limit), written as 0 (no measurement)", raw, n_clipped, MAX_DEPTH_M)
     n = capture.num_frames
-    result = PrepareResult(out, name, rec_dir, n, n_detected if detector else None, n_masked if masker else None, step_s,
-                           registration)
+    result = PrepareResult(out, name, rec_dir, n, n_detected if detector else None, n_masked if masker else None,
+                           n_inconsistent, n_recovered, step_s, registration)
+    if n_inconsistent:
+        log.warning("%s: the keypoints of %d frame(s) did not sit on the depth person; %d found again in a crop around it, "
+                    "%d written as no detection", name, n_inconsistent, n_recovered, n_inconsistent - n_recovered)
     if n_from_roi:
         log.info("%s: %d frame(s) found by a second look around the depth mask's person", name, n_from_roi)
     if detector is not None and n_detected < n:

@@ -63,6 +63,11 @@ class RegistrationConfig:
         stable_tol_m: a sample agrees with its pixel's median within this, plus 1 % of the depth (0.03).
         stable_fraction: fraction of a pixel's samples that must agree with its median (0.6).
         min_depth_m: nearer depths are ignored (0.3).
+        min_free_samples: with the person left out of the samples, a pixel needs at least this
+            many samples outside the person (3).
+        exclude_person: ``prepare`` leaves the person (BlazePose's segmentation and keypoint
+            hull on each sampled frame, :mod:`lemo_phys.prepare.person_region`) out of the
+            background (True; skipped with a warning when MediaPipe is missing).
         voxel_m: the cloud keeps one point per cube of this side (0.04).
         min_points: fewest thinned background points accepted (500).
         floor_inlier_m: RANSAC plane inlier distance (0.02).
@@ -101,6 +106,8 @@ class RegistrationConfig:
     stable_tol_m: float = 0.03
     stable_fraction: float = 0.6
     min_depth_m: float = 0.3
+    min_free_samples: int = 3
+    exclude_person: bool = True
     voxel_m: float = 0.04
     min_points: int = 500
     floor_inlier_m: float = 0.02
@@ -128,7 +135,7 @@ class RegistrationConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        for name in ("n_frames", "min_points", "floor_iterations", "n_yaws", "n_search_points", "n_refine", "n_icp_points", "icp_iterations"):
+        for name in ("n_frames", "min_free_samples", "min_points", "floor_iterations", "n_yaws", "n_search_points", "n_refine", "n_icp_points", "icp_iterations"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ConfigError(f"{name} must be a positive integer, got {value!r}")
@@ -197,22 +204,36 @@ class Registration:
 
 
 # ------------------------------------------------------------------------------ background
-def background_depth(read_depth: Callable[[int], np.ndarray], n_frames: int, config: RegistrationConfig = RegistrationConfig()) -> np.ndarray:
+def background_depth(
+    read_depth: Callable[[int], np.ndarray],
+    n_frames: int,
+    config: RegistrationConfig = RegistrationConfig(),
+    exclude: Callable[[int, np.ndarray], np.ndarray] | None = None,
+) -> np.ndarray:
     """``(H_d, W_d)`` float32 static background depth (metres, 0 = none) from sampled frames.
 
     Args:
         read_depth: frame index -> ``(H_d, W_d)`` depth in metres (0 = no measurement).
         n_frames: frames in the recording; ``config.n_frames`` of them, evenly spread, are read.
+        exclude: ``(frame index, depth) -> (H_d, W_d)`` bool pixels to leave out of that
+            frame's sample (the person, :class:`~lemo_phys.prepare.person_region.PersonExcluder`).
+            A pixel's median and agreement are then taken over its samples not left out, and a
+            pixel with fewer than ``min_free_samples`` of those is dropped.
     """
     idx = np.unique(np.round(np.linspace(0, n_frames - 1, min(config.n_frames, n_frames))).astype(int))
     stack = np.stack([np.asarray(read_depth(int(i)), dtype=np.float32) for i in idx])
-    valid = stack > 0
+    kept = np.ones(stack.shape, bool)
+    if exclude is not None:
+        for k, i in enumerate(idx):
+            kept[k] = ~np.asarray(exclude(int(i), stack[k]), dtype=bool)
+    valid = (stack > 0) & kept
     with warnings.catch_warnings():  # pixels never measured: NaN, then 0
         warnings.simplefilter("ignore", RuntimeWarning)
         med = np.nanmedian(np.where(valid, stack, np.nan), axis=0)
     med = np.where(np.isfinite(med), med, 0.0).astype(np.float32)
     agree = valid & (np.abs(stack - med[None]) <= config.stable_tol_m + 0.01 * med[None])
-    stable = agree.sum(axis=0) >= config.stable_fraction * len(idx)
+    n_kept = kept.sum(axis=0)
+    stable = (agree.sum(axis=0) >= config.stable_fraction * n_kept) & (n_kept >= min(config.min_free_samples, len(idx)))
     return np.where(stable & (med >= config.min_depth_m), med, 0.0).astype(np.float32)
 
 
@@ -601,6 +622,7 @@ def register_depth(
     vertices: np.ndarray,
     faces: np.ndarray,
     config: RegistrationConfig = RegistrationConfig(),
+    exclude: Callable[[int, np.ndarray], np.ndarray] | None = None,
 ) -> Registration:
     """``T_world_camera`` of a static camera from its depth frames and the scan.
 
@@ -609,11 +631,13 @@ def register_depth(
         n_frames: frames in the recording.
         calibration: colour/depth intrinsics and ``T_color_depth``.
         vertices, faces: the scan (world frame, z up, metres).
+        exclude: per-frame pixels to leave out of the background (the person), see
+            :func:`background_depth`.
 
     Raises:
         RegistrationError: the frames cannot be registered (message says why).
     """
-    depth = background_depth(read_depth, n_frames, config)
+    depth = background_depth(read_depth, n_frames, config, exclude)
     cloud = depth_cloud(depth, calibration)
     scan = ScanSurface(vertices, faces, config)
     return register_cloud(cloud, scan, config)

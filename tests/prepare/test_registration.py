@@ -221,3 +221,45 @@ def test_ambiguous_view_raises_unless_allowed():
     assert reg.runner_up_inlier_fraction >= reg.inlier_fraction - 0.05
     with pytest.raises(ConfigError):
         RegistrationConfig(ambiguity_margin=1.5)
+
+
+def test_person_standing_still_is_left_out(room):
+    """A person who never moves stays in the background median; in front of the camera (a
+    1.2 m wide, 1.6 m tall box 2 m ahead: ~45 % of the depth pixels) it stops the registration.
+    Leaving the pixels of its colour-image region (here its true silhouette, as BlazePose's
+    segmentation would give it) out of the samples registers the camera."""
+    from types import SimpleNamespace
+
+    from lemo_phys.prepare.person_region import depth_pixels_in, detection_region
+
+    scene, _ = room
+    cal = small_calibration(color_div=5, depth_div=2)
+    T_true = look_at(EYE_A, TARGET_A)
+    person = _clutter(T_true, [(2.0, 0.0, 1.2, 0.3, 1.6)])
+    with_person = SimpleNamespace(mesh=concatenate([scene.mesh, *person]))
+    frames = _frames(with_person, cal, T_true, n=4, person=False)
+    with pytest.raises(RegistrationError):
+        register_depth(lambda i: frames[i], 4, cal, scene.mesh.vertices, scene.mesh.faces)
+    colour = KinectCalibration(cal.color, cal.color, np.eye(4))
+    z_all = scene_depth_image(MeshRaycaster(with_person.mesh.vertices, with_person.mesh.faces), colour, T_true)
+    z_scan = scene_depth_image(MeshRaycaster(scene.mesh.vertices, scene.mesh.faces), colour, T_true)
+    silhouette = (z_all < z_scan - 1e-6).astype(np.float32)
+    region = detection_region(None, silhouette, cal.color.size)
+    excluded = depth_pixels_in(region, frames[0], cal)
+    assert 0.3 < excluded.sum() / (frames[0] > 0).sum() < 0.7
+    reg = register_depth(lambda i: frames[i], 4, cal, scene.mesh.vertices, scene.mesh.faces,
+                         exclude=lambda i, depth: depth_pixels_in(region, depth, cal))
+    t_m, r_deg = pose_error(reg.T_world_camera, T_true)
+    assert t_m < 0.02 and r_deg < 1.0, (t_m, r_deg)
+    bg = background_depth(lambda i: frames[i], 4, exclude=lambda i, depth: depth_pixels_in(region, depth, cal))
+    assert not (bg[excluded] > 0).any()  # no sample of the person's pixels is left
+
+
+def test_background_without_exclusion_is_unchanged(room):
+    """``exclude`` returning nothing gives the background of no ``exclude``."""
+    scene, _ = room
+    cal = small_calibration(color_div=5, depth_div=2)
+    frames = _frames(scene, cal, look_at(EYE_A, TARGET_A), n=5)
+    a = background_depth(lambda i: frames[i], 5)
+    b = background_depth(lambda i: frames[i], 5, exclude=lambda i, d: np.zeros(d.shape, bool))
+    np.testing.assert_array_equal(a, b)

@@ -1,0 +1,106 @@
+"""Do a frame's keypoints sit on the depth person?
+
+BlazePose can report a person where there is none, or place most landmarks beside the person
+(a dark, empty part of the frame: the landmarks of an idle person with crossed arms scattered
+over it). The depth sees the person independently of the colour image: the connected part of
+the depth foreground in front of the scan (:meth:`lemo_phys.prepare.masks.PersonMasker.depth_person`).
+:func:`keypoint_support` is the fraction of a frame's confident keypoints within
+:attr:`KeypointCheckConfig.radius_px` of that depth person (0 when the depth shows nobody);
+a frame below :attr:`KeypointCheckConfig.min_support` is *inconsistent*: ``prepare`` looks once
+more in a crop around the depth person and, failing that, writes the frame as no detection.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from lemo_phys.errors import ConfigError
+from lemo_phys.io.keypoints import Keypoints2D
+
+
+@dataclass(frozen=True)
+class KeypointCheckConfig:
+    """Settings of the keypoints-against-depth check (chosen on the tuning suite, ``docs/prepare.md``).
+
+    Attributes:
+        enabled: run the check (True).
+        min_confidence: keypoints above this confidence are checked (0.3).
+        radius_px: a keypoint within this distance (full-resolution colour px) of the depth
+            person is on it (10).
+        min_support: the fraction of checked keypoints that must be on the depth person (0.65).
+
+    Chosen on the tuning suite (``scripts/calibrate_keypoint_check.py``): of the radii 10-30 px
+    and thresholds 0.55-0.75, the pair that flags the most detections shifted on purpose by
+    100-200 px (98.7 %) while keeping at least 99 % of the clean frames (99.6 %).
+        min_keypoints: frames with fewer checked keypoints are not judged (4).
+    """
+
+    enabled: bool = True
+    min_confidence: float = 0.3
+    radius_px: float = 10.0
+    min_support: float = 0.65
+    min_keypoints: int = 4
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.min_confidence < 1.0:
+            raise ConfigError(f"min_confidence must be in [0, 1), got {self.min_confidence!r}")
+        if not self.radius_px >= 0:
+            raise ConfigError(f"radius_px must be >= 0, got {self.radius_px!r}")
+        if not 0.0 <= self.min_support <= 1.0:
+            raise ConfigError(f"min_support must be in [0, 1], got {self.min_support!r}")
+        if not (isinstance(self.min_keypoints, int) and self.min_keypoints >= 1):
+            raise ConfigError(f"min_keypoints must be a positive integer, got {self.min_keypoints!r}")
+
+
+def default_config() -> KeypointCheckConfig:
+    """The default :class:`KeypointCheckConfig`."""
+    return KeypointCheckConfig()
+
+
+def keypoint_distances_px(keypoints_xy: np.ndarray, person: np.ndarray | None, scale: int) -> np.ndarray:
+    """``(K,)`` distance (full-resolution px) of each keypoint to the nearest person pixel.
+
+    Args:
+        keypoints_xy: ``(K, 2)`` full-resolution colour pixels.
+        person: ``(h, w)`` bool person mask at 1/``scale`` of the colour resolution, or None
+            (no person: every distance is ``inf``).
+        scale: the mask's downsampling.
+    """
+    xy = np.asarray(keypoints_xy, dtype=np.float64).reshape(-1, 2)
+    if person is None or not person.any():
+        return np.full(len(xy), np.inf)
+    dist = cv2.distanceTransform((~person).astype(np.uint8), cv2.DIST_L2, 3)
+    h, w = person.shape
+    ij = np.round((xy + 0.5) / scale - 0.5).astype(np.int64)
+    inside = (ij[:, 0] >= 0) & (ij[:, 0] < w) & (ij[:, 1] >= 0) & (ij[:, 1] < h)
+    out = np.full(len(xy), np.inf)
+    out[inside] = dist[ij[inside, 1], ij[inside, 0]] * scale
+    return out
+
+
+def keypoint_support(keypoints: Keypoints2D, person: np.ndarray | None, scale: int,
+                     config: KeypointCheckConfig = KeypointCheckConfig()) -> float:
+    """Fraction of the confident keypoints within ``radius_px`` of the depth person; NaN when
+    fewer than ``min_keypoints`` are confident (not judged).
+
+    Args:
+        keypoints: the frame's BODY_25 keypoints (full-resolution colour px).
+        person: the depth person at 1/``scale`` of the colour resolution, or None.
+        scale: the person mask's downsampling.
+    """
+    body = keypoints.body
+    kp = body[body[:, 2] > config.min_confidence, :2]
+    if len(kp) < config.min_keypoints:
+        return float("nan")
+    return float(np.mean(keypoint_distances_px(kp, person, scale) <= config.radius_px))
+
+
+def is_consistent(support: float, config: KeypointCheckConfig = KeypointCheckConfig()) -> bool:
+    """Whether a frame's :func:`keypoint_support` passes (an unjudged NaN passes)."""
+    return not (support < config.min_support)
+
+
+__all__ = ["KeypointCheckConfig", "default_config", "is_consistent", "keypoint_distances_px", "keypoint_support"]

@@ -1,0 +1,158 @@
+"""Calibrate ``prepare``'s keypoints-against-depth check (:mod:`lemo_phys.prepare.keypoint_check`).
+
+For every recording of a synthetic PROX root (with ``gt.npz``): BlazePose over its colour
+frames as ``prepare`` runs it (video mode, the crop around the depth person when the whole
+frame gives nobody), the depth person from the recording's true cam2world
+(:class:`~lemo_phys.prepare.masks.PersonMasker`), and per frame the distance of each confident
+keypoint to the depth person for
+
+* the detections as they are (``clean``; also their median 2D error against the ground truth),
+* the same keypoints shifted on purpose by 100-200 px in a random direction (``shifted``; the
+  depth person re-chosen with the shifted keypoints, as ``prepare`` would), and shifted
+  horizontally / vertically only,
+
+written to ``OUT.npz``. ``--analyse A.npz [B.npz ...]`` prints, per radius and threshold, the
+fraction of clean frames kept and of shifted frames flagged::
+
+    python scripts/calibrate_keypoint_check.py collect /tmp/suites/tuning --out tuning_check.npz
+    python scripts/calibrate_keypoint_check.py analyse tuning_check.npz [--radius 30 --min-support 0.5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+SHIFTS = ("clean", "shifted", "horizontal", "vertical")
+MIN_CONF = 0.3
+
+
+def _shift(kps_body: np.ndarray, kind: str, rng: np.random.Generator, size: tuple[int, int]) -> np.ndarray:
+    if kind == "clean":
+        return kps_body
+    r = rng.uniform(100.0, 200.0)
+    angle = {"shifted": rng.uniform(0, 2 * np.pi), "horizontal": rng.choice([0.0, np.pi]),
+             "vertical": rng.choice([0.5 * np.pi, 1.5 * np.pi])}[kind]
+    out = kps_body.copy()
+    out[:, :2] += r * np.array([np.cos(angle), np.sin(angle)])
+    w, h = size
+    outside = (out[:, 0] < 0) | (out[:, 0] > w - 1) | (out[:, 1] < 0) | (out[:, 1] > h - 1)
+    out[outside, 2] = 0.0  # as the detector writes a keypoint outside the image
+    return out
+
+
+def collect(root: Path, out: Path, seed: int = 0) -> None:
+    from lemo_phys.io.keypoints import Keypoints2D
+    from lemo_phys.io.prox import ProxRecording
+    from lemo_phys.prepare.capture import open_capture
+    from lemo_phys.prepare.keypoint_check import keypoint_distances_px
+    from lemo_phys.prepare.keypoints import BlazePoseDetector, input_reduction
+    from lemo_phys.prepare.masks import PersonMasker
+    from lemo_phys.scene import open_scene
+    from lemo_phys.io.prox import scene_from_recording
+
+    rng = np.random.default_rng(seed)
+    rows: dict[str, list] = {"recording": [], "frame": [], "median_err_px": [], "n_conf": []}
+    for kind in SHIFTS:
+        rows[f"dist_{kind}"] = []
+    recs = [d.name for d in sorted((root / "recordings").iterdir()) if (d / "gt.npz").is_file()]
+    for rec in recs:
+        cap = open_capture(root, rec=rec)
+        orig = ProxRecording.open(root, rec)
+        gt = np.load(root / "recordings" / rec / "gt.npz")
+        visible = gt["keypoint_in_view"] & ~gt["keypoint_occluded"]
+        scene = open_scene(root / "scenes" / f"{scene_from_recording(rec)}.ply")
+        masker = PersonMasker(cap.calibration, orig.T_world_camera, vertices=scene.mesh.vertices, faces=scene.mesh.faces)
+        size = cap.calibration.color.size
+        reduce = input_reduction(size, 960)
+        kps = None
+        n_rec = 0
+        with BlazePoseDetector() as det:
+            for i in range(cap.num_frames):
+                depth = cap.read_depth(i)
+                work = masker.candidates(depth)
+                roi = masker.person_box(work, kps)
+                detection = det.detect_frame(cap.read_color(i, reduce=reduce), size, roi)
+                kps = detection.keypoints
+                if kps is None or not (gt["person_pixels"][i] > 0):
+                    continue
+                body = kps.body
+                rep = visible[i] & (body[:, 2] > 0.1)
+                err = np.linalg.norm(body[:, :2] - gt["keypoints_gt"][i], axis=-1)[rep]
+                rows["recording"].append(rec)
+                rows["frame"].append(i)
+                rows["median_err_px"].append(float(np.median(err)) if len(err) else np.nan)
+                rows["n_conf"].append(int((body[:, 2] > MIN_CONF).sum()))
+                for kind in SHIFTS:
+                    moved = _shift(body, kind, rng, size)
+                    person = masker.depth_person(work, Keypoints2D(moved, kps.hands, kps.face))
+                    d = np.full(25, np.nan)
+                    conf = moved[:, 2] > MIN_CONF
+                    d[conf] = keypoint_distances_px(moved[conf, :2], person, masker.config.work_scale)
+                    rows[f"dist_{kind}"].append(d)
+                n_rec += 1
+        print(f"{rec}: {n_rec} detected frames with a visible person", flush=True)
+    np.savez(out, **{k: np.asarray(v) for k, v in rows.items()})
+
+
+def support(dist: np.ndarray, radius_px: float, min_keypoints: int = 4) -> np.ndarray:
+    """Per frame: fraction of confident keypoints within ``radius_px``; NaN with too few."""
+    conf = ~np.isnan(dist)
+    n = conf.sum(axis=1)
+    frac = np.where(conf, dist <= radius_px, False).sum(axis=1) / np.maximum(n, 1)
+    return np.where(n >= min_keypoints, frac, np.nan)
+
+
+def analyse(files: list[Path], radii: list[float], thresholds: list[float]) -> None:
+    for f in files:
+        data = np.load(f)
+        print(f"\n{f}: {len(data['frame'])} frames, {len(set(data['recording']))} recordings")
+        bad = data["median_err_px"] > 50  # frames whose detection is wrong by the ground truth
+        print(f"frames with a median 2D error over 50 px (the detection is wrong): {int(bad.sum())}")
+        print("| radius px | min support | clean kept | clean frames with error <= 50 px kept | wrong (> 50 px) flagged "
+              "| shifted 100-200 px flagged | horizontal flagged | vertical flagged |")
+        print("|---|---|---|---|---|---|---|---|")
+        for r in radii:
+            s = {k: support(data[f"dist_{k}"], r) for k in SHIFTS}
+            for t in thresholds:
+                keep = lambda x: ~(x < t)  # noqa: E731  (NaN: not judged, kept)
+                good = ~bad
+                print(f"| {r:g} | {t:g} | {100 * keep(s['clean']).mean():.2f} % | {100 * keep(s['clean'][good]).mean():.2f} % "
+                      f"| {100 * (~keep(s['clean'][bad])).mean() if bad.any() else float('nan'):.1f} % "
+                      f"| {100 * (~keep(s['shifted'])).mean():.1f} % | {100 * (~keep(s['horizontal'])).mean():.1f} % "
+                      f"| {100 * (~keep(s['vertical'])).mean():.1f} % |")
+        for rec in sorted(set(data["recording"])):
+            sel = data["recording"] == rec
+            s = support(data["dist_clean"][sel], radii[0])
+            print(f"{rec}: clean support min {np.nanmin(s):.2f}, p1 {np.nanpercentile(s, 1):.2f}, median {np.nanmedian(s):.2f}; "
+                  f"median 2D error {np.nanmedian(data['median_err_px'][sel]):.1f} px")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    c = sub.add_parser("collect")
+    c.add_argument("root", type=Path)
+    c.add_argument("--out", type=Path, required=True)
+    c.add_argument("--seed", type=int, default=0)
+    a = sub.add_parser("analyse")
+    a.add_argument("files", type=Path, nargs="+")
+    a.add_argument("--radius", type=float, nargs="+", default=[15.0, 30.0, 50.0])
+    a.add_argument("--min-support", type=float, nargs="+", default=[0.3, 0.4, 0.5, 0.6, 0.7])
+    args = ap.parse_args()
+    logging.basicConfig(level=logging.WARNING)
+    if args.cmd == "collect":
+        collect(args.root, args.out, args.seed)
+    else:
+        analyse(args.files, args.radius, args.min_support)
+
+
+if __name__ == "__main__":
+    main()
