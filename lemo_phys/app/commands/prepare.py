@@ -45,6 +45,9 @@ def prepare(
                    f"{100 * reg.inlier_fraction:.0f} % of the background off the floor within 5 cm (registration.json)")
     if result.n_detected is not None:
         typer.echo(f"  person detected in {result.n_detected}/{result.n_frames} frames")
+        if result.n_inconsistent:
+            typer.echo(f"  {result.n_inconsistent} detection(s) not on the depth person: {result.n_recovered} found again "
+                       f"in a crop around it, {result.n_inconsistent - result.n_recovered} written as no detection")
     if result.n_masked is not None:
         typer.echo(f"  person mask in {result.n_masked}/{result.n_frames} frames")
     typer.echo(f"next: lemo-phys fit {result.rec_dir} --out <fit folder>")
