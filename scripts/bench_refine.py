@@ -213,8 +213,8 @@ def targets(rows: list[dict]) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--suite", type=Path, required=True, help="suite root (recordings/, scenes/)")
-    ap.add_argument("--fits", type=Path, required=True, help="folder of fits: FITS/<recording>/<fit-subdir>/stage3.npz")
+    ap.add_argument("--suite", type=Path, default=None, help="suite root (recordings/, scenes/)")
+    ap.add_argument("--fits", type=Path, default=None, help="folder of fits: FITS/<recording>/<fit-subdir>/stage3.npz")
     ap.add_argument("--fit-subdir", default="ours")
     ap.add_argument("--recordings", nargs="+", default=None, help="recordings to run (required unless --report)")
     ap.add_argument("--report", type=Path, nargs="+", default=None, help="print the tables of these JSON-lines files and exit (runs nothing)")
@@ -233,8 +233,8 @@ def main() -> None:
             rows = [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines() if line.strip()]
             print(f"### {path}\n\n{table(rows)}\n\n{targets(rows)}\n")
         return
-    if args.recordings is None and args.write_tracking_config is None:
-        ap.error("--recordings is required")
+    if args.write_tracking_config is None and (args.recordings is None or args.suite is None or args.fits is None):
+        ap.error("--suite, --fits and --recordings are required (unless --report or --write-tracking-config)")
     if args.write_tracking_config is not None:
         args.write_tracking_config.write_text(json.dumps(MpcTrackingConfig().to_json(), indent=1, default=json_default) + "\n", encoding="utf-8")
         print(f"wrote {args.write_tracking_config}")
