@@ -10,7 +10,10 @@ recording, Stages 1 and 2 are copied into ``DIR/REC`` and Stage 3 is fitted with
 settings (the rest are :class:`lemo_phys.fit.pipeline.FitConfig`'s defaults), then evaluated
 against ``gt.npz``. With ``--from-stage1`` only Stage 1 is taken from ``BENCH_DIR``
 (``fit_recording(stage1_from=...)``): the flip repair runs again with the given settings, then
-Stages 2 and 3 are fitted. Prints one markdown row of means over the recordings -- MPJPE and
+Stages 2 and 3 are fitted. ``BENCH_DIR`` may also be a sweep's ``DIR`` (``DIR/REC/stage*.npz``): a
+Stage-3 sweep from a ``--from-stage1`` sweep then needs ``--stage1-from`` naming the benchmark that sweep
+started from (its Stage 1 is part of the resume keys, so the copied Stages 1-2 are resumed, not refitted).
+Prints one markdown row of means over the recordings -- MPJPE and
 occluded MPJPE (mm), skating (LEMO's rule and per foot), NonColl, frames facing > 60° wrong
 (sum), and set-level PSKL-J (P,A) as in ``bench_fit.py`` -- and writes ``DIR/sweep.json``. This
 is how the Stage-3 tables in docs/fit.md were measured; ``scripts/bench_fit.py --fits DIR``
@@ -55,7 +58,10 @@ def main() -> None:
     ap.add_argument("--per-frame-visibility", action="store_true", help="window_hidden_fraction = None (LEMO)")
     ap.add_argument("--occluded-keypoint-weight", type=float, default=base.stage3_infill.occluded_keypoint_weight)
     ap.add_argument("--from-stage1", action="store_true", help="take only Stage 1 from BENCH_DIR; rerun the flip repair and Stages 2-3")
+    ap.add_argument("--stage1-from", type=Path, default=None,
+                    help="the bench_fit.py output whose REC/ours/stage1.npz the copied stages started from (fit_recording(stage1_from=))")
     ap.add_argument("--flip-sign-by", default=base.flips.sign_by, choices=("frame count", "walking direction"))
+    ap.add_argument("--no-fill-start", action="store_true", help="FlipConfig.fill_temporal_start = False")
     ap.add_argument("--flip-energy-tolerance", type=float, default=base.flips.energy_tolerance)
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
@@ -71,7 +77,12 @@ def main() -> None:
     from lemo_phys.utils.atomic import write_json
 
     need = "stage1.npz" if args.from_stage1 else "stage2.npz"
-    names = args.recordings.split(",") if args.recordings else sorted(p.parent.parent.name for p in args.bench.glob(f"*/ours/{need}"))
+
+    def saved(name: str, file: str, bench: Path = args.bench) -> Path:
+        return bench / name / "ours" / file if (bench / name / "ours").is_dir() else bench / name / file
+
+    names = args.recordings.split(",") if args.recordings else sorted(
+        {p.parent.parent.name for p in args.bench.glob(f"*/ours/{need}")} | {p.parent.name for p in args.bench.glob(f"*/{need}")})
     if not names:
         raise SystemExit(f"no REC/ours/{need} under {args.bench}: run scripts/bench_fit.py first")
     cfg = replace(
@@ -81,7 +92,8 @@ def main() -> None:
         stage3_infill=replace(base.stage3_infill, hold_distance_m=None if args.no_hold else args.hold_distance,
                               contact_speed_m_per_s=args.contact_speed, occluded_keypoint_weight=args.occluded_keypoint_weight,
                               window_hidden_fraction=None if args.per_frame_visibility else args.window_hidden_fraction),
-        flips=replace(base.flips, sign_by=args.flip_sign_by, energy_tolerance=args.flip_energy_tolerance),
+        flips=replace(base.flips, sign_by=args.flip_sign_by, energy_tolerance=args.flip_energy_tolerance,
+                      fill_temporal_start=not args.no_fill_start),
     )  # fmt: skip
     model = load_body_model("anny")
     reference = PSKLReference.load()
@@ -93,13 +105,13 @@ def main() -> None:
             raise SystemExit(f"{name}: {rec / 'gt.npz'} or {scene} missing: --suite must be the suite --bench was run on")
         out = args.out / name  # the layout of bench_fit.py's --fits
         out.mkdir(parents=True, exist_ok=True)
-        start = None
+        start = saved(name, "stage1.npz", args.stage1_from) if args.stage1_from is not None else None
         if args.from_stage1:
-            start = args.bench / name / "ours" / "stage1.npz"
+            start = start or saved(name, "stage1.npz")
         else:
             for s in (1, 2):
                 if not (out / f"stage{s}.npz").exists():
-                    shutil.copy(args.bench / name / "ours" / f"stage{s}.npz", out / f"stage{s}.npz")
+                    shutil.copy(saved(name, f"stage{s}.npz"), out / f"stage{s}.npz")
         sdf = load_scene_field(scene)
         try:
             fit_recording(rec, out, scene, config=cfg, model=model, scene_field=sdf, stage1_from=start)
@@ -112,7 +124,7 @@ def main() -> None:
     mean = {k: float(np.nanmean([per[n].get(k, np.nan) for n in names])) for k in KEYS}
     mean["facing_wrong_frames"] = float(np.nansum([per[n].get("facing_wrong_frames", np.nan) for n in names]))
     mean["PSKL_J_PA"], mean["PSKL_J_AP"] = pskl(joints, reference.joints, reference.config)
-    settings = {k: v for k, v in vars(args).items() if k not in ("suite", "bench", "out", "recordings", "threads")}
+    settings = {k: v for k, v in vars(args).items() if k not in ("suite", "bench", "out", "recordings", "threads", "stage1_from")}
     write_json(args.out / "sweep.json", {"settings": settings, "recordings": names, "mean": mean, "per_recording": per})
     print("| settings | MPJPE mm | occl. MPJPE mm | skating | skating/foot | NonColl | facing >60° frames | PSKL-J (P,A) |")
     print("|---|---|---|---|---|---|---|---|")

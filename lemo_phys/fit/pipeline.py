@@ -9,7 +9,10 @@ Outputs in ``out``:
   (T, 81)`` (occlusion seen in the recording) and ``infill_contacts (T, 4)``; Stages 2 and 3
   ``start_filled`` when frames of their starting motion faced away from their neighbours and
   started from them instead (:func:`lemo_phys.fit.flips.start_suspects`).
-* ``fit.json``: timings per stage, the configuration and the final energy terms.
+* ``fit.json``: timings per stage, the configuration and the final energy terms; Stage 1's flip
+  repair report, and per temporal stage the frames it started from their neighbours
+  (``start_filled``) and the frames of its result still facing away from their neighbours
+  (``facing_suspects``, no ground truth needed).
 * ``.windows/``: finished windows of each stage (a rerun resumes from them; a changed
   configuration invalidates them).
 
@@ -342,6 +345,7 @@ def fit_recording(
             params = fit_temporal(problem, params, config.temporal(3), "stage 3", infill=provider, store=_window_store(out / ".windows" / "stage3", key),
                                   exclude_frames=filled)  # fmt: skip
             extras["marker_occluded"] = provider.occluded_all
+            extras["infill_contacts"] = provider.contacts_all
         seconds = time.perf_counter() - t1
         cfg_json = json.dumps(asdict(config), default=json_default, sort_keys=True)
         motion = _motion(model, params, obs, stage, cfg_json, extras)
@@ -353,6 +357,8 @@ def fit_recording(
             record["stages"][str(stage)]["flips"] = flips.to_json()
         if stage > 1:
             record["stages"][str(stage)]["start_filled"] = [] if filled is None else filled.tolist()
+            left = start_suspects(problem, params, replace(config.flips, fill_temporal_start=True))
+            record["stages"][str(stage)]["facing_suspects"] = [] if left is None else left.tolist()
         log.info("%s: stage %d done in %.1f s -> %s", obs.name, stage, seconds, path)
     record["total_seconds"] = time.perf_counter() - t0
     write_json(out / "fit.json", record)

@@ -119,6 +119,8 @@ class InfillProvider:
         self.infiller = MotionInfiller.load(config.infiller)
         self.stats: list[dict] = []
         self.occluded_all = np.zeros((problem.obs.num_frames, 81), bool)
+        #: ``(T, 4)`` the infiller's foot contacts [L heel, R heel, L toe, R toe] (a later window's overwrite an earlier's)
+        self.contacts_all = np.zeros((problem.obs.num_frames, 4), bool)
 
     def __call__(self, w: Window, params: BodyParams) -> InfillTargets:
         with torch.no_grad():
@@ -133,6 +135,7 @@ class InfillProvider:
         res = self.infiller.infill(
             m67, ~unobserved, finetune_steps=self.config.finetune_steps, finetune_lr=self.config.finetune_lr
         )
+        self.contacts_all[sl] = np.asarray(res.contacts, bool)
         kp_scale = None
         if self.config.occluded_keypoint_weight != 1.0:
             with torch.no_grad():
