@@ -15,11 +15,15 @@ Prints a Markdown table (rows, then medians per robot and kind) and writes JSON 
 
     OMP_NUM_THREADS=1 MUJOCO_GL=egl .venv/bin/python scripts/bench_robot_tracking.py --clips /tmp/h3/clips/tune \\
         --robots g1 --corrupt --runs 3 --out /tmp/h3/track_tune.json
+
+``--controller pd|mpc`` picks the controller (default ``mpc``, :mod:`lemo_phys.retarget.tracking_mpc`);
+a ``--motion`` path ending in ``gt.npz`` is a synthetic recording's ground truth.
 """
 
 from __future__ import annotations
 
 import argparse
+import ast
 import logging
 import os
 import platform
@@ -34,9 +38,11 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 from lemo_phys.io.amass import read_amass  # noqa: E402
+from lemo_phys.io.gt import motion_from_gt  # noqa: E402
 from lemo_phys.retarget.pipeline import RetargetConfig, retarget_motion  # noqa: E402
 from lemo_phys.retarget.robots import load_robot  # noqa: E402
 from lemo_phys.retarget.tracking import RobotTrackingConfig, track_retarget  # noqa: E402
+from lemo_phys.retarget.tracking_mpc import RobotMpcConfig  # noqa: E402
 from lemo_phys.retarget.world import build_world  # noqa: E402
 from lemo_phys.utils.atomic import write_json  # noqa: E402
 
@@ -46,13 +52,49 @@ from bench_retarget import with_contacts  # noqa: E402
 log = logging.getLogger("bench_robot_tracking")
 
 
+def speed_up(qpos: np.ndarray, factor: float) -> np.ndarray:
+    """The robot qpos played ``factor`` times faster (linear interpolation; the root quaternion
+    normalised after interpolation), fewer frames at the same frame rate."""
+    T = len(qpos)
+    t = np.arange(0.0, T - 1 + 1e-9, factor)
+    i = np.minimum(np.floor(t).astype(int), T - 2)
+    a = (t - i)[:, None]
+    q0, q1 = qpos[i], qpos[i + 1].copy()
+    flip = np.sum(q0[:, 3:7] * q1[:, 3:7], axis=1) < 0
+    q1[flip, 3:7] *= -1.0
+    out = (1.0 - a) * q0 + a * q1
+    out[:, 3:7] /= np.linalg.norm(out[:, 3:7], axis=1, keepdims=True)
+    return out
+
+
 def corrupted(qpos: np.ndarray) -> dict[str, np.ndarray]:
-    """Corrupted versions of a robot qpos: floated 10 cm, a 10 cm sideways teleport at mid-clip."""
+    """Corrupted versions of a robot qpos: floated 10 cm, a 10 cm sideways teleport at mid-clip,
+    played 1.5x faster."""
     fl = qpos.copy()
     fl[:, 2] += 0.10
     tp = qpos.copy()
     tp[len(tp) // 2 :, 1] += 0.10
-    return {"float10": fl, "teleport10": tp}
+    return {"float10": fl, "teleport10": tp, "speed15": speed_up(qpos, 1.5)}
+
+
+def parse_overrides(spec: str, controller: str) -> RobotTrackingConfig | RobotMpcConfig:
+    """The controller's config with ``key=value`` overrides (``nominal.key=value``: the MPC's nominal options)."""
+    base: RobotTrackingConfig | RobotMpcConfig = RobotTrackingConfig() if controller == "pd" else RobotMpcConfig()
+    top, nom = {}, {}
+    for kv in filter(None, spec.split(",")):
+        k, v = (x.strip() for x in kv.split("=", 1))
+        if k.startswith("nominal."):
+            nom[k[8:]] = ast.literal_eval(v)
+        else:
+            top[k] = ast.literal_eval(v)
+    if isinstance(base, RobotMpcConfig):
+        return replace(base, nominal=replace(base.nominal, **nom), **top)
+    return replace(base, **top, **nom)
+
+
+def read_motion(path: Path):
+    """A motion file, or a synthetic recording's ground truth (``.../gt.npz``)."""
+    return motion_from_gt(path.parent) if path.name == "gt.npz" else read_amass(path)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -62,16 +104,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--robots", default="g1", help="comma-separated robots")
     ap.add_argument("--robot-path", type=Path, default=None)
     ap.add_argument("--runs", type=int, default=3)
-    ap.add_argument("--corrupt", action="store_true", help="also track the corrupted motions (float10, teleport10)")
-    ap.add_argument("--config", default="", help="RobotTrackingConfig overrides, e.g. 'kp_per_limit_per_rad=3,kd_s=0.1'")
+    ap.add_argument("--corrupt", action="store_true", help="also track the corrupted motions (float10, teleport10, speed15)")
+    ap.add_argument("--kinds", default="", help="comma-separated kinds to run (default: clean, and the corrupted ones with --corrupt)")
+    ap.add_argument("--controller", choices=("pd", "mpc"), default="mpc", help="pd: track_robot; mpc: track_robot_mpc (default)")
+    ap.add_argument("--config", default="", help="config overrides, e.g. 'kp_per_limit_per_rad=3' (pd), 'samples=32,nominal.kd_s=0.1' (mpc)")
     ap.add_argument("--out", type=Path, default=Path("bench_robot_tracking.json"))
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    overrides = {}
-    for kv in filter(None, args.config.split(",")):
-        k, v = kv.split("=")
-        overrides[k.strip()] = type(getattr(RobotTrackingConfig(), k.strip()))(eval(v))
-    tcfg = RobotTrackingConfig(**overrides)
+    tcfg = parse_overrides(args.config, args.controller)
+    overrides = args.config
     items: list[tuple[str, Path, Path | None]] = []
     for d in args.clips:
         items += [(p.stem, p, None) for p in sorted(d.rglob("*.npz"))]
@@ -86,19 +127,21 @@ def main(argv: list[str] | None = None) -> int:
     for robot_name in args.robots.split(","):
         robot = load_robot(robot_name, args.robot_path)
         for name, path, scene in items:
-            motion = with_contacts(read_amass(path))
+            motion = with_contacts(read_motion(path))
             world = build_world(robot, scene)
             res = retarget_motion(motion, robot, scene, RetargetConfig(), world=world)
             kinds = {"clean": res.qpos}
             if args.corrupt:
                 kinds.update(corrupted(res.qpos))
+            if args.kinds:
+                kinds = {k: v for k, v in kinds.items() if k in args.kinds.split(",")}
             for kind, q in kinds.items():
                 rr = replace(res, qpos=q)
                 runs = [track_retarget(rr, tcfg) for _ in range(args.runs)]
                 secs = statistics.median(r.summary()["seconds_per_100_frames"] for r in runs)
                 s = dict(runs[-1].summary(), seconds_per_100_frames=secs)
                 v = runs[-1].verdict()
-                rows.append({"motion": name, "robot": robot_name, "kind": kind, "scene": str(scene) if scene else None, "summary": s,
+                rows.append({"motion": name, "robot": robot_name, "kind": kind, "controller": args.controller, "scene": str(scene) if scene else None, "summary": s,
                              "verdict": v.status, "per_joint": runs[-1].per_joint()})  # fmt: skip
                 log.warning("%s %s %s: fell %s at %s, site err %.1f cm, sat %.2f, %s, %.1f s/100 frames", name, robot_name, kind, s["fell"],
                             s["time_to_fall_s"], 100 * (s["mean_site_error_m"] or 0), s["saturated_frames_ratio"], v.status, secs)  # fmt: skip
@@ -128,9 +171,9 @@ def main(argv: list[str] | None = None) -> int:
                      f"{fmt(a['mean_joint_error_rad'], 1, '{:.3f}')} | {fmt(a['mean_site_error_m'], 100, '{:.1f}')} | {fmt(a['saturated_frames_ratio'], 100, '{:.0f}')} | "
                      f"{fmt(a['max_joint_saturation_ratio'], 100, '{:.0f}')} | {100 * a['pass_ratio']:.0f} % pass | {fmt(a['seconds_per_100_frames'], 1, '{:.1f}')} |")  # fmt: skip
     table = "\n".join(lines)
-    print(f"robot tracking, {args.runs} runs each (seconds = median of runs), config overrides {overrides or 'none'}, machine: {machine}\n")
+    print(f"robot tracking ({args.controller}), {args.runs} runs each (seconds = median of runs), config overrides {overrides or 'none'}, machine: {machine}\n")
     print(table)
-    write_json(args.out, {"runs": args.runs, "config": tcfg.to_json(), "machine": machine, "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    write_json(args.out, {"runs": args.runs, "controller": args.controller, "config": tcfg.to_json(), "machine": machine, "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                           "rows": rows, "aggregate": agg, "table_markdown": table})  # fmt: skip
     print(f"\nwrote {args.out}")
     return 0

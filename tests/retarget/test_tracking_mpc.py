@@ -1,0 +1,113 @@
+"""Robot tracking by sampling MPC (lemo_phys.retarget.tracking_mpc): known answers on G1 and a one-joint model."""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from lemo_phys.errors import ConfigError
+from lemo_phys.retarget.robots import load_robot
+from lemo_phys.retarget.tracking import RobotTrackingConfig, motor_limits
+from lemo_phys.retarget.tracking_mpc import RobotMpcConfig, servo_model, servo_saturation, track_robot_mpc
+from lemo_phys.retarget.world import build_world
+from tests.retarget.test_tracking import FPS, standing_qpos
+
+#: a small MPC (fast in tests): 8 samples over 0.1 s
+SMALL = dict(samples=8, horizon_s=0.1, threads=1)
+
+PENDULUM = """
+<mujoco>
+  <option timestep="0.002"/>
+  <worldbody>
+    <body name="link" pos="0 0 1">
+      <joint name="hinge" type="hinge" axis="0 1 0" actuatorfrcrange="-5 5"/>
+      <geom type="capsule" fromto="0 0 0 0.3 0 0" size="0.03" mass="1"/>
+    </body>
+  </worldbody>
+  <actuator><motor joint="hinge" ctrlrange="-1 1"/></actuator>
+</mujoco>
+"""
+
+
+@pytest.fixture(scope="module")
+def g1_world(shared):
+    robot = load_robot("g1", shared / "robots")
+    return robot, build_world(robot, None)
+
+
+def _track(robot, world, qpos, nominal=None, **kw):
+    sites = tuple(f.site for f in robot.config.frames)
+    feet = tuple(ft.body for ft in robot.config.feet)
+    cfg = RobotMpcConfig(nominal=nominal or RobotTrackingConfig(judge=True), **{**SMALL, **kw})
+    return track_robot_mpc(world.model, qpos, FPS, sites, world.floor_z, cfg, feet)
+
+
+def test_servo_clips_at_the_torque_limit_and_counts_saturation():
+    """Known answer: a servo asked for 100 N m on a 5 N m joint applies 5 N m and is saturated;
+    asked for 1 N m it applies 1 N m and is not."""
+    m = mujoco.MjModel.from_xml_string(PENDULUM)
+    m.opt.gravity[:] = 0.0
+    dofs = np.array([0])
+    kp, kd, lim = np.array([100.0]), np.array([0.0]), np.array([5.0])
+    ms, act_of = servo_model(m, kp, kd, lim, dofs)
+    assert act_of.tolist() == [0] and ms.actuator_ctrllimited[0] == 0
+    d = mujoco.MjData(ms)
+    for err_rad, want_n_m, sat_want in ((1.0, 5.0, True), (-1.0, -5.0, True), (0.01, 1.0, False)):
+        d.qpos[:] = 0.0
+        d.qvel[:] = 0.0
+        d.ctrl[0] = err_rad
+        mujoco.mj_forward(ms, d)
+        tau, sat = servo_saturation(d.qpos[:1], d.qvel[:1], np.array([err_rad]), kp, kd, lim)
+        assert d.qfrc_actuator[0] == pytest.approx(want_n_m, rel=1e-6)
+        assert tau[0] == pytest.approx(100.0 * err_rad) and bool(sat[0]) is sat_want
+    # damping is part of the servo: -kd v at zero position error
+    ms2, _ = servo_model(m, kp, np.array([2.0]), lim, dofs)
+    d2 = mujoco.MjData(ms2)
+    d2.qvel[0] = 1.0
+    mujoco.mj_forward(ms2, d2)
+    assert d2.qfrc_actuator[0] == pytest.approx(-2.0)
+    # the original model is untouched
+    assert m.actuator_gainprm[0, 0] == 1.0 and m.actuator_ctrllimited[0] == 1
+
+
+def test_config_is_validated():
+    with pytest.raises(ConfigError):
+        RobotMpcConfig(samples=0)
+    with pytest.raises(ConfigError):
+        RobotMpcConfig(horizon_s=0.0)
+    with pytest.raises(ConfigError):
+        RobotMpcConfig(w_foot=-1.0)
+    with pytest.raises(ConfigError):
+        RobotMpcConfig(knots=1)
+    assert RobotMpcConfig().to_json()["controller"] == "mpc"
+
+
+def test_mpc_keeps_g1_standing(g1_world):
+    """Known answer: G1 standing still on a flat floor stays up for 1 s, within millimetres, no motor saturated."""
+    robot, world = g1_world
+    res = _track(robot, world, standing_qpos(world, 31))
+    s = res.summary()
+    assert not res.fell and s["frames_simulated"] == 31
+    assert s["mean_site_error_m"] < 0.01 and s["mean_joint_error_rad"] < 0.01
+    assert s["saturated_frames_ratio"] == 0.0
+    assert res.verdict().status == "pass"
+    assert res.rollouts == 30 * SMALL["samples"] and res.controller == "mpc"
+    assert abs(np.nanmean(res.contact_force_n[10:, 2]) / (res.mass_kg * 9.81) - 1.0) < 0.05
+
+
+def test_floating_reference_is_flagged_and_torques_stay_within_limits(g1_world):
+    """Known answer: a reference floated 10 cm cannot be held with joint torques (fall or large
+    error, verdict fail), and no applied torque exceeds its limit while the motors saturate."""
+    robot, world = g1_world
+    q = standing_qpos(world, 31)
+    q[:, 2] += 0.10
+    q[:, 7:] += 0.3 * np.sin(np.linspace(0, 2 * math.pi, 31))[:, None]  # and a joint motion that saturates some motors
+    res = _track(robot, world, q)
+    assert res.verdict().status == "fail"
+    _, motor, limit = motor_limits(world.model)
+    ok = np.isfinite(res.torques_n_m).all(axis=1)
+    assert (np.abs(res.torques_n_m[ok][:, motor]) <= limit[motor] + 1e-6).all()
+    assert res.saturated_frames_ratio() > 0.0
