@@ -6,7 +6,10 @@
 
 Each repeat fits into a fresh temporary folder (no resuming); the scene SDF and the Anny
 cache are warm (built before the first repeat), as they are for any second run. ``--threads
-0`` keeps torch's default (what the CLI runs with). With ``--eval`` and a synthetic recording
+0`` keeps torch's default (what the CLI runs with). Each stage is reported as wall seconds
+(``stageN``, the pipeline's own timer) and as this process's CPU seconds (``stageN_cpu``, all
+threads; on a loaded machine the CPU time is the steadier measure of the work; Stage 1 includes
+the flip repair, as the wall timer does). With ``--eval`` and a synthetic recording
 (``gt.npz``), the last repeat's stages are scored against the ground truth in the same run
 (MPJPE, occluded MPJPE, PSKL-J, skating), so a speed-up that costs accuracy shows. Compare two
 versions of the code by running this script alternately with each on ``PYTHONPATH`` (a loaded
@@ -60,21 +63,24 @@ def main() -> None:
 
     model = load_body_model("anny")
     sdf = load_scene_field(args.scene)
+    cpu = _count_stage_cpu()
     machine = f"{platform.machine()}, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}, {torch.get_num_threads()} torch thread(s)"
     code = str(Path(lemo_phys.__file__).parent)
     runs = []
     metrics = None
     for r in range(args.repeats):
         with tempfile.TemporaryDirectory() as tmp:
-            t0 = time.perf_counter()
+            cpu.clear()
+            t0, c0 = time.perf_counter(), time.process_time()
             rec = fit_recording(args.rec, Path(tmp), args.scene, config=FitConfig(), model=model, scene_field=sdf)
-            total = time.perf_counter() - t0
+            total, total_cpu = time.perf_counter() - t0, time.process_time() - c0
             if args.eval and r == args.repeats - 1:
                 from lemo_phys.fit.evaluate import evaluate_fit
 
                 metrics = evaluate_fit(Path(tmp), args.rec, sdf.sdf, model)["stages"]
         row = {f"stage{k}": v["seconds"] for k, v in rec["stages"].items()}
-        row.update(read=rec["read_seconds"], total=total, frames=rec["frames"])
+        row.update({f"stage{k}_cpu": v for k, v in cpu.items()})
+        row.update(read=rec["read_seconds"], total=total, total_cpu=total_cpu, frames=rec["frames"])
         runs.append(row)
         line = {"rec": args.rec.name, "repeat": r, "code": code, "machine": machine, **row}
         print(json.dumps(line), flush=True)
@@ -90,6 +96,35 @@ def main() -> None:
             if args.json is not None:
                 with args.json.open("a") as f:
                     f.write(json.dumps({"rec": args.rec.name, "code": code, "stage": stage, **vals}) + "\n")
+
+
+def _count_stage_cpu() -> dict[int, float]:
+    """Wrap the pipeline's stage functions so that each stage's CPU seconds (this process,
+    all threads) land in the returned dict, keyed by stage number: Stage 1 = the windowed fit and
+    the flip repair, Stages 2 and 3 = the first and second :func:`fit_temporal` call of a fit.
+    Timing only; the functions' results are unchanged."""
+    import functools
+
+    from lemo_phys.fit import pipeline
+
+    cpu: dict[int, float] = {}
+
+    def timed(fn, stage_of):
+        @functools.wraps(fn)
+        def wrapper(*a, **k):
+            c0 = time.process_time()
+            try:
+                return fn(*a, **k)
+            finally:
+                stage = stage_of()
+                cpu[stage] = cpu.get(stage, 0.0) + time.process_time() - c0
+
+        return wrapper
+
+    pipeline._fit_stage1_windows = timed(pipeline._fit_stage1_windows, lambda: 1)
+    pipeline.repair_flips = timed(pipeline.repair_flips, lambda: 1)
+    pipeline.fit_temporal = timed(pipeline.fit_temporal, lambda: 2 if 2 not in cpu else 3)
+    return cpu
 
 
 def per_evaluation(args: argparse.Namespace) -> None:

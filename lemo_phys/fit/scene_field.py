@@ -67,6 +67,24 @@ class SceneField:
         sdf = self.sdf.distance(points)
         return sdf if height is None else torch.minimum(sdf, height)
 
+    def penetration(self, points: torch.Tensor) -> torch.Tensor:
+        """``(T,)`` per frame, the summed penetration depth ``relu(-distance)`` (m) of world points
+        ``(T, P, 3)``; differentiable in the points.
+
+        The same values and gradients as ``torch.relu(-self.distance(points)).sum(-1)`` (up to
+        the order of the float sum), for less: all points are looked up without gradients, then
+        only those inside the scene again with them (outside, the term and its gradient are 0).
+        """
+        if points.ndim != 3:
+            raise ValueError(f"penetration needs points (T, P, 3), got {tuple(points.shape)}")
+        if not (points.requires_grad and torch.is_grad_enabled()):
+            return torch.relu(-self.distance(points)).sum(-1)
+        with torch.no_grad():
+            inside = self.distance(points) < 0
+        frame, point = inside.nonzero(as_tuple=True)
+        depth = torch.relu(-self.distance(points[frame, point]))
+        return points.new_zeros(points.shape[0]).index_add(0, frame, depth)
+
 
 def GroundPlane(floor_z: float = 0.0) -> SceneField:
     """The floor plane ``z = floor_z`` (metres) alone, as a :class:`SceneField`."""

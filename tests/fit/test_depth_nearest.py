@@ -115,3 +115,16 @@ def test_normal_stencil_gives_the_whole_mesh_normals_of_its_vertices():
     # ... and they are unit normals that differ between vertices (the test is not vacuous)
     assert np.allclose(np.linalg.norm(local, axis=-1), 1.0, atol=1e-5)
     assert np.abs(local[:, 0] - local[:, 2]).max() > 1e-3
+
+
+def test_frame_tree_lattice_many_frames_matches_brute_force():
+    """More frames than one lattice side (130 frames: a 6 x 6 x 6 lattice) and coordinates of a
+    room (metres, negative too): the tree's matches are exactly the brute-force ones."""
+    g = torch.Generator().manual_seed(7)
+    T, N, V = 130, 30, 50
+    refs = (torch.rand(T, V, 3, generator=g) - 0.5) * 8.0
+    queries = (torch.rand(T, N, 3, generator=g) - 0.5) * 8.0
+    ok = torch.rand(T, V, generator=g) > 0.3
+    got = FrameTree(refs, ok).nearest(queries)
+    want = _brute_nearest(queries, refs, ok)
+    assert torch.equal(got, want)

@@ -18,6 +18,6 @@ class Collision(Term):
     units = "m"
 
     def value(self, ctx: EvalContext) -> torch.Tensor:
-        sdf_s = ctx.surface_sdf
-        sdf_c, _ = ctx.contact_sdf
-        return (E.penetration_energy(sdf_s) + E.penetration_energy(sdf_c)).mean()
+        surface = ctx.problem.scene.penetration(ctx.out.vertices[:, ctx.problem.points.surface])
+        sdf_c, _ = ctx.contact_sdf  # shared with E_contact and E_fric
+        return (surface + E.penetration_energy(sdf_c)).mean()
