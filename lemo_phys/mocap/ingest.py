@@ -76,8 +76,11 @@ def subject_of(rel_path: str) -> str:
     """Subject id of a clip from its path relative to the mocap root (see splits.yaml)."""
     parts = Path(rel_path).parts
     low = [p.lower() for p in parts]
-    if "cmu" in low:
-        i = low.index("cmu")
+    # CMU's subjects keep their number in every CMU derivative (cmu/, cmu_daz/, ...), so
+    # a subject is in one split whichever conversion of it a clip comes from.
+    cmu_dirs = [k for k, p in enumerate(low[:-1]) if p == "cmu" or p.startswith("cmu_")]
+    if cmu_dirs:
+        i = cmu_dirs[0]
         if i + 1 < len(parts) - 1:
             return "cmu" + parts[i + 1]
         m = re.match(r"(\d+)_", Path(rel_path).name)

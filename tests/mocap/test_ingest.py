@@ -83,6 +83,8 @@ def write_cmu_like_bvh(path: Path, frames: int = 40, fps: float = 120.0) -> Path
 
 def test_subjects_and_splits() -> None:
     assert subject_of("cmu/07/07_01.bvh") == "cmu07"
+    assert subject_of("cmu_daz/07/07_01.bvh") == "cmu07"  # a CMU derivative: the same subject, the same split
+    assert subject_of("cmu_daz/13_10.bvh") == "cmu13"
     assert subject_of("reactidle/013_acted.bvh") == "reactidle013"
     assert subject_of("deepmimic/humanoid3d_walk.txt") == "deepmimic"
     splits = load_splits()
