@@ -40,7 +40,12 @@ the horizon's frames: ``w_body`` mean squared distance of the 22 body origins (m
 squared root position error (m^2) + ``w_root_rot`` squared root orientation error (rad^2) +
 ``w_root_vel`` squared root velocity error ((m/s)^2); averaged over the steps: ``w_residual``
 |residual force| / (m g) + ``w_residual_torque`` |residual torque| / (m g m) (L1: a residual is
-used where it buys tracking, not smeared); + ``w_offset`` mean squared offset / sigma.
+used where it buys tracking, not smeared); + ``w_offset`` mean squared offset / sigma. Optional
+foot-phase terms (off by default: on the tuning walks they raised the joint error, see
+``docs/tracking.md`` "Round 4"): ``w_support`` the mean squared distance of the reference's
+support-side ankle and foot bodies (:func:`support_weights`, :func:`support_cost`) and
+``w_foot_height`` the squared height error of all four foot bodies, each averaged over the
+horizon's frames. ``antithetic`` draws the perturbations in mirrored pairs (:func:`perturbations`).
 
 The executed step applies the plan's first frame with the joint torques clipped to the per-part
 limits (the spring force is explicit, so the total ``spring + applied`` is clipped exactly; the
@@ -99,6 +104,9 @@ class MpcTrackingConfig:
         replan_every_frames: replan every this many frames (the plan is executed in between).
         temperature: MPPI temperature, times the standard deviation of the samples' costs.
         offset_parts: parts (without ``left_``/``right_``) whose PD targets get offsets; () none.
+        antithetic: draw the perturbations in mirrored pairs (``+eps``, ``-eps``): the same
+            rollouts cover the plan's neighbourhood symmetrically (less sampling noise in the
+            weighted mean).
         sigma_offset_rad: sampling std of the PD-target offsets, rad (torque ``kp * delta``).
         sigma_residual_m_g: sampling std of the residual force offset, body weights.
         sigma_residual_torque_m_g_m: ... of the residual torque offset, body weight x m.
@@ -128,6 +136,16 @@ class MpcTrackingConfig:
         w_residual: weight of |residual force| / (m g) (L1).
         w_residual_torque: weight of |residual torque| / (m g m) (L1).
         w_offset: weight of the mean squared offset / sigma.
+        w_support: weight of the foot-phase term, 1/m^2: the mean squared distance of the
+            simulated ankle and foot bodies of the reference's support side(s) to the reference's
+            (:func:`support_weights`), averaged over the horizon's frames like ``w_body``; it
+            rewards putting the stance foot down where and when the reference does. 0: off.
+        w_foot_height: weight of the foot-height phase term, 1/m^2: the mean squared height
+            error of the four ankle and foot bodies (both sides), averaged over the horizon's
+            frames: the simulated feet lift and land when the reference's do, wherever the root
+            is horizontally. 0: off.
+        support_tolerance_m: a side is support while its lowest body (ankle or foot) is within
+            this height of the reference's lowest foot body, m (both sides in double support).
         timestep_s: physics step, s (rounded to whole steps per frame; 0: the model's).
         threads: rollout threads.
         seed: sampling seed.
@@ -136,11 +154,12 @@ class MpcTrackingConfig:
     nominal: TrackingControlConfig = field(default_factory=TrackingControlConfig)
     horizon_s: float = 0.3
     knots: int = 3
-    samples: int = 32
+    samples: int = 64
     iterations: int = 1
     replan_every_frames: int = 1
     temperature: float = 0.3
     offset_parts: tuple[str, ...] = DEFAULT_OFFSET_PARTS
+    antithetic: bool = False
     sigma_offset_rad: float = 0.1
     sigma_residual_m_g: float = 0.05
     sigma_residual_torque_m_g_m: float = 0.01
@@ -158,6 +177,9 @@ class MpcTrackingConfig:
     w_residual: float = 0.5
     w_residual_torque: float = 0.5
     w_offset: float = 0.01
+    w_support: float = 0.0
+    support_tolerance_m: float = 0.02
+    w_foot_height: float = 0.0
     timestep_s: float = 1.0 / 150.0
     threads: int = 2
     seed: int = 0
@@ -165,7 +187,8 @@ class MpcTrackingConfig:
     def __post_init__(self) -> None:
         for name in ("horizon_s", "temperature", "sigma_offset_rad", "sigma_residual_m_g", "sigma_residual_torque_m_g_m", "w_body",
                      "w_root", "w_root_rot", "w_root_vel", "w_residual", "w_residual_torque", "w_offset", "timestep_s",
-                     "root_tolerance_m", "root_tolerance_rad", "balance_gain"):  # fmt: skip
+                     "root_tolerance_m", "root_tolerance_rad", "balance_gain", "w_support", "support_tolerance_m",
+                     "w_foot_height"):  # fmt: skip
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ConfigError(f"MpcTrackingConfig.{name} must be a finite number >= 0, got {v!r}")
@@ -223,6 +246,60 @@ def _quat_angle(qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
     """Rotation angle between unit quaternions (..., 4) wxyz, rad."""
     dot = np.abs(np.sum(qa * qb, axis=-1))
     return 2.0 * np.arccos(np.clip(dot, 0.0, 1.0))
+
+
+def perturbations(rng: np.random.Generator, n: int, knots: int, sigma: np.ndarray, antithetic: bool = False) -> np.ndarray:
+    """``(n, knots, len(sigma))`` MPPI perturbations: Gaussian with std ``sigma`` per variable,
+    sample 0 zero (the plan itself); ``antithetic``: samples ``2j - 1`` and ``2j`` are ``+eps`` and
+    ``-eps`` of the same draw (an odd ``n - 1`` leaves the last one unpaired)."""
+    eps = rng.standard_normal((n, knots, len(sigma))) * sigma
+    if antithetic and n > 2:
+        half = (n - 1) // 2
+        eps[2 : 2 * half + 1 : 2] = -eps[1 : 2 * half : 2]
+    eps[0] = 0.0
+    return eps
+
+
+def foot_bodies(names: list[str]) -> np.ndarray | None:
+    """``(2, 2)`` indices into ``names`` of the left and right (ankle, foot) bodies; None without them."""
+    side = [[k for k, n in enumerate(names) if n in (f"{lr}_ankle", f"{lr}_foot")] for lr in ("left", "right")]
+    return np.array(side, dtype=int) if all(len(x) == 2 for x in side) else None
+
+
+def support_weights(ref_pos: np.ndarray, feet: np.ndarray | None, tolerance_m: float) -> np.ndarray:
+    """``(T, B)`` per frame and body: 1 on the ankle and foot bodies of the reference's support
+    side(s), 0 elsewhere.
+
+    A side supports while its lowest body is within ``tolerance_m`` of the lowest of both sides
+    (the lower side always; both in double support). ``ref_pos`` ``(T, B, 3)`` world, z up;
+    ``feet`` of :func:`foot_bodies` (None: all zeros).
+    """
+    T, B = ref_pos.shape[:2]
+    w = np.zeros((T, B))
+    if feet is None:
+        return w
+    low = ref_pos[:, feet, 2].min(axis=2)  # (T, 2) lowest body height per side
+    on = low <= low.min(axis=1, keepdims=True) + tolerance_m  # (T, 2)
+    for side in range(2):
+        w[:, feet[side]] = on[:, side, None]
+    return w
+
+
+def support_cost(x: np.ndarray, ref_pos: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Foot-phase term: mean squared distance (m^2) of the support bodies (``w`` > 0) to the
+    reference's, weighted by ``w``.
+
+    Args:
+        x: ``(..., B, 3)`` simulated body origins, m.
+        ref_pos: ``(..., B, 3)`` (broadcast) reference body origins, m.
+        w: ``(..., B)`` (broadcast) support weights of :func:`support_weights`.
+
+    Returns:
+        ``(...)`` the weighted mean squared distance; 0 where no body supports.
+    """
+    d2 = np.sum((x - ref_pos) ** 2, axis=-1)
+    ws = np.broadcast_to(w, d2.shape)
+    return np.sum(ws * d2, axis=-1) / np.maximum(np.sum(ws, axis=-1), 1e-12)
 
 
 def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config: MpcTrackingConfig | None = None) -> MpcTrackingResult:
@@ -343,27 +420,35 @@ def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config
             u[h, act.dofs] += kp_j * e[act.dofs]
         return u
 
+    feet = foot_bodies([m.body(int(b)).name for b in body_ids])
+    w_sup = support_weights(ref_pos, feet, mc.support_tolerance_m)  # (T, B)
+    xb = np.zeros((N, len(frames_h), len(body_ids), 3))
+
     def costs(states: np.ndarray, z_steps: np.ndarray, z_knots: np.ndarray, u_nom: np.ndarray, k0: int) -> np.ndarray:
-        """Cost per rollout (module doc)."""
+        """Cost per rollout (module doc), vectorised over rollouts and the horizon's frames."""
         n = states.shape[0]
-        c = np.zeros(n)
-        F = len(frames_h)
+        qh = states[:, frames_h, iq : iq + m.nq]  # (n, F, nq)
+        ok = np.all(np.isfinite(qh), axis=(1, 2))
         for i in range(n):
-            acc = 0.0
-            for h in frames_h:
-                q = states[i, h, iq : iq + m.nq]
-                if not np.all(np.isfinite(q)):
-                    acc = np.inf
-                    break
-                kstep = k0 + h + 1
-                tf = min(kstep // S, T - 1)  # frame the step lands on (h at frame boundaries)
-                d_k.qpos[:] = q
+            if not ok[i]:
+                continue
+            for f in range(len(frames_h)):
+                d_k.qpos[:] = qh[i, f]
                 mujoco.mj_kinematics(m, d_k)
-                acc += mc.w_body * float(np.mean(np.sum((d_k.xpos[body_ids] - ref_pos[tf]) ** 2, axis=1)))
-                acc += mc.w_root * float(np.sum((q[:3] - ref[tf, :3]) ** 2))
-                acc += mc.w_root_rot * float(_quat_angle(q[3:7], ref[tf, 3:7]) ** 2)
-                acc += mc.w_root_vel * float(np.sum((states[i, h, iv : iv + 3] - ref_vroot[min(kstep, len(ref_vroot) - 1)]) ** 2))
-            c[i] = acc / F
+                xb[i, f] = d_k.xpos[body_ids]
+        kstep = k0 + frames_h + 1
+        tf = np.minimum(kstep // S, T - 1)  # frames the steps land on (frames_h at frame boundaries)
+        x = xb[:n]
+        per = mc.w_body * np.mean(np.sum((x - ref_pos[tf][None]) ** 2, axis=-1), axis=-1)
+        per += mc.w_root * np.sum((qh[..., :3] - ref[tf, :3][None]) ** 2, axis=-1)
+        per += mc.w_root_rot * _quat_angle(qh[..., 3:7], ref[tf, 3:7][None]) ** 2
+        per += mc.w_root_vel * np.sum((states[:, frames_h, iv : iv + 3] - ref_vroot[np.minimum(kstep, len(ref_vroot) - 1)][None]) ** 2, axis=-1)
+        if mc.w_support > 0:
+            per += mc.w_support * support_cost(x, ref_pos[tf][None], w_sup[tf][None])
+        if mc.w_foot_height > 0 and feet is not None:
+            fb = feet.ravel()
+            per += mc.w_foot_height * np.mean((x[..., fb, 2] - ref_pos[tf][None][..., fb, 2]) ** 2, axis=-1)
+        c = np.where(ok, np.mean(np.where(ok[:, None], per, 0.0), axis=1), np.inf)
         if nz:
             res = u_nom[None, :, :6].copy()
             if n_res:
@@ -428,8 +513,7 @@ def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config
                             break
                 best_cost = np.nan
                 for _ in range(mc.iterations if nz else 0):
-                    eps = rng.standard_normal((N, K, nz)) * sigma
-                    eps[0] = 0.0
+                    eps = perturbations(rng, N, K, sigma, mc.antithetic)
                     z_knots = plan[None] + eps
                     z_steps = np.einsum("hk,nkz->nhz", W, z_knots)
                     ctrl = np.repeat(u_roll[None], N, axis=0)
