@@ -15,7 +15,7 @@ written to ``OUT.npz``. ``--analyse A.npz [B.npz ...]`` prints, per radius and t
 fraction of clean frames kept and of shifted frames flagged::
 
     python scripts/calibrate_keypoint_check.py collect /tmp/suites/tuning --out tuning_check.npz
-    python scripts/calibrate_keypoint_check.py analyse tuning_check.npz [--radius 30 --min-support 0.5]
+    python scripts/calibrate_keypoint_check.py analyse tuning_check.npz [--radius 10 --min-support 0.65] [--occlusion]
 """
 
 from __future__ import annotations
@@ -52,7 +52,7 @@ def collect(root: Path, out: Path, seed: int = 0) -> None:
     from lemo_phys.io.keypoints import Keypoints2D
     from lemo_phys.io.prox import ProxRecording
     from lemo_phys.prepare.capture import open_capture
-    from lemo_phys.prepare.keypoint_check import keypoint_distances_px
+    from lemo_phys.prepare.keypoint_check import KeypointCheckConfig, keypoint_distances_px, occluded_off_person
     from lemo_phys.prepare.keypoints import BlazePoseDetector, input_reduction
     from lemo_phys.prepare.masks import PersonMasker
     from lemo_phys.scene import open_scene
@@ -60,8 +60,10 @@ def collect(root: Path, out: Path, seed: int = 0) -> None:
 
     rng = np.random.default_rng(seed)
     rows: dict[str, list] = {"recording": [], "frame": [], "median_err_px": [], "n_conf": []}
+    margin_m = KeypointCheckConfig().occluder_margin_m
     for kind in SHIFTS:
         rows[f"dist_{kind}"] = []
+        rows[f"occluded_{kind}"] = []
     recs = [d.name for d in sorted((root / "recordings").iterdir()) if (d / "gt.npz").is_file()]
     for rec in recs:
         cap = open_capture(root, rec=rec)
@@ -90,6 +92,7 @@ def collect(root: Path, out: Path, seed: int = 0) -> None:
                 rows["frame"].append(i)
                 rows["median_err_px"].append(float(np.median(err)) if len(err) else np.nan)
                 rows["n_conf"].append(int((body[:, 2] > MIN_CONF).sum()))
+                z_color = masker.depth_in_color(depth)
                 for kind in SHIFTS:
                     moved = _shift(body, kind, rng, size)
                     person = masker.depth_person(work, Keypoints2D(moved, kps.hands, kps.face))
@@ -97,22 +100,30 @@ def collect(root: Path, out: Path, seed: int = 0) -> None:
                     conf = moved[:, 2] > MIN_CONF
                     d[conf] = keypoint_distances_px(moved[conf, :2], person, masker.config.work_scale)
                     rows[f"dist_{kind}"].append(d)
+                    occ = np.zeros(25, bool)  # off the person, something nearer than it in front (not judged)
+                    occ[conf] = occluded_off_person(moved[conf, :2], d[conf] <= 10.0, person, z_color, masker.config.work_scale, margin_m)
+                    rows[f"occluded_{kind}"].append(occ)
                 n_rec += 1
         print(f"{rec}: {n_rec} detected frames with a visible person", flush=True)
     np.savez(out, **{k: np.asarray(v) for k, v in rows.items()})
 
 
-def support(dist: np.ndarray, radius_px: float, min_keypoints: int = 4) -> np.ndarray:
-    """Per frame: fraction of confident keypoints within ``radius_px``; NaN with too few."""
+def support(dist: np.ndarray, radius_px: float, min_keypoints: int = 4, occluded: np.ndarray | None = None) -> np.ndarray:
+    """Per frame: fraction of confident keypoints within ``radius_px``; NaN with too few
+    (``occluded``: keypoints not judged, see ``occluded_off_person``; computed at 10 px)."""
     conf = ~np.isnan(dist)
+    if occluded is not None:
+        conf &= ~occluded
     n = conf.sum(axis=1)
     frac = np.where(conf, dist <= radius_px, False).sum(axis=1) / np.maximum(n, 1)
     return np.where(n >= min_keypoints, frac, np.nan)
 
 
-def analyse(files: list[Path], radii: list[float], thresholds: list[float]) -> None:
+def analyse(files: list[Path], radii: list[float], thresholds: list[float], occlusion: bool = False) -> None:
     for f in files:
         data = np.load(f)
+        occ = (lambda k: data[f"occluded_{k}"]) if occlusion else (lambda k: None)  # noqa: E731
+        print(f"occluded keypoints {'not judged' if occlusion else 'judged'}")
         print(f"\n{f}: {len(data['frame'])} frames, {len(set(data['recording']))} recordings")
         bad = data["median_err_px"] > 50  # frames whose detection is wrong by the ground truth
         print(f"frames with a median 2D error over 50 px (the detection is wrong): {int(bad.sum())}")
@@ -120,7 +131,7 @@ def analyse(files: list[Path], radii: list[float], thresholds: list[float]) -> N
               "| shifted 100-200 px flagged | horizontal flagged | vertical flagged |")
         print("|---|---|---|---|---|---|---|---|")
         for r in radii:
-            s = {k: support(data[f"dist_{k}"], r) for k in SHIFTS}
+            s = {k: support(data[f"dist_{k}"], r, occluded=occ(k)) for k in SHIFTS}
             for t in thresholds:
                 keep = lambda x: ~(x < t)  # noqa: E731  (NaN: not judged, kept)
                 good = ~bad
@@ -130,7 +141,7 @@ def analyse(files: list[Path], radii: list[float], thresholds: list[float]) -> N
                       f"| {100 * (~keep(s['vertical'])).mean():.1f} % |")
         for rec in sorted(set(data["recording"])):
             sel = data["recording"] == rec
-            s = support(data["dist_clean"][sel], radii[0])
+            s = support(data["dist_clean"][sel], radii[0], occluded=None if occ("clean") is None else occ("clean")[sel])
             print(f"{rec}: clean support min {np.nanmin(s):.2f}, p1 {np.nanpercentile(s, 1):.2f}, median {np.nanmedian(s):.2f}; "
                   f"median 2D error {np.nanmedian(data['median_err_px'][sel]):.1f} px")
 
@@ -146,12 +157,13 @@ def main() -> None:
     a.add_argument("files", type=Path, nargs="+")
     a.add_argument("--radius", type=float, nargs="+", default=[15.0, 30.0, 50.0])
     a.add_argument("--min-support", type=float, nargs="+", default=[0.3, 0.4, 0.5, 0.6, 0.7])
+    a.add_argument("--occlusion", action="store_true", help="leave keypoints that may be hidden behind an occluder unjudged")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     if args.cmd == "collect":
         collect(args.root, args.out, args.seed)
     else:
-        analyse(args.files, args.radius, args.min_support)
+        analyse(args.files, args.radius, args.min_support, args.occlusion)
 
 
 if __name__ == "__main__":

@@ -36,6 +36,9 @@ class KeypointCheckConfig:
     and thresholds 0.55-0.75, the pair that flags the most detections shifted on purpose by
     100-200 px (98.7 %) while keeping at least 99 % of the clean frames (99.6 %).
         min_keypoints: frames with fewer checked keypoints are not judged (4).
+        occluder_margin_m: with the depth seen from the colour camera given, a keypoint off the
+            depth person where something stands more than this in front of the depth person's
+            median depth (furniture hiding the legs) is not judged (0.2: about half a body's depth).
     """
 
     enabled: bool = True
@@ -43,12 +46,15 @@ class KeypointCheckConfig:
     radius_px: float = 10.0
     min_support: float = 0.65
     min_keypoints: int = 4
+    occluder_margin_m: float = 0.2
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.min_confidence < 1.0:
             raise ConfigError(f"min_confidence must be in [0, 1), got {self.min_confidence!r}")
         if not self.radius_px >= 0:
             raise ConfigError(f"radius_px must be >= 0, got {self.radius_px!r}")
+        if not self.occluder_margin_m >= 0:
+            raise ConfigError(f"occluder_margin_m must be >= 0, got {self.occluder_margin_m!r}")
         if not 0.0 <= self.min_support <= 1.0:
             raise ConfigError(f"min_support must be in [0, 1], got {self.min_support!r}")
         if not (isinstance(self.min_keypoints, int) and self.min_keypoints >= 1):
@@ -81,21 +87,52 @@ def keypoint_distances_px(keypoints_xy: np.ndarray, person: np.ndarray | None, s
     return out
 
 
+def occluded_off_person(keypoints_xy: np.ndarray, on_person: np.ndarray, person: np.ndarray | None, z_color: np.ndarray,
+                        scale: int, margin_m: float) -> np.ndarray:
+    """``(K,)`` bool: keypoints off the depth person where the depth seen from the colour camera
+    (``z_color``, :meth:`~lemo_phys.prepare.masks.PersonMasker.depth_in_color`) is more than
+    ``margin_m`` nearer than the depth person's median depth: something stands in front there,
+    and the body part may be behind it."""
+    xy = np.asarray(keypoints_xy, dtype=np.float64).reshape(-1, 2)
+    out = np.zeros(len(xy), bool)
+    if person is None or not person.any():
+        return out
+    z_person = z_color[person]
+    z_person = z_person[np.isfinite(z_person)]
+    if len(z_person) == 0:
+        return out
+    z_p = float(np.median(z_person))
+    h, w = z_color.shape
+    ij = np.round((xy + 0.5) / scale - 0.5).astype(np.int64)
+    inside = (ij[:, 0] >= 0) & (ij[:, 0] < w) & (ij[:, 1] >= 0) & (ij[:, 1] < h)
+    z_k = np.full(len(xy), np.inf)
+    z_k[inside] = z_color[ij[inside, 1], ij[inside, 0]]
+    return ~on_person & (z_k < z_p - margin_m)
+
+
 def keypoint_support(keypoints: Keypoints2D, person: np.ndarray | None, scale: int,
-                     config: KeypointCheckConfig = KeypointCheckConfig()) -> float:
+                     config: KeypointCheckConfig = KeypointCheckConfig(), z_color: np.ndarray | None = None) -> float:
     """Fraction of the confident keypoints within ``radius_px`` of the depth person; NaN when
-    fewer than ``min_keypoints`` are confident (not judged).
+    fewer than ``min_keypoints`` are judged.
 
     Args:
         keypoints: the frame's BODY_25 keypoints (full-resolution colour px).
         person: the depth person at 1/``scale`` of the colour resolution, or None.
         scale: the person mask's downsampling.
+        z_color: the depth seen from the colour camera at the person mask's resolution
+            (:meth:`~lemo_phys.prepare.masks.PersonMasker.depth_in_color`), or None; given,
+            keypoints that may be hidden behind something in front of the person are not
+            judged (:func:`occluded_off_person`).
     """
     body = keypoints.body
     kp = body[body[:, 2] > config.min_confidence, :2]
-    if len(kp) < config.min_keypoints:
+    on = keypoint_distances_px(kp, person, scale) <= config.radius_px
+    judged = np.ones(len(kp), bool)
+    if z_color is not None:
+        judged = ~occluded_off_person(kp, on, person, z_color, scale, config.occluder_margin_m)
+    if judged.sum() < config.min_keypoints:
         return float("nan")
-    return float(np.mean(keypoint_distances_px(kp, person, scale) <= config.radius_px))
+    return float(np.mean(on[judged]))
 
 
 def is_consistent(support: float, config: KeypointCheckConfig = KeypointCheckConfig()) -> bool:
@@ -103,4 +140,5 @@ def is_consistent(support: float, config: KeypointCheckConfig = KeypointCheckCon
     return not (support < config.min_support)
 
 
-__all__ = ["KeypointCheckConfig", "default_config", "is_consistent", "keypoint_distances_px", "keypoint_support"]
+__all__ = ["KeypointCheckConfig", "default_config", "is_consistent", "keypoint_distances_px", "keypoint_support",
+           "occluded_off_person"]

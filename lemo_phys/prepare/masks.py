@@ -173,6 +173,31 @@ class PersonMasker:
             work = cv2.morphologyEx(work, cv2.MORPH_CLOSE, k)
         return work
 
+    def depth_in_color(self, depth_m: np.ndarray, window_px: int = 5) -> np.ndarray:
+        """``(h, w)`` float32 at the work resolution: the nearest measured depth (metres, z in
+        the colour camera) seen at each pixel, the minimum over a ``window_px`` square (the
+        splats' gaps); ``inf`` where nothing is measured. Every measured pixel is splatted, not
+        only the foreground: it shows what stands in front of what (an occluder before the person)."""
+        cal = self.calibration
+        depth_m = np.asarray(depth_m, dtype=np.float64)
+        wu, wh = self.work_size
+        z_img = np.full(wh * wu, np.inf, np.float32)
+        v, u = np.nonzero(depth_m > 0)
+        if len(v):
+            z = depth_m[v, u]
+            p_color = transform_points(cal.T_color_depth, np.column_stack([self._rays[v, u] * z[:, None], z]))
+            uv = cal.color.project(p_color)
+            s = self.config.work_scale
+            ij = np.round((uv + 0.5) / s - 0.5)
+            ok = np.isfinite(ij).all(axis=1) & (p_color[:, 2] > 0.01)
+            ij, zc = ij[ok].astype(np.int64), p_color[ok, 2].astype(np.float32)
+            ok = (ij[:, 0] >= 0) & (ij[:, 0] < wu) & (ij[:, 1] >= 0) & (ij[:, 1] < wh)
+            np.minimum.at(z_img, ij[ok, 1] * wu + ij[ok, 0], zc[ok])
+        z_img = z_img.reshape(wh, wu)
+        if window_px > 1:
+            z_img = cv2.erode(z_img, np.ones((window_px, window_px), np.uint8))  # a minimum filter (inf stays where all are inf)
+        return z_img
+
     def person_box(self, work: np.ndarray, keypoints: Keypoints2D | None = None) -> tuple[float, float, float, float] | None:
         """``(x0, y0, x1, y1)`` colour pixels of the depth person in :meth:`candidates`'
         output (chosen as in :meth:`mask`, e.g. with the previous frame's keypoints), or None."""

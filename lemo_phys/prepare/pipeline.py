@@ -323,13 +323,12 @@ def prepare_recording(
                 step_s["keypoints"] += time.perf_counter() - t
                 if check is not None and kps is not None:
                     t = time.perf_counter()
-                    s = masker.config.work_scale
-                    if not is_consistent(keypoint_support(kps, masker.depth_person(work, kps), s, check), check):
+                    z_cache: dict = {}  # the depth seen from the colour camera, for a frame that fails at first
+                    if not _on_depth_person(kps, masker, work, depth_m, check, z_cache):
                         n_inconsistent, flagged = n_inconsistent + 1, True
                         box = masker.person_box(work, last_good)
                         second = detector.detect_roi(small, full_size, box) if box is not None else Detection(None)
-                        if second.keypoints is not None and is_consistent(
-                                keypoint_support(second.keypoints, masker.depth_person(work, second.keypoints), s, check), check):
+                        if second.keypoints is not None and _on_depth_person(second.keypoints, masker, work, depth_m, check, z_cache):
                             detection, n_recovered = second, n_recovered + 1
                         else:
                             detection = Detection(None)
@@ -379,6 +378,20 @@ def prepare_recording(
         ", ".join(f"{k} {v:.1f} frames/s" for k, v in result.frames_per_s().items()),
     )  # fmt: skip
     return result
+
+
+def _on_depth_person(keypoints: Keypoints2D, masker: PersonMasker, work: np.ndarray, depth_m: np.ndarray,
+                     check: KeypointCheckConfig, z_cache: dict) -> bool:
+    """Whether the keypoints pass the check against the depth person: at first without, then
+    (when they fail) with the keypoints that something in front may hide left unjudged
+    (``z_cache`` keeps the frame's depth seen from the colour camera for a second call)."""
+    s = masker.config.work_scale
+    person = masker.depth_person(work, keypoints)
+    if is_consistent(keypoint_support(keypoints, person, s, check), check):
+        return True
+    if "z" not in z_cache:
+        z_cache["z"] = masker.depth_in_color(depth_m)
+    return is_consistent(keypoint_support(keypoints, person, s, check, z_cache["z"]), check)
 
 
 def _frame_names(capture: RawCapture, name: str, in_place: bool) -> list[str]:

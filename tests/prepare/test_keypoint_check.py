@@ -69,3 +69,44 @@ def test_empty_depth_person_fails_and_few_keypoints_are_not_judged(world):
     assert np.isnan(s) and is_consistent(s)  # not judged: kept
     with pytest.raises(ConfigError):
         KeypointCheckConfig(min_support=1.5)
+
+
+def test_keypoints_hidden_behind_the_scan_are_not_judged():
+    """A person behind a 0.9 m crate of the scan: the depth person is the upper body only, and
+    keypoints spread over the whole body fail the plain check; with the depth seen from the
+    colour camera the ones on the crate (in front of the person) are not judged and the frame
+    passes, while keypoints shifted beside the person still fail."""
+    from lemo_phys.io.camera import KinectCalibration
+    from lemo_phys.prepare.masks import scene_depth_image
+    from lemo_phys.scene.mesh import concatenate
+    from lemo_phys.scene.raycast import MeshRaycaster
+    from lemo_phys.synth.camera_rig import look_at
+    from lemo_phys.synth.testing import _box_mesh, small_calibration
+
+    floor = _box_mesh((-3.0, -4.0, -0.1), (3.0, 3.0, 0.0), "floor")
+    crate = _box_mesh((-0.6, -1.35, 0.0), (0.6, -1.05, 0.9), "crate")
+    person = _box_mesh((-0.2, -0.15, 0.0), (0.2, 0.15, 1.7), "person")
+    scan = concatenate([floor, crate])
+    cal = small_calibration()
+    T = look_at(np.array([0.0, -3.2, 1.3]), np.array([0.0, 0.0, 0.9]))
+
+    def render(meshes, calibration):
+        mesh = concatenate(meshes)
+        return scene_depth_image(MeshRaycaster(mesh.vertices, mesh.faces), calibration, T)
+
+    depth = render([floor, crate, person], cal)
+    depth = np.where(np.isfinite(depth), depth, 0.0).astype(np.float32)
+    colour = KinectCalibration(cal.color, cal.color, np.eye(4))
+    whole_body = render([floor, person], colour) < render([floor], colour) - 1e-6  # hidden part included
+    masker = PersonMasker(cal, T, vertices=scan.vertices, faces=scan.faces)
+    work = masker.candidates(depth)
+    kps = _on_mask(whole_body, n=16, seed=1)
+    person_px = masker.depth_person(work, kps)
+    s = masker.config.work_scale
+    plain = keypoint_support(kps, person_px, s)
+    z_color = masker.depth_in_color(depth)
+    aware = keypoint_support(kps, person_px, s, z_color=z_color)
+    assert not is_consistent(plain) and is_consistent(aware), (plain, aware)
+    moved = _shifted(kps, 60.0, 0.0)
+    moved.body[moved.body[:, 0] > whole_body.shape[1] - 1, 2] = 0.0
+    assert not is_consistent(keypoint_support(moved, masker.depth_person(work, moved), s, z_color=z_color))
