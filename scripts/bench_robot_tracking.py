@@ -7,8 +7,9 @@ method, tracks the robot qpos in MuJoCo with the robot's own motors (``track_ret
 times, and reports per motion x robot: fell?, time-to-fall (s), mean joint error (rad), mean
 retarget-site error (cm), share of frames with a motor at its limit, the most saturated joint's
 share, the verdict and seconds per 100 frames (median of the runs). ``--corrupt`` adds the
-corrupted versions of each retargeted motion: the robot floated 10 cm (``float10``) and a 10 cm
-horizontal teleport at mid-clip (``teleport10``). Motions without contact labels get LEMO's
+corrupted versions of each retargeted motion: the robot floated 10 cm (``float10``), a 10 cm and a
+30 cm horizontal teleport at mid-clip (``teleport10``, ``teleport30``) and the motion played 1.5x
+faster (``speed15``); ``--kinds`` picks some. Motions without contact labels get LEMO's
 foot-contact labels from the body model (so the retarget plants the feet).
 
 Prints a Markdown table (rows, then medians per robot and kind) and writes JSON (``--out``)::
@@ -68,13 +69,17 @@ def speed_up(qpos: np.ndarray, factor: float) -> np.ndarray:
 
 
 def corrupted(qpos: np.ndarray) -> dict[str, np.ndarray]:
-    """Corrupted versions of a robot qpos: floated 10 cm, a 10 cm sideways teleport at mid-clip,
-    played 1.5x faster."""
+    """Corrupted versions of a robot qpos: floated 10 cm, a 10 cm and a 30 cm sideways teleport at
+    mid-clip, played 1.5x faster."""
     fl = qpos.copy()
     fl[:, 2] += 0.10
-    tp = qpos.copy()
-    tp[len(tp) // 2 :, 1] += 0.10
-    return {"float10": fl, "teleport10": tp, "speed15": speed_up(qpos, 1.5)}
+    out = {"float10": fl}
+    for cm in (10, 30):
+        tp = qpos.copy()
+        tp[len(tp) // 2 :, 1] += cm / 100.0
+        out[f"teleport{cm}"] = tp
+    out["speed15"] = speed_up(qpos, 1.5)
+    return out
 
 
 def parse_overrides(spec: str, controller: str) -> RobotTrackingConfig | RobotMpcConfig:
@@ -104,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--robots", default="g1", help="comma-separated robots")
     ap.add_argument("--robot-path", type=Path, default=None)
     ap.add_argument("--runs", type=int, default=3)
-    ap.add_argument("--corrupt", action="store_true", help="also track the corrupted motions (float10, teleport10, speed15)")
+    ap.add_argument("--corrupt", action="store_true", help="also track the corrupted motions (float10, teleport10, teleport30, speed15)")
     ap.add_argument("--kinds", default="", help="comma-separated kinds to run (default: clean, and the corrupted ones with --corrupt)")
     ap.add_argument("--controller", choices=("pd", "mpc"), default="mpc", help="pd: track_robot; mpc: track_robot_mpc (default)")
     ap.add_argument("--config", default="", help="config overrides, e.g. 'kp_per_limit_per_rad=3' (pd), 'samples=32,nominal.kd_s=0.1' (mpc)")
