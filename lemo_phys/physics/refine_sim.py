@@ -121,9 +121,13 @@ class SimRefineConfig:
         w_ghost: weight of the ``ghost`` term (0: off): joint accelerations at the frames where
             the previous round's motion needs a ghost force (the ghost-force check's unsmoothed
             series, MuJoCo inverse dynamics and the friction-cone QP), each frame weighted by
-            ``max(0, ghost / max_peak_ghost_force - ghost_onset)`` spread over +-1 frame.
+            ``max(0, ghost / max_peak_ghost_force - ghost_onset)`` spread over
+            +-``ghost_spread_frames``.
         ghost_accel_scale_m_per_s2: its scale, m/s^2.
         ghost_onset: ghost force, as a fraction of the check's peak limit, where the term starts.
+        ghost_spread_frames: frames on either side of a marked frame that get its weight (a
+            rolling maximum): the acceleration a jump needs is spread over that many frames
+            instead of being pushed into the first unweighted neighbour.
         mpc: the MPC tracker's options (its floor height is set from ``floor_z_m``).
         feedforward: the feed-forward tracker's options (idem).
         floor_z_m: floor height, m.
@@ -141,6 +145,7 @@ class SimRefineConfig:
     w_ghost: float = 0.0
     ghost_accel_scale_m_per_s2: float = 1.0
     ghost_onset: float = 0.5
+    ghost_spread_frames: int = 1
     mpc: MpcTrackingConfig = field(default_factory=MpcTrackingConfig)
     feedforward: TrackingControlConfig = field(default_factory=lambda: TrackingControlConfig(root_tolerance_m=0.05, root_tolerance_rad=0.2))
     floor_z_m: float = 0.0
@@ -160,13 +165,15 @@ class SimRefineConfig:
         for name in ("w_dynamics", "dynamics_scale_m", "highpass_sigma_s", "w_ghost", "ghost_accel_scale_m_per_s2", "ghost_onset"):
             if getattr(self, name) < 0 or (name in ("dynamics_scale_m", "highpass_sigma_s", "ghost_accel_scale_m_per_s2") and getattr(self, name) == 0):
                 raise ConfigError(f"SimRefineConfig.{name} must be > 0 (weights and ghost_onset >= 0), got {getattr(self, name)!r}")
+        if not (isinstance(self.ghost_spread_frames, int) and self.ghost_spread_frames >= 0):
+            raise ConfigError(f"SimRefineConfig.ghost_spread_frames must be an integer >= 0, got {self.ghost_spread_frames!r}")
         if any(not (0 <= j < 22) for j in self.dynamics_joints):
             raise ConfigError(f"SimRefineConfig.dynamics_joints must be joint indices 0..21, got {self.dynamics_joints!r}")
 
     def to_json(self) -> dict[str, Any]:
         d: dict[str, Any] = {k: getattr(self, k) for k in ("controller", "rounds", "w_dynamics", "dynamics_scale_m", "highpass_sigma_s",
                                                           "contacts", "sim_contact_height_m", "floor_z_m", "w_ghost",
-                                                          "ghost_accel_scale_m_per_s2", "ghost_onset")}  # fmt: skip
+                                                          "ghost_accel_scale_m_per_s2", "ghost_onset", "ghost_spread_frames")}  # fmt: skip
         d["dynamics_joints"] = list(self.dynamics_joints)
         d["fit"] = dataclasses.asdict(self.fit)
         d["tracker"] = self.mpc.to_json() if self.controller == "mpc" else self.feedforward.to_json()
@@ -280,13 +287,13 @@ def _dynamics_term(target_hp: np.ndarray, valid: np.ndarray, cfg: SimRefineConfi
     return term
 
 
-def ghost_frame_weights(ghost_raw: np.ndarray, limit: float, onset: float) -> np.ndarray:
+def ghost_frame_weights(ghost_raw: np.ndarray, limit: float, onset: float, spread_frames: int = 1) -> np.ndarray:
     """``(T,)`` frame weights of the ``ghost`` term: ``max(0, ghost / limit - onset)``, spread
-    over +-1 frame (a central difference spans the neighbours)."""
+    over +-``spread_frames`` by a rolling maximum (a central difference spans the neighbours)."""
     from scipy.ndimage import maximum_filter1d
 
     g = np.clip(np.nan_to_num(np.asarray(ghost_raw, np.float64)) / limit - onset, 0.0, None)
-    return maximum_filter1d(g, size=3, mode="nearest") if len(g) >= 3 else g
+    return maximum_filter1d(g, size=2 * spread_frames + 1, mode="nearest") if spread_frames > 0 else g
 
 
 def _ghost_term(weights: np.ndarray, cfg: SimRefineConfig, fps: float) -> Callable[[BodyOutput, int, int], dict[str, tuple[float, torch.Tensor]]]:
@@ -419,7 +426,7 @@ def refine_against_simulation(
         if cfg.w_ghost > 0:
             series = rows[-1]["_checks"].series.get("ghost_force_raw")
             if series is not None and len(series) == T:
-                gw = ghost_frame_weights(series, pcfg.checks.max_peak_ghost_force, cfg.ghost_onset)
+                gw = ghost_frame_weights(series, pcfg.checks.max_peak_ghost_force, cfg.ghost_onset, cfg.ghost_spread_frames)
                 ghost = _ghost_term(gw, cfg, fps) if gw.sum() > 0 else None
         extra = _combine([_dynamics_term(target, valid, cfg, fps) if cfg.w_dynamics > 0 else None, ghost, observations])
         refined, info = refine_motion(fit_input, body, scene_mesh, smoothness_prior=smoothness_prior if fit.w_smooth > 0 else False,

@@ -138,3 +138,14 @@ def test_ghost_frame_weights_mark_the_burst_and_its_neighbours():
         SimRefineConfig(w_ghost=-1.0)
     with pytest.raises(ConfigError):
         SimRefineConfig(ghost_accel_scale_m_per_s2=0.0)
+
+
+def test_ghost_frame_weights_spread():
+    from lemo_phys.physics.refine_sim import ghost_frame_weights
+
+    g = np.zeros(12)
+    g[6] = 0.3
+    assert np.flatnonzero(ghost_frame_weights(g, 0.15, 0.5, 3)).tolist() == [3, 4, 5, 6, 7, 8, 9]
+    assert np.flatnonzero(ghost_frame_weights(g, 0.15, 0.5, 0)).tolist() == [6]
+    with pytest.raises(ConfigError):
+        SimRefineConfig(ghost_spread_frames=-1)
