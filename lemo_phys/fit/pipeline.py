@@ -308,6 +308,8 @@ def fit_recording(
                     "inputs": {"digest": inputs, "recording_dir": str(Path(obs.rec_dir).resolve()), "frames": obs.num_frames,
                                "first_frame": obs.frame_names[0], "last_frame": obs.frame_names[-1],
                                "T_world_camera": np.asarray(obs.T_world_camera).tolist()}}  # fmt: skip
+    if start is not None:
+        record["stage1_from"] = str(start.resolve())
     params: BodyParams | None = None
     for stage in config.stages:
         key = _input_key(config.key(stage, model.name, scene_id), inputs)
@@ -328,7 +330,6 @@ def fit_recording(
                 params = load_stage_params(start, model)
                 if params.num_frames != obs.num_frames:
                     raise InputFileError(f"{start}: {params.num_frames} frames, the recording {obs.name} has {obs.num_frames} (stage1_from)")
-                record["stage1_from"] = str(start.resolve())
             else:
                 params = _fit_stage1_windows(problem, config, _window_store(out / ".windows" / "stage1", key))
             params, flips = repair_flips(problem, params, config.stage1.schedule, config.flips)
