@@ -23,6 +23,10 @@ truth:
    translation, the shared shape fixed). A frame takes the re-fit when the re-fit faces the kept
    way and its Stage-1 energy (the last schedule weights) is at most ``1 + energy_tolerance``
    times the flipped solution's; otherwise the flipped solution stays (the data prefer it).
+4. **Temporal start:** :func:`start_suspects` flags the frames of a temporal stage's starting
+   motion (Stage 1 after the repair, Stage 2 for Stage 3) that still face away; the stage starts
+   them from their neighbours (:func:`lemo_phys.fit.temporal.fill_frames`), so its low-pass and
+   E_smooth do not spread a kept flip into a segment (``fill_temporal_start``).
 
 Conventions: world z up, metres, seconds; parameters as :class:`lemo_phys.body.model.BodyParams`.
 """
@@ -31,6 +35,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 import torch
@@ -78,7 +83,7 @@ class FlipConfig:
     enabled: bool = True
     half_window_frames: int = 5
     suspect_deg: float = 60.0
-    sign_by: str = "frame count"
+    sign_by: Literal["frame count", "walking direction"] = "frame count"
     walking_speed_m_per_s: float = 0.3
     iterations: int = 20
     weight_stages: int = 1

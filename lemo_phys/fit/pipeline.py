@@ -80,7 +80,8 @@ class FitConfig:
         stages: which stages to run (a later stage needs the earlier ones).
         observations: what is read from the recording.
         stage1: Stage 1's settings.
-        flips: the front/back flip repair between Stages 1 and 2 (:mod:`lemo_phys.fit.flips`).
+        flips: the front/back flip repair between Stages 1 and 2, and which frames the temporal
+            stages start from their neighbours (:mod:`lemo_phys.fit.flips`).
         stage2, stage3: the temporal fit of Stages 2 and 3 (windows, iterations, weights; the
             smoothness term and E_fric from ``smooth`` and ``friction``, see :meth:`temporal`).
         stage3_infill: Stage 3's occlusion test and infiller.
