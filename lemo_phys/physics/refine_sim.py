@@ -34,8 +34,8 @@
                          simulated body's: the observations decide the slow path, MuJoCo's
                          dynamics its accelerations
    ``ghost``             joint accelerations at the frames where the previous round's        1 m/s^2
-                         motion needs a ghost force (the ghost-force check's series;
-                         ``w_ghost``, off by default)
+                         motion needs a ghost force (the ghost-force check's series,
+                         spread +-3 frames; ``w_ghost`` 1, chosen on the tuning suite)
    ====================  ================================================================  ======
 
 3. **Judge** every round with MuJoCo: the kinematic checks (:func:`lemo_phys.physics.human.check_human_motion`:
@@ -118,7 +118,8 @@ class SimRefineConfig:
         sim_contact_height_m: a simulated foot patch is in contact when its lowest vertex is
             closer than this to the surface (and slower than ``fit.contact_rule_speed``), or by
             LEMO's marker rule, m.
-        w_ghost: weight of the ``ghost`` term (0: off): joint accelerations at the frames where
+        w_ghost: weight of the ``ghost`` term (0: off; 1 and a +-3-frame spread chosen on the
+            tuning suite, ``docs/physics_refine.md``): joint accelerations at the frames where
             the previous round's motion needs a ghost force (the ghost-force check's unsmoothed
             series, MuJoCo inverse dynamics and the friction-cone QP), each frame weighted by
             ``max(0, ghost / max_peak_ghost_force - ghost_onset)`` spread over
@@ -142,10 +143,10 @@ class SimRefineConfig:
     dynamics_joints: tuple[int, ...] = ()
     contacts: str = "either"
     sim_contact_height_m: float = 0.03
-    w_ghost: float = 0.0
+    w_ghost: float = 1.0
     ghost_accel_scale_m_per_s2: float = 1.0
     ghost_onset: float = 0.5
-    ghost_spread_frames: int = 1
+    ghost_spread_frames: int = 3
     mpc: MpcTrackingConfig = field(default_factory=MpcTrackingConfig)
     feedforward: TrackingControlConfig = field(default_factory=lambda: TrackingControlConfig(root_tolerance_m=0.05, root_tolerance_rad=0.2))
     floor_z_m: float = 0.0
