@@ -30,21 +30,23 @@ class KeypointCheckConfig:
         min_confidence: keypoints above this confidence are checked (0.3).
         radius_px: a keypoint within this distance (full-resolution colour px) of the depth
             person is on it (10).
-        min_support: the fraction of checked keypoints that must be on the depth person (0.65).
-
-    Chosen on the tuning suite (``scripts/calibrate_keypoint_check.py``): of the radii 10-30 px
-    and thresholds 0.55-0.75, the pair that flags the most detections shifted on purpose by
-    100-200 px (98.7 %) while keeping at least 99 % of the clean frames (99.6 %).
-        min_keypoints: frames with fewer checked keypoints are not judged (4).
+        min_support: the fraction of judged keypoints that must be on the depth person (0.75).
+        min_keypoints: frames with fewer judged keypoints are not judged (4).
         occluder_margin_m: with the depth seen from the colour camera given, a keypoint off the
-            depth person where something stands more than this in front of the depth person's
-            median depth (furniture hiding the legs) is not judged (0.2: about half a body's depth).
+            depth person where something more than 0.1 m above the floor stands more than this in
+            front of the depth person's median depth (furniture hiding the legs) is not judged
+            (0.2: about half a body's depth; set a priori, not tuned).
+
+    Chosen on the tuning suite (``scripts/calibrate_keypoint_check.py --occlusion``): of the
+    radii 5-30 px and thresholds 0.55-0.9, the pair that flags the most detections shifted on
+    purpose by 100-200 px (96.0 %: all horizontal shifts, 86.5 % of the vertical ones) while
+    keeping at least 99 % of the clean frames (99.5 %).
     """
 
     enabled: bool = True
     min_confidence: float = 0.3
     radius_px: float = 10.0
-    min_support: float = 0.65
+    min_support: float = 0.75
     min_keypoints: int = 4
     occluder_margin_m: float = 0.2
 

@@ -123,6 +123,9 @@ class PersonMasker:
             raycaster = MeshRaycaster(vertices, faces)
         self.calibration = calibration
         self.config = config
+        self.T_world_camera = np.asarray(T_world_camera, dtype=np.float64)
+        self._raycaster = raycaster
+        self._floor_z: float | None = None
         self.scene_z = scene_depth_image(raycaster, calibration, T_world_camera)
         self._rays = calibration.depth.pixel_grid_rays()
         s = config.work_scale
@@ -173,11 +176,21 @@ class PersonMasker:
             work = cv2.morphologyEx(work, cv2.MORPH_CLOSE, k)
         return work
 
-    def depth_in_color(self, depth_m: np.ndarray, window_px: int = 5) -> np.ndarray:
+    @property
+    def floor_z(self) -> float:
+        """Height (m, world z) of the scan's floor (:func:`~lemo_phys.prepare.registration.scan_floor_z`)."""
+        if self._floor_z is None:
+            from lemo_phys.prepare.registration import scan_floor_z
+
+            self._floor_z = scan_floor_z(self._raycaster.vertices, self._raycaster.faces)
+        return self._floor_z
+
+    def depth_in_color(self, depth_m: np.ndarray, window_px: int = 5, min_height_m: float = 0.1) -> np.ndarray:
         """``(h, w)`` float32 at the work resolution: the nearest measured depth (metres, z in
         the colour camera) seen at each pixel, the minimum over a ``window_px`` square (the
-        splats' gaps); ``inf`` where nothing is measured. Every measured pixel is splatted, not
-        only the foreground: it shows what stands in front of what (an occluder before the person)."""
+        splats' gaps); ``inf`` where nothing is measured. Every measured pixel more than
+        ``min_height_m`` above the scan's floor is splatted, not only the foreground: it shows
+        what stands in front of what (furniture before the person); the floor hides nothing."""
         cal = self.calibration
         depth_m = np.asarray(depth_m, dtype=np.float64)
         wu, wh = self.work_size
@@ -186,10 +199,11 @@ class PersonMasker:
         if len(v):
             z = depth_m[v, u]
             p_color = transform_points(cal.T_color_depth, np.column_stack([self._rays[v, u] * z[:, None], z]))
+            above = transform_points(self.T_world_camera, p_color)[:, 2] > self.floor_z + min_height_m
             uv = cal.color.project(p_color)
             s = self.config.work_scale
             ij = np.round((uv + 0.5) / s - 0.5)
-            ok = np.isfinite(ij).all(axis=1) & (p_color[:, 2] > 0.01)
+            ok = np.isfinite(ij).all(axis=1) & (p_color[:, 2] > 0.01) & above
             ij, zc = ij[ok].astype(np.int64), p_color[ok, 2].astype(np.float32)
             ok = (ij[:, 0] >= 0) & (ij[:, 0] < wu) & (ij[:, 1] >= 0) & (ij[:, 1] < wh)
             np.minimum.at(z_img, ij[ok, 1] * wu + ij[ok, 0], zc[ok])
