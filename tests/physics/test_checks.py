@@ -260,3 +260,23 @@ def test_hundred_frames_are_fast(model):
     t0 = time.perf_counter()
     check_motion(model, q, FPS, contact_sites=SITES, cfg=CheckConfig(cone_facets=8))
     assert time.perf_counter() - t0 < 5.0
+
+
+def test_support_on_one_of_several_scene_hulls_is_found_within_the_margin():
+    """A body standing 15 mm above one of several scene boxes (no floor plane: the world body's
+    geoms share one mid-phase tree, built without the checks' contact margin) is supported, as
+    on the plane."""
+    spec = mujoco.MjSpec()
+    for i, x in enumerate((0.0, 3.0, -3.0, 6.0)):
+        spec.worldbody.add_geom(name=f"scene/slab{i}", type=mujoco.mjtGeom.mjGEOM_BOX, size=[1, 1, 0.1], pos=[x, 0, -0.1])
+    b = spec.worldbody.add_body(name="torso")
+    b.add_freejoint(name="root")
+    b.add_geom(name="body/torso", type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.12, 0.35, 0], pos=[0, 0, 0.6])
+    for side, y in (("l", 0.12), ("r", -0.12)):
+        b.add_geom(name=f"body/{side}_foot", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.12, 0.05, 0.03], pos=[0.04, y, 0.03])
+        b.add_site(name=f"contact/{side}_heel", pos=[-0.07, y, 0.0])
+        b.add_site(name=f"contact/{side}_toe", pos=[0.15, y, 0.0])
+    slabs = spec.compile()
+    r = check_motion(slabs, traj(30, z=0.015), FPS, contact_sites=SITES, claimed_contacts=np.ones((30, 4), bool))
+    assert r.summary["median_ghost_force"] < 1e-3, r.summary
+    assert r.summary["unsupported_ratio"] == 0.0

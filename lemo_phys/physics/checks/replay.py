@@ -291,6 +291,9 @@ def replay_motion(
     m_col = copy.deepcopy(model)
     m_col.geom_margin[info.robot_geom | info.env_geom] = cfg.contact_margin
     m_col.geom_gap[:] = 0.0
+    # The mid-phase's bounding volumes were built at compile time without this margin: with it on,
+    # a foot within the margin of one of several scene hulls (a world body's BVH) finds no pair.
+    m_col.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_MIDPHASE)
     m_col.geom_group[:] = np.where(info.env_geom, 0, 5)
     m_inv = copy.deepcopy(model)
     m_inv.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)
