@@ -172,7 +172,7 @@ def main() -> None:
     if args.search:
         rule = search(recs, args.min_clean_pass, tuple(args.use.split(",")))
     else:
-        rule = json.loads(args.rule or "{}")
+        rule = {k: (math.inf if v is None else v) for k, v in json.loads(args.rule or "{}").items()}  # null (as --search prints inf): not used
     print("rule: " + json.dumps({k: (None if isinstance(v, float) and math.isinf(v) else (round(v, 4) if isinstance(v, float) else v))
                                  for k, v in rule.items()}) + "\n")  # fmt: skip
     table(recs, rule)
