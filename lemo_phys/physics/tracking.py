@@ -531,6 +531,9 @@ def reference_feedforward(
     m_col.geom_margin[info.robot_geom] = cfg.contact_margin_m
     m_col.geom_margin[info.env_geom] = 0.0
     m_col.geom_gap[:] = 0.0
+    # The mid-phase's bounding volumes were built at compile time without this margin: with it on,
+    # pairs near but not touching are dropped (a robot's foot spheres 3-5 mm above the floor).
+    m_col.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_MIDPHASE)
     m_inv = copy.deepcopy(model)
     m_inv.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)
     d_col, d_inv = mujoco.MjData(m_col), mujoco.MjData(m_inv)

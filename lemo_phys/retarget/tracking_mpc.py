@@ -229,19 +229,6 @@ def servo_model(model: mujoco.MjModel, kp_n_m_per_rad: np.ndarray, kd_n_m_s_per_
     return m, act_of
 
 
-def feedforward_model(model: mujoco.MjModel) -> mujoco.MjModel:
-    """A copy of ``model`` for the feed-forward's contact search, with MuJoCo's mid-phase off.
-
-    The feed-forward finds the reference's contacts by raising ``geom_margin`` at run time; the
-    mid-phase's body bounding volumes are built at compile time without that margin, so it drops
-    the pairs that are near but not touching (G1's foot spheres 3-5 mm above the floor: no contact
-    on most stance frames). Without the mid-phase every geom pair of the broad phase is tested.
-    """
-    m = copy.deepcopy(model)
-    m.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_MIDPHASE)
-    return m
-
-
 def servo_saturation(q_rad: np.ndarray, v_rad_per_s: np.ndarray, u_rad: np.ndarray, kp_n_m_per_rad: np.ndarray,
                      kd_n_m_s_per_rad: np.ndarray, limit_n_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """The servo's requested joint torque ``kp (u - q) - kd v`` (N m) and whether it exceeds the
@@ -320,7 +307,7 @@ def track_robot_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, site_na
     m0.opt.timestep = 1.0 / (fps * S)
     info = analyse_model(m0)
     v_ref, a_ref = finite_difference_qvel_qacc(m0, qpos, fps, cfg.smooth_window_s)
-    tau_ff = reference_feedforward(feedforward_model(m0), qpos, v_ref, a_ref, fps, tcfg)[0] if cfg.feedforward else np.zeros((T, m0.nv))
+    tau_ff = reference_feedforward(m0, qpos, v_ref, a_ref, fps, tcfg)[0] if cfg.feedforward else np.zeros((T, m0.nv))
 
     dofs, motor, limit = motor_limits(m0)
     md = dofs[motor]
