@@ -122,7 +122,7 @@ class SimRefineConfig:
             tuning suite, ``docs/physics_refine.md``): joint accelerations at the frames where
             the previous round's motion needs a ghost force (the ghost-force check's unsmoothed
             series, MuJoCo inverse dynamics and the friction-cone QP), each frame weighted by
-            ``max(0, ghost / max_peak_ghost_force - ghost_onset)`` spread over
+            ``max(0, (ghost - its median) / max_peak_ghost_force - ghost_onset)`` spread over
             +-``ghost_spread_frames``.
         ghost_accel_scale_m_per_s2: its scale, m/s^2.
         ghost_onset: ghost force, as a fraction of the check's peak limit, where the term starts.
@@ -289,11 +289,14 @@ def _dynamics_term(target_hp: np.ndarray, valid: np.ndarray, cfg: SimRefineConfi
 
 
 def ghost_frame_weights(ghost_raw: np.ndarray, limit: float, onset: float, spread_frames: int = 1) -> np.ndarray:
-    """``(T,)`` frame weights of the ``ghost`` term: ``max(0, ghost / limit - onset)``, spread
-    over +-``spread_frames`` by a rolling maximum (a central difference spans the neighbours)."""
+    """``(T,)`` frame weights of the ``ghost`` term: ``max(0, (ghost - median ghost) / limit -
+    onset)``, spread over +-``spread_frames`` by a rolling maximum (a central difference spans the
+    neighbours). Bursts above the motion's own sustained level only: a motion that floats needs a
+    ghost force in every frame, which the contact terms address, not smoother accelerations."""
     from scipy.ndimage import maximum_filter1d
 
-    g = np.clip(np.nan_to_num(np.asarray(ghost_raw, np.float64)) / limit - onset, 0.0, None)
+    x = np.nan_to_num(np.asarray(ghost_raw, np.float64))
+    g = np.clip((x - np.median(x)) / limit - onset, 0.0, None)
     return maximum_filter1d(g, size=2 * spread_frames + 1, mode="nearest") if spread_frames > 0 else g
 
 

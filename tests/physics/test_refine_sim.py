@@ -149,3 +149,5 @@ def test_ghost_frame_weights_spread():
     assert np.flatnonzero(ghost_frame_weights(g, 0.15, 0.5, 0)).tolist() == [6]
     with pytest.raises(ConfigError):
         SimRefineConfig(ghost_spread_frames=-1)
+    # a sustained ghost force (a floating motion) is not a burst
+    assert not ghost_frame_weights(np.full(12, 1.0), 0.15, 0.5, 3).any()
