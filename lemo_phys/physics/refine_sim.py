@@ -35,7 +35,7 @@
                          dynamics its accelerations
    ``ghost``             joint accelerations at the frames where the previous round's        1 m/s^2
                          motion needs a ghost force (the ghost-force check's series,
-                         spread +-3 frames; ``w_ghost`` 1, chosen on the tuning suite)
+                         spread +-3 frames; off by default, ``w_ghost`` 0)
    ====================  ================================================================  ======
 
 3. **Judge** every round with MuJoCo: the kinematic checks (:func:`lemo_phys.physics.human.check_human_motion`:
@@ -118,8 +118,9 @@ class SimRefineConfig:
         sim_contact_height_m: a simulated foot patch is in contact when its lowest vertex is
             closer than this to the surface (and slower than ``fit.contact_rule_speed``), or by
             LEMO's marker rule, m.
-        w_ghost: weight of the ``ghost`` term (0: off; 1 and a +-3-frame spread chosen on the
-            tuning suite, ``docs/physics_refine.md``): joint accelerations at the frames where
+        w_ghost: weight of the ``ghost`` term (0, the default: off; the rule fixed before the
+            tuning runs adopted no weight, and on the test suite 1 with a +-3-frame spread passed
+            the ghost-force check at +20-52 % PSKL-J, ``docs/physics_refine.md``): joint accelerations at the frames where
             the previous round's motion needs a ghost force (the ghost-force check's unsmoothed
             series, MuJoCo inverse dynamics and the friction-cone QP), each frame weighted by
             ``max(0, (ghost - its median) / max_peak_ghost_force - ghost_onset)`` spread over
@@ -143,7 +144,7 @@ class SimRefineConfig:
     dynamics_joints: tuple[int, ...] = ()
     contacts: str = "either"
     sim_contact_height_m: float = 0.03
-    w_ghost: float = 1.0
+    w_ghost: float = 0.0
     ghost_accel_scale_m_per_s2: float = 1.0
     ghost_onset: float = 0.5
     ghost_spread_frames: int = 3

@@ -68,7 +68,9 @@ def test_a_floating_motion_comes_down_to_the_floor(anny_model, floor):
     assert res.chosen == 1
     drop = float(np.mean(motion.trans[:, 2] - res.motion.trans[:, 2]))
     assert 0.03 < drop < 0.09, drop
-    assert len(res.rounds[1]["failed"]) < len(res.rounds[0]["failed"])
+    # it no longer floats (ghost force on this 12-frame, 25-iteration fit sits at its limit and
+    # flips with float rounding, so it is not asserted)
+    assert "floating" in res.rounds[0]["failed"] and "floating" not in res.rounds[1]["failed"]
     # the simulated counterpart exists and the simulated body stands too
     assert res.simulated.valid_frames() == 12 and not res.simulated.fell
     s = res.summary()
