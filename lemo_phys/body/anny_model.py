@@ -212,27 +212,11 @@ class AnnyBody(BodyModel):
         return self.anny.get_rest_vertices(self._blend_coeffs(betas))
 
     def _rest_subset(self, coeffs: torch.Tensor, ids: torch.Tensor | None) -> torch.Tensor:
-        """``(S, N, 3)`` rest vertices ``ids`` (all when None) for blendshape coefficients ``(S, C)``."""
-        template, blend = self._blend_subset(ids)
-        return template[None] + (coeffs @ blend).reshape(coeffs.shape[0], -1, 3)
-
-    def _blend_subset(self, ids: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(template (N, 3), blendshapes (C, 3N))`` of vertices ``ids`` (all when None), cached
-        per id set (the fit poses the same subset every evaluation)."""
-        key = None if ids is None else hash(ids.numpy().tobytes())
-        cache: dict = self.__dict__.setdefault("_blend_cache", {})
-        hit = cache.get(key)
-        if hit is not None and (ids is None or torch.equal(hit[0], ids)):
-            return hit[1], hit[2]
         template = self.anny.template_vertices
         blend = self.anny.blendshapes
         if ids is not None:
             template, blend = template[ids], blend[:, ids]
-        entry = (ids, template, blend.reshape(blend.shape[0], -1).contiguous())
-        cache[key] = entry
-        while len(cache) > 8:
-            cache.pop(next(iter(cache)))
-        return entry[1], entry[2]
+        return template[None] + torch.einsum("cpd,bc->bpd", blend, coeffs)
 
     # ---------------------------------------------------------------- forward
     def _setup_reduced_tree(self) -> None:
@@ -333,18 +317,17 @@ class AnnyBody(BodyModel):
             self._shape_cache = (key, betas, state)
         return state
 
-    def bone_transforms(self, params: BodyParams, all_bones: torch.Tensor | None = None, state: tuple | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    def bone_transforms(self, params: BodyParams, all_bones: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """Forward kinematics.
 
         Returns ``(W_nodes (T, N, 4, 4)`` world poses of the root and driven bones in
         ``self._order``, ``T_bone (T, B', 4, 4)`` rest-to-posed skinning transforms of the
         bones ``all_bones`` (all when None; empty when ``all_bones`` has no entries),
         ``coeffs`` blendshape coefficients, ``rest_bone_poses``, ``W0^-1`` inverse bone
-        poses at identity deltas). ``state``: :meth:`_shape_state` of ``params.betas`` when the
-        caller has it already.
+        poses at identity deltas).
         """
         T = params.num_frames
-        coeffs, P, W0, W0_inv, K_levels = self._shape_state(params.betas) if state is None else state
+        coeffs, P, W0, W0_inv, K_levels = self._shape_state(params.betas)
         eye4 = torch.eye(4, dtype=self.dtype)
         U = self._U if self._U is not None else P[0, :, :3, :3]
         # Rigid transforms as (rotation (..., 3, 3), translation (..., 3)) pairs:
@@ -378,16 +361,12 @@ class AnnyBody(BodyModel):
         if marker_ids is not None:
             wanted.append(marker_ids)
         all_ids = None if any(w is None for w in wanted) else (torch.cat(wanted) if wanted else torch.zeros(0, dtype=torch.long))
-        # one shape for all frames: skin in node space (_skin_nodes), no per-bone transforms
-        node_space = bool(wanted) and params.betas.shape[0] == 1
-        if node_space or not wanted:
-            used = torch.zeros(0, dtype=torch.long)
-            W = None
+        if all_ids is None:
+            W = self._bone_weights
         else:
-            W = self._bone_weights if all_ids is None else self._bone_weights[all_ids]
-            used = torch.nonzero(W.sum(0) > 0).squeeze(1)
-        state = self._shape_state(params.betas)
-        W_nodes, T_bone, coeffs, _, W0_inv = self.bone_transforms(params, used, state)
+            W = self._bone_weights[all_ids]
+        used = torch.nonzero(W.sum(0) > 0).squeeze(1)
+        W_nodes, T_bone, coeffs, _, W0_inv = self.bone_transforms(params, used)
         joints = torch.einsum("cn,tnd->tcd", self._head_regressor_nodes, W_nodes[..., :3, 3])
         # orientation relative to rest: W_c W0_c^-1 (rest orientations are not the identity)
         cols = self._canon_node_col
@@ -395,74 +374,15 @@ class AnnyBody(BodyModel):
         out = BodyOutput(joints=joints, joint_rotations=R_rel)
         if not wanted:
             return out
-        if node_space:
-            verts = self._skin_nodes(W_nodes, params.betas, state, all_ids)
-        else:
-            assert W is not None
-            verts = self._skin(T_bone, W[:, used], coeffs, all_ids)
+        verts = self._skin(T_bone, W[:, used], coeffs, all_ids)
         return self._attach_vertices(out, verts, ids, marker_ids, all_ids, return_vertices)
 
     def _skin(self, T_bone: torch.Tensor, W: torch.Tensor, coeffs: torch.Tensor, ids: torch.Tensor | None) -> torch.Tensor:
         """Linear blend skinning of vertices ``ids`` (all when None): ``(T, N, 3)``.
 
         ``T_bone (T, B', 4, 4)`` are the transforms of the bones with weight, ``W (N, B')``.
-        The reference form of :meth:`_skin_nodes` (and the path for per-frame shapes).
         """
         rest = self._rest_subset(coeffs, ids)  # (1|T, N, 3)
         A = T_bone[:, :, :3, :].reshape(T_bone.shape[0], T_bone.shape[1], 12)
         M = torch.matmul(W, A).reshape(T_bone.shape[0], -1, 3, 4)  # (T, N, 3, 4)
         return torch.einsum("tnij,tnj->tni", M[..., :3], rest.expand(T_bone.shape[0], -1, -1)) + M[..., 3]
-
-    # ---------------------------------------------------------------- node-space skinning
-    def _bone_to_node(self, state: tuple) -> torch.Tensor:
-        """``(B, 4, 4)`` per bone ``C_b = K_b P_b^-1`` with ``K_b = W0_a^-1 W0_b`` (``a`` the bone's
-        nearest driven-or-root ancestor) of the first shape of ``state`` (:meth:`_shape_state`):
-        the bone's skinning transform is ``W_a C_b``, so ``C_b`` maps a rest point into the frame
-        of node ``a`` and depends on the shape only."""
-        _, P, W0, W0_inv, _ = state
-        return (W0_inv[0, self._drv_bone] @ W0[0]) @ torch.linalg.inv(P[0])
-
-    def _node_rest(self, betas: torch.Tensor, state: tuple, ids: torch.Tensor | None) -> torch.Tensor:
-        """``(N, A * 4)``: per vertex of ``ids`` (all when None) and node ``a`` of ``self._order``,
-        ``q_na = sum over bones b driven by a of w_nb C_b r_n`` (``r_n`` the homogeneous rest
-        vertex), so that a posed vertex is ``sum_a W_a[:3] q_na`` (linear blend skinning regrouped
-        by the pose-dependent factor). Cached for a shape that needs no gradients."""
-        cache = None
-        key = None if ids is None else hash(ids.numpy().tobytes())
-        if not betas.requires_grad:
-            shape_key = (id(betas), betas._version, tuple(betas.shape))
-            cache = getattr(self, "_node_rest_cache", None)
-            if cache is None or cache[0] != shape_key or cache[1] is not betas:
-                cache = self._node_rest_cache = (shape_key, betas, {})
-            hit = cache[2].get(key)
-            if hit is not None and (ids is None or torch.equal(hit[0], ids)):
-                return hit[1]
-        C = self._bone_to_node(state)  # (B, 4, 4)
-        rest = self._rest_subset(state[0][:1], ids)[0]  # (N, 3)
-        idx = self.anny.vertex_bone_indices.long()
-        w = self.anny.vertex_bone_weights.to(self.dtype)
-        if ids is not None:
-            idx, w = idx[ids], w[ids]
-        n = rest.shape[0]
-        Cr = (C[idx] * torch.cat([rest, rest.new_ones(n, 1)], -1)[:, None, None, :]).sum(-1)  # (N, k, 4)
-        node = self._drv_col[idx]  # (N, k)
-        q = rest.new_zeros(n, len(self._order), 4).scatter_add(1, node[..., None].expand(-1, -1, 4), Cr * w[..., None])
-        q = q.reshape(n, -1)
-        if cache is not None:
-            cache[2][key] = (ids, q)
-            while len(cache[2]) > 8:
-                cache[2].pop(next(iter(cache[2])))
-        return q
-
-    def _skin_nodes(self, W_nodes: torch.Tensor, betas: torch.Tensor, state: tuple, ids: torch.Tensor | None) -> torch.Tensor:
-        """Linear blend skinning of vertices ``ids`` (all when None) for one shape: ``(T, N, 3)``.
-
-        The same sum as :meth:`_skin` (the same vertices up to float rounding), grouped by
-        the 30 nodes (root and driven bones) whose world poses ``W_nodes (T, A, 4, 4)`` carry the
-        pose, instead of the 104 bones: one matrix product ``(N, 4A) x (4A, 3T)``. ``state``:
-        :meth:`_shape_state` of ``betas`` (one shape).
-        """
-        T = W_nodes.shape[0]
-        q = self._node_rest(betas, state, ids)  # (N, 4A)
-        Wc = W_nodes[:, :, :3, :].permute(0, 2, 1, 3).reshape(T * 3, -1)  # (3T, 4A)
-        return (q @ Wc.T).reshape(-1, T, 3).permute(1, 0, 2)
