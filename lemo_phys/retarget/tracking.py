@@ -46,21 +46,17 @@ World z up, metres, seconds, radians, newtons.
 
 from __future__ import annotations
 
-import copy
 import logging
 import time
 
 import mujoco
 import numpy as np
 
-from lemo_phys.errors import InputError
-from lemo_phys.physics.checks import finite_difference_qvel_qacc
-from lemo_phys.physics.checks.replay import analyse_model
 from lemo_phys.physics.tracking_balance import StanceLegs
-from lemo_phys.physics.tracking import body_tilt_deg, contact_force_on_body, fall_reason, full_mass_matrix, reference_feedforward
+from lemo_phys.physics.tracking import body_tilt_deg, contact_force_on_body, fall_reason, full_mass_matrix
 from lemo_phys.retarget.tracking_result import (
-    SCALAR_JOINTS, RobotTrackingConfig, RobotTrackingResult, check_robot_inputs, default_config, motor_limits, torso_body_id,
-    write_tracked_npz,
+    SCALAR_JOINTS, RobotTrackingConfig, RobotTrackingResult, check_robot_inputs, default_config, motor_limits, named_ids, torso_body_id,
+    tracking_setup, write_tracked_npz,
 )
 from lemo_phys.retarget.tracking_mpc import RobotMpcConfig, track_robot_mpc
 
@@ -92,18 +88,9 @@ def track_robot(model: mujoco.MjModel, qpos: np.ndarray, fps: float, site_names:
     tcfg = cfg.control_config()
     T = qpos.shape[0]
 
-    m = copy.deepcopy(model)
-    if cfg.timestep_s > 0:
-        m.opt.timestep = cfg.timestep_s
-    substeps = max(1, int(round(1.0 / (fps * m.opt.timestep))))
-    m.opt.timestep = 1.0 / (fps * substeps)
-    info = analyse_model(m)
+    setup = tracking_setup(model, qpos, fps, cfg)
+    m, substeps, info, v_ref, tau_ff = setup.model, setup.substeps, setup.info, setup.v_ref, setup.tau_ff
     weight = info.mass_kg * info.gravity_m_per_s2
-    v_ref, a_ref = finite_difference_qvel_qacc(m, qpos, fps, cfg.smooth_window_s)
-    if cfg.feedforward:
-        tau_ff, _, _, _ = reference_feedforward(m, qpos, v_ref, a_ref, fps, tcfg)
-    else:
-        tau_ff = np.zeros((T, m.nv))
     v_mid = np.zeros((T - 1, m.nv))
     for t in range(T - 1):
         mujoco.mj_differentiatePos(m, v_mid[t], 1.0 / fps, qpos[t], qpos[t + 1])
@@ -118,10 +105,7 @@ def track_robot(model: mujoco.MjModel, qpos: np.ndarray, fps: float, site_names:
 
     root = int(m.jnt_bodyid[0])
     torso = torso_body_id(m, cfg.torso_body, root)
-    sites = np.array([m.site(s).id for s in site_names], dtype=int) if site_names else np.zeros(0, int)
-    for s, sid in zip(site_names, sites):
-        if sid < 0:
-            raise InputError(f"site {s!r} is not in the robot model")
+    sites = named_ids(m, site_names, "site")
     bodies = np.arange(1, m.nbody)[m.body_rootid[1:] == root]
 
     def points(d: mujoco.MjData) -> np.ndarray:

@@ -57,12 +57,10 @@ import mujoco
 import mujoco.rollout
 import numpy as np
 
-from lemo_phys.errors import ConfigError, InputError
-from lemo_phys.physics.checks import finite_difference_qvel_qacc
-from lemo_phys.physics.checks.replay import analyse_model
-from lemo_phys.physics.tracking import body_tilt_deg, contact_force_on_body, fall_reason, reference_feedforward
+from lemo_phys.errors import ConfigError
+from lemo_phys.physics.tracking import body_tilt_deg, contact_force_on_body, fall_reason
 from lemo_phys.retarget.tracking_result import (
-    SCALAR_JOINTS, RobotTrackingConfig, RobotTrackingResult, check_robot_inputs, motor_limits, torso_body_id,
+    SCALAR_JOINTS, RobotTrackingConfig, RobotTrackingResult, check_robot_inputs, motor_limits, named_ids, torso_body_id, tracking_setup,
 )
 
 log = logging.getLogger(__name__)
@@ -300,14 +298,8 @@ def track_robot_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, site_na
     tcfg = cfg.control_config()
     T = qpos.shape[0]
 
-    m0 = copy.deepcopy(model)
-    if cfg.timestep_s > 0:
-        m0.opt.timestep = cfg.timestep_s
-    S = max(1, int(round(1.0 / (fps * m0.opt.timestep))))
-    m0.opt.timestep = 1.0 / (fps * S)
-    info = analyse_model(m0)
-    v_ref, a_ref = finite_difference_qvel_qacc(m0, qpos, fps, cfg.smooth_window_s)
-    tau_ff = reference_feedforward(m0, qpos, v_ref, a_ref, fps, tcfg)[0] if cfg.feedforward else np.zeros((T, m0.nv))
+    setup = tracking_setup(model, qpos, fps, cfg)
+    m0, S, info, v_ref, tau_ff = setup.model, setup.substeps, setup.info, setup.v_ref, setup.tau_ff
 
     dofs, motor, limit = motor_limits(m0)
     md = dofs[motor]
@@ -350,14 +342,8 @@ def track_robot_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, site_na
     # the reference at frame boundaries: root, CoM, torso tilt, feet, sites
     root = int(m.jnt_bodyid[0])
     torso = torso_body_id(m, cfg.torso_body, root)
-    sites = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, s) for s in site_names], dtype=int) if site_names else np.zeros(0, int)
-    for s, sid in zip(site_names, sites):
-        if sid < 0:
-            raise InputError(f"site {s!r} is not in the robot model")
-    feet = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, b) for b in foot_bodies], dtype=int) if foot_bodies else np.zeros(0, int)
-    for b, bid in zip(foot_bodies, feet):
-        if bid < 0:
-            raise InputError(f"foot body {b!r} is not in the robot model")
+    sites = named_ids(m, site_names, "site")
+    feet = named_ids(m, foot_bodies, "body")
     bodies = np.arange(1, m.nbody)[m.body_rootid[1:] == root]
 
     def points(d: mujoco.MjData) -> np.ndarray:

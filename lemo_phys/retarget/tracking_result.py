@@ -13,6 +13,7 @@ World z up, metres, seconds, radians, newtons.
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 from dataclasses import asdict, dataclass, field
@@ -22,8 +23,9 @@ import mujoco
 import numpy as np
 
 from lemo_phys.errors import ConfigError, InputError
-from lemo_phys.physics.checks import Criterion, Verdict
-from lemo_phys.physics.tracking import TrackingControlConfig
+from lemo_phys.physics.checks import Criterion, Verdict, finite_difference_qvel_qacc
+from lemo_phys.physics.checks.replay import ModelInfo, analyse_model
+from lemo_phys.physics.tracking import TrackingControlConfig, reference_feedforward
 from lemo_phys.retarget.checks import joint_torque_limits
 from lemo_phys.utils.atomic import write_npz
 
@@ -303,6 +305,60 @@ def motor_limits(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray, np.ndar
     limit = np.array([lim_by_dof.get(int(d), math.inf) if m else 0.0 for d, m in zip(dofs, motor)])
     return dofs, motor, limit
 
+
+
+@dataclass
+class TrackingSetup:
+    """What both robot trackers derive from the model and the reference before stepping.
+
+    Attributes:
+        model: a copy of the robot-in-scene model whose timestep divides a frame into
+            ``substeps`` physics steps.
+        substeps: physics steps per frame.
+        info: :func:`lemo_phys.physics.checks.replay.analyse_model` of ``model``.
+        v_ref: ``(T, nv)`` reference velocities (the checks' smoothed finite differences).
+        tau_ff: ``(T, nv)`` the reference's inverse dynamics less the friction-cone contact
+            forces (:func:`lemo_phys.physics.tracking.reference_feedforward`; zeros without the
+            feed-forward), N / N m.
+    """
+
+    model: mujoco.MjModel
+    substeps: int
+    info: ModelInfo
+    v_ref: np.ndarray
+    tau_ff: np.ndarray
+
+
+def tracking_setup(model: mujoco.MjModel, qpos: np.ndarray, fps: float, cfg: RobotTrackingConfig) -> TrackingSetup:
+    """:class:`TrackingSetup` of the checked ``qpos (T, nq)`` at ``fps`` under ``cfg`` (its
+    timestep, smoothing window and feed-forward switch); ``model`` is not modified."""
+    m = copy.deepcopy(model)
+    if cfg.timestep_s > 0:
+        m.opt.timestep = cfg.timestep_s
+    substeps = max(1, int(round(1.0 / (fps * m.opt.timestep))))
+    m.opt.timestep = 1.0 / (fps * substeps)
+    info = analyse_model(m)
+    v_ref, a_ref = finite_difference_qvel_qacc(m, qpos, fps, cfg.smooth_window_s)
+    if cfg.feedforward:
+        tau_ff = reference_feedforward(m, qpos, v_ref, a_ref, fps, cfg.control_config())[0]
+    else:
+        tau_ff = np.zeros((qpos.shape[0], m.nv))
+    return TrackingSetup(m, substeps, info, v_ref, tau_ff)
+
+
+def named_ids(model: mujoco.MjModel, names: tuple[str, ...], kind: str) -> np.ndarray:
+    """``(len(names),)`` ids of the ``kind`` (``"site"`` or ``"body"``) objects ``names``.
+
+    Raises:
+        InputError: a name the model lacks (the message names it).
+    """
+    obj = {"site": mujoco.mjtObj.mjOBJ_SITE, "body": mujoco.mjtObj.mjOBJ_BODY}[kind]
+    ids = np.array([mujoco.mj_name2id(model, obj, n) for n in names], dtype=int)
+    missing = [n for n, i in zip(names, ids) if i < 0]
+    if missing:
+        what = "site" if kind == "site" else "foot body"
+        raise InputError(f"{what} {missing[0]!r} is not in the robot model")
+    return ids
 
 
 def check_robot_inputs(model: mujoco.MjModel, qpos: np.ndarray, fps: float) -> np.ndarray:

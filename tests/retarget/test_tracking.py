@@ -126,6 +126,8 @@ def test_bad_inputs_and_config(g1_world):
         track_robot(world.model, q, FPS)
     with pytest.raises(ConfigError):
         RobotTrackingConfig(kd_s=-1.0)
+    with pytest.raises(InputError, match="site 'no_such_site' is not in the robot model"):
+        track_robot(world.model, standing_qpos(world, 5), FPS, site_names=("no_such_site",))
 
 
 def test_cmu_humanoid_motors_and_limits():
