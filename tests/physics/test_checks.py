@@ -17,13 +17,9 @@ SITES = ["contact/l_heel", "contact/r_heel", "contact/l_toe", "contact/r_toe"]
 FPS = 30.0
 
 
-def toy_model(offset_mass: bool = False, with_box: bool = True) -> mujoco.MjModel:
-    """Free capsule 'torso' with two box feet (soles at z = 0 when root z = 0), floor plane,
-    a static scene box at x = 2; contact sites at the sole corners."""
-    spec = mujoco.MjSpec()
-    spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[5, 5, 0.1])
-    if with_box:
-        spec.worldbody.add_geom(name="scene/box", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.3, 0.3, 0.2], pos=[2, 0, 0.2])
+def add_toy_body(spec: mujoco.MjSpec) -> mujoco.MjsBody:
+    """The toy body of :func:`toy_model` (free capsule 'torso', two box feet with soles at z = 0
+    when root z = 0, contact sites at the sole corners) added to ``spec``; returns the body."""
     b = spec.worldbody.add_body(name="torso")
     b.add_freejoint(name="root")
     b.add_geom(name="body/torso", type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.12, 0.35, 0], pos=[0, 0, 0.6])
@@ -31,6 +27,17 @@ def toy_model(offset_mass: bool = False, with_box: bool = True) -> mujoco.MjMode
         b.add_geom(name=f"body/{side}_foot", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.12, 0.05, 0.03], pos=[0.04, y, 0.03])
         b.add_site(name=f"contact/{side}_heel", pos=[-0.07, y, 0.0])
         b.add_site(name=f"contact/{side}_toe", pos=[0.15, y, 0.0])
+    return b
+
+
+def toy_model(offset_mass: bool = False, with_box: bool = True) -> mujoco.MjModel:
+    """Free capsule 'torso' with two box feet (soles at z = 0 when root z = 0), floor plane,
+    a static scene box at x = 2; contact sites at the sole corners."""
+    spec = mujoco.MjSpec()
+    spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[5, 5, 0.1])
+    if with_box:
+        spec.worldbody.add_geom(name="scene/box", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.3, 0.3, 0.2], pos=[2, 0, 0.2])
+    b = add_toy_body(spec)
     if offset_mass:
         b.add_geom(name="body/weight", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.15, 0, 0], pos=[0.6, 0, 0.9], density=5000)
     return spec.compile()
@@ -269,13 +276,7 @@ def test_support_on_one_of_several_scene_hulls_is_found_within_the_margin():
     spec = mujoco.MjSpec()
     for i, x in enumerate((0.0, 3.0, -3.0, 6.0)):
         spec.worldbody.add_geom(name=f"scene/slab{i}", type=mujoco.mjtGeom.mjGEOM_BOX, size=[1, 1, 0.1], pos=[x, 0, -0.1])
-    b = spec.worldbody.add_body(name="torso")
-    b.add_freejoint(name="root")
-    b.add_geom(name="body/torso", type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.12, 0.35, 0], pos=[0, 0, 0.6])
-    for side, y in (("l", 0.12), ("r", -0.12)):
-        b.add_geom(name=f"body/{side}_foot", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.12, 0.05, 0.03], pos=[0.04, y, 0.03])
-        b.add_site(name=f"contact/{side}_heel", pos=[-0.07, y, 0.0])
-        b.add_site(name=f"contact/{side}_toe", pos=[0.15, y, 0.0])
+    add_toy_body(spec)
     slabs = spec.compile()
     r = check_motion(slabs, traj(30, z=0.015), FPS, contact_sites=SITES, claimed_contacts=np.ones((30, 4), bool))
     assert r.summary["median_ghost_force"] < 1e-3, r.summary
