@@ -92,6 +92,9 @@ class InfillTargets:
         hold_distance_m: if set, the sole vertices of a foot in predicted contact that are
             within this distance (m) of the scene join E_fric's contact set whatever their speed
             (see :meth:`FitProblem.set_friction_contacts`); None = E_fric's own rule only.
+        marker_weight: factor on E_infill's L1 term in this window (Stage 3 lowers it where the
+            infiller re-predicts the window's visible markers badly,
+            :func:`lemo_phys.fit.stage3.infill_reliability`; 1 = LEMO).
     """
 
     markers67: torch.Tensor
@@ -100,6 +103,7 @@ class InfillTargets:
     speed_m_per_s: float = 0.1
     keypoint_scale: torch.Tensor | None = None
     hold_distance_m: float | None = None
+    marker_weight: float = 1.0
 
 
 @dataclass

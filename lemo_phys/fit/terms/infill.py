@@ -10,7 +10,8 @@ from lemo_phys.fit.terms.context import EvalContext
 
 class Infill(Term):
     """Mean over the occluded (frame, marker) pairs of the L1 distance (sum over x, y, z)
-    between the body's 67 markers and Stage 3's infilled markers (LEMO Eq. 8). Stage 3 only."""
+    between the body's 67 markers and Stage 3's infilled markers (LEMO Eq. 8), times the window's
+    ``InfillTargets.marker_weight`` (1 = LEMO). Stage 3 only."""
 
     name = "infill"
     symbol = "E_infill,L1"
@@ -22,4 +23,5 @@ class Infill(Term):
     def value(self, ctx: EvalContext) -> torch.Tensor:
         m67 = ctx.markers67
         occ = ctx.infill.occluded.to(m67.dtype)
-        return ((m67 - ctx.infill.markers67).abs().sum(-1) * occ).sum() / occ.sum().clamp_min(1.0)
+        l1 = ((m67 - ctx.infill.markers67).abs().sum(-1) * occ).sum() / occ.sum().clamp_min(1.0)
+        return ctx.infill.marker_weight * l1
