@@ -28,7 +28,8 @@ term                   definition (means over frames unless stated)             
 =====================  ==========================================================  =========
 
 Each term is divided by the square of its scale so weights are dimensionless
-(:class:`RefineConfig`). The signed distance ``d`` of a point is the minimum of the scene
+(:class:`RefineConfig`). The optimised update to the start motion is per frame or, with
+``update_basis`` "dct" / "bspline", confined to a low-pass span (:mod:`lemo_phys.physics.refine_basis`). The signed distance ``d`` of a point is the minimum of the scene
 SDF (:func:`lemo_phys.scene.sdf.cached_sdf`, trilinear, differentiable) and the height
 above the floor plane ``z = floor_z`` (when set): :class:`lemo_phys.fit.scene_field.SceneField`,
 the field the fit uses too. The centre-of-mass proxy is the mean
@@ -130,6 +131,14 @@ class RefineConfig:
     #: frames optimised together (longer motions are split into overlapping chunks)
     chunk_frames: int = 300
     seed: int = 0
+    #: parameterisation of the update to the start motion (:mod:`lemo_phys.physics.refine_basis`):
+    #: "frame" (every frame free), "dct" (cosines up to ``update_cutoff_hz``) or "bspline"
+    #: (cubic B-splines with a knot every ``update_knot_frames`` frames)
+    update_basis: str = "frame"
+    #: highest frequency of the "dct" update, Hz
+    update_cutoff_hz: float = 6.0
+    #: knot spacing of the "bspline" update, frames
+    update_knot_frames: float = 3.0
 
 
 @dataclass
@@ -375,13 +384,25 @@ def refine_motion(
 
 
 def _optimise_chunk(body, p_in, refined, s, e, ids, n_s, patch_slices, dist_fn, prior, targets, keypoints, cfg, fps, progress, extra_terms=None):
+    from lemo_phys.physics.refine_basis import update_projection
+
     T = e - s
     dt = 1.0 / fps
-    orient = refined.global_orient[s:e].clone().requires_grad_(True)
-    transl = refined.transl[s:e].clone().requires_grad_(True)
-    pose = refined.body_pose[s:e].clone().requires_grad_(True)
+    start = (refined.global_orient[s:e].clone(), refined.transl[s:e].clone(), refined.body_pose[s:e].clone())
+    P_np = update_projection(T, fps, cfg.update_basis, cfg.update_cutoff_hz, cfg.update_knot_frames)
+    if P_np is None:  # every frame free: the parameters themselves are optimised
+        free = [x.clone().requires_grad_(True) for x in start]
+    else:  # free per-frame z, update P z in the smooth span (refine_basis)
+        P = torch.as_tensor(P_np, dtype=start[0].dtype)
+        free = [torch.zeros_like(x).requires_grad_(True) for x in start]
+
+    def current() -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        if P_np is None:
+            return free[0], free[1], free[2]
+        return tuple(x0 + torch.tensordot(P, z, dims=([1], [0])) for x0, z in zip(start, free))  # type: ignore[return-value]
+
     extra_w: dict[str, float] = {}
-    opt = torch.optim.Adam([orient, transl, pose], lr=cfg.lr)
+    opt = torch.optim.Adam(free, lr=cfg.lr)
     j_in = targets.joints[s:e]
     claimed = targets.claimed[s:e]
     quasi = targets.quasi[s:e]
@@ -391,6 +412,7 @@ def _optimise_chunk(body, p_in, refined, s, e, ids, n_s, patch_slices, dist_fn, 
     flight_mid = flight[1:-1]
 
     def terms() -> dict[str, torch.Tensor]:
+        orient, transl, pose = current()
         params = BodyParams(orient, transl, pose, p_in.betas)
         out = body(params, vertex_ids=ids, markers=SSM2_81)
         verts = out.vertices
@@ -456,6 +478,8 @@ def _optimise_chunk(body, p_in, refined, s, e, ids, n_s, patch_slices, dist_fn, 
         last = {k: float(v) for k, v in terms().items()}
     # write back (later chunks overwrite the overlap's first half, keeping continuity)
     keep = slice(0 if s == 0 else 15, T)
+    with torch.no_grad():
+        orient, transl, pose = current()
     refined.global_orient[s + keep.start : e] = orient.detach()[keep]
     refined.transl[s + keep.start : e] = transl.detach()[keep]
     refined.body_pose[s + keep.start : e] = pose.detach()[keep]

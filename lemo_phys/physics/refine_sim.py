@@ -36,6 +36,8 @@
    ``ghost``             joint accelerations at the frames where the previous round's        1 m/s^2
                          motion needs a ghost force (the ghost-force check's series,
                          spread +-3 frames; off by default, ``w_ghost`` 0)
+   ``sole_slide``        where the skating check puts a foot on the surface (previous        5 cm/s
+                         round's motion): horizontal speed of its slower sole patch
    ====================  ================================================================  ======
 
 3. **Judge** every round with MuJoCo: the kinematic checks (:func:`lemo_phys.physics.human.check_human_motion`:
@@ -130,6 +132,11 @@ class SimRefineConfig:
         ghost_spread_frames: frames on either side of a marked frame that get its weight (a
             rolling maximum): the acceleration a jump needs is spread over that many frames
             instead of being pushed into the first unweighted neighbour.
+        w_sole_slide: weight of the ``sole_slide`` term (0: off): at the frames where the skating
+            check of the previous round's motion finds a foot on the surface (its
+            ``foot_in_contact`` series, consecutive frames), the horizontal speed of that foot's
+            slower sole patch (heel or toe centroid: the check's "slowest on-surface site").
+        sole_slide_scale_m_per_s: its scale, m/s.
         mpc: the MPC tracker's options (its floor height is set from ``floor_z_m``).
         feedforward: the feed-forward tracker's options (idem).
         floor_z_m: floor height, m.
@@ -148,6 +155,8 @@ class SimRefineConfig:
     ghost_accel_scale_m_per_s2: float = 1.0
     ghost_onset: float = 0.5
     ghost_spread_frames: int = 3
+    w_sole_slide: float = 0.0
+    sole_slide_scale_m_per_s: float = 0.05
     mpc: MpcTrackingConfig = field(default_factory=MpcTrackingConfig)
     feedforward: TrackingControlConfig = field(default_factory=lambda: TrackingControlConfig(root_tolerance_m=0.05, root_tolerance_rad=0.2))
     floor_z_m: float = 0.0
@@ -160,12 +169,14 @@ class SimRefineConfig:
         if not (isinstance(self.rounds, int) and self.rounds >= 0):
             raise ConfigError(f"SimRefineConfig.rounds must be an integer >= 0, got {self.rounds!r}")
         for name in ("w_dynamics", "dynamics_scale_m", "highpass_sigma_s", "floor_z_m", "sim_contact_height_m", "w_ghost",
-                     "ghost_accel_scale_m_per_s2", "ghost_onset"):  # fmt: skip
+                     "ghost_accel_scale_m_per_s2", "ghost_onset", "w_sole_slide", "sole_slide_scale_m_per_s"):  # fmt: skip
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v)):
                 raise ConfigError(f"SimRefineConfig.{name} must be a finite number, got {v!r}")
-        for name in ("w_dynamics", "dynamics_scale_m", "highpass_sigma_s", "w_ghost", "ghost_accel_scale_m_per_s2", "ghost_onset"):
-            if getattr(self, name) < 0 or (name in ("dynamics_scale_m", "highpass_sigma_s", "ghost_accel_scale_m_per_s2") and getattr(self, name) == 0):
+        for name in ("w_dynamics", "dynamics_scale_m", "highpass_sigma_s", "w_ghost", "ghost_accel_scale_m_per_s2", "ghost_onset",
+                     "w_sole_slide", "sole_slide_scale_m_per_s"):  # fmt: skip
+            if getattr(self, name) < 0 or (name in ("dynamics_scale_m", "highpass_sigma_s", "ghost_accel_scale_m_per_s2", "sole_slide_scale_m_per_s")
+                                           and getattr(self, name) == 0):  # fmt: skip
                 raise ConfigError(f"SimRefineConfig.{name} must be > 0 (weights and ghost_onset >= 0), got {getattr(self, name)!r}")
         if not (isinstance(self.ghost_spread_frames, int) and self.ghost_spread_frames >= 0):
             raise ConfigError(f"SimRefineConfig.ghost_spread_frames must be an integer >= 0, got {self.ghost_spread_frames!r}")
@@ -175,7 +186,8 @@ class SimRefineConfig:
     def to_json(self) -> dict[str, Any]:
         d: dict[str, Any] = {k: getattr(self, k) for k in ("controller", "rounds", "w_dynamics", "dynamics_scale_m", "highpass_sigma_s",
                                                           "contacts", "sim_contact_height_m", "floor_z_m", "w_ghost",
-                                                          "ghost_accel_scale_m_per_s2", "ghost_onset", "ghost_spread_frames")}  # fmt: skip
+                                                          "ghost_accel_scale_m_per_s2", "ghost_onset", "ghost_spread_frames",
+                                                          "w_sole_slide", "sole_slide_scale_m_per_s")}  # fmt: skip
         d["dynamics_joints"] = list(self.dynamics_joints)
         d["fit"] = dataclasses.asdict(self.fit)
         d["tracker"] = self.mpc.to_json() if self.controller == "mpc" else self.feedforward.to_json()
@@ -317,6 +329,44 @@ def _ghost_term(weights: np.ndarray, cfg: SimRefineConfig, fps: float) -> Callab
     return term
 
 
+def sole_contact_pairs(foot_in_contact: np.ndarray, feet: list[str]) -> np.ndarray:
+    """``(T - 1, 2)`` bool, left/right foot: the skating check's foot on the surface in frames
+    ``t`` and ``t + 1`` (``foot_in_contact (T, F)`` in the order of ``feet``; a foot the check
+    does not name stays False)."""
+    c = np.asarray(foot_in_contact, bool)
+    out = np.zeros((c.shape[0] - 1, 2), bool)
+    for j, side in enumerate(("left", "right")):
+        if side in feet:
+            f = feet.index(side)
+            out[:, j] = c[1:, f] & c[:-1, f]
+    return out
+
+
+def _sole_term(pairs: np.ndarray, patch_sizes: list[int], n_after: int, cfg: SimRefineConfig, fps: float) -> Callable[[BodyOutput, int, int], dict[str, tuple[float, torch.Tensor]]]:
+    """The ``sole_slide`` term: squared horizontal speed of each foot's slower sole patch (heel or
+    toe centroid; patches in LEMO order L heel, R heel, L toe, R toe, evaluated as the vertices
+    ``patch_sizes`` long that end ``n_after`` before the last) at the ``pairs (T - 1, 2)`` frames,
+    summed over pairs / their count (whole motion), / scale^2."""
+    total = max(int(pairs.sum()), 1)
+    n_p = int(sum(patch_sizes))
+
+    def term(out: BodyOutput, s: int, e: int) -> dict[str, tuple[float, torch.Tensor]]:
+        if e - s < 2:
+            return {}
+        v = out.vertices[:, out.vertices.shape[1] - n_after - n_p : out.vertices.shape[1] - n_after]
+        cents, off = [], 0
+        for n in patch_sizes:
+            cents.append(v[:, off : off + n].mean(dim=1))
+            off += n
+        c = torch.stack(cents, dim=1)  # (T, 4, 3)
+        speed2 = (((c[1:, :, :2] - c[:-1, :, :2]) * fps) ** 2).sum(-1)  # (T-1, 4)
+        foot = torch.stack([torch.minimum(speed2[:, 0], speed2[:, 2]), torch.minimum(speed2[:, 1], speed2[:, 3])], dim=1)
+        m = torch.as_tensor(pairs[s : e - 1], dtype=foot.dtype)
+        return {"sole_slide": (cfg.w_sole_slide, (m * foot).sum() / total / cfg.sole_slide_scale_m_per_s**2)}
+
+    return term
+
+
 def _combine(terms: list) -> Callable[[BodyOutput, int, int], dict[str, tuple[float, torch.Tensor]]] | None:
     """One extra-terms function from several (None entries skipped; None when none is left)."""
     live = [t for t in terms if t is not None]
@@ -433,10 +483,20 @@ def refine_against_simulation(
             if series is not None and len(series) == T:
                 gw = ghost_frame_weights(series, pcfg.checks.max_peak_ghost_force, cfg.ghost_onset, cfg.ghost_spread_frames)
                 ghost = _ghost_term(gw, cfg, fps) if gw.sum() > 0 else None
-        extra = _combine([_dynamics_term(target, valid, cfg, fps) if cfg.w_dynamics > 0 else None, ghost, observations])
+        sole, extra_ids = None, [] if observations is None else [np.asarray(observations.vertex_ids, np.int64).reshape(-1)]
+        if cfg.w_sole_slide > 0:
+            prev = rows[-1]["_checks"]
+            fic = prev.series.get("foot_in_contact")
+            if fic is not None and len(fic) == T:
+                pairs = sole_contact_pairs(fic, list(prev.details.get("feet") or []))
+                if pairs.any():
+                    patches = _patches(body)
+                    sole = _sole_term(pairs, [len(p) for p in patches], sum(len(x) for x in extra_ids), cfg, fps)
+                    extra_ids = [np.concatenate(patches)] + extra_ids  # observations read the last vertices
+        extra = _combine([_dynamics_term(target, valid, cfg, fps) if cfg.w_dynamics > 0 else None, ghost, sole, observations])
         refined, info = refine_motion(fit_input, body, scene_mesh, smoothness_prior=smoothness_prior if fit.w_smooth > 0 else False,
                                       infilled=infilled, keypoints=keypoints, cfg=fit, progress=progress, init=current,
-                                      extra_terms=extra, extra_vertex_ids=None if observations is None else observations.vertex_ids)  # fmt: skip
+                                      extra_terms=extra, extra_vertex_ids=np.concatenate(extra_ids) if extra_ids else None)  # fmt: skip
         keep = {k: v for k, v in (motion.extras or {}).items() if k == "frame_names"}  # which recording frames
         refined = dataclasses.replace(refined, extras=keep, source=motion.source)
         sim = _track(world, refined, body, cfg)
