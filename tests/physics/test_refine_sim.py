@@ -153,3 +153,33 @@ def test_ghost_frame_weights_spread():
         SimRefineConfig(ghost_spread_frames=-1)
     # a sustained ghost force (a floating motion) is not a burst
     assert not ghost_frame_weights(np.full(12, 1.0), 0.15, 0.5, 3).any()
+
+
+def test_sole_slide_counts_the_slower_patch_of_a_foot_in_contact():
+    from types import SimpleNamespace
+
+    import torch
+
+    from lemo_phys.physics.refine_sim import _sole_term, sole_contact_pairs
+
+    T = 6
+    fic = np.zeros((T, 2), bool)
+    fic[1:5, 0] = True  # left foot on the surface in frames 1-4 (the check's order: left, right)
+    pairs = sole_contact_pairs(fic, ["left", "right"])
+    assert pairs[:, 0].tolist() == [False, True, True, True, False] and not pairs[:, 1].any()
+    assert sole_contact_pairs(fic[:, ::-1], ["right", "left"])[:, 0].tolist() == pairs[:, 0].tolist()
+    sizes = [2, 2, 2, 2]  # L heel, R heel, L toe, R toe: 2 vertices each
+    cfg = SimRefineConfig(w_sole_slide=1.0)
+    term = _sole_term(pairs, sizes, 1, cfg, FPS)
+    v = torch.zeros(T, 1 + 8 + 1, 3)  # one vertex before, the patches, one after (n_after = 1)
+    t = torch.arange(T, dtype=torch.float32)
+    v[:, 1:3, 0] = 0.01 * t[:, None]  # left heel rolls forward at 0.3 m/s
+    still = term(SimpleNamespace(vertices=v), 0, T)["sole_slide"][1]
+    assert float(still) == pytest.approx(0.0, abs=1e-9)  # the left toe is still: the foot rolls, no slide
+    v[:, 5:7, 0] = 0.02 * t[:, None]  # now the left toe slides too (0.6 m/s): the slower patch, 0.3 m/s, counts
+    slid = float(term(SimpleNamespace(vertices=v), 0, T)["sole_slide"][1])
+    assert slid == pytest.approx((0.01 * FPS) ** 2 / 0.05**2, rel=1e-4)
+    v[:, 3:5, 1] = 0.05 * t[:, None]  # the right foot's slide is not counted (not in contact)
+    assert float(term(SimpleNamespace(vertices=v), 0, T)["sole_slide"][1]) == pytest.approx(slid, rel=1e-6)
+    with pytest.raises(ConfigError):
+        SimRefineConfig(sole_slide_scale_m_per_s=0.0)
