@@ -57,6 +57,10 @@ def main() -> None:
     ap.add_argument("--window-hidden-fraction", type=float, default=base.stage3_infill.window_hidden_fraction)
     ap.add_argument("--per-frame-visibility", action="store_true", help="window_hidden_fraction = None (LEMO)")
     ap.add_argument("--occluded-keypoint-weight", type=float, default=base.stage3_infill.occluded_keypoint_weight)
+    ap.add_argument("--reliability-scale", type=float, default=base.stage3_infill.reliability_scale_m,
+                    help="m: Stage3InfillConfig.reliability_scale_m (E_infill factor from the infiller's probe error)")
+    ap.add_argument("--no-reliability", action="store_true", help="reliability_scale_m = None (E_infill factor 1, LEMO)")
+    ap.add_argument("--reliability-power", type=float, default=base.stage3_infill.reliability_power)
     ap.add_argument("--from-stage1", action="store_true", help="take only Stage 1 from BENCH_DIR; rerun the flip repair and Stages 2-3")
     ap.add_argument("--stage1-from", type=Path, default=None,
                     help="the bench_fit.py output whose REC/ours/stage1.npz the copied stages started from (fit_recording(stage1_from=))")
@@ -91,7 +95,9 @@ def main() -> None:
                        weights=w3.scaled(infill=args.infill, infill_contact=args.infill_contact, fric_tangent=args.fric_tangent)),
         stage3_infill=replace(base.stage3_infill, hold_distance_m=None if args.no_hold else args.hold_distance,
                               contact_speed_m_per_s=args.contact_speed, occluded_keypoint_weight=args.occluded_keypoint_weight,
-                              window_hidden_fraction=None if args.per_frame_visibility else args.window_hidden_fraction),
+                              window_hidden_fraction=None if args.per_frame_visibility else args.window_hidden_fraction,
+                              reliability_scale_m=None if args.no_reliability else args.reliability_scale,
+                              reliability_power=args.reliability_power),
         flips=replace(base.flips, sign_by=args.flip_sign_by, energy_tolerance=args.flip_energy_tolerance,
                       fill_temporal_start=not args.no_fill_start),
     )  # fmt: skip

@@ -61,6 +61,11 @@ class Stage3InfillConfig:
         window_hidden_fraction: a marker the depth test hides in more than this fraction of a
             window's frames counts as hidden in all of them, both for the infiller's input and
             for E_infill's L1 (:func:`window_unobserved`; not in LEMO); None = per frame, as LEMO.
+        reliability_scale_m: E_infill's L1 weight in a window is multiplied by
+            ``min(1, (reliability_scale_m / e) ** reliability_power)``, where ``e`` (m) is the
+            infiller's mean error at re-predicting the window's visible lower-body markers when
+            they are hidden from it (:func:`infill_reliability`; not in LEMO); None = off (factor 1).
+        reliability_power: the exponent of that factor.
 
     How the defaults were chosen (on the v2 suite, which is also the benchmark): ``docs/fit.md``.
     """
@@ -73,8 +78,14 @@ class Stage3InfillConfig:
     occluded_keypoint_weight: float = 1.0
     hold_distance_m: float | None = 0.03
     window_hidden_fraction: float | None = 0.1
+    reliability_scale_m: float | None = None
+    reliability_power: float = 1.0
 
     def __post_init__(self) -> None:
+        if self.reliability_scale_m is not None and not self.reliability_scale_m > 0:
+            raise ConfigError(f"reliability_scale_m must be > 0 m or None, got {self.reliability_scale_m}")
+        if not self.reliability_power > 0:
+            raise ConfigError(f"reliability_power must be > 0, got {self.reliability_power}")
         if self.window_hidden_fraction is not None and not 0.0 <= self.window_hidden_fraction < 1.0:
             raise ConfigError(f"window_hidden_fraction must be in [0, 1) or None, got {self.window_hidden_fraction}")
         if self.hold_distance_m is not None and not self.hold_distance_m > 0:
@@ -106,6 +117,33 @@ def window_unobserved(occluded: np.ndarray, fraction: float | None) -> np.ndarra
     if not 0.0 <= fraction < 1.0:
         raise ValueError(f"window_hidden_fraction must be in [0, 1), got {fraction}")
     return occ | (occ.mean(0, keepdims=True) > fraction)
+
+
+def infill_reliability(infiller, markers67: np.ndarray, unobserved: np.ndarray) -> float | None:
+    """The infiller's mean error (m) on this window's motion, measured on the window itself:
+    the visible entries of the lower-body markers (``priors.infill.LOWER_BODY_MARKERS``) of
+    ``markers67 (T, 67, 3)`` are hidden from it as well as ``unobserved (T, 67)``, and its
+    prediction of them is compared with their values. None when no lower-body entry is visible.
+
+    The hidden markers of a recording are mostly lower-body markers; an infiller that cannot
+    re-predict the visible ones from the rest of the window (e.g. the swing of walking feet,
+    docs/fit.md) is not trusted more on the hidden ones."""
+    from lemo_phys.priors.infill import LOWER_BODY_MARKERS
+
+    m = np.asarray(markers67, np.float32)
+    unobs = np.asarray(unobserved, bool)
+    probe = np.isin(np.array(SSM2_67), LOWER_BODY_MARKERS)[None] & ~unobs
+    if not probe.any() or (unobs | probe).all():
+        return None
+    res = infiller.infill(m, ~(unobs | probe), finetune_steps=0)
+    return float(np.linalg.norm(np.asarray(res.markers) - m, axis=-1)[probe].mean())
+
+
+def reliability_weight(error_m: float | None, scale_m: float | None, power: float = 1.0) -> float:
+    """E_infill's L1 factor ``min(1, (scale_m / error_m) ** power)`` (1 when either is None)."""
+    if error_m is None or scale_m is None:
+        return 1.0
+    return float(min(1.0, (scale_m / max(error_m, 1e-9)) ** power))
 
 
 class InfillProvider:
@@ -142,9 +180,14 @@ class InfillProvider:
                 kp = body25_points(self.problem.forward(params), self.problem.points).double().numpy()
             kp_occ = marker_occlusion(self.problem, kp, sl, self.config.margin_m)
             kp_scale = torch.as_tensor(np.where(kp_occ, self.config.occluded_keypoint_weight, 1.0), dtype=torch.float32)
-        self.stats.append({"window": w.index, "occluded_fraction": float(occ67.mean()), "infilled_fraction": float(unobserved.mean())})
-        log.info("%s stage 3 window %d: %.1f%% of markers occluded, %.1f%% infilled", self.problem.obs.name, w.index,
-                 100 * occ67.mean(), 100 * unobserved.mean())  # fmt: skip
+        error_m = None
+        if self.config.reliability_scale_m is not None and unobserved.any():
+            error_m = infill_reliability(self.infiller, m67, unobserved)
+        weight = reliability_weight(error_m, self.config.reliability_scale_m, self.config.reliability_power)
+        self.stats.append({"window": w.index, "occluded_fraction": float(occ67.mean()), "infilled_fraction": float(unobserved.mean()),
+                           "probe_error_m": error_m, "marker_weight": weight})  # fmt: skip
+        log.info("%s stage 3 window %d: %.1f%% of markers occluded, %.1f%% infilled, E_infill factor %.2f", self.problem.obs.name, w.index,
+                 100 * occ67.mean(), 100 * unobserved.mean(), weight)  # fmt: skip
         return InfillTargets(
             markers67=torch.as_tensor(np.asarray(res.markers), dtype=torch.float32),
             occluded=torch.as_tensor(unobserved),
@@ -152,4 +195,5 @@ class InfillProvider:
             speed_m_per_s=self.config.contact_speed_m_per_s,
             keypoint_scale=kp_scale,
             hold_distance_m=self.config.hold_distance_m,
+            marker_weight=weight,
         )

@@ -36,3 +36,73 @@ def test_window_unobserved_examples_and_bad_settings():
         Stage3InfillConfig(window_hidden_fraction=-0.1)
     with pytest.raises(ConfigError, match="hold_distance_m"):
         Stage3InfillConfig(hold_distance_m=0.0)
+
+
+# ---------------------------------------------------------------- the infiller's reliability probe
+
+from types import SimpleNamespace  # noqa: E402
+
+import torch  # noqa: E402
+
+from lemo_phys.body.markers import SSM2_67  # noqa: E402
+from lemo_phys.fit.problem import InfillTargets  # noqa: E402
+from lemo_phys.fit.stage3 import infill_reliability, reliability_weight  # noqa: E402
+from lemo_phys.fit.terms.infill import Infill  # noqa: E402
+from lemo_phys.priors.infill import LOWER_BODY_MARKERS  # noqa: E402
+
+_LOWER = np.isin(np.array(SSM2_67), LOWER_BODY_MARKERS)
+
+
+class _OffsetInfiller:
+    """A stand-in infiller: returns the input markers, shifted by ``offset_m`` along x where hidden."""
+
+    def __init__(self, offset_m: float):
+        self.offset_m, self.calls = offset_m, []
+
+    def infill(self, markers67, visible, finetune_steps=0):
+        self.calls.append(np.asarray(visible).copy())
+        out = np.array(markers67, np.float32)
+        out[~np.asarray(visible)] += np.array([self.offset_m, 0.0, 0.0], np.float32)
+        return SimpleNamespace(markers=out)
+
+
+def test_infill_reliability_is_the_error_on_the_visible_lower_body_markers():
+    rng = np.random.default_rng(0)
+    m = rng.normal(size=(20, 67, 3)).astype(np.float32)
+    unobs = np.zeros((20, 67), bool)
+    foot = SSM2_67.index("RHEE")
+    unobs[12:, foot] = True  # the truly hidden entries: not part of the probe
+    inf = _OffsetInfiller(0.07)
+    assert infill_reliability(inf, m, unobs) == pytest.approx(0.07, abs=1e-6)
+    shown = inf.calls[-1]
+    assert not shown[:, _LOWER].any() and shown[:, ~_LOWER].all()  # the probe hides every lower-body entry
+    assert infill_reliability(_OffsetInfiller(0.0), m, unobs) == pytest.approx(0.0, abs=1e-7)
+    # nothing of the lower body visible: no probe
+    assert infill_reliability(inf, m, np.broadcast_to(_LOWER, (20, 67)).copy()) is None
+
+
+def test_reliability_weight():
+    assert reliability_weight(None, 0.06) == 1.0 and reliability_weight(0.2, None) == 1.0
+    assert reliability_weight(0.03, 0.06) == 1.0  # a reliable infiller keeps LEMO's weight
+    assert reliability_weight(0.12, 0.06, 1.0) == pytest.approx(0.5)
+    assert reliability_weight(0.12, 0.06, 2.0) == pytest.approx(0.25)
+    with pytest.raises(ConfigError, match="reliability_scale_m"):
+        Stage3InfillConfig(reliability_scale_m=0.0)
+    with pytest.raises(ConfigError, match="reliability_power"):
+        Stage3InfillConfig(reliability_power=0.0)
+
+
+def test_infill_term_scales_with_the_window_marker_weight():
+    rng = np.random.default_rng(1)
+    body = torch.as_tensor(rng.normal(size=(6, 67, 3)), dtype=torch.float32)
+    target = body + 0.1
+    occ = torch.zeros(6, 67, dtype=torch.bool)
+    occ[2:, :5] = True
+
+    def value(weight: float) -> float:
+        t = InfillTargets(markers67=target, occluded=occ, contacts=torch.zeros(6, 4, dtype=torch.bool), marker_weight=weight)
+        return float(Infill().value(SimpleNamespace(markers67=body, infill=t)))
+
+    assert value(1.0) == pytest.approx(0.3, rel=1e-5)  # 0.1 m on each of x, y, z
+    assert value(0.25) == pytest.approx(0.25 * value(1.0), rel=1e-6)
+    assert value(0.0) == 0.0
