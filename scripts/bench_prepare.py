@@ -84,31 +84,49 @@ def _config(steps: tuple[str, ...], overrides: list[str]):
     return config
 
 
-def fit_ratio(src_root: Path, rec: str, prepared_root: Path, fit_dir: Path, openpose_points: bool = False, own: bool = True) -> dict:
+def _stage_mpjpe_mm(fit_dir: Path, recording_dir: Path) -> list[float]:
+    """Stage-1/2/3 MPJPE (mm) of a fit against the recording's ``gt.npz``, as ``scripts/bench_fit.py``
+    scores it (:func:`lemo_phys.fit.evaluate.evaluate_fit`: frames matched by name, so frames the
+    fit skipped are left out)."""
+    from lemo_phys.body import load_body_model
+    from lemo_phys.fit.evaluate import EvalConfig, evaluate_fit
+
+    files = tuple(f"stage{k}.npz" for k in (1, 2, 3))
+    ev = evaluate_fit(fit_dir, recording_dir, None, load_body_model("anny"), EvalConfig(files=files, include_gt=False))
+    return [1000 * float(ev["stages"][f"stage{k}"]["MPJPE_m"]) for k in (1, 2, 3)]
+
+
+def fit_ratio(src_root: Path, rec: str, prepared_root: Path, fit_dir: Path, openpose_points: bool = False, own: bool = True,
+              own_fits: Path | None = None) -> dict:
     """Stage-1/2/3 MPJPE (mm) of the fit from the recording's own inputs and from the prepared
-    ones (``FitConfig()`` defaults, the recording's scene), and the Stage-3 ratio."""
+    ones (``FitConfig()`` defaults, what ``lemo-phys fit`` runs, against the scene in the prepared
+    root), and the Stage-3 ratio. ``own_fits``: take the own-input fit from ``own_fits/REC/ours``
+    (``scripts/bench_fit.py``'s layout) instead of fitting it again."""
     import time
 
     from lemo_phys.fit.pipeline import FitConfig, fit_recording
     from lemo_phys.io.body25 import KEYPOINTS_SOURCE_FILE
 
-    gt_joints = np.load(src_root / "recordings" / rec / "gt.npz")["joints"]
-    scene = src_root / "scenes" / f"{scene_from_recording(rec)}.ply"
-    marker = prepared_root / "recordings" / rec / KEYPOINTS_SOURCE_FILE
+    src_rec, prep_rec = src_root / "recordings" / rec, prepared_root / "recordings" / rec
+    marker = prep_rec / KEYPOINTS_SOURCE_FILE
     if openpose_points and marker.is_file():
         marker.unlink()
+    shutil.copy2(src_rec / "gt.npz", prep_rec / "gt.npz")  # scored like the own fit (evaluate_fit reads it)
     out = {}
-    for variant, rec_dir in (("own", src_root / "recordings" / rec), ("prepared", prepared_root / "recordings" / rec)):
+    for variant, rec_dir, root in (("own", src_rec, src_root), ("prepared", prep_rec, prepared_root)):
         if variant == "own" and not own:
             continue
         t0 = time.perf_counter()
-        dest = fit_dir / rec / (f"fit_{variant}" + ("_openpose_points" if variant == "prepared" and openpose_points else ""))
-        fit_recording(rec_dir, dest, scene, config=FitConfig())
-        out[f"fit_{variant}_mpjpe_mm"] = [1000 * float(np.linalg.norm(np.load(dest / f"stage{k}.npz")["joints"] - gt_joints, axis=-1).mean())
-                                          for k in (1, 2, 3)]
-        out[f"fit_{variant}_s"] = time.perf_counter() - t0
+        if variant == "own" and own_fits is not None:
+            dest = own_fits / rec / "ours"
+        else:
+            dest = fit_dir / rec / (f"fit_{variant}" + ("_openpose_points" if variant == "prepared" and openpose_points else ""))
+            fit_recording(rec_dir, dest, root / "scenes" / f"{scene_from_recording(rec)}.ply", config=FitConfig())
+            out[f"fit_{variant}_s"] = time.perf_counter() - t0
+        out[f"fit_{variant}_mpjpe_mm"] = _stage_mpjpe_mm(dest, rec_dir)
     if own:
         out["fit_ratio"] = out["fit_prepared_mpjpe_mm"][2] / out["fit_own_mpjpe_mm"][2]
+        out["fit_ratio_stages"] = [p / o for p, o in zip(out["fit_prepared_mpjpe_mm"], out["fit_own_mpjpe_mm"])]
     return out
 
 
@@ -129,10 +147,11 @@ def bench_one(src_root: Path, rec: str, scratch: Path, keep_cam2world: bool = Fa
     scene = scan if scan is not None else src_root / "scenes" / f"{scene_from_recording(rec)}.ply"
     config = _config(steps, overrides or [])
     result = prepare_recording(raw, scene, out, rec, config=config, progress=False)
-    runs_fps = [result.frames_per_s()]
+    runs_fps, runs_cpu_fps = [result.frames_per_s()], [result.frames_per_s(cpu=True)]
     for _ in range(repeat - 1):  # speed only: the same inputs again, outputs overwritten
         again = prepare_recording(raw, scene, out, rec, config=dataclasses.replace(config, overwrite=True), progress=False)
         runs_fps.append(again.frames_per_s())
+        runs_cpu_fps.append(again.frames_per_s(cpu=True))
     with_keypoints = "keypoints" in steps
     if not with_keypoints:  # masks only (chosen without keypoints): the recording opens with its own keypoint files
         shutil.copytree(src_root / "keypoints" / rec, out / "keypoints" / rec)
@@ -157,6 +176,7 @@ def bench_one(src_root: Path, rec: str, scratch: Path, keep_cam2world: bool = Fa
         b = decode_mask(prep.files[i].mask, orig.calibration.color.size)
         ious.append((a & b).sum() / max(1, (a | b).sum()))
     fps = {k: float(np.median([r.get(k, np.nan) for r in runs_fps])) for k in runs_fps[0]}  # median over the runs
+    cpu_fps = {k: float(np.median([r.get(k, np.nan) for r in runs_cpu_fps])) for k in runs_cpu_fps[0]}
     reg = {}
     if result.registration is not None:
         t_m, r_deg = pose_error(read_cam2world(out / "cam2world" / f"{scene_from_recording(rec)}.json"), orig.T_world_camera)
@@ -181,6 +201,8 @@ def bench_one(src_root: Path, rec: str, scratch: Path, keep_cam2world: bool = Fa
         "mask_iou_median": float(np.median(ious)) if ious else float("nan"),
         "mask_iou_p10": float(np.percentile(ious, 10)) if ious else float("nan"),
         "frames_per_s": {k: round(v, 1) for k, v in fps.items()},
+        "frames_per_cpu_s": {k: round(v, 1) for k, v in cpu_fps.items()},
+        "frames_per_s_runs": [{k: round(v, 1) for k, v in r.items()} for r in runs_fps],
         "runs": repeat,
         "prepared_root": str(out),
     }
@@ -230,6 +252,8 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=1, help="run prepare this many times per recording; frames/s = the median")
     ap.add_argument("--astronaut", action="store_true", help="smoke test on skimage.data.astronaut()")
     ap.add_argument("--fit", type=Path, metavar="DIR", help="also fit own and prepared inputs into DIR and compare their MPJPE")
+    ap.add_argument("--own-fits", type=Path, metavar="DIR",
+                    help="with --fit: the own-input fits are DIR/REC/ours/stage{1,2,3}.npz (scripts/bench_fit.py --out), not fitted again")
     ap.add_argument("--fit-openpose-points", action="store_true", help="with --fit: fit the prepared keypoints to the OpenPose points")
     ap.add_argument("--scan", type=Path, help="register and mask against this scan instead of the recording's scene")
     ap.add_argument("--keep", type=Path, metavar="DIR",
@@ -248,7 +272,8 @@ def main() -> None:
                                       steps=tuple(s.strip() for s in args.steps.split(",") if s.strip()), overrides=args.set, repeat=args.repeat,
                                       scan=args.scan))
                 if args.fit is not None:
-                    rows[-1].update(fit_ratio(root, rec, Path(rows[-1]["prepared_root"]), args.fit, args.fit_openpose_points))
+                    rows[-1].update(fit_ratio(root, rec, Path(rows[-1]["prepared_root"]), args.fit, args.fit_openpose_points,
+                                                own_fits=args.own_fits))
             except InputError as exc:  # a registration that does not converge counts as a failure
                 failed.append({"recording": rec, "error": str(exc)})
                 print(json.dumps(failed[-1]), flush=True)
@@ -281,12 +306,21 @@ def main() -> None:
               f"({med['registration_residual_mm']:.1f}) | {100 * med['detection_rate']:.0f} % | {med['median_err_px']:.1f} "
               f"({med['synthetic_openpose_median_err_px']:.1f}) | {med['pck20']:.2f} ({med['synthetic_openpose_pck20']:.2f}) "
               f"| {med['mask_iou_median']:.3f} ({med['mask_iou_p10']:.3f}) | | " + " / ".join(f"{med_fps[k]:.1f}" for k in steps) + " |")
+        print("\n| recording | frames/s per CPU second " + " / ".join(steps) + " |\n|---|---|")
+        for r in rows:
+            f = r["frames_per_cpu_s"]
+            print(f"| {r['recording']} | " + " / ".join("-" if k not in f else f"{f[k]:.1f}" for k in steps) + " |")
+        med_cpu = {k: _median([r["frames_per_cpu_s"].get(k) for r in rows]) for k in steps}
+        print(f"| **median of {len(rows)}** | " + " / ".join(f"{med_cpu[k]:.1f}" for k in steps) + " |")
         fitted = [r for r in rows if "fit_ratio" in r]
         if fitted:
-            print("\n| recording | Stage-3 MPJPE mm own inputs | prepared | ratio |\n|---|---|---|---|")
+            print("\n| recording | MPJPE mm own inputs S1 / S2 / S3 | prepared S1 / S2 / S3 | ratio S1 / S2 / S3 |\n|---|---|---|---|")
             for r in fitted:
-                print(f"| {r['recording']} | {r['fit_own_mpjpe_mm'][2]:.1f} | {r['fit_prepared_mpjpe_mm'][2]:.1f} | {r['fit_ratio']:.2f} |")
-            print(f"| **median of {len(fitted)}** | | | {_median([r['fit_ratio'] for r in fitted]):.2f} |")
+                print(f"| {r['recording']} | " + " / ".join(f"{v:.1f}" for v in r["fit_own_mpjpe_mm"]) + " | "
+                      + " / ".join(f"{v:.1f}" for v in r["fit_prepared_mpjpe_mm"]) + " | "
+                      + " / ".join(f"{v:.2f}" for v in r["fit_ratio_stages"]) + " |")
+            within = sum(r["fit_ratio"] <= 1.15 for r in fitted)
+            print(f"| **median of {len(fitted)}** | | | {_median([r['fit_ratio'] for r in fitted]):.2f} (Stage 3; {within} of {len(fitted)} within +15 %) |")
         worst = max((r.get("registration_err_cm", 0) for r in rows), default=0)
         worst_deg = max((r.get("registration_err_deg", 0) for r in rows), default=0)
         print(f"worst registration error: {worst:.2f} cm, {worst_deg:.3f} deg")

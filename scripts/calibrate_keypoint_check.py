@@ -32,6 +32,12 @@ sys.path.insert(0, str(ROOT))
 
 SHIFTS = ("clean", "shifted", "horizontal", "vertical")
 MIN_CONF = 0.3
+PIECE_GAPS_M = (0.3, 0.5, 1.0, float("inf"))
+"""Depth gaps (m) between the depth person and another piece of it collected (``--pieces GAP``)."""
+
+
+def _gap_key(gap_m: float) -> str:
+    return "inf" if not np.isfinite(gap_m) else f"{gap_m:g}"
 
 
 def _shift(kps_body: np.ndarray, kind: str, rng: np.random.Generator, size: tuple[int, int]) -> np.ndarray:
@@ -64,6 +70,9 @@ def collect(root: Path, out: Path, seed: int = 0) -> None:
     for kind in SHIFTS:
         rows[f"dist_{kind}"] = []
         rows[f"occluded_{kind}"] = []
+        for gap in PIECE_GAPS_M:
+            rows[f"dist_pieces{_gap_key(gap)}_{kind}"] = []
+            rows[f"occluded_pieces{_gap_key(gap)}_{kind}"] = []
     recs = [d.name for d in sorted((root / "recordings").iterdir()) if (d / "gt.npz").is_file()]
     for rec in recs:
         cap = open_capture(root, rec=rec)
@@ -95,14 +104,18 @@ def collect(root: Path, out: Path, seed: int = 0) -> None:
                 z_color = masker.depth_in_color(depth)
                 for kind in SHIFTS:
                     moved = _shift(body, kind, rng, size)
-                    person = masker.depth_person(work, Keypoints2D(moved, kps.hands, kps.face))
-                    d = np.full(25, np.nan)
+                    moved_kps = Keypoints2D(moved, kps.hands, kps.face)
                     conf = moved[:, 2] > MIN_CONF
-                    d[conf] = keypoint_distances_px(moved[conf, :2], person, masker.config.work_scale)
-                    rows[f"dist_{kind}"].append(d)
-                    occ = np.zeros(25, bool)  # off the person, something nearer than it in front (not judged)
-                    occ[conf] = occluded_off_person(moved[conf, :2], d[conf] <= 10.0, person, z_color, masker.config.work_scale, margin_m)
-                    rows[f"occluded_{kind}"].append(occ)
+                    person = masker.depth_person(work, moved_kps)
+                    variants = [("", person)] + [(f"_pieces{_gap_key(g)}", masker.depth_person_pieces(work, moved_kps, z_color, g))
+                                                 for g in PIECE_GAPS_M]
+                    for tag, region in variants:
+                        d = np.full(25, np.nan)
+                        d[conf] = keypoint_distances_px(moved[conf, :2], region, masker.config.work_scale)
+                        rows[f"dist{tag}_{kind}"].append(d)
+                        occ = np.zeros(25, bool)  # off the person, something nearer than it in front (not judged)
+                        occ[conf] = occluded_off_person(moved[conf, :2], d[conf] <= 10.0, region, z_color, masker.config.work_scale, margin_m)
+                        rows[f"occluded{tag}_{kind}"].append(occ)
                 n_rec += 1
         print(f"{rec}: {n_rec} detected frames with a visible person", flush=True)
     np.savez(out, **{k: np.asarray(v) for k, v in rows.items()})
@@ -119,11 +132,15 @@ def support(dist: np.ndarray, radius_px: float, min_keypoints: int = 4, occluded
     return np.where(n >= min_keypoints, frac, np.nan)
 
 
-def analyse(files: list[Path], radii: list[float], thresholds: list[float], occlusion: bool = False) -> None:
+def analyse(files: list[Path], radii: list[float], thresholds: list[float], occlusion: bool = False,
+            pieces_gap_m: float | None = None) -> None:
+    """With ``pieces_gap_m``: a frame passes when it passes against the depth person or against
+    all its pieces within that depth gap (as ``prepare`` runs the check; needs ``occlusion``)."""
     for f in files:
         data = np.load(f)
         occ = (lambda k: data[f"occluded_{k}"]) if occlusion else (lambda k: None)  # noqa: E731
-        print(f"occluded keypoints {'not judged' if occlusion else 'judged'}")
+        print(f"occluded keypoints {'not judged' if occlusion else 'judged'}"
+              + ("" if pieces_gap_m is None else f"; the depth person's pieces within {pieces_gap_m:g} m judged too"))
         print(f"\n{f}: {len(data['frame'])} frames, {len(set(data['recording']))} recordings")
         bad = data["median_err_px"] > 50  # frames whose detection is wrong by the ground truth
         print(f"frames with a median 2D error over 50 px (the detection is wrong): {int(bad.sum())}")
@@ -132,6 +149,11 @@ def analyse(files: list[Path], radii: list[float], thresholds: list[float], occl
         print("|---|---|---|---|---|---|---|---|")
         for r in radii:
             s = {k: support(data[f"dist_{k}"], r, occluded=occ(k)) for k in SHIFTS}
+            if pieces_gap_m is not None:
+                g = _gap_key(pieces_gap_m)
+                for k in SHIFTS:
+                    sp = support(data[f"dist_pieces{g}_{k}"], r, occluded=data[f"occluded_pieces{g}_{k}"] if occlusion else None)
+                    s[k] = np.where(np.isnan(s[k]) | np.isnan(sp), np.nan, np.fmax(s[k], sp))  # NaN: not judged, passes
             for t in thresholds:
                 keep = lambda x: ~(x < t)  # noqa: E731  (NaN: not judged, kept)
                 good = ~bad
@@ -158,12 +180,14 @@ def main() -> None:
     a.add_argument("--radius", type=float, nargs="+", default=[15.0, 30.0, 50.0])
     a.add_argument("--min-support", type=float, nargs="+", default=[0.3, 0.4, 0.5, 0.6, 0.7])
     a.add_argument("--occlusion", action="store_true", help="leave keypoints that may be hidden behind an occluder unjudged")
+    a.add_argument("--pieces", type=float, default=None, metavar="GAP_M",
+                   help="also judge against the depth person's pieces within GAP_M of its depth (collected: 0.3 0.5 1 inf)")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     if args.cmd == "collect":
         collect(args.root, args.out, args.seed)
     else:
-        analyse(args.files, args.radius, args.min_support, args.occlusion)
+        analyse(args.files, args.radius, args.min_support, args.occlusion, args.pieces)
 
 
 if __name__ == "__main__":

@@ -30,25 +30,35 @@ class KeypointCheckConfig:
         min_confidence: keypoints above this confidence are checked (0.3).
         radius_px: a keypoint within this distance (full-resolution colour px) of the depth
             person is on it (10).
-        min_support: the fraction of judged keypoints that must be on the depth person (0.75).
+        min_support: the fraction of judged keypoints that must be on the depth person (0.8).
         min_keypoints: frames with fewer judged keypoints are not judged (4).
         occluder_margin_m: with the depth seen from the colour camera given, a keypoint off the
             depth person where something more than 0.1 m above the floor stands more than this in
             front of the depth person's median depth (furniture hiding the legs) is not judged
             (0.2: about half a body's depth; set a priori, not tuned).
+        pieces: on a frame that fails against the depth person, judge the keypoints once more
+            against all its pieces: the depth person together with every other foreground component
+            that holds keypoints and lies within ``piece_depth_gap_m`` of its median depth (a person
+            cut in two by furniture in front; :meth:`~lemo_phys.prepare.masks.PersonMasker.depth_person_pieces`)
+            (True).
+        piece_depth_gap_m: the largest difference of median depths (m) between the depth person and
+            another piece of it (0.5).
 
-    Chosen on the tuning suite (``scripts/calibrate_keypoint_check.py --occlusion``): of the
-    radii 5-30 px and thresholds 0.55-0.9, the pair that flags the most detections shifted on
-    purpose by 100-200 px (96.0 %: all horizontal shifts, 86.5 % of the vertical ones) while
-    keeping at least 99 % of the clean frames (99.5 %).
+    Chosen on the tuning suite (``scripts/calibrate_keypoint_check.py analyse --occlusion
+    --pieces GAP``): of the radii 10 and 15 px, thresholds 0.65-0.85 and depth gaps 0.3, 0.5, 1 m
+    and none, the setting that flags the most detections shifted on purpose by 100-200 px
+    (97.0 %: all horizontal shifts, 89.8 % of the vertical ones) while keeping at least 99 % of
+    the clean frames (99.8 %; gaps 0.5, 1 m and none tie, the smallest is taken).
     """
 
     enabled: bool = True
     min_confidence: float = 0.3
     radius_px: float = 10.0
-    min_support: float = 0.75
+    min_support: float = 0.8
     min_keypoints: int = 4
     occluder_margin_m: float = 0.2
+    pieces: bool = True
+    piece_depth_gap_m: float = 0.5
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.min_confidence < 1.0:
@@ -57,6 +67,8 @@ class KeypointCheckConfig:
             raise ConfigError(f"radius_px must be >= 0, got {self.radius_px!r}")
         if not self.occluder_margin_m >= 0:
             raise ConfigError(f"occluder_margin_m must be >= 0, got {self.occluder_margin_m!r}")
+        if not self.piece_depth_gap_m >= 0:
+            raise ConfigError(f"piece_depth_gap_m must be >= 0, got {self.piece_depth_gap_m!r}")
         if not 0.0 <= self.min_support <= 1.0:
             raise ConfigError(f"min_support must be in [0, 1], got {self.min_support!r}")
         if not (isinstance(self.min_keypoints, int) and self.min_keypoints >= 1):

@@ -289,6 +289,69 @@ class PersonMasker:
         out[y0:y1, x0:x1] = ((seg > c.segmentation_threshold) & r_box) | c_box
         return out
 
+    def depth_person_pieces(self, work: np.ndarray, keypoints: Keypoints2D | None, z_color: np.ndarray | None = None,
+                            max_depth_gap_m: float = float("inf")) -> np.ndarray | None:
+        """``(h, w)`` bool at the work resolution: the depth person (:meth:`depth_person`) together
+        with every other component of at least :attr:`MaskConfig.min_component_px` that holds the
+        keypoints' votes (a keypoint inside it, or two within :attr:`MaskConfig.keypoint_radius_px`)
+        and whose median depth lies within ``max_depth_gap_m`` of the depth person's (``z_color``,
+        :meth:`depth_in_color`; without it no depth test): a person cut in two by furniture in front
+        (the upper body and the legs either side of a table) is one person in several pieces. None
+        when the depth shows nobody."""
+        if not work.any():
+            return None
+        chosen = self._component(work, keypoints)
+        if chosen is None or keypoints is None:
+            return chosen
+        _, n, labels, areas = self._labelled
+        votes = self._votes(labels, n, keypoints)
+        best = int(labels[chosen][0])
+        pieces = [lab for lab in np.flatnonzero((areas >= self.config.min_component_px) & (votes[1:] >= 1.0)) + 1 if lab != best]
+        if not pieces:
+            return chosen
+        if z_color is not None and np.isfinite(max_depth_gap_m):
+            z_best = z_color[chosen]
+            z_best = z_best[np.isfinite(z_best)]
+            if len(z_best) == 0:
+                return chosen
+            z_p = float(np.median(z_best))
+            near = []
+            for lab in pieces:
+                z = z_color[labels == lab]
+                z = z[np.isfinite(z)]
+                if len(z) and abs(float(np.median(z)) - z_p) <= max_depth_gap_m:
+                    near.append(lab)
+            pieces = near
+        return np.isin(labels, [best, *pieces]) if pieces else chosen
+
+    def _votes(self, labels: np.ndarray, n: int, keypoints: Keypoints2D | None) -> np.ndarray:
+        """``(n,)`` keypoint votes per component label (0: background, no votes): one per
+        confident keypoint inside, half a vote per keypoint within ``keypoint_radius_px``."""
+        c = self.config
+        s = c.work_scale
+        votes = np.zeros(n)
+        if keypoints is None:
+            return votes
+        body = keypoints.body
+        kp = body[body[:, 2] > c.min_keypoint_confidence, :2]
+        if len(kp) == 0:
+            return votes
+        h, w = labels.shape
+        ij = np.round((kp + 0.5) / s - 0.5).astype(np.int64)
+        ij = ij[(ij[:, 0] >= 0) & (ij[:, 0] < w) & (ij[:, 1] >= 0) & (ij[:, 1] < h)]
+        np.add.at(votes, labels[ij[:, 1], ij[:, 0]], 1.0)
+        # a keypoint just outside a component (within keypoint_radius_px) gives it half a vote
+        r = max(1, int(round(c.keypoint_radius_px / s)))
+        dy, dx = np.mgrid[-r : r + 1, -r : r + 1]
+        disc = dx**2 + dy**2 <= r * r
+        for x, y in ij:
+            y0, x0 = max(0, y - r), max(0, x - r)
+            window = labels[y0 : y + r + 1, x0 : x + r + 1]
+            d = disc[y0 - (y - r) : y0 - (y - r) + window.shape[0], x0 - (x - r) : x0 - (x - r) + window.shape[1]]
+            votes[np.unique(window[d])] += 0.5
+        votes[0] = 0
+        return votes
+
     def _component(self, work: np.ndarray, keypoints: Keypoints2D | None) -> np.ndarray | None:
         c = self.config
         s = c.work_scale
@@ -303,25 +366,7 @@ class PersonMasker:
         big = np.flatnonzero(areas >= c.min_component_px) + 1
         if len(big) == 0:
             return None
-        votes = np.zeros(n)
-        if keypoints is not None:
-            body = keypoints.body
-            kp = body[body[:, 2] > c.min_keypoint_confidence, :2]
-            if len(kp):
-                h, w = labels.shape
-                ij = np.round((kp + 0.5) / s - 0.5).astype(np.int64)
-                ij = ij[(ij[:, 0] >= 0) & (ij[:, 0] < w) & (ij[:, 1] >= 0) & (ij[:, 1] < h)]
-                np.add.at(votes, labels[ij[:, 1], ij[:, 0]], 1.0)
-                # a keypoint just outside a component (within keypoint_radius_px) gives it half a vote
-                r = max(1, int(round(c.keypoint_radius_px / s)))
-                dy, dx = np.mgrid[-r : r + 1, -r : r + 1]
-                disc = dx**2 + dy**2 <= r * r
-                for x, y in ij:
-                    y0, x0 = max(0, y - r), max(0, x - r)
-                    window = labels[y0 : y + r + 1, x0 : x + r + 1]
-                    d = disc[y0 - (y - r) : y0 - (y - r) + window.shape[0], x0 - (x - r) : x0 - (x - r) + window.shape[1]]
-                    votes[np.unique(window[d])] += 0.5
-                votes[0] = 0
+        votes = self._votes(labels, n, keypoints)
         score = [(votes[lab], areas[lab - 1]) for lab in big]
         best = big[max(range(len(big)), key=lambda j: score[j])]
         if keypoints is not None and keypoints.has_person(c.min_keypoint_confidence) and votes[best] == 0:

@@ -120,6 +120,9 @@ class PrepareResult:
         step_s: seconds spent per step (``read``, ``registration``, ``convert``, ``keypoints``,
             ``masks``, ``write``).
         registration: the camera-to-scan registration, when it ran.
+        step_cpu_s: CPU seconds of the process per step (all its threads: MediaPipe's graph and
+            the background writer, whose time lands in the step it overlaps); on a machine shared
+            with other jobs a steadier measure of the work than ``step_s``.
     """
 
     root: Path
@@ -132,11 +135,14 @@ class PrepareResult:
     n_recovered: int = 0
     step_s: dict[str, float] = field(default_factory=dict)
     registration: Registration | None = None
+    step_cpu_s: dict[str, float] = field(default_factory=dict)
 
-    def frames_per_s(self) -> dict[str, float]:
-        """Frames per second of each step (``total``: the whole run)."""
-        out = {k: self.n_frames / v for k, v in self.step_s.items() if v > 0}
-        total = sum(self.step_s.values())
+    def frames_per_s(self, cpu: bool = False) -> dict[str, float]:
+        """Frames per second of each step (``total``: the whole run); ``cpu``: frames per CPU
+        second (:attr:`step_cpu_s`), the rate on a machine with one free core per busy thread."""
+        step = self.step_cpu_s if cpu else self.step_s
+        out = {k: self.n_frames / v for k, v in step.items() if v > 0}
+        total = sum(step.values())
         out["total"] = self.n_frames / total if total > 0 else float("inf")
         return out
 
@@ -222,7 +228,7 @@ def prepare_recording(
     from lemo_phys.scene import open_scene
 
     raw, out, scene_path = Path(raw), Path(out), Path(scene_path)
-    t0 = time.perf_counter()
+    t0 = _now()
     capture = open_capture(raw, rec=name)
     if name is None:
         name = capture.rec if capture.rec is not None else default_name(scene_path)
@@ -236,10 +242,12 @@ def prepare_recording(
             raise OptionError(f"{folder}: exists already; add --overwrite to replace it")
     if not in_place and rec_dir.is_dir() and any((rec_dir / COLOR_DIR).glob("*")) and not config.overwrite:
         raise OptionError(f"{rec_dir}: recording exists already; add --overwrite to replace it")
-    step_s = {"read": time.perf_counter() - t0, "registration": 0.0, "convert": 0.0, "keypoints": 0.0, "masks": 0.0, "write": 0.0}
+    step_s = {"read": 0.0, "registration": 0.0, "convert": 0.0, "keypoints": 0.0, "masks": 0.0, "write": 0.0}
+    step_cpu_s = dict(step_s)
+    _charge(step_s, step_cpu_s, "read", t0)
     registration = person_excluded = None
     if T_world_camera is None:
-        t = time.perf_counter()
+        t = _now()
         log.info("%s: no cam2world (PROX cam2world/%s.json or --cam2world): registering the camera to the scan", raw, scene_name)
         excluder = None
         if config.registration.exclude_person:
@@ -258,7 +266,7 @@ def prepare_recording(
             person_excluded = {"frames": excluder.n_frames, "detected": excluder.n_detected,
                                "median_depth_fraction": float(np.median(excluder.excluded_fraction)) if excluder.excluded_fraction else 0.0}
         T_world_camera = registration.T_world_camera
-        step_s["registration"] = time.perf_counter() - t
+        _charge(step_s, step_cpu_s, "registration", t)
     writer = ProxWriter(out, name, capture.calibration, T_world_camera, scene_name, fps=capture.fps, overwrite=config.overwrite)
     scene_ply = out / "scenes" / f"{scene_name}.ply"
     if not _same_path(scene_ply, scene_path):
@@ -271,9 +279,9 @@ def prepare_recording(
     detector = BlazePoseDetector(config.detector) if "keypoints" in config.steps else None
     masker = None
     if "masks" in config.steps:
-        t = time.perf_counter()
+        t = _now()
         masker = PersonMasker(capture.calibration, T_world_camera, vertices=scene.mesh.vertices, faces=scene.mesh.faces, config=config.masks)
-        step_s["masks"] += time.perf_counter() - t
+        _charge(step_s, step_cpu_s, "masks", t)
     n_detected = n_masked = n_from_roi = n_inconsistent = n_recovered = 0
     check = config.keypoint_check if detector is not None and masker is not None and config.keypoint_check.enabled else None
     last_good: Keypoints2D | None = None  # the last keypoints that passed the check
@@ -285,15 +293,15 @@ def prepare_recording(
     writer_thread = _BackgroundWriter()
     try:
         for i in tqdm(range(capture.num_frames), desc=f"prepare {name}", unit="frame", disable=None if progress else True, leave=False):
-            t = time.perf_counter()
+            t = _now()
             color = capture.read_color(i) if write_color else None
             small = None
             if detector is not None:  # decoded at the detector's size (JPEG: about twice as fast)
                 small = capture.read_color(i, reduce=reduce) if color is None else color
             depth_m = capture.read_depth(i)
-            step_s["read"] += time.perf_counter() - t
+            _charge(step_s, step_cpu_s, "read", t)
             fname = names[i]
-            t = time.perf_counter()
+            t = _now()
             if not in_place:
                 if capture.layout == "prox":
                     frame = capture.frames[i]
@@ -306,23 +314,23 @@ def prepare_recording(
                         n_clipped += 1
                         depth_m = np.where(far, 0.0, depth_m).astype(np.float32)
                     writer.write_frame(i, color=color, depth_m=depth_m, seconds=capture.frames[i].seconds)
-            step_s["convert"] += time.perf_counter() - t
+            _charge(step_s, step_cpu_s, "convert", t)
             work = roi = None
             if masker is not None:
-                t = time.perf_counter()
+                t = _now()
                 work = masker.candidates(depth_m)
                 if detector is not None:  # where BlazePose looks again when the whole frame gives nobody
                     roi = masker.person_box(work, kps)
-                step_s["masks"] += time.perf_counter() - t
+                _charge(step_s, step_cpu_s, "masks", t)
             detection = Detection(None)
             flagged = False
             if detector is not None:
-                t = time.perf_counter()
+                t = _now()
                 detection = detector.detect_frame(small, full_size, roi)
                 kps = detection.keypoints
-                step_s["keypoints"] += time.perf_counter() - t
+                _charge(step_s, step_cpu_s, "keypoints", t)
                 if check is not None and kps is not None:
-                    t = time.perf_counter()
+                    t = _now()
                     z_cache: dict = {}  # the depth seen from the colour camera, for a frame that fails at first
                     if not _on_depth_person(kps, masker, work, depth_m, check, z_cache):
                         n_inconsistent, flagged = n_inconsistent + 1, True
@@ -333,29 +341,29 @@ def prepare_recording(
                         else:
                             detection = Detection(None)
                         kps = detection.keypoints
-                    step_s["keypoints"] += time.perf_counter() - t
+                    _charge(step_s, step_cpu_s, "keypoints", t)
                 if kps is not None:
                     last_good = kps
                 n_detected += kps is not None
                 n_from_roi += detection.from_roi
-                t = time.perf_counter()
+                t = _now()
                 writer_thread.submit(write_keypoints, kp_dir / f"{fname}{KEYPOINTS_SUFFIX}", [] if kps is None else kps)
-                step_s["write"] += time.perf_counter() - t
+                _charge(step_s, step_cpu_s, "write", t)
             if masker is not None:
-                t = time.perf_counter()
+                t = _now()
                 # a frame whose detection failed the check: the depth person near the last good keypoints
                 chooser = last_good if flagged and kps is None else kps
                 mask = masker.mask(depth_m, chooser, detection.segmentation, work=work)
-                step_s["masks"] += time.perf_counter() - t
+                _charge(step_s, step_cpu_s, "masks", t)
                 n_masked += bool(mask.any())
-                t = time.perf_counter()
+                t = _now()
                 writer_thread.submit(_write_mask, rec_dir / MASK_DIR / f"{fname}.png", mask)
-                step_s["write"] += time.perf_counter() - t
-        t = time.perf_counter()
+                _charge(step_s, step_cpu_s, "write", t)
+        t = _now()
         writer_thread.drain()
         if detector is not None:  # the fit then uses BlazePose's own body points (io/body25.py)
             write_keypoints_source(rec_dir, "blazepose", detector.description())
-        step_s["write"] += time.perf_counter() - t
+        _charge(step_s, step_cpu_s, "write", t)
     finally:
         writer_thread.close()
         if detector is not None:
@@ -364,7 +372,7 @@ def prepare_recording(
         log.warning("%s: %d frame(s) had depth beyond %.2f m (PROX's limit), written as 0 (no measurement)", raw, n_clipped, MAX_DEPTH_M)
     n = capture.num_frames
     result = PrepareResult(out, name, rec_dir, n, n_detected if detector else None, n_masked if masker else None,
-                           n_inconsistent, n_recovered, step_s, registration)
+                           n_inconsistent, n_recovered, step_s, registration, step_cpu_s)
     if n_inconsistent:
         log.warning("%s: the keypoints of %d frame(s) did not sit on the depth person; %d found again in a crop around it, "
                     "%d written as no detection", name, n_inconsistent, n_recovered, n_inconsistent - n_recovered)
@@ -380,18 +388,38 @@ def prepare_recording(
     return result
 
 
+def _now() -> tuple[float, float]:
+    return time.perf_counter(), time.process_time()
+
+
+def _charge(step_s: dict[str, float], step_cpu_s: dict[str, float], step: str, since: tuple[float, float]) -> None:
+    """Add the wall and CPU seconds since ``since`` (:func:`_now`) to ``step``."""
+    wall, cpu = _now()
+    step_s[step] += wall - since[0]
+    step_cpu_s[step] += cpu - since[1]
+
+
 def _on_depth_person(keypoints: Keypoints2D, masker: PersonMasker, work: np.ndarray, depth_m: np.ndarray,
                      check: KeypointCheckConfig, z_cache: dict) -> bool:
     """Whether the keypoints pass the check against the depth person: at first without, then
-    (when they fail) with the keypoints that something in front may hide left unjudged
-    (``z_cache`` keeps the frame's depth seen from the colour camera for a second call)."""
+    (when they fail) with the keypoints that something in front may hide left unjudged, and
+    (``check.pieces``) against all the depth person's pieces (``z_cache`` keeps the frame's depth
+    seen from the colour camera for a second call)."""
     s = masker.config.work_scale
     person = masker.depth_person(work, keypoints)
     if is_consistent(keypoint_support(keypoints, person, s, check), check):
         return True
     if "z" not in z_cache:
         z_cache["z"] = masker.depth_in_color(depth_m)
-    return is_consistent(keypoint_support(keypoints, person, s, check, z_cache["z"]), check)
+    z = z_cache["z"]
+    if is_consistent(keypoint_support(keypoints, person, s, check, z), check):
+        return True
+    if not check.pieces:
+        return False
+    pieces = masker.depth_person_pieces(work, keypoints, z, check.piece_depth_gap_m)
+    if pieces is None or person is None or pieces.sum() == person.sum():
+        return False
+    return is_consistent(keypoint_support(keypoints, pieces, s, check, z), check)
 
 
 def _frame_names(capture: RawCapture, name: str, in_place: bool) -> list[str]:

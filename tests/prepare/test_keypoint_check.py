@@ -110,3 +110,61 @@ def test_keypoints_hidden_behind_the_scan_are_not_judged():
     moved = _shifted(kps, 60.0, 0.0)
     moved.body[moved.body[:, 0] > whole_body.shape[1] - 1, 2] = 0.0
     assert not is_consistent(keypoint_support(moved, masker.depth_person(work, moved), s, z_color=z_color))
+
+
+def test_person_split_in_two_by_an_occluder_passes_against_its_pieces():
+    """A person behind a plank of the scan at hip height (0.8-1.05 m, 0.4 m in front): the
+    depth foreground is two pieces, the upper body and the legs. Keypoints spread over the whole
+    body fail against either piece alone, also with the keypoints behind the plank unjudged (the
+    other piece is at the person's own depth, not in front of it); against the person's pieces
+    they pass, and the same keypoints shifted beside the person still fail."""
+    from lemo_phys.io.camera import KinectCalibration
+    from lemo_phys.prepare.keypoint_check import default_config
+    from lemo_phys.prepare.masks import scene_depth_image
+    from lemo_phys.scene.mesh import concatenate
+    from lemo_phys.scene.raycast import MeshRaycaster
+    from lemo_phys.synth.camera_rig import look_at
+    from lemo_phys.synth.testing import _box_mesh, small_calibration
+
+    floor = _box_mesh((-3.0, -4.0, -0.1), (3.0, 3.0, 0.0), "floor")
+    plank = _box_mesh((-0.8, -0.6, 0.8), (0.8, -0.5, 1.05), "plank")
+    person = _box_mesh((-0.2, -0.15, 0.0), (0.2, 0.15, 1.7), "person")
+    scan = concatenate([floor, plank])
+    cal = small_calibration()
+    T = look_at(np.array([0.0, -3.2, 1.3]), np.array([0.0, 0.0, 0.9]))
+
+    def render(meshes, calibration):
+        mesh = concatenate(meshes)
+        return scene_depth_image(MeshRaycaster(mesh.vertices, mesh.faces), calibration, T)
+
+    depth = render([floor, plank, person], cal)
+    depth = np.where(np.isfinite(depth), depth, 0.0).astype(np.float32)
+    colour = KinectCalibration(cal.color, cal.color, np.eye(4))
+    whole_body = render([floor, person], colour) < render([floor], colour) - 1e-6  # the hidden part included
+    from lemo_phys.prepare.masks import MaskConfig
+
+    # the test images are 1/5 of full HD: each piece is ~1000-1250 px of the colour image, under the default 1500
+    masker = PersonMasker(cal, T, vertices=scan.vertices, faces=scan.faces, config=MaskConfig(min_component_px=400))
+    work = masker.candidates(depth)
+    import cv2
+
+    n_pieces = sum(1 for a in np.bincount(cv2.connectedComponents(work, connectivity=8)[1].ravel())[1:]
+                   if a * masker.config.work_scale**2 >= masker.config.min_component_px)
+    assert n_pieces == 2, n_pieces
+    kps = _on_mask(whole_body, n=16, seed=2)
+    s = masker.config.work_scale
+    z_color = masker.depth_in_color(depth)
+    check = default_config()
+    person_px = masker.depth_person(work, kps)
+    single = keypoint_support(kps, person_px, s, check, z_color)
+    pieces = masker.depth_person_pieces(work, kps, z_color, check.piece_depth_gap_m)
+    assert pieces.sum() > person_px.sum()
+    both = keypoint_support(kps, pieces, s, check, z_color)
+    assert not is_consistent(single, check) and is_consistent(both, check), (single, both)
+    # a piece far behind the person in depth is not one of its pieces
+    assert masker.depth_person_pieces(work, kps, z_color - np.where(person_px, 0.0, 1.0), 0.5).sum() == person_px.sum()
+    for dx in (-60.0, 60.0):
+        moved = _shifted(kps, dx, 0.0)
+        moved.body[(moved.body[:, 0] < 0) | (moved.body[:, 0] > whole_body.shape[1] - 1), 2] = 0.0
+        region = masker.depth_person_pieces(work, moved, z_color, check.piece_depth_gap_m)
+        assert not is_consistent(keypoint_support(moved, region, s, check, z_color), check), dx
