@@ -295,6 +295,9 @@ def replay_motion(
     # a foot within the margin of one of several scene hulls (a world body's BVH) finds no pair.
     m_col.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_MIDPHASE)
     m_col.geom_group[:] = np.where(info.env_geom, 0, 5)
+    # mj_ray with a group filter skips geoms of alpha 0, and worlds keep their collision floor and
+    # hulls invisible (a visual mesh is drawn instead): the height rays must see them all
+    m_col.geom_rgba[info.env_geom, 3] = 1.0
     m_inv = copy.deepcopy(model)
     m_inv.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_CONSTRAINT)
     d_col, d_inv = mujoco.MjData(m_col), mujoco.MjData(m_inv)
