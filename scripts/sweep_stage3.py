@@ -61,6 +61,10 @@ def main() -> None:
                     help="m: Stage3InfillConfig.reliability_scale_m (E_infill factor from the infiller's probe error)")
     ap.add_argument("--no-reliability", action="store_true", help="reliability_scale_m = None (E_infill factor 1, LEMO)")
     ap.add_argument("--reliability-power", type=float, default=base.stage3_infill.reliability_power)
+    ap.add_argument("--clearance", type=float, default=base.stage3_infill.clearance_m, help="m: Stage3InfillConfig.clearance_m")
+    ap.add_argument("--no-clearance", action="store_true", help="clearance_m = None (no swing-foot clearance term)")
+    ap.add_argument("--clearance-weight", type=float, default=w3.clearance)
+    ap.add_argument("--swing-speed", type=float, default=base.stage3_infill.swing_speed_m_per_s, help="m/s")
     ap.add_argument("--from-stage1", action="store_true", help="take only Stage 1 from BENCH_DIR; rerun the flip repair and Stages 2-3")
     ap.add_argument("--stage1-from", type=Path, default=None,
                     help="the bench_fit.py output whose REC/ours/stage1.npz the copied stages started from (fit_recording(stage1_from=))")
@@ -92,12 +96,14 @@ def main() -> None:
     cfg = replace(
         base,
         stage3=replace(base.stage3, high_frequency_floor=args.dct_floor, latent_acceleration=args.acceleration_floor,
-                       weights=w3.scaled(infill=args.infill, infill_contact=args.infill_contact, fric_tangent=args.fric_tangent)),
+                       weights=w3.scaled(infill=args.infill, infill_contact=args.infill_contact, fric_tangent=args.fric_tangent,
+                                                        clearance=args.clearance_weight)),
         stage3_infill=replace(base.stage3_infill, hold_distance_m=None if args.no_hold else args.hold_distance,
                               contact_speed_m_per_s=args.contact_speed, occluded_keypoint_weight=args.occluded_keypoint_weight,
                               window_hidden_fraction=None if args.per_frame_visibility else args.window_hidden_fraction,
                               reliability_scale_m=None if args.no_reliability else args.reliability_scale,
-                              reliability_power=args.reliability_power),
+                              reliability_power=args.reliability_power,
+                              clearance_m=None if args.no_clearance else args.clearance, swing_speed_m_per_s=args.swing_speed),
         flips=replace(base.flips, sign_by=args.flip_sign_by, energy_tolerance=args.flip_energy_tolerance,
                       fill_temporal_start=not args.no_fill_start),
     )  # fmt: skip

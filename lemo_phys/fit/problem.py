@@ -62,6 +62,7 @@ class Weights:
     fric_tangent: float = 0.0
     infill: float = 0.0
     infill_contact: float = 0.0
+    clearance: float = 0.0
     anchor: float = 0.0
     depth_anchor: float = 0.0
 
@@ -95,6 +96,10 @@ class InfillTargets:
         marker_weight: factor on E_infill's L1 term in this window (Stage 3 lowers it where the
             infiller re-predicts the window's visible markers badly,
             :func:`lemo_phys.fit.stage3.infill_reliability`; 1 = LEMO).
+        swing: optional ``(T, 2)`` bool [left, right foot]: frames where the foot is not in
+            predicted contact and moves along the floor in the window's starting motion (the
+            ``clearance`` term holds its clearance there; None = no such term).
+        clearance_m: the foot joint's clearance from the scene held in ``swing`` frames (m).
     """
 
     markers67: torch.Tensor
@@ -104,6 +109,8 @@ class InfillTargets:
     keypoint_scale: torch.Tensor | None = None
     hold_distance_m: float | None = None
     marker_weight: float = 1.0
+    swing: torch.Tensor | None = None
+    clearance_m: float | None = None
 
 
 @dataclass

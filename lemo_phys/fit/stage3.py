@@ -66,6 +66,12 @@ class Stage3InfillConfig:
             infiller's mean error at re-predicting the window's visible lower-body markers when
             they are hidden from it (:func:`infill_reliability`; not in LEMO); None = off (factor 1).
         reliability_power: the exponent of that factor.
+        clearance_m: the ``clearance`` term (weight ``Weights.clearance``) keeps the foot joint of
+            a swinging foot at least this far (m) from the scene; a foot swings in a frame where
+            the infiller predicts neither its heel nor its toe in contact and it moves faster than
+            ``swing_speed_m_per_s`` along the floor in the window's starting motion
+            (:func:`swing_frames`; not in LEMO); None = off.
+        swing_speed_m_per_s: that speed (horizontal, central differences).
 
     How the defaults were chosen (on the v2 suite, which is also the benchmark): ``docs/fit.md``.
     """
@@ -80,10 +86,14 @@ class Stage3InfillConfig:
     window_hidden_fraction: float | None = 0.1
     reliability_scale_m: float | None = None
     reliability_power: float = 1.0
+    clearance_m: float | None = None
+    swing_speed_m_per_s: float = 0.25
 
     def __post_init__(self) -> None:
         if self.reliability_scale_m is not None and not self.reliability_scale_m > 0:
             raise ConfigError(f"reliability_scale_m must be > 0 m or None, got {self.reliability_scale_m}")
+        if self.clearance_m is not None and not self.clearance_m > 0:
+            raise ConfigError(f"clearance_m must be > 0 m or None, got {self.clearance_m}")
         if not self.reliability_power > 0:
             raise ConfigError(f"reliability_power must be > 0, got {self.reliability_power}")
         if self.window_hidden_fraction is not None and not 0.0 <= self.window_hidden_fraction < 1.0:
@@ -146,6 +156,20 @@ def reliability_weight(error_m: float | None, scale_m: float | None, power: floa
     return float(min(1.0, (scale_m / max(error_m, 1e-9)) ** power))
 
 
+def swing_frames(foot_joints: np.ndarray, contacts: np.ndarray, fps: float, speed_m_per_s: float) -> np.ndarray:
+    """``(T, 2)`` bool [left, right]: the foot is not in predicted contact (``contacts (T, 4)``
+    [L heel, R heel, L toe, R toe]: neither its heel nor its toe) and its joint
+    (``foot_joints (T, 2, 3)`` world metres, z up) moves faster than ``speed_m_per_s`` along the
+    floor (horizontal central differences; one-sided at the ends)."""
+    f = np.asarray(foot_joints, float)
+    c = np.asarray(contacts, bool)
+    if f.shape[0] < 2:
+        return np.zeros((f.shape[0], 2), bool)
+    speed = np.linalg.norm(np.gradient(f[..., :2], axis=0), axis=-1) * fps  # (T, 2)
+    in_contact = np.stack([c[:, 0] | c[:, 2], c[:, 1] | c[:, 3]], axis=1)
+    return (speed > speed_m_per_s) & ~in_contact
+
+
 class InfillProvider:
     """Per-window infill targets for :func:`lemo_phys.fit.temporal.fit_temporal`."""
 
@@ -184,6 +208,12 @@ class InfillProvider:
         if self.config.reliability_scale_m is not None and unobserved.any():
             error_m = infill_reliability(self.infiller, m67, unobserved)
         weight = reliability_weight(error_m, self.config.reliability_scale_m, self.config.reliability_power)
+        swing = None
+        if self.config.clearance_m is not None:
+            from lemo_phys.fit.terms.infill_clearance import FOOT_JOINTS
+
+            feet = out.joints[:, list(FOOT_JOINTS)].double().numpy()
+            swing = torch.as_tensor(swing_frames(feet, res.contacts, self.problem.obs.fps, self.config.swing_speed_m_per_s))
         self.stats.append({"window": w.index, "occluded_fraction": float(occ67.mean()), "infilled_fraction": float(unobserved.mean()),
                            "probe_error_m": error_m, "marker_weight": weight})  # fmt: skip
         log.info("%s stage 3 window %d: %.1f%% of markers occluded, %.1f%% infilled, E_infill factor %.2f", self.problem.obs.name, w.index,
@@ -196,4 +226,6 @@ class InfillProvider:
             keypoint_scale=kp_scale,
             hold_distance_m=self.config.hold_distance_m,
             marker_weight=weight,
+            swing=swing,
+            clearance_m=self.config.clearance_m,
         )

@@ -1,7 +1,8 @@
 """The fit energy as a table of terms: every term's value on a fixed small problem.
 
 REFERENCE holds the values that the if-chain ``FitProblem.energy`` gave on this problem before
-it became a loop over :data:`lemo_phys.fit.terms.TERMS`; the loop must give the same numbers.
+it became a loop over :data:`lemo_phys.fit.terms.TERMS`; the loop must give the same numbers
+(``clearance``, a later term, and the totals it enters: recorded when it was added).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ REC = "SynDemo_s02_01"
 #: every term on, at weights of the size the stages use
 ALL_WEIGHTS = dict(joints=1.0, depth=2e5, pose=1.0, bend=10.0, shape=10.0, contact=1e4, collision=1000.0, smooth=2e3,
                    l2_velocity=200.0, l2_acceleration=4.0, dct=2e5, fric_normal=2000.0, fric_tangent=2000.0,
-                   infill=2000.0, infill_contact=1500.0, anchor=1e5, depth_anchor=3e5)  # fmt: skip
+                   infill=2000.0, infill_contact=1500.0, clearance=1e4, anchor=1e5, depth_anchor=3e5)  # fmt: skip
 
 
 def build_problem(model, root: Path):
@@ -68,6 +69,8 @@ def stage3_inputs(problem, truth, params):
         contacts=torch.rand(T, 4, generator=g) < 0.5,
         keypoint_scale=torch.where(torch.rand(T, 25, generator=g) < 0.2, 0.3, 1.0),
         hold_distance_m=0.03,
+        swing=torch.rand(T, 2, generator=g) < 0.5,
+        clearance_m=0.05,
     )
     fw = torch.linspace(1.0, 0.0, T)
     fw[T // 2 :] = 0.0
@@ -93,7 +96,8 @@ def evaluate_all(model, root: Path) -> dict[str, dict[str, float]]:
         half = slice(2, 10)
         sub = params.slice(2, 10)
         sub_targets = dataclasses.replace(targets, markers67=targets.markers67[half], occluded=targets.occluded[half],
-                                          contacts=targets.contacts[half], keypoint_scale=targets.keypoint_scale[half])  # fmt: skip
+                                          contacts=targets.contacts[half], keypoint_scale=targets.keypoint_scale[half],
+                                          swing=targets.swing[half])  # fmt: skip
         res["frames_2_10"] = problem.energy(sub, Weights(**ALL_WEIGHTS), frames=half, infill=sub_targets, anchor=(anchor[0][half], anchor[1][half]))[1]
     return res
 
@@ -113,15 +117,16 @@ REFERENCE: dict[str, dict[str, float]] = {
         "contact": 0.053356707096099854, "fric_normal": 0.3219774663448334, "fric_tangent": 2.5343804359436035,
         "smooth": 0.13271169364452362, "l2_velocity": 6.846364498138428, "l2_acceleration": 14474.2421875,
         "dct": 0.015054136514663696, "infill": 0.415507972240448, "infill_contact": 2.3880088329315186,
-        "depth_anchor": 0.001929517020471394, "anchor": 0.13413262367248535, "total": 99748.625,
+        "clearance": 0.0018421916756778955, "depth_anchor": 0.001929517020471394, "anchor": 0.13413262367248535,
+        "total": 99767.046875,
     },
     "frames_2_10": {
         "joints": 4243.7314453125, "depth": 0.023727117106318474, "pose": 532.1301879882812,
         "bend": 1.5472661256790161, "shape": 3.489694595336914, "collision": 3.184000253677368,
         "contact": 0.05311645194888115, "fric_normal": 0.23314733803272247, "fric_tangent": 1.7064464092254639,
         "l2_velocity": 5.244892120361328, "l2_acceleration": 12174.8330078125, "dct": 0.006494428031146526,
-        "infill": 0.416909784078598, "infill_contact": 1.795455813407898, "depth_anchor": 0.001878721290268004,
-        "anchor": 0.14074933528900146, "total": 86378.75,
+        "infill": 0.416909784078598, "infill_contact": 1.795455813407898, "clearance": 0.0019389811204746366,
+        "depth_anchor": 0.001878721290268004, "anchor": 0.14074933528900146, "total": 86398.140625,
     },
 }
 

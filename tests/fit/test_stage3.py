@@ -106,3 +106,54 @@ def test_infill_term_scales_with_the_window_marker_weight():
     assert value(1.0) == pytest.approx(0.3, rel=1e-5)  # 0.1 m on each of x, y, z
     assert value(0.25) == pytest.approx(0.25 * value(1.0), rel=1e-6)
     assert value(0.0) == 0.0
+
+
+# ---------------------------------------------------------------- swinging feet and their clearance
+
+from lemo_phys.fit.stage3 import swing_frames  # noqa: E402
+from lemo_phys.fit.terms.infill_clearance import FOOT_JOINTS, InfillClearance  # noqa: E402
+
+
+def test_swing_frames_need_speed_along_the_floor_and_no_predicted_contact():
+    T, fps = 10, 30.0
+    feet = np.zeros((T, 2, 3))
+    feet[:, 0, 0] = np.arange(T) * 0.02  # left foot: 0.6 m/s along x
+    feet[:, 1, 2] = np.arange(T) * 0.02  # right foot: 0.6 m/s straight up (not along the floor)
+    contacts = np.zeros((T, 4), bool)
+    contacts[:3, 2] = True  # left toe in contact in frames 0-2
+    sw = swing_frames(feet, contacts, fps, 0.25)
+    assert np.array_equal(sw[:, 0], np.arange(T) >= 3) and not sw[:, 1].any()
+    assert not swing_frames(feet, contacts, fps, 1.0).any()  # slower than the threshold
+    assert swing_frames(feet[:1], contacts[:1], fps, 0.25).shape == (1, 2)
+
+
+class _Floor:
+    def distance(self, points):
+        return points[..., 2]
+
+
+def test_clearance_term_pushes_only_low_swinging_feet():
+    T = 4
+    joints = torch.zeros(T, 22, 3)
+    joints[:, FOOT_JOINTS[0], 2] = torch.tensor([0.01, 0.03, 0.08, 0.0])
+    joints[:, FOOT_JOINTS[1], 2] = 0.0
+    swing = torch.zeros(T, 2, dtype=torch.bool)
+    swing[:3, 0] = True  # the left foot swings in frames 0-2; the right foot stands (height 0: no cost)
+
+    def ctx(j, sw, clearance=0.05):
+        t = InfillTargets(markers67=torch.zeros(T, 67, 3), occluded=torch.zeros(T, 67, dtype=torch.bool),
+                          contacts=torch.zeros(T, 4, dtype=torch.bool), swing=sw, clearance_m=clearance)
+        return SimpleNamespace(out=SimpleNamespace(joints=j), problem=SimpleNamespace(scene=_Floor()), infill=t)
+
+    term = InfillClearance()
+    assert float(term.value(ctx(joints, swing))) == pytest.approx((0.04**2 + 0.02**2 + 0.0) / 3, rel=1e-5)
+    high = joints.clone()
+    high[:, FOOT_JOINTS[0], 2] = 0.06
+    assert float(term.value(ctx(high, swing))) == 0.0
+    assert not term.applies(ctx(joints, None)) and term.applies(ctx(joints, swing))
+    j = joints.clone().requires_grad_(True)
+    term.value(ctx(j, swing)).backward()
+    assert (j.grad[:3, FOOT_JOINTS[0], 2] <= 0).all() and j.grad[0, FOOT_JOINTS[0], 2] < 0  # descent lifts the foot
+    assert j.grad[:, FOOT_JOINTS[1]].abs().sum() == 0
+    with pytest.raises(ConfigError, match="clearance_m"):
+        Stage3InfillConfig(clearance_m=-0.01)

@@ -41,6 +41,9 @@ term                 definition (means over frames unless stated)               
                      pairs of the L1 distance of the 67 markers to the infilled ones
 ``infill_contact``   E_infill: mean over (frame, foot marker) pairs in predicted      m/s       0.1 m/s
                      contact of the foot speed above ``speed_m_per_s``
+``clearance``        Stage 3 (not in LEMO): mean over swinging (frame, foot) pairs    m^2       ``clearance_m``
+                     (no predicted contact, moving along the floor) of
+                     ``relu(clearance_m - sdf)^2`` at the foot joint
 ``depth_anchor``     mean squared difference of the pelvis' camera depth from the     m^2
                      reference (Stages 2 and 3)
 ``anchor``           frame-weighted mean over the window overlap of the mean          m^2
@@ -68,6 +71,7 @@ from lemo_phys.fit.terms.depth_anchor import DepthAnchor
 from lemo_phys.fit.terms.fric_normal import FrictionNormal
 from lemo_phys.fit.terms.fric_tangent import FrictionTangent
 from lemo_phys.fit.terms.infill import Infill
+from lemo_phys.fit.terms.infill_clearance import InfillClearance
 from lemo_phys.fit.terms.infill_contact import InfillContact
 from lemo_phys.fit.terms.joints import Joints
 from lemo_phys.fit.terms.l2_acceleration import L2Acceleration
@@ -79,7 +83,7 @@ from lemo_phys.fit.terms.smooth import MIN_SMOOTH_FRAMES, Smooth
 #: every term, in the order the energy sums them
 TERMS: tuple[Term, ...] = (
     Joints(), Depth(), Pose(), Bend(), Shape(), Collision(), Contact(), FrictionNormal(), FrictionTangent(),
-    Smooth(), L2Velocity(), L2Acceleration(), Dct(), Infill(), InfillContact(), DepthAnchor(), Anchor(),
+    Smooth(), L2Velocity(), L2Acceleration(), Dct(), Infill(), InfillContact(), InfillClearance(), DepthAnchor(), Anchor(),
 )  # fmt: skip
 
 __all__ = ["MIN_SMOOTH_FRAMES", "TERMS", "EvalContext", "Term"]
