@@ -191,6 +191,19 @@ def smooth_trajectory(
     return q_bar, stats
 
 
+def collide_with_margins(model: mujoco.MjModel, data: mujoco.MjData) -> None:
+    """``mj_collision`` with the mid-phase off: its bounding volumes are built at compile time
+    without the ``geom_margin`` raised at run time (pushed self pairs, ``self_detect_m``), so with it
+    on a pair within the raised margin but not overlapping at compile-time size is dropped (G1 on a
+    tuning walk, margins 3 cm: 927 of 2241 robot-robot contacts)."""
+    flags = model.opt.disableflags
+    model.opt.disableflags = flags | int(mujoco.mjtDisableBit.mjDSBL_MIDPHASE)
+    try:
+        mujoco.mj_collision(model, data)
+    finally:
+        model.opt.disableflags = flags
+
+
 def _iterate(model, data, q_ik, q_bar, site_ids, points, point_w, rotations, rot_weights, robot_set, scene_set, rest, active, cfg, stats, sw,
              hinge, jacp, jacr) -> np.ndarray:  # fmt: skip
     """The Gauss-Newton iterations of :func:`smooth_trajectory`."""
@@ -236,7 +249,7 @@ def _iterate(model, data, q_ik, q_bar, site_ids, points, point_w, rotations, rot
                 wl = np.sqrt(cfg.collisions.weight)
                 nrm.add_frame(t, wl * np.eye(nv)[lim], np.zeros(len(lim)))
             # scene and self-collision rows
-            mujoco.mj_collision(model, data)
+            collide_with_margins(model, data)
             A_c, b_c = collision_rows(model, data, robot_set, scene_set, rest, cfg.collisions, active=active[t])
             ncoll += len(b_c)
             nrm.add_frame(t, A_c, b_c)
@@ -269,4 +282,4 @@ def _iterate(model, data, q_ik, q_bar, site_ids, points, point_w, rotations, rot
     return q_bar
 
 
-__all__ = ["TrajectorySmoothingConfig", "default_config", "smooth_trajectory"]
+__all__ = ["TrajectorySmoothingConfig", "collide_with_margins", "default_config", "smooth_trajectory"]

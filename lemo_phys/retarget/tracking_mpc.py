@@ -34,7 +34,16 @@ the elapsed time. Cost per rollout, mean over the horizon's frame boundaries:
   so planted feet neither slide nor lift, + ``w_foot_rot`` their squared orientation error (rad^2);
 * ``w_torque`` torque-limit proximity: mean over motors of ``max(0, |tau| / limit - torque_margin)^2``
   with ``tau`` the servo's requested torque at the frame boundary;
-* ``w_offset`` mean squared offset / sigma.
+* ``w_offset`` mean squared offset / sigma;
+* ``w_capture`` balance: squared distance (m^2) by which the capture point ``c_xy + v_xy / omega``
+  lies outside the support polygon shrunk by ``capture_margin_m`` (the convex hull of the foot
+  geoms within ``support_tol_m`` of the floor; :mod:`lemo_phys.retarget.tracking_support`), so a
+  rollout that keeps the robot able to stop beats one that follows a reference whose zero-moment
+  point leaves the feet.
+
+The sampling noise follows the reference: ``sigma_offset_rad`` while the reference moves, scaled
+down to ``static_sigma_fraction`` of it when the reference's retarget sites move slower than
+``static_speed_m_per_s`` over the horizon (linear in between), so a standing clip is not pushed around.
 
 A rollout whose robot falls (pelvis below ``fall_height_fraction`` of the reference's) costs
 ``fall_cost`` more. The executed step applies the plan's first replan interval. Saturation is
@@ -59,6 +68,7 @@ import numpy as np
 
 from lemo_phys.errors import ConfigError
 from lemo_phys.physics.tracking import body_tilt_deg, contact_force_on_body, fall_reason
+from lemo_phys.retarget.tracking_support import FootSupport, capture_point_m, support_margin_m
 from lemo_phys.retarget.tracking_result import (
     SCALAR_JOINTS, RobotTrackingConfig, RobotTrackingResult, check_robot_inputs, motor_limits, named_ids, torso_body_id, tracking_setup,
 )
@@ -105,6 +115,14 @@ class RobotMpcConfig:
         w_offset: weight of the mean squared offset / sigma (default 1: an offset must buy tracking;
             smaller weights let the plan drift on standing clips).
         fall_cost: added to a rollout whose pelvis drops below the fall height (default 1000).
+        w_capture: weight of the squared capture-point distance outside the support polygon, 1/m^2
+            (default 0: off).
+        capture_margin_m: the capture point should stay this far inside the support polygon, m (0).
+        support_tol_m: a foot geom supports when its lowest point is within this of the floor, m (0.01).
+        static_sigma_fraction: share of ``sigma_offset_rad`` used while the reference stands still
+            (default 1: no schedule).
+        static_speed_m_per_s: the reference counts as moving (full sigma) from this mean retarget-site
+            speed over the horizon on, m/s (default 0.3).
         threads: rollout threads (default 2).
         seed: sampling seed (default 0).
     """
@@ -131,12 +149,18 @@ class RobotMpcConfig:
     torque_margin: float = 0.8
     w_offset: float = 1.0
     fall_cost: float = 1000.0
+    w_capture: float = 0.0
+    capture_margin_m: float = 0.0
+    support_tol_m: float = 0.01
+    static_sigma_fraction: float = 1.0
+    static_speed_m_per_s: float = 0.3
     threads: int = 2
     seed: int = 0
 
     def __post_init__(self) -> None:
         for name in ("horizon_s", "temperature", "sigma_offset_rad", "w_joint", "w_root", "w_com", "w_upright", "w_root_rot", "w_root_vel", "w_foot", "w_foot_rot",
-                     "foot_contact_m", "w_torque", "torque_margin", "w_offset", "fall_cost"):  # fmt: skip
+                     "foot_contact_m", "w_torque", "torque_margin", "w_offset", "fall_cost", "w_capture", "capture_margin_m", "support_tol_m",
+                     "static_sigma_fraction", "static_speed_m_per_s"):  # fmt: skip
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise ConfigError(f"RobotMpcConfig.{name} must be a finite number >= 0, got {v!r}")
@@ -362,6 +386,12 @@ def track_robot_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, site_na
         ref_com[t] = d_k.subtree_com[root]
         ref_feet[t] = d_k.xpos[feet]
         ref_feet_quat[t] = d_k.xquat[feet]
+    ref_pts_arr = np.array(ref_pts)
+    site_speed = np.zeros(T)
+    site_speed[1:] = np.linalg.norm(np.diff(ref_pts_arr, axis=0), axis=2).mean(axis=1) * fps
+    site_speed[0] = site_speed[1] if T > 1 else 0.0
+    support = FootSupport(m, feet, mc.support_tol_m) if (len(feet) and mc.w_capture > 0) else None
+    gravity = float(np.linalg.norm(m.opt.gravity)) or 9.81
     in_contact = _foot_contacts(m, qpos, feet, info.env_geom, mc.foot_contact_m) if len(feet) else np.zeros((T, 0), bool)
 
     frames_h = np.arange(S - 1, H, S)  # rollout steps that end on a frame boundary
@@ -377,8 +407,8 @@ def track_robot_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, site_na
     sigma = mc.sigma_offset_rad
     kp_c, kd_c, lim_c = kp[ctl], kd[ctl], lim[ctl]
 
-    def costs(states: np.ndarray, ctrl: np.ndarray, z_knots: np.ndarray, k0: int) -> np.ndarray:
-        """Cost per rollout (module doc)."""
+    def costs(states: np.ndarray, ctrl: np.ndarray, z_knots: np.ndarray, k0: int, com0: np.ndarray) -> np.ndarray:
+        """Cost per rollout (module doc); ``com0`` the CoM at the rollouts' start."""
         n = states.shape[0]
         F = len(frames_h)
         tfr = np.minimum((k0 + frames_h + 1) // S, T - 1)  # frame each boundary lands on
@@ -394,6 +424,7 @@ def track_robot_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, site_na
         extra = np.zeros(n)
         for i in range(n):
             acc = 0.0
+            com_prev = com0
             for f in range(F):
                 qi = q[i, f]
                 if not np.all(np.isfinite(qi)):
@@ -404,6 +435,15 @@ def track_robot_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, site_na
                 mujoco.mj_kinematics(m, d_k)
                 mujoco.mj_comPos(m, d_k)
                 acc += mc.w_com * float(np.sum((d_k.subtree_com[root, :2] - ref_com[t_, :2]) ** 2))
+                if support is not None:
+                    com = d_k.subtree_com[root].copy()
+                    dt = (frames_h[f] + 1 - (frames_h[f - 1] + 1 if f else 0)) * m.opt.timestep
+                    xi = capture_point_m(com, (com - com_prev) / dt, floor_z_m, gravity)
+                    com_prev = com
+                    pts = support.points(d_k, floor_z_m)
+                    if len(pts):
+                        out_m = max(0.0, mc.capture_margin_m - support_margin_m(xi, pts))
+                        acc += mc.w_capture * out_m**2
                 dtilt = max(0.0, math.radians(body_tilt_deg(d_k, torso) - ref_tilt[t_]))
                 acc += mc.w_upright * dtilt**2
                 if len(feet) and in_contact[t_].any():
@@ -454,8 +494,15 @@ def track_robot_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, site_na
             if t % R == 0:
                 tp = time.perf_counter()
                 u_nom = u_step[k0 : k0 + H]  # (H, Jc) over motor joints
+                if support is not None:
+                    mujoco.mj_comPos(m, data)
+                    com0 = data.subtree_com[root].copy()
+                else:
+                    com0 = np.zeros(3)
+                moving = float(site_speed[t : min(T, t + 1 + int(round(mc.horizon_s * fps)))].max())
+                sig_t = sigma * min(1.0, mc.static_sigma_fraction + (1.0 - mc.static_sigma_fraction) * moving / max(mc.static_speed_m_per_s, 1e-9))
                 for _ in range(mc.iterations if nz else 0):
-                    eps = rng.standard_normal((N, K, nz)) * sigma
+                    eps = rng.standard_normal((N, K, nz)) * sig_t
                     eps[0] = 0.0
                     if N > 1:
                         eps[1] = -plan  # the nominal servo targets (no offset)
@@ -468,7 +515,7 @@ def track_robot_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, site_na
                     st, _ = roller.rollout(m, datas, np.tile(state0, (N, 1)), ctrl, control_spec=cspec, nstep=H,
                                            initial_warmstart=np.tile(data.qacc_warmstart, (N, 1)))  # fmt: skip
                     n_roll += N
-                    c = costs(st, u[:, :, ctl], z_knots, k0)
+                    c = costs(st, u[:, :, ctl], z_knots, k0, com0)
                     fin = np.isfinite(c)
                     if not fin.any():
                         break

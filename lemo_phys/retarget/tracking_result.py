@@ -251,7 +251,7 @@ class RobotTrackingResult:
             "mass_kg": self.mass_kg,
             "n_substeps": self.n_substeps,
             "seconds": self.seconds,
-            "seconds_per_100_frames": 100.0 * self.seconds / max(1, self.n_frames),
+            "seconds_per_100_frames": 100.0 * self.seconds / max(1, self.valid_frames()),  # per frame actually simulated
         }
 
     def verdict(self) -> Verdict:

@@ -183,3 +183,24 @@ def test_self_collision_rows_push_the_forearm_out_of_the_torso(self_collision):
     else:
         assert stats["collision_rows"] == [0] * 6
         np.testing.assert_allclose(dist, dist0, atol=2e-3)
+
+
+def test_collide_with_margins_finds_pairs_within_a_margin_raised_at_run_time():
+    """Two multi-geom bodies 2 cm apart, margins raised to 3 cm after compiling: MuJoCo's mid-phase
+    (bounding volumes compiled without the margin) drops the pair; the smoother's collision call finds it."""
+    from lemo_phys.retarget.smoothing import collide_with_margins
+
+    xml = """<mujoco><worldbody>
+      <body name="a" pos="0 0 1"><freejoint/><geom type="box" size="0.05 0.05 0.05" pos="0 0 0"/><geom type="box" size="0.05 0.05 0.05" pos="0 0.2 0"/></body>
+      <body name="b" pos="0.12 0 1"><freejoint/><geom type="box" size="0.05 0.05 0.05" pos="0 0 0"/><geom type="box" size="0.05 0.05 0.05" pos="0 0.2 0"/></body>
+    </worldbody></mujoco>"""
+    m = mujoco.MjModel.from_xml_string(xml)
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)
+    m.geom_margin[:] = 0.03
+    mujoco.mj_collision(m, d)
+    plain = d.ncon
+    collide_with_margins(m, d)
+    assert d.ncon >= 2 and all(0.015 < d.contact[i].dist < 0.025 for i in range(d.ncon))
+    assert plain < d.ncon  # the case the mid-phase misses
+    assert not m.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_MIDPHASE)  # the model's flags restored
