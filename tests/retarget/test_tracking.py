@@ -141,3 +141,23 @@ def test_cmu_humanoid_motors_and_limits():
     res = track_robot(world.model, q, FPS, config=RobotTrackingConfig(stop_on_fall=False))
     ok = np.isfinite(res.torques_n_m).all(axis=1)
     assert (np.abs(res.torques_n_m[ok]) <= limit + 1e-9).all()
+
+
+def test_seconds_per_100_frames_counts_the_frames_simulated():
+    """A run that stopped at a fall after 10 of 100 frames costs its seconds per 11 simulated frames
+    (frame 0 and the 10 stepped), not per 100."""
+    from lemo_phys.retarget.tracking_result import RobotTrackingResult
+
+    T, J = 100, 2
+    q = np.full((T, 9), np.nan)
+    q[:11] = 0.0
+    nan_t = np.full(T, np.nan)
+    res = RobotTrackingResult(
+        qpos=q, reference_qpos=np.zeros((T, 9)), joint_names=("a", "b"), motor_joints=np.ones(J, bool), joint_error_rad=nan_t,
+        site_names=(), site_error_m=nan_t, torques_n_m=np.zeros((T, J)), torque_limit_n_m=np.ones(J), saturation=np.zeros((T, J)),
+        contact_force_n=np.zeros((T, 3)), unsupplied_root_force_m_g=np.zeros(T), root_height_m=nan_t, torso_tilt_deg=nan_t,
+        fall_frame=10, time_to_fall_s=10 / FPS, fall_reason="lost", mass_kg=1.0, fps=FPS, seconds=2.2, n_substeps=1,
+    )  # fmt: skip
+    s = res.summary()
+    assert s["frames_simulated"] == 11
+    assert math.isclose(s["seconds_per_100_frames"], 100.0 * 2.2 / 11)
