@@ -90,7 +90,7 @@ class RobotMpcConfig:
             feed-forward and contact-QP options, physics step, fall rules and verdict limits
             (``judge`` included) of :class:`~lemo_phys.retarget.tracking.RobotTrackingConfig`;
             its ``balance`` options are not used.
-        horizon_s: planning horizon, s (default 0.3).
+        horizon_s: planning horizon, s (default 0.6: 0.3 kept no tuning walk up, 0.6 two of four).
         knots: knots of the offset spline over the horizon (>= 2; default 3).
         samples: rollouts per MPPI iteration, sample 0 the current plan (default 16).
         iterations: MPPI iterations per replan (default 1).
@@ -120,7 +120,7 @@ class RobotMpcConfig:
         capture_margin_m: the capture point should stay this far inside the support polygon, m (0).
         support_tol_m: a foot geom supports when its lowest point is within this of the floor, m (0.01).
         static_sigma_fraction: share of ``sigma_offset_rad`` used while the reference stands still
-            (default 1: no schedule).
+            (default 0.25; 1: no schedule).
         static_speed_m_per_s: the reference counts as moving (full sigma) from this mean retarget-site
             speed over the horizon on, m/s (default 0.3).
         threads: rollout threads (default 2).
@@ -128,7 +128,7 @@ class RobotMpcConfig:
     """
 
     nominal: RobotTrackingConfig = field(default_factory=RobotTrackingConfig)
-    horizon_s: float = 0.3
+    horizon_s: float = 0.6
     knots: int = 3
     samples: int = 16
     iterations: int = 1
@@ -152,7 +152,7 @@ class RobotMpcConfig:
     w_capture: float = 0.0
     capture_margin_m: float = 0.0
     support_tol_m: float = 0.01
-    static_sigma_fraction: float = 1.0
+    static_sigma_fraction: float = 0.25
     static_speed_m_per_s: float = 0.3
     threads: int = 2
     seed: int = 0
