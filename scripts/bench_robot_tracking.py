@@ -6,7 +6,7 @@ NAME=MOTION.npz[@SCENE.ply]`` in its scene) and robot, it retargets the motion w
 method, tracks the robot qpos in MuJoCo with the robot's own motors (``track_retarget``) ``--runs``
 times, and reports per motion x robot: fell?, time-to-fall (s), mean joint error (rad), mean
 retarget-site error (cm), share of frames with a motor at its limit, the most saturated joint's
-share, the verdict and seconds per 100 frames (median of the runs). ``--corrupt`` adds the
+share, the verdict and seconds per 100 simulated frames (up to a fall; median of the runs). ``--corrupt`` adds the
 corrupted versions of each retargeted motion: the robot floated 10 cm (``float10``), a 10 cm and a
 30 cm horizontal teleport at mid-clip (``teleport10``, ``teleport30``) and the motion played 1.5x
 faster (``speed15``); ``--kinds`` picks some. Motions without contact labels get LEMO's
@@ -155,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
     def fmt(x, scale=1.0, f="{:.2f}"):
         return "-" if x is None else f.format(x * scale)
 
-    lines = ["| motion | robot | kind | frames | fell | time-to-fall s | joint err rad | site err cm | sat. frames % | max joint sat. % (joint) | verdict | s/100 frames |",
+    lines = ["| motion | robot | kind | frames | fell | time-to-fall s | joint err rad | site err cm | sat. frames % | max joint sat. % (joint) | verdict | s/100 simulated frames |",
              "|" + "---|" * 12]  # fmt: skip
     for r in rows:
         s = r["summary"]
