@@ -181,6 +181,8 @@ def main() -> None:
                     qpos = motion_to_qpos(humanoid, m, model)
                     res = track(world, qpos, m.fps, room.floor_z)
                     rec["results"][kind] = res.summary()
+                    if args.series:  # the simulated trajectory, for statistics chosen later (1e9 after a fall)
+                        rec.setdefault("qpos", {})[kind] = np.round(np.nan_to_num(res.qpos, nan=1e9), 5).tolist()
                     if args.series:
                         rec.setdefault("series", {})[kind] = {k: [None if not np.isfinite(x) else round(float(x), 4) for x in v]
                                                               for k, v in (("joint_error_m", res.joint_error_m), ("residual_force_m_g", res.residual_force_m_g),
@@ -188,7 +190,11 @@ def main() -> None:
                                                                            ("root_error_m", np.linalg.norm(res.root_error_m, axis=1)),
                                                                            ("support_height_error_m", res.support_height_error_m),
                                                                            ("support_slip_m_per_s", res.support_slip_m_per_s()),
-                                                                           ("support_slip_03s_m_per_s", res.support_slip_m_per_s(True, 0.3)))}  # fmt: skip
+                                                                           ("support_slip_03s_m_per_s", res.support_slip_m_per_s(True, 0.3)),
+                                                                           ("contact_slip_m_per_s", res.contact_slip_m_per_s),
+                                                                           ("contact_drift_03s_m_per_s", res.contact_drift_m_per_s(0.3)),
+                                                                           ("planted_sole_slip_m_per_s", res.planted_sole_slip_m_per_s()),
+                                                                           ("root_error_jump_m", res.root_error_jump_m()))}  # fmt: skip
                 rec["seconds"] = time.perf_counter() - t0
                 fh.write(json.dumps(rec) + "\n")
                 fh.flush()

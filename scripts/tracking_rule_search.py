@@ -13,11 +13,17 @@ motion with a rule: pass = no fall, and each statistic of the tracking summary w
 | sink | ``-(mean_support_height_error_m)``: how far the simulated support foot stands below the reference's, m (``sink: contact``: over the frames the simulated support foot touches the environment) | a hovering reference (the body stands on the floor) |
 | slip | how fast the reference's support foot moves away from the simulated one, median, m/s (``slip``: ``frame`` frame to frame, ``contact`` ... while the simulated foot touches, ``window`` over 0.3 s while it touches) | a sliding reference |
 | root | ``max_root_error_m``: the largest root position error, m | a jump the body cannot make |
+| jump | ``max_root_error_jump_m``: the largest frame-to-frame change of the root error vector, m | a one-frame jump (teleport) |
+| drift | the simulated contacts' sustained slip: ``median_contact_drift_1s_m_per_s`` (``drift: 1s``), ``max_contact_drift_1s_m_per_s`` (``max1s``) or ``median_contact_drift_03s_m_per_s`` (``03s``), m/s | a body dragged along a sliding reference |
+| peak | the largest mean residual over 0.3 s (``peak: 03s``) or 1 s (``1s``), m g | a short stretch that needs a force |
+| sole | ``median_planted_sole_slip_m_per_s``: the reference's sole points' speed over the simulated planted ones, median, m/s | a stance foot that glides |
 
 ``--search``: exhaustive search over the limits (candidates: midpoints between the pooled sorted
 values of each statistic, and ``inf``) for the rule that passes at least ``--min-clean-pass`` of
 the clean windows and flags the largest mean share of the corrupted ones (each corruption
-weighted alike); ties: fewer criteria, then the larger margin to the clean windows. ``--rule
+weighted alike); ties: fewer criteria, then the larger margin to the clean windows. ``--margin
+M``: a limit must be at least ``M`` times the clean value it has to pass (a safety factor for
+unseen clean motion; candidates then start at ``M`` times that value). ``--rule
 JSON`` applies a given rule (e.g. the one chosen on the tuning set, to the test set) and prints the
 table per motion, the limits as ``CheckConfig`` fields.
 
@@ -39,7 +45,7 @@ ROWS = ("clean", "float +3 cm", "teleport 10 cm", "slide 0.15 m/s", "speed 1.5x"
 RESIDUAL = {"median": "median_residual_force_m_g", "mean": "mean_residual_force_m_g", "p90": "p90_residual_force_m_g"}
 
 
-def statistics(s: dict, residual: str, sink: str = "all", slip: str = "frame") -> dict[str, float]:
+def statistics(s: dict, residual: str, sink: str = "all", slip: str = "frame", drift: str = "1s", peak: str = "03s") -> dict[str, float]:
     """The rule's statistics of one tracking summary (NaN where missing)."""
     def g(k: str, sign: float = 1.0) -> float:
         v = s.get(k)
@@ -48,21 +54,31 @@ def statistics(s: dict, residual: str, sink: str = "all", slip: str = "frame") -
     sink_key = "mean_support_height_error_m" if sink == "all" else "mean_support_height_error_in_contact_m"
     return {"err": g("mean_joint_error_m"), "res": g(RESIDUAL[residual]), "sink": g(sink_key, -1.0),
             "slip": g(SLIPS[slip]),
-            "root": g("max_root_error_m")}  # fmt: skip
+            "root": g("max_root_error_m"), "jump": g("max_root_error_jump_m"), "drift": g(DRIFTS[drift]),
+            "peak": g(PEAKS[peak]), "sole": g("median_planted_sole_slip_m_per_s")}  # fmt: skip
 
 
-CRITERIA = ("err", "res", "sink", "slip", "root")
+CRITERIA = ("err", "res", "sink", "slip", "root", "jump", "drift", "peak", "sole")
+#: the contacts' sustained slip: median / max over 1 s windows, median over 0.3 s windows
+DRIFTS = {"1s": "median_contact_drift_1s_m_per_s", "max1s": "max_contact_drift_1s_m_per_s", "03s": "median_contact_drift_03s_m_per_s"}
+#: the residual's peak: the largest mean over 0.3 s or 1 s
+PEAKS = {"03s": "max_residual_force_03s_m_g", "1s": "max_residual_force_1s_m_g"}
 #: the sink over all frames, or over the frames whose simulated support foot touches the environment
 SINKS = ("all", "contact")
 #: the slip: frame to frame (any support frames), frame to frame in contact, over 0.3 s in contact
 SLIPS = {"frame": "median_support_slip_m_per_s", "contact": "median_support_slip_in_contact_m_per_s", "window": "median_support_slip_03s_m_per_s"}
 
 
+def _stats(s: dict, rule: dict) -> dict[str, float]:
+    return statistics(s, rule.get("residual", "median"), rule.get("sink", "all"), rule.get("slip", "frame"), rule.get("drift", "1s"),
+                      rule.get("peak", "03s"))
+
+
 def passes(s: dict, rule: dict) -> bool:
     """The rule's verdict on one summary: no fall and every statistic within its limit (NaN fails)."""
     if s["fell"]:
         return False
-    st = statistics(s, rule.get("residual", "median"), rule.get("sink", "all"), rule.get("slip", "frame"))
+    st = _stats(s, rule)
     return all(st[c] <= rule.get(f"max_{c}", math.inf) for c in CRITERIA if math.isfinite(rule.get(f"max_{c}", math.inf)))
 
 
@@ -81,23 +97,23 @@ def read(paths: list[Path]) -> list[dict]:
 
 def table(recs: list[dict], rule: dict) -> None:
     print("| motion | windows | fell % | mean joint error (cm) | residual (m g, " + rule.get("residual", "median")
-          + ") | sink (cm) | slip (m/s) | max root error (cm) | pass % | s per 100 frames |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+          + ") | sink (cm) | slip (m/s) | max root error (cm) | root jump (cm) | contact drift (m/s) | residual peak (m g) | planted-sole slip (m/s) | pass % | s per 100 frames |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for row in ROWS:
         ss = [r["results"][row] for r in recs if row in r["results"]]
         if not ss:
             continue
-        st = [statistics(s, rule.get("residual", "median"), rule.get("sink", "all"), rule.get("slip", "frame")) for s in ss]
+        st = [_stats(s, rule) for s in ss]
         med = {c: float(np.nanmedian([x[c] for x in st])) for c in CRITERIA}
         fell = 100.0 * np.mean([s["fell"] for s in ss])
         ok = 100.0 * np.mean([passes(s, rule) for s in ss])
         spd = float(np.median([s["seconds_per_100_frames"] for s in ss]))
         print(f"| {row} | {len(ss)} | {fell:.0f} | {100 * med['err']:.1f} | {med['res']:.3f} | {100 * med['sink']:.1f} | {med['slip']:.3f} | "
-              f"{100 * med['root']:.1f} | {ok:.0f} | {spd:.1f} |")
+              f"{100 * med['root']:.1f} | {100 * med['jump']:.1f} | {med['drift']:.3f} | {med['peak']:.3f} | {med['sole']:.3f} | {ok:.0f} | {spd:.1f} |")
 
 
 def per_window(recs: list[dict], rule: dict) -> None:
-    print("\nper window: mean joint error cm / residual m g / sink cm / slip m/s / max root error cm (F: fell, x: flagged)\n")
+    print("\nper window: mean joint error cm / residual m g / sink cm / root jump cm / contact drift m/s / residual peak m g / planted-sole slip m/s (F: fell, x: flagged)\n")
     print("| window | " + " | ".join(ROWS) + " |")
     print("|---" * (len(ROWS) + 1) + "|")
     for r in recs:
@@ -107,17 +123,23 @@ def per_window(recs: list[dict], rule: dict) -> None:
             if s is None:
                 cells.append("")
                 continue
-            st = statistics(s, rule.get("residual", "median"), rule.get("sink", "all"), rule.get("slip", "frame"))
+            st = _stats(s, rule)
             mark = "F " if s["fell"] else ""
-            cells.append(f"{mark}{100 * st['err']:.1f} / {st['res']:.3f} / {100 * st['sink']:.1f} / {st['slip']:.3f} / {100 * st['root']:.1f}"
+            cells.append(f"{mark}{100 * st['err']:.1f} / {st['res']:.3f} / {100 * st['sink']:.1f} / {100 * st['jump']:.1f} / {st['drift']:.3f} / {st['peak']:.3f} / {st['sole']:.3f}"
                          + ("" if passes(s, rule) else " x"))
         print(f"| {r['window']} | " + " | ".join(cells) + " |")
 
 
-def search(recs: list[dict], min_clean: float, use: tuple[str, ...], max_cand: int = 6) -> dict:
+def search(recs: list[dict], min_clean: float, use: tuple[str, ...], max_cand: int = 6, margin_factor: float = 1.0,
+           fixed: dict | None = None) -> dict:
     best: tuple | None = None
-    for residual, sink, slip in itertools.product(RESIDUAL, SINKS, SLIPS):
-        st = {row: [statistics(r["results"][row], residual, sink, slip) for r in recs if row in r["results"]] for row in ROWS}
+    variants = itertools.product(RESIDUAL if "res" in use else ("median",), SINKS if "sink" in use else ("all",),
+                                 SLIPS if "slip" in use else ("frame",), DRIFTS if "drift" in use else ("1s",),
+                                 PEAKS if "peak" in use else ("03s",))  # fmt: skip
+    if fixed:  # variants given (e.g. {"residual": "mean"}): only those
+        variants = [v for v in variants if all(dict(zip(("residual", "sink", "slip", "drift", "peak"), v)).get(k, x) == x for k, x in fixed.items())]
+    for residual, sink, slip, drift, peak in variants:
+        st = {row: [statistics(r["results"][row], residual, sink, slip, drift, peak) for r in recs if row in r["results"]] for row in ROWS}
         fell = {row: np.array([r["results"][row]["fell"] for r in recs if row in r["results"]]) for row in ROWS}
         vals = {row: {c: np.array([x[c] for x in st[row]]) for c in CRITERIA} for row in ROWS}
         cand = {}
@@ -131,7 +153,12 @@ def search(recs: list[dict], min_clean: float, use: tuple[str, ...], max_cand: i
             cv = np.sort(np.nan_to_num(vals["clean"][c], nan=np.inf))[::-1]
             k = int(math.floor((1.0 - min_clean) * len(cv) + 1e-9))
             floor = cv[min(k, len(cv) - 1)] if len(cv) else -math.inf
-            cand[c] = list(mids[mids > floor][:max_cand]) + [math.inf]
+            if margin_factor > 1.0 and math.isfinite(floor):
+                lo = floor * margin_factor if floor > 0 else floor / margin_factor
+                above = mids[mids >= lo]
+                cand[c] = [lo] + list(above[:max_cand - 1]) + [math.inf]
+            else:
+                cand[c] = list(mids[mids > floor][:max_cand]) + [math.inf]
         # per criterion and candidate: (row -> bool array within)
         within = {c: {row: np.stack([np.nan_to_num(vals[row][c], nan=np.inf) <= t for t in cand[c]]) for row in ROWS} for c in CRITERIA}
         for idx in itertools.product(*[range(len(cand[c])) for c in CRITERIA]):
@@ -149,7 +176,7 @@ def search(recs: list[dict], min_clean: float, use: tuple[str, ...], max_cand: i
                          for c, i in zip(CRITERIA, idx) if math.isfinite(cand[c][i])) if n_used else math.inf
             key = (flag, -n_used, margin)
             if best is None or key > best[0]:
-                best = (key, {"residual": residual, "sink": sink, "slip": slip, **{f"max_{c}": cand[c][i] for c, i in zip(CRITERIA, idx)}}, clean)
+                best = (key, {"residual": residual, "sink": sink, "slip": slip, "drift": drift, "peak": peak, **{f"max_{c}": cand[c][i] for c, i in zip(CRITERIA, idx)}}, clean)
     if best is None:
         raise SystemExit("no rule passes that share of the clean windows")
     (flag, _, margin), rule, clean = best
@@ -162,15 +189,18 @@ def main() -> None:
     ap.add_argument("runs", type=Path, nargs="+", help="JSON lines of scripts/bench_tracking.py")
     ap.add_argument("--search", action="store_true", help="choose the rule on these runs (tuning set)")
     ap.add_argument("--min-clean-pass", type=float, default=0.9, help="share of clean windows the rule must pass")
-    ap.add_argument("--use", default=",".join(CRITERIA), help="criteria the search may use, comma-separated")
+    ap.add_argument("--use", default="err,res,sink,slip,root", help="criteria the search may use, comma-separated (of " + ",".join(CRITERIA) + ")")
+    ap.add_argument("--margin", type=float, default=1.0, help="a limit is at least this factor times the clean value it passes")
+    ap.add_argument("--max-cand", type=int, default=6, help="candidate limits per criterion")
+    ap.add_argument("--variants", default="{}", help='fix statistic variants for the search (JSON, e.g. {"residual": "mean", "drift": "1s"})')
     ap.add_argument("--exclude", default="", help="leave out windows whose name contains one of these (comma-separated), e.g. cmu09/ (runs)")
-    ap.add_argument("--rule", default=None, help="apply this rule (JSON: residual, max_err, max_res, max_sink, max_slip, max_root)")
+    ap.add_argument("--rule", default=None, help="apply this rule (JSON: residual, sink, slip, drift, peak, max_err, max_res, max_sink, max_slip, max_root, max_jump, max_drift, max_peak)")
     args = ap.parse_args()
     recs = read(args.runs)
     drop = [x for x in args.exclude.split(",") if x]
     recs = [r for r in recs if not any(x in r["window"] for x in drop)]
     if args.search:
-        rule = search(recs, args.min_clean_pass, tuple(args.use.split(",")))
+        rule = search(recs, args.min_clean_pass, tuple(args.use.split(",")), args.max_cand, args.margin, json.loads(args.variants))
     else:
         rule = {k: (math.inf if v is None else v) for k, v in json.loads(args.rule or "{}").items()}  # null (as --search prints inf): not used
     print("rule: " + json.dumps({k: (None if isinstance(v, float) and math.isinf(v) else (round(v, 4) if isinstance(v, float) else v))

@@ -66,6 +66,9 @@ log = logging.getLogger(__name__)
 
 _FREE, _BALL = int(mujoco.mjtJoint.mjJNT_FREE), int(mujoco.mjtJoint.mjJNT_BALL)
 
+#: sites whose names start with this are the sole points (heel, ball, toe of each foot; physics/humanoid.py)
+SOLE_SITE_PREFIX = "contact/"
+
 #: default joint torque limits per body part, N m (a ~70 kg adult's maximal voluntary joint
 #: torques, rounded up: hip/knee/ankle extensors 150-300 N m, trunk ~200, shoulder ~100,
 #: elbow ~70, neck ~50, wrist ~20). Left and right share a limit; a ball joint's limit
@@ -215,6 +218,16 @@ class TrackingResult:
         support_error_xy_m: ``(T, 2)`` the same side's horizontal error (world x, y), m.
         support_side: ``(T,)`` that side: 0 left, 1 right (-1: not simulated or no feet).
         support_contact: ``(T,)`` the simulated foot of that side touches the environment.
+        contact_slip_m_per_s: ``(T,)`` normal-force-weighted mean speed of the simulated body's
+            contact points along the contact planes over the frame's physics steps, m/s
+            (:func:`contact_slip_on_body`; NaN where the body touches nothing).
+        contact_slip_velocity_m_per_s: ``(T, 3)`` the same weighted mean of the contact points'
+            velocity vectors (world frame), m/s: vibration of the contacts averages out over frames,
+            a sustained drag does not (:meth:`contact_drift_m_per_s`): planted feet ~0, a body
+            that follows a sliding reference without a residual drags its feet at the slide's
+            velocity.
+        sole_pos_m: ``(T, K, 3)`` the simulated sole points (sites ``contact/...``), world, m.
+        ref_sole_pos_m: ``(T, K, 3)`` the reference's, m (:meth:`planted_sole_slip_m_per_s`).
     """
 
     def support_slip_m_per_s(self, in_contact: bool = False, window_s: float = 0.0) -> np.ndarray:
@@ -264,6 +277,62 @@ class TrackingResult:
     support_error_xy_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)), repr=False)
     support_side: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int), repr=False)
     support_contact: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool), repr=False)
+    contact_slip_m_per_s: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
+    contact_slip_velocity_m_per_s: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)), repr=False)
+    sole_pos_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 3)), repr=False)
+    ref_sole_pos_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 3)), repr=False)
+
+    def planted_sole_slip_m_per_s(self, height_m: float = 0.03, speed_m_per_s: float = 0.1) -> np.ndarray:
+        """``(T - 1,)`` mean horizontal speed of the reference's sole points over the simulated
+        sole points that stand planted from frame ``t`` to ``t + 1`` (within ``height_m`` above the
+        floor ``config.floor_z_m`` at both frames, moving slower than ``speed_m_per_s``
+        horizontally), m/s; NaN where none is planted. The simulated body stands where it stands:
+        clean stance ~0 (the reference's planted sole is still too), a reference whose stance foot
+        glides at ``v`` gives ``v``."""
+        sim, ref = self.sole_pos_m, self.ref_sole_pos_m
+        if sim.ndim != 3 or sim.shape[0] < 2 or sim.shape[1] == 0 or ref.shape != sim.shape:
+            return np.zeros(0)
+        low = (sim[..., 2] - float(self.config.floor_z_m)) < height_m
+        v_sim = np.linalg.norm(np.diff(sim[..., :2], axis=0), axis=-1) * self.fps
+        v_ref = np.linalg.norm(np.diff(ref[..., :2], axis=0), axis=-1) * self.fps
+        planted = low[1:] & low[:-1] & (v_sim < speed_m_per_s)
+        n = planted.sum(axis=1)
+        return np.where(n > 0, np.sum(np.where(planted, v_ref, 0.0), axis=1) / np.maximum(n, 1), np.nan)
+
+    def contact_drift_m_per_s(self, window_s: float = 1.0) -> np.ndarray:
+        """``(T - w + 1,)`` speed of the mean contact slip velocity over each ``w`` consecutive
+        frames (``window_s`` rounded, at least 1; frames without contact left out, NaN for a
+        window without any), m/s: the sustained sliding of the body's contacts."""
+        v = self.contact_slip_velocity_m_per_s
+        if len(v) == 0:
+            return np.zeros(0)
+        w = min(max(1, int(round(window_s * self.fps))), len(v))
+        ok = np.isfinite(v).all(axis=1)
+        c_v = np.concatenate([np.zeros((1, 3)), np.cumsum(np.where(ok[:, None], v, 0.0), axis=0)])
+        c_n = np.concatenate([[0], np.cumsum(ok)])
+        n = c_n[w:] - c_n[:-w]
+        mean = (c_v[w:] - c_v[:-w]) / np.maximum(n, 1)[:, None]
+        return np.where(n > 0, np.linalg.norm(mean, axis=1), np.nan)
+
+    def residual_peak_m_g(self, window_s: float = 0.3) -> float | None:
+        """Largest mean residual force over ``window_s`` (rounded to frames, at least 1), body
+        weights: the sustained push a corrupted stretch needs, which the window's median misses
+        (None: nothing simulated)."""
+        return _rolling_max(self.residual_force_m_g, max(1, int(round(window_s * self.fps))))
+
+    def contact_slip_peak_m_per_s(self, window_s: float = 0.3) -> float | None:
+        """Largest mean contact slip (:attr:`contact_slip_m_per_s`) over ``window_s``, m/s (frames
+        without contact are left out of each window's mean; None: no contact)."""
+        return _rolling_max(self.contact_slip_m_per_s, max(1, int(round(window_s * self.fps))))
+
+    def root_error_jump_m(self) -> np.ndarray:
+        """``(T - 1,)`` frame-to-frame change of the root error vector, m: the reference's root
+        displacement in a frame minus the simulated body's; a one-frame jump of the reference
+        (teleport) that the body cannot make shows up whole here, even where the controller
+        spreads the error over the frames around it."""
+        if len(self.root_error_m) < 2:
+            return np.zeros(0)
+        return np.linalg.norm(np.diff(self.root_error_m, axis=0), axis=1)
 
     @property
     def fell(self) -> bool:
@@ -313,6 +382,21 @@ class TrackingResult:
             "mean_support_slip_m_per_s": stat(self.support_slip_m_per_s(), np.mean),
             "median_support_slip_in_contact_m_per_s": stat(self.support_slip_m_per_s(in_contact=True), np.median),
             "median_support_slip_03s_m_per_s": stat(self.support_slip_m_per_s(in_contact=True, window_s=0.3), np.median),
+            "median_contact_slip_m_per_s": stat(self.contact_slip_m_per_s, np.median) if self.contact_slip_m_per_s.size else None,
+            "mean_contact_slip_m_per_s": stat(self.contact_slip_m_per_s, np.mean) if self.contact_slip_m_per_s.size else None,
+            "p90_contact_slip_m_per_s": (stat(self.contact_slip_m_per_s, lambda x: np.percentile(x, 90))
+                                         if self.contact_slip_m_per_s.size else None),
+            "max_contact_slip_03s_m_per_s": self.contact_slip_peak_m_per_s(0.3) if self.contact_slip_m_per_s.size else None,
+            "median_planted_sole_slip_m_per_s": stat(self.planted_sole_slip_m_per_s(), np.median),
+            "mean_planted_sole_slip_m_per_s": stat(self.planted_sole_slip_m_per_s(), np.mean),
+            "planted_sole_share": (float(np.isfinite(self.planted_sole_slip_m_per_s()).mean()) if self.sole_pos_m.ndim == 3
+                                   and self.sole_pos_m.shape[0] > 1 and self.sole_pos_m.shape[1] else None),
+            "median_contact_drift_1s_m_per_s": stat(self.contact_drift_m_per_s(1.0), np.median),
+            "max_contact_drift_1s_m_per_s": stat(self.contact_drift_m_per_s(1.0), np.max),
+            "median_contact_drift_03s_m_per_s": stat(self.contact_drift_m_per_s(0.3), np.median),
+            "max_residual_force_03s_m_g": self.residual_peak_m_g(0.3),
+            "max_residual_force_1s_m_g": self.residual_peak_m_g(1.0),
+            "max_root_error_jump_m": stat(self.root_error_jump_m(), np.max),
             "max_joint_torque_n_m": float(absmax.max()) if len(absmax) else 0.0,
             "torque_saturation_ratio": stat(self.saturation.mean(axis=1), np.mean) if self.saturation.size else 0.0,
             "mass_kg": self.mass_kg,
@@ -330,6 +414,20 @@ class TrackingResult:
             out[name] = {"limit_n_m": float(self.torque_limit_n_m[p]), "peak_n_m": float(peak),
                          "saturated_ratio": float(np.nanmean(self.saturation[:, p])) if np.isfinite(self.saturation[:, p]).any() else 0.0}  # fmt: skip
         return out
+
+
+def _rolling_max(x: np.ndarray, w: int) -> float | None:
+    """Largest mean of ``x`` over ``w`` consecutive entries, NaNs left out of each mean (a
+    shorter ``x``: its mean); None when ``x`` has no finite entry."""
+    ok = np.isfinite(x)
+    if not ok.any():
+        return None
+    w = min(w, len(x))
+    c_val = np.concatenate([[0.0], np.cumsum(np.where(ok, x, 0.0))])
+    c_n = np.concatenate([[0], np.cumsum(ok)])
+    n = c_n[w:] - c_n[:-w]
+    mean = np.where(n > 0, (c_val[w:] - c_val[:-w]) / np.maximum(n, 1), -np.inf)
+    return float(mean.max())
 
 
 class _Actuated:
@@ -646,6 +744,8 @@ class TrackingSetup:
     ref_tilt: np.ndarray
     #: ``(T, 3)`` the reference's root body position (world, m)
     ref_root_pos: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    sole_sites: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    ref_sole_pos: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 3)))
 
     def start_data(self) -> mujoco.MjData:
         """Simulation data at the reference's first frame (qpos, qvel), forwarded."""
@@ -692,16 +792,20 @@ def prepare_tracking(model: mujoco.MjModel, qpos: np.ndarray, fps: float, cfg: T
     d_ref = mujoco.MjData(m)
     ref_pos = np.empty((T, len(body_ids), 3))
     ref_h, ref_tilt, ref_root = np.empty(T), np.empty(T), np.empty((T, 3))
+    soles = np.array([i for i in range(m.nsite) if m.site(i).name.startswith(SOLE_SITE_PREFIX)], dtype=int)
+    ref_sole = np.empty((T, len(soles), 3))
     for t in range(T):
         d_ref.qpos[:] = ref[t]
         mujoco.mj_kinematics(m, d_ref)
         ref_pos[t] = d_ref.xpos[body_ids]
+        ref_sole[t] = d_ref.site_xpos[soles]
         ref_h[t] = d_ref.xpos[root, 2] - cfg.floor_z_m
         ref_root[t] = d_ref.xpos[root]
         ref_tilt[t] = body_tilt_deg(d_ref, torso)
     return TrackingSetup(m=m, nqh=nqh, substeps=substeps, act=act, info=info, weight=info.mass_kg * info.gravity_m_per_s2, ref=ref, v_ref=v_ref,
                          tau_ff=tau_ff, tau_id=tau_id, f_ref=f_ref, v_mid=v_mid, kp_j=kp_j, kd_j=kd_j, body_ids=body_ids, torso=torso,
-                         root=root, ref_pos=ref_pos, ref_h=ref_h, ref_tilt=ref_tilt, ref_root_pos=ref_root)  # fmt: skip
+                         root=root, ref_pos=ref_pos, ref_h=ref_h, ref_tilt=ref_tilt, ref_root_pos=ref_root, sole_sites=soles,
+                         ref_sole_pos=ref_sole)  # fmt: skip
 
 
 def contact_force_on_body(m: mujoco.MjModel, data: mujoco.MjData, info, acc: np.ndarray | None = None) -> np.ndarray:
@@ -719,6 +823,38 @@ def contact_force_on_body(m: mujoco.MjModel, data: mujoco.MjData, info, acc: np.
             mujoco.mj_contactForce(m, data, i, cforce)
             acc += sign * (np.asarray(c.frame).reshape(3, 3).T @ cforce[:3])
     return acc
+
+
+def contact_slip_on_body(m: mujoco.MjModel, data: mujoco.MjData, info) -> np.ndarray:
+    """``(5,)``: ``sum fn v_t`` (3, world frame), ``sum fn |v_t|`` and ``sum fn`` over the
+    body-environment contacts of ``data`` (its contacts, geom poses and ``cvel`` as computed at
+    the start of the last :func:`mujoco.mj_step`): ``fn`` the contact's normal force, N, ``v_t``
+    the velocity of the body's contact point along the contact plane (the environment is static),
+    m/s. Divided by ``sum fn``: the normal-force-weighted mean slip velocity and speed at the
+    contacts: ~0 for planted feet, the sliding velocity of feet the body drags."""
+    out = np.zeros(5)
+    cforce = np.zeros(6)
+    vel = np.zeros(6)
+    for i in range(data.ncon):
+        c = data.contact[i]
+        if c.efc_address < 0:
+            continue
+        g1, g2 = int(c.geom[0]), int(c.geom[1])
+        g = g2 if info.env_geom[g1] and info.robot_geom[g2] else g1 if info.robot_geom[g1] and info.env_geom[g2] else -1
+        if g < 0:
+            continue
+        mujoco.mj_contactForce(m, data, i, cforce)
+        fn = float(cforce[0])
+        if fn <= 0.0:
+            continue
+        mujoco.mj_objectVelocity(m, data, int(mujoco.mjtObj.mjOBJ_GEOM), g, vel, 0)  # [angular, linear] at the geom, world
+        v = vel[3:] + np.cross(vel[:3], np.asarray(c.pos) - data.geom_xpos[g])
+        n = np.asarray(c.frame[:3])
+        vt = v - float(v @ n) * n
+        out[:3] += fn * vt
+        out[3] += fn * float(np.linalg.norm(vt))
+        out[4] += fn
+    return out
 
 
 def fall_reason(finite: bool, height_m: float, ref_height_m: float, tilt_deg: float, ref_tilt_deg: float, error_m: float,
@@ -759,6 +895,9 @@ class TrackingRecorder:
         side = [[k for k, n in enumerate(names) if n in (f"{lr}_ankle", f"{lr}_foot")] for lr in ("left", "right")]
         self._feet = np.array(side, dtype=int) if all(len(x) == 2 for x in side) else None  # (2 sides, 2 bodies) into body_ids
         self.support_contact = np.zeros(T, dtype=bool)
+        self.slip = np.full(T, np.nan)
+        self.slip_v = np.full((T, 3), np.nan)
+        self.sole = np.full((T, len(s.sole_sites), 3), np.nan)
         self._foot_of_geom = None
         if self._feet is not None:
             from lemo_phys.physics.tracking_balance import StanceLegs
@@ -774,6 +913,7 @@ class TrackingRecorder:
         self.acc, self.acc_sat = np.zeros(nd), np.zeros(P)
         self.acc_fc, self.acc_rf, self.acc_rt = np.zeros(3), np.zeros(3), np.zeros(3)
         self.acc_req = 0.0
+        self.acc_slip = np.zeros(5)  # sum fn v_t (3), sum fn |v_t|, sum fn over the frame's steps
 
     def record(self, t: int, data: mujoco.MjData) -> None:
         """Frame ``t``'s qpos, joint error, root height and torso tilt (kinematics of ``data`` current)."""
@@ -783,6 +923,7 @@ class TrackingRecorder:
         self.height[t] = data.xpos[s.root, 2] - self.cfg.floor_z_m
         self.tilt[t] = body_tilt_deg(data, s.torso)
         self.root_err[t] = data.xpos[s.root] - s.ref_root_pos[t]
+        self.sole[t] = data.site_xpos[s.sole_sites]
         if self._feet is not None:
             ref_z = s.ref_pos[t][self._feet, 2]  # (2, 2)
             lo = int(np.argmin(ref_z.min(axis=1)))
@@ -811,6 +952,7 @@ class TrackingRecorder:
         data.qfrc_applied[s.act.dofs] = tj_applied
         mujoco.mj_step(s.m, data)
         contact_force_on_body(s.m, data, s.info, self.acc_fc)
+        self.acc_slip += contact_slip_on_body(s.m, data, s.info)
         self.acc += tj
         self.acc_sat += step_sat
         self.acc_rf += res_f
@@ -821,6 +963,10 @@ class TrackingRecorder:
         n = self.s.substeps
         self.tq[t], self.sat[t], self.fc[t] = self.acc / n, self.acc_sat / n, self.acc_fc / n
         self.rf[t], self.rt[t], self.req[t] = self.acc_rf / n, self.acc_rt / n, self.acc_req / n
+        if self.acc_slip[4] > 0:
+            self.slip_v[t], self.slip[t] = self.acc_slip[:3] / self.acc_slip[4], self.acc_slip[3] / self.acc_slip[4]
+        else:
+            self.slip_v[t], self.slip[t] = np.nan, np.nan
         self._sums(len(self.acc), len(self.acc_sat))
         mujoco.mj_kinematics(self.s.m, data)
         k = t + 1
@@ -836,7 +982,7 @@ class TrackingRecorder:
         unless the run stopped at a fall)."""
         s, T = self.s, self.s.ref.shape[0]
         if self.fall_frame is None or not self.cfg.stop_on_fall:
-            for arr in (self.tq, self.sat, self.fc, self.rf, self.rt, self.req):
+            for arr in (self.tq, self.sat, self.fc, self.rf, self.rt, self.req, self.slip, self.slip_v):
                 arr[T - 1] = arr[T - 2]
         w = s.weight
         return dict(
@@ -847,7 +993,8 @@ class TrackingRecorder:
             required_residual_force_m_g=self.req, feedforward_residual_force_m_g=np.linalg.norm(s.tau_ff[:, :3], axis=1) / w,
             root_height_m=self.height, torso_tilt_deg=self.tilt, root_error_m=self.root_err, support_height_error_m=self.support_err,
             support_error_xy_m=self.support_xy, support_side=self.support_side, support_contact=self.support_contact,
-            fall_frame=self.fall_frame,
+            contact_slip_m_per_s=self.slip, contact_slip_velocity_m_per_s=self.slip_v, sole_pos_m=self.sole,
+            ref_sole_pos_m=s.ref_sole_pos, fall_frame=self.fall_frame,
             time_to_fall_s=None if self.fall_frame is None else self.fall_frame / float(fps), fall_reason=self.fall_reason,
             mass_kg=s.info.mass_kg, fps=float(fps), seconds=seconds, n_substeps=s.substeps, config=self.cfg,
         )  # fmt: skip

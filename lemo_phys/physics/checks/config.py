@@ -25,7 +25,8 @@ CONVENTIONS: dict[str, str] = {
 
 
 #: fields whose ``inf`` means "not a criterion"
-_MAY_BE_INF = ("max_tracking_support_sink", "max_tracking_support_slip", "max_tracking_root_error")
+_MAY_BE_INF = ("max_tracking_support_sink", "max_tracking_support_slip", "max_tracking_root_error", "max_tracking_root_jump",
+               "max_tracking_contact_drift", "max_tracking_residual_peak")
 
 
 @dataclass(frozen=True)
@@ -136,6 +137,17 @@ class CheckConfig:
     #: pass: the simulated root is never further than this from the motion's (a jump), m;
     #: ``inf``: not a criterion
     max_tracking_root_error: float = math.inf
+    #: pass: the root error changes by at most this much from one frame to the next (the motion's
+    #: root moves in a frame where the simulated body cannot follow: a teleport), m; ``inf``: not
+    #: a criterion
+    max_tracking_root_jump: float = math.inf
+    #: pass: the simulated body's contact points slide at most this fast, sustained (median over
+    #: 1 s windows of the normal-force-weighted mean slip velocity's speed: the body is dragged
+    #: along a sliding motion), m/s; ``inf``: not a criterion
+    max_tracking_contact_drift: float = math.inf
+    #: pass: the residual root force averaged over any 0.3 s stays at most this, / (m g) (a short
+    #: stretch that needs a force the median misses); ``inf``: not a criterion
+    max_tracking_residual_peak: float = math.inf
 
     def __post_init__(self) -> None:
         for f in fields(self):

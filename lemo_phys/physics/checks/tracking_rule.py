@@ -1,4 +1,4 @@
-"""The tracking check's criteria that do not rest on the residual root force.
+"""The tracking check's criteria beyond the mean joint error and the residual statistic.
 
 A simulated body stands on the floor and its planted feet do not slide, so a reference whose
 support foot hovers or glides shows up in how the simulated support foot differs from the
@@ -10,8 +10,16 @@ cost. From a tracking summary (:meth:`lemo_phys.physics.tracking.TrackingResult.
 * **slip**: ``median_support_slip_m_per_s``, the median speed at which the reference's support
   foot moves away from the simulated one while the support side stays the same, m/s; limit
   ``CheckConfig.max_tracking_support_slip``;
-* **root jump**: ``max_root_error_m``, the largest root position error, m; limit
-  ``CheckConfig.max_tracking_root_error``.
+* **root error**: ``max_root_error_m``, the largest root position error, m; limit
+  ``CheckConfig.max_tracking_root_error``;
+* **root jump**: ``max_root_error_jump_m``, the largest frame-to-frame change of the root error
+  vector (the motion's root moves in one frame where the simulated body cannot), m; limit
+  ``CheckConfig.max_tracking_root_jump``;
+* **contact drift**: ``median_contact_drift_1s_m_per_s``, how fast the simulated body's contact
+  points slide, sustained over 1 s (a body the dead-band residual drags along a sliding motion
+  drags its feet), m/s; limit ``CheckConfig.max_tracking_contact_drift``;
+* **residual peak**: ``max_residual_force_03s_m_g``, the largest residual root force averaged
+  over 0.3 s, body weights; limit ``CheckConfig.max_tracking_residual_peak``.
 
 A limit of ``inf`` leaves its criterion out. The limits and their calibration: ``CheckConfig``
 and ``docs/tracking.md``.
@@ -32,6 +40,12 @@ _RULES = (
      100.0, "cm/s", "the motion's support foot slides at {v:.0f} cm/s (median) where the simulated one holds"),
     ("max_root_error_m", "largest root position error of the simulated body", "max_tracking_root_error", 1000.0, "mm",
      "the simulated body cannot follow the motion's root: {v:.0f} mm off at worst"),
+    ("max_root_error_jump_m", "largest change of the root error in one frame", "max_tracking_root_jump", 1000.0, "mm",
+     "the motion's root jumps {v:.0f} mm in one frame more than the simulated body moves"),
+    ("median_contact_drift_1s_m_per_s", "sustained slip of the simulated body's contacts (median over 1 s)", "max_tracking_contact_drift",
+     100.0, "cm/s", "the simulated body is dragged along: its contacts slide at {v:.0f} cm/s (median over 1 s)"),
+    ("max_residual_force_03s_m_g", "largest residual root force over 0.3 s", "max_tracking_residual_peak", 1.0, "m g",
+     "the simulated body needs a root force of {v:.2f} body weights over 0.3 s that no contact supplies"),
 )  # fmt: skip
 
 
