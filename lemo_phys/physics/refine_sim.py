@@ -93,8 +93,10 @@ CONTACT_SOURCES: tuple[str, ...] = ("simulation", "both", "either")
 def _fit_defaults() -> RefineConfig:
     """The kinematic fit's terms: today's refinement without its proxy dynamics (flight, COM
     balance), a smaller step and more iterations (Adam's intermediate iterates carry per-frame
-    jitter that raises PSKL; tuning recording, ``docs/physics_refine.md``)."""
-    return RefineConfig(w_flight=0.0, w_balance=0.0, iterations=100, lr=0.002)
+    jitter that raises PSKL), the update confined to cubic B-splines with a knot every 3 frames (no
+    10-15 Hz motion added) and the acceleration term at 3x (tuning suite, ``docs/physics_refine.md``
+    round 3)."""
+    return RefineConfig(w_flight=0.0, w_balance=0.0, iterations=100, lr=0.002, update_basis="bspline", update_knot_frames=3.0, w_accel=3.0)
 
 
 @dataclass(frozen=True)
@@ -132,7 +134,7 @@ class SimRefineConfig:
         ghost_spread_frames: frames on either side of a marked frame that get its weight (a
             rolling maximum): the acceleration a jump needs is spread over that many frames
             instead of being pushed into the first unweighted neighbour.
-        w_sole_slide: weight of the ``sole_slide`` term (0: off): at the frames where the skating
+        w_sole_slide: weight of the ``sole_slide`` term (0: off; default 1, tuning suite round 3): at the frames where the skating
             check of the previous round's motion finds a foot on the surface (its
             ``foot_in_contact`` series, consecutive frames), the horizontal speed of that foot's
             slower sole patch (heel or toe centroid: the check's "slowest on-surface site").
@@ -155,7 +157,7 @@ class SimRefineConfig:
     ghost_accel_scale_m_per_s2: float = 1.0
     ghost_onset: float = 0.5
     ghost_spread_frames: int = 3
-    w_sole_slide: float = 0.0
+    w_sole_slide: float = 1.0
     sole_slide_scale_m_per_s: float = 0.05
     mpc: MpcTrackingConfig = field(default_factory=MpcTrackingConfig)
     feedforward: TrackingControlConfig = field(default_factory=lambda: TrackingControlConfig(root_tolerance_m=0.05, root_tolerance_rad=0.2))
