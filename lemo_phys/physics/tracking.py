@@ -827,33 +827,43 @@ def contact_force_on_body(m: mujoco.MjModel, data: mujoco.MjData, info, acc: np.
 
 def contact_slip_on_body(m: mujoco.MjModel, data: mujoco.MjData, info) -> np.ndarray:
     """``(5,)``: ``sum fn v_t`` (3, world frame), ``sum fn |v_t|`` and ``sum fn`` over the
-    body-environment contacts of ``data`` (its contacts, geom poses and ``cvel`` as computed at
+    body-environment contacts of ``data`` (its contacts, ``cvel`` and ``subtree_com`` as computed at
     the start of the last :func:`mujoco.mj_step`): ``fn`` the contact's normal force, N, ``v_t``
     the velocity of the body's contact point along the contact plane (the environment is static),
     m/s. Divided by ``sum fn``: the normal-force-weighted mean slip velocity and speed at the
-    contacts: ~0 for planted feet, the sliding velocity of feet the body drags."""
+    contacts: ~0 for planted feet, the sliding velocity of feet the body drags.
+
+    The point velocity is the touching body's ``cvel`` (rotation, translation at the subtree
+    centre of mass of its tree's root, world orientation) moved to the contact point, the same
+    as :func:`mujoco.mj_objectVelocity`, vectorised over the contacts."""
     out = np.zeros(5)
+    n = int(data.ncon)
+    if n == 0:
+        return out
+    con = data.contact
+    geom = np.asarray(con.geom[:n], dtype=int).reshape(n, 2)
+    g = np.where(info.env_geom[geom[:, 0]] & info.robot_geom[geom[:, 1]], geom[:, 1],
+                 np.where(info.robot_geom[geom[:, 0]] & info.env_geom[geom[:, 1]], geom[:, 0], -1))  # fmt: skip
+    idx = np.flatnonzero((np.asarray(con.efc_address[:n]) >= 0) & (g >= 0))
+    if not len(idx):
+        return out
+    fn = np.empty(len(idx))
     cforce = np.zeros(6)
-    vel = np.zeros(6)
-    for i in range(data.ncon):
-        c = data.contact[i]
-        if c.efc_address < 0:
-            continue
-        g1, g2 = int(c.geom[0]), int(c.geom[1])
-        g = g2 if info.env_geom[g1] and info.robot_geom[g2] else g1 if info.robot_geom[g1] and info.env_geom[g2] else -1
-        if g < 0:
-            continue
-        mujoco.mj_contactForce(m, data, i, cforce)
-        fn = float(cforce[0])
-        if fn <= 0.0:
-            continue
-        mujoco.mj_objectVelocity(m, data, int(mujoco.mjtObj.mjOBJ_GEOM), g, vel, 0)  # [angular, linear] at the geom, world
-        v = vel[3:] + np.cross(vel[:3], np.asarray(c.pos) - data.geom_xpos[g])
-        n = np.asarray(c.frame[:3])
-        vt = v - float(v @ n) * n
-        out[:3] += fn * vt
-        out[3] += fn * float(np.linalg.norm(vt))
-        out[4] += fn
+    for k, i in enumerate(idx):
+        mujoco.mj_contactForce(m, data, int(i), cforce)
+        fn[k] = cforce[0]
+    keep = fn > 0.0
+    if not keep.any():
+        return out
+    idx, fn = idx[keep], fn[keep]
+    body = m.geom_bodyid[g[idx]]
+    cv = data.cvel[body]
+    v = cv[:, 3:] + np.cross(cv[:, :3], np.asarray(con.pos[:n]).reshape(n, 3)[idx] - data.subtree_com[m.body_rootid[body]])
+    nrm = np.asarray(con.frame[:n]).reshape(n, 9)[idx, :3]
+    vt = v - np.sum(v * nrm, axis=1, keepdims=True) * nrm
+    out[:3] = fn @ vt
+    out[3] = float(fn @ np.linalg.norm(vt, axis=1))
+    out[4] = float(fn.sum())
     return out
 
 
