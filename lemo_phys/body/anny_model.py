@@ -115,6 +115,16 @@ def build_anny(dtype: torch.dtype = torch.float32):
     return model.to(dtype).eval()
 
 
+#: frames per skinning product of the one-shape path (:meth:`AnnyBody._skin_nodes`); a fixed
+#: block keeps a frame's rounding independent of the call's frame count. 1150 vertices x 100
+#: frames, one thread, forward / forward + backward: 8-frame blocks 3.2 / 7.9 ms, one product
+#: over all frames 1.8 / 5.5 ms (frame-count dependent), one product per frame 13-16 / 42-73 ms
+SKIN_BLOCK_FRAMES = 8
+#: fewest vertex rows of one such product: MKL takes another kernel (other rounding) for a handful
+#: of rows (1 and 3 rows differed from the same rows of a 13718-row product; 17 and more did not)
+SKIN_MIN_ROWS = 32
+
+
 class AnnyBody(BodyModel):
     """Anny backend of :class:`BodyModel` (see the module docstring)."""
 
@@ -212,11 +222,27 @@ class AnnyBody(BodyModel):
         return self.anny.get_rest_vertices(self._blend_coeffs(betas))
 
     def _rest_subset(self, coeffs: torch.Tensor, ids: torch.Tensor | None) -> torch.Tensor:
+        """``(S, N, 3)`` rest vertices ``ids`` (all when None) for blendshape coefficients ``(S, C)``."""
+        template, blend = self._blend_subset(ids)
+        return template[None] + (coeffs @ blend).reshape(coeffs.shape[0], -1, 3)
+
+    def _blend_subset(self, ids: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(template (N, 3), blendshapes (C, 3N))`` of vertices ``ids`` (all when None), cached
+        per id set (the fit poses the same subset every evaluation)."""
+        key = None if ids is None else hash(ids.numpy().tobytes())
+        cache: dict = self.__dict__.setdefault("_blend_cache", {})
+        hit = cache.get(key)
+        if hit is not None and (ids is None or torch.equal(hit[0], ids)):
+            return hit[1], hit[2]
         template = self.anny.template_vertices
         blend = self.anny.blendshapes
         if ids is not None:
             template, blend = template[ids], blend[:, ids]
-        return template[None] + torch.einsum("cpd,bc->bpd", blend, coeffs)
+        entry = (ids, template, blend.reshape(blend.shape[0], -1).contiguous())
+        cache[key] = entry
+        while len(cache) > 8:
+            cache.pop(next(iter(cache)))
+        return entry[1], entry[2]
 
     # ---------------------------------------------------------------- forward
     def _setup_reduced_tree(self) -> None:
@@ -264,6 +290,11 @@ class AnnyBody(BodyModel):
         self._drv_bone = torch.tensor(drv)
         # canonical joints as a regressor over the node columns
         self._head_regressor_nodes = self._head_regressor[:, self._order]
+        # the same as (head node columns (C, k), weights (C, k)), padded with weight 0
+        nz = [torch.nonzero(row).squeeze(1) for row in self._head_regressor_nodes]
+        k = max(len(c) for c in nz)
+        self._head_cols = torch.stack([torch.cat([c, c.new_zeros(k - len(c))]) for c in nz])
+        self._head_w = torch.stack([torch.cat([row[c], row.new_zeros(k - len(c))]) for row, c in zip(self._head_regressor_nodes, nz)])
         index = {b: i for i, b in enumerate(self.bone_labels)}
         self._canon_node_col = torch.tensor([col[index[ANNY_CANONICAL_HEADS[c][0]]] for c in CANONICAL_JOINTS])
         ref = self.anny.reference_bone_orientations
@@ -311,23 +342,24 @@ class AnnyBody(BodyModel):
         eye4 = torch.eye(4, dtype=self.dtype)
         _, W0 = self.anny.get_bone_transforms(eye4.expand(S, len(self.bone_labels), 4, 4), P)
         W0_inv = torch.linalg.inv(W0)
-        K_levels = [W0_inv[:, self._drv_bone[self.bone_parents_t[lv]]] @ W0[:, lv] for lv in self._levels]
+        K_levels = [W0_inv.index_select(1, self._drv_bone[self.bone_parents_t[lv]]) @ W0[:, lv] for lv in self._levels]
         state = (coeffs, P, W0, W0_inv, K_levels)
         if not betas.requires_grad:
             self._shape_cache = (key, betas, state)
         return state
 
-    def bone_transforms(self, params: BodyParams, all_bones: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    def bone_transforms(self, params: BodyParams, all_bones: torch.Tensor | None = None, state: tuple | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """Forward kinematics.
 
         Returns ``(W_nodes (T, N, 4, 4)`` world poses of the root and driven bones in
         ``self._order``, ``T_bone (T, B', 4, 4)`` rest-to-posed skinning transforms of the
         bones ``all_bones`` (all when None; empty when ``all_bones`` has no entries),
         ``coeffs`` blendshape coefficients, ``rest_bone_poses``, ``W0^-1`` inverse bone
-        poses at identity deltas).
+        poses at identity deltas). ``state``: :meth:`_shape_state` of ``params.betas`` when the
+        caller has it already.
         """
         T = params.num_frames
-        coeffs, P, W0, W0_inv, K_levels = self._shape_state(params.betas)
+        coeffs, P, W0, W0_inv, K_levels = self._shape_state(params.betas) if state is None else state
         eye4 = torch.eye(4, dtype=self.dtype)
         U = self._U if self._U is not None else P[0, :, :3, :3]
         # Rigid transforms as (rotation (..., 3, 3), translation (..., 3)) pairs:
@@ -337,8 +369,8 @@ class AnnyBody(BodyModel):
         R_joint = axis_angle_to_matrix(params.body_pose.to(self.dtype))  # (T, J, 3, 3)
         for lv, pcols, K in zip(self._levels, self._level_parent_cols, K_levels):
             Ul = U[lv]
-            D = Ul.transpose(-1, -2) @ R_joint[:, self._bone_joint[lv] - 1] @ Ul  # (T, n, 3, 3)
-            R_p, t_p = R_cat[:, pcols], t_cat[:, pcols]
+            D = Ul.transpose(-1, -2) @ R_joint.index_select(1, self._bone_joint[lv] - 1) @ Ul  # (T, n, 3, 3)
+            R_p, t_p = R_cat.index_select(1, pcols), t_cat.index_select(1, pcols)
             R_lv = R_p @ (K[..., :3, :3] @ D)
             t_lv = (R_p @ K[..., :3, 3:])[..., 0] + t_p
             R_cat = torch.cat([R_cat, R_lv], 1)
@@ -347,8 +379,8 @@ class AnnyBody(BodyModel):
         if all_bones is None:
             all_bones = torch.arange(len(self.bone_labels))
         if len(all_bones):
-            K_all = W0_inv[:, self._drv_bone[all_bones]] @ W0[:, all_bones]
-            W_all = W_cat[:, self._drv_col[all_bones]] @ K_all
+            K_all = W0_inv.index_select(1, self._drv_bone[all_bones]) @ W0[:, all_bones]
+            W_all = W_cat.index_select(1, self._drv_col[all_bones]) @ K_all
             T_bone = W_all @ torch.linalg.inv(P[:, all_bones])
         else:
             T_bone = W_cat.new_zeros(T, 0, 4, 4)
@@ -361,28 +393,117 @@ class AnnyBody(BodyModel):
         if marker_ids is not None:
             wanted.append(marker_ids)
         all_ids = None if any(w is None for w in wanted) else (torch.cat(wanted) if wanted else torch.zeros(0, dtype=torch.long))
-        if all_ids is None:
-            W = self._bone_weights
+        # one shape for all frames: skin in node space (_skin_nodes), no per-bone transforms
+        node_space = bool(wanted) and params.betas.shape[0] == 1
+        if node_space or not wanted:
+            used = torch.zeros(0, dtype=torch.long)
+            W = None
         else:
-            W = self._bone_weights[all_ids]
-        used = torch.nonzero(W.sum(0) > 0).squeeze(1)
-        W_nodes, T_bone, coeffs, _, W0_inv = self.bone_transforms(params, used)
-        joints = torch.einsum("cn,tnd->tcd", self._head_regressor_nodes, W_nodes[..., :3, 3])
+            W = self._bone_weights if all_ids is None else self._bone_weights[all_ids]
+            used = torch.nonzero(W.sum(0) > 0).squeeze(1)
+        state = self._shape_state(params.betas)
+        W_nodes, T_bone, coeffs, _, W0_inv = self.bone_transforms(params, used, state)
+        joints = self._joints(W_nodes)
         # orientation relative to rest: W_c W0_c^-1 (rest orientations are not the identity)
         cols = self._canon_node_col
         R_rel = W_nodes[:, cols, :3, :3] @ W0_inv[:, self._order[cols], :3, :3]
         out = BodyOutput(joints=joints, joint_rotations=R_rel)
         if not wanted:
             return out
-        verts = self._skin(T_bone, W[:, used], coeffs, all_ids)
+        if node_space:
+            verts = self._skin_nodes(W_nodes, params.betas, state, all_ids)
+        else:
+            assert W is not None
+            verts = self._skin(T_bone, W[:, used], coeffs, all_ids)
         return self._attach_vertices(out, verts, ids, marker_ids, all_ids, return_vertices)
+
+    def _joints(self, W_nodes: torch.Tensor) -> torch.Tensor:
+        """``(T, 22, 3)`` canonical joints, the weighted bone heads of ``_head_regressor_nodes``
+        summed term by term (elementwise, so a frame's joints do not depend on ``T``; a
+        matrix product over the frames rounds differently for different ``T``)."""
+        heads = W_nodes[..., :3, 3]  # (T, A, 3)
+        joints = None
+        for k in range(self._head_cols.shape[1]):
+            term = heads.index_select(1, self._head_cols[:, k]) * self._head_w[:, k, None]
+            joints = term if joints is None else joints + term
+        assert joints is not None
+        return joints
 
     def _skin(self, T_bone: torch.Tensor, W: torch.Tensor, coeffs: torch.Tensor, ids: torch.Tensor | None) -> torch.Tensor:
         """Linear blend skinning of vertices ``ids`` (all when None): ``(T, N, 3)``.
 
         ``T_bone (T, B', 4, 4)`` are the transforms of the bones with weight, ``W (N, B')``.
+        The reference form of :meth:`_skin_nodes` (and the path for per-frame shapes).
         """
         rest = self._rest_subset(coeffs, ids)  # (1|T, N, 3)
         A = T_bone[:, :, :3, :].reshape(T_bone.shape[0], T_bone.shape[1], 12)
         M = torch.matmul(W, A).reshape(T_bone.shape[0], -1, 3, 4)  # (T, N, 3, 4)
         return torch.einsum("tnij,tnj->tni", M[..., :3], rest.expand(T_bone.shape[0], -1, -1)) + M[..., 3]
+
+    # ---------------------------------------------------------------- node-space skinning
+    def _bone_to_node(self, state: tuple) -> torch.Tensor:
+        """``(B, 4, 4)`` per bone ``C_b = K_b P_b^-1`` with ``K_b = W0_a^-1 W0_b`` (``a`` the bone's
+        nearest driven-or-root ancestor) of the first shape of ``state`` (:meth:`_shape_state`):
+        the bone's skinning transform is ``W_a C_b``, so ``C_b`` maps a rest point into the frame
+        of node ``a`` and depends on the shape only."""
+        _, P, W0, W0_inv, _ = state
+        return (W0_inv[0].index_select(0, self._drv_bone) @ W0[0]) @ torch.linalg.inv(P[0])
+
+    def _node_rest(self, betas: torch.Tensor, state: tuple, ids: torch.Tensor | None) -> torch.Tensor:
+        """``(N, A * 4)``: per vertex of ``ids`` (all when None) and node ``a`` of ``self._order``,
+        ``q_na = sum over bones b driven by a of w_nb C_b r_n`` (``r_n`` the homogeneous rest
+        vertex), so that a posed vertex is ``sum_a W_a[:3] q_na`` (linear blend skinning regrouped
+        by the pose-dependent factor). Cached for a shape that needs no gradients."""
+        cache = None
+        key = None if ids is None else hash(ids.numpy().tobytes())
+        if not betas.requires_grad:
+            shape_key = (id(betas), betas._version, tuple(betas.shape))
+            cache = getattr(self, "_node_rest_cache", None)
+            if cache is None or cache[0] != shape_key or cache[1] is not betas:
+                cache = self._node_rest_cache = (shape_key, betas, {})
+            hit = cache[2].get(key)
+            if hit is not None and (ids is None or torch.equal(hit[0], ids)):
+                return hit[1]
+        C = self._bone_to_node(state)  # (B, 4, 4)
+        rest = self._rest_subset(state[0][:1], ids)[0]  # (N, 3)
+        idx = self.anny.vertex_bone_indices.long()
+        w = self.anny.vertex_bone_weights.to(self.dtype)
+        if ids is not None:
+            idx, w = idx[ids], w[ids]
+        n = rest.shape[0]
+        C_vb = C.reshape(C.shape[0], 16).index_select(0, idx.reshape(-1)).reshape(n, -1, 4, 4)  # (N, k, 4, 4)
+        Cr = (C_vb * torch.cat([rest, rest.new_ones(n, 1)], -1)[:, None, None, :]).sum(-1)  # (N, k, 4)
+        node = self._drv_col[idx]  # (N, k)
+        q = rest.new_zeros(n, len(self._order), 4).scatter_add(1, node[..., None].expand(-1, -1, 4), Cr * w[..., None])
+        q = q.reshape(n, -1)
+        if cache is not None:
+            cache[2][key] = (ids, q)
+            while len(cache[2]) > 8:
+                cache[2].pop(next(iter(cache[2])))
+        return q
+
+    def _skin_nodes(self, W_nodes: torch.Tensor, betas: torch.Tensor, state: tuple, ids: torch.Tensor | None) -> torch.Tensor:
+        """Linear blend skinning of vertices ``ids`` (all when None) for one shape: ``(T, N, 3)``.
+
+        The same sum as :meth:`_skin` (the same vertices up to float rounding), grouped by
+        the 30 nodes (root and driven bones) whose world poses ``W_nodes (T, A, 4, 4)`` carry the
+        pose, instead of the 104 bones. ``state``: :meth:`_shape_state` of ``betas`` (one shape).
+        The frames are multiplied in blocks of :data:`SKIN_BLOCK_FRAMES` (the last one padded),
+        one ``(N, 4A) x (4A, 3F)`` product each: every product has the same shape whatever ``T``,
+        so a frame's vertices are the same bit for bit in a call of any number of frames (one
+        product over all frames rounds differently for different ``T``).
+        """
+        T, A = W_nodes.shape[:2]
+        F = SKIN_BLOCK_FRAMES
+        blocks = -(-T // F)
+        q = self._node_rest(betas, state, ids)  # (N, 4A)
+        Wc = W_nodes[:, :, :3, :]  # (T, A, 3, 4)
+        if blocks * F != T:
+            Wc = torch.cat([Wc, Wc.new_zeros(blocks * F - T, A, 3, 4)])
+        # Wb[b][4 a + c, 3 f + i] = W_nodes[F b + f, a, i, c]: rows as q's columns
+        Wb = Wc.reshape(blocks, F, A, 3, 4).permute(0, 2, 4, 1, 3).reshape(blocks, 4 * A, 3 * F)
+        n = q.shape[0]
+        if n < SKIN_MIN_ROWS:  # tiny products take another kernel: pad so a vertex rounds as in a large subset
+            q = torch.cat([q, q.new_zeros(SKIN_MIN_ROWS - n, q.shape[1])])
+        out = torch.stack([torch.mm(q, Wb[b]) for b in range(blocks)])  # (blocks, N, 3 F)
+        return out.reshape(blocks, -1, F, 3).permute(0, 2, 1, 3).reshape(blocks * F, -1, 3)[:T, :n]

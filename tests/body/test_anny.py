@@ -151,8 +151,80 @@ def test_segmentation_covers_body(anny_model) -> None:
     assert rest[ids["head"], 2].mean() > rest[ids["spine3"], 2].mean() > rest[ids["left_ankle"], 2].mean()
 
 
-def test_per_frame_shapes_match_one_shape_passes(anny_model) -> None:
-    """Shapes that differ per frame: each frame matches a one-shape pass."""
+@pytest.mark.parametrize("betas_grad", [False, True])
+def test_node_space_skinning_matches_bone_skinning(anny_model, betas_grad: bool) -> None:
+    """The one-shape fast path (``_skin_nodes``: skinning grouped by the 30 driven nodes) gives the
+    vertices and gradients of the per-bone reference (``_skin`` over every weighted bone)."""
+    m = anny_model
+    p = _random_params(m, 4, seed=11)
+    ids = torch.arange(3, m.num_vertices, 41)
+    leaves = (p.global_orient, p.transl, p.body_pose, p.betas)
+    for t in leaves:
+        t.requires_grad_(t is not p.betas or betas_grad)
+
+    def reference() -> torch.Tensor:
+        W = m._bone_weights[ids]
+        used = torch.nonzero(W.sum(0) > 0).squeeze(1)
+        _, T_bone, coeffs, _, _ = m.bone_transforms(p, used)
+        return m._skin(T_bone, W[:, used], coeffs, ids)
+
+    fast, ref = m(p, vertex_ids=ids).vertices, reference()
+    assert torch.allclose(fast, ref, atol=2e-6)
+    grads = []
+    for v in (fast, ref):
+        for t in leaves:
+            t.grad = None
+        (v * torch.linspace(-1, 1, v.numel()).reshape(v.shape)).sum().backward()
+        grads.append([t.grad.clone() for t in leaves if t.requires_grad])
+    for a, b in zip(*grads):
+        assert torch.allclose(a, b, rtol=1e-4, atol=1e-5 * float(b.abs().max()))
+    # the cached node-space rest of a fixed shape is the same as a fresh one
+    if not betas_grad:
+        again = m(p, vertex_ids=ids).vertices
+        assert torch.equal(again, fast)
+
+
+@pytest.mark.parametrize("betas_grad", [False, True])
+def test_a_frame_is_posed_bit_identically_whatever_the_batch(anny_model, betas_grad: bool) -> None:
+    """One frame's vertices (all, and a subset) and joints are the same bit for bit when the frame is
+    posed alone and inside batches of 5 and 17 frames (at any position): float rounding must not
+    depend on how many frames a call holds (streamed and in-memory fits, chunked posing)."""
+    m = anny_model
+    p = _random_params(m, 17, seed=21)
+    p.betas.requires_grad_(betas_grad)
+    ids = torch.arange(1, m.num_vertices, 9)
+    for start, stop, at in ((0, 17, 0), (0, 17, 11), (9, 14, 12)):
+        for kw in ({"return_vertices": True}, {"vertex_ids": ids}):
+            a, b = m(p.slice(start, stop), **kw), m(p.slice(at, at + 1), **kw)
+            assert torch.equal(a.vertices[at - start], b.vertices[0]), (start, stop, at, list(kw))
+            assert torch.equal(a.joints[at - start], b.joints[0]), (start, stop, at, list(kw))
+
+
+def test_gradients_are_the_same_on_every_call_with_two_threads(anny_model) -> None:
+    """With two intra-op threads, repeated forward + backward passes of the one-shape path give
+    the same gradients bit for bit (no atomically accumulated index backward: a fit must not
+    depend on the order in which threads add)."""
+    m = anny_model
+    p = _random_params(m, 24, seed=23)
+    ids = torch.arange(3, m.num_vertices, 12)
+    r = torch.linspace(-1, 1, 24 * len(ids) * 3).reshape(24, len(ids), 3)
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        grads = []
+        for _ in range(6):
+            leaves = [t.detach().clone().requires_grad_() for t in (p.global_orient, p.transl, p.body_pose, p.betas)]
+            (m(BodyParams(*leaves), vertex_ids=ids).vertices * r).sum().backward()
+            grads.append([t.grad for t in leaves])
+    finally:
+        torch.set_num_threads(before)
+    for g in grads[1:]:
+        for a, b in zip(g, grads[0]):
+            assert torch.equal(a, b)
+
+
+def test_per_frame_shapes_use_bone_skinning(anny_model) -> None:
+    """Shapes that differ per frame skin bone by bone; each frame matches a one-shape pass."""
     p = _random_params(anny_model, 2, seed=12)
     p.betas = torch.rand(2, anny_model.num_betas, generator=torch.Generator().manual_seed(1))
     ids = torch.arange(0, anny_model.num_vertices, 97)
