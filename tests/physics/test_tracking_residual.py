@@ -102,3 +102,14 @@ def test_planted_soles_under_a_gliding_reference_show_its_speed(runs):
     assert stand.summary()["median_planted_sole_slip_m_per_s"] < 0.02, stand.summary()
     assert stand.summary()["planted_sole_share"] > 0.9
     assert slide.summary()["median_planted_sole_slip_m_per_s"] == pytest.approx(0.15, abs=0.03), slide.summary()
+
+
+def test_the_tuned_rule_passes_a_standing_body_and_flags_a_teleport(runs):
+    from lemo_phys.physics.checks import CheckConfig
+    from lemo_phys.physics.checks.tracking_rule import MPC_RULE_LIMITS, failure_reason, support_criteria
+
+    cfg = CheckConfig(judge_tracking=True, tracking_controller="mpc", **MPC_RULE_LIMITS)
+    stand = support_criteria(runs["stand"].summary(), cfg)
+    assert len(stand) == 2 and all(c.passed for c in stand)  # sink and root jump
+    tele = support_criteria(runs["teleport"].summary(), cfg)
+    assert "jumps" in failure_reason(tele)

@@ -32,6 +32,20 @@ import math
 from lemo_phys.physics.checks.config import CheckConfig
 from lemo_phys.physics.checks.result import Criterion
 
+#: The limits of the MPC tracker's rule chosen on the tuning set of ``scripts/bench_tracking.py``
+#: (train + val walks and idles, ``docs/tracking.md`` "Round 5"): mean joint error <= 9 cm, median
+#: residual <= 0.062 m g, support-foot sink <= 0.5 cm, root jump <= 6 cm (1.2 x the largest clean
+#: tuning value; the sink halfway to the smallest walk float). It flags floats and teleports, not
+#: 0.15 m/s slides nor most 1.5x speed-ups, so it is not the default;
+#: ``CheckConfig(judge_tracking=True, tracking_controller="mpc", **MPC_RULE_LIMITS)`` applies it.
+MPC_RULE_LIMITS: dict[str, float | str] = {
+    "max_tracking_error": 0.09,
+    "max_median_residual_force": 0.062,
+    "tracking_residual_statistic": "median",
+    "max_tracking_support_sink": 0.005,
+    "max_tracking_root_jump": 0.06,
+}
+
 #: summary key, criterion label, limit field, display scale, display unit, failure text
 _RULES = (
     ("mean_support_height_error_m", "simulated support foot below the motion's (mean)", "max_tracking_support_sink", -1000.0, "mm",
