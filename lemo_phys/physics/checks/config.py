@@ -126,7 +126,10 @@ class CheckConfig:
     # ``scripts/bench_tracking.py`` (8 windows, ``scripts/tracking_rule_search.py --search``) no rule
     # over them and the residual passes >= 90 % of clean windows (docs/tracking.md, "Round 3");
     # with the 64-sample MPC the tuning rules pass every clean test window but flag 16-44 % of the
-    # corrupted ones (teleports 0 %, slides 0-38 %; docs/tracking.md, "Round 4").
+    # corrupted ones (teleports 0 %, slides 0-38 %; docs/tracking.md, "Round 4"). Round 5 adds the
+    # root jump, contact drift and residual peak; its tuned rule
+    # (:data:`lemo_phys.physics.checks.tracking_rule.MPC_RULE_LIMITS`) flags floats and teleports
+    # but not slides, so these limits stay inf by default (docs/tracking.md, "Round 5").
     #: pass (judged tracking): the simulated support foot stands at most this far below the
     #: motion's, mean over the frames (a hovering reference: the simulated body stands on the
     #: floor), m; ``inf``: not a criterion (:mod:`lemo_phys.physics.checks.tracking_rule`)

@@ -30,8 +30,10 @@ from lemo_phys.physics.checks.tracking_rule import failure_reason, support_crite
 if TYPE_CHECKING:
     from lemo_phys.physics.tracking import TrackingResult
 
-NOT_JUDGED = ("not judged: on clean motion-capture walks the tracked body still needs a residual root force of the size "
-              "corrupted motion needs, with either controller (docs/tracking.md), so the numbers are no verdict on the motion")  # fmt: skip
+NOT_JUDGED = ("not judged: the feed-forward controller needs as much residual root force on clean motion capture as on corrupted "
+              "motion; with the MPC the calibrated rule flags floating and teleporting motion but passes a motion that slides "
+              "0.15 m/s or plays 1.5x fast wherever a simulated body can follow it by stepping (docs/tracking.md, round 5), "
+              "so a pass is no verdict on the motion")  # fmt: skip
 
 
 def evaluate(model: mujoco.MjModel, qpos: np.ndarray, fps: float, cfg: CheckConfig, tracking_config=None,
