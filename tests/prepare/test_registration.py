@@ -263,3 +263,25 @@ def test_background_without_exclusion_is_unchanged(room):
     a = background_depth(lambda i: frames[i], 5)
     b = background_depth(lambda i: frames[i], 5, exclude=lambda i, d: np.zeros(d.shape, bool))
     np.testing.assert_array_equal(a, b)
+
+
+def test_valid_median_is_nanmedian_of_the_valid_samples():
+    """The background's per-pixel median over the samples left in (odd and even counts, pixels
+    with none) equals numpy's nanmedian of the masked stack."""
+    import warnings
+
+    from lemo_phys.prepare.registration import valid_median
+
+    rng = np.random.default_rng(3)
+    stack = rng.uniform(0.5, 4.0, (30, 40, 50)).astype(np.float32)
+    valid = rng.uniform(size=stack.shape) < 0.7
+    valid[:, 0, 0] = False  # never measured
+    valid[:, 0, 1] = False
+    valid[:2, 0, 1] = True  # an even count of two
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        expected = np.nanmedian(np.where(valid, stack, np.nan), axis=0)
+    expected = np.where(np.isfinite(expected), expected, 0.0)
+    got = valid_median(stack, valid)
+    assert got.dtype == np.float32 and got[0, 0] == 0.0
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-6)
