@@ -14,8 +14,10 @@ Steps (each timed, :class:`PrepareResult`):
    (:mod:`lemo_phys.prepare.keypoints`), on the colour frame decoded at the detector's size; a
    frame in which BlazePose finds nobody is looked at again in a crop around the depth mask's
    person (chosen with the previous frame's keypoints); ``recordings/<rec>/keypoints_source.json``
-   marks them as BlazePose's, so that ``fit`` fits them to BlazePose's body points
-   (:func:`lemo_phys.io.body25.body25_regressor`);
+   marks them as BlazePose's (``fit`` records the source in its inputs; it fits them to the
+   OpenPose body points, ``docs/prepare.md`` says why not to BlazePose's own,
+   :func:`lemo_phys.io.body25.body25_regressor`); a frame whose keypoints do not sit on the depth
+   person (:mod:`lemo_phys.prepare.keypoint_check`) gets a second look in a crop, else no detection;
 4. ``masks``: person masks from depth against the scan, their edges from the segmentation
    (:mod:`lemo_phys.prepare.masks`).
 
@@ -361,7 +363,7 @@ def prepare_recording(
                 _charge(step_s, step_cpu_s, "write", t)
         t = _now()
         writer_thread.drain()
-        if detector is not None:  # the fit then uses BlazePose's own body points (io/body25.py)
+        if detector is not None:  # the fit records the keypoints' source (io/body25.py)
             write_keypoints_source(rec_dir, "blazepose", detector.description())
         _charge(step_s, step_cpu_s, "write", t)
     finally:
