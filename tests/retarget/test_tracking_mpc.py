@@ -111,3 +111,16 @@ def test_floating_reference_is_flagged_and_torques_stay_within_limits(g1_world):
     ok = np.isfinite(res.torques_n_m).all(axis=1)
     assert (np.abs(res.torques_n_m[ok][:, motor]) <= limit[motor] + 1e-6).all()
     assert res.saturated_frames_ratio() > 0.0
+
+
+def test_static_noise_schedule_leaves_a_still_reference_to_the_servo(g1_world):
+    """A still reference (sites at rest) with the noise scaled to 0 samples only the current plan
+    and no offset: the MPC then executes exactly the nominal servo, as with no sampling at all;
+    with the full noise (fraction 1) it does not."""
+    robot, world = g1_world
+    q = standing_qpos(world, 8)
+    servo = _track(robot, world, q, iterations=0)
+    still = _track(robot, world, q, static_sigma_fraction=0.0)
+    noisy = _track(robot, world, q, static_sigma_fraction=1.0)
+    np.testing.assert_array_equal(still.qpos, servo.qpos)
+    assert not np.array_equal(noisy.qpos, servo.qpos)
