@@ -61,7 +61,7 @@ class Stage3InfillConfig:
         window_hidden_fraction: a marker the depth test hides in more than this fraction of a
             window's frames counts as hidden in all of them, both for the infiller's input and
             for E_infill's L1 (:func:`window_unobserved`; not in LEMO); None = per frame, as LEMO.
-            0.3 (chosen on the tuning suite; 0.1 before): a marker hidden only in a short stretch
+            0.3: a marker hidden only in a short stretch
             (e.g. a foot in a recording's last 12-28 frames) keeps its observed frames, so the
             infiller and E_infill do not replace a well-observed foot in the whole window.
         reliability_scale_m: E_infill's L1 weight in a window is multiplied by
@@ -76,7 +76,8 @@ class Stage3InfillConfig:
             (:func:`swing_frames`; not in LEMO); None = off.
         swing_speed_m_per_s: that speed (horizontal, central differences).
 
-    How the defaults were chosen (on the v2 suite, which is also the benchmark): ``docs/fit.md``.
+    How the defaults were chosen: ``docs/fit.md`` (the older ones on the v2 suite, which was also
+    its benchmark; ``window_hidden_fraction`` on the tuning suite, the test suite only reporting).
     """
 
     margin_m: float = 0.1
