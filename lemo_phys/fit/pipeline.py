@@ -55,7 +55,7 @@ from lemo_phys.utils.hashing import hash_arrays
 log = logging.getLogger(__name__)
 
 #: bumped when the fitting code changes results, so older stage files are not resumed
-FIT_ALGO_VERSION = 6
+FIT_ALGO_VERSION = 7
 
 
 def _stage3_weights():

@@ -10,7 +10,7 @@ foot contacts C-hat once, and the temporal fit then adds
 E_infill (Eq. 8): L1 between X-hat and the body's markers on occluded markers, and foot
 speed above 0.1 m/s penalised in frames with predicted contact. Not in LEMO: E_fric's contact
 set also holds the soles of feet predicted in contact (``Stage3InfillConfig.hold_distance_m``), a
-marker hidden in more than 30 % of a window is hidden in all of it
+marker hidden in more than a tenth of a window is hidden in all of it
 (``Stage3InfillConfig.window_hidden_fraction``), and Stage 3 has a stiffer high-frequency floor than
 Stage 2 (docs/fit.md).
 
@@ -61,9 +61,10 @@ class Stage3InfillConfig:
         window_hidden_fraction: a marker the depth test hides in more than this fraction of a
             window's frames counts as hidden in all of them, both for the infiller's input and
             for E_infill's L1 (:func:`window_unobserved`; not in LEMO); None = per frame, as LEMO.
-            0.3: a marker hidden only in a short stretch
-            (e.g. a foot in a recording's last 12-28 frames) keeps its observed frames, so the
-            infiller and E_infill do not replace a well-observed foot in the whole window.
+            A hidden stretch that reaches a window's end has no later observed frame: per frame,
+            the infiller's input holds the marker where it was last seen while the body moves on,
+            so such a stretch longer than 0.1 of the window is treated as hidden throughout
+            (docs/fit.md, "Stage 3 at a recording's end").
         reliability_scale_m: E_infill's L1 weight in a window is multiplied by
             ``min(1, (reliability_scale_m / e) ** reliability_power)``, where ``e`` (m) is the
             infiller's mean error at re-predicting the window's visible lower-body markers when
@@ -77,7 +78,7 @@ class Stage3InfillConfig:
         swing_speed_m_per_s: that speed (horizontal, central differences).
 
     How the defaults were chosen: ``docs/fit.md`` (the older ones on the v2 suite, which was also
-    its benchmark; ``window_hidden_fraction`` on the tuning suite, the test suite only reporting).
+    its benchmark; the rest on the tuning suite, the test suite only reporting).
     """
 
     margin_m: float = 0.1
@@ -87,7 +88,7 @@ class Stage3InfillConfig:
     infiller: str | None = None
     occluded_keypoint_weight: float = 1.0
     hold_distance_m: float | None = 0.03
-    window_hidden_fraction: float | None = 0.3
+    window_hidden_fraction: float | None = 0.1
     reliability_scale_m: float | None = None
     reliability_power: float = 1.0
     clearance_m: float | None = None
