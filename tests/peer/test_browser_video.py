@@ -99,10 +99,16 @@ def test_default_video_is_h264_yuv420p_and_plays_in_chromium(tmp_path: Path, cli
     info = _stream_info(path)
     assert re.search(r"Video: h264 .*yuv420p", info), info
     assert "800x320" in info
-    got = _play(path, tmp_path)
-    assert int(got["readyState"]) >= 2 and got["error"] == "none" and got["sourceError"] == "false", got
-    assert (got["w"], got["h"]) == ("800", "320"), got
-    assert abs(float(got["duration"]) - N / 30.0) < 0.05, got
+    # whether playback advances before the page's 4 s (Chromium's virtual time, which can outrun
+    # the real-time decoder on a busy machine) is timing; a clip that loads but never advances
+    # fails all three loads
+    for _ in range(3):
+        got = _play(path, tmp_path)
+        assert int(got["readyState"]) >= 2 and got["error"] == "none" and got["sourceError"] == "false", got
+        assert (got["w"], got["h"]) == ("800", "320"), got
+        assert abs(float(got["duration"]) - N / 30.0) < 0.05, got
+        if got["advanced"] == "true":
+            break
     assert got["advanced"] == "true", got
 
 
