@@ -18,53 +18,16 @@ import math
 import mujoco
 import numpy as np
 
-
-def convex_hull_2d(points_m: np.ndarray) -> np.ndarray:
-    """``(H, 2)`` vertices of the convex hull of ``points_m (N, 2)``, counter-clockwise (Andrew's
-    monotone chain; collinear points dropped). Fewer than 3 distinct points come back as they are
-    (sorted, duplicates removed)."""
-    p = np.unique(np.asarray(points_m, dtype=np.float64).reshape(-1, 2), axis=0)
-    if len(p) < 3:
-        return p
-
-    def half(pts: np.ndarray) -> list[np.ndarray]:
-        out: list[np.ndarray] = []
-        for q in pts:
-            while len(out) >= 2 and (out[-1][0] - out[-2][0]) * (q[1] - out[-2][1]) - (out[-1][1] - out[-2][1]) * (q[0] - out[-2][0]) <= 0:
-                out.pop()
-            out.append(q)
-        return out
-
-    lower, upper = half(p), half(p[::-1])
-    hull = np.array(lower[:-1] + upper[:-1])
-    return hull if len(hull) >= 1 else p
-
-
-def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
-    ab = b - a
-    L2 = float(ab @ ab)
-    s = 0.0 if L2 == 0 else min(1.0, max(0.0, float((p - a) @ ab) / L2))
-    return float(np.linalg.norm(p - (a + s * ab)))
+from lemo_phys.physics.checks.balance import support_distance
 
 
 def support_margin_m(point_m: np.ndarray, support_m: np.ndarray) -> float:
     """Signed distance (m) of ``point_m (2,)`` to the convex hull of ``support_m (N, 2)``: positive
     inside (distance to the nearest edge), negative outside (minus the distance to the hull); a
-    hull of 1 or 2 points (a point or segment support) is never "inside"; no support: ``-inf``."""
-    p = np.asarray(point_m, dtype=np.float64)
-    hull = convex_hull_2d(support_m)
-    if len(hull) == 0:
-        return -math.inf
-    if len(hull) == 1:
-        return -float(np.linalg.norm(p - hull[0]))
-    if len(hull) == 2:
-        return -_segment_distance(p, hull[0], hull[1])
-    nxt = np.roll(hull, -1, axis=0)
-    edge = nxt - hull
-    cross = edge[:, 0] * (p[1] - hull[:, 1]) - edge[:, 1] * (p[0] - hull[:, 0])  # >= 0 left of each ccw edge
-    if np.all(cross >= 0):
-        return float(np.min(cross / np.linalg.norm(edge, axis=1)))
-    return -min(_segment_distance(p, a, b) for a, b in zip(hull, nxt))
+    hull of 1 or 2 points (a point or segment support) is never "inside"; no support: ``-inf``.
+    The balance check's :func:`lemo_phys.physics.checks.balance.support_distance` with the sign
+    the MPC's cost uses."""
+    return -support_distance(point_m, support_m)
 
 
 def capture_point_m(com_m: np.ndarray, com_vel_m_per_s: np.ndarray, floor_z_m: float, gravity_m_per_s2: float = 9.81) -> np.ndarray:
@@ -114,4 +77,4 @@ class FootSupport:
         return np.array(out).reshape(-1, 2)
 
 
-__all__ = ["FootSupport", "capture_point_m", "convex_hull_2d", "support_margin_m"]
+__all__ = ["FootSupport", "capture_point_m", "support_margin_m"]

@@ -8,13 +8,14 @@ import math
 import mujoco
 import numpy as np
 
-from lemo_phys.retarget.tracking_support import FootSupport, capture_point_m, convex_hull_2d, support_margin_m
+from lemo_phys.physics.checks.balance import hull_2d
+from lemo_phys.retarget.tracking_support import FootSupport, capture_point_m, support_margin_m
 
 SQUARE = np.array([[0.0, 0.0], [0.2, 0.0], [0.2, 0.1], [0.0, 0.1], [0.1, 0.05]])  # an interior point too
 
 
 def test_hull_drops_interior_points_and_is_counter_clockwise():
-    h = convex_hull_2d(SQUARE)
+    h = hull_2d(SQUARE)
     assert len(h) == 4
     area2 = float(np.sum(h[:, 0] * np.roll(h[:, 1], -1) - np.roll(h[:, 0], -1) * h[:, 1]))
     assert area2 > 0 and math.isclose(area2 / 2, 0.02, rel_tol=1e-9)
