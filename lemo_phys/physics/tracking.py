@@ -354,6 +354,8 @@ class TrackingResult:
             return float(f(x)) if len(x) else None
 
         absmax = np.nanmax(np.abs(self.joint_torques_n_m), axis=0) if self.valid_frames() else np.zeros(len(self.dof_names))
+        sole_slip = self.planted_sole_slip_m_per_s()
+        drift_1s = self.contact_drift_m_per_s(1.0)
         return {
             "frames": self.n_frames,
             "frames_simulated": self.valid_frames(),
@@ -387,12 +389,11 @@ class TrackingResult:
             "p90_contact_slip_m_per_s": (stat(self.contact_slip_m_per_s, lambda x: np.percentile(x, 90))
                                          if self.contact_slip_m_per_s.size else None),
             "max_contact_slip_03s_m_per_s": self.contact_slip_peak_m_per_s(0.3) if self.contact_slip_m_per_s.size else None,
-            "median_planted_sole_slip_m_per_s": stat(self.planted_sole_slip_m_per_s(), np.median),
-            "mean_planted_sole_slip_m_per_s": stat(self.planted_sole_slip_m_per_s(), np.mean),
-            "planted_sole_share": (float(np.isfinite(self.planted_sole_slip_m_per_s()).mean()) if self.sole_pos_m.ndim == 3
-                                   and self.sole_pos_m.shape[0] > 1 and self.sole_pos_m.shape[1] else None),
-            "median_contact_drift_1s_m_per_s": stat(self.contact_drift_m_per_s(1.0), np.median),
-            "max_contact_drift_1s_m_per_s": stat(self.contact_drift_m_per_s(1.0), np.max),
+            "median_planted_sole_slip_m_per_s": stat(sole_slip, np.median),
+            "mean_planted_sole_slip_m_per_s": stat(sole_slip, np.mean),
+            "planted_sole_share": float(np.isfinite(sole_slip).mean()) if len(sole_slip) else None,
+            "median_contact_drift_1s_m_per_s": stat(drift_1s, np.median),
+            "max_contact_drift_1s_m_per_s": stat(drift_1s, np.max),
             "median_contact_drift_03s_m_per_s": stat(self.contact_drift_m_per_s(0.3), np.median),
             "max_residual_force_03s_m_g": self.residual_peak_m_g(0.3),
             "max_residual_force_1s_m_g": self.residual_peak_m_g(1.0),
