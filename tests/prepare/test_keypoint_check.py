@@ -71,11 +71,10 @@ def test_empty_depth_person_fails_and_few_keypoints_are_not_judged(world):
         KeypointCheckConfig(min_support=1.5)
 
 
-def test_keypoints_hidden_behind_the_scan_are_not_judged():
-    """A person behind a 0.9 m crate of the scan: the depth person is the upper body only, and
-    keypoints spread over the whole body fail the plain check; with the depth seen from the
-    colour camera the ones on the crate (in front of the person) are not judged and the frame
-    passes, while keypoints shifted beside the person still fail."""
+def _person_behind(occluder_lo: tuple[float, float, float], occluder_hi: tuple[float, float, float], mask_config=None):
+    """A 1.7 m box person standing behind a box occluder that is part of the scan, seen by the
+    small test Kinect from 3.2 m: ``(masker, depth (m, 0 = no measurement), whole_body)``, the
+    last the person's full silhouette in the colour image, the hidden part included."""
     from lemo_phys.io.camera import KinectCalibration
     from lemo_phys.prepare.masks import scene_depth_image
     from lemo_phys.scene.mesh import concatenate
@@ -84,9 +83,9 @@ def test_keypoints_hidden_behind_the_scan_are_not_judged():
     from lemo_phys.synth.testing import _box_mesh, small_calibration
 
     floor = _box_mesh((-3.0, -4.0, -0.1), (3.0, 3.0, 0.0), "floor")
-    crate = _box_mesh((-0.6, -1.35, 0.0), (0.6, -1.05, 0.9), "crate")
+    occluder = _box_mesh(occluder_lo, occluder_hi, "occluder")
     person = _box_mesh((-0.2, -0.15, 0.0), (0.2, 0.15, 1.7), "person")
-    scan = concatenate([floor, crate])
+    scan = concatenate([floor, occluder])
     cal = small_calibration()
     T = look_at(np.array([0.0, -3.2, 1.3]), np.array([0.0, 0.0, 0.9]))
 
@@ -94,11 +93,20 @@ def test_keypoints_hidden_behind_the_scan_are_not_judged():
         mesh = concatenate(meshes)
         return scene_depth_image(MeshRaycaster(mesh.vertices, mesh.faces), calibration, T)
 
-    depth = render([floor, crate, person], cal)
+    depth = render([floor, occluder, person], cal)
     depth = np.where(np.isfinite(depth), depth, 0.0).astype(np.float32)
     colour = KinectCalibration(cal.color, cal.color, np.eye(4))
-    whole_body = render([floor, person], colour) < render([floor], colour) - 1e-6  # hidden part included
-    masker = PersonMasker(cal, T, vertices=scan.vertices, faces=scan.faces)
+    whole_body = render([floor, person], colour) < render([floor], colour) - 1e-6
+    kwargs = {} if mask_config is None else {"config": mask_config}
+    return PersonMasker(cal, T, vertices=scan.vertices, faces=scan.faces, **kwargs), depth, whole_body
+
+
+def test_keypoints_hidden_behind_the_scan_are_not_judged():
+    """A person behind a 0.9 m crate of the scan: the depth person is the upper body only, and
+    keypoints spread over the whole body fail the plain check; with the depth seen from the
+    colour camera the ones on the crate (in front of the person) are not judged and the frame
+    passes, while keypoints shifted beside the person still fail."""
+    masker, depth, whole_body = _person_behind((-0.6, -1.35, 0.0), (0.6, -1.05, 0.9))
     work = masker.candidates(depth)
     kps = _on_mask(whole_body, n=16, seed=1)
     person_px = masker.depth_person(work, kps)
@@ -118,33 +126,11 @@ def test_person_split_in_two_by_an_occluder_passes_against_its_pieces():
     body fail against either piece alone, also with the keypoints behind the plank unjudged (the
     other piece is at the person's own depth, not in front of it); against the person's pieces
     they pass, and the same keypoints shifted beside the person still fail."""
-    from lemo_phys.io.camera import KinectCalibration
     from lemo_phys.prepare.keypoint_check import default_config
-    from lemo_phys.prepare.masks import scene_depth_image
-    from lemo_phys.scene.mesh import concatenate
-    from lemo_phys.scene.raycast import MeshRaycaster
-    from lemo_phys.synth.camera_rig import look_at
-    from lemo_phys.synth.testing import _box_mesh, small_calibration
-
-    floor = _box_mesh((-3.0, -4.0, -0.1), (3.0, 3.0, 0.0), "floor")
-    plank = _box_mesh((-0.8, -0.6, 0.8), (0.8, -0.5, 1.05), "plank")
-    person = _box_mesh((-0.2, -0.15, 0.0), (0.2, 0.15, 1.7), "person")
-    scan = concatenate([floor, plank])
-    cal = small_calibration()
-    T = look_at(np.array([0.0, -3.2, 1.3]), np.array([0.0, 0.0, 0.9]))
-
-    def render(meshes, calibration):
-        mesh = concatenate(meshes)
-        return scene_depth_image(MeshRaycaster(mesh.vertices, mesh.faces), calibration, T)
-
-    depth = render([floor, plank, person], cal)
-    depth = np.where(np.isfinite(depth), depth, 0.0).astype(np.float32)
-    colour = KinectCalibration(cal.color, cal.color, np.eye(4))
-    whole_body = render([floor, person], colour) < render([floor], colour) - 1e-6  # the hidden part included
     from lemo_phys.prepare.masks import MaskConfig
 
     # the test images are 1/5 of full HD: each piece is ~1000-1250 px of the colour image, under the default 1500
-    masker = PersonMasker(cal, T, vertices=scan.vertices, faces=scan.faces, config=MaskConfig(min_component_px=400))
+    masker, depth, whole_body = _person_behind((-0.8, -0.6, 0.8), (0.8, -0.5, 1.05), MaskConfig(min_component_px=400))
     work = masker.candidates(depth)
     import cv2
 
