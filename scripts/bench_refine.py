@@ -48,7 +48,7 @@ from lemo_phys.physics.checks import CheckConfig
 from lemo_phys.physics.human import PipelineConfig, build_human_world, check_human_motion
 from lemo_phys.physics.refine import RefineConfig, refine_motion
 from lemo_phys.physics.refine_observations import ObservationTermsConfig, recording_terms
-from lemo_phys.physics.refine_sim import SimRefineConfig, refine_against_simulation
+from lemo_phys.physics.refine_sim import SimRefineConfig, refine_against_simulation, select_round
 from lemo_phys.physics.tracking import TrackingControlConfig
 from lemo_phys.physics.tracking_mpc import MpcTrackingConfig
 from lemo_phys.scene import open_scene
@@ -155,6 +155,7 @@ def run_one(name: str, args, body, ref, over: dict) -> dict:
             row["rounds"].append({"round": m_r["round"], "failed": m_r["failed"], "tracking": m_r["tracking"], "seconds": m_r["seconds"]})
         row["chosen_round"] = res.chosen
         row["config"] = cfg.to_json()
+        round_motions = res.round_motions
     else:
         rcfg = merge(RefineConfig(floor_z=scene.floor_z), over)
         refined, _info = refine_motion(s3, body, scene.mesh, cfg=rcfg, progress=False, extra_terms=terms,
@@ -162,12 +163,35 @@ def run_one(name: str, args, body, ref, over: dict) -> dict:
     row["seconds"] = time.perf_counter() - t0
     ra = check_human_motion(refined, scene.mesh, body=body, world=world, floor_z=scene.floor_z, cfg=pcfg, name="refined")
     row["after"] = scores(refined, ra, gt_j, ref)
-    if args.out is not None:  # the refined motion, for later analysis: OUT without its suffix / <recording>_refined.npz
+    if args.method == "sim":  # every round's scores, so that another selection rule can be judged offline (--reselect)
+        for rr, m_r in zip(row["rounds"], round_motions):
+            if rr["round"] == 0:
+                rr["scores"] = row["before"]
+            elif rr["round"] == row["chosen_round"]:
+                rr["scores"] = row["after"]
+            else:
+                c_r = check_human_motion(m_r, scene.mesh, body=body, world=world, floor_z=scene.floor_z, cfg=pcfg, name=f"round{rr['round']}")
+                rr["scores"] = scores(m_r, c_r, gt_j, ref)
+    if args.out is not None:  # the refined motion (and with --method sim every round's), for later analysis: OUT without its suffix /
         from lemo_phys.io.amass import write_motion_npz
 
         (args.out.with_suffix("")).mkdir(parents=True, exist_ok=True)
         row["refined_file"] = str(write_motion_npz(args.out.with_suffix("") / f"{name}_refined.npz", refined))
+        if args.method == "sim":
+            for rr, m_r in zip(row["rounds"], round_motions):
+                if rr["round"] > 0:
+                    rr["file"] = str(write_motion_npz(args.out.with_suffix("") / f"{name}_round{rr['round']}.npz", m_r))
     return row
+
+
+def reselect(row: dict, fall_counts_as_check: bool) -> dict:
+    """``row`` with its chosen round and ``after`` scores as :func:`select_round` picks them under
+    ``fall_counts_as_check`` (rows without per-round scores are returned unchanged)."""
+    rounds = row.get("rounds") or []
+    if not rounds or any("scores" not in rr for rr in rounds):
+        return row
+    i = select_round(rounds, fall_counts_as_check=fall_counts_as_check)
+    return row | {"chosen_round": rounds[i]["round"], "after": rounds[i]["scores"]}
 
 
 def _g(s: dict) -> str:
@@ -226,11 +250,15 @@ def main() -> None:
     ap.add_argument("--obs-config", default="{}", help="JSON overrides of ObservationTermsConfig (with --recording-terms)")
     ap.add_argument("--tracking-config", type=Path, default=None, help="JSON of MpcTrackingConfig (its to_json) to pin the tracker")
     ap.add_argument("--write-tracking-config", type=Path, default=None, help="write today's MpcTrackingConfig defaults as JSON and exit")
+    ap.add_argument("--reselect", choices=("fall-counts", "checks-only"), default=None,
+                    help="with --report: re-pick each row's round from its per-round scores, an MPC fall counted as a failed check or not")
     ap.add_argument("--verbose", action="store_true")
     args = ap.parse_args()
     if args.report is not None:
         for path in args.report:
             rows = [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines() if line.strip()]
+            if args.reselect is not None:
+                rows = [reselect(r, args.reselect == "fall-counts") for r in rows]
             print(f"### {path}\n\n{table(rows)}\n\n{targets(rows)}\n")
         return
     if args.write_tracking_config is None and (args.recordings is None or args.suite is None or args.fits is None):

@@ -139,6 +139,10 @@ class SimRefineConfig:
             ``foot_in_contact`` series, consecutive frames), the horizontal speed of that foot's
             slower sole patch (heel or toe centroid: the check's "slowest on-surface site").
         sole_slide_scale_m_per_s: its scale, m/s.
+        fall_counts_as_check: whether a round whose tracking fell in the MPC counts as one more
+            failed check when the rounds are ranked (:func:`select_round`). True: a round must be
+            both judged plausible by the report's checks and trackable; False: the report's checks
+            alone decide, the fall only breaks ties (after the check count, before the residual).
         mpc: the MPC tracker's options (its floor height is set from ``floor_z_m``).
         feedforward: the feed-forward tracker's options (idem).
         floor_z_m: floor height, m.
@@ -159,6 +163,7 @@ class SimRefineConfig:
     ghost_spread_frames: int = 3
     w_sole_slide: float = 1.0
     sole_slide_scale_m_per_s: float = 0.05
+    fall_counts_as_check: bool = True
     mpc: MpcTrackingConfig = field(default_factory=MpcTrackingConfig)
     feedforward: TrackingControlConfig = field(default_factory=lambda: TrackingControlConfig(root_tolerance_m=0.05, root_tolerance_rad=0.2))
     floor_z_m: float = 0.0
@@ -180,6 +185,8 @@ class SimRefineConfig:
             if getattr(self, name) < 0 or (name in ("dynamics_scale_m", "highpass_sigma_s", "ghost_accel_scale_m_per_s2", "sole_slide_scale_m_per_s")
                                            and getattr(self, name) == 0):  # fmt: skip
                 raise ConfigError(f"SimRefineConfig.{name} must be > 0 (weights and ghost_onset >= 0), got {getattr(self, name)!r}")
+        if not isinstance(self.fall_counts_as_check, bool):
+            raise ConfigError(f"SimRefineConfig.fall_counts_as_check must be a bool, got {self.fall_counts_as_check!r}")
         if not (isinstance(self.ghost_spread_frames, int) and self.ghost_spread_frames >= 0):
             raise ConfigError(f"SimRefineConfig.ghost_spread_frames must be an integer >= 0, got {self.ghost_spread_frames!r}")
         if any(not (0 <= j < 22) for j in self.dynamics_joints):
@@ -189,7 +196,7 @@ class SimRefineConfig:
         d: dict[str, Any] = {k: getattr(self, k) for k in ("controller", "rounds", "w_dynamics", "dynamics_scale_m", "highpass_sigma_s",
                                                           "contacts", "sim_contact_height_m", "floor_z_m", "w_ghost",
                                                           "ghost_accel_scale_m_per_s2", "ghost_onset", "ghost_spread_frames",
-                                                          "w_sole_slide", "sole_slide_scale_m_per_s")}  # fmt: skip
+                                                          "w_sole_slide", "sole_slide_scale_m_per_s", "fall_counts_as_check")}  # fmt: skip
         d["dynamics_joints"] = list(self.dynamics_joints)
         d["fit"] = dataclasses.asdict(self.fit)
         d["tracker"] = self.mpc.to_json() if self.controller == "mpc" else self.feedforward.to_json()
@@ -218,6 +225,7 @@ class SimRefineResult:
         seconds: wall time, s.
         config: the options used.
         checks: the kinematic checks of ``motion`` (the chosen round's).
+        round_motions: the motion of every round (index = round; 0 is the input).
     """
 
     motion: AmassMotion
@@ -227,6 +235,7 @@ class SimRefineResult:
     seconds: float
     config: SimRefineConfig
     checks: CheckResult | None = field(default=None, repr=False)
+    round_motions: list[AmassMotion] = field(default_factory=list, repr=False)
 
     def summary(self) -> dict[str, Any]:
         """JSON-ready: the chosen round, per-round numbers, the simulation's summary, seconds."""
@@ -508,17 +517,29 @@ def refine_against_simulation(
         log.info("refinement round %d: %s; tracking %.1f cm, mean residual %.3f m g", r, rows[-1]["headline"],
                  100 * (rows[-1]["tracking"]["mean_joint_error_m"] or float("nan")), rows[-1]["tracking"]["mean_residual_force_m_g"] or float("nan"))  # fmt: skip
 
-    def rank(i: int) -> tuple[float, float]:
-        tr = rows[i]["tracking"]
-        resid = tr["mean_residual_force_m_g"]
-        return (len(rows[i]["failed"]) + (1 if tr["fell"] else 0), float("inf") if resid is None else resid)
-
-    chosen = min(range(len(rows)), key=rank)
+    chosen = select_round(rows, fall_counts_as_check=cfg.fall_counts_as_check)
     checks_chosen = rows[chosen]["_checks"]
     for row in rows:
         row.pop("_checks")
     m_out, sim_out = candidates[chosen]
-    return SimRefineResult(m_out, sim_out, rows, chosen, time.perf_counter() - t0, cfg, checks_chosen)
+    return SimRefineResult(m_out, sim_out, rows, chosen, time.perf_counter() - t0, cfg, checks_chosen, [m for m, _ in candidates])
+
+
+def select_round(rows: list[dict[str, Any]], *, fall_counts_as_check: bool = True) -> int:
+    """Index of the round to return: the fewest failed report checks (``row["failed"]``), with a
+    tracking fall (``row["tracking"]["fell"]``) counted as one more failed check when
+    ``fall_counts_as_check``, else used as the next key; then the smallest mean residual force
+    (``row["tracking"]["mean_residual_force_m_g"]``; None ranks last); then the earliest round."""
+
+    def rank(i: int) -> tuple[float, float, float]:
+        tr = rows[i]["tracking"]
+        fell = 1.0 if tr.get("fell") else 0.0
+        resid = tr.get("mean_residual_force_m_g")
+        n_failed = float(len(rows[i]["failed"]))
+        key = (n_failed + fell, 0.0) if fall_counts_as_check else (n_failed, fell)
+        return (*key, float("inf") if resid is None else float(resid))
+
+    return min(range(len(rows)), key=rank)
 
 
 def write_refined(out_dir: str | Path, result: SimRefineResult, world: HumanWorld, body: BodyModel | None = None) -> tuple[Path, Path]:

@@ -26,6 +26,7 @@ from lemo_phys.physics.refine_sim import (
     highpass,
     lowpass_matrix,
     refine_against_simulation,
+    select_round,
     write_refined,
 )
 
@@ -85,6 +86,8 @@ def test_a_clean_standing_motion_is_left_almost_unchanged(anny_model, floor, tmp
     assert d.mean() < 0.005 and d.max() < 0.02, (d.mean(), d.max())
     a, b = write_refined(tmp_path, res, floor, anny_model)
     assert read_amass(a).n_frames == 12 and read_amass(b).n_frames == 12
+    assert len(res.round_motions) == 2 and res.round_motions[0] is motion  # every round's motion, the input first
+    assert res.round_motions[res.chosen] is res.motion
     assert not list(tmp_path.glob("*.tmp*"))  # atomic: no temporary file left
 
 
@@ -97,6 +100,8 @@ def test_bad_options_and_inputs(anny_model, floor):
         SimRefineConfig(highpass_sigma_s=0.0)
     with pytest.raises(ConfigError, match="dynamics_joints"):
         SimRefineConfig(dynamics_joints=(30,))
+    with pytest.raises(ConfigError, match="fall_counts_as_check"):
+        SimRefineConfig(fall_counts_as_check=1)
     assert default_config().controller in ("mpc", "feedforward")
     with pytest.raises(InputFileError, match="3 frames"):
         refine_against_simulation(_standing(anny_model, T=2), anny_model, floor, None, config=_cfg())
@@ -183,3 +188,40 @@ def test_sole_slide_counts_the_slower_patch_of_a_foot_in_contact():
     assert float(term(SimpleNamespace(vertices=v), 0, T)["sole_slide"][1]) == pytest.approx(slid, rel=1e-6)
     with pytest.raises(ConfigError):
         SimRefineConfig(sole_slide_scale_m_per_s=0.0)
+
+
+def _row(failed: list[str], fell: bool, resid: float | None) -> dict:
+    return {"failed": failed, "tracking": {"fell": fell, "mean_residual_force_m_g": resid}}
+
+
+def test_select_round_counts_a_fall_as_a_failed_check_or_only_as_a_tie_break():
+    # round 0 fails one report check and is tracked; round 1 passes every check but fell in the MPC
+    rows = [_row(["ghost_force"], False, 0.025), _row([], True, 0.068)]
+    assert select_round(rows, fall_counts_as_check=True) == 0  # 1 + 0 vs 0 + 1: tie, the residual decides
+    assert select_round(rows, fall_counts_as_check=False) == 1  # the report's checks alone decide
+    # equal checks: the fall breaks the tie before the residual under either rule
+    rows = [_row([], True, 0.01), _row([], False, 0.05)]
+    assert select_round(rows, fall_counts_as_check=False) == 1
+    assert select_round(rows, fall_counts_as_check=True) == 1
+    # fewer failed checks wins even against a smaller residual; a missing residual ranks last; ties keep the earliest
+    rows = [_row(["a", "b"], False, 0.01), _row(["a"], False, None), _row(["a"], False, None)]
+    assert select_round(rows) == 1 and select_round(rows, fall_counts_as_check=False) == 1
+    rows = [_row(["a"], True, 0.2), _row(["a"], True, 0.1)]
+    assert select_round(rows) == 1
+
+
+def test_bench_reselect_picks_the_round_from_its_stored_scores():
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("bench_refine", Path(__file__).resolve().parents[2] / "scripts" / "bench_refine.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    s0, s1 = {"MPJPE_m": 0.03, "tag": 0}, {"MPJPE_m": 0.031, "tag": 1}
+    row = {"chosen_round": 0, "after": s0,
+           "rounds": [_row(["ghost_force"], False, 0.025) | {"round": 0, "scores": s0}, _row([], True, 0.068) | {"round": 1, "scores": s1}]}
+    assert bench.reselect(row, fall_counts_as_check=True)["after"]["tag"] == 0
+    out = bench.reselect(row, fall_counts_as_check=False)
+    assert out["chosen_round"] == 1 and out["after"]["tag"] == 1 and row["after"]["tag"] == 0  # the input row is not changed
+    old = {"chosen_round": 0, "after": s0, "rounds": [_row([], False, 0.1) | {"round": 0}]}  # an older row: no per-round scores
+    assert bench.reselect(old, fall_counts_as_check=False) is old
