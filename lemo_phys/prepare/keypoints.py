@@ -23,6 +23,12 @@ BlazePose -> BODY_25 (:data:`BODY25_FROM_BLAZEPOSE`; confidence = the landmark's
 * ``SmallToe`` has no BlazePose landmark: written with confidence 0 (not detected);
 * hands and face: not detected (confidence 0).
 
+The mapped points are then moved by the landmark-definition offset from BlazePose's landmark to
+the body model's BODY_25 joint (:mod:`lemo_phys.prepare.landmark_offsets`: per keypoint, a
+combination of its limb or torso vector, the body's left-right axis and the feet's forward axis
+in the image, fitted on the tuning suite's synthetic renders; ``MidHip`` gets the mean of the
+hips' offsets); :attr:`DetectorConfig.landmark_offsets` False writes the raw mapping.
+
 One person per frame (BlazePose tracks the most prominent person). Frames are run in video
 mode (tracking between frames, landmark smoothing on), each image downscaled so its longer
 side is at most :attr:`DetectorConfig.max_side_px` first (landmarks are normalised, so the
@@ -39,6 +45,7 @@ import numpy as np
 
 from lemo_phys.errors import ConfigError, MissingDependencyError
 from lemo_phys.io.keypoints import BODY25_NAMES, Keypoints2D
+from lemo_phys.prepare.landmark_offsets import LandmarkOffsets, load_offsets
 
 log = logging.getLogger(__name__)
 
@@ -79,19 +86,26 @@ def _mapping_matrix() -> np.ndarray:
 _W = _mapping_matrix()
 
 
-def blazepose_to_body25(landmarks_px: np.ndarray, visibility: np.ndarray, width: int, height: int) -> np.ndarray:
+def blazepose_to_body25(
+    landmarks_px: np.ndarray, visibility: np.ndarray, width: int, height: int, offsets: LandmarkOffsets | None = None
+) -> np.ndarray:
     """BODY_25 ``(25, 3)`` (x px, y px, confidence) from BlazePose landmarks.
 
     Args:
         landmarks_px: ``(33, 2)`` landmark pixels in the image.
         visibility: ``(33,)`` BlazePose visibility in [0, 1].
         width, height: image size (a keypoint outside it gets confidence 0).
+        offsets: the landmark-definition offsets to the body model's joints
+            (:mod:`lemo_phys.prepare.landmark_offsets`), applied to the mapped points; None: the
+            raw mapping.
     """
     landmarks_px = np.asarray(landmarks_px, dtype=np.float64)
     visibility = np.clip(np.asarray(visibility, dtype=np.float64), 0.0, 1.0)
     if landmarks_px.shape != (33, 2) or visibility.shape != (33,):
         raise ValueError(f"expected (33, 2) landmarks and (33,) visibility, got {landmarks_px.shape}, {visibility.shape}")
     xy = _W @ landmarks_px
+    if offsets is not None:
+        xy = offsets.apply(xy)
     used = _W > 0
     conf = np.array([visibility[row].min() if row.any() else 0.0 for row in used])
     inside = (xy[:, 0] >= 0) & (xy[:, 0] <= width - 1) & (xy[:, 1] >= 0) & (xy[:, 1] <= height - 1)
@@ -124,6 +138,11 @@ class DetectorConfig:
         roi_retry_frames: after a frame found by the crop, the next frames go to the crop
             first, and the whole frame is tried again only every this many frames (5), or when
             the crop finds nobody: a person hard to detect stays so for a while.
+        landmark_offsets: move each mapped keypoint by the landmark-definition offset from
+            BlazePose's point to the body model's BODY_25 joint (True; the shipped table
+            ``lemo_phys/data/prepare/blazepose_body25_offsets.json``, fitted on the tuning suite's
+            synthetic renders: :mod:`lemo_phys.prepare.landmark_offsets`); False writes the raw
+            mapping.
     """
 
     max_side_px: int = 960
@@ -136,6 +155,7 @@ class DetectorConfig:
     roi_scale: float = 1.6
     roi_side_px: int = 256
     roi_retry_frames: int = 5
+    landmark_offsets: bool = True
 
     def __post_init__(self) -> None:
         if not (isinstance(self.max_side_px, int) and self.max_side_px >= 64):
@@ -219,6 +239,7 @@ class BlazePoseDetector:
         self.config = config
         self._roi_pose = None
         self._roi_streak = 0  # consecutive frames found by the crop
+        self._offsets = load_offsets() if config.landmark_offsets else None
         self._pose = self._start(static=not video)
 
     def _start(self, static: bool):
@@ -337,13 +358,12 @@ class BlazePoseDetector:
                                  borderValue=0.0)
         return Detection(kps, seg, from_roi=True)
 
-    @staticmethod
-    def _keypoints(landmarks, full_w: int, full_h: int, box: tuple[float, float, float, float]) -> Keypoints2D:
+    def _keypoints(self, landmarks, full_w: int, full_h: int, box: tuple[float, float, float, float]) -> Keypoints2D:
         """BODY_25 from normalised landmarks of an image covering ``box`` = (x0, y0, w, h) full-frame px."""
         x0, y0, bw, bh = box
         xy = np.array([[x0 + p.x * bw, y0 + p.y * bh] for p in landmarks])
         vis = np.array([p.visibility for p in landmarks])
-        body = blazepose_to_body25(xy, vis, full_w, full_h)
+        body = blazepose_to_body25(xy, vis, full_w, full_h, self._offsets)
         empty = Keypoints2D.empty()
         return Keypoints2D(body, empty.hands, empty.face)
 

@@ -126,6 +126,7 @@ def _fake_detector(config):
 
     det = BlazePoseDetector.__new__(BlazePoseDetector)  # no MediaPipe: the graph is the fake above
     det._mp_pose, det.config, det._roi_pose = SimpleNamespace(Pose=_FakePose), config, None
+    det._offsets = None  # all 33 landmarks at one point: the offsets would be zero anyway
     det._pose = det._start(static=False)
     return det
 
