@@ -11,8 +11,10 @@ E_infill (Eq. 8): L1 between X-hat and the body's markers on occluded markers, a
 speed above 0.1 m/s penalised in frames with predicted contact. Not in LEMO: E_fric's contact
 set also holds the soles of feet predicted in contact (``Stage3InfillConfig.hold_distance_m``), a
 marker hidden in more than a tenth of a window is hidden in all of it
-(``Stage3InfillConfig.window_hidden_fraction``), and Stage 3 has a stiffer high-frequency floor than
-Stage 2 (docs/fit.md).
+(``Stage3InfillConfig.window_hidden_fraction``), optionally a hidden stretch that reaches a window's
+end while the body walks on is fed to the infiller from the current estimate instead of the held
+world position (``Stage3InfillConfig.end_stretch``, off), and Stage 3 has a stiffer high-frequency
+floor than Stage 2 (docs/fit.md).
 
 Stage 3's settings are in two parts: its temporal fit (windows, iterations, weights) is a
 :class:`lemo_phys.fit.temporal.TemporalConfig` (``FitConfig.stage3``), and the occlusion test
@@ -35,6 +37,10 @@ from lemo_phys.fit.problem import FitProblem, InfillTargets
 from lemo_phys.fit.windows import Window
 
 log = logging.getLogger(__name__)
+
+
+#: the values of ``Stage3InfillConfig.end_stretch``
+END_STRETCH_MODES = (None, "estimate", "observed")
 
 
 @dataclass(frozen=True)
@@ -76,6 +82,20 @@ class Stage3InfillConfig:
             ``swing_speed_m_per_s`` along the floor in the window's starting motion
             (:func:`swing_frames`; not in LEMO); None = off.
         swing_speed_m_per_s: that speed (horizontal, central differences).
+        end_stretch: how a marker's hidden stretch that reaches the window's first or last frame
+            (the marker observed elsewhere in the window; :func:`end_stretches`) is treated (not in
+            LEMO). None: like any other hidden frame (it counts towards ``window_hidden_fraction``,
+            and the infiller's input holds the marker's world position from its nearest observed
+            frame). ``"estimate"``: it does not count towards ``window_hidden_fraction``, and the
+            infiller's input there is the window's starting estimate of the marker, which moves
+            with the body (:func:`lemo_phys.priors.infill.fill_linear`'s ``given``); E_infill applies
+            as usual. ``"observed"``: it does not count either, and the starting estimate is given to
+            the infiller as observed there and left out of E_infill (the fit keeps its Stage-2 body
+            there unless other terms move it).
+        end_travel_m: with ``end_stretch`` set, only the end stretches along which the window's
+            starting estimate of the marker moves more than this (m) along the floor from its
+            nearest observed frame are treated so (:func:`end_stretches`); the others stay as with
+            None. None = every end stretch.
 
     How the defaults were chosen: ``docs/fit.md`` (the older ones on the v2 suite, which was also
     its benchmark; the rest on the tuning suite, the test suite only reporting).
@@ -93,8 +113,14 @@ class Stage3InfillConfig:
     reliability_power: float = 1.0
     clearance_m: float | None = None
     swing_speed_m_per_s: float = 0.25
+    end_stretch: str | None = None
+    end_travel_m: float | None = 0.1
 
     def __post_init__(self) -> None:
+        if self.end_travel_m is not None and not self.end_travel_m >= 0:
+            raise ConfigError(f"end_travel_m must be >= 0 m or None, got {self.end_travel_m}")
+        if self.end_stretch not in END_STRETCH_MODES:
+            raise ConfigError(f"end_stretch must be one of {END_STRETCH_MODES}, got {self.end_stretch!r}")
         if self.reliability_scale_m is not None and not self.reliability_scale_m > 0:
             raise ConfigError(f"reliability_scale_m must be > 0 m or None, got {self.reliability_scale_m}")
         if self.clearance_m is not None and not self.clearance_m > 0:
@@ -119,9 +145,39 @@ def marker_occlusion(problem: FitProblem, points: np.ndarray, frames: slice = sl
     return hidden & ~on_person
 
 
-def window_unobserved(occluded: np.ndarray, fraction: float | None) -> np.ndarray:
+def end_stretches(occluded: np.ndarray, markers: np.ndarray | None = None, travel_m: float | None = None) -> np.ndarray:
+    """``(T, M)`` bool: the entries of ``occluded (T, M)`` before a marker's first or after its
+    last unoccluded frame, for the markers unoccluded in at least one frame (a hidden stretch
+    that reaches the window's start or end; a marker hidden throughout has none).
+
+    With ``markers (T, M, 3)`` (world metres, z up; the current estimate) and ``travel_m``, only
+    the stretches along which the body (the markers' centroid) moves more than ``travel_m`` along
+    the floor from the marker's nearest unoccluded frame count (where the last seen world position
+    falls behind a walking body; a standing person's hidden feet keep theirs)."""
+    occ = np.asarray(occluded, bool)
+    seen = ~occ
+    t_n, m_n = occ.shape
+    any_seen = seen.any(0)
+    first = np.where(any_seen, seen.argmax(0), t_n)
+    last = np.where(any_seen, t_n - 1 - seen[::-1].argmax(0), -1)
+    t = np.arange(t_n)[:, None]
+    before = occ & any_seen[None] & (t < first[None])
+    after = occ & any_seen[None] & (t > last[None])
+    if markers is None or travel_m is None:
+        return before | after
+    body_xy = np.asarray(markers, float)[..., :2].mean(1)  # (T, 2)
+    for mask, ref in ((before, first), (after, last)):
+        anchor = body_xy[np.clip(ref, 0, t_n - 1)]  # (M, 2)
+        dist = np.linalg.norm(body_xy[:, None] - anchor[None], axis=-1)  # (T, M)
+        travel = np.where(mask, dist, 0.0).max(0)  # (M,)
+        mask &= (travel > travel_m)[None]
+    return before | after
+
+
+def window_unobserved(occluded: np.ndarray, fraction: float | None, exempt: np.ndarray | None = None) -> np.ndarray:
     """``(T, M)`` bool: ``occluded (T, M)`` plus, for every marker occluded in more than
     ``fraction`` of the window's T frames, all its frames (None = ``occluded`` unchanged).
+    ``exempt (T, M)`` (optional): occluded entries that do not count towards the fraction.
 
     Visibility is tested on the current estimate, so a marker near an occluder's edge flickers:
     in the frames where the test calls it visible, its position is the estimate's (fitted to
@@ -131,7 +187,42 @@ def window_unobserved(occluded: np.ndarray, fraction: float | None) -> np.ndarra
         return occ.copy()
     if not 0.0 <= fraction < 1.0:
         raise ValueError(f"window_hidden_fraction must be in [0, 1), got {fraction}")
-    return occ | (occ.mean(0, keepdims=True) > fraction)
+    counted = occ if exempt is None else occ & ~np.asarray(exempt, bool)
+    return occ | (counted.mean(0, keepdims=True) > fraction)
+
+
+def end_treatment(occluded: np.ndarray, fraction: float | None, mode: str | None, markers: np.ndarray | None = None,
+                  travel_m: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(unobserved, ends)``, both ``(T, M)`` bool, for ``occluded (T, M)`` of one window:
+    ``unobserved`` = the hidden entries after the window rule (``window_hidden_fraction``
+    ``fraction``; with ``mode`` not None the end stretches, :func:`end_stretches` with
+    ``markers`` and ``travel_m``, do not count towards it), ``ends`` = the end-stretch entries of
+    the markers the rule did not hide in the whole window (all False when ``mode`` is None).
+    See ``Stage3InfillConfig.end_stretch``."""
+    if mode not in END_STRETCH_MODES:
+        raise ValueError(f"end_stretch must be one of {END_STRETCH_MODES}, got {mode!r}")
+    occ = np.asarray(occluded, bool)
+    if mode is None:
+        return window_unobserved(occ, fraction), np.zeros_like(occ)
+    ends = end_stretches(occ, markers, travel_m)
+    unobserved = window_unobserved(occ, fraction, exempt=ends)
+    whole = unobserved.all(0, keepdims=True)
+    return unobserved, ends & ~whole
+
+
+def infiller_inputs(markers67: np.ndarray, occluded: np.ndarray, config: Stage3InfillConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """``(unobserved, ends, given)`` for one window of the current estimate's ``markers67 (T, 67, 3)``
+    and the depth test's ``occluded (T, 67)``: ``unobserved (T, 67)`` bool = hidden from the
+    infiller and E_infill's L1 set; ``ends (T, 67)`` = the end-stretch entries treated by
+    ``config.end_stretch`` (:func:`end_treatment`); ``given`` = the infiller's input at hidden
+    entries where it is not the time interpolation (``(T, 67, 3)``, NaN elsewhere; None = none)."""
+    unobserved, ends = end_treatment(occluded, config.window_hidden_fraction, config.end_stretch, markers67, config.end_travel_m)
+    given = None
+    if config.end_stretch == "observed":
+        unobserved = unobserved & ~ends
+    elif config.end_stretch == "estimate" and ends.any():
+        given = np.where(ends[..., None], np.asarray(markers67, np.float32), np.nan)
+    return unobserved, ends, given
 
 
 def infill_reliability(infiller, markers67: np.ndarray, unobserved: np.ndarray) -> float | None:
@@ -198,9 +289,9 @@ class InfillProvider:
         self.occluded_all[sl] = occ81
         idx67 = [SSM2_81.index(n) for n in SSM2_67]
         m67, occ67 = m81[:, idx67], occ81[:, idx67]
-        unobserved = window_unobserved(occ67, self.config.window_hidden_fraction)
+        unobserved, ends, given = infiller_inputs(m67, occ67, self.config)
         res = self.infiller.infill(
-            m67, ~unobserved, finetune_steps=self.config.finetune_steps, finetune_lr=self.config.finetune_lr
+            m67, ~unobserved, finetune_steps=self.config.finetune_steps, finetune_lr=self.config.finetune_lr, given=given
         )
         self.contacts_all[sl] = np.asarray(res.contacts, bool)
         kp_scale = None
@@ -220,7 +311,7 @@ class InfillProvider:
             feet = out.joints[:, list(FOOT_JOINTS)].double().numpy()
             swing = torch.as_tensor(swing_frames(feet, res.contacts, self.problem.obs.fps, self.config.swing_speed_m_per_s))
         self.stats.append({"window": w.index, "occluded_fraction": float(occ67.mean()), "infilled_fraction": float(unobserved.mean()),
-                           "probe_error_m": error_m, "marker_weight": weight})  # fmt: skip
+                           "probe_error_m": error_m, "marker_weight": weight, "end_fraction": float(ends.mean())})  # fmt: skip
         log.info("%s stage 3 window %d: %.1f%% of markers occluded, %.1f%% infilled, E_infill factor %.2f", self.problem.obs.name, w.index,
                  100 * occ67.mean(), 100 * unobserved.mean(), weight)  # fmt: skip
         return InfillTargets(

@@ -243,8 +243,14 @@ def lower_body_markers_mask(markers67: np.ndarray) -> np.ndarray:
 # ------------------------------------------------------------------ input construction
 
 
-def fill_linear(markers67: np.ndarray, visible: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Linear interpolation in time of hidden markers; returns (filled, never_visible (67,))."""
+def fill_linear(markers67: np.ndarray, visible: np.ndarray, given: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Linear interpolation in time of hidden markers (held constant before a marker's first
+    and after its last visible frame); returns (filled, never_visible (67,)).
+
+    ``given`` (optional ``(T, 67, 3)`` world metres, NaN where not given): hidden entries of
+    markers visible in some frame take these values instead of the interpolation (e.g. the
+    current body estimate where a hidden stretch reaches the window's end, which moves with the
+    body where the held value stays behind). Never-visible markers ignore it."""
     out = np.array(markers67, dtype=np.float32, copy=True)
     t = np.arange(out.shape[0])
     never = ~visible.any(0)
@@ -252,6 +258,10 @@ def fill_linear(markers67: np.ndarray, visible: np.ndarray) -> tuple[np.ndarray,
         v = visible[:, m]
         for a in range(3):
             out[:, m, a] = np.interp(t, t[v], out[v, m, a])
+    if given is not None:
+        g = np.asarray(given, np.float32)
+        use = ~visible & ~never[None] & np.isfinite(g).all(-1)
+        out[use] = g[use]
     if never.any():  # placeholder; their local rows are reset to the mean afterwards
         out[:, never] = out[:, visible.all(0)].mean(1, keepdims=True) if visible.all(0).any() else 0.0
     return out, never
@@ -266,16 +276,18 @@ class InfillInput:
 
 
 def build_input(markers67: np.ndarray, visible: np.ndarray, contacts: np.ndarray | None, stats: InfillStats,
-                visibility_channel: bool = True, contact_rows: bool = True) -> InfillInput:
+                visibility_channel: bool = True, contact_rows: bool = True, given: np.ndarray | None = None) -> InfillInput:
     """Batch ``markers67 (B, T, 67, 3)`` world metres, ``visible (B, T, 67)`` bool and observed
     ``contacts (B, T, 4)`` in {0, 1} (NaN = unknown; None = all unknown) -> network input.
 
     Channel 0: normalised local body rows (hidden markers linearly interpolated) then, with
     ``contact_rows``, the 4 contact rows (0.5 where unknown or the foot marker is hidden);
     channels 1-3: root velocities / ``stats.vel_std`` broadcast over the rows; channel 4
-    (``visibility_channel``): 1 where the channel-0 entry is observed, else 0."""
+    (``visibility_channel``): 1 where the channel-0 entry is observed, else 0. ``given``
+    (optional ``(B, T, 67, 3)``, NaN where not given): hidden-entry values used instead of the
+    interpolation (:func:`fill_linear`)."""
     b, t = markers67.shape[:2]
-    filled, nevers = zip(*[fill_linear(markers67[i], visible[i]) for i in range(b)])
+    filled, nevers = zip(*[fill_linear(markers67[i], visible[i], None if given is None else given[i]) for i in range(b)])
     filled = torch.from_numpy(np.stack(filled))
     lm = to_local(filled)
     body = (lm.body - stats.body.mean) / stats.body.std  # (B, T, 204)
@@ -389,7 +401,7 @@ class MotionInfiller:
         model.load_state_dict({k: v.float() for k, v in ck["state_dict"].items()})  # stored as float16
         return cls(model, InfillStats.from_dict(ck["norm"]), ck["config"])
 
-    def prepare(self, markers67, visible, contacts=None) -> InfillInput:
+    def prepare(self, markers67, visible, contacts=None, given=None) -> InfillInput:
         """Validate one window and build the network input (see :meth:`infill`)."""
         m = np.asarray(markers67, np.float32)
         vis = np.asarray(visible, bool)
@@ -402,12 +414,15 @@ class MotionInfiller:
         vis = vis & np.isfinite(m).all(-1)
         if not vis.any(0).any():
             raise InputFileError("no marker is visible: the infiller needs some observed markers")
+        if given is not None and np.shape(given) != m.shape:
+            raise ValueError(f"given must be (T, 67, 3) = {m.shape}, got {np.shape(given)}")
         m = np.where(vis[..., None], m, 0.0).astype(np.float32)
         return build_input(m[None], vis[None], None if contacts is None else np.asarray(contacts, np.float32)[None],
-                           self.stats, self.visibility_channel, self.contact_rows)
+                           self.stats, self.visibility_channel, self.contact_rows,
+                           None if given is None else np.asarray(given, np.float32)[None])
 
     def infill(self, markers67, visible, contacts=None, finetune_steps: int = 60, finetune_lr: float = 3e-6,
-               keep_visible: bool = True, finetune_config: FinetuneConfig | None = None) -> InfillResult:
+               keep_visible: bool = True, finetune_config: FinetuneConfig | None = None, given=None) -> InfillResult:
         """Infill one window: ``markers67 (T, 67, 3)`` world z-up metres (hidden entries may be
         NaN), ``visible (T, 67)`` bool, optional observed ``contacts (T, 4)`` in {0, 1} (NaN =
         unknown). Any ``T >= 16`` is processed as one window (fully convolutional; trained on
@@ -421,8 +436,10 @@ class MotionInfiller:
 
         Returns infilled world markers ``(T, 67, 3)`` and contact probabilities ``(T, 4)``
         [LHEE, RHEE, LTOE, RTOE]; the contact-free variant returns LEMO's heuristic rule on
-        the infilled foot markers (0 or 1)."""
-        inp = self.prepare(markers67, visible, contacts)
+        the infilled foot markers (0 or 1). ``given`` (optional ``(T, 67, 3)``, NaN where not
+        given): the network's input at hidden entries instead of the time interpolation
+        (:func:`fill_linear`)."""
+        inp = self.prepare(markers67, visible, contacts, given)
         net, info = self.model, None
         if finetune_config is not None and finetune_config.objective == "masked":
             vis = inp.visible_rows[0, 3:N_LOCAL_BODY].reshape(67, 3, -1)[:, 0].T.numpy()  # (T, 67)

@@ -157,3 +157,83 @@ def test_clearance_term_pushes_only_low_swinging_feet():
     assert j.grad[:, FOOT_JOINTS[1]].abs().sum() == 0
     with pytest.raises(ConfigError, match="clearance_m"):
         Stage3InfillConfig(clearance_m=-0.01)
+
+
+from lemo_phys.fit.stage3 import END_STRETCH_MODES, end_stretches, end_treatment, infiller_inputs  # noqa: E402
+
+
+def test_end_stretches_are_the_hidden_runs_touching_a_window_end():
+    occ = np.zeros((10, 5), bool)
+    occ[7:, 0] = True  # reaches the end
+    occ[:3, 1] = True  # reaches the start
+    occ[4:6, 2] = True  # interior
+    occ[:, 3] = True  # hidden throughout: no end stretch
+    occ[:2, 4] = occ[6:, 4] = occ[3, 4] = True  # both ends and an interior frame
+    ends = end_stretches(occ)
+    assert ends[:, 0].tolist() == [False] * 7 + [True] * 3
+    assert ends[:, 1].tolist() == [True] * 3 + [False] * 7
+    assert not ends[:, 2].any() and not ends[:, 3].any()
+    assert np.flatnonzero(ends[:, 4]).tolist() == [0, 1, 6, 7, 8, 9]
+    assert not (ends & ~occ).any()
+
+
+def test_end_treatment_exempts_end_stretches_from_the_window_rule():
+    occ = np.zeros((10, 4), bool)
+    occ[8:, 0] = True  # 20 % at the end
+    occ[4:6, 1] = True  # 20 % interior
+    occ[:, 2] = True  # throughout
+    occ[8:, 3] = occ[2:4, 3] = True  # end and interior, 40 %
+    u0, e0 = end_treatment(occ, 0.1, None)
+    np.testing.assert_array_equal(u0, window_unobserved(occ, 0.1))
+    assert not e0.any()
+    for mode in ("estimate", "observed"):
+        u, e = end_treatment(occ, 0.1, mode)
+        np.testing.assert_array_equal(u[:, 0], occ[:, 0])  # end stretch kept per frame
+        assert e[:, 0].tolist() == [False] * 8 + [True] * 2
+        assert u[:, 1].all() and not e[:, 1].any()  # the interior stretch alone passes 0.1: whole window
+        assert u[:, 2].all() and not e[:, 2].any()
+        assert u[:, 3].all() and not e[:, 3].any()  # its interior part alone passes 0.1: whole window, no end
+    u, e = end_treatment(occ, None, "observed")  # per frame: nothing promoted, ends still marked
+    np.testing.assert_array_equal(u, occ)
+    assert e[:, 0].sum() == 2 and e[:, 3].sum() == 2
+    with pytest.raises(ValueError):
+        end_treatment(occ, 0.1, "hold")
+    assert END_STRETCH_MODES[0] is None
+    with pytest.raises(ConfigError):
+        Stage3InfillConfig(end_stretch="hold")
+
+
+def _walk_window(t=20, speed_m_per_frame=0.04):
+    """(T, 67, 3) markers of a body walking along x; marker 0 hidden after frame 15, marker 1 interior 5-9."""
+    m = np.zeros((t, 67, 3), np.float32)
+    m[..., 0] = np.arange(t)[:, None] * speed_m_per_frame + np.linspace(0, 0.5, 67)[None]
+    occ = np.zeros((t, 67), bool)
+    occ[16:, 0] = True
+    occ[5:10, 1] = True
+    return m, occ
+
+
+def test_end_stretches_travel_gate_follows_the_body():
+    m, occ = _walk_window()
+    # walking 0.04 m / frame: 4 frames after the last seen one the body is 0.16 m on
+    assert end_stretches(occ, m, 0.1)[:, 0].sum() == 4
+    assert not end_stretches(occ, m, 0.2)[:, 0].any()
+    standing = np.repeat(m[:1], len(m), 0)
+    assert not end_stretches(occ, standing, 0.01).any()
+    assert end_stretches(occ, standing, None)[:, 0].sum() == 4
+
+
+def test_infiller_inputs_per_end_mode():
+    m, occ = _walk_window()
+    base = Stage3InfillConfig(window_hidden_fraction=0.1)
+    u, e, g = infiller_inputs(m, occ, base)
+    assert u[:, 0].all() and u[:, 1].all() and not e.any() and g is None  # 20 % and 25 %: whole window
+    u, e, g = infiller_inputs(m, occ, Stage3InfillConfig(window_hidden_fraction=0.1, end_stretch="estimate"))
+    np.testing.assert_array_equal(u[:, 0], occ[:, 0])  # the end stretch stays per frame ...
+    assert u[:, 1].all()  # ... the interior one does not
+    np.testing.assert_array_equal(g[16:, 0], m[16:, 0])  # the infiller is fed the moving estimate there
+    assert np.isnan(g[:16, 0]).all() and np.isnan(g[:, 1:]).all()
+    u, e, g = infiller_inputs(m, occ, Stage3InfillConfig(window_hidden_fraction=0.1, end_stretch="observed"))
+    assert not u[:, 0].any() and u[:, 1].all() and e[16:, 0].all() and g is None  # given as observed, out of E_infill
+    u, e, g = infiller_inputs(m, occ, Stage3InfillConfig(window_hidden_fraction=0.1, end_stretch="observed", end_travel_m=1.0))
+    assert u[:, 0].all() and not e.any()  # the body moved 0.16 m only: as without the option

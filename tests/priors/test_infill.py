@@ -103,6 +103,27 @@ def test_fill_linear_interpolates_hidden_frames() -> None:
     assert not never.any()
 
 
+def test_fill_linear_takes_given_values_at_hidden_entries_only() -> None:
+    m = np.zeros((10, 67, 3), np.float32)
+    m[:, 3, 0] = np.arange(10)
+    vis = np.ones((10, 67), bool)
+    vis[6:, 3] = False  # a stretch that reaches the end: the interpolation holds frame 5's value
+    vis[:, 4] = False  # never visible: given values are ignored
+    held, _ = fill_linear(m, vis)
+    np.testing.assert_allclose(held[6:, 3, 0], 5.0)
+    given = np.full((10, 67, 3), np.nan, np.float32)
+    given[:, 3] = m[:, 3] + 0.5  # offered in every frame, visible ones included
+    given[:, 4] = 7.0
+    filled, never = fill_linear(m, vis, given)
+    np.testing.assert_allclose(filled[6:, 3, 0], np.arange(6, 10) + 0.5)  # hidden: given
+    np.testing.assert_allclose(filled[:6, 3, 0], np.arange(6))  # visible: observed
+    assert never[4] and not never[3]
+    np.testing.assert_allclose(filled[:, 4], held[:, 4])
+    given[8, 3] = np.nan  # not given there: interpolation (hold) kept
+    filled, _ = fill_linear(m, vis, given)
+    np.testing.assert_allclose(filled[8, 3, 0], 5.0)
+
+
 def test_input_and_decode_round_trip(motion) -> None:
     stats = compute_infill_stats([motion])
     contacts = torch.zeros(1, 64, 4)
