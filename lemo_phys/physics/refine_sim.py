@@ -25,7 +25,8 @@
                          ``sim_contact_height_m`` of the surface and slow, or LEMO's marker
                          rule) combined with the input's labels (``contacts``: either, both,
                          simulation only), OR refine_motion's patch rule on the input: the
-                         lowest patch vertex on the surface
+                         lowest patch vertex on the surface; with ``contact_gap_max_s`` a
+                         short gap of a planted patch closed (``refine_contacts``)
    ``slide``             those contacts in consecutive frames: horizontal patch velocity     5 cm/s
    ``penetration``       body vertices inside the scene SDF / below the floor (saturating)   5 mm
    ``accel``             joint accelerations (second differences)                            10 m/s^2
@@ -42,8 +43,10 @@
 
 3. **Judge** every round with MuJoCo: the kinematic checks (:func:`lemo_phys.physics.human.check_human_motion`:
    replay, inverse dynamics, contact QP) and the tracking of the new motion (its residual). The
-   result is the round with the fewest failed checks, then the smallest mean residual (the input,
-   round 0, is a candidate: refinement never returns a motion the checks judge worse).
+   result is the round with the fewest failed checks (a fall in the MPC counted as one more, or
+   with ``fall_counts_as_check`` False only as the next key), then the smallest mean residual
+   (:func:`select_round`; the input, round 0, is a candidate: refinement never returns a motion the
+   checks judge worse).
 
 Outputs: :class:`SimRefineResult` (refined motion in the project's motion record, its simulated
 counterpart, per-round residual / tracking error / check summaries, seconds);
@@ -71,6 +74,7 @@ from lemo_phys.io.amass import AmassMotion, write_motion_npz
 from lemo_phys.physics.human import HumanWorld, PipelineConfig, check_human_motion
 from lemo_phys.physics.qpos import motion_to_qpos, qpos_to_motion, qpos_to_params
 from lemo_phys.physics.refine import RefineConfig, _contact_labels, _patches, refine_motion, scene_distance
+from lemo_phys.physics.refine_contacts import fill_contact_gaps
 from lemo_phys.physics.tracking import TrackingControlConfig, TrackingResult, track_motion, write_simulated_npz
 from lemo_phys.physics.tracking_mpc import MpcTrackingConfig, track_motion_mpc
 
@@ -139,6 +143,14 @@ class SimRefineConfig:
             ``foot_in_contact`` series, consecutive frames), the horizontal speed of that foot's
             slower sole patch (heel or toe centroid: the check's "slowest on-surface site").
         sole_slide_scale_m_per_s: its scale, m/s.
+        contact_gap_max_s: contact-set continuity (:func:`lemo_phys.physics.refine_contacts.fill_contact_gaps`):
+            a gap in a foot patch's enforced contacts (simulation and input labels) that lasts at
+            most this long is closed when the input's patch neither travels nor rises during it,
+            s (0: off).
+        contact_gap_travel_m: the largest horizontal travel of the input's patch centroid over
+            such a gap, m.
+        contact_gap_rise_m: the largest rise of the input's patch (its lowest point) during the
+            gap above the contact frames around it, m.
         fall_counts_as_check: whether a round whose tracking fell in the MPC counts as one more
             failed check when the rounds are ranked (:func:`select_round`). True: a round must be
             both judged plausible by the report's checks and trackable; False: the report's checks
@@ -163,6 +175,9 @@ class SimRefineConfig:
     ghost_spread_frames: int = 3
     w_sole_slide: float = 1.0
     sole_slide_scale_m_per_s: float = 0.05
+    contact_gap_max_s: float = 0.0
+    contact_gap_travel_m: float = 0.2
+    contact_gap_rise_m: float = 0.05
     fall_counts_as_check: bool = True
     mpc: MpcTrackingConfig = field(default_factory=MpcTrackingConfig)
     feedforward: TrackingControlConfig = field(default_factory=lambda: TrackingControlConfig(root_tolerance_m=0.05, root_tolerance_rad=0.2))
@@ -176,12 +191,13 @@ class SimRefineConfig:
         if not (isinstance(self.rounds, int) and self.rounds >= 0):
             raise ConfigError(f"SimRefineConfig.rounds must be an integer >= 0, got {self.rounds!r}")
         for name in ("w_dynamics", "dynamics_scale_m", "highpass_sigma_s", "floor_z_m", "sim_contact_height_m", "w_ghost",
-                     "ghost_accel_scale_m_per_s2", "ghost_onset", "w_sole_slide", "sole_slide_scale_m_per_s"):  # fmt: skip
+                     "ghost_accel_scale_m_per_s2", "ghost_onset", "w_sole_slide", "sole_slide_scale_m_per_s",
+                     "contact_gap_max_s", "contact_gap_travel_m", "contact_gap_rise_m"):  # fmt: skip
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v)):
                 raise ConfigError(f"SimRefineConfig.{name} must be a finite number, got {v!r}")
         for name in ("w_dynamics", "dynamics_scale_m", "highpass_sigma_s", "w_ghost", "ghost_accel_scale_m_per_s2", "ghost_onset",
-                     "w_sole_slide", "sole_slide_scale_m_per_s"):  # fmt: skip
+                     "w_sole_slide", "sole_slide_scale_m_per_s", "contact_gap_max_s", "contact_gap_travel_m", "contact_gap_rise_m"):  # fmt: skip
             if getattr(self, name) < 0 or (name in ("dynamics_scale_m", "highpass_sigma_s", "ghost_accel_scale_m_per_s2", "sole_slide_scale_m_per_s")
                                            and getattr(self, name) == 0):  # fmt: skip
                 raise ConfigError(f"SimRefineConfig.{name} must be > 0 (weights and ghost_onset >= 0), got {getattr(self, name)!r}")
@@ -196,7 +212,8 @@ class SimRefineConfig:
         d: dict[str, Any] = {k: getattr(self, k) for k in ("controller", "rounds", "w_dynamics", "dynamics_scale_m", "highpass_sigma_s",
                                                           "contacts", "sim_contact_height_m", "floor_z_m", "w_ghost",
                                                           "ghost_accel_scale_m_per_s2", "ghost_onset", "ghost_spread_frames",
-                                                          "w_sole_slide", "sole_slide_scale_m_per_s", "fall_counts_as_check")}  # fmt: skip
+                                                          "w_sole_slide", "sole_slide_scale_m_per_s", "contact_gap_max_s",
+                                                          "contact_gap_travel_m", "contact_gap_rise_m", "fall_counts_as_check")}  # fmt: skip
         d["dynamics_joints"] = list(self.dynamics_joints)
         d["fit"] = dataclasses.asdict(self.fit)
         d["tracker"] = self.mpc.to_json() if self.controller == "mpc" else self.feedforward.to_json()
@@ -293,6 +310,24 @@ def _simulated_joints_contacts(world: HumanWorld, sim: TrackingResult, body: Bod
             off += len(p)
     labels = _contact_labels(m_sim, torch.stack(low, 1).numpy(), torch.stack(cent, 1).numpy(), fit)
     return np.asarray(m_sim.joints, np.float64), labels, n
+
+
+def _input_patches(motion: AmassMotion, body: BodyModel, scene, cfg: SimRefineConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The input motion's foot patches: centroids ``(T, 4, 3)`` and the distance of each patch's
+    lowest vertex to the surface ``(T, 4)``, m (LEMO order)."""
+    from lemo_phys.io.motion import motion_params
+
+    patches = _patches(body)
+    dist = scene_distance(scene, dataclasses.replace(cfg.fit, floor_z=cfg.floor_z_m)).distance
+    with torch.no_grad():
+        v = body(motion_params(motion, body), vertex_ids=np.concatenate(patches)).vertices
+        low, cent, off = [], [], 0
+        for p in patches:
+            sl = slice(off, off + len(p))
+            low.append(dist(v[:, sl]).min(dim=1).values)
+            cent.append(v[:, sl].mean(dim=1))
+            off += len(p)
+    return torch.stack(cent, 1).numpy().astype(np.float64), torch.stack(low, 1).numpy().astype(np.float64)
 
 
 def _dynamics_term(target_hp: np.ndarray, valid: np.ndarray, cfg: SimRefineConfig, fps: float) -> Callable[[BodyOutput, int, int], dict[str, tuple[float, torch.Tensor]]]:
@@ -473,6 +508,7 @@ def refine_against_simulation(
     rows = [evaluate(motion, 0, sim, t_round, None)]
     candidates: list[tuple[AmassMotion, TrackingResult]] = [(motion, sim)]
     current = motion
+    in_patches = _input_patches(motion, body, scene_mesh, cfg) if cfg.contact_gap_max_s > 0 and cfg.rounds > 0 else None
     for r in range(1, cfg.rounds + 1):
         t_round = time.perf_counter()
         sim_j, sim_c, n = _simulated_joints_contacts(world, sim, body, scene_mesh, cfg, fps)
@@ -487,6 +523,9 @@ def refine_against_simulation(
         if cfg.contacts != "simulation" and motion.contacts is not None and set(FOOT_CONTACT_MARKERS) <= set(names):
             c_in = np.stack([np.asarray(motion.contacts[:, names.index(k)], bool) for k in FOOT_CONTACT_MARKERS], axis=1)
             c = (c & c_in) if cfg.contacts == "both" else (c | c_in)
+        if in_patches is not None:
+            c = fill_contact_gaps(c, in_patches[0], in_patches[1], fps, max_gap_s=cfg.contact_gap_max_s,
+                                  max_travel_m=cfg.contact_gap_travel_m, max_rise_m=cfg.contact_gap_rise_m)  # fmt: skip
         fit_input = dataclasses.replace(motion, contacts=c, contact_names=tuple(FOOT_CONTACT_MARKERS))
         ghost = None
         if cfg.w_ghost > 0:
