@@ -24,6 +24,8 @@ def prepare(
     scene_scale: float = typer.Option(1.0, "--scene-scale", help="Scale for a scan not in metres (0.001 for millimetres)."),
     steps: str = typer.Option("keypoints,masks", "--steps", help="Comma-separated detection steps: keypoints, masks."),
     max_side_px: int = typer.Option(960, "--max-side-px", min=64, help="Downscale frames to this longer side before BlazePose."),
+    landmark_offsets: bool = typer.Option(True, "--landmark-offsets/--raw-landmarks",
+                                          help="Move BlazePose's points by the landmark-definition offsets to the body model's BODY_25 joints (default), or write the raw mapping."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing keypoints/masks/recording."),
 ) -> None:
     """Register the camera to the scan when cam2world is missing, detect 2D keypoints (BlazePose -> BODY_25) and person masks (depth vs scan) so `lemo-phys fit` can read a raw capture."""
@@ -35,7 +37,8 @@ def prepare(
         raise OptionError(f"--steps must be a comma-separated subset of {', '.join(STEPS)}, got {steps!r}")
     if not scene_scale > 0:
         raise OptionError(f"--scene-scale must be > 0, got {scene_scale!r}")
-    config = PrepareConfig(detector=DetectorConfig(max_side_px=max_side_px), steps=chosen, overwrite=overwrite)
+    config = PrepareConfig(detector=DetectorConfig(max_side_px=max_side_px, landmark_offsets=landmark_offsets), steps=chosen,
+                           overwrite=overwrite)
     result = prepare_recording(raw, scene, out, name, cam2world=cam2world, scene_scale=scene_scale, config=config)
     fps = result.frames_per_s()
     typer.echo(f"wrote {result.rec_dir} ({result.n_frames} frames, {fps['total']:.1f} frames/s)")
