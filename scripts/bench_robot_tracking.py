@@ -45,6 +45,7 @@ from lemo_phys.retarget.robots import load_robot  # noqa: E402
 from lemo_phys.retarget.tracking import RobotTrackingConfig, track_retarget  # noqa: E402
 from lemo_phys.retarget.tracking_mpc import RobotMpcConfig  # noqa: E402
 from lemo_phys.retarget.world import build_world  # noqa: E402
+from lemo_phys.retarget.zmp_path import ZmpPathConfig  # noqa: E402
 from lemo_phys.utils.atomic import write_json  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -113,6 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--kinds", default="", help="comma-separated kinds to run (default: clean, and the corrupted ones with --corrupt)")
     ap.add_argument("--controller", choices=("pd", "mpc"), default="mpc", help="pd: track_robot; mpc: track_robot_mpc (default)")
     ap.add_argument("--config", default="", help="config overrides, e.g. 'kp_per_limit_per_rad=3' (pd), 'samples=32,nominal.kd_s=0.1' (mpc)")
+    ap.add_argument("--no-zmp", action="store_true", help="retarget without the ZMP-feasible CoM pass (RetargetConfig.zmp.enabled=False)")
     ap.add_argument("--out", type=Path, default=Path("bench_robot_tracking.json"))
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
@@ -134,7 +136,8 @@ def main(argv: list[str] | None = None) -> int:
         for name, path, scene in items:
             motion = with_contacts(read_motion(path))
             world = build_world(robot, scene)
-            res = retarget_motion(motion, robot, scene, RetargetConfig(), world=world)
+            rcfg = RetargetConfig(zmp=ZmpPathConfig(enabled=False)) if args.no_zmp else RetargetConfig()
+            res = retarget_motion(motion, robot, scene, rcfg, world=world)
             kinds = {"clean": res.qpos}
             if args.corrupt:
                 kinds.update(corrupted(res.qpos))
@@ -147,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
                 s = dict(runs[-1].summary(), seconds_per_100_frames=secs)
                 v = runs[-1].verdict()
                 rows.append({"motion": name, "robot": robot_name, "kind": kind, "controller": args.controller, "scene": str(scene) if scene else None, "summary": s,
-                             "verdict": v.status, "per_joint": runs[-1].per_joint()})  # fmt: skip
+                             "verdict": v.status, "per_joint": runs[-1].per_joint(), "zmp": res.zmp, "load_1min": os.getloadavg()[0]})  # fmt: skip
                 log.warning("%s %s %s: fell %s at %s, site err %.1f cm, sat %.2f, %s, %.1f s/100 frames", name, robot_name, kind, s["fell"],
                             s["time_to_fall_s"], 100 * (s["mean_site_error_m"] or 0), s["saturated_frames_ratio"], v.status, secs)  # fmt: skip
     machine = {"platform": platform.platform(), "processor": platform.processor() or platform.machine(), "cpus": os.cpu_count(), "python": platform.python_version()}

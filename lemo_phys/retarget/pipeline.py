@@ -28,6 +28,7 @@ from lemo_phys.retarget.robots import CONTACT_NAMES, Robot
 from lemo_phys.retarget.smoothing import TrajectorySmoothingConfig, smooth_trajectory
 from lemo_phys.retarget.scaling import Scaling, fit_scaling, frame_from_axes, robot_rest_points, scale_joints
 from lemo_phys.retarget.world import World, build_world
+from lemo_phys.retarget.zmp_path import ZmpPathConfig, zmp_path_of_qpos
 
 log = logging.getLogger(__name__)
 
@@ -60,6 +61,9 @@ class RetargetConfig:
         contacts, Gaussian-smoothed with this width in frames), so the pelvis stays reachable
         from the planted feet (default 3.0; 0 = off).
     ik: solver settings; contacts: contact settings; trajectory: trajectory smoother settings.
+    zmp: the ZMP-feasible centre-of-mass pass (:mod:`lemo_phys.retarget.zmp_path`; with
+        ``contact_aware`` only): the pelvis and upper-body targets are shifted so the cart-table
+        ZMP stays on the planted soles, and the IK is re-solved.
     """
 
     contact_aware: bool = True
@@ -71,6 +75,7 @@ class RetargetConfig:
     contacts: ContactConfig = field(default_factory=ContactConfig)
     smoother: str = "trajectory"
     trajectory: TrajectorySmoothingConfig = field(default_factory=TrajectorySmoothingConfig)
+    zmp: ZmpPathConfig = field(default_factory=ZmpPathConfig)
 
     def __post_init__(self) -> None:
         if self.smoother not in ("trajectory", "gaussian"):
@@ -80,7 +85,7 @@ class RetargetConfig:
     def baseline() -> "RetargetConfig":
         """Plain per-frame IK: no contact handling, no scene handling, no smoothing."""
         ik = IKConfig(scene_avoidance=False, refine_iterations=0, smooth_sigma=0.0)
-        return RetargetConfig(contact_aware=False, scene_aware=False, smooth=False, target_sigma=0.0, ik=ik)
+        return RetargetConfig(contact_aware=False, scene_aware=False, smooth=False, target_sigma=0.0, ik=ik, zmp=ZmpPathConfig(enabled=False))
 
 
 @dataclass
@@ -90,7 +95,9 @@ class RetargetResult:
     qpos ``(T, nq)`` (root xyz m, root quat WXYZ, joint angles rad), qvel ``(T, nv)``,
     targets (the IK targets), free_points ``(T, K, 3)`` scaled human points before contact
     correction, contacts ``(T, C)`` with ``contact_names``, ``timings`` seconds and
-    ``ik_fps`` IK frames per second (solve + refine).
+    ``ik_fps`` IK frames per second (solve + refine, all passes), ``zmp`` the ZMP pass's summary
+    (:meth:`lemo_phys.retarget.zmp_path.ZmpPath.summary` of the first pass, ``*_before_*``, and of
+    the final trajectory, ``*_after_*``; None when the pass is off).
     """
 
     robot: Robot
@@ -106,6 +113,7 @@ class RetargetResult:
     scaling: Scaling
     timings: dict[str, float]
     resolved_frames: int = 0
+    zmp: dict | None = None
 
     @property
     def ik_fps(self) -> float:
@@ -226,6 +234,34 @@ def build_targets(
     return Targets(keys, points, weights, R, rot_w), free, scaling, label_point
 
 
+def _zmp_passes(robot: Robot, world: World, qpos: np.ndarray, targets: Targets, fps: float, cfg: ZmpPathConfig, solve) -> tuple[np.ndarray, dict]:
+    """Shift the pelvis and upper-body targets (every point but the feet's ankle/toe points)
+    horizontally by the ZMP pass's CoM shift and re-solve (``solve(targets) -> qpos``), ``cfg.passes``
+    times (each pass asks for the shift still missing); returns the final qpos and the summary."""
+    model = world.model
+    root_id = model.body(robot.config.root_body).id
+    foot_ids = np.array([model.body(ft.body).id for ft in robot.config.feet])
+    foot_keys = {k for ft in robot.config.feet for k in (ft.ankle, ft.toe)}
+    move = np.array([k not in foot_keys for k in targets.keys])
+    first = zmp_path_of_qpos(model, qpos, fps, root_id, foot_ids, world.floor_z, cfg)
+    shift = np.zeros((len(qpos), 2))
+    path = first
+    for _ in range(cfg.passes):
+        if not path.outside_before.any():
+            break
+        shift += cfg.target_gain * path.shift_m
+        points = targets.points.copy()
+        points[:, move, :2] += shift[:, None, :]
+        qpos = solve(Targets(targets.keys, points, targets.weights, targets.rotations, targets.rot_weights))
+        path = zmp_path_of_qpos(model, qpos, fps, root_id, foot_ids, world.floor_z, cfg)
+    s0, s1 = first.summary(), path.summary()
+    out = {"supported_frames": s0["supported_frames"], "zmp_outside_before_ratio": s0["zmp_outside_before_ratio"],
+           "zmp_outside_after_ratio": s1["zmp_outside_before_ratio"], "max_target_shift_m": float(np.linalg.norm(shift, axis=1).max())}  # fmt: skip
+    log.info("ZMP pass: cart-table ZMP outside the soles in %.0f %% -> %.0f %% of supported frames (target shift up to %.1f cm)",
+             100 * out["zmp_outside_before_ratio"], 100 * out["zmp_outside_after_ratio"], 100 * out["max_target_shift_m"])  # fmt: skip
+    return qpos, out
+
+
 def retarget_motion(
     motion: AmassMotion,
     robot: Robot,
@@ -255,40 +291,53 @@ def retarget_motion(
         scene_geoms=world.scene_geoms if (cfg.scene_aware and cfg.ik.scene_avoidance) else None,
         robot_geoms=world.robot_geoms,
     )
-    # Initial pose: the root placed so the root-body frame matches its first-frame target.
-    data = mujoco.MjData(model)
-    mujoco.mj_kinematics(model, data)
-    root_frame = next(f for f in robot.config.frames if f.body == robot.config.root_body)
-    i_root = targets.keys.index(root_frame.key)
-    site = data.site(root_frame.site)
-    R_site0 = site.xmat.reshape(3, 3)
-    R_t = targets.rotations[0, i_root] if targets.rot_weights[0, i_root] > 0 else R_site0
-    R_root = R_t @ R_site0.T @ data.xmat[1].reshape(3, 3)
-    p_root = targets.points[0, i_root] + R_t @ R_site0.T @ (data.xpos[1] - site.xpos)
-    q0 = initial_qpos(model, p_root, R_root)
-    qpos = solver.run(targets, q0)
+    scene_geoms = world.scene_geoms if cfg.scene_aware else np.zeros(0, int)
+    site_ids = np.array([model.site(f.site).id for f in robot.config.frames])
+    base_w = np.array([f.weight for f in robot.config.frames])
+    ik_s, refine_s = 0.0, 0.0
+
+    def solve(tg: Targets) -> np.ndarray:
+        """IK from the first frame's root pose, then the smoothing pass."""
+        nonlocal ik_s, refine_s
+        ta = time.perf_counter()
+        # Initial pose: the root placed so the root-body frame matches its first-frame target.
+        data = mujoco.MjData(model)
+        mujoco.mj_kinematics(model, data)
+        root_frame = next(f for f in robot.config.frames if f.body == robot.config.root_body)
+        i_root = tg.keys.index(root_frame.key)
+        site = data.site(root_frame.site)
+        R_site0 = site.xmat.reshape(3, 3)
+        R_t = tg.rotations[0, i_root] if tg.rot_weights[0, i_root] > 0 else R_site0
+        R_root = R_t @ R_site0.T @ data.xmat[1].reshape(3, 3)
+        p_root = tg.points[0, i_root] + R_t @ R_site0.T @ (data.xpos[1] - site.xpos)
+        q = solver.run(tg, initial_qpos(model, p_root, R_root))
+        tb = time.perf_counter()
+        if cfg.smooth and cfg.smoother == "trajectory":
+            q, _ = smooth_trajectory(model, q, site_ids, tg.points, tg.weights, tg.rotations, tg.rot_weights,
+                                     world.robot_geoms, scene_geoms, cfg.trajectory, locked=tg.weights > base_w[None, :] * (1 + 1e-9))  # fmt: skip
+        else:
+            if cfg.smooth and cfg.ik.smooth_sigma > 0:
+                q = smooth_qpos(q, cfg.ik.smooth_sigma)
+            if cfg.smooth and cfg.ik.refine_iterations > 0:
+                q = solver.refine(tg, q)
+        ik_s += tb - ta
+        refine_s += time.perf_counter() - tb
+        return q
+
+    qpos = solve(targets)
     t3 = time.perf_counter()
-    t_r = time.perf_counter()
-    if cfg.smooth and cfg.smoother == "trajectory":
-        scene_geoms = world.scene_geoms if cfg.scene_aware else np.zeros(0, int)
-        site_ids = np.array([model.site(f.site).id for f in robot.config.frames])
-        base_w = np.array([f.weight for f in robot.config.frames])
-        qpos, _ = smooth_trajectory(model, qpos, site_ids, targets.points, targets.weights, targets.rotations, targets.rot_weights,
-                                    world.robot_geoms, scene_geoms, cfg.trajectory, locked=targets.weights > base_w[None, :] * (1 + 1e-9))  # fmt: skip
-    else:
-        if cfg.smooth and cfg.ik.smooth_sigma > 0:
-            qpos = smooth_qpos(qpos, cfg.ik.smooth_sigma)
-        if cfg.smooth and cfg.ik.refine_iterations > 0:
-            qpos = solver.refine(targets, qpos)
-    refine_s = time.perf_counter() - t_r
+    zmp_summary = None
+    if cfg.contact_aware and cfg.zmp.enabled:
+        qpos, zmp_summary = _zmp_passes(robot, world, qpos, targets, float(motion.fps), cfg.zmp, solve)
+    t_z = time.perf_counter()
     t4 = time.perf_counter()
     qvel = qvel_from_qpos(model, qpos, motion.fps)
-    timings = {"prepare": t1 - t0, "targets": t2 - t1, "ik": t3 - t2, "refine": refine_s, "total": t4 - t0}
-    log.info("retargeted %d frames to %s in %.2f s (IK %.0f frames/s)", len(qpos), robot.config.name, t4 - t0, len(qpos) / max(t3 - t2 + refine_s, 1e-9))
+    timings = {"prepare": t1 - t0, "targets": t2 - t1, "ik": ik_s, "refine": refine_s, "zmp": t_z - t3, "total": t4 - t0}
+    log.info("retargeted %d frames to %s in %.2f s (IK %.0f frames/s)", len(qpos), robot.config.name, t4 - t0, len(qpos) / max(ik_s + refine_s, 1e-9))
     return RetargetResult(
         robot=robot, world=world, fps=float(motion.fps), qpos=qpos, qvel=qvel, targets=targets, free_points=free,
         contacts=contacts, contact_names=contact_names, contact_points=label_point, scaling=scaling, timings=timings,
-        resolved_frames=solver.resolved_frames,
+        resolved_frames=solver.resolved_frames, zmp=zmp_summary,
     )
 
 

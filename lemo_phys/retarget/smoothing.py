@@ -57,7 +57,9 @@ class TrajectorySmoothingConfig:
         jerk term does not drag planted feet (default 100.0).
     stay_weight: weight of the distance to the IK solution, tangent space (default 0.05).
     damping: Levenberg-Marquardt damping on ``dq`` (default 1e-4).
-    collisions: robot-scene / self-collision row settings.
+    collisions: robot-scene / self-collision row settings (default: :class:`CollisionRowConfig`
+        with robot-robot pairs asked to keep 1.5 cm apart, ``self_margin_m=0.015``: with 5 mm the
+        ZMP pass's pelvis shift left a wrist 1.9 cm inside the pelvis on the demo's Stage 3).
     """
 
     iterations: int = 3
@@ -68,7 +70,7 @@ class TrajectorySmoothingConfig:
     locked_weight: float = 100.0
     stay_weight: float = 0.05
     damping: float = 1e-4
-    collisions: CollisionRowConfig = CollisionRowConfig()
+    collisions: CollisionRowConfig = CollisionRowConfig(self_margin_m=0.015)
 
 
 def default_config() -> TrajectorySmoothingConfig:
