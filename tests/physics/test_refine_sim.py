@@ -225,3 +225,25 @@ def test_bench_reselect_picks_the_round_from_its_stored_scores():
     assert out["chosen_round"] == 1 and out["after"]["tag"] == 1 and row["after"]["tag"] == 0  # the input row is not changed
     old = {"chosen_round": 0, "after": s0, "rounds": [_row([], False, 0.1) | {"round": 0}]}  # an older row: no per-round scores
     assert bench.reselect(old, fall_counts_as_check=False) is old
+
+
+def test_contact_gap_closing_reaches_the_fit(anny_model, floor):
+    """A standing input that hovers 4 cm and slides 15 cm out and back in frames 5-10 and claims no
+    contact there: with ``contact_gap_max_s`` the fit enforces the feet's contacts over the gap."""
+    from lemo_phys.body.markers import FOOT_CONTACT_MARKERS
+
+    T = 16
+    p = anny_model.empty_params(T)
+    ground_params(anny_model, p, FPS)
+    p.transl[5:11, 2] += 0.04
+    p.transl[5:11, 0] += np.array([0.05, 0.10, 0.15, 0.15, 0.10, 0.05], dtype=np.float32)  # a 1.5 m/s slide out and back
+    motion = body_motion(anny_model, p, FPS)
+    labels = np.ones((T, 4), bool)
+    labels[5:11] = False
+    motion = dataclasses.replace(motion, contacts=labels, contact_names=tuple(FOOT_CONTACT_MARKERS))
+    off = refine_against_simulation(motion, anny_model, floor, None, smoothness_prior=None, config=_cfg(contacts="both"), progress=False)
+    on = refine_against_simulation(motion, anny_model, floor, None, smoothness_prior=None,
+                                   config=_cfg(contacts="both", contact_gap_max_s=1.0), progress=False)  # fmt: skip
+    c_off, c_on = np.asarray(off.round_motions[1].contacts, bool), np.asarray(on.round_motions[1].contacts, bool)
+    assert not c_off[5:11].all()
+    assert c_on[5:11].all()
