@@ -151,6 +151,7 @@ def robot_checks(result, cfg: RobotCheckConfig = RobotCheckConfig()) -> dict:
         "thresholds": asdict(cfg),
         "per_point_error_m": {k: float(e) for k, e in zip(keys, err)},
         "scaling": result.scaling.as_dict(),
+        "zmp_path": result.zmp,
         "series": {"scene_penetration_m": pen, "self_penetration_m": self_pen},
         "conventions": {"units": "metres, seconds, radians", "up": "z", "quaternion_order": "wxyz"},
     }
