@@ -184,13 +184,13 @@ def run_one(name: str, args, body, ref, over: dict) -> dict:
     return row
 
 
-def reselect(row: dict, fall_counts_as_check: bool) -> dict:
+def reselect(row: dict, fall_counts_as_check: bool, tie_break: str = "residual") -> dict:
     """``row`` with its chosen round and ``after`` scores as :func:`select_round` picks them under
-    ``fall_counts_as_check`` (rows without per-round scores are returned unchanged)."""
+    ``fall_counts_as_check`` and ``tie_break`` (rows without per-round scores are returned unchanged)."""
     rounds = row.get("rounds") or []
     if not rounds or any("scores" not in rr for rr in rounds):
         return row
-    i = select_round(rounds, fall_counts_as_check=fall_counts_as_check)
+    i = select_round(rounds, fall_counts_as_check=fall_counts_as_check, tie_break=tie_break)
     return row | {"chosen_round": rounds[i]["round"], "after": rounds[i]["scores"]}
 
 
@@ -252,13 +252,15 @@ def main() -> None:
     ap.add_argument("--write-tracking-config", type=Path, default=None, help="write today's MpcTrackingConfig defaults as JSON and exit")
     ap.add_argument("--reselect", choices=("fall-counts", "checks-only"), default=None,
                     help="with --report: re-pick each row's round from its per-round scores, an MPC fall counted as a failed check or not")
+    ap.add_argument("--tie-break", choices=("residual", "earliest"), default="residual",
+                    help="with --report --reselect: how rounds with equally many failed checks are ranked (SimRefineConfig.round_tie_break)")
     ap.add_argument("--verbose", action="store_true")
     args = ap.parse_args()
     if args.report is not None:
         for path in args.report:
             rows = [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines() if line.strip()]
             if args.reselect is not None:
-                rows = [reselect(r, args.reselect == "fall-counts") for r in rows]
+                rows = [reselect(r, args.reselect == "fall-counts", args.tie_break) for r in rows]
             print(f"### {path}\n\n{table(rows)}\n\n{targets(rows)}\n")
         return
     if args.write_tracking_config is None and (args.recordings is None or args.suite is None or args.fits is None):

@@ -89,6 +89,8 @@ log = logging.getLogger(__name__)
 
 #: trackers :func:`refine_against_simulation` can use
 CONTROLLERS: tuple[str, ...] = ("mpc", "feedforward")
+#: how :func:`select_round` breaks a tie in failed checks: the smaller mean residual, or the earlier round
+ROUND_TIE_BREAKS: tuple[str, ...] = ("residual", "earliest")
 #: which foot contacts the fit enforces: the simulated body's, those it shares with the input's
 #: labels, or either's
 CONTACT_SOURCES: tuple[str, ...] = ("simulation", "both", "either")
@@ -155,6 +157,9 @@ class SimRefineConfig:
             failed check when the rounds are ranked (:func:`select_round`). True: a round must be
             both judged plausible by the report's checks and trackable; False: the report's checks
             alone decide, the fall only breaks ties (after the check count, before the residual).
+        round_tie_break: among rounds with equally many failed checks (and falls): "residual"
+            (the smallest mean residual force of its tracking) or "earliest" (the round closest to
+            the input: a refinement round replaces the input only where it passes more checks).
         mpc: the MPC tracker's options (its floor height is set from ``floor_z_m``).
         feedforward: the feed-forward tracker's options (idem).
         floor_z_m: floor height, m.
@@ -179,6 +184,7 @@ class SimRefineConfig:
     contact_gap_travel_m: float = 0.2
     contact_gap_rise_m: float = 0.05
     fall_counts_as_check: bool = True
+    round_tie_break: str = "residual"
     mpc: MpcTrackingConfig = field(default_factory=MpcTrackingConfig)
     feedforward: TrackingControlConfig = field(default_factory=lambda: TrackingControlConfig(root_tolerance_m=0.05, root_tolerance_rad=0.2))
     floor_z_m: float = 0.0
@@ -201,6 +207,8 @@ class SimRefineConfig:
             if getattr(self, name) < 0 or (name in ("dynamics_scale_m", "highpass_sigma_s", "ghost_accel_scale_m_per_s2", "sole_slide_scale_m_per_s")
                                            and getattr(self, name) == 0):  # fmt: skip
                 raise ConfigError(f"SimRefineConfig.{name} must be > 0 (weights and ghost_onset >= 0), got {getattr(self, name)!r}")
+        if self.round_tie_break not in ROUND_TIE_BREAKS:
+            raise ConfigError(f"SimRefineConfig.round_tie_break must be one of {', '.join(ROUND_TIE_BREAKS)}, got {self.round_tie_break!r}")
         if not isinstance(self.fall_counts_as_check, bool):
             raise ConfigError(f"SimRefineConfig.fall_counts_as_check must be a bool, got {self.fall_counts_as_check!r}")
         if not (isinstance(self.ghost_spread_frames, int) and self.ghost_spread_frames >= 0):
@@ -213,7 +221,8 @@ class SimRefineConfig:
                                                           "contacts", "sim_contact_height_m", "floor_z_m", "w_ghost",
                                                           "ghost_accel_scale_m_per_s2", "ghost_onset", "ghost_spread_frames",
                                                           "w_sole_slide", "sole_slide_scale_m_per_s", "contact_gap_max_s",
-                                                          "contact_gap_travel_m", "contact_gap_rise_m", "fall_counts_as_check")}  # fmt: skip
+                                                          "contact_gap_travel_m", "contact_gap_rise_m", "fall_counts_as_check",
+                                                          "round_tie_break")}  # fmt: skip
         d["dynamics_joints"] = list(self.dynamics_joints)
         d["fit"] = dataclasses.asdict(self.fit)
         d["tracker"] = self.mpc.to_json() if self.controller == "mpc" else self.feedforward.to_json()
@@ -556,7 +565,7 @@ def refine_against_simulation(
         log.info("refinement round %d: %s; tracking %.1f cm, mean residual %.3f m g", r, rows[-1]["headline"],
                  100 * (rows[-1]["tracking"]["mean_joint_error_m"] or float("nan")), rows[-1]["tracking"]["mean_residual_force_m_g"] or float("nan"))  # fmt: skip
 
-    chosen = select_round(rows, fall_counts_as_check=cfg.fall_counts_as_check)
+    chosen = select_round(rows, fall_counts_as_check=cfg.fall_counts_as_check, tie_break=cfg.round_tie_break)
     checks_chosen = rows[chosen]["_checks"]
     for row in rows:
         row.pop("_checks")
@@ -564,11 +573,14 @@ def refine_against_simulation(
     return SimRefineResult(m_out, sim_out, rows, chosen, time.perf_counter() - t0, cfg, checks_chosen, [m for m, _ in candidates])
 
 
-def select_round(rows: list[dict[str, Any]], *, fall_counts_as_check: bool = True) -> int:
+def select_round(rows: list[dict[str, Any]], *, fall_counts_as_check: bool = True, tie_break: str = "residual") -> int:
     """Index of the round to return: the fewest failed report checks (``row["failed"]``), with a
     tracking fall (``row["tracking"]["fell"]``) counted as one more failed check when
-    ``fall_counts_as_check``, else used as the next key; then the smallest mean residual force
-    (``row["tracking"]["mean_residual_force_m_g"]``; None ranks last); then the earliest round."""
+    ``fall_counts_as_check``, else used as the next key; then (``tie_break`` "residual") the
+    smallest mean residual force (``row["tracking"]["mean_residual_force_m_g"]``; None ranks
+    last); then the earliest round."""
+    if tie_break not in ROUND_TIE_BREAKS:
+        raise ValueError(f"tie_break must be one of {ROUND_TIE_BREAKS}, got {tie_break!r}")
 
     def rank(i: int) -> tuple[float, float, float]:
         tr = rows[i]["tracking"]
@@ -576,6 +588,8 @@ def select_round(rows: list[dict[str, Any]], *, fall_counts_as_check: bool = Tru
         resid = tr.get("mean_residual_force_m_g")
         n_failed = float(len(rows[i]["failed"]))
         key = (n_failed + fell, 0.0) if fall_counts_as_check else (n_failed, fell)
+        if tie_break == "earliest":
+            return (*key, 0.0)
         return (*key, float("inf") if resid is None else float(resid))
 
     return min(range(len(rows)), key=rank)

@@ -208,6 +208,15 @@ def test_select_round_counts_a_fall_as_a_failed_check_or_only_as_a_tie_break():
     assert select_round(rows) == 1 and select_round(rows, fall_counts_as_check=False) == 1
     rows = [_row(["a"], True, 0.2), _row(["a"], True, 0.1)]
     assert select_round(rows) == 1
+    # tie_break "earliest": equal checks keep the earlier round whatever the residual; more passed checks still win
+    rows = [_row([], False, 0.03), _row([], False, 0.01)]
+    assert select_round(rows) == 1 and select_round(rows, tie_break="earliest") == 0
+    rows = [_row(["balance"], False, 0.03), _row([], False, 0.05)]
+    assert select_round(rows, tie_break="earliest") == 1
+    with pytest.raises(ValueError, match="tie_break"):
+        select_round(rows, tie_break="latest")
+    with pytest.raises(ConfigError, match="round_tie_break"):
+        SimRefineConfig(round_tie_break="latest")
 
 
 def test_bench_reselect_picks_the_round_from_its_stored_scores():
@@ -223,6 +232,8 @@ def test_bench_reselect_picks_the_round_from_its_stored_scores():
     assert bench.reselect(row, fall_counts_as_check=True)["after"]["tag"] == 0
     out = bench.reselect(row, fall_counts_as_check=False)
     assert out["chosen_round"] == 1 and out["after"]["tag"] == 1 and row["after"]["tag"] == 0  # the input row is not changed
+    tie = row | {"rounds": [_row([], False, 0.05) | {"round": 0, "scores": s0}, _row([], False, 0.01) | {"round": 1, "scores": s1}]}
+    assert bench.reselect(tie, True)["after"]["tag"] == 1 and bench.reselect(tie, True, "earliest")["after"]["tag"] == 0
     old = {"chosen_round": 0, "after": s0, "rounds": [_row([], False, 0.1) | {"round": 0}]}  # an older row: no per-round scores
     assert bench.reselect(old, fall_counts_as_check=False) is old
 
