@@ -17,6 +17,7 @@ motion with a rule: pass = no fall, and each statistic of the tracking summary w
 | drift | the simulated contacts' sustained slip: ``median_contact_drift_1s_m_per_s`` (``drift: 1s``), ``max_contact_drift_1s_m_per_s`` (``max1s``) or ``median_contact_drift_03s_m_per_s`` (``03s``), m/s | a body dragged along a sliding reference |
 | peak | the largest mean residual over 0.3 s (``peak: 03s``) or 1 s (``1s``), m g | a short stretch that needs a force |
 | sole | ``median_planted_sole_slip_m_per_s``: the reference's sole points' speed over the simulated planted ones, median, m/s | a stance foot that glides |
+| gap | ``stance_gap_rate_m_per_s`` minus the rule's ``gap_allowance_m`` (default 0) over ``stance_seconds``: how fast the reference's planted soles move away from the simulated planted ones over the stances beyond the allowance, m/s (``-inf``, passing, without a stance) | a stance foot that glides |
 
 ``--search``: exhaustive search over the limits (candidates: midpoints between the pooled sorted
 values of each statistic, and ``inf``) for the rule that passes at least ``--min-clean-pass`` of
@@ -45,8 +46,11 @@ ROWS = ("clean", "float +3 cm", "teleport 10 cm", "slide 0.15 m/s", "speed 1.5x"
 RESIDUAL = {"median": "median_residual_force_m_g", "mean": "mean_residual_force_m_g", "p90": "p90_residual_force_m_g"}
 
 
-def statistics(s: dict, residual: str, sink: str = "all", slip: str = "frame", drift: str = "1s", peak: str = "03s") -> dict[str, float]:
-    """The rule's statistics of one tracking summary (NaN where missing)."""
+def statistics(s: dict, residual: str, sink: str = "all", slip: str = "frame", drift: str = "1s", peak: str = "03s",
+               gap_allowance_m: float = 0.0) -> dict[str, float]:  # fmt: skip
+    """The rule's statistics of one tracking summary (NaN where missing; the stance gap ``-inf``,
+    i.e. passing any limit, without a stance)."""
+    stance_s = float(s.get("stance_seconds") or 0.0)
     def g(k: str, sign: float = 1.0) -> float:
         v = s.get(k)
         return float("nan") if v is None else sign * float(v)
@@ -55,10 +59,12 @@ def statistics(s: dict, residual: str, sink: str = "all", slip: str = "frame", d
     return {"err": g("mean_joint_error_m"), "res": g(RESIDUAL[residual]), "sink": g(sink_key, -1.0),
             "slip": g(SLIPS[slip]),
             "root": g("max_root_error_m"), "jump": g("max_root_error_jump_m"), "drift": g(DRIFTS[drift]),
-            "peak": g(PEAKS[peak]), "sole": g("median_planted_sole_slip_m_per_s")}  # fmt: skip
+            "peak": g(PEAKS[peak]), "sole": g("median_planted_sole_slip_m_per_s"),
+            "gap": g("stance_gap_rate_m_per_s") - gap_allowance_m / stance_s if stance_s > 0 and s.get("stance_gap_rate_m_per_s") is not None
+            else -math.inf}  # fmt: skip
 
 
-CRITERIA = ("err", "res", "sink", "slip", "root", "jump", "drift", "peak", "sole")
+CRITERIA = ("err", "res", "sink", "slip", "root", "jump", "drift", "peak", "sole", "gap")
 #: the contacts' sustained slip: median / max over 1 s windows, median over 0.3 s windows
 DRIFTS = {"1s": "median_contact_drift_1s_m_per_s", "max1s": "max_contact_drift_1s_m_per_s", "03s": "median_contact_drift_03s_m_per_s"}
 #: the residual's peak: the largest mean over 0.3 s or 1 s
@@ -71,7 +77,7 @@ SLIPS = {"frame": "median_support_slip_m_per_s", "contact": "median_support_slip
 
 def _stats(s: dict, rule: dict) -> dict[str, float]:
     return statistics(s, rule.get("residual", "median"), rule.get("sink", "all"), rule.get("slip", "frame"), rule.get("drift", "1s"),
-                      rule.get("peak", "03s"))
+                      rule.get("peak", "03s"), rule.get("gap_allowance_m", 0.0))
 
 
 def passes(s: dict, rule: dict) -> bool:
@@ -97,23 +103,23 @@ def read(paths: list[Path]) -> list[dict]:
 
 def table(recs: list[dict], rule: dict) -> None:
     print("| motion | windows | fell % | mean joint error (cm) | residual (m g, " + rule.get("residual", "median")
-          + ") | sink (cm) | slip (m/s) | max root error (cm) | root jump (cm) | contact drift (m/s) | residual peak (m g) | planted-sole slip (m/s) | pass % | s per 100 frames |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+          + ") | sink (cm) | slip (m/s) | max root error (cm) | root jump (cm) | contact drift (m/s) | residual peak (m g) | planted-sole slip (m/s) | stance gap beyond the allowance (m/s) | pass % | s per 100 frames |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for row in ROWS:
         ss = [r["results"][row] for r in recs if row in r["results"]]
         if not ss:
             continue
         st = [_stats(s, rule) for s in ss]
-        med = {c: float(np.nanmedian([x[c] for x in st])) for c in CRITERIA}
+        med = {c: float(np.nanmedian([x[c] if x[c] > -math.inf else np.nan for x in st])) for c in CRITERIA}
         fell = 100.0 * np.mean([s["fell"] for s in ss])
         ok = 100.0 * np.mean([passes(s, rule) for s in ss])
         spd = float(np.median([s["seconds_per_100_frames"] for s in ss]))
         print(f"| {row} | {len(ss)} | {fell:.0f} | {100 * med['err']:.1f} | {med['res']:.3f} | {100 * med['sink']:.1f} | {med['slip']:.3f} | "
-              f"{100 * med['root']:.1f} | {100 * med['jump']:.1f} | {med['drift']:.3f} | {med['peak']:.3f} | {med['sole']:.3f} | {ok:.0f} | {spd:.1f} |")
+              f"{100 * med['root']:.1f} | {100 * med['jump']:.1f} | {med['drift']:.3f} | {med['peak']:.3f} | {med['sole']:.3f} | {med['gap']:.3f} | {ok:.0f} | {spd:.1f} |")
 
 
 def per_window(recs: list[dict], rule: dict) -> None:
-    print("\nper window: mean joint error cm / residual m g / sink cm / root jump cm / contact drift m/s / residual peak m g / planted-sole slip m/s (F: fell, x: flagged)\n")
+    print("\nper window: mean joint error cm / residual m g / sink cm / root jump cm / contact drift m/s / residual peak m g / planted-sole slip m/s / stance gap beyond the allowance m/s (-: no stance) (F: fell, x: flagged)\n")
     print("| window | " + " | ".join(ROWS) + " |")
     print("|---" * (len(ROWS) + 1) + "|")
     for r in recs:
@@ -124,14 +130,15 @@ def per_window(recs: list[dict], rule: dict) -> None:
                 cells.append("")
                 continue
             st = _stats(s, rule)
+            gap = "-" if st["gap"] == -math.inf else f"{st['gap']:.3f}"
             mark = "F " if s["fell"] else ""
-            cells.append(f"{mark}{100 * st['err']:.1f} / {st['res']:.3f} / {100 * st['sink']:.1f} / {100 * st['jump']:.1f} / {st['drift']:.3f} / {st['peak']:.3f} / {st['sole']:.3f}"
+            cells.append(f"{mark}{100 * st['err']:.1f} / {st['res']:.3f} / {100 * st['sink']:.1f} / {100 * st['jump']:.1f} / {st['drift']:.3f} / {st['peak']:.3f} / {st['sole']:.3f} / {gap}"
                          + ("" if passes(s, rule) else " x"))
         print(f"| {r['window']} | " + " | ".join(cells) + " |")
 
 
 def search(recs: list[dict], min_clean: float, use: tuple[str, ...], max_cand: int = 6, margin_factor: float = 1.0,
-           fixed: dict | None = None) -> dict:
+           fixed: dict | None = None, gap_allowance_m: float = 0.0) -> dict:
     best: tuple | None = None
     variants = itertools.product(RESIDUAL if "res" in use else ("median",), SINKS if "sink" in use else ("all",),
                                  SLIPS if "slip" in use else ("frame",), DRIFTS if "drift" in use else ("1s",),
@@ -139,7 +146,8 @@ def search(recs: list[dict], min_clean: float, use: tuple[str, ...], max_cand: i
     if fixed:  # variants given (e.g. {"residual": "mean"}): only those
         variants = [v for v in variants if all(dict(zip(("residual", "sink", "slip", "drift", "peak"), v)).get(k, x) == x for k, x in fixed.items())]
     for residual, sink, slip, drift, peak in variants:
-        st = {row: [statistics(r["results"][row], residual, sink, slip, drift, peak) for r in recs if row in r["results"]] for row in ROWS}
+        st = {row: [statistics(r["results"][row], residual, sink, slip, drift, peak, gap_allowance_m) for r in recs if row in r["results"]]
+              for row in ROWS}  # fmt: skip
         fell = {row: np.array([r["results"][row]["fell"] for r in recs if row in r["results"]]) for row in ROWS}
         vals = {row: {c: np.array([x[c] for x in st[row]]) for c in CRITERIA} for row in ROWS}
         cand = {}
@@ -176,7 +184,7 @@ def search(recs: list[dict], min_clean: float, use: tuple[str, ...], max_cand: i
                          for c, i in zip(CRITERIA, idx) if math.isfinite(cand[c][i])) if n_used else math.inf
             key = (flag, -n_used, margin)
             if best is None or key > best[0]:
-                best = (key, {"residual": residual, "sink": sink, "slip": slip, "drift": drift, "peak": peak, **{f"max_{c}": cand[c][i] for c, i in zip(CRITERIA, idx)}}, clean)
+                best = (key, {"residual": residual, "sink": sink, "slip": slip, "drift": drift, "peak": peak, "gap_allowance_m": gap_allowance_m, **{f"max_{c}": cand[c][i] for c, i in zip(CRITERIA, idx)}}, clean)
     if best is None:
         raise SystemExit("no rule passes that share of the clean windows")
     (flag, _, margin), rule, clean = best
@@ -194,13 +202,14 @@ def main() -> None:
     ap.add_argument("--max-cand", type=int, default=6, help="candidate limits per criterion")
     ap.add_argument("--variants", default="{}", help='fix statistic variants for the search (JSON, e.g. {"residual": "mean", "drift": "1s"})')
     ap.add_argument("--exclude", default="", help="leave out windows whose name contains one of these (comma-separated), e.g. cmu09/ (runs)")
-    ap.add_argument("--rule", default=None, help="apply this rule (JSON: residual, sink, slip, drift, peak, max_err, max_res, max_sink, max_slip, max_root, max_jump, max_drift, max_peak)")
+    ap.add_argument("--gap-allowance", type=float, default=0.0, help="the search's stance-gap allowance, m (rule field gap_allowance_m)")
+    ap.add_argument("--rule", default=None, help="apply this rule (JSON: residual, sink, slip, drift, peak, max_err, max_res, max_sink, max_slip, max_root, max_jump, max_drift, max_peak, max_gap, gap_allowance_m)")
     args = ap.parse_args()
     recs = read(args.runs)
     drop = [x for x in args.exclude.split(",") if x]
     recs = [r for r in recs if not any(x in r["window"] for x in drop)]
     if args.search:
-        rule = search(recs, args.min_clean_pass, tuple(args.use.split(",")), args.max_cand, args.margin, json.loads(args.variants))
+        rule = search(recs, args.min_clean_pass, tuple(args.use.split(",")), args.max_cand, args.margin, json.loads(args.variants), args.gap_allowance)
     else:
         rule = {k: (math.inf if v is None else v) for k, v in json.loads(args.rule or "{}").items()}  # null (as --search prints inf): not used
     print("rule: " + json.dumps({k: (None if isinstance(v, float) and math.isinf(v) else (round(v, 4) if isinstance(v, float) else v))

@@ -299,6 +299,20 @@ class TrackingResult:
         n = planted.sum(axis=1)
         return np.where(n > 0, np.sum(np.where(planted, v_ref, 0.0), axis=1) / np.maximum(n, 1), np.nan)
 
+    def stance_gap_rates(self, height_m: float = 0.03, speed_m_per_s: float = 0.3, min_s: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+        """:func:`stance_gap_rates` of the simulated and reference sole points: ``(rates (R,) m/s,
+        durations (R,) s)`` per stance of a sole point."""
+        return stance_gap_rates(self.sole_pos_m, self.ref_sole_pos_m, self.fps, float(self.config.floor_z_m), height_m, speed_m_per_s, min_s)
+
+    def stance_gap_rate_m_per_s(self, height_m: float = 0.03, speed_m_per_s: float = 0.3, min_s: float = 0.1) -> float | None:
+        """Duration-weighted mean of :meth:`stance_gap_rates`, m/s: how fast the reference's
+        planted soles glide over the simulated planted ones (None: no stance). The defaults (a
+        simulated sole point slower than 0.3 m/s from frame to frame counts as planted: the
+        simulated feet chatter in stance, ``docs/tracking.md`` "Round 6") were chosen on the
+        tuning windows of ``scripts/bench_tracking.py``."""
+        rate, dur = stance_gap_rates(self.sole_pos_m, self.ref_sole_pos_m, self.fps, float(self.config.floor_z_m), height_m, speed_m_per_s, min_s)
+        return float(np.sum(rate * dur) / np.sum(dur)) if len(rate) else None
+
     def contact_drift_m_per_s(self, window_s: float = 1.0) -> np.ndarray:
         """``(T - w + 1,)`` speed of the mean contact slip velocity over each ``w`` consecutive
         frames (``window_s`` rounded, at least 1; frames without contact left out, NaN for a
@@ -390,6 +404,8 @@ class TrackingResult:
                                          if self.contact_slip_m_per_s.size else None),
             "max_contact_slip_03s_m_per_s": self.contact_slip_peak_m_per_s(0.3) if self.contact_slip_m_per_s.size else None,
             "median_planted_sole_slip_m_per_s": stat(sole_slip, np.median),
+            "stance_gap_rate_m_per_s": self.stance_gap_rate_m_per_s(),
+            "stance_seconds": float(np.sum(self.stance_gap_rates()[1])),
             "mean_planted_sole_slip_m_per_s": stat(sole_slip, np.mean),
             "planted_sole_share": float(np.isfinite(sole_slip).mean()) if len(sole_slip) else None,
             "median_contact_drift_1s_m_per_s": stat(drift_1s, np.median),
@@ -415,6 +431,41 @@ class TrackingResult:
             out[name] = {"limit_n_m": float(self.torque_limit_n_m[p]), "peak_n_m": float(peak),
                          "saturated_ratio": float(np.nanmean(self.saturation[:, p])) if np.isfinite(self.saturation[:, p]).any() else 0.0}  # fmt: skip
         return out
+
+
+def stance_gap_rates(sim: np.ndarray, ref: np.ndarray, fps: float, floor_z_m: float = 0.0, height_m: float = 0.03,
+                     speed_m_per_s: float = 0.3, min_s: float = 0.1) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Per stance of a sole point, how fast the reference's sole moves away from the simulated
+    one while both stand on the floor: ``(rates (R,) m/s, durations (R,) s)``.
+
+    ``sim``, ``ref``: ``(T, K, 3)`` simulated and reference sole points (world, z up, m) at ``fps``.
+    A stance is a run of at least ``min_s`` (rounded to frames, at least 2 frame pairs) of
+    consecutive frame pairs where the simulated sole point is planted (within ``height_m`` above
+    ``floor_z_m`` at both frames, slower than ``speed_m_per_s`` horizontally) and the reference's
+    is within ``height_m`` of the floor too. Its rate is the horizontal change of the gap
+    ``reference - simulated`` from the stance's first to its last frame over its duration: a
+    simulated foot that holds under a reference foot that holds gives ~0 (the frame-to-frame
+    jitter cancels over the stance), one under a reference foot that glides at ``v`` gives ``v``.
+    Rates of all sole points, stance after stance per point; empty without a stance."""
+    if sim.ndim != 3 or sim.shape[0] < 3 or sim.shape[1] == 0 or ref.shape != sim.shape:
+        return np.zeros(0), np.zeros(0)
+    low = ((sim[..., 2] - floor_z_m) < height_m) & ((ref[..., 2] - floor_z_m) < height_m)
+    v_sim = np.linalg.norm(np.diff(sim[..., :2], axis=0), axis=-1) * fps
+    planted = low[1:] & low[:-1] & (v_sim < speed_m_per_s)  # (T - 1, K) frame pairs
+    gap = ref[..., :2] - sim[..., :2]  # (T, K, 2)
+    min_pairs = max(2, int(round(min_s * fps)))
+    K = planted.shape[1]
+    pad = np.zeros((1, K), dtype=bool)
+    edges = np.diff(np.concatenate([pad, planted, pad]).astype(np.int8), axis=0)  # (T, K): +1 a run starts, -1 it ended
+    ts, ks = np.nonzero(edges == 1)
+    te, ke = np.nonzero(edges == -1)
+    start, end = ts[np.lexsort((ts, ks))], te[np.lexsort((te, ke))]  # runs in the same order per point: pairs start .. end - 1
+    k = ks[np.lexsort((ts, ks))]
+    keep = (end - start) >= min_pairs
+    start, end, k = start[keep], end[keep], k[keep]
+    dur = (end - start) / fps
+    rate = np.linalg.norm(gap[end, k] - gap[start, k], axis=-1) / np.maximum(dur, 1e-12)
+    return rate, dur
 
 
 def _rolling_max(x: np.ndarray, w: int) -> float | None:

@@ -144,6 +144,21 @@ class MpcTrackingConfig:
             error of the four ankle and foot bodies (both sides), averaged over the horizon's
             frames: the simulated feet lift and land when the reference's do, wherever the root
             is horizontally. 0: off.
+        w_sole_slip: weight of the stance-sole term, (s/m)^2: the mean squared horizontal speed of
+            the simulated sole points (sites ``contact/...``) over the horizon's frame pairs where
+            both the reference's sole point is down (within ``sole_contact_height_m`` of the floor
+            and slower than ``sole_contact_speed_m_per_s`` horizontally at both frames: the
+            reference says contact) and the simulated one is within ``sole_contact_height_m`` of
+            the floor at both frames, averaged over the horizon's frames like ``w_body``: the
+            simulated stance foot holds where the reference's is down, instead of being dragged
+            along with the root; a simulated foot in the air is free. 0: off.
+        sole_contact_height_m: a sole point is on the floor within this height above it
+            (``nominal.floor_z_m``), m.
+        sole_contact_speed_m_per_s: a reference sole point on the floor is in contact while its
+            horizontal speed (central difference over the frames) stays below this, m/s.
+        elliptic_cone: simulate with MuJoCo's elliptic friction cones (False: the model's cone).
+        impratio: MuJoCo's ``opt.impratio`` for the simulation (ratio of frictional to normal
+            constraint impedance; > 1 makes friction harder, less creep; 0: the model's).
         support_tolerance_m: a side is support while its lowest body (ankle or foot) is within
             this height of the reference's lowest foot body, m (both sides in double support).
         timestep_s: physics step, s (rounded to whole steps per frame; 0: the model's).
@@ -180,6 +195,11 @@ class MpcTrackingConfig:
     w_support: float = 0.0
     support_tolerance_m: float = 0.02
     w_foot_height: float = 0.0
+    w_sole_slip: float = 0.0
+    sole_contact_height_m: float = 0.03
+    sole_contact_speed_m_per_s: float = 0.3
+    elliptic_cone: bool = False
+    impratio: float = 0.0
     timestep_s: float = 1.0 / 150.0
     threads: int = 2
     seed: int = 0
@@ -188,7 +208,7 @@ class MpcTrackingConfig:
         for name in ("horizon_s", "temperature", "sigma_offset_rad", "sigma_residual_m_g", "sigma_residual_torque_m_g_m", "w_body",
                      "w_root", "w_root_rot", "w_root_vel", "w_residual", "w_residual_torque", "w_offset", "timestep_s",
                      "root_tolerance_m", "root_tolerance_rad", "balance_gain", "w_support", "support_tolerance_m",
-                     "w_foot_height"):  # fmt: skip
+                     "w_foot_height", "w_sole_slip", "sole_contact_height_m", "sole_contact_speed_m_per_s", "impratio"):  # fmt: skip
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ConfigError(f"MpcTrackingConfig.{name} must be a finite number >= 0, got {v!r}")
@@ -302,6 +322,38 @@ def support_cost(x: np.ndarray, ref_pos: np.ndarray, w: np.ndarray) -> np.ndarra
     return np.sum(ws * d2, axis=-1) / np.maximum(np.sum(ws, axis=-1), 1e-12)
 
 
+def reference_soles_down(ref_sole: np.ndarray, fps: float, floor_z_m: float, height_m: float, speed_m_per_s: float) -> np.ndarray:
+    """``(T, K)`` the reference's sole points in contact: within ``height_m`` above the floor and
+    horizontally slower than ``speed_m_per_s`` (central differences; one-sided at the ends).
+    ``ref_sole`` ``(T, K, 3)`` world, m; z up."""
+    low = (ref_sole[..., 2] - floor_z_m) < height_m
+    if ref_sole.shape[0] < 2:
+        return low
+    v = np.linalg.norm(np.gradient(ref_sole[..., :2], axis=0), axis=-1) * fps
+    return low & (v < speed_m_per_s)
+
+
+def sole_slip_cost(xs: np.ndarray, down: np.ndarray, per_s: np.ndarray, low_z_m: float) -> np.ndarray:
+    """Stance-sole term: per rollout and horizon frame, the mean squared horizontal speed
+    ((m/s)^2) of the simulated sole points that stand below ``low_z_m`` at both ends of the frame
+    pair where the reference's are in contact at both ends.
+
+    Args:
+        xs: ``(n, F + 1, K, 3)`` simulated sole points now and at the horizon's ``F`` frames, m.
+        down: ``(F + 1, K)`` the reference's sole point is in contact at those times
+            (:func:`reference_soles_down`).
+        per_s: ``(F,)`` 1 / the duration of each pair, 1/s.
+        low_z_m: world height below which a simulated sole point is on the floor, m.
+
+    Returns:
+        ``(n, F)``; 0 where no sole point counts.
+    """
+    v2 = np.sum(np.diff(xs[..., :2], axis=1) ** 2, axis=-1) * (per_s**2)[None, :, None]  # (n, F, K)
+    sim_low = xs[..., 2] < low_z_m  # (n, F + 1, K)
+    both = (down[1:] & down[:-1])[None] & sim_low[:, 1:] & sim_low[:, :-1]  # (n, F, K)
+    return np.sum(np.where(both, v2, 0.0), axis=-1) / np.maximum(both.sum(axis=-1), 1)
+
+
 def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config: MpcTrackingConfig | None = None) -> MpcTrackingResult:
     """Track ``qpos`` in simulation with sampling-based MPC (module doc).
 
@@ -327,6 +379,10 @@ def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config
     body_ids, ref_pos = setup.body_ids, setup.ref_pos
     T = qpos.shape[0]
     nv = m.nv
+    if mc.elliptic_cone:
+        m.opt.cone = int(mujoco.mjtCone.mjCONE_ELLIPTIC)
+    if mc.impratio > 0:
+        m.opt.impratio = float(mc.impratio)
 
     # the simulated model (joint damping kd, implicit) plus joint springs kp towards qpos_spring
     kp_dof = np.zeros(nv)
@@ -423,6 +479,10 @@ def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config
     feet = foot_bodies([m.body(int(b)).name for b in body_ids])
     w_sup = support_weights(ref_pos, feet, mc.support_tolerance_m)  # (T, B)
     xb = np.zeros((N, len(frames_h), len(body_ids), 3))
+    soles = setup.sole_sites
+    use_soles = mc.w_sole_slip > 0 and len(soles) > 0
+    xs = np.zeros((N, len(frames_h) + 1, len(soles), 3))  # sole points: now, then the horizon's frames
+    ref_sole_down = reference_soles_down(setup.ref_sole_pos, fps, cfg.floor_z_m, mc.sole_contact_height_m, mc.sole_contact_speed_m_per_s)
 
     def costs(states: np.ndarray, z_steps: np.ndarray, z_knots: np.ndarray, u_nom: np.ndarray, k0: int) -> np.ndarray:
         """Cost per rollout (module doc), vectorised over rollouts and the horizon's frames."""
@@ -436,6 +496,8 @@ def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config
                 d_k.qpos[:] = qh[i, f]
                 mujoco.mj_kinematics(m, d_k)
                 xb[i, f] = d_k.xpos[body_ids]
+                if use_soles:
+                    xs[i, f + 1] = d_k.site_xpos[soles]
         kstep = k0 + frames_h + 1
         tf = np.minimum(kstep // S, T - 1)  # frames the steps land on (frames_h at frame boundaries)
         x = xb[:n]
@@ -445,6 +507,10 @@ def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config
         per += mc.w_root_vel * np.sum((states[:, frames_h, iv : iv + 3] - ref_vroot[np.minimum(kstep, len(ref_vroot) - 1)][None]) ** 2, axis=-1)
         if mc.w_support > 0:
             per += mc.w_support * support_cost(x, ref_pos[tf][None], w_sup[tf][None])
+        if use_soles:
+            xs[:n, 0] = data.site_xpos[soles]  # the simulated state the rollouts start from
+            per += mc.w_sole_slip * sole_slip_cost(xs[:n], ref_sole_down[np.concatenate([[min(k0 // S, T - 1)], tf])],
+                                                   fps * S / np.diff(np.concatenate([[k0], kstep])), cfg.floor_z_m + mc.sole_contact_height_m)  # fmt: skip
         if mc.w_foot_height > 0 and feet is not None:
             fb = feet.ravel()
             per += mc.w_foot_height * np.mean((x[..., fb, 2] - ref_pos[tf][None][..., fb, 2]) ** 2, axis=-1)

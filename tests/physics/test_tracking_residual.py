@@ -110,6 +110,6 @@ def test_the_tuned_rule_passes_a_standing_body_and_flags_a_teleport(runs):
 
     cfg = CheckConfig(judge_tracking=True, tracking_controller="mpc", **MPC_RULE_LIMITS)
     stand = support_criteria(runs["stand"].summary(), cfg)
-    assert len(stand) == 2 and all(c.passed for c in stand)  # sink and root jump
+    assert len(stand) == 3 and all(c.passed for c in stand)  # sink, root jump and stance gap
     tele = support_criteria(runs["teleport"].summary(), cfg)
     assert "jumps" in failure_reason(tele)

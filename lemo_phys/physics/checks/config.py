@@ -26,7 +26,7 @@ CONVENTIONS: dict[str, str] = {
 
 #: fields whose ``inf`` means "not a criterion"
 _MAY_BE_INF = ("max_tracking_support_sink", "max_tracking_support_slip", "max_tracking_root_error", "max_tracking_root_jump",
-               "max_tracking_contact_drift", "max_tracking_residual_peak")
+               "max_tracking_contact_drift", "max_tracking_residual_peak", "max_tracking_stance_gap")
 
 
 @dataclass(frozen=True)
@@ -151,6 +151,17 @@ class CheckConfig:
     #: pass: the residual root force averaged over any 0.3 s stays at most this, / (m g) (a short
     #: stretch that needs a force the median misses); ``inf``: not a criterion
     max_tracking_residual_peak: float = math.inf
+    #: pass: the motion's planted soles move away from the simulated planted ones at most this
+    #: fast over the stances (duration-weighted mean of the stance-gap rates,
+    #: :meth:`lemo_phys.physics.tracking.TrackingResult.stance_gap_rate_m_per_s`: a stance foot
+    #: that slides where the simulated one holds), plus ``tracking_stance_gap_allowance_m`` over the
+    #: stance time, m/s; ``inf``: not a criterion (a window without a stance has none either)
+    max_tracking_stance_gap: float = math.inf
+    #: the gap the stances may build up in all whatever their duration, m: the limit of the
+    #: stance-gap rate is ``max_tracking_stance_gap + allowance / stance_seconds`` (the summary's
+    #: planted time summed over the sole points), so the few short stances of a simulated walk,
+    #: whose feet chatter, are not judged as strictly as an idle's long ones
+    tracking_stance_gap_allowance_m: float = 0.0
 
     def __post_init__(self) -> None:
         for f in fields(self):

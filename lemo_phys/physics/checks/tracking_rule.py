@@ -19,7 +19,12 @@ cost. From a tracking summary (:meth:`lemo_phys.physics.tracking.TrackingResult.
   points slide, sustained over 1 s (a body the dead-band residual drags along a sliding motion
   drags its feet), m/s; limit ``CheckConfig.max_tracking_contact_drift``;
 * **residual peak**: ``max_residual_force_03s_m_g``, the largest residual root force averaged
-  over 0.3 s, body weights; limit ``CheckConfig.max_tracking_residual_peak``.
+  over 0.3 s, body weights; limit ``CheckConfig.max_tracking_residual_peak``;
+* **stance gap**: ``stance_gap_rate_m_per_s``, how fast the reference's planted soles move away
+  from the simulated planted ones over each stance (duration-weighted mean,
+  :meth:`lemo_phys.physics.tracking.TrackingResult.stance_gap_rate_m_per_s`), m/s; limit
+  ``CheckConfig.max_tracking_stance_gap`` plus ``tracking_stance_gap_allowance_m`` over the
+  summary's ``stance_seconds``.
 
 A limit of ``inf`` leaves its criterion out. The limits and their calibration: ``CheckConfig``
 and ``docs/tracking.md``.
@@ -33,10 +38,12 @@ from lemo_phys.physics.checks.config import CheckConfig
 from lemo_phys.physics.checks.result import Criterion
 
 #: The limits of the MPC tracker's rule chosen on the tuning set of ``scripts/bench_tracking.py``
-#: (train + val walks and idles, ``docs/tracking.md`` "Round 5"): mean joint error <= 9 cm, median
-#: residual <= 0.062 m g, support-foot sink <= 0.5 cm, root jump <= 6 cm (1.2 x the largest clean
-#: tuning value; the sink halfway to the smallest walk float). It flags floats and teleports, not
-#: 0.15 m/s slides nor most 1.5x speed-ups, so it is not the default;
+#: (train + val walks and idles, ``docs/tracking.md`` "Round 5" and "Round 6"): mean joint error
+#: <= 9 cm, median residual <= 0.062 m g, support-foot sink <= 0.5 cm, root jump <= 6 cm (1.2 x the
+#: largest clean tuning value; the sink halfway to the smallest walk float), stance gap <= 0.07
+#: m/s + 0.095 m / stance time (0.07: twice the largest clean idle, below the slid idles' 0.11;
+#: 0.095 m: the least allowance that passes every clean tuning walk with a 1.2 x margin). It is
+#: not the default (``docs/tracking.md`` "Round 6" says why);
 #: ``CheckConfig(judge_tracking=True, tracking_controller="mpc", **MPC_RULE_LIMITS)`` applies it.
 MPC_RULE_LIMITS: dict[str, float | str] = {
     "max_tracking_error": 0.09,
@@ -44,6 +51,8 @@ MPC_RULE_LIMITS: dict[str, float | str] = {
     "tracking_residual_statistic": "median",
     "max_tracking_support_sink": 0.005,
     "max_tracking_root_jump": 0.06,
+    "max_tracking_stance_gap": 0.07,
+    "tracking_stance_gap_allowance_m": 0.095,
 }
 
 #: summary key, criterion label, limit field, display scale, display unit, failure text
@@ -60,18 +69,27 @@ _RULES = (
      100.0, "cm/s", "the simulated body is dragged along: its contacts slide at {v:.0f} cm/s (median over 1 s)"),
     ("max_residual_force_03s_m_g", "largest residual root force over 0.3 s", "max_tracking_residual_peak", 1.0, "m g",
      "the simulated body needs a root force of {v:.2f} body weights over 0.3 s that no contact supplies"),
+    ("stance_gap_rate_m_per_s", "speed of the motion's planted soles away from the planted simulated ones (mean over stances)",
+     "max_tracking_stance_gap", 100.0, "cm/s", "the motion's planted foot glides at {v:.0f} cm/s where the simulated one holds"),
 )  # fmt: skip
 
 
 def support_criteria(summary: dict, cfg: CheckConfig) -> tuple[Criterion, ...]:
-    """The sink, slip and root-jump criteria of ``summary`` whose limits in ``cfg`` are finite
-    (display units; a missing statistic is NaN and fails)."""
+    """The criteria of ``summary`` whose limits in ``cfg`` are finite (display units; a missing
+    statistic is NaN and fails); the stance gap only where the simulated soles stood planted (else
+    it is left out), against ``max_tracking_stance_gap + tracking_stance_gap_allowance_m /
+    stance_seconds``."""
     out = []
     for key, label, limit_field, scale, unit, _ in _RULES:
         limit = float(getattr(cfg, limit_field))
         if not math.isfinite(limit):
             continue
         v = summary.get(key)
+        if limit_field == "max_tracking_stance_gap":
+            stance_s = float(summary.get("stance_seconds") or 0.0)
+            if v is None or stance_s <= 0.0:
+                continue  # no stance to compare
+            limit += cfg.tracking_stance_gap_allowance_m / stance_s
         out.append(Criterion(label, float("nan") if v is None else scale * float(v), abs(scale) * limit, unit))
     return tuple(out)
 
