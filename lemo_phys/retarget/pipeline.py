@@ -6,8 +6,7 @@ robot (:mod:`lemo_phys.retarget.scaling`) -> contact-corrected foot targets
 with scene avoidance (:mod:`lemo_phys.retarget.ik`) -> trajectory smoothing -> the
 ZMP-feasible centre-of-mass pass (:mod:`lemo_phys.retarget.zmp_path`: pelvis and upper-body
 targets shifted, IK and smoothing solved again). ``contact_aware=False, scene_aware=False,
-smooth=False`` gives the plain
-per-frame (GMR-like) baseline on the same scaling and solver.
+smooth=False`` gives the plain per-frame (GMR-like) baseline on the same scaling and solver.
 Metres, seconds, world z up; root quaternion WXYZ in ``qpos[:, 3:7]``.
 """
 
