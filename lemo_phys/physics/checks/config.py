@@ -129,7 +129,9 @@ class CheckConfig:
     # corrupted ones (teleports 0 %, slides 0-38 %; docs/tracking.md, "Round 4"). Round 5 adds the
     # root jump, contact drift and residual peak; its tuned rule
     # (:data:`lemo_phys.physics.checks.tracking_rule.MPC_RULE_LIMITS`) flags floats and teleports
-    # but not slides, so these limits stay inf by default (docs/tracking.md, "Round 5").
+    # but not slides, so these limits stay inf by default (docs/tracking.md, "Round 5"). Round 6 adds
+    # the stance gap (``max_tracking_stance_gap`` and its allowance, in ``MPC_RULE_LIMITS``), which
+    # flags slides where the simulated feet hold (docs/tracking.md, "Round 6").
     #: pass (judged tracking): the simulated support foot stands at most this far below the
     #: motion's, mean over the frames (a hovering reference: the simulated body stands on the
     #: floor), m; ``inf``: not a criterion (:mod:`lemo_phys.physics.checks.tracking_rule`)

@@ -31,9 +31,13 @@ if TYPE_CHECKING:
     from lemo_phys.physics.tracking import TrackingResult
 
 NOT_JUDGED = ("not judged: the feed-forward controller needs as much residual root force on clean motion capture as on corrupted "
-              "motion; with the MPC the calibrated rule flags floating and teleporting motion but passes a motion that slides "
-              "0.15 m/s or plays 1.5x fast wherever a simulated body can follow it by stepping (docs/tracking.md, round 5), "
+              "motion; with the MPC the calibrated rule flags floating and teleporting motion, and a stance foot that slides "
+              "0.15 m/s where the simulated feet hold (idles, some walks), but not a sliding walk whose simulated feet slip "
+              "themselves, and it does not flag a motion played 1.5x fast, which a body can perform (docs/tracking.md, round 6), "
               "so a pass is no verdict on the motion")  # fmt: skip
+#: what a judged pass does and does not rule out (docs/tracking.md, round 6)
+JUDGED_SCOPE = ("the check sees floating, one-frame jumps and stance feet that glide where the simulated ones hold; not a slide the "
+                "simulated walk's own slipping feet hide, nor a faster playback a body can perform")  # fmt: skip
 
 
 def evaluate(model: mujoco.MjModel, qpos: np.ndarray, fps: float, cfg: CheckConfig, tracking_config=None,
@@ -94,7 +98,7 @@ def evaluate(model: mujoco.MjModel, qpos: np.ndarray, fps: float, cfg: CheckConf
             fail = f"the simulated body needs a root force of {judged_res:.2f} body weights ({stat}) no contact supplies"
         else:
             fail = failure_reason(criteria[3:]) or ""
-        ok = f"tracked to the end ({100 * mean_err:.1f} cm mean joint error, residual {judged_res:.3f} m g {stat})"
+        ok = f"tracked to the end ({100 * mean_err:.1f} cm mean joint error, residual {judged_res:.3f} m g {stat}); {JUDGED_SCOPE}"
         verdict = Verdict.judge("tracking", criteria, fail, ok)
     else:
         verdict = Verdict("tracking", "not judged", criteria, NOT_JUDGED + ("; " + fell if fell else ""))
