@@ -106,12 +106,12 @@ class Stage3InfillConfig:
     finetune_lr: float = 3e-6
     contact_speed_m_per_s: float = 0.1
     infiller: str | None = None
-    occluded_keypoint_weight: float = 1.0
+    occluded_keypoint_weight: float = 0.25
     hold_distance_m: float | None = 0.03
     window_hidden_fraction: float | None = 0.1
     reliability_scale_m: float | None = None
     reliability_power: float = 1.0
-    clearance_m: float | None = None
+    clearance_m: float | None = 0.045
     swing_speed_m_per_s: float = 0.25
     end_stretch: str | None = None
     end_travel_m: float | None = 0.1
