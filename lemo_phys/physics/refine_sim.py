@@ -159,7 +159,9 @@ class SimRefineConfig:
             alone decide, the fall only breaks ties (after the check count, before the residual).
         round_tie_break: among rounds with equally many failed checks (and falls): "residual"
             (the smallest mean residual force of its tracking) or "earliest" (the round closest to
-            the input: a refinement round replaces the input only where it passes more checks).
+            the input: a refinement round replaces the input only where it passes more checks;
+            the default, tuning suite round 4: all targets on 3 of 8 tuning recordings against 2 of
+            8 with "residual", ``docs/physics_refine.md``).
         mpc: the MPC tracker's options (its floor height is set from ``floor_z_m``).
         feedforward: the feed-forward tracker's options (idem).
         floor_z_m: floor height, m.
@@ -184,7 +186,7 @@ class SimRefineConfig:
     contact_gap_travel_m: float = 0.2
     contact_gap_rise_m: float = 0.05
     fall_counts_as_check: bool = True
-    round_tie_break: str = "residual"
+    round_tie_break: str = "earliest"
     mpc: MpcTrackingConfig = field(default_factory=MpcTrackingConfig)
     feedforward: TrackingControlConfig = field(default_factory=lambda: TrackingControlConfig(root_tolerance_m=0.05, root_tolerance_rad=0.2))
     floor_z_m: float = 0.0
