@@ -277,7 +277,7 @@ class RobotTrackingResult:
         if cfg.judge:
             return verdict
         return Verdict("robot_tracking", "not judged", crit,
-                       f"not judged (the {self.controller} controller's verdict is off: its clean walks fall too, docs/retarget.md); "
+                       f"not judged (the {self.controller} controller's verdict is off: clean walks keep a motor at its torque limit in more frames than the rule allows, docs/retarget.md); "
                        f"measured: {verdict.reason}")  # fmt: skip
 
     def to_json(self) -> dict[str, object]:
