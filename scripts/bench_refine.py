@@ -252,7 +252,7 @@ def main() -> None:
     ap.add_argument("--write-tracking-config", type=Path, default=None, help="write today's MpcTrackingConfig defaults as JSON and exit")
     ap.add_argument("--reselect", choices=("fall-counts", "checks-only"), default=None,
                     help="with --report: re-pick each row's round from its per-round scores, an MPC fall counted as a failed check or not")
-    ap.add_argument("--tie-break", choices=("residual", "earliest"), default="residual",
+    ap.add_argument("--tie-break", choices=("residual", "earliest", "input-if-plausible"), default="residual",
                     help="with --report --reselect: how rounds with equally many failed checks are ranked (SimRefineConfig.round_tie_break)")
     ap.add_argument("--verbose", action="store_true")
     args = ap.parse_args()

@@ -89,8 +89,9 @@ log = logging.getLogger(__name__)
 
 #: trackers :func:`refine_against_simulation` can use
 CONTROLLERS: tuple[str, ...] = ("mpc", "feedforward")
-#: how :func:`select_round` breaks a tie in failed checks: the smaller mean residual, or the earlier round
-ROUND_TIE_BREAKS: tuple[str, ...] = ("residual", "earliest")
+#: how :func:`select_round` breaks a tie in failed checks: the smaller mean residual; the earlier
+#: round; the earlier round among rounds that pass every check, else the smaller residual
+ROUND_TIE_BREAKS: tuple[str, ...] = ("residual", "earliest", "input-if-plausible")
 #: which foot contacts the fit enforces: the simulated body's, those it shares with the input's
 #: labels, or either's
 CONTACT_SOURCES: tuple[str, ...] = ("simulation", "both", "either")
@@ -158,10 +159,13 @@ class SimRefineConfig:
             both judged plausible by the report's checks and trackable; False: the report's checks
             alone decide, the fall only breaks ties (after the check count, before the residual).
         round_tie_break: among rounds with equally many failed checks (and falls): "residual"
-            (the smallest mean residual force of its tracking) or "earliest" (the round closest to
-            the input: a refinement round replaces the input only where it passes more checks;
-            the default, tuning suite round 4: all targets on 3 of 8 tuning recordings against 2 of
-            8 with "residual", ``docs/physics_refine.md``).
+            (the smallest mean residual force of its tracking), "earliest" (the round closest to
+            the input) or "input-if-plausible" (the default: "earliest" among rounds that pass
+            every check -- a motion the checks already pass is returned unchanged -- and
+            "residual" among rounds that fail as many checks, e.g. one that trades floating for a
+            marginal ghost force). Tuning suite round 4 (``docs/physics_refine.md``): "earliest"
+            and "input-if-plausible" pick the same rounds there, all targets on 3 of 8 tuning
+            recordings against 2 of 8 with "residual".
         mpc: the MPC tracker's options (its floor height is set from ``floor_z_m``).
         feedforward: the feed-forward tracker's options (idem).
         floor_z_m: floor height, m.
@@ -186,7 +190,7 @@ class SimRefineConfig:
     contact_gap_travel_m: float = 0.2
     contact_gap_rise_m: float = 0.05
     fall_counts_as_check: bool = True
-    round_tie_break: str = "earliest"
+    round_tie_break: str = "input-if-plausible"
     mpc: MpcTrackingConfig = field(default_factory=MpcTrackingConfig)
     feedforward: TrackingControlConfig = field(default_factory=lambda: TrackingControlConfig(root_tolerance_m=0.05, root_tolerance_rad=0.2))
     floor_z_m: float = 0.0
@@ -578,9 +582,9 @@ def refine_against_simulation(
 def select_round(rows: list[dict[str, Any]], *, fall_counts_as_check: bool = True, tie_break: str = "residual") -> int:
     """Index of the round to return: the fewest failed report checks (``row["failed"]``), with a
     tracking fall (``row["tracking"]["fell"]``) counted as one more failed check when
-    ``fall_counts_as_check``, else used as the next key; then (``tie_break`` "residual") the
-    smallest mean residual force (``row["tracking"]["mean_residual_force_m_g"]``; None ranks
-    last); then the earliest round."""
+    ``fall_counts_as_check``, else used as the next key; then (``tie_break`` "residual", or
+    "input-if-plausible" among rounds that fail a check or fell) the smallest mean residual force
+    (``row["tracking"]["mean_residual_force_m_g"]``; None ranks last); then the earliest round."""
     if tie_break not in ROUND_TIE_BREAKS:
         raise ValueError(f"tie_break must be one of {ROUND_TIE_BREAKS}, got {tie_break!r}")
 
@@ -590,7 +594,7 @@ def select_round(rows: list[dict[str, Any]], *, fall_counts_as_check: bool = Tru
         resid = tr.get("mean_residual_force_m_g")
         n_failed = float(len(rows[i]["failed"]))
         key = (n_failed + fell, 0.0) if fall_counts_as_check else (n_failed, fell)
-        if tie_break == "earliest":
+        if tie_break == "earliest" or (tie_break == "input-if-plausible" and key == (0.0, 0.0)):
             return (*key, 0.0)
         return (*key, float("inf") if resid is None else float(resid))
 

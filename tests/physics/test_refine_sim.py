@@ -213,6 +213,13 @@ def test_select_round_counts_a_fall_as_a_failed_check_or_only_as_a_tie_break():
     assert select_round(rows) == 1 and select_round(rows, tie_break="earliest") == 0
     rows = [_row(["balance"], False, 0.03), _row([], False, 0.05)]
     assert select_round(rows, tie_break="earliest") == 1
+    # "input-if-plausible": the earlier of rounds that pass everything, the residual among rounds that fail as many
+    rows = [_row([], False, 0.03), _row([], False, 0.01)]
+    assert select_round(rows, tie_break="input-if-plausible") == 0
+    rows = [_row(["floating"], False, 0.30), _row(["ghost_force"], False, 0.05)]
+    assert select_round(rows, tie_break="input-if-plausible") == 1 and select_round(rows, tie_break="earliest") == 0
+    rows = [_row([], True, 0.02), _row([], True, 0.01)]  # both fell: not plausible, the residual decides
+    assert select_round(rows, tie_break="input-if-plausible") == 1
     with pytest.raises(ValueError, match="tie_break"):
         select_round(rows, tie_break="latest")
     with pytest.raises(ConfigError, match="round_tie_break"):
