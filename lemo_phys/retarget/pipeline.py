@@ -238,7 +238,9 @@ def build_targets(
 def _zmp_passes(robot: Robot, world: World, qpos: np.ndarray, targets: Targets, fps: float, cfg: ZmpPathConfig, solve) -> tuple[np.ndarray, dict]:
     """Shift the pelvis and upper-body targets (every point but the feet's ankle/toe points)
     horizontally by the ZMP pass's CoM shift and re-solve (``solve(targets) -> qpos``), ``cfg.passes``
-    times (each pass asks for the shift still missing); returns the final qpos and the summary."""
+    times (each pass asks for the shift still missing); a pass that does not lower the share of
+    frames with the ZMP outside the soles is undone and ends the loop (on a short clip the
+    end-of-clip accelerations can make the re-solved ZMP worse). Returns the qpos and the summary."""
     model = world.model
     root_id = model.body(robot.config.root_body).id
     foot_ids = np.array([model.body(ft.body).id for ft in robot.config.feet])
@@ -250,11 +252,14 @@ def _zmp_passes(robot: Robot, world: World, qpos: np.ndarray, targets: Targets, 
     for _ in range(cfg.passes):
         if not path.outside_before.any():
             break
-        shift += cfg.target_gain * path.shift_m
+        trial = shift + cfg.target_gain * path.shift_m
         points = targets.points.copy()
-        points[:, move, :2] += shift[:, None, :]
-        qpos = solve(Targets(targets.keys, points, targets.weights, targets.rotations, targets.rot_weights))
-        path = zmp_path_of_qpos(model, qpos, fps, root_id, foot_ids, world.floor_z, cfg)
+        points[:, move, :2] += trial[:, None, :]
+        q_new = solve(Targets(targets.keys, points, targets.weights, targets.rotations, targets.rot_weights))
+        p_new = zmp_path_of_qpos(model, q_new, fps, root_id, foot_ids, world.floor_z, cfg)
+        if p_new.outside_before.mean() >= path.outside_before.mean():
+            break
+        qpos, path, shift = q_new, p_new, trial
     s0, s1 = first.summary(), path.summary()
     out = {"supported_frames": s0["supported_frames"], "zmp_outside_before_ratio": s0["zmp_outside_before_ratio"],
            "zmp_outside_after_ratio": s1["zmp_outside_before_ratio"], "max_target_shift_m": float(np.linalg.norm(shift, axis=1).max())}  # fmt: skip

@@ -118,3 +118,12 @@ def test_pipeline_pass_keeps_planted_feet_planted(shared):
     # the pelvis moved (the pass did something), by at most the configured shift
     d = np.linalg.norm(on.qpos[:, :2] - off.qpos[:, :2], axis=1)
     assert d.max() > 0.005 and d.max() < ZmpPathConfig().max_shift_m * ZmpPathConfig().passes + 0.03
+
+
+def test_pipeline_pass_never_raises_the_outside_share(shared):
+    """T1 on the walk's first 20 frames: the re-solved ZMP got worse (45 -> 75 % of frames outside)
+    before a pass that does not lower the share was undone; the pass must leave it no higher."""
+    robot = load_robot("t1", shared / "robots")
+    res = retarget_motion(demo_joint_motion(40), robot, frames=slice(0, 20))
+    assert res.zmp is not None
+    assert res.zmp["zmp_outside_after_ratio"] <= res.zmp["zmp_outside_before_ratio"]
