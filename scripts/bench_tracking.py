@@ -10,8 +10,8 @@ that benchmark that need a force no contact gives (:func:`bench_checks.corrupt`)
 | --- | --- | --- |
 | float +3 cm | whole body 3 cm up | residual above threshold, or a fall |
 | teleport 10 cm | from the middle frame on, 10 cm further along the heading | residual or fall |
-| slide 0.15 m/s | the body drifts sideways at 0.15 m/s (stance feet slide) | residual or fall |
-| speed 1.5x | the same frames played 1.5 times faster | residual or fall |
+| slide 0.15 m/s | the body drifts sideways at 0.15 m/s (stance feet slide) | residual, fall, or the stance gap (planted reference soles glide over planted simulated ones) |
+| speed 1.5x | the same frames played 1.5 times faster | none needed: performable (``docs/tracking.md`` "Round 6", ``scripts/tracking_speed_feasibility.py``) |
 
 Per window and motion it records the tracking summary (fall, mean joint error, median residual
 force, speed) to ``--out`` (JSON lines, resumable) and prints per row the medians and the share
