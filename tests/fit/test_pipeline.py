@@ -309,4 +309,4 @@ def test_stage3_keypoint_scale_weighs_e_j(tiny_rec, anny_model):
     prov = InfillProvider(problem, Stage3InfillConfig(occluded_keypoint_weight=0.1))
     out = prov(Window(0, 0, T, 0), params)
     assert set(np.unique(out.keypoint_scale.numpy())) <= {np.float32(0.1), np.float32(1.0)}
-    assert InfillProvider(problem, Stage3InfillConfig())(Window(0, 0, T, 0), params).keypoint_scale is None
+    assert InfillProvider(problem, Stage3InfillConfig(occluded_keypoint_weight=1.0))(Window(0, 0, T, 0), params).keypoint_scale is None  # 1 = LEMO
