@@ -658,7 +658,7 @@ def _cone_supply(m: mujoco.MjModel, d: mujoco.MjData, info, cfg: TrackingControl
 
 def reference_feedforward(
     model: mujoco.MjModel, ref: np.ndarray, v_ref: np.ndarray, a_ref: np.ndarray, fps: float, cfg: TrackingControlConfig
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Inverse dynamics of the reference with friction-cone contact forces.
 
     Per frame: ``tau = mj_inverse(q_ref, v_ref, a_ref)`` (constraints off), the reference's
