@@ -13,8 +13,9 @@ fit (``--fits DIR``: ``DIR/<name>/<fit-subdir>/stage3.npz``), in the recording's
   reference (``lemo_phys.fit.metrics.pskl``), seconds; with ``--method sim`` also the tracking of
   each round (mean joint error, residual force).
 
-Writes one JSON line per recording to ``--out`` (and the refined motion to ``OUT-without-suffix/<recording>_refined.npz``; resumable: recordings already in ``--out`` with the
-same overrides are skipped) and prints a Markdown table. ``--config JSON`` overrides
+Writes one JSON line per recording to ``--out`` (with ``--method sim`` every round's checks, MPJPE and PSKL-J, ``rounds[i].scores``; the refined motion to ``OUT-without-suffix/<recording>_refined.npz`` and each round's to ``<recording>_round<i>.npz``; resumable: recordings already in ``--out`` with the
+same overrides are skipped) and prints a Markdown table. ``--report FILES --reselect fall-counts|checks-only [--tie-break ...]``
+re-picks each row's round offline from its stored rounds (another :func:`select_round` rule). ``--config JSON`` overrides
 :class:`SimRefineConfig` fields (``{"w_dynamics": 2, "fit": {"iterations": 40}}``).
 
 The MPC tracker is pinned so that numbers stay interpretable while its defaults change:
