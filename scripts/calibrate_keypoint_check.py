@@ -58,7 +58,8 @@ def collect(root: Path, out: Path, seed: int = 0) -> None:
     from lemo_phys.io.keypoints import Keypoints2D
     from lemo_phys.io.prox import ProxRecording
     from lemo_phys.prepare.capture import open_capture
-    from lemo_phys.prepare.keypoint_check import KeypointCheckConfig, keypoint_distances_px, occluded_off_person
+    from lemo_phys.prepare.keypoint_check import (KeypointCheckConfig, keypoint_distances_px, occluded_off_person, outside_view,
+                                                  person_depth_m)
     from lemo_phys.prepare.keypoints import BlazePoseDetector, input_reduction
     from lemo_phys.prepare.masks import PersonMasker
     from lemo_phys.scene import open_scene
@@ -70,9 +71,11 @@ def collect(root: Path, out: Path, seed: int = 0) -> None:
     for kind in SHIFTS:
         rows[f"dist_{kind}"] = []
         rows[f"occluded_{kind}"] = []
+        rows[f"outside_{kind}"] = []
         for gap in PIECE_GAPS_M:
             rows[f"dist_pieces{_gap_key(gap)}_{kind}"] = []
             rows[f"occluded_pieces{_gap_key(gap)}_{kind}"] = []
+            rows[f"outside_pieces{_gap_key(gap)}_{kind}"] = []
     recs = [d.name for d in sorted((root / "recordings").iterdir()) if (d / "gt.npz").is_file()]
     for rec in recs:
         cap = open_capture(root, rec=rec)
@@ -116,6 +119,11 @@ def collect(root: Path, out: Path, seed: int = 0) -> None:
                         occ = np.zeros(25, bool)  # off the person, something nearer than it in front (not judged)
                         occ[conf] = occluded_off_person(moved[conf, :2], d[conf] <= 10.0, region, z_color, masker.config.work_scale, margin_m)
                         rows[f"occluded{tag}_{kind}"].append(occ)
+                        beside = np.zeros(25, bool)  # off the person, outside the depth camera's view at its depth (not judged)
+                        z_p = person_depth_m(person, z_color)
+                        if z_p is not None:
+                            beside[conf] = (d[conf] > 10.0) & outside_view(moved[conf, :2], masker.depth_view(z_p), masker.config.work_scale)
+                        rows[f"outside{tag}_{kind}"].append(beside)
                 n_rec += 1
         print(f"{rec}: {n_rec} detected frames with a visible person", flush=True)
     np.savez(out, **{k: np.asarray(v) for k, v in rows.items()})
@@ -133,13 +141,20 @@ def support(dist: np.ndarray, radius_px: float, min_keypoints: int = 4, occluded
 
 
 def analyse(files: list[Path], radii: list[float], thresholds: list[float], occlusion: bool = False,
-            pieces_gap_m: float | None = None) -> None:
+            pieces_gap_m: float | None = None, outside: bool = False) -> None:
     """With ``pieces_gap_m``: a frame passes when it passes against the depth person or against
     all its pieces within that depth gap (as ``prepare`` runs the check; needs ``occlusion``)."""
     for f in files:
         data = np.load(f)
-        occ = (lambda k: data[f"occluded_{k}"]) if occlusion else (lambda k: None)  # noqa: E731
+        def unjudged(key: str) -> np.ndarray | None:  # key: "" or "_pieces<gap>", then "_<kind>"
+            if not occlusion:
+                return None
+            u = data[f"occluded{key}"]
+            return u | data[f"outside{key}"] if outside else u
+
+        occ = lambda k: unjudged(f"_{k}")  # noqa: E731
         print(f"occluded keypoints {'not judged' if occlusion else 'judged'}"
+              + ("; keypoints outside the depth camera's view not judged" if outside and occlusion else "")
               + ("" if pieces_gap_m is None else f"; the depth person's pieces within {pieces_gap_m:g} m judged too"))
         print(f"\n{f}: {len(data['frame'])} frames, {len(set(data['recording']))} recordings")
         bad = data["median_err_px"] > 50  # frames whose detection is wrong by the ground truth
@@ -152,7 +167,7 @@ def analyse(files: list[Path], radii: list[float], thresholds: list[float], occl
             if pieces_gap_m is not None:
                 g = _gap_key(pieces_gap_m)
                 for k in SHIFTS:
-                    sp = support(data[f"dist_pieces{g}_{k}"], r, occluded=data[f"occluded_pieces{g}_{k}"] if occlusion else None)
+                    sp = support(data[f"dist_pieces{g}_{k}"], r, occluded=unjudged(f"_pieces{g}_{k}"))
                     s[k] = np.where(np.isnan(s[k]) | np.isnan(sp), np.nan, np.fmax(s[k], sp))  # NaN: not judged, passes
             for t in thresholds:
                 keep = lambda x: ~(x < t)  # noqa: E731  (NaN: not judged, kept)
@@ -182,12 +197,14 @@ def main() -> None:
     a.add_argument("--occlusion", action="store_true", help="leave keypoints that may be hidden behind an occluder unjudged")
     a.add_argument("--pieces", type=float, default=None, metavar="GAP_M",
                    help="also judge against the depth person's pieces within GAP_M of its depth (collected: 0.3 0.5 1 inf)")
+    a.add_argument("--outside-view", action="store_true", help="(with --occlusion) also leave keypoints off the depth person "
+                   "outside the depth camera's view at its depth unjudged")
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     if args.cmd == "collect":
         collect(args.root, args.out, args.seed)
     else:
-        analyse(args.files, args.radius, args.min_support, args.occlusion, args.pieces)
+        analyse(args.files, args.radius, args.min_support, args.occlusion, args.pieces, args.outside_view)
 
 
 if __name__ == "__main__":

@@ -43,6 +43,10 @@ class KeypointCheckConfig:
             (True).
         piece_depth_gap_m: the largest difference of median depths (m) between the depth person and
             another piece of it (0.5).
+        outside_depth_view: on a frame that fails the plain check, keypoints off the depth person
+            that lie outside the depth camera's view at the person's depth (no depth there, so the
+            depth person cannot reach them: a person walking in at the image's edge) are not judged
+            (True).
 
     Chosen on the tuning suite (``scripts/calibrate_keypoint_check.py analyse --occlusion
     --pieces GAP``): of the radii 10 and 15 px, thresholds 0.65-0.85 and depth gaps 0.3, 0.5, 1 m
@@ -59,6 +63,7 @@ class KeypointCheckConfig:
     occluder_margin_m: float = 0.2
     pieces: bool = True
     piece_depth_gap_m: float = 0.5
+    outside_depth_view: bool = True
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.min_confidence < 1.0:
@@ -124,8 +129,32 @@ def occluded_off_person(keypoints_xy: np.ndarray, on_person: np.ndarray, person:
     return ~on_person & (z_k < z_p - margin_m)
 
 
+def person_depth_m(person: np.ndarray | None, z_color: np.ndarray) -> float | None:
+    """The depth person's median depth (metres, z in the colour camera) from the depth seen from
+    the colour camera, or None (no person, or no depth on it)."""
+    if person is None or not person.any():
+        return None
+    z = z_color[person]
+    z = z[np.isfinite(z)]
+    return float(np.median(z)) if len(z) else None
+
+
+def outside_view(keypoints_xy: np.ndarray, view: np.ndarray, scale: int) -> np.ndarray:
+    """``(K,)`` bool: keypoints (full-resolution colour px) outside ``view`` (a work-resolution
+    bool mask, e.g. :meth:`~lemo_phys.prepare.masks.PersonMasker.depth_view`; outside the mask's
+    image counts as outside)."""
+    xy = np.asarray(keypoints_xy, dtype=np.float64).reshape(-1, 2)
+    h, w = view.shape
+    ij = np.round((xy + 0.5) / scale - 0.5).astype(np.int64)
+    inside = (ij[:, 0] >= 0) & (ij[:, 0] < w) & (ij[:, 1] >= 0) & (ij[:, 1] < h)
+    out = np.ones(len(xy), bool)
+    out[inside] = ~view[ij[inside, 1], ij[inside, 0]]
+    return out
+
+
 def keypoint_support(keypoints: Keypoints2D, person: np.ndarray | None, scale: int,
-                     config: KeypointCheckConfig = KeypointCheckConfig(), z_color: np.ndarray | None = None) -> float:
+                     config: KeypointCheckConfig = KeypointCheckConfig(), z_color: np.ndarray | None = None,
+                     depth_view: np.ndarray | None = None) -> float:
     """Fraction of the confident keypoints within ``radius_px`` of the depth person; NaN when
     fewer than ``min_keypoints`` are judged.
 
@@ -137,6 +166,9 @@ def keypoint_support(keypoints: Keypoints2D, person: np.ndarray | None, scale: i
             (:meth:`~lemo_phys.prepare.masks.PersonMasker.depth_in_color`), or None; given,
             keypoints that may be hidden behind something in front of the person are not
             judged (:func:`occluded_off_person`).
+        depth_view: the colour pixels the depth camera sees at the person's depth (work
+            resolution), or None; given, keypoints off the depth person outside it are not judged
+            (:func:`outside_view`).
     """
     body = keypoints.body
     kp = body[body[:, 2] > config.min_confidence, :2]
@@ -144,6 +176,8 @@ def keypoint_support(keypoints: Keypoints2D, person: np.ndarray | None, scale: i
     judged = np.ones(len(kp), bool)
     if z_color is not None:
         judged = ~occluded_off_person(kp, on, person, z_color, scale, config.occluder_margin_m)
+    if depth_view is not None:
+        judged &= on | ~outside_view(kp, depth_view, scale)
     if judged.sum() < config.min_keypoints:
         return float("nan")
     return float(np.mean(on[judged]))
@@ -155,4 +189,4 @@ def is_consistent(support: float, config: KeypointCheckConfig = KeypointCheckCon
 
 
 __all__ = ["KeypointCheckConfig", "default_config", "is_consistent", "keypoint_distances_px", "keypoint_support",
-           "occluded_off_person"]
+           "occluded_off_person", "outside_view", "person_depth_m"]

@@ -212,6 +212,29 @@ class PersonMasker:
             z_img = cv2.erode(z_img, np.ones((window_px, window_px), np.uint8))  # a minimum filter (inf stays where all are inf)
         return z_img
 
+    def depth_view(self, z_m: float) -> np.ndarray:
+        """``(h, w)`` bool at the work resolution: the colour pixels whose ray, at ``z_m`` metres
+        (z in the colour camera), the depth camera sees (inside its image). A body part beside it
+        has no depth at all, so the depth person cannot show it."""
+        cal = self.calibration
+        rays = self._rays
+        h, w = rays.shape[:2]
+        n = 64
+        rows, cols = np.linspace(0, h - 1, n).round().astype(int), np.linspace(0, w - 1, n).round().astype(int)
+        border = np.concatenate([rays[0, cols], rays[rows, -1], rays[-1, cols[::-1]], rays[rows[::-1], 0]])  # clockwise
+        # the depth pixel's ray meets the plane z_color = z_m: solve along the ray (depth camera frame)
+        d = np.column_stack([border, np.ones(len(border))])
+        R, t = cal.T_color_depth[:3, :3], cal.T_color_depth[:3, 3]
+        scale = (z_m - t[2]) / (d @ R[2])
+        uv = cal.color.project(transform_points(cal.T_color_depth, d * scale[:, None]))
+        s = self.config.work_scale
+        wu, wh = self.work_size
+        out = np.zeros((wh, wu), np.uint8)
+        ok = np.isfinite(uv).all(axis=1) & (scale > 0)
+        if ok.sum() >= 3:
+            cv2.fillPoly(out, [np.round((uv[ok] + 0.5) / s - 0.5).astype(np.int32)], 1)
+        return out.astype(bool)
+
     def person_box(self, work: np.ndarray, keypoints: Keypoints2D | None = None) -> tuple[float, float, float, float] | None:
         """``(x0, y0, x1, y1)`` colour pixels of the depth person in :meth:`candidates`'
         output (chosen as in :meth:`mask`, e.g. with the previous frame's keypoints), or None."""

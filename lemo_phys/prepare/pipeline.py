@@ -59,7 +59,7 @@ from lemo_phys.io.prox import (
     scene_from_recording,
 )
 from lemo_phys.prepare.capture import RawCapture, open_capture
-from lemo_phys.prepare.keypoint_check import KeypointCheckConfig, is_consistent, keypoint_support
+from lemo_phys.prepare.keypoint_check import KeypointCheckConfig, is_consistent, keypoint_support, person_depth_m
 from lemo_phys.prepare.keypoints import BlazePoseDetector, Detection, DetectorConfig, MEDIAPIPE_INSTALL, input_reduction, mediapipe_available
 from lemo_phys.prepare.masks import MaskConfig, PersonMasker
 from lemo_phys.prepare.person_region import PersonExcluder, PersonRegionConfig
@@ -404,7 +404,8 @@ def _charge(step_s: dict[str, float], step_cpu_s: dict[str, float], step: str, s
 def _on_depth_person(keypoints: Keypoints2D, masker: PersonMasker, work: np.ndarray, depth_m: np.ndarray,
                      check: KeypointCheckConfig, z_cache: dict) -> bool:
     """Whether the keypoints pass the check against the depth person: at first without, then
-    (when they fail) with the keypoints that something in front may hide left unjudged, and
+    (when they fail) with the keypoints that something in front may hide or that lie outside the
+    depth camera's view at the person's depth (``check.outside_depth_view``) left unjudged, and
     (``check.pieces``) against all the depth person's pieces (``z_cache`` keeps the frame's depth
     seen from the colour camera for a second call)."""
     s = masker.config.work_scale
@@ -414,14 +415,16 @@ def _on_depth_person(keypoints: Keypoints2D, masker: PersonMasker, work: np.ndar
     if "z" not in z_cache:
         z_cache["z"] = masker.depth_in_color(depth_m)
     z = z_cache["z"]
-    if is_consistent(keypoint_support(keypoints, person, s, check, z), check):
+    z_p = person_depth_m(person, z) if check.outside_depth_view else None
+    view = masker.depth_view(z_p) if z_p is not None else None
+    if is_consistent(keypoint_support(keypoints, person, s, check, z, view), check):
         return True
     if not check.pieces:
         return False
     pieces = masker.depth_person_pieces(work, keypoints, z, check.piece_depth_gap_m)
     if pieces is None or person is None or pieces.sum() == person.sum():
         return False
-    return is_consistent(keypoint_support(keypoints, pieces, s, check, z), check)
+    return is_consistent(keypoint_support(keypoints, pieces, s, check, z, view), check)
 
 
 def _frame_names(capture: RawCapture, name: str, in_place: bool) -> list[str]:

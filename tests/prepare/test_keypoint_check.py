@@ -154,3 +154,48 @@ def test_person_split_in_two_by_an_occluder_passes_against_its_pieces():
         moved.body[(moved.body[:, 0] < 0) | (moved.body[:, 0] > whole_body.shape[1] - 1), 2] = 0.0
         region = masker.depth_person_pieces(work, moved, z_color, check.piece_depth_gap_m)
         assert not is_consistent(keypoint_support(moved, region, s, check, z_color), check), dx
+
+
+def test_depth_view_is_where_the_depth_camera_sees_at_that_depth(world):
+    masker, _, _ = world
+    cal, s = masker.calibration, masker.config.work_scale
+    z_m = 3.0
+    view = masker.depth_view(z_m)
+    assert 0.3 < view.mean() < 0.95  # the colour camera sees wider than the depth camera here
+    # brute force: every work pixel's colour ray at z_m, into the depth camera
+    h, w = view.shape
+    v, u = np.mgrid[0:h, 0:w]
+    uv = np.column_stack([(u.ravel() + 0.5) * s - 0.5, (v.ravel() + 0.5) * s - 0.5])
+    K = cal.color.K
+    p_color = np.column_stack([(uv[:, 0] - K[0, 2]) / K[0, 0] * z_m, (uv[:, 1] - K[1, 2]) / K[1, 1] * z_m, np.full(len(uv), z_m)])
+    T_depth_color = np.linalg.inv(cal.T_color_depth)
+    p_depth = p_color @ T_depth_color[:3, :3].T + T_depth_color[:3, 3]
+    uv_d = cal.depth.project(p_depth)
+    W, H = cal.depth.size
+    seen = ((uv_d[:, 0] >= -0.5) & (uv_d[:, 0] <= W - 0.5) & (uv_d[:, 1] >= -0.5) & (uv_d[:, 1] <= H - 0.5)).reshape(h, w)
+    assert (seen != view).mean() < 0.02  # the border pixels may go either way
+
+
+def test_keypoints_outside_the_depth_view_are_not_judged():
+    """A person at the colour image's left edge, partly left of what the depth camera sees: the
+    keypoints there have no depth and count as off the depth person unless left unjudged."""
+    scene, cal, T, depth, gt = setup(person_x_m=-2.35)
+    masker = PersonMasker(cal, T, vertices=scene.mesh.vertices, faces=scene.mesh.faces)
+    s = masker.config.work_scale
+    work = masker.candidates(depth)
+    kps = _on_mask(gt, n=12, seed=1)
+    xs = kps.body[:12, 0]
+    person = masker.depth_person(work, kps)
+    assert person is not None
+    z = masker.depth_in_color(depth)
+    from lemo_phys.prepare.keypoint_check import outside_view, person_depth_m
+
+    view = masker.depth_view(person_depth_m(person, z))
+    out = outside_view(kps.body[:12, :2], view, s)
+    assert 3 <= out.sum() <= 9, xs  # the person straddles the depth view's edge
+    plain = keypoint_support(kps, person, s, KeypointCheckConfig(), z)
+    assert not is_consistent(plain), plain
+    assert is_consistent(keypoint_support(kps, person, s, KeypointCheckConfig(), z, view))
+    # keypoints shifted into the view beside the person are still judged and fail
+    moved = _shifted(kps, 60.0, 0.0)
+    assert not is_consistent(keypoint_support(moved, masker.depth_person(work, moved), s, KeypointCheckConfig(), z, view))
