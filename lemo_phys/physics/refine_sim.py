@@ -79,7 +79,7 @@ from lemo_phys.physics.tracking import TrackingControlConfig, TrackingResult, tr
 from lemo_phys.physics.tracking_mpc import MpcTrackingConfig, track_motion_mpc
 
 if TYPE_CHECKING:
-    from lemo_phys.body.model import BodyModel, BodyOutput
+    from lemo_phys.body.model import BodyModel, BodyOutput, BodyParams
     from lemo_phys.physics.checks import CheckResult
     from lemo_phys.physics.refine_observations import RecordingTerms
     from lemo_phys.priors.smoothness import SmoothnessPrior
@@ -310,21 +310,26 @@ def _simulated_joints_contacts(world: HumanWorld, sim: TrackingResult, body: Bod
     q = sim.qpos[:n, : world.humanoid.nq]
     m_sim = qpos_to_motion(world.humanoid, q, fps, body, floor_z=cfg.floor_z_m)
     params = qpos_to_params(world.humanoid, q, dtype=getattr(body, "dtype", torch.float32))
-    patches = _patches(body)
-    ids = np.concatenate(patches)
     fit = dataclasses.replace(cfg.fit, floor_z=cfg.floor_z_m, contact_rule_height=cfg.sim_contact_height_m)
-    dist = scene_distance(scene, fit).distance
+    cent, low = _patch_stats(body, params, scene_distance(scene, fit).distance)
+    labels = _contact_labels(m_sim, low, cent, fit)
+    return np.asarray(m_sim.joints, np.float64), labels, n
+
+
+def _patch_stats(body: BodyModel, params: BodyParams, dist: Callable[[torch.Tensor], torch.Tensor]) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame and foot patch (LEMO order): the patch centroid ``(T, 4, 3)`` m and the
+    distance of its lowest vertex to the surface ``(T, 4)`` m (``dist``: points -> signed
+    distance, m), in the body model's dtype."""
+    patches = _patches(body)
     with torch.no_grad():
-        out = body(params, vertex_ids=ids)
-        v = out.vertices
+        v = body(params, vertex_ids=np.concatenate(patches)).vertices
         low, cent, off = [], [], 0
         for p in patches:
             sl = slice(off, off + len(p))
             low.append(dist(v[:, sl]).min(dim=1).values)
             cent.append(v[:, sl].mean(dim=1))
             off += len(p)
-    labels = _contact_labels(m_sim, torch.stack(low, 1).numpy(), torch.stack(cent, 1).numpy(), fit)
-    return np.asarray(m_sim.joints, np.float64), labels, n
+    return torch.stack(cent, 1).numpy(), torch.stack(low, 1).numpy()
 
 
 def _input_patches(motion: AmassMotion, body: BodyModel, scene, cfg: SimRefineConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -332,17 +337,9 @@ def _input_patches(motion: AmassMotion, body: BodyModel, scene, cfg: SimRefineCo
     lowest vertex to the surface ``(T, 4)``, m (LEMO order)."""
     from lemo_phys.io.motion import motion_params
 
-    patches = _patches(body)
     dist = scene_distance(scene, dataclasses.replace(cfg.fit, floor_z=cfg.floor_z_m)).distance
-    with torch.no_grad():
-        v = body(motion_params(motion, body), vertex_ids=np.concatenate(patches)).vertices
-        low, cent, off = [], [], 0
-        for p in patches:
-            sl = slice(off, off + len(p))
-            low.append(dist(v[:, sl]).min(dim=1).values)
-            cent.append(v[:, sl].mean(dim=1))
-            off += len(p)
-    return torch.stack(cent, 1).numpy().astype(np.float64), torch.stack(low, 1).numpy().astype(np.float64)
+    cent, low = _patch_stats(body, motion_params(motion, body), dist)
+    return cent.astype(np.float64), low.astype(np.float64)
 
 
 def _dynamics_term(target_hp: np.ndarray, valid: np.ndarray, cfg: SimRefineConfig, fps: float) -> Callable[[BodyOutput, int, int], dict[str, tuple[float, torch.Tensor]]]:
