@@ -16,6 +16,7 @@ import logging
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import mujoco
 import numpy as np
@@ -114,7 +115,7 @@ class RetargetResult:
     scaling: Scaling
     timings: dict[str, float]
     resolved_frames: int = 0
-    zmp: dict | None = None
+    zmp: dict[str, float] | None = None
 
     @property
     def ik_fps(self) -> float:
@@ -235,7 +236,7 @@ def build_targets(
     return Targets(keys, points, weights, R, rot_w), free, scaling, label_point
 
 
-def _zmp_passes(robot: Robot, world: World, qpos: np.ndarray, targets: Targets, fps: float, cfg: ZmpPathConfig, solve) -> tuple[np.ndarray, dict]:
+def _zmp_passes(robot: Robot, world: World, qpos: np.ndarray, targets: Targets, fps: float, cfg: ZmpPathConfig, solve: Callable[[Targets], np.ndarray]) -> tuple[np.ndarray, dict[str, float]]:
     """Shift the pelvis and upper-body targets (every point but the feet's ankle/toe points)
     horizontally by the ZMP pass's CoM shift and re-solve (``solve(targets) -> qpos``), ``cfg.passes``
     times (each pass asks for the shift still missing); a pass that does not lower the share of

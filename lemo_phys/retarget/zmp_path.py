@@ -111,7 +111,7 @@ class ZmpPath:
     outside_after: np.ndarray
     supported: np.ndarray
 
-    def summary(self) -> dict:
+    def summary(self) -> dict[str, float]:
         """Outside fractions (of supported frames) before/after and the largest shift (m)."""
         n = max(int(self.supported.sum()), 1)
         return {
