@@ -23,6 +23,7 @@ from tests.real_motion import demo_joint_motion
 from lemo_phys.retarget.pipeline import RetargetConfig, retarget_motion
 from lemo_phys.retarget.robots import load_robot, load_robot_config, shipped_robots
 from lemo_phys.retarget.scaling import fit_scaling, scale_joints
+from tests.retarget.helpers import site_positions
 
 N_FRAMES = 40
 
@@ -102,16 +103,6 @@ def test_planted_feet_do_not_slide_or_sink(cmu, demo_motion):
     assert ft.points[..., 2].min() >= -1e-9
 
 
-def _sites(model, qpos, names):
-    data = mujoco.MjData(model)
-    out = []
-    for q in qpos:
-        data.qpos[:] = q
-        mujoco.mj_kinematics(model, data)
-        out.append([data.site(n).xpos.copy() for n in names])
-    return np.array(out)
-
-
 def test_cmu_retarget_contact_aware_beats_baseline(cmu, demo_motion):
     ours = retarget_motion(demo_motion, cmu)
     base = retarget_motion(demo_motion, cmu, cfg=RetargetConfig.baseline())
@@ -126,13 +117,13 @@ def test_cmu_retarget_contact_aware_beats_baseline(cmu, demo_motion):
     both = on[1:] & on[:-1]
 
     def slide(res):
-        p = _sites(res.world.model, res.qpos, ["retarget/left_ankle"])[:, 0, :2]
+        p = site_positions(res.world.model, res.qpos, ["retarget/left_ankle"])[:, 0, :2]
         return (np.linalg.norm(np.diff(p, axis=0), axis=1) * demo_motion.fps)[both].mean()
 
     assert slide(ours) < 0.5 * slide(base)
     assert slide(ours) < 0.05
     # End effectors still follow the human (scaled) within a few cm on average.
-    err = np.linalg.norm(_sites(ours.world.model, ours.qpos, [f.site for f in cmu.config.frames]) - ours.free_points, axis=-1)
+    err = np.linalg.norm(site_positions(ours.world.model, ours.qpos, [f.site for f in cmu.config.frames]) - ours.free_points, axis=-1)
     assert err.mean() < 0.12  # planted feet + body-follows-feet trade some tracking for contact
 
 
@@ -235,7 +226,7 @@ def test_shared_robots_retarget(shared, name, demo_motion):
     res = retarget_motion(demo_motion, robot, frames=slice(0, 20))
     assert res.qpos.shape == (20, robot.model.nq)
     assert np.isfinite(res.qpos).all()
-    err = np.linalg.norm(_sites(res.world.model, res.qpos, [f.site for f in robot.config.frames]) - res.free_points, axis=-1)
+    err = np.linalg.norm(site_positions(res.world.model, res.qpos, [f.site for f in robot.config.frames]) - res.free_points, axis=-1)
     assert err.mean() < 0.1
 
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import mujoco
 import numpy as np
 import pytest
 
@@ -12,6 +11,7 @@ from lemo_phys.retarget.pipeline import RetargetConfig, retarget_motion
 from lemo_phys.retarget.robots import load_robot
 from lemo_phys.retarget.zmp_path import ZmpPathConfig, cart_table_zmp, project_into_support, zmp_feasible_com
 from tests.real_motion import demo_joint_motion
+from tests.retarget.helpers import site_positions
 
 FPS = 30.0
 
@@ -83,16 +83,6 @@ def test_config_checked():
         ZmpPathConfig(passes=0)
 
 
-def _foot_sites(model, qpos, names):
-    data = mujoco.MjData(model)
-    out = []
-    for q in qpos:
-        data.qpos[:] = q
-        mujoco.mj_kinematics(model, data)
-        out.append([data.site(n).xpos.copy() for n in names])
-    return np.array(out)
-
-
 def test_pipeline_pass_keeps_planted_feet_planted(shared):
     """G1 on the embedded walk: the pass lowers the share of frames with the ZMP off the soles, and
     the contact-locked foot points stay where the contact handling put them."""
@@ -111,7 +101,7 @@ def test_pipeline_pass_keeps_planted_feet_planted(shared):
     locked = on.targets.weights[:, idx] > base_w[None, :] * (1 + 1e-9)
     assert locked.sum() > 20
     for res in (on, off):
-        err = np.linalg.norm(_foot_sites(res.world.model, res.qpos, sites) - res.targets.points[:, idx], axis=-1)[locked]
+        err = np.linalg.norm(site_positions(res.world.model, res.qpos, sites) - res.targets.points[:, idx], axis=-1)[locked]
         res.foot_err = err
     assert np.median(on.foot_err) < 0.01
     assert np.percentile(on.foot_err, 95) < np.percentile(off.foot_err, 95) + 0.01
