@@ -60,6 +60,10 @@ class MaskConfig:
             is given (True).
         segmentation_threshold: segmentation probability above which a pixel is the
             person's (0.5).
+        person_box_to_floor: :meth:`PersonMasker.person_box` with ``to_floor`` reaches down
+            to the scan's floor below the depth person (True): where furniture hides the
+            legs, the crop of BlazePose's second look still holds the whole body, so the hidden
+            hips and knees are not placed inside the visible part.
     """
 
     tolerance_m: float = 0.05
@@ -73,6 +77,7 @@ class MaskConfig:
     min_keypoint_confidence: float = 0.3
     use_segmentation: bool = True
     segmentation_threshold: float = 0.5
+    person_box_to_floor: bool = True
 
     def __post_init__(self) -> None:
         if not (self.tolerance_m >= 0 and self.tolerance_per_m >= 0):
@@ -133,6 +138,7 @@ class PersonMasker:
         self.work_size = (-(-cw // s), -(-ch // s))  # (w, h), ceil
         self.splat_px = max(1, int(np.ceil(calibration.color.fx / calibration.depth.fx / s)))
         self._labelled: tuple | None = None  # (work image, n, labels, areas) of the last frame labelled
+        self._splat: tuple | None = None  # (work image, work ij (n, 2), colour-camera z (n,) m) of the last candidates()
 
     def foreground(self, depth_m: np.ndarray) -> np.ndarray:
         """``(H_d, W_d)`` bool: depth pixels clearly in front of the scan, cleaned."""
@@ -167,13 +173,14 @@ class PersonMasker:
         s = c.work_scale
         ij = np.round((uv + 0.5) / s - 0.5)
         ok = np.isfinite(ij).all(axis=1) & (p_color[:, 2] > 0.01)
-        ij = ij[ok].astype(np.int64)
+        ij, z_color = ij[ok].astype(np.int64), p_color[ok, 2]
         ok = (ij[:, 0] >= 0) & (ij[:, 0] < wu) & (ij[:, 1] >= 0) & (ij[:, 1] < wh)
-        ij = ij[ok]
+        ij, z_color = ij[ok], z_color[ok]
         work[ij[:, 1], ij[:, 0]] = 1
         k = _kernel(2 * self.splat_px + 1)
         if k is not None:
             work = cv2.morphologyEx(work, cv2.MORPH_CLOSE, k)
+        self._splat = (work, ij, z_color)
         return work
 
     @property
@@ -235,15 +242,46 @@ class PersonMasker:
             cv2.fillPoly(out, [np.round((uv[ok] + 0.5) / s - 0.5).astype(np.int32)], 1)
         return out.astype(bool)
 
-    def person_box(self, work: np.ndarray, keypoints: Keypoints2D | None = None) -> tuple[float, float, float, float] | None:
+    def person_box(self, work: np.ndarray, keypoints: Keypoints2D | None = None,
+                   to_floor: bool = False) -> tuple[float, float, float, float] | None:
         """``(x0, y0, x1, y1)`` colour pixels of the depth person in :meth:`candidates`'
-        output (chosen as in :meth:`mask`, e.g. with the previous frame's keypoints), or None."""
+        output (chosen as in :meth:`mask`, e.g. with the previous frame's keypoints), or None.
+        With ``to_floor`` (and :attr:`MaskConfig.person_box_to_floor`) the box reaches down at
+        least to the colour row of the scan's floor below the person (:meth:`floor_row_px`)."""
         chosen = self._component(work, keypoints)
         if chosen is None:
             return None
         j, i, bw, bh = cv2.boundingRect(chosen.astype(np.uint8))
         s = self.config.work_scale
-        return (float(j * s), float(i * s), float((j + bw) * s), float((i + bh) * s))
+        x0, y0, x1, y1 = float(j * s), float(i * s), float((j + bw) * s), float((i + bh) * s)
+        if to_floor and self.config.person_box_to_floor:
+            y_floor_px = self.floor_row_px(work, chosen, (x0 + x1) / 2, y1)
+            if y_floor_px is not None:
+                y1 = max(y1, min(y_floor_px, float(self.calibration.color.size[1])))
+        return (x0, y0, x1, y1)
+
+    def floor_row_px(self, work: np.ndarray, chosen: np.ndarray, u_px: float, v_px: float) -> float | None:
+        """Colour row (px) of the scan's floor below the person: the point seen at colour pixel
+        ``(u_px, v_px)`` at the depth person's median depth (colour-camera z of ``chosen``'s
+        splatted points, from the :meth:`candidates` call that made ``work``), dropped to the
+        floor's height in the world and projected back; None where it cannot be found (no
+        depth for ``work``, the floor point behind the camera)."""
+        if self._splat is None or self._splat[0] is not work:
+            return None
+        _, ij, z_color = self._splat
+        inside = chosen[ij[:, 1], ij[:, 0]]
+        if not inside.any():
+            return None
+        z_m = float(np.median(z_color[inside]))
+        K = self.calibration.color
+        p_camera = K.unproject(np.array([[u_px, v_px]]), np.array([z_m]))
+        p_world = transform_points(self.T_world_camera, p_camera)
+        p_world[:, 2] = self.floor_z
+        p_floor_camera = transform_points(np.linalg.inv(self.T_world_camera), p_world)
+        if p_floor_camera[0, 2] <= 0.01:
+            return None
+        v_floor_px = float(K.project(p_floor_camera)[0, 1])
+        return v_floor_px if np.isfinite(v_floor_px) else None
 
     def depth_person(self, work: np.ndarray, keypoints: Keypoints2D | None = None) -> np.ndarray | None:
         """``(h, w)`` bool at the work resolution: the depth person of :meth:`candidates`' output

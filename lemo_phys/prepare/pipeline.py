@@ -322,7 +322,7 @@ def prepare_recording(
                 t = _now()
                 work = masker.candidates(depth_m)
                 if detector is not None:  # where BlazePose looks again when the whole frame gives nobody
-                    roi = masker.person_box(work, kps)
+                    roi = masker.person_box(work, kps, to_floor=True)
                 _charge(step_s, step_cpu_s, "masks", t)
             detection = Detection(None)
             flagged = False
@@ -336,7 +336,7 @@ def prepare_recording(
                     z_cache: dict = {}  # the depth seen from the colour camera, for a frame that fails at first
                     if not _on_depth_person(kps, masker, work, depth_m, check, z_cache):
                         n_inconsistent, flagged = n_inconsistent + 1, True
-                        box = masker.person_box(work, last_good)
+                        box = masker.person_box(work, last_good, to_floor=True)
                         second = detector.detect_roi(small, full_size, box) if box is not None else Detection(None)
                         if second.keypoints is not None and _on_depth_person(second.keypoints, masker, work, depth_m, check, z_cache):
                             detection, n_recovered = second, n_recovered + 1

@@ -19,9 +19,13 @@ from lemo_phys.synth.testing import _box_mesh, box_scene, small_calibration
 PERSON_LO, PERSON_HI = (-0.2, -0.15, 0.0), (0.2, 0.15, 1.7)
 
 
-def setup(person_x_m: float = 0.0):
-    """``(scene, calibration, T_world_camera, depth_m (H_d, W_d), gt colour mask (H_c, W_c))``."""
-    scene = box_scene(boxes=(("crate_0", "other", (1.0, 0.8, 0.0), (1.6, 1.4, 0.6)),))
+def setup(person_x_m: float = 0.0, occluder_top_m: float | None = None):
+    """``(scene, calibration, T_world_camera, depth_m (H_d, W_d), gt colour mask (H_c, W_c))``;
+    ``occluder_top_m``: a table in the scan between the camera and the person, this high."""
+    boxes = (("crate_0", "other", (1.0, 0.8, 0.0), (1.6, 1.4, 0.6)),)
+    if occluder_top_m is not None:
+        boxes += (("table_0", "table", (-0.6, -0.9, 0.0), (0.6, -0.6, occluder_top_m)),)
+    scene = box_scene(boxes=boxes)
     calibration = small_calibration()
     T = look_at(np.array([0.0, -3.2, 1.3]), np.array([0.0, 0.0, 0.9]))
     lo = np.array(PERSON_LO) + [person_x_m, 0, 0]

@@ -6,7 +6,7 @@ from lemo_phys.errors import ConfigError
 from lemo_phys.io.keypoints import Keypoints2D
 from lemo_phys.prepare.masks import MaskConfig, PersonMasker
 from lemo_phys.scene.raycast import MeshRaycaster
-from tests.prepare.helpers import setup
+from tests.prepare.helpers import PERSON_LO, setup
 
 
 def _iou(a, b):
@@ -85,3 +85,33 @@ def test_person_box_holds_the_person():
     assert x0 <= u.min() + 4 and y0 <= v.min() + 4 and x1 >= u.max() - 4 and y1 >= v.max() - 4
     assert (x1 - x0) < 1.3 * (np.ptp(u) + 1) and (y1 - y0) < 1.3 * (np.ptp(v) + 1)
     assert masker.person_box(np.zeros_like(masker.candidates(depth))) is None
+
+
+def _feet_row_px(cal, T):
+    """Colour row of the person box's bottom centre (its feet on the floor)."""
+    from lemo_phys.io.camera import project_world_points
+
+    return float(project_world_points(np.array([[0.0, PERSON_LO[1], 0.0]]), T, cal.color)[0, 1])
+
+
+def test_person_box_reaches_the_floor_behind_furniture():
+    scene, cal, T, depth, gt = setup(occluder_top_m=0.9)
+    masker = PersonMasker(cal, T, vertices=scene.mesh.vertices, faces=scene.mesh.faces)
+    feet_px = _feet_row_px(cal, T)
+    work = masker.candidates(depth)
+    x0, y0, x1, y1 = masker.person_box(work)
+    assert y1 < feet_px - 20  # the legs behind the table: the depth person ends at its top
+    fx0, fy0, fx1, fy1 = masker.person_box(work, to_floor=True)
+    assert (fx0, fy0, fx1) == (x0, y0, x1)
+    assert abs(fy1 - feet_px) < 0.05 * (feet_px - y0)  # down to the floor below the person
+    off = PersonMasker(cal, T, vertices=scene.mesh.vertices, faces=scene.mesh.faces, config=MaskConfig(person_box_to_floor=False))
+    assert off.person_box(off.candidates(depth), to_floor=True) == (x0, y0, x1, y1)
+
+
+def test_person_box_to_floor_keeps_a_whole_person():
+    masker, depth, gt = _masker()
+    work = masker.candidates(depth)
+    box, floor = masker.person_box(work), masker.person_box(work, to_floor=True)
+    assert floor[:3] == box[:3]
+    assert box[3] <= floor[3] < box[3] + 0.05 * (box[3] - box[1])  # the feet are on the floor already
+    assert masker.person_box(np.zeros_like(work), to_floor=True) is None
