@@ -310,8 +310,7 @@ class TrackingResult:
         simulated sole point slower than 0.3 m/s from frame to frame counts as planted: the
         simulated feet chatter in stance, ``docs/tracking.md`` "Round 6") were chosen on the
         tuning windows of ``scripts/bench_tracking.py``."""
-        rate, dur = stance_gap_rates(self.sole_pos_m, self.ref_sole_pos_m, self.fps, float(self.config.floor_z_m), height_m, speed_m_per_s, min_s)
-        return float(np.sum(rate * dur) / np.sum(dur)) if len(rate) else None
+        return _duration_weighted_mean(*self.stance_gap_rates(height_m, speed_m_per_s, min_s))
 
     def contact_drift_m_per_s(self, window_s: float = 1.0) -> np.ndarray:
         """``(T - w + 1,)`` speed of the mean contact slip velocity over each ``w`` consecutive
@@ -370,6 +369,7 @@ class TrackingResult:
         absmax = np.nanmax(np.abs(self.joint_torques_n_m), axis=0) if self.valid_frames() else np.zeros(len(self.dof_names))
         sole_slip = self.planted_sole_slip_m_per_s()
         drift_1s = self.contact_drift_m_per_s(1.0)
+        gap_rate, gap_s = self.stance_gap_rates()
         return {
             "frames": self.n_frames,
             "frames_simulated": self.valid_frames(),
@@ -404,8 +404,8 @@ class TrackingResult:
                                          if self.contact_slip_m_per_s.size else None),
             "max_contact_slip_03s_m_per_s": self.contact_slip_peak_m_per_s(0.3) if self.contact_slip_m_per_s.size else None,
             "median_planted_sole_slip_m_per_s": stat(sole_slip, np.median),
-            "stance_gap_rate_m_per_s": self.stance_gap_rate_m_per_s(),
-            "stance_seconds": float(np.sum(self.stance_gap_rates()[1])),
+            "stance_gap_rate_m_per_s": _duration_weighted_mean(gap_rate, gap_s),
+            "stance_seconds": float(np.sum(gap_s)),
             "mean_planted_sole_slip_m_per_s": stat(sole_slip, np.mean),
             "planted_sole_share": float(np.isfinite(sole_slip).mean()) if len(sole_slip) else None,
             "median_contact_drift_1s_m_per_s": stat(drift_1s, np.median),
@@ -459,13 +459,18 @@ def stance_gap_rates(sim: np.ndarray, ref: np.ndarray, fps: float, floor_z_m: fl
     edges = np.diff(np.concatenate([pad, planted, pad]).astype(np.int8), axis=0)  # (T, K): +1 a run starts, -1 it ended
     ts, ks = np.nonzero(edges == 1)
     te, ke = np.nonzero(edges == -1)
-    start, end = ts[np.lexsort((ts, ks))], te[np.lexsort((te, ke))]  # runs in the same order per point: pairs start .. end - 1
-    k = ks[np.lexsort((ts, ks))]
+    by_start, by_end = np.lexsort((ts, ks)), np.lexsort((te, ke))
+    start, end, k = ts[by_start], te[by_end], ks[by_start]  # runs in the same order per point: pairs start .. end - 1
     keep = (end - start) >= min_pairs
     start, end, k = start[keep], end[keep], k[keep]
     dur = (end - start) / fps
     rate = np.linalg.norm(gap[end, k] - gap[start, k], axis=-1) / np.maximum(dur, 1e-12)
     return rate, dur
+
+
+def _duration_weighted_mean(rate: np.ndarray, dur: np.ndarray) -> float | None:
+    """``sum(rate * dur) / sum(dur)`` of :func:`stance_gap_rates`' output; None without a stance."""
+    return float(np.sum(rate * dur) / np.sum(dur)) if len(rate) else None
 
 
 def _rolling_max(x: np.ndarray, w: int) -> float | None:
