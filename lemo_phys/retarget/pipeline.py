@@ -332,14 +332,15 @@ def retarget_motion(
         return q
 
     qpos = solve(targets)
-    t3 = time.perf_counter()
+    t3, solve_s = time.perf_counter(), ik_s + refine_s
     zmp_summary = None
     if cfg.contact_aware and cfg.zmp.enabled:
         qpos, zmp_summary = _zmp_passes(robot, world, qpos, targets, float(motion.fps), cfg.zmp, solve)
-    t_z = time.perf_counter()
     t4 = time.perf_counter()
     qvel = qvel_from_qpos(model, qpos, motion.fps)
-    timings = {"prepare": t1 - t0, "targets": t2 - t1, "ik": ik_s, "refine": refine_s, "zmp": t_z - t3, "total": t4 - t0}
+    # "zmp": the pass's own work; its IK and smoothing re-solves are in "ik" and "refine"
+    timings = {"prepare": t1 - t0, "targets": t2 - t1, "ik": ik_s, "refine": refine_s, "zmp": (t4 - t3) - (ik_s + refine_s - solve_s),
+               "total": t4 - t0}  # fmt: skip
     log.info("retargeted %d frames to %s in %.2f s (IK %.0f frames/s)", len(qpos), robot.config.name, t4 - t0, len(qpos) / max(ik_s + refine_s, 1e-9))
     return RetargetResult(
         robot=robot, world=world, fps=float(motion.fps), qpos=qpos, qvel=qvel, targets=targets, free_points=free,
