@@ -67,6 +67,9 @@ def main() -> None:
     ap.add_argument("--end-stretch", default=base.stage3_infill.end_stretch, choices=("estimate", "observed"),
                     help="Stage3InfillConfig.end_stretch (default: the config's; see --no-end-stretch)")
     ap.add_argument("--no-end-stretch", action="store_true", help="end_stretch = None (end stretches hidden like any other frame)")
+    ap.add_argument("--leg-completion", default=base.stage3_infill.leg_completion, choices=("side", "both"),
+                    help="Stage3InfillConfig.leg_completion (default: the config's; see --no-leg-completion)")
+    ap.add_argument("--no-leg-completion", action="store_true", help="leg_completion = None (the depth test's mask)")
     ap.add_argument("--swing-speed", type=float, default=base.stage3_infill.swing_speed_m_per_s, help="m/s")
     ap.add_argument("--from-stage1", action="store_true", help="take only Stage 1 from BENCH_DIR; rerun the flip repair and Stages 2-3")
     ap.add_argument("--stage1-from", type=Path, default=None,
@@ -107,7 +110,8 @@ def main() -> None:
                               reliability_scale_m=None if args.no_reliability else args.reliability_scale,
                               reliability_power=args.reliability_power,
                               clearance_m=None if args.no_clearance else args.clearance, swing_speed_m_per_s=args.swing_speed,
-                              end_stretch=None if args.no_end_stretch else args.end_stretch),
+                              end_stretch=None if args.no_end_stretch else args.end_stretch,
+                              leg_completion=None if args.no_leg_completion else args.leg_completion),
         flips=replace(base.flips, sign_by=args.flip_sign_by, energy_tolerance=args.flip_energy_tolerance,
                       fill_temporal_start=not args.no_fill_start),
     )  # fmt: skip

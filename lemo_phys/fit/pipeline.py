@@ -55,15 +55,15 @@ from lemo_phys.utils.hashing import hash_arrays
 log = logging.getLogger(__name__)
 
 #: bumped when the fitting code changes results, so older stage files are not resumed
-FIT_ALGO_VERSION = 8
+FIT_ALGO_VERSION = 9
 
 
 def _stage3_weights():
     from lemo_phys.fit.temporal import _stage2_weights
 
     # E_infill (Eq. 8): L1 (m) on occluded markers; foot speed above 0.1 m/s in predicted contact (m/s);
-    # chosen on the benchmark (docs/fit.md). clearance (m^2; with Stage3InfillConfig.clearance_m): chosen
-    # on the tuning suite (docs/fit.md, fourth round).
+    # chosen on the benchmark (docs/fit.md). clearance (m^2): acts only with Stage3InfillConfig.clearance_m
+    # set (off by default); the weight that goes with clearance_m 0.045 m on the tuning suite (docs/fit.md).
     return _stage2_weights().scaled(infill=2000.0, infill_contact=1500.0, clearance=1e6)
 
 

@@ -41,6 +41,8 @@ log = logging.getLogger(__name__)
 
 #: the values of ``Stage3InfillConfig.end_stretch``
 END_STRETCH_MODES = (None, "estimate", "observed")
+#: the values of ``Stage3InfillConfig.leg_completion``
+LEG_COMPLETION_MODES = (None, "side", "both")
 
 
 @dataclass(frozen=True)
@@ -80,7 +82,9 @@ class Stage3InfillConfig:
             a swinging foot at least this far (m) from the scene; a foot swings in a frame where
             the infiller predicts neither its heel nor its toe in contact and it moves faster than
             ``swing_speed_m_per_s`` along the floor in the window's starting motion
-            (:func:`swing_frames`; not in LEMO); None = off.
+            (:func:`swing_frames`; not in LEMO); None = off, the default (0.045 m raised the tuning turn
+            SynRoom05's occluded-joint error by 3.5 mm, which the per-recording adoption rule refuses,
+            docs/fit.md fifth round).
         swing_speed_m_per_s: that speed (horizontal, central differences).
         end_stretch: how a marker's hidden stretch that reaches the window's first or last frame
             (the marker observed elsewhere in the window; :func:`end_stretches`) is treated (not in
@@ -92,6 +96,13 @@ class Stage3InfillConfig:
             as usual. ``"observed"``: it does not count either, and the starting estimate is given to
             the infiller as observed there and left out of E_infill (the fit keeps its Stage-2 body
             there unless other terms move it).
+        leg_completion: the infiller's *input* mask of a window in which a leg's shank or foot marker
+            is hidden in every frame (not in LEMO; E_infill's L1 set is unchanged): ``"side"`` hides that
+            leg's shank and foot markers (``priors.infill.LEG_MARKERS``) in every frame, ``"both"`` those of
+            both legs; None = the depth test's mask after the window rule. The infiller was trained on
+            whole-leg and below-a-height masks; a foot hidden while its ankle and shin stay visible is
+            outside them, and its prediction of such a foot is worse than with the whole leg hidden
+            (:func:`complete_legs`, docs/fit.md fifth round).
         end_travel_m: with ``end_stretch`` set, only the end stretches along which the window's
             starting estimate of the marker moves more than this (m) along the floor from its
             nearest observed frame are treated so (:func:`end_stretches`); the others stay as with
@@ -111,12 +122,15 @@ class Stage3InfillConfig:
     window_hidden_fraction: float | None = 0.1
     reliability_scale_m: float | None = None
     reliability_power: float = 1.0
-    clearance_m: float | None = 0.045
+    clearance_m: float | None = None
     swing_speed_m_per_s: float = 0.25
     end_stretch: str | None = None
     end_travel_m: float | None = 0.1
+    leg_completion: str | None = None
 
     def __post_init__(self) -> None:
+        if self.leg_completion not in LEG_COMPLETION_MODES:
+            raise ConfigError(f"leg_completion must be one of {LEG_COMPLETION_MODES}, got {self.leg_completion!r}")
         if self.end_travel_m is not None and not self.end_travel_m >= 0:
             raise ConfigError(f"end_travel_m must be >= 0 m or None, got {self.end_travel_m}")
         if self.end_stretch not in END_STRETCH_MODES:
@@ -225,6 +239,30 @@ def infiller_inputs(markers67: np.ndarray, occluded: np.ndarray, config: Stage3I
     return unobserved, ends, given
 
 
+def complete_legs(unobserved: np.ndarray, mode: str | None) -> np.ndarray:
+    """``(T, 67)`` bool: the infiller's input mask for one window's ``unobserved (T, 67)`` (``SSM2_67``
+    order). A leg *triggers* when one of its shank or foot markers (``priors.infill.LEG_MARKERS``, or
+    its ``RSTBEEF`` foot marker) is unobserved in every frame; ``mode`` ``"side"`` then hides that
+    leg's ``LEG_MARKERS`` in every frame, ``"both"`` those of both legs; None returns a copy of
+    ``unobserved``. Entries are only ever added. See ``Stage3InfillConfig.leg_completion``."""
+    if mode not in LEG_COMPLETION_MODES:
+        raise ValueError(f"leg_completion must be one of {LEG_COMPLETION_MODES}, got {mode!r}")
+    out = np.array(unobserved, dtype=bool, copy=True)
+    if out.ndim != 2 or out.shape[1] != len(SSM2_67):
+        raise ValueError(f"unobserved must be (T, {len(SSM2_67)}), got {out.shape}")
+    if mode is None or out.shape[0] == 0:
+        return out
+    from lemo_phys.priors.infill import LEG_MARKERS
+
+    whole = out.all(0)
+    sides = [s for s in "LR" if whole[LEG_MARKERS[s]].any() or whole[SSM2_67.index(f"{s}RSTBEEF")]]
+    if mode == "both" and sides:
+        sides = ["L", "R"]
+    for s in sides:
+        out[:, LEG_MARKERS[s]] = True
+    return out
+
+
 def infill_reliability(infiller, markers67: np.ndarray, unobserved: np.ndarray) -> float | None:
     """The infiller's mean error (m) on this window's motion, measured on the window itself:
     the visible entries of the lower-body markers (``priors.infill.LOWER_BODY_MARKERS``) of
@@ -290,8 +328,9 @@ class InfillProvider:
         idx67 = [SSM2_81.index(n) for n in SSM2_67]
         m67, occ67 = m81[:, idx67], occ81[:, idx67]
         unobserved, ends, given = infiller_inputs(m67, occ67, self.config)
+        hidden_in = complete_legs(unobserved, self.config.leg_completion)
         res = self.infiller.infill(
-            m67, ~unobserved, finetune_steps=self.config.finetune_steps, finetune_lr=self.config.finetune_lr, given=given
+            m67, ~hidden_in, finetune_steps=self.config.finetune_steps, finetune_lr=self.config.finetune_lr, given=given
         )
         self.contacts_all[sl] = np.asarray(res.contacts, bool)
         kp_scale = None
@@ -311,7 +350,8 @@ class InfillProvider:
             feet = out.joints[:, list(FOOT_JOINTS)].double().numpy()
             swing = torch.as_tensor(swing_frames(feet, res.contacts, self.problem.obs.fps, self.config.swing_speed_m_per_s))
         self.stats.append({"window": w.index, "occluded_fraction": float(occ67.mean()), "infilled_fraction": float(unobserved.mean()),
-                           "probe_error_m": error_m, "marker_weight": weight, "end_fraction": float(ends.mean())})  # fmt: skip
+                           "probe_error_m": error_m, "marker_weight": weight, "end_fraction": float(ends.mean()),
+                           "infiller_hidden_fraction": float(hidden_in.mean())})  # fmt: skip
         log.info("%s stage 3 window %d: %.1f%% of markers occluded, %.1f%% infilled, E_infill factor %.2f", self.problem.obs.name, w.index,
                  100 * occ67.mean(), 100 * unobserved.mean(), weight)  # fmt: skip
         return InfillTargets(
