@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from lemo_phys.errors import InputFileError, OptionError
+from lemo_phys.errors import ConfigError, InputFileError, OptionError
 from lemo_phys.io.camera import KinectCalibration, invert_rigid, transform_points
 from lemo_phys.io.body25 import read_keypoints_source
 from lemo_phys.io.prox import ProxRecording, decode_depth, decode_mask, person_point_cloud
@@ -44,12 +44,23 @@ class ObservationConfig:
         mask_downsample: person masks are kept at 1/this resolution (visibility tests).
         seed: subsampling seed.
         use_depth: False = RGB only (no point clouds; E_D off).
+        blazepose_bias_prior_frames: for BlazePose keypoints (``prepare``'s), E_J fits each
+            keypoint with a constant 2D offset per fitted window (pixels), shrunk towards zero as
+            if this many frames at confidence 1 had shown no offset (see
+            :class:`lemo_phys.fit.terms.joints.Joints`); 0 = off. BlazePose's error is correlated
+            over frames and keeps a per-sequence part (docs/prepare.md, round 6). Never applied
+            to OpenPose keypoints.
     """
 
     max_points: int = 250
     mask_downsample: int = 4
     seed: int = 0
     use_depth: bool = True
+    blazepose_bias_prior_frames: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not self.blazepose_bias_prior_frames >= 0.0:
+            raise ConfigError(f"blazepose_bias_prior_frames must be >= 0, got {self.blazepose_bias_prior_frames}")
 
 
 #: frame blocks a streaming :class:`FrameImages` source keeps (the last window's; one more is
@@ -260,6 +271,9 @@ class Observations:
         mask_downsample: the mask scale factor.
         keypoints_source: where the keypoints come from (``"openpose"`` or ``"blazepose"``,
             :func:`lemo_phys.io.body25.read_keypoints_source`): which body points they are fitted to.
+        keypoint_bias_prior_frames: E_J's per-window keypoint offset prior, in frames (0 = no
+            offset; :attr:`ObservationConfig.blazepose_bias_prior_frames` for BlazePose
+            keypoints, 0 for OpenPose ones).
     """
 
     name: str
@@ -276,6 +290,7 @@ class Observations:
     frame_names: tuple[str, ...]
     mask_downsample: int = 4
     keypoints_source: str = "openpose"
+    keypoint_bias_prior_frames: float = 0.0
 
     @property
     def num_frames(self) -> int:
@@ -330,7 +345,7 @@ class Observations:
             self.name, self.rec_dir, self.fps, self.keypoints[idx], self.points[idx], self.points_valid[idx],
             part(self.masks), part(self.depth),
             self.calibration, self.T_world_camera, self.valid[idx], tuple(self.frame_names[i] for i in idx), self.mask_downsample,
-            self.keypoints_source,
+            self.keypoints_source, self.keypoint_bias_prior_frames,
         )  # fmt: skip
 
     def slice(self, start: int, stop: int) -> "Observations":
@@ -346,7 +361,7 @@ class Observations:
             self.name, self.rec_dir, self.fps, self.keypoints[sl], self.points[sl], self.points_valid[sl],
             part(self.masks), part(self.depth),
             self.calibration, self.T_world_camera, self.valid[sl], self.frame_names[sl], self.mask_downsample,
-            self.keypoints_source,
+            self.keypoints_source, self.keypoint_bias_prior_frames,
         )  # fmt: skip
 
 
@@ -383,6 +398,7 @@ def load_observations(
     """
     root, name = split_recording_path(rec)
     recording = ProxRecording.open(root, name)
+    keypoints_source = read_keypoints_source(recording.rec_dir)
     T_all = recording.num_frames
     start, stop, step = (frames or slice(None)).indices(T_all)
     if step != 1 or stop <= start:
@@ -439,5 +455,6 @@ def load_observations(
         points=points, points_valid=points_valid, masks=masks, depth=depth, calibration=recording.calibration,
         T_world_camera=np.asarray(recording.T_world_camera, dtype=np.float64), valid=valid,
         frame_names=tuple(recording.frames[i] for i in idx), mask_downsample=config.mask_downsample,
-        keypoints_source=read_keypoints_source(recording.rec_dir),
+        keypoints_source=keypoints_source,
+        keypoint_bias_prior_frames=config.blazepose_bias_prior_frames if keypoints_source == "blazepose" else 0.0,
     )  # fmt: skip

@@ -9,9 +9,35 @@ from lemo_phys.fit.terms.base import Term
 from lemo_phys.fit.terms.context import EvalContext
 
 
+def keypoint_offsets(uv_pred: torch.Tensor, keypoints: torch.Tensor, weights: torch.Tensor, prior_frames: float) -> torch.Tensor:
+    """``(K, 2)`` pixels: each keypoint's constant offset over the frames of ``keypoints``, the
+    detections' mean offset from ``uv_pred`` weighted by ``(w c)^2`` and shrunk towards zero as
+    if ``prior_frames`` frames at confidence 1 had shown none (the minimiser of
+    ``sum_t (w c_t)^2 |uv_t + b - kp_t|^2 + prior_frames w^2 |b|^2``).
+
+    Args:
+        uv_pred: ``(T, K, 2)`` projected body keypoints, pixels.
+        keypoints: ``(T, K, 3)`` detections (u, v, confidence).
+        weights: ``(K,)`` per-keypoint weights.
+        prior_frames: the prior's strength, in frames (> 0).
+    """
+    a = (keypoints[..., 2] * weights).square()  # (T, K)
+    r = keypoints[..., :2] - uv_pred
+    return (a[..., None] * r).sum(0) / (a.sum(0) + prior_frames * weights.square())[:, None]
+
+
 class Joints(Term):
     """Robust reprojection error of the BODY_25 keypoints (:func:`energies.keypoint_energy`),
-    confidences times Stage 3's ``keypoint_scale`` where given; mean over frames."""
+    confidences times Stage 3's ``keypoint_scale`` where given; mean over frames.
+
+    With ``obs.keypoint_bias_prior_frames > 0`` (BlazePose keypoints, whose error keeps a part
+    constant over a sequence) each keypoint is fitted with its own constant 2D offset over the
+    evaluated frames, profiled out in closed form (:func:`keypoint_offsets`, differentiated
+    through), and the offsets' prior ``prior_frames w^2 |b|^2`` is added once per window
+    (divided by the frames, as the mean over frames divides the data part). A keypoint whose
+    detector is off by the same pixels in every frame then pulls its joint only by what the
+    prior leaves of that offset; its frame-to-frame motion still pulls in full.
+    """
 
     name = "joints"
     symbol = "E_J"
@@ -23,4 +49,11 @@ class Joints(Term):
         observed = p.keypoints[ctx.frames]
         if ctx.infill is not None and ctx.infill.keypoint_scale is not None:
             observed = torch.cat([observed[..., :2], observed[..., 2:] * ctx.infill.keypoint_scale[..., None]], -1)
-        return E.keypoint_energy(uv, observed, p.points.weights).mean()
+        prior_frames = float(p.obs.keypoint_bias_prior_frames)
+        if prior_frames <= 0.0:
+            return E.keypoint_energy(uv, observed, p.points.weights).mean()
+        w = p.points.weights
+        b = keypoint_offsets(uv, observed, w, prior_frames)
+        shifted = torch.cat([observed[..., :2] - b, observed[..., 2:]], -1)
+        prior = prior_frames * (w.square() * b.square().sum(-1)).sum()
+        return E.keypoint_energy(uv, shifted, w).mean() + prior / uv.shape[0]

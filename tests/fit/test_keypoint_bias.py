@@ -1,0 +1,110 @@
+"""E_J's per-window keypoint offsets (BlazePose keypoints only): a constant per-keypoint bias is
+recovered and no longer pulls the body; OpenPose keypoints are fitted exactly as before."""
+
+from __future__ import annotations
+
+import shutil
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from lemo_phys.errors import ConfigError
+from lemo_phys.fit import energies as E
+from lemo_phys.fit.observations import ObservationConfig, load_observations
+from lemo_phys.fit.terms.joints import Joints, keypoint_offsets
+from lemo_phys.io.body25 import write_keypoints_source
+
+T, K = 120, 25
+
+
+def _scene(seed: int = 0, bias_px: float = 15.0, noise_px: float = 3.0):
+    """True keypoints ``(T, K, 2)`` and detections: a known constant offset per keypoint plus white noise."""
+    g = torch.Generator().manual_seed(seed)
+    truth = 400.0 + 300.0 * torch.rand(T, K, 2, generator=g)
+    bias = bias_px * torch.randn(K, 2, generator=g)
+    kp = torch.ones(T, K, 3)
+    kp[..., :2] = truth + bias + noise_px * torch.randn(T, K, 2, generator=g)
+    kp[::7, 4, 2] = 0.0  # a keypoint missed in some frames
+    return truth, bias, kp
+
+
+def _ctx(uv: torch.Tensor, kp: torch.Tensor, prior_frames: float):
+    """A stand-in EvalContext whose camera maps the body keypoints' first two coordinates to pixels."""
+    weights = torch.ones(K)
+    weights[10] = 0.5
+    problem = SimpleNamespace(
+        projector=SimpleNamespace(project=lambda p: p[..., :2]), keypoints=kp, points=SimpleNamespace(weights=weights),
+        obs=SimpleNamespace(keypoint_bias_prior_frames=prior_frames),
+    )  # fmt: skip
+    body = torch.cat([uv, torch.zeros(*uv.shape[:-1], 1)], -1)
+    return SimpleNamespace(problem=problem, keypoints=body, frames=slice(None), infill=None)
+
+
+def test_constant_per_keypoint_bias_is_recovered():
+    truth, bias, kp = _scene()
+    b = keypoint_offsets(truth, kp, torch.ones(K), prior_frames=1.0)
+    # the detections' mean offset, shrunk by ~1/T: within the noise's standard error (3 px / sqrt(120))
+    assert torch.allclose(b, bias, atol=1.0)
+    assert (b - bias).norm(dim=-1).median() < 0.5
+    # a strong prior shrinks it towards zero: as if 120 frames had shown no offset, half of it
+    half = keypoint_offsets(truth, kp, torch.ones(K), prior_frames=float(T))
+    assert torch.allclose(half[5], bias[5] / 2, atol=0.5)
+
+
+def test_offsets_minimise_the_quadratic_energy():
+    truth, _, kp = _scene(seed=1)
+    w = torch.rand(K) + 0.5
+    b = keypoint_offsets(truth, kp, w, prior_frames=20.0).requires_grad_(True)
+    a = (kp[..., 2] * w).square()
+    energy = (a * (truth + b - kp[..., :2]).square().sum(-1)).sum() + 20.0 * (w.square() * b.square().sum(-1)).sum()
+    (grad,) = torch.autograd.grad(energy, b)
+    assert grad.abs().max() < 1e-2 * float(energy.detach()) / b.numel()
+
+
+def test_biased_keypoint_no_longer_pulls_the_body():
+    """At the true body, E_J's gradient on the biased keypoints is the full pull without the
+    offsets and all but gone with them, and the truth costs little more than the body moved
+    onto the detections (which it costs a lot without them)."""
+    truth, _, kp = _scene(noise_px=0.0)
+
+    def grad_at(uv, prior_frames):
+        uv = uv.clone().requires_grad_(True)
+        (g,) = torch.autograd.grad(Joints().value(_ctx(uv, kp, prior_frames)), uv)
+        return g
+
+    off = grad_at(truth, 0.0).sum(0).norm(dim=-1)  # summed over frames: the pull of a constant shift
+    on = grad_at(truth, 5.0).sum(0).norm(dim=-1)
+    assert (on < 0.1 * off).all()
+    e_truth_on = float(Joints().value(_ctx(truth, kp, 5.0)))
+    e_truth_off = float(Joints().value(_ctx(truth, kp, 0.0)))
+    assert float(Joints().value(_ctx(kp[..., :2], kp, 5.0))) == pytest.approx(0.0, abs=1e-3)
+    assert e_truth_on < 0.1 * e_truth_off
+
+
+def test_offsets_off_is_the_plain_keypoint_energy():
+    truth, _, kp = _scene(seed=2)
+    uv = truth + 2.0
+    ctx = _ctx(uv, kp, 0.0)
+    expected = E.keypoint_energy(uv, kp, ctx.problem.points.weights).mean()
+    assert torch.equal(Joints().value(ctx), expected)
+
+
+def test_only_blazepose_recordings_get_the_offsets(tiny_rec, tmp_path):
+    config = ObservationConfig(blazepose_bias_prior_frames=20.0)
+    assert load_observations(tiny_rec, config).keypoint_bias_prior_frames == 0.0  # OpenPose (no marker)
+    assert load_observations(tiny_rec).keypoint_bias_prior_frames == 0.0
+    root = tmp_path / "root"
+    shutil.copytree(tiny_rec.parent.parent, root)
+    rec = root / "recordings" / tiny_rec.name
+    write_keypoints_source(rec, "blazepose", "test")
+    obs = load_observations(rec, config)
+    assert obs.keypoints_source == "blazepose" and obs.keypoint_bias_prior_frames == 20.0
+    assert obs.slice(2, 6).keypoint_bias_prior_frames == 20.0 and obs.take([3, 1]).keypoint_bias_prior_frames == 20.0
+    assert load_observations(rec, ObservationConfig()).keypoint_bias_prior_frames == ObservationConfig().blazepose_bias_prior_frames
+    with pytest.raises(ConfigError):
+        ObservationConfig(blazepose_bias_prior_frames=-1.0)
+    with pytest.raises(ConfigError):
+        ObservationConfig(blazepose_bias_prior_frames=float("nan"))
+    np.testing.assert_array_equal(obs.keypoints, load_observations(tiny_rec).keypoints)
