@@ -237,3 +237,45 @@ def test_infiller_inputs_per_end_mode():
     assert not u[:, 0].any() and u[:, 1].all() and e[16:, 0].all() and g is None  # given as observed, out of E_infill
     u, e, g = infiller_inputs(m, occ, Stage3InfillConfig(window_hidden_fraction=0.1, end_stretch="observed", end_travel_m=1.0))
     assert u[:, 0].all() and not e.any()  # the body moved 0.16 m only: as without the option
+
+
+# ---------------------------------------------------------------- leg completion of the infiller's input mask
+
+from lemo_phys.fit.stage3 import complete_legs  # noqa: E402
+from lemo_phys.priors.infill import LEG_MARKERS  # noqa: E402
+
+
+def _cols(*names):
+    return [SSM2_67.index(n) for n in names]
+
+
+def test_complete_legs_hides_the_triggering_leg_or_both():
+    u = np.zeros((12, 67), bool)
+    u[:, _cols("LTOE", "LMT1")] = True  # a left foot hidden in every frame, its ankle and shin seen
+    u[:4, _cols("RHEE")] = True  # the right heel only in a third of the frames: no trigger
+    u[:, _cols("LOWR")] = True  # an arm marker: never completed
+    np.testing.assert_array_equal(complete_legs(u, None), u)
+    side = complete_legs(u, "side")
+    assert side[:, LEG_MARKERS["L"]].all() and side[:, _cols("LOWR")].all()
+    np.testing.assert_array_equal(side[:, LEG_MARKERS["R"]], u[:, LEG_MARKERS["R"]])  # right leg as it was
+    assert not side[:, _cols("LRSTBEEF", "LTHI")].any()  # only the training masks' leg markers are added
+    both = complete_legs(u, "both")
+    assert both[:, LEG_MARKERS["L"]].all() and both[:, LEG_MARKERS["R"]].all()
+    assert (both >= u).all() and (side >= u).all() and (both >= side).all()  # entries are only ever added
+    extra = both & ~u
+    assert np.isin(np.nonzero(extra.any(0))[0], np.concatenate([LEG_MARKERS["L"], LEG_MARKERS["R"]])).all()
+
+
+def test_complete_legs_triggers_on_the_rstbeef_foot_marker_and_not_on_partial_legs():
+    u = np.zeros((10, 67), bool)
+    u[:, _cols("RRSTBEEF")] = True
+    assert complete_legs(u, "side")[:, LEG_MARKERS["R"]].all()
+    u = np.zeros((10, 67), bool)
+    u[:9, LEG_MARKERS["L"]] = True  # hidden in 9 of 10 frames: not in every frame
+    np.testing.assert_array_equal(complete_legs(u, "both"), u)
+    with pytest.raises(ValueError, match="leg_completion"):
+        complete_legs(u, "legs")
+    with pytest.raises(ValueError, match=r"\(T, 67\)"):
+        complete_legs(np.zeros((10, 5), bool), "side")
+    with pytest.raises(ConfigError, match="leg_completion"):
+        Stage3InfillConfig(leg_completion="all")
