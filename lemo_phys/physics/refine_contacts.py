@@ -10,6 +10,12 @@ body). :func:`fill_contact_gaps` closes such a gap when the patch is in contact 
 it and the *input* patch neither travels nor rises during it, i.e. when the foot did not take a
 step: a swing foot travels tens of centimetres, a foot lifted in place rises.
 
+A closed gap, or any enforced toe contact, can still leave the body standing on its toes: the fit
+enforces the patches it is given, and the input's plantar-flexed ankles keep the heel up, so the
+balance check's support shrinks to a strip under the toes, in front of the centre of mass.
+:func:`flat_foot_contacts` enforces a foot's heel and toe together (flat-foot stance) where one of
+them is enforced and the whole foot is still.
+
 Conventions: world z-up, metres, seconds; patches in LEMO order (L heel, R heel, L toe, R toe).
 """
 
@@ -66,3 +72,69 @@ def fill_contact_gaps(contacts: np.ndarray, centroid_m: np.ndarray, low_m: np.nd
         if travel <= max_travel_m and rise <= max_rise_m:
             c[s:e, p] = True
     return c
+
+
+#: (heel, toe) patch columns of the left and right foot in LEMO order
+FOOT_PATCH_PAIRS: tuple[tuple[int, int], ...] = ((0, 2), (1, 3))
+
+
+def foot_speed(centroid_m: np.ndarray, fps: float, smooth_s: float) -> np.ndarray:
+    """``(T, 2)`` horizontal speed of the left and right foot, m/s: the faster of its heel and toe
+    patch centroids (``centroid_m (T, 4, 3)``, LEMO order), each differentiated by a
+    Savitzky-Golay filter over ``smooth_s`` (quadratic; a central difference when the clip is
+    shorter than the window), so that a foot rolling onto its toe (heel moving, toe still) counts
+    as moving."""
+    from scipy.signal import savgol_filter
+
+    cent = np.asarray(centroid_m, np.float64)
+    if cent.ndim != 3 or cent.shape[1:] != (4, 3):
+        raise ValueError(f"centroid_m must be (T, 4, 3), got shape {cent.shape}")
+    T = cent.shape[0]
+    w = max(3, int(round(smooth_s * fps)) | 1)
+    xy = cent[..., :2]
+    if w <= T:
+        v = savgol_filter(xy, w, 2, deriv=1, delta=1.0 / fps, axis=0)
+    else:
+        v = np.gradient(xy, 1.0 / fps, axis=0) if T >= 2 else np.zeros_like(xy)
+    speed = np.linalg.norm(v, axis=-1)  # (T, 4)
+    return np.stack([np.maximum(speed[:, h], speed[:, t]) for h, t in FOOT_PATCH_PAIRS], axis=1)
+
+
+def flat_foot_frames(contacts: np.ndarray, centroid_m: np.ndarray, fps: float, *, max_speed_m_per_s: float, smooth_s: float = 0.3) -> np.ndarray:
+    """``(T, 2)`` bool, left/right foot: frames of flat-foot stance -- the foot's heel or toe
+    patch enforced in ``contacts (T, 4)`` (LEMO order) and the foot still, :func:`foot_speed` of
+    ``centroid_m (T, 4, 3)`` (the motion whose stance is judged, e.g. the input) below
+    ``max_speed_m_per_s``."""
+    c = np.asarray(contacts, bool)
+    if c.ndim != 2 or c.shape[1] != 4:
+        raise ValueError(f"contacts must be (T, 4), got shape {c.shape}")
+    if np.asarray(centroid_m).shape[0] != c.shape[0]:
+        raise ValueError(f"centroid_m has {np.asarray(centroid_m).shape[0]} frames, contacts {c.shape[0]}")
+    still = foot_speed(centroid_m, fps, smooth_s) < max_speed_m_per_s
+    return np.stack([still[:, f] & (c[:, h] | c[:, t]) for f, (h, t) in enumerate(FOOT_PATCH_PAIRS)], axis=1)
+
+
+def flat_foot_contacts(contacts: np.ndarray, centroid_m: np.ndarray, fps: float, *, max_speed_m_per_s: float, smooth_s: float = 0.3) -> np.ndarray:
+    """``contacts (T, 4)`` (LEMO order) with flat-foot stance: in every frame of
+    :func:`flat_foot_frames` both of that foot's patches (heel and toe) are enforced. A foot that
+    moves (a swing, a heel rising as the foot rolls onto its toe) keeps its contacts as given.
+
+    Returns:
+        ``(T, 4)`` bool, a new array (``contacts`` is not changed).
+    """
+    c = np.asarray(contacts, bool).copy()
+    flat = flat_foot_frames(c, centroid_m, fps, max_speed_m_per_s=max_speed_m_per_s, smooth_s=smooth_s)
+    for f, (h, t) in enumerate(FOOT_PATCH_PAIRS):
+        c[flat[:, f], h] = True
+        c[flat[:, f], t] = True
+    return c
+
+
+def flat_patch_mask(flat_feet: np.ndarray) -> np.ndarray:
+    """``(T, 4)`` bool (LEMO patch order) from ``flat_feet (T, 2)`` (left/right foot)."""
+    f = np.asarray(flat_feet, bool)
+    out = np.zeros((f.shape[0], 4), bool)
+    for k, (h, t) in enumerate(FOOT_PATCH_PAIRS):
+        out[:, h] = f[:, k]
+        out[:, t] = f[:, k]
+    return out

@@ -74,7 +74,8 @@ from lemo_phys.io.amass import AmassMotion, write_motion_npz
 from lemo_phys.physics.human import HumanWorld, PipelineConfig, check_human_motion
 from lemo_phys.physics.qpos import motion_to_qpos, qpos_to_motion, qpos_to_params
 from lemo_phys.physics.refine import RefineConfig, _contact_labels, _patches, refine_motion, scene_distance
-from lemo_phys.physics.refine_contacts import fill_contact_gaps
+from lemo_phys.physics.refine_contacts import fill_contact_gaps, flat_foot_frames, flat_patch_mask
+from lemo_phys.physics.refine_stance import balance_term, flat_foot_term
 from lemo_phys.physics.tracking import TrackingControlConfig, TrackingResult, track_motion, write_simulated_npz
 from lemo_phys.physics.tracking_mpc import MpcTrackingConfig, track_motion_mpc
 
@@ -154,6 +155,23 @@ class SimRefineConfig:
             such a gap, m.
         contact_gap_rise_m: the largest rise of the input's patch (its lowest point) during the
             gap above the contact frames around it, m.
+        flat_foot_speed_m_per_s: flat-foot stance
+            (:func:`lemo_phys.physics.refine_contacts.flat_foot_contacts`): where a foot of the
+            input is slower than this (the faster of its heel and toe centroids, smoothed over
+            ``flat_foot_smooth_s``) and one of its patches is enforced, both are enforced and the
+            ``flat_foot`` term holds both on the surface, m/s (0: off).
+        flat_foot_smooth_s: the window of that speed, s.
+        w_flat_foot: weight of the ``flat_foot`` term (:mod:`lemo_phys.physics.refine_stance`:
+            squared height of those patches' lowest vertices above the contact clearance, scale
+            1 cm), on top of the ``contact`` term the frames join.
+        w_com_support: weight of the ``com_support`` term (:mod:`lemo_phys.physics.refine_stance`;
+            0: off): in the previous round's quasi-static frames of the balance check, the centre
+            of mass (the fit's vertex-mean proxy corrected to MuJoCo's on the previous round's
+            motion) outside the hull of the enforced patches' centroids by more than
+            ``com_support_margin_m``, squared, scale 2 cm.
+        com_support_margin_m: that margin, m (default the balance check's ``balance_margin``,
+            3 cm, on a hull of patch centroids that lies inside the check's hull of sole sites
+            and contact points).
         fall_counts_as_check: whether a round whose tracking fell in the MPC counts as one more
             failed check when the rounds are ranked (:func:`select_round`). True: a round must be
             both judged plausible by the report's checks and trackable; False: the report's checks
@@ -189,6 +207,11 @@ class SimRefineConfig:
     contact_gap_max_s: float = 0.0
     contact_gap_travel_m: float = 0.2
     contact_gap_rise_m: float = 0.05
+    flat_foot_speed_m_per_s: float = 0.0
+    flat_foot_smooth_s: float = 0.3
+    w_flat_foot: float = 10.0
+    w_com_support: float = 0.0
+    com_support_margin_m: float = 0.03
     fall_counts_as_check: bool = True
     round_tie_break: str = "input-if-plausible"
     mpc: MpcTrackingConfig = field(default_factory=MpcTrackingConfig)
@@ -204,13 +227,16 @@ class SimRefineConfig:
             raise ConfigError(f"SimRefineConfig.rounds must be an integer >= 0, got {self.rounds!r}")
         for name in ("w_dynamics", "dynamics_scale_m", "highpass_sigma_s", "floor_z_m", "sim_contact_height_m", "w_ghost",
                      "ghost_accel_scale_m_per_s2", "ghost_onset", "w_sole_slide", "sole_slide_scale_m_per_s",
-                     "contact_gap_max_s", "contact_gap_travel_m", "contact_gap_rise_m"):  # fmt: skip
+                     "contact_gap_max_s", "contact_gap_travel_m", "contact_gap_rise_m", "flat_foot_speed_m_per_s", "flat_foot_smooth_s",
+                     "w_flat_foot", "w_com_support", "com_support_margin_m"):  # fmt: skip
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v)):
                 raise ConfigError(f"SimRefineConfig.{name} must be a finite number, got {v!r}")
         for name in ("w_dynamics", "dynamics_scale_m", "highpass_sigma_s", "w_ghost", "ghost_accel_scale_m_per_s2", "ghost_onset",
-                     "w_sole_slide", "sole_slide_scale_m_per_s", "contact_gap_max_s", "contact_gap_travel_m", "contact_gap_rise_m"):  # fmt: skip
-            if getattr(self, name) < 0 or (name in ("dynamics_scale_m", "highpass_sigma_s", "ghost_accel_scale_m_per_s2", "sole_slide_scale_m_per_s")
+                     "w_sole_slide", "sole_slide_scale_m_per_s", "contact_gap_max_s", "contact_gap_travel_m", "contact_gap_rise_m",
+                     "flat_foot_speed_m_per_s", "flat_foot_smooth_s", "w_flat_foot", "w_com_support", "com_support_margin_m"):  # fmt: skip
+            if getattr(self, name) < 0 or (name in ("dynamics_scale_m", "highpass_sigma_s", "ghost_accel_scale_m_per_s2", "sole_slide_scale_m_per_s",
+                                                    "flat_foot_smooth_s")
                                            and getattr(self, name) == 0):  # fmt: skip
                 raise ConfigError(f"SimRefineConfig.{name} must be > 0 (weights and ghost_onset >= 0), got {getattr(self, name)!r}")
         if self.round_tie_break not in ROUND_TIE_BREAKS:
@@ -227,8 +253,9 @@ class SimRefineConfig:
                                                           "contacts", "sim_contact_height_m", "floor_z_m", "w_ghost",
                                                           "ghost_accel_scale_m_per_s2", "ghost_onset", "ghost_spread_frames",
                                                           "w_sole_slide", "sole_slide_scale_m_per_s", "contact_gap_max_s",
-                                                          "contact_gap_travel_m", "contact_gap_rise_m", "fall_counts_as_check",
-                                                          "round_tie_break")}  # fmt: skip
+                                                          "contact_gap_travel_m", "contact_gap_rise_m", "flat_foot_speed_m_per_s",
+                                                          "flat_foot_smooth_s", "w_flat_foot", "w_com_support", "com_support_margin_m",
+                                                          "fall_counts_as_check", "round_tie_break")}  # fmt: skip
         d["dynamics_joints"] = list(self.dynamics_joints)
         d["fit"] = dataclasses.asdict(self.fit)
         d["tracker"] = self.mpc.to_json() if self.controller == "mpc" else self.feedforward.to_json()
@@ -340,6 +367,16 @@ def _input_patches(motion: AmassMotion, body: BodyModel, scene, cfg: SimRefineCo
     dist = scene_distance(scene, dataclasses.replace(cfg.fit, floor_z=cfg.floor_z_m)).distance
     cent, low = _patch_stats(body, motion_params(motion, body), dist)
     return cent.astype(np.float64), low.astype(np.float64)
+
+
+def _com_proxy(motion: AmassMotion, body: BodyModel, n_sample: int, stride: int) -> np.ndarray:
+    """``(T, 3)`` the fit's centre-of-mass proxy of ``motion``: the mean of its sampled vertices
+    (every ``stride``-th, as :func:`lemo_phys.physics.refine.refine_motion` samples them), m."""
+    from lemo_phys.io.motion import motion_params
+
+    with torch.no_grad():
+        v = body(motion_params(motion, body), vertex_ids=np.arange(0, body.num_vertices, max(1, stride))[:n_sample]).vertices
+    return v.mean(dim=1).double().numpy()
 
 
 def _dynamics_term(target_hp: np.ndarray, valid: np.ndarray, cfg: SimRefineConfig, fps: float) -> Callable[[BodyOutput, int, int], dict[str, tuple[float, torch.Tensor]]]:
@@ -520,7 +557,11 @@ def refine_against_simulation(
     rows = [evaluate(motion, 0, sim, t_round, None)]
     candidates: list[tuple[AmassMotion, TrackingResult]] = [(motion, sim)]
     current = motion
-    in_patches = _input_patches(motion, body, scene_mesh, cfg) if cfg.contact_gap_max_s > 0 and cfg.rounds > 0 else None
+    need_patches = (cfg.contact_gap_max_s > 0 or cfg.flat_foot_speed_m_per_s > 0) and cfg.rounds > 0
+    in_patches = _input_patches(motion, body, scene_mesh, cfg) if need_patches else None
+    n_sample = len(range(0, body.num_vertices, max(1, fit.vertex_stride)))
+    patch_sizes = [len(p) for p in _patches(body)]
+    dist_fn = scene_distance(scene_mesh, fit).distance if (cfg.flat_foot_speed_m_per_s > 0 and cfg.w_flat_foot > 0) else None
     for r in range(1, cfg.rounds + 1):
         t_round = time.perf_counter()
         sim_j, sim_c, n = _simulated_joints_contacts(world, sim, body, scene_mesh, cfg, fps)
@@ -535,9 +576,22 @@ def refine_against_simulation(
         if cfg.contacts != "simulation" and motion.contacts is not None and set(FOOT_CONTACT_MARKERS) <= set(names):
             c_in = np.stack([np.asarray(motion.contacts[:, names.index(k)], bool) for k in FOOT_CONTACT_MARKERS], axis=1)
             c = (c & c_in) if cfg.contacts == "both" else (c | c_in)
-        if in_patches is not None:
+        if in_patches is not None and cfg.contact_gap_max_s > 0:
             c = fill_contact_gaps(c, in_patches[0], in_patches[1], fps, max_gap_s=cfg.contact_gap_max_s,
                                   max_travel_m=cfg.contact_gap_travel_m, max_rise_m=cfg.contact_gap_rise_m)  # fmt: skip
+        flat_term = None
+        if in_patches is not None and cfg.flat_foot_speed_m_per_s > 0:
+            flat = flat_patch_mask(flat_foot_frames(c, in_patches[0], fps, max_speed_m_per_s=cfg.flat_foot_speed_m_per_s, smooth_s=cfg.flat_foot_smooth_s))
+            c = c | flat
+            if cfg.w_flat_foot > 0 and dist_fn is not None:
+                flat_term = flat_foot_term(flat, cfg.w_flat_foot, n_sample, patch_sizes, dist_fn, fit.contact_clearance)
+        support_term = None
+        if cfg.w_com_support > 0:
+            prev = rows[-1]["_checks"]
+            quasi, com_mj = prev.series.get("quasi_static"), prev.series.get("com_m")
+            if quasi is not None and com_mj is not None and len(quasi) == T:
+                offset = np.asarray(com_mj, np.float64) - _com_proxy(current, body, n_sample, fit.vertex_stride)
+                support_term = balance_term(np.asarray(quasi, bool), c, offset, cfg.w_com_support, n_sample, patch_sizes, cfg.com_support_margin_m)
         fit_input = dataclasses.replace(motion, contacts=c, contact_names=tuple(FOOT_CONTACT_MARKERS))
         ghost = None
         if cfg.w_ghost > 0:
@@ -555,7 +609,7 @@ def refine_against_simulation(
                     patches = _patches(body)
                     sole = _sole_term(pairs, [len(p) for p in patches], sum(len(x) for x in extra_ids), cfg, fps)
                     extra_ids = [np.concatenate(patches)] + extra_ids  # observations read the last vertices
-        extra = _combine([_dynamics_term(target, valid, cfg, fps) if cfg.w_dynamics > 0 else None, ghost, sole, observations])
+        extra = _combine([_dynamics_term(target, valid, cfg, fps) if cfg.w_dynamics > 0 else None, ghost, sole, flat_term, support_term, observations])
         refined, info = refine_motion(fit_input, body, scene_mesh, smoothness_prior=smoothness_prior if fit.w_smooth > 0 else False,
                                       infilled=infilled, keypoints=keypoints, cfg=fit, progress=progress, init=current,
                                       extra_terms=extra, extra_vertex_ids=np.concatenate(extra_ids) if extra_ids else None)  # fmt: skip

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lemo_phys.physics.refine_contacts import contact_gaps, fill_contact_gaps
+from lemo_phys.physics.refine_contacts import contact_gaps, fill_contact_gaps, flat_foot_contacts, flat_foot_frames, flat_patch_mask, foot_speed
 
 FPS = 30.0
 
@@ -66,3 +66,44 @@ def test_fill_contact_gaps_checks_shapes():
     c = np.ones((10, 2), bool)
     with pytest.raises(ValueError, match="centroid_m"):
         fill_contact_gaps(c, np.zeros((10, 3, 3)), np.zeros((10, 2)), FPS, max_gap_s=1.0, max_travel_m=0.2, max_rise_m=0.05)
+
+
+def _feet(T: int, speed_m_per_s: float = 0.0) -> np.ndarray:
+    """Four patch centroids (L heel, R heel, L toe, R toe), the left foot moving forward at
+    ``speed_m_per_s``, the right foot still."""
+    cent = np.zeros((T, 4, 3))
+    cent[:, [0, 1, 2, 3], 1] = [-0.15, -0.15, 0.05, 0.05]  # heels behind the toes
+    cent[:, [0, 2], 0] = -0.1
+    cent[:, [1, 3], 0] = 0.1
+    cent[:, [0, 2], 1] += speed_m_per_s * np.arange(T)[:, None] / FPS
+    return cent
+
+
+def test_flat_foot_stance_enforces_the_heel_where_the_toe_is_enforced_and_the_foot_is_still():
+    T = 30
+    c = np.zeros((T, 4), bool)
+    c[:, 2] = c[:, 3] = True  # both toes enforced, heels not
+    out = flat_foot_contacts(c, _feet(T, speed_m_per_s=0.5), FPS, max_speed_m_per_s=0.1)
+    assert out[:, 1].all() and out[:, 3].all()  # the still right foot: heel joins its toe
+    assert not out[:, 0].any() and out[:, 2].all()  # the moving left foot keeps its toe only
+    assert not c[:, 1].any()  # a new array
+    # a still foot with no enforced patch gets none; a heel-only contact brings its toe
+    c2 = np.zeros((T, 4), bool)
+    c2[5:10, 1] = True
+    out2 = flat_foot_contacts(c2, _feet(T), FPS, max_speed_m_per_s=0.1)
+    assert out2[5:10, 3].all() and not out2[:5].any() and not out2[10:].any()
+
+
+def test_a_heel_rising_about_a_still_toe_counts_as_a_moving_foot():
+    T = 30
+    cent = _feet(T)
+    cent[10:, 1, 1] += 0.3 * (np.arange(T - 10) / FPS)  # right heel moves forward 0.3 m/s (rolling onto the toe)
+    speed = foot_speed(cent, FPS, 0.3)
+    assert speed[:8, 1].max() < 0.05 and speed[15:, 1].min() > 0.25
+    c = np.zeros((T, 4), bool)
+    c[:, 3] = True
+    out = flat_foot_contacts(c, cent, FPS, max_speed_m_per_s=0.1)
+    assert out[:8, 1].all() and not out[15:, 1].any()
+    assert flat_patch_mask(flat_foot_frames(c, cent, FPS, max_speed_m_per_s=0.1))[:8, [1, 3]].all()
+    with pytest.raises(ValueError):
+        flat_foot_contacts(np.zeros((T, 3), bool), cent, FPS, max_speed_m_per_s=0.1)
