@@ -194,7 +194,7 @@ def track_robot(model: mujoco.MjModel, qpos: np.ndarray, fps: float, site_names:
         site_names=tuple(site_names), site_error_m=site_err, torques_n_m=tq_out, torque_limit_n_m=limit, saturation=sat_out,
         contact_force_n=fc_out, unsupplied_root_force_m_g=np.linalg.norm(tau_ff[:, :3], axis=1) / weight, root_height_m=height,
         torso_tilt_deg=tilt, fall_frame=fall_frame, time_to_fall_s=None if fall_frame is None else fall_frame / float(fps),
-        fall_reason=why, mass_kg=info.mass_kg, fps=float(fps), seconds=seconds, n_substeps=substeps, config=cfg,
+        fall_reason=why, mass_kg=info.mass_kg, fps=float(fps), seconds=seconds, n_substeps=substeps, config=cfg, demand=setup.demand,
     )  # fmt: skip
     s = res.summary()
     log.info("robot tracking of %d frames (%d steps/frame) in %.2f s: %s, mean site error %.1f cm, saturated frames %.0f %%", T, substeps, seconds,

@@ -27,6 +27,7 @@ from lemo_phys.physics.checks import Criterion, Verdict, finite_difference_qvel_
 from lemo_phys.physics.checks.replay import ModelInfo, analyse_model
 from lemo_phys.physics.tracking import TrackingControlConfig, reference_feedforward
 from lemo_phys.retarget.checks import joint_torque_limits
+from lemo_phys.retarget.tracking_demand import ReferenceDemand, demand_from_feedforward
 from lemo_phys.utils.atomic import write_npz
 
 #: MuJoCo joint types with one scalar dof (the robot's actuated joints)
@@ -69,12 +70,18 @@ class RobotTrackingConfig:
         torso_body: body whose tilt is watched ("" = the robot's root body; default "torso_link",
             the root when the robot has no such body).
         max_site_error_m: verdict: the mean retarget-site position error a performed motion
-            stays within, m (default 0.10).
-        max_saturated_frames_ratio: verdict: at most this share of frames with a joint at its
-            torque limit (default 0.05, as the actuator-torque check).
-        judge: turn the measurement into a pass/fail verdict (default False: "not judged"). The
-            controller has no centre-of-mass planning, and on the tuning set every clean walk
-            falls after about 0.4 s (docs/retarget.md), so a verdict would fail clean mocap.
+            stays within, m (default 0.10; tuning ground-truth walks that stay up: 7.0-9.5 cm).
+        max_reference_over_limit_frames_ratio: verdict: at most this share of frames in which
+            the reference itself needs more than a motor's torque limit (its inverse dynamics with
+            friction-cone contacts, :mod:`lemo_phys.retarget.tracking_demand`; default 0.02;
+            tuning ground truth: 0 %, peak 0.75 of a limit; docs/retarget.md round 5).
+        max_reference_root_force_m_g: verdict: the largest per-frame root force the reference
+            needs that no friction-cone contact supplies, body weights (default 0.1; tuning
+            ground truth: at most 0.02; a reference floated 3 cm: about 1; a 10 cm teleport: 0.21-0.26).
+        judge: turn the measurement into a pass/fail verdict (default False: "not judged").
+            The verdict is no fall, mean site error, and the reference's torque and root-force
+            demand; the controller's own torque saturation is reported, not judged (it measures
+            the MPC's balance effort on G1's small soles: clean walks 12-29 % of frames).
     """
 
     kp_per_limit_per_rad: float = 5.0
@@ -98,13 +105,14 @@ class RobotTrackingConfig:
     stop_on_fall: bool = True
     torso_body: str = "torso_link"
     max_site_error_m: float = 0.10
-    max_saturated_frames_ratio: float = 0.05
+    max_reference_over_limit_frames_ratio: float = 0.02
+    max_reference_root_force_m_g: float = 0.1
     judge: bool = False
 
     def __post_init__(self) -> None:
         for name in ("kp_per_limit_per_rad", "default_kp_n_m_per_rad", "kd_s", "kp_root_per_s2", "kd_root_per_s", "mu", "qp_reg", "contact_margin_m", "smooth_window_s",
                      "timestep_s", "fall_height_fraction", "fall_tilt_deg", "lost_error_m", "max_site_error_m",
-                     "max_saturated_frames_ratio"):  # fmt: skip
+                     "max_reference_over_limit_frames_ratio", "max_reference_root_force_m_g"):  # fmt: skip
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise ConfigError(f"RobotTrackingConfig.{name} must be a finite number >= 0, got {v!r}")
@@ -151,6 +159,9 @@ class RobotTrackingResult:
             ("unstable", "height", "tilt", "lost"), or None.
         mass_kg, fps, seconds, n_substeps: robot mass, frame rate, wall time, physics steps per frame.
         config: the configuration used.
+        demand: what the reference itself needs (joint torques against the limits, unsupplied
+            root wrench; :class:`~lemo_phys.retarget.tracking_demand.ReferenceDemand`), None
+            when not computed (the verdict then judges only the fall and the site error).
     """
 
     qpos: np.ndarray
@@ -175,6 +186,7 @@ class RobotTrackingResult:
     seconds: float
     n_substeps: int
     config: RobotTrackingConfig = field(default_factory=RobotTrackingConfig, repr=False)
+    demand: ReferenceDemand | None = field(default=None, repr=False)
 
     @property
     def controller(self) -> str:
@@ -248,42 +260,78 @@ class RobotTrackingResult:
             "max_joint_saturation_ratio": float(worst[1]["saturated_frames_ratio"] or 0.0),
             "most_saturated_joint": worst[0] or None,
             "median_unsupplied_root_force_m_g": stat(self.unsupplied_root_force_m_g, np.median),
+            **self._demand_summary(),
             "mass_kg": self.mass_kg,
             "n_substeps": self.n_substeps,
             "seconds": self.seconds,
             "seconds_per_100_frames": 100.0 * self.seconds / max(1, self.valid_frames()),  # per frame actually simulated
         }
 
-    def verdict(self) -> Verdict:
-        """"robot_tracking": pass when the robot performs the motion in simulation with its own
-        motors (no fall, mean site error and torque saturation within the config's limits)."""
+    def _demand_summary(self) -> dict[str, float | str | None]:
+        """The reference demand's scalars, keys prefixed ``reference_`` (empty without a demand)."""
+        if self.demand is None:
+            return {}
+        d = self.demand.summary(self.config.max_reference_root_force_m_g)
+        return {
+            "reference_over_limit_frames_ratio": d["over_limit_frames_ratio"],
+            "reference_peak_limit_ratio": d["peak_limit_ratio"],
+            "reference_most_demanding_joint": d["most_demanding_joint"],
+            "reference_median_root_force_m_g": d["median_root_force_m_g"],
+            "reference_max_root_force_m_g": d["max_root_force_m_g"],
+            "reference_root_force_frames_ratio": d["root_force_frames_ratio"],
+            "reference_median_root_torque_m": d["median_root_torque_m"],
+        }
+
+    def criteria(self) -> tuple[Criterion, ...]:
+        """The verdict's criteria: frames lost to a fall, mean site error, and (with a demand)
+        the reference's frames over a torque limit and its largest unsupplied root force."""
         s, cfg = self.summary(), self.config
         T = self.n_frames
-        crit = (
+        crit = [
             Criterion("frames simulated before a fall", 100.0 * (T - (self.fall_frame if self.fell else T)) / max(T, 1), 0.0, "% of frames lost"),
             Criterion("mean retarget-site error in simulation", 100.0 * float(s["mean_site_error_m"] or 0.0), 100.0 * cfg.max_site_error_m, "cm"),
-            Criterion("frames with a motor at its torque limit", 100.0 * float(s["saturated_frames_ratio"]), 100.0 * cfg.max_saturated_frames_ratio, "%"),
-        )
+        ]
+        if self.demand is not None:
+            crit.append(Criterion("frames in which the reference needs more than a motor's torque limit", 100.0 * float(s["reference_over_limit_frames_ratio"]),
+                                  100.0 * cfg.max_reference_over_limit_frames_ratio, "%"))  # fmt: skip
+            crit.append(Criterion("largest root force of the reference that no contact supplies", float(s["reference_max_root_force_m_g"]),
+                                  cfg.max_reference_root_force_m_g, "m g"))  # fmt: skip
+        return tuple(crit)
+
+    def verdict(self) -> Verdict:
+        """"robot_tracking": pass when the robot performs the motion in simulation with its own
+        motors (no fall, mean site error within the limit) and the reference itself is within the
+        robot's means (:meth:`criteria`). The controller's torque saturation is in the reason as
+        a measurement; it is not judged."""
+        s, cfg = self.summary(), self.config
+        crit = self.criteria()
         worst = sorted(((v["saturated_frames_ratio"] or 0.0, k) for k, v in self.per_joint().items()), reverse=True)[:3]
         worst_txt = ", ".join(f"{k} {100 * r:.0f} %" for r, k in worst if r > 0)
-        how = (f"mean site error {100 * float(s['mean_site_error_m'] or 0):.1f} cm, joint error {float(s['mean_joint_error_rad'] or 0):.3f} rad, "
-               f"a motor at its limit in {100 * float(s['saturated_frames_ratio']):.0f} % of frames"
+        how = (f"mean site error {100 * float(s['mean_site_error_m'] or 0):.1f} cm, joint error {float(s['mean_joint_error_rad'] or 0):.3f} rad; "
+               f"the controller has a motor at its limit in {100 * float(s['saturated_frames_ratio']):.0f} % of frames"
                + (f" (most: {worst_txt})" if worst_txt else ""))  # fmt: skip
+        if self.demand is not None:
+            how += (f"; the reference needs more than a motor's limit in {100 * float(s['reference_over_limit_frames_ratio']):.0f} % of frames "
+                    f"(peak {float(s['reference_peak_limit_ratio'] or 0):.2f} of the limit, {s['reference_most_demanding_joint'] or '-'}) "
+                    f"and a root force up to {float(s['reference_max_root_force_m_g']):.2f} m g that no contact supplies")  # fmt: skip
         if self.fell:
             fail = f"the robot falls after {self.time_to_fall_s:.2f} s ({self.fall_reason}) with its own motors; {how}"
+        elif not all(c.passed for c in crit[2:]):
+            fail = f"the reference is beyond the robot (torque or unsupplied root force); {how}"
         else:
             fail = f"the robot stays up but does not perform the motion: {how}"
         verdict = Verdict.judge("robot_tracking", crit, fail, f"the robot performs the motion in simulation with its own motors ({how})")
         if cfg.judge:
             return verdict
-        return Verdict("robot_tracking", "not judged", crit,
-                       f"not judged (the {self.controller} controller's verdict is off: clean walks keep a motor at its torque limit in more frames than the rule allows, docs/retarget.md); "
-                       f"measured: {verdict.reason}")  # fmt: skip
+        return Verdict("robot_tracking", "not judged", crit, f"not judged (RobotTrackingConfig.judge is off, docs/retarget.md); measured: {verdict.reason}")
 
     def to_json(self) -> dict[str, object]:
         """Summary, per-joint numbers and the config (``robot_checks.json`` ``tracking``)."""
-        return {"controller": self.controller, "summary": self.summary(), "per_joint": self.per_joint(), "config": self.config_json(),
-                "verdict": self.verdict().to_json()}  # fmt: skip
+        out = {"controller": self.controller, "summary": self.summary(), "per_joint": self.per_joint(), "config": self.config_json(),
+               "verdict": self.verdict().to_json()}  # fmt: skip
+        if self.demand is not None:
+            out["reference_demand"] = {"summary": self.demand.summary(self.config.max_reference_root_force_m_g), "per_joint": self.demand.per_joint()}
+        return out
 
 
 def torso_body_id(model: mujoco.MjModel, name: str, root: int) -> int:
@@ -320,6 +368,8 @@ class TrackingSetup:
         tau_ff: ``(T, nv)`` the reference's inverse dynamics less the friction-cone contact
             forces (:func:`lemo_phys.physics.tracking.reference_feedforward`; zeros without the
             feed-forward), N / N m.
+        demand: the reference's torque and root-force demand (that feed-forward's rows, computed
+            with or without the feed-forward switch).
     """
 
     model: mujoco.MjModel
@@ -327,11 +377,13 @@ class TrackingSetup:
     info: ModelInfo
     v_ref: np.ndarray
     tau_ff: np.ndarray
+    demand: ReferenceDemand
 
 
 def tracking_setup(model: mujoco.MjModel, qpos: np.ndarray, fps: float, cfg: RobotTrackingConfig) -> TrackingSetup:
     """:class:`TrackingSetup` of the checked ``qpos (T, nq)`` at ``fps`` under ``cfg`` (its
-    timestep, smoothing window and feed-forward switch); ``model`` is not modified."""
+    timestep, smoothing window and feed-forward switch; the reference's inverse dynamics is
+    computed either way, for the demand); ``model`` is not modified."""
     m = copy.deepcopy(model)
     if cfg.timestep_s > 0:
         m.opt.timestep = cfg.timestep_s
@@ -339,11 +391,25 @@ def tracking_setup(model: mujoco.MjModel, qpos: np.ndarray, fps: float, cfg: Rob
     m.opt.timestep = 1.0 / (fps * substeps)
     info = analyse_model(m)
     v_ref, a_ref = finite_difference_qvel_qacc(m, qpos, fps, cfg.smooth_window_s)
-    if cfg.feedforward:
-        tau_ff = reference_feedforward(m, qpos, v_ref, a_ref, fps, cfg.control_config())[0]
-    else:
-        tau_ff = np.zeros((qpos.shape[0], m.nv))
-    return TrackingSetup(m, substeps, info, v_ref, tau_ff)
+    ff = reference_feedforward(m, qpos, v_ref, a_ref, fps, cfg.control_config())[0]
+    dofs, motor, limit = motor_limits(m)
+    names = tuple(m.joint(j).name for j in range(m.njnt) if int(m.jnt_type[j]) in SCALAR_JOINTS)
+    demand = demand_from_feedforward(ff, names, dofs, motor, limit, info.mass_kg, info.gravity_m_per_s2)
+    tau_ff = ff if cfg.feedforward else np.zeros((qpos.shape[0], m.nv))
+    return TrackingSetup(m, substeps, info, v_ref, tau_ff, demand)
+
+
+def reference_demand(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config: RobotTrackingConfig | None = None) -> ReferenceDemand:
+    """What the reference ``qpos (T, nq)`` at ``fps`` needs of the robot in the robot-in-scene
+    ``model`` (joint torques against the limits, unsupplied root wrench;
+    :class:`~lemo_phys.retarget.tracking_demand.ReferenceDemand`), with the contact-QP, smoothing
+    and timestep options of ``config`` (None: the defaults), as the trackers compute it.
+
+    Raises:
+        InputError: bad shapes, non-finite values or fps (as the trackers).
+    """
+    cfg = config if config is not None else RobotTrackingConfig()
+    return tracking_setup(model, check_robot_inputs(model, qpos, fps), fps, cfg).demand
 
 
 def named_ids(model: mujoco.MjModel, names: tuple[str, ...], kind: str) -> np.ndarray:
@@ -416,4 +482,4 @@ def write_tracked_npz(path: str | Path, result: RobotTrackingResult, robot_name:
 
 
 __all__ = ["SCALAR_JOINTS", "RobotTrackingConfig", "RobotTrackingResult", "check_robot_inputs", "default_config", "motor_limits",
-           "torso_body_id", "write_tracked_npz"]  # fmt: skip
+           "reference_demand", "torso_body_id", "write_tracked_npz"]  # fmt: skip
