@@ -93,6 +93,8 @@ CONTROLLERS: tuple[str, ...] = ("mpc", "feedforward")
 #: how :func:`select_round` breaks a tie in failed checks: the smaller mean residual; the earlier
 #: round; the earlier round among rounds that pass every check, else the smaller residual
 ROUND_TIE_BREAKS: tuple[str, ...] = ("residual", "earliest", "input-if-plausible")
+#: the frames of the ``com_support`` term: the balance check's quasi-static frames, or those and the slow ones
+COM_SUPPORT_FRAMES: tuple[str, ...] = ("quasi", "slow")
 #: which foot contacts the fit enforces: the simulated body's, those it shares with the input's
 #: labels, or either's
 CONTACT_SOURCES: tuple[str, ...] = ("simulation", "both", "either")
@@ -172,6 +174,11 @@ class SimRefineConfig:
         com_support_margin_m: that margin, m (default the balance check's ``balance_margin``,
             3 cm, on a hull of patch centroids that lies inside the check's hull of sole sites
             and contact points).
+        com_support_frames: the frames of the ``com_support`` term: "quasi" (the balance check's
+            quasi-static frames of the previous round's motion) or "slow" (those, and every frame
+            where that motion's centre of mass is slower horizontally than the check's
+            ``quasi_static_speed``: the check's acceleration limit misses a jittery input's
+            standing frames, which the refined motion, smoother, turns quasi-static).
         fall_counts_as_check: whether a round whose tracking fell in the MPC counts as one more
             failed check when the rounds are ranked (:func:`select_round`). True: a round must be
             both judged plausible by the report's checks and trackable; False: the report's checks
@@ -212,6 +219,7 @@ class SimRefineConfig:
     w_flat_foot: float = 10.0
     w_com_support: float = 0.0
     com_support_margin_m: float = 0.03
+    com_support_frames: str = "slow"
     fall_counts_as_check: bool = True
     round_tie_break: str = "input-if-plausible"
     mpc: MpcTrackingConfig = field(default_factory=MpcTrackingConfig)
@@ -239,6 +247,8 @@ class SimRefineConfig:
                                                     "flat_foot_smooth_s")
                                            and getattr(self, name) == 0):  # fmt: skip
                 raise ConfigError(f"SimRefineConfig.{name} must be > 0 (weights and ghost_onset >= 0), got {getattr(self, name)!r}")
+        if self.com_support_frames not in COM_SUPPORT_FRAMES:
+            raise ConfigError(f"SimRefineConfig.com_support_frames must be one of {', '.join(COM_SUPPORT_FRAMES)}, got {self.com_support_frames!r}")
         if self.round_tie_break not in ROUND_TIE_BREAKS:
             raise ConfigError(f"SimRefineConfig.round_tie_break must be one of {', '.join(ROUND_TIE_BREAKS)}, got {self.round_tie_break!r}")
         if not isinstance(self.fall_counts_as_check, bool):
@@ -255,7 +265,7 @@ class SimRefineConfig:
                                                           "w_sole_slide", "sole_slide_scale_m_per_s", "contact_gap_max_s",
                                                           "contact_gap_travel_m", "contact_gap_rise_m", "flat_foot_speed_m_per_s",
                                                           "flat_foot_smooth_s", "w_flat_foot", "w_com_support", "com_support_margin_m",
-                                                          "fall_counts_as_check", "round_tie_break")}  # fmt: skip
+                                                          "com_support_frames", "fall_counts_as_check", "round_tie_break")}  # fmt: skip
         d["dynamics_joints"] = list(self.dynamics_joints)
         d["fit"] = dataclasses.asdict(self.fit)
         d["tracker"] = self.mpc.to_json() if self.controller == "mpc" else self.feedforward.to_json()
@@ -576,12 +586,16 @@ def refine_against_simulation(
         if cfg.contacts != "simulation" and motion.contacts is not None and set(FOOT_CONTACT_MARKERS) <= set(names):
             c_in = np.stack([np.asarray(motion.contacts[:, names.index(k)], bool) for k in FOOT_CONTACT_MARKERS], axis=1)
             c = (c & c_in) if cfg.contacts == "both" else (c | c_in)
+        closed = np.zeros_like(c)
         if in_patches is not None and cfg.contact_gap_max_s > 0:
-            c = fill_contact_gaps(c, in_patches[0], in_patches[1], fps, max_gap_s=cfg.contact_gap_max_s,
-                                  max_travel_m=cfg.contact_gap_travel_m, max_rise_m=cfg.contact_gap_rise_m)  # fmt: skip
+            c_gap = fill_contact_gaps(c, in_patches[0], in_patches[1], fps, max_gap_s=cfg.contact_gap_max_s,
+                                      max_travel_m=cfg.contact_gap_travel_m, max_rise_m=cfg.contact_gap_rise_m)  # fmt: skip
+            closed, c = c_gap & ~c, c_gap
         flat_term = None
         if in_patches is not None and cfg.flat_foot_speed_m_per_s > 0:
-            flat = flat_patch_mask(flat_foot_frames(c, in_patches[0], fps, max_speed_m_per_s=cfg.flat_foot_speed_m_per_s, smooth_s=cfg.flat_foot_smooth_s))
+            feet = flat_foot_frames(c, in_patches[0], fps, max_speed_m_per_s=cfg.flat_foot_speed_m_per_s, smooth_s=cfg.flat_foot_smooth_s)
+            feet |= closed[:, :2] | closed[:, 2:]  # a closed gap is a planted foot (it neither travelled nor rose)
+            flat = flat_patch_mask(feet)
             c = c | flat
             if cfg.w_flat_foot > 0 and dist_fn is not None:
                 flat_term = flat_foot_term(flat, cfg.w_flat_foot, n_sample, patch_sizes, dist_fn, fit.contact_clearance)
@@ -590,8 +604,15 @@ def refine_against_simulation(
             prev = rows[-1]["_checks"]
             quasi, com_mj = prev.series.get("quasi_static"), prev.series.get("com_m")
             if quasi is not None and com_mj is not None and len(quasi) == T:
-                offset = np.asarray(com_mj, np.float64) - _com_proxy(current, body, n_sample, fit.vertex_stride)
-                support_term = balance_term(np.asarray(quasi, bool), c, offset, cfg.w_com_support, n_sample, patch_sizes, cfg.com_support_margin_m)
+                com_mj = np.asarray(com_mj, np.float64)
+                frames = np.asarray(quasi, bool)
+                if cfg.com_support_frames == "slow":
+                    from lemo_phys.physics.checks.replay import smooth_derivative
+
+                    vel = smooth_derivative(com_mj, fps, pcfg.checks.smooth_window_s, 1)
+                    frames = frames | (np.linalg.norm(vel[:, :2], axis=1) < pcfg.checks.quasi_static_speed)
+                offset = com_mj - _com_proxy(current, body, n_sample, fit.vertex_stride)
+                support_term = balance_term(frames, c, offset, cfg.w_com_support, n_sample, patch_sizes, cfg.com_support_margin_m)
         fit_input = dataclasses.replace(motion, contacts=c, contact_names=tuple(FOOT_CONTACT_MARKERS))
         ghost = None
         if cfg.w_ghost > 0:
