@@ -34,6 +34,7 @@ def _ctx(uv: torch.Tensor, kp: torch.Tensor, prior_frames: float):
     """A stand-in EvalContext whose camera maps the body keypoints' first two coordinates to pixels."""
     weights = torch.ones(K)
     weights[10] = 0.5
+    weights[12] = 0.0  # off (Stage 1's torso-only phase zeroes the other keypoints' weights)
     problem = SimpleNamespace(
         projector=SimpleNamespace(project=lambda p: p[..., :2]), keypoints=kp, points=SimpleNamespace(weights=weights),
         obs=SimpleNamespace(keypoint_bias_prior_frames=prior_frames),
@@ -75,8 +76,11 @@ def test_biased_keypoint_no_longer_pulls_the_body():
         return g
 
     off = grad_at(truth, 0.0).sum(0).norm(dim=-1)  # summed over frames: the pull of a constant shift
-    on = grad_at(truth, 5.0).sum(0).norm(dim=-1)
-    assert (on < 0.1 * off).all()
+    on = grad_at(truth, 5.0)
+    assert torch.isfinite(on).all() and (on[:, 12] == 0).all()  # a keypoint of weight 0: no pull, no NaN
+    on = on.sum(0).norm(dim=-1)
+    weighted = torch.arange(K) != 12
+    assert (on[weighted] < 0.1 * off[weighted]).all()
     e_truth_on = float(Joints().value(_ctx(truth, kp, 5.0)))
     e_truth_off = float(Joints().value(_ctx(truth, kp, 0.0)))
     assert float(Joints().value(_ctx(kp[..., :2], kp, 5.0))) == pytest.approx(0.0, abs=1e-3)
@@ -108,3 +112,29 @@ def test_only_blazepose_recordings_get_the_offsets(tiny_rec, tmp_path):
     with pytest.raises(ConfigError):
         ObservationConfig(blazepose_bias_prior_frames=float("nan"))
     np.testing.assert_array_equal(obs.keypoints, load_observations(tiny_rec).keypoints)
+
+
+def test_openpose_recording_is_fitted_exactly_as_before(tiny_rec, tmp_path, anny_model):
+    """Stages 1-3 of an OpenPose recording with the offsets' prior set: the same arrays, bit for
+    bit, as with it off (only the settings' record and key differ)."""
+    from lemo_phys.fit.pipeline import FitConfig, fit_recording
+    from lemo_phys.fit.stage1 import Stage1Config
+    from lemo_phys.fit.temporal import TemporalConfig
+
+    def config(prior_frames):
+        return FitConfig(
+            stages=(1, 2, 3), observations=ObservationConfig(blazepose_bias_prior_frames=prior_frames),
+            stage1=Stage1Config(root_iterations=4, iterations=4),
+            stage2=TemporalConfig(window=10, stride=6, iterations=3),
+            stage3=TemporalConfig(window=16, stride=8, iterations=2, init_sigma_frames=0.0),
+        )  # fmt: skip
+
+    scene = tiny_rec.parent.parent / "scenes" / "SynDemo.ply"
+    fit_recording(tiny_rec, tmp_path / "off", scene, config=config(0.0), model=anny_model)
+    fit_recording(tiny_rec, tmp_path / "on", scene, config=config(20.0), model=anny_model)
+    for s in (1, 2, 3):
+        with np.load(tmp_path / "off" / f"stage{s}.npz") as a, np.load(tmp_path / "on" / f"stage{s}.npz") as b:
+            assert a.files == b.files
+            for k in a.files:
+                if k not in ("fit_key", "fit_config"):
+                    np.testing.assert_array_equal(a[k], b[k], err_msg=f"stage {s} {k}")

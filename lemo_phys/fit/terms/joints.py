@@ -20,10 +20,12 @@ def keypoint_offsets(uv_pred: torch.Tensor, keypoints: torch.Tensor, weights: to
         keypoints: ``(T, K, 3)`` detections (u, v, confidence).
         weights: ``(K,)`` per-keypoint weights.
         prior_frames: the prior's strength, in frames (> 0).
+
+    A keypoint of weight 0 (e.g. Stage 1's torso-only phase) gets offset 0.
     """
     a = (keypoints[..., 2] * weights).square()  # (T, K)
     r = keypoints[..., :2] - uv_pred
-    return (a[..., None] * r).sum(0) / (a.sum(0) + prior_frames * weights.square())[:, None]
+    return (a[..., None] * r).sum(0) / (a.sum(0) + prior_frames * weights.square()).clamp_min(1e-12)[:, None]
 
 
 class Joints(Term):
