@@ -30,6 +30,7 @@ from tqdm import tqdm
 from lemo_phys.errors import ConfigError, InputFileError, OptionError
 from lemo_phys.io.camera import KinectCalibration, invert_rigid, transform_points
 from lemo_phys.io.body25 import read_keypoints_source
+from lemo_phys.io.keypoints import BODY25_NAMES
 from lemo_phys.io.prox import ProxRecording, decode_depth, decode_mask, person_point_cloud
 
 log = logging.getLogger(__name__)
@@ -44,23 +45,28 @@ class ObservationConfig:
         mask_downsample: person masks are kept at 1/this resolution (visibility tests).
         seed: subsampling seed.
         use_depth: False = RGB only (no point clouds; E_D off).
-        blazepose_bias_prior_frames: for BlazePose keypoints (``prepare``'s), E_J fits each
-            keypoint with a constant 2D offset per fitted window (pixels), shrunk towards zero as
-            if this many frames at confidence 1 had shown no offset (see
-            :class:`lemo_phys.fit.terms.joints.Joints`); 0 = off. BlazePose's error is correlated
-            over frames and keeps a per-sequence part (docs/prepare.md, round 6). Never applied
-            to OpenPose keypoints.
+        blazepose_bias_keypoints: for BlazePose keypoints (``prepare``'s), the BODY_25 keypoints
+            that E_J fits with a constant 2D offset per fitted window (pixels; see
+            :class:`lemo_phys.fit.terms.joints.Joints`); empty = none. BlazePose's error is
+            correlated over frames and keeps a per-sequence part (docs/prepare.md, round 6).
+            Never applied to OpenPose keypoints.
+        blazepose_bias_prior_frames: the offsets are shrunk towards zero as if this many frames
+            at confidence 1 had shown none (> 0).
     """
 
     max_points: int = 250
     mask_downsample: int = 4
     seed: int = 0
     use_depth: bool = True
-    blazepose_bias_prior_frames: float = 0.0
+    blazepose_bias_keypoints: tuple[str, ...] = ()
+    blazepose_bias_prior_frames: float = 20.0
 
     def __post_init__(self) -> None:
-        if not self.blazepose_bias_prior_frames >= 0.0:
-            raise ConfigError(f"blazepose_bias_prior_frames must be >= 0, got {self.blazepose_bias_prior_frames}")
+        unknown = [n for n in self.blazepose_bias_keypoints if n not in BODY25_NAMES]
+        if unknown:
+            raise ConfigError(f"blazepose_bias_keypoints: not BODY_25 keypoints: {unknown}")
+        if not self.blazepose_bias_prior_frames > 0.0:
+            raise ConfigError(f"blazepose_bias_prior_frames must be > 0, got {self.blazepose_bias_prior_frames}")
 
 
 #: frame blocks a streaming :class:`FrameImages` source keeps (the last window's; one more is
@@ -271,9 +277,11 @@ class Observations:
         mask_downsample: the mask scale factor.
         keypoints_source: where the keypoints come from (``"openpose"`` or ``"blazepose"``,
             :func:`lemo_phys.io.body25.read_keypoints_source`): which body points they are fitted to.
-        keypoint_bias_prior_frames: E_J's per-window keypoint offset prior, in frames (0 = no
-            offset; :attr:`ObservationConfig.blazepose_bias_prior_frames` for BlazePose
-            keypoints, 0 for OpenPose ones).
+        keypoint_bias: the BODY_25 indices of the keypoints E_J fits with a per-window offset
+            (:attr:`ObservationConfig.blazepose_bias_keypoints` for BlazePose keypoints, none for
+            OpenPose ones).
+        keypoint_bias_prior_frames: the offsets' prior, in frames
+            (:attr:`ObservationConfig.blazepose_bias_prior_frames`).
     """
 
     name: str
@@ -290,7 +298,8 @@ class Observations:
     frame_names: tuple[str, ...]
     mask_downsample: int = 4
     keypoints_source: str = "openpose"
-    keypoint_bias_prior_frames: float = 0.0
+    keypoint_bias: tuple[int, ...] = ()
+    keypoint_bias_prior_frames: float = 20.0
 
     @property
     def num_frames(self) -> int:
@@ -345,7 +354,7 @@ class Observations:
             self.name, self.rec_dir, self.fps, self.keypoints[idx], self.points[idx], self.points_valid[idx],
             part(self.masks), part(self.depth),
             self.calibration, self.T_world_camera, self.valid[idx], tuple(self.frame_names[i] for i in idx), self.mask_downsample,
-            self.keypoints_source, self.keypoint_bias_prior_frames,
+            self.keypoints_source, self.keypoint_bias, self.keypoint_bias_prior_frames,
         )  # fmt: skip
 
     def slice(self, start: int, stop: int) -> "Observations":
@@ -361,7 +370,7 @@ class Observations:
             self.name, self.rec_dir, self.fps, self.keypoints[sl], self.points[sl], self.points_valid[sl],
             part(self.masks), part(self.depth),
             self.calibration, self.T_world_camera, self.valid[sl], self.frame_names[sl], self.mask_downsample,
-            self.keypoints_source, self.keypoint_bias_prior_frames,
+            self.keypoints_source, self.keypoint_bias, self.keypoint_bias_prior_frames,
         )  # fmt: skip
 
 
@@ -456,5 +465,6 @@ def load_observations(
         T_world_camera=np.asarray(recording.T_world_camera, dtype=np.float64), valid=valid,
         frame_names=tuple(recording.frames[i] for i in idx), mask_downsample=config.mask_downsample,
         keypoints_source=keypoints_source,
-        keypoint_bias_prior_frames=config.blazepose_bias_prior_frames if keypoints_source == "blazepose" else 0.0,
+        keypoint_bias=tuple(BODY25_NAMES.index(n) for n in config.blazepose_bias_keypoints) if keypoints_source == "blazepose" else (),
+        keypoint_bias_prior_frames=config.blazepose_bias_prior_frames,
     )  # fmt: skip

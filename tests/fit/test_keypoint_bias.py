@@ -15,6 +15,7 @@ from lemo_phys.fit import energies as E
 from lemo_phys.fit.observations import ObservationConfig, load_observations
 from lemo_phys.fit.terms.joints import Joints, keypoint_offsets
 from lemo_phys.io.body25 import write_keypoints_source
+from lemo_phys.io.keypoints import BODY25_NAMES
 
 T, K = 120, 25
 
@@ -30,14 +31,17 @@ def _scene(seed: int = 0, bias_px: float = 15.0, noise_px: float = 3.0):
     return truth, bias, kp
 
 
-def _ctx(uv: torch.Tensor, kp: torch.Tensor, prior_frames: float):
-    """A stand-in EvalContext whose camera maps the body keypoints' first two coordinates to pixels."""
+def _ctx(uv: torch.Tensor, kp: torch.Tensor, prior_frames: float, bias: tuple[int, ...] | None = None):
+    """A stand-in EvalContext whose camera maps the body keypoints' first two coordinates to
+    pixels; offsets on ``bias`` (default: every keypoint; none with ``prior_frames`` 0)."""
+    if bias is None:
+        bias = tuple(range(K)) if prior_frames > 0 else ()
     weights = torch.ones(K)
     weights[10] = 0.5
     weights[12] = 0.0  # off (Stage 1's torso-only phase zeroes the other keypoints' weights)
     problem = SimpleNamespace(
         projector=SimpleNamespace(project=lambda p: p[..., :2]), keypoints=kp, points=SimpleNamespace(weights=weights),
-        obs=SimpleNamespace(keypoint_bias_prior_frames=prior_frames),
+        obs=SimpleNamespace(keypoint_bias=bias, keypoint_bias_prior_frames=prior_frames),
     )  # fmt: skip
     body = torch.cat([uv, torch.zeros(*uv.shape[:-1], 1)], -1)
     return SimpleNamespace(problem=problem, keypoints=body, frames=slice(None), infill=None)
@@ -95,22 +99,33 @@ def test_offsets_off_is_the_plain_keypoint_energy():
     assert torch.equal(Joints().value(ctx), expected)
 
 
+def test_offsets_only_on_the_chosen_keypoints():
+    """Offsets on keypoints 3 and 5 only: the others pull as without offsets."""
+    truth, _, kp = _scene(seed=3, noise_px=0.0)
+    uv = truth.clone().requires_grad_(True)
+    (g_sub,) = torch.autograd.grad(Joints().value(_ctx(uv, kp, 5.0, bias=(3, 5))), uv)
+    (g_off,) = torch.autograd.grad(Joints().value(_ctx(uv, kp, 0.0)), uv)
+    others = [k for k in range(K) if k not in (3, 5)]
+    torch.testing.assert_close(g_sub[:, others], g_off[:, others])
+    assert (g_sub[:, [3, 5]].sum(0).norm(dim=-1) < 0.1 * g_off[:, [3, 5]].sum(0).norm(dim=-1)).all()
+
+
 def test_only_blazepose_recordings_get_the_offsets(tiny_rec, tmp_path):
-    config = ObservationConfig(blazepose_bias_prior_frames=20.0)
-    assert load_observations(tiny_rec, config).keypoint_bias_prior_frames == 0.0  # OpenPose (no marker)
-    assert load_observations(tiny_rec).keypoint_bias_prior_frames == 0.0
+    config = ObservationConfig(blazepose_bias_keypoints=("LShoulder", "RHip"), blazepose_bias_prior_frames=30.0)
+    assert load_observations(tiny_rec, config).keypoint_bias == ()  # OpenPose (no marker)
     root = tmp_path / "root"
     shutil.copytree(tiny_rec.parent.parent, root)
     rec = root / "recordings" / tiny_rec.name
     write_keypoints_source(rec, "blazepose", "test")
     obs = load_observations(rec, config)
-    assert obs.keypoints_source == "blazepose" and obs.keypoint_bias_prior_frames == 20.0
-    assert obs.slice(2, 6).keypoint_bias_prior_frames == 20.0 and obs.take([3, 1]).keypoint_bias_prior_frames == 20.0
-    assert load_observations(rec, ObservationConfig()).keypoint_bias_prior_frames == ObservationConfig().blazepose_bias_prior_frames
-    with pytest.raises(ConfigError):
-        ObservationConfig(blazepose_bias_prior_frames=-1.0)
-    with pytest.raises(ConfigError):
-        ObservationConfig(blazepose_bias_prior_frames=float("nan"))
+    assert obs.keypoints_source == "blazepose" and obs.keypoint_bias == (5, 9) and obs.keypoint_bias_prior_frames == 30.0
+    assert obs.slice(2, 6).keypoint_bias == (5, 9) and obs.take([3, 1]).keypoint_bias_prior_frames == 30.0
+    assert load_observations(rec, ObservationConfig()).keypoint_bias == tuple(
+        BODY25_NAMES.index(n) for n in ObservationConfig().blazepose_bias_keypoints
+    )
+    for bad in (dict(blazepose_bias_prior_frames=0.0), dict(blazepose_bias_prior_frames=float("nan")), dict(blazepose_bias_keypoints=("Spine",))):
+        with pytest.raises(ConfigError):
+            ObservationConfig(**bad)
     np.testing.assert_array_equal(obs.keypoints, load_observations(tiny_rec).keypoints)
 
 
@@ -121,17 +136,17 @@ def test_openpose_recording_is_fitted_exactly_as_before(tiny_rec, tmp_path, anny
     from lemo_phys.fit.stage1 import Stage1Config
     from lemo_phys.fit.temporal import TemporalConfig
 
-    def config(prior_frames):
+    def config(keypoints):
         return FitConfig(
-            stages=(1, 2, 3), observations=ObservationConfig(blazepose_bias_prior_frames=prior_frames),
+            stages=(1, 2, 3), observations=ObservationConfig(blazepose_bias_keypoints=keypoints),
             stage1=Stage1Config(root_iterations=4, iterations=4),
             stage2=TemporalConfig(window=10, stride=6, iterations=3),
             stage3=TemporalConfig(window=16, stride=8, iterations=2, init_sigma_frames=0.0),
         )  # fmt: skip
 
     scene = tiny_rec.parent.parent / "scenes" / "SynDemo.ply"
-    fit_recording(tiny_rec, tmp_path / "off", scene, config=config(0.0), model=anny_model)
-    fit_recording(tiny_rec, tmp_path / "on", scene, config=config(20.0), model=anny_model)
+    fit_recording(tiny_rec, tmp_path / "off", scene, config=config(()), model=anny_model)
+    fit_recording(tiny_rec, tmp_path / "on", scene, config=config(tuple(BODY25_NAMES)), model=anny_model)
     for s in (1, 2, 3):
         with np.load(tmp_path / "off" / f"stage{s}.npz") as a, np.load(tmp_path / "on" / f"stage{s}.npz") as b:
             assert a.files == b.files

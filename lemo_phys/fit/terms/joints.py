@@ -32,13 +32,13 @@ class Joints(Term):
     """Robust reprojection error of the BODY_25 keypoints (:func:`energies.keypoint_energy`),
     confidences times Stage 3's ``keypoint_scale`` where given; mean over frames.
 
-    With ``obs.keypoint_bias_prior_frames > 0`` (BlazePose keypoints, whose error keeps a part
-    constant over a sequence) each keypoint is fitted with its own constant 2D offset over the
-    evaluated frames, profiled out in closed form (:func:`keypoint_offsets`, differentiated
-    through), and the offsets' prior ``prior_frames w^2 |b|^2`` is added once per window
-    (divided by the frames, as the mean over frames divides the data part). A keypoint whose
-    detector is off by the same pixels in every frame then pulls its joint only by what the
-    prior leaves of that offset; its frame-to-frame motion still pulls in full.
+    With ``obs.keypoint_bias`` (BlazePose keypoints, whose error keeps a part constant over a
+    sequence: by default none) each of those keypoints is fitted with its own constant 2D offset
+    over the evaluated frames, profiled out in closed form (:func:`keypoint_offsets`,
+    differentiated through), and the offsets' prior ``prior_frames w^2 |b|^2`` is added once per
+    window (divided by the frames, as the mean over frames divides the data part). A keypoint
+    whose detector is off by the same pixels in every frame then pulls its joint only by what
+    the prior leaves of that offset; its frame-to-frame motion still pulls in full.
     """
 
     name = "joints"
@@ -51,11 +51,13 @@ class Joints(Term):
         observed = p.keypoints[ctx.frames]
         if ctx.infill is not None and ctx.infill.keypoint_scale is not None:
             observed = torch.cat([observed[..., :2], observed[..., 2:] * ctx.infill.keypoint_scale[..., None]], -1)
-        prior_frames = float(p.obs.keypoint_bias_prior_frames)
-        if prior_frames <= 0.0:
-            return E.keypoint_energy(uv, observed, p.points.weights).mean()
         w = p.points.weights
-        b = keypoint_offsets(uv, observed, w, prior_frames)
-        shifted = torch.cat([observed[..., :2] - b, observed[..., 2:]], -1)
-        prior = prior_frames * (w.square() * b.square().sum(-1)).sum()
+        if not p.obs.keypoint_bias:
+            return E.keypoint_energy(uv, observed, w).mean()
+        idx = torch.as_tensor(p.obs.keypoint_bias, dtype=torch.long)
+        prior_frames = float(p.obs.keypoint_bias_prior_frames)
+        b = keypoint_offsets(uv[:, idx], observed[:, idx], w[idx], prior_frames)
+        shifted = observed.clone()
+        shifted[:, idx, :2] = observed[:, idx, :2] - b
+        prior = prior_frames * (w[idx].square() * b.square().sum(-1)).sum()
         return E.keypoint_energy(uv, shifted, w).mean() + prior / uv.shape[0]
