@@ -17,6 +17,7 @@ motion with a rule: pass = no fall, and each statistic of the tracking summary w
 | drift | the simulated contacts' sustained slip: ``median_contact_drift_1s_m_per_s`` (``drift: 1s``), ``max_contact_drift_1s_m_per_s`` (``max1s``) or ``median_contact_drift_03s_m_per_s`` (``03s``), m/s | a body dragged along a sliding reference |
 | peak | the largest mean residual over 0.3 s (``peak: 03s``) or 1 s (``1s``), m g | a short stretch that needs a force |
 | sole | ``median_planted_sole_slip_m_per_s``: the reference's sole points' speed over the simulated planted ones, median, m/s | a stance foot that glides |
+| glide | ``stance_glide_m_per_s`` minus the rule's ``glide_allowance_m`` (default 0) over ``stance_seconds``: how fast the reference's planted soles glide in one direction over the simulated planted ones (the stances' gap changes summed as vectors) beyond the allowance, m/s (``-inf`` without a stance) | a stance foot that glides |
 | gap | ``stance_gap_rate_m_per_s`` minus the rule's ``gap_allowance_m`` (default 0) over ``stance_seconds``: how fast the reference's planted soles move away from the simulated planted ones over the stances beyond the allowance, m/s (``-inf``, passing, without a stance) | a stance foot that glides |
 
 ``--search``: exhaustive search over the limits (candidates: midpoints between the pooled sorted
@@ -24,7 +25,12 @@ values of each statistic, and ``inf``) for the rule that passes at least ``--min
 the clean windows and flags the largest mean share of the corrupted ones (each corruption
 weighted alike); ties: fewer criteria, then the larger margin to the clean windows. ``--margin
 M``: a limit must be at least ``M`` times the clean value it has to pass (a safety factor for
-unseen clean motion; candidates then start at ``M`` times that value). ``--rule
+unseen clean motion; candidates then start at ``M`` times that value). ``--seeds``: the
+runs given are the same windows tracked with different MPC sampling seeds (one file per seed);
+each motion is then judged as ``CheckConfig.tracking_seeds`` does, every criterion on its median
+run (:func:`lemo_phys.physics.checks.tracking_rule.median_criteria`), and ``--seeds-per-verdict N``
+judges every window of the runs ``k .. k + N - 1`` (``k`` = each first file in turn) so the
+table shows how the N-run verdict itself moves. ``--rule
 JSON`` applies a given rule (e.g. the one chosen on the tuning set, to the test set) and prints the
 table per motion, the limits as ``CheckConfig`` fields.
 
@@ -47,7 +53,7 @@ RESIDUAL = {"median": "median_residual_force_m_g", "mean": "mean_residual_force_
 
 
 def statistics(s: dict, residual: str, sink: str = "all", slip: str = "frame", drift: str = "1s", peak: str = "03s",
-               gap_allowance_m: float = 0.0) -> dict[str, float]:  # fmt: skip
+               gap_allowance_m: float = 0.0, glide_allowance_m: float = 0.0) -> dict[str, float]:  # fmt: skip
     """The rule's statistics of one tracking summary (NaN where missing; the stance gap ``-inf``,
     i.e. passing any limit, without a stance)."""
     stance_s = float(s.get("stance_seconds") or 0.0)
@@ -61,10 +67,12 @@ def statistics(s: dict, residual: str, sink: str = "all", slip: str = "frame", d
             "root": g("max_root_error_m"), "jump": g("max_root_error_jump_m"), "drift": g(DRIFTS[drift]),
             "peak": g(PEAKS[peak]), "sole": g("median_planted_sole_slip_m_per_s"),
             "gap": g("stance_gap_rate_m_per_s") - gap_allowance_m / stance_s if stance_s > 0 and s.get("stance_gap_rate_m_per_s") is not None
+            else -math.inf,
+            "glide": g("stance_glide_m_per_s") - glide_allowance_m / stance_s if stance_s > 0 and s.get("stance_glide_m_per_s") is not None
             else -math.inf}  # fmt: skip
 
 
-CRITERIA = ("err", "res", "sink", "slip", "root", "jump", "drift", "peak", "sole", "gap")
+CRITERIA = ("err", "res", "sink", "slip", "root", "jump", "drift", "peak", "sole", "gap", "glide")
 #: the contacts' sustained slip: median / max over 1 s windows, median over 0.3 s windows
 DRIFTS = {"1s": "median_contact_drift_1s_m_per_s", "max1s": "max_contact_drift_1s_m_per_s", "03s": "median_contact_drift_03s_m_per_s"}
 #: the residual's peak: the largest mean over 0.3 s or 1 s
@@ -77,7 +85,7 @@ SLIPS = {"frame": "median_support_slip_m_per_s", "contact": "median_support_slip
 
 def _stats(s: dict, rule: dict) -> dict[str, float]:
     return statistics(s, rule.get("residual", "median"), rule.get("sink", "all"), rule.get("slip", "frame"), rule.get("drift", "1s"),
-                      rule.get("peak", "03s"), rule.get("gap_allowance_m", 0.0))
+                      rule.get("peak", "03s"), rule.get("gap_allowance_m", 0.0), rule.get("glide_allowance_m", 0.0))
 
 
 def passes(s: dict, rule: dict) -> bool:
@@ -86,6 +94,47 @@ def passes(s: dict, rule: dict) -> bool:
         return False
     st = _stats(s, rule)
     return all(st[c] <= rule.get(f"max_{c}", math.inf) for c in CRITERIA if math.isfinite(rule.get(f"max_{c}", math.inf)))
+
+
+def passes_median(ss: list[dict], rule: dict) -> bool:
+    """The rule's verdict on several runs of one motion: each criterion (the fall too) on its
+    median run (ranked by the excess over the limit; rank ``(n - 1) // 2``), as
+    :func:`lemo_phys.physics.checks.tracking_rule.median_criteria` does; with one run, :func:`passes`."""
+    k = (len(ss) - 1) // 2
+    if sorted(float(s["fell"]) for s in ss)[k] > 0:
+        return False
+    st = [_stats(s, rule) for s in ss]
+    for c in CRITERIA:
+        lim = rule.get(f"max_{c}", math.inf)
+        if not math.isfinite(lim):
+            continue
+        ex = sorted(x[c] - lim if not math.isnan(x[c]) else math.inf for x, s in zip(st, ss) if x[c] > -math.inf)
+        if ex and ex[(len(ex) - 1) // 2] > 0:
+            return False
+    return True
+
+
+def seed_table(runs: list[list[dict]], rule: dict, n: int) -> None:
+    """Per motion: the share of windows passed by the median-of-``n``-runs verdict, for each group
+    of ``n`` consecutive seed files (cyclic), and per window the verdict of each group."""
+    by = [{r["window"]: r for r in rs} for rs in runs]
+    wins = sorted(set.intersection(*[set(b) for b in by]))
+    groups = [[(g + j) % len(by) for j in range(n)] for g in range(len(by))] if n < len(by) else [list(range(len(by)))]
+    print(f"\nmedian-of-{n}-runs verdicts over {len(by)} seed runs, groups {groups} (P pass, x flagged)\n")
+    print("| motion | windows | " + " | ".join(f"passed, seeds {g}" for g in groups) + " |")
+    print("|---|---|" + "---|" * len(groups))
+    for row in ROWS:
+        ws = [w for w in wins if all(row in b[w]["results"] for b in by)]
+        if not ws:
+            continue
+        shares = [np.mean([passes_median([by[i][w]["results"][row] for i in g], rule) for w in ws]) for g in groups]
+        print(f"| {row} | {len(ws)} | " + " | ".join(f"{100 * x:.0f} %" for x in shares) + " |")
+    for row in ROWS:
+        for w in wins:
+            if all(row in b[w]["results"] for b in by):
+                v = "".join("P" if passes_median([by[i][w]["results"][row] for i in g], rule) else "x" for g in groups)
+                single = "".join("P" if passes(b[w]["results"][row], rule) else "x" for b in by)
+                print(f"  {row:16s} {w:34s} median-of-{n}: {v}   single runs: {single}")
 
 
 def read(paths: list[Path]) -> list[dict]:
@@ -202,11 +251,19 @@ def main() -> None:
     ap.add_argument("--max-cand", type=int, default=6, help="candidate limits per criterion")
     ap.add_argument("--variants", default="{}", help='fix statistic variants for the search (JSON, e.g. {"residual": "mean", "drift": "1s"})')
     ap.add_argument("--exclude", default="", help="leave out windows whose name contains one of these (comma-separated), e.g. cmu09/ (runs)")
+    ap.add_argument("--seeds", action="store_true", help="the runs are one file per MPC seed: judge median-of-N-runs verdicts")
+    ap.add_argument("--seeds-per-verdict", type=int, default=0, help="with --seeds: runs per verdict (0: all files)")
     ap.add_argument("--gap-allowance", type=float, default=0.0, help="the search's stance-gap allowance, m (rule field gap_allowance_m)")
     ap.add_argument("--rule", default=None, help="apply this rule (JSON: residual, sink, slip, drift, peak, max_err, max_res, max_sink, max_slip, max_root, max_jump, max_drift, max_peak, max_gap, gap_allowance_m)")
     args = ap.parse_args()
-    recs = read(args.runs)
     drop = [x for x in args.exclude.split(",") if x]
+    if args.seeds:
+        rule = {k: (math.inf if v is None else v) for k, v in json.loads(args.rule or "{}").items()}
+        runs = [[r for r in read([p]) if not any(x in r["window"] for x in drop)] for p in args.runs]
+        print("rule: " + json.dumps({k: (None if isinstance(v, float) and math.isinf(v) else v) for k, v in rule.items()}))
+        seed_table(runs, rule, args.seeds_per_verdict or len(runs))
+        return
+    recs = read(args.runs)
     recs = [r for r in recs if not any(x in r["window"] for x in drop)]
     if args.search:
         rule = search(recs, args.min_clean_pass, tuple(args.use.split(",")), args.max_cand, args.margin, json.loads(args.variants), args.gap_allowance)

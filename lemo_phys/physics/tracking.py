@@ -312,6 +312,13 @@ class TrackingResult:
         tuning windows of ``scripts/bench_tracking.py``."""
         return _duration_weighted_mean(*self.stance_gap_rates(height_m, speed_m_per_s, min_s))
 
+    def stance_glide_m_per_s(self, height_m: float = 0.03, speed_m_per_s: float = 0.3, min_s: float = 0.1) -> float | None:
+        """:func:`stance_glide_m_per_s` of the simulated and reference sole points, m/s: how fast,
+        in one direction, the reference's planted soles glide over the simulated planted ones
+        (None: no stance; the stances of :meth:`stance_gap_rates`)."""
+        return stance_glide_m_per_s(self.sole_pos_m, self.ref_sole_pos_m, self.fps, float(self.config.floor_z_m), height_m, speed_m_per_s,
+                                    min_s)[0]  # fmt: skip
+
     def contact_drift_m_per_s(self, window_s: float = 1.0) -> np.ndarray:
         """``(T - w + 1,)`` speed of the mean contact slip velocity over each ``w`` consecutive
         frames (``window_s`` rounded, at least 1; frames without contact left out, NaN for a
@@ -406,6 +413,7 @@ class TrackingResult:
             "median_planted_sole_slip_m_per_s": stat(sole_slip, np.median),
             "stance_gap_rate_m_per_s": _duration_weighted_mean(gap_rate, gap_s),
             "stance_seconds": float(np.sum(gap_s)),
+            "stance_glide_m_per_s": self.stance_glide_m_per_s(),
             "mean_planted_sole_slip_m_per_s": stat(sole_slip, np.mean),
             "planted_sole_share": float(np.isfinite(sole_slip).mean()) if len(sole_slip) else None,
             "median_contact_drift_1s_m_per_s": stat(drift_1s, np.median),
@@ -433,22 +441,19 @@ class TrackingResult:
         return out
 
 
-def stance_gap_rates(sim: np.ndarray, ref: np.ndarray, fps: float, floor_z_m: float = 0.0, height_m: float = 0.03,
-                     speed_m_per_s: float = 0.3, min_s: float = 0.1) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
-    """Per stance of a sole point, how fast the reference's sole moves away from the simulated
-    one while both stand on the floor: ``(rates (R,) m/s, durations (R,) s)``.
+def stance_gap_changes(sim: np.ndarray, ref: np.ndarray, fps: float, floor_z_m: float = 0.0, height_m: float = 0.03,
+                       speed_m_per_s: float = 0.3, min_s: float = 0.1) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Per stance of a sole point, the horizontal change of the gap ``reference - simulated``
+    from the stance's first to its last frame: ``(changes (R, 2) m, world x y; durations (R,) s)``.
 
     ``sim``, ``ref``: ``(T, K, 3)`` simulated and reference sole points (world, z up, m) at ``fps``.
     A stance is a run of at least ``min_s`` (rounded to frames, at least 2 frame pairs) of
     consecutive frame pairs where the simulated sole point is planted (within ``height_m`` above
     ``floor_z_m`` at both frames, slower than ``speed_m_per_s`` horizontally) and the reference's
-    is within ``height_m`` of the floor too. Its rate is the horizontal change of the gap
-    ``reference - simulated`` from the stance's first to its last frame over its duration: a
-    simulated foot that holds under a reference foot that holds gives ~0 (the frame-to-frame
-    jitter cancels over the stance), one under a reference foot that glides at ``v`` gives ``v``.
-    Rates of all sole points, stance after stance per point; empty without a stance."""
+    is within ``height_m`` of the floor too. All sole points, stance after stance per point;
+    empty without a stance."""
     if sim.ndim != 3 or sim.shape[0] < 3 or sim.shape[1] == 0 or ref.shape != sim.shape:
-        return np.zeros(0), np.zeros(0)
+        return np.zeros((0, 2)), np.zeros(0)
     low = ((sim[..., 2] - floor_z_m) < height_m) & ((ref[..., 2] - floor_z_m) < height_m)
     v_sim = np.linalg.norm(np.diff(sim[..., :2], axis=0), axis=-1) * fps
     planted = low[1:] & low[:-1] & (v_sim < speed_m_per_s)  # (T - 1, K) frame pairs
@@ -463,9 +468,31 @@ def stance_gap_rates(sim: np.ndarray, ref: np.ndarray, fps: float, floor_z_m: fl
     start, end, k = ts[by_start], te[by_end], ks[by_start]  # runs in the same order per point: pairs start .. end - 1
     keep = (end - start) >= min_pairs
     start, end, k = start[keep], end[keep], k[keep]
-    dur = (end - start) / fps
-    rate = np.linalg.norm(gap[end, k] - gap[start, k], axis=-1) / np.maximum(dur, 1e-12)
-    return rate, dur
+    return gap[end, k] - gap[start, k], (end - start) / fps
+
+
+def stance_gap_rates(sim: np.ndarray, ref: np.ndarray, fps: float, floor_z_m: float = 0.0, height_m: float = 0.03,
+                     speed_m_per_s: float = 0.3, min_s: float = 0.1) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """Per stance of a sole point (:func:`stance_gap_changes`), how fast the reference's sole
+    moves away from the simulated one while both stand on the floor: ``(rates (R,) m/s,
+    durations (R,) s)``, the length of the stance's gap change over its duration. A simulated
+    foot that holds under a reference foot that holds gives ~0 (the frame-to-frame jitter cancels
+    over the stance), one under a reference foot that glides at ``v`` gives ``v``."""
+    change, dur = stance_gap_changes(sim, ref, fps, floor_z_m, height_m, speed_m_per_s, min_s)
+    return np.linalg.norm(change, axis=-1) / np.maximum(dur, 1e-12), dur
+
+
+def stance_glide_m_per_s(sim: np.ndarray, ref: np.ndarray, fps: float, floor_z_m: float = 0.0, height_m: float = 0.03,
+                         speed_m_per_s: float = 0.3, min_s: float = 0.1) -> tuple[float | None, float]:  # fmt: skip
+    """How fast, in one direction, the reference's planted soles glide over the simulated planted
+    ones: ``(|sum of the stances' gap changes| / their summed duration, m/s (None without a
+    stance); the summed duration, s)`` (:func:`stance_gap_changes`). A reference that glides
+    at ``v`` over held feet gives ``v``, as the stance-gap rate does; changes that point different
+    ways from stance to stance (the simulated feet creeping and chattering under a reference that
+    holds) cancel, where the stance-gap rate adds their lengths."""
+    change, dur = stance_gap_changes(sim, ref, fps, floor_z_m, height_m, speed_m_per_s, min_s)
+    total_s = float(np.sum(dur))
+    return (float(np.linalg.norm(change.sum(axis=0)) / total_s) if len(dur) else None), total_s
 
 
 def _duration_weighted_mean(rate: np.ndarray, dur: np.ndarray) -> float | None:

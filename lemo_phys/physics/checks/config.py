@@ -26,7 +26,8 @@ CONVENTIONS: dict[str, str] = {
 
 #: fields whose ``inf`` means "not a criterion"
 _MAY_BE_INF = ("max_tracking_support_sink", "max_tracking_support_slip", "max_tracking_root_error", "max_tracking_root_jump",
-               "max_tracking_contact_drift", "max_tracking_residual_peak", "max_tracking_stance_gap")
+               "max_tracking_contact_drift", "max_tracking_residual_peak", "max_tracking_stance_gap",
+               "max_tracking_stance_glide")
 
 
 @dataclass(frozen=True)
@@ -164,6 +165,22 @@ class CheckConfig:
     #: planted time summed over the sole points), so the few short stances of a simulated walk,
     #: whose feet chatter, are not judged as strictly as an idle's long ones
     tracking_stance_gap_allowance_m: float = 0.0
+    #: pass: the motion's planted soles glide, in one direction, over the simulated planted ones
+    #: at most this fast (the length of the stances' summed gap changes over their summed
+    #: duration, :meth:`lemo_phys.physics.tracking.TrackingResult.stance_glide_m_per_s`: gap
+    #: changes of the chattering simulated feet that point different ways cancel, a sliding
+    #: reference's add up), plus ``tracking_stance_glide_allowance_m`` over the stance time, m/s;
+    #: ``inf``: not a criterion (a window without a stance has none either)
+    max_tracking_stance_glide: float = math.inf
+    #: the summed gap change the stances may build up whatever their duration, m: the limit of
+    #: the stance glide is ``max_tracking_stance_glide + allowance / stance_seconds``
+    tracking_stance_glide_allowance_m: float = 0.0
+    #: the MPC tracker's runs per motion (sampling seeds ``seed``, ``seed + 1``, ...; each costs
+    #: one tracking): each tracking criterion is judged on its median run (ranked by the value's
+    #: excess over its limit; an even count takes the lower of the two middle runs), so a verdict
+    #: does not rest on one draw of the MPC's sampling noise (:mod:`lemo_phys.physics.checks.tracking_rule`,
+    #: ``docs/tracking.md`` "Round 7"); 1: one run
+    tracking_seeds: int = 1
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -179,6 +196,8 @@ class CheckConfig:
             raise ValueError(f"CheckConfig.cone_facets must be >= 3, got {self.cone_facets}")
         if self.tracking_controller not in ("feedforward", "mpc"):
             raise ValueError(f"CheckConfig.tracking_controller must be 'feedforward' or 'mpc', got {self.tracking_controller!r}")
+        if not (isinstance(self.tracking_seeds, int) and self.tracking_seeds >= 1):
+            raise ValueError(f"CheckConfig.tracking_seeds must be an integer >= 1, got {self.tracking_seeds!r}")
         if self.tracking_residual_statistic not in ("median", "mean", "p90"):
             raise ValueError(f"CheckConfig.tracking_residual_statistic must be 'median', 'mean' or 'p90', got {self.tracking_residual_statistic!r}")
 

@@ -25,7 +25,7 @@ import numpy as np
 
 from lemo_phys.physics.checks.config import CheckConfig
 from lemo_phys.physics.checks.result import CheckOutput, Criterion, Verdict
-from lemo_phys.physics.checks.tracking_rule import failure_reason, support_criteria
+from lemo_phys.physics.checks.tracking_rule import failure_reason, median_criteria, support_criteria
 
 if TYPE_CHECKING:
     from lemo_phys.physics.tracking import TrackingResult
@@ -38,6 +38,27 @@ NOT_JUDGED = ("not judged: the feed-forward controller needs as much residual ro
 #: what a judged pass does and does not rule out (docs/tracking.md, round 6)
 JUDGED_SCOPE = ("the check sees floating, one-frame jumps and stance feet that glide where the simulated ones hold; not a slide the "
                 "simulated walk's own slipping feet hide, nor a faster playback a body can perform")  # fmt: skip
+
+
+def _residual(s: dict, stat: str) -> float:
+    """The residual statistic ``stat`` ("median", "mean", "p90") of a tracking summary, m g (NaN: none)."""
+    v = s[{"median": "median_residual_force_m_g", "mean": "mean_residual_force_m_g", "p90": "p90_residual_force_m_g"}[stat]]
+    return float("nan") if v is None else float(v)
+
+
+def _criteria(res: TrackingResult, T: int, fps: float, cfg: CheckConfig) -> tuple[Criterion, ...]:
+    """The criteria of one tracking of a ``T``-frame motion: fall, mean joint error, residual, then
+    :func:`~lemo_phys.physics.checks.tracking_rule.support_criteria`."""
+    s = res.summary()
+    mean_err = float("nan") if s["mean_joint_error_m"] is None else float(s["mean_joint_error_m"])
+    fall = res.time_to_fall_s
+    duration = (T - 1) / float(fps)
+    stat = cfg.tracking_residual_statistic
+    return (
+        Criterion("share of the motion lost to a fall", 100.0 * (1.0 - fall / duration) if fall is not None else 0.0, 0.0, "% of its duration"),
+        Criterion("mean joint error of the simulated body", 1000.0 * mean_err, 1000.0 * cfg.max_tracking_error, "mm"),
+        Criterion(f"{stat} residual root force", _residual(s, stat), cfg.max_median_residual_force, "m g"),
+    ) + support_criteria(s, cfg)
 
 
 def evaluate(model: mujoco.MjModel, qpos: np.ndarray, fps: float, cfg: CheckConfig, tracking_config=None,
@@ -54,7 +75,7 @@ def evaluate(model: mujoco.MjModel, qpos: np.ndarray, fps: float, cfg: CheckConf
     :class:`lemo_phys.physics.simulate.TrackingConfig` (its ``floor_z`` is used), or None.
     """
     from lemo_phys.physics.tracking import TrackingControlConfig, track_motion
-    from lemo_phys.physics.tracking_mpc import MpcTrackingConfig, track_motion_mpc
+    from lemo_phys.physics.tracking_mpc import MpcTrackingConfig, MpcTrackingResult, track_motion_mpc
 
     tc: TrackingControlConfig | MpcTrackingConfig
     if isinstance(tracking_config, MpcTrackingConfig):
@@ -70,6 +91,10 @@ def evaluate(model: mujoco.MjModel, qpos: np.ndarray, fps: float, cfg: CheckConf
         res = result
     else:
         res = track_motion_mpc(model, qpos, fps, tc) if isinstance(tc, MpcTrackingConfig) else track_motion(model, qpos, fps, replace(tc))
+    runs = [res]
+    if isinstance(tc, MpcTrackingConfig):  # more draws of the MPC's sampling noise (the feed-forward controller repeats itself)
+        base = res.mpc_config if isinstance(res, MpcTrackingResult) else tc
+        runs += [track_motion_mpc(model, qpos, fps, replace(base, seed=base.seed + i)) for i in range(1, cfg.tracking_seeds)]
     T = qpos.shape[0]
     err = np.full(T, np.nan)
     err[: min(T, res.n_frames)] = res.joint_error_m[:T]
@@ -79,28 +104,28 @@ def evaluate(model: mujoco.MjModel, qpos: np.ndarray, fps: float, cfg: CheckConf
     mean_err = float("nan") if s["mean_joint_error_m"] is None else float(s["mean_joint_error_m"])
     med_res = float("nan") if s["median_residual_force_m_g"] is None else float(s["median_residual_force_m_g"])
     stat = cfg.tracking_residual_statistic
-    key = {"median": "median_residual_force_m_g", "mean": "mean_residual_force_m_g", "p90": "p90_residual_force_m_g"}[stat]
-    judged_res = float("nan") if s[key] is None else float(s[key])
+    judged_res = _residual(s, stat)
     fall = res.time_to_fall_s
-    duration = (T - 1) / float(fps)
-    criteria = (
-        Criterion("share of the motion lost to a fall", 100.0 * (1.0 - fall / duration) if fall is not None else 0.0, 0.0, "% of its duration"),
-        Criterion("mean joint error of the simulated body", 1000.0 * mean_err, 1000.0 * cfg.max_tracking_error, "mm"),
-        Criterion(f"{stat} residual root force", judged_res, cfg.max_median_residual_force, "m g"),
-    ) + support_criteria(s, cfg)
-    fell = f"the simulated body falls at {fall:.2f} s ({res.fall_reason})" if fall is not None else ""
+    per_run = [_criteria(r, T, fps, cfg) for r in runs]
+    criteria, which = median_criteria(per_run) if len(runs) > 1 else (per_run[0], [0] * len(per_run[0]))
     if cfg.judge_tracking:
-        if fall is not None:
-            fail = fell
+        fr = runs[which[0]]  # the run the fall criterion was judged on
+        err_c, res_c = criteria[1].value / 1000.0, criteria[2].value
+        if not criteria[0].passed:
+            fail = f"the simulated body falls at {fr.time_to_fall_s:.2f} s ({fr.fall_reason})"
         elif not criteria[1].passed:
-            fail = f"the simulated body stays {100 * mean_err:.1f} cm (mean) from the motion"
+            fail = f"the simulated body stays {100 * err_c:.1f} cm (mean) from the motion"
         elif not criteria[2].passed:
-            fail = f"the simulated body needs a root force of {judged_res:.2f} body weights ({stat}) no contact supplies"
+            fail = f"the simulated body needs a root force of {res_c:.2f} body weights ({stat}) no contact supplies"
         else:
             fail = failure_reason(criteria[3:]) or ""
-        ok = f"tracked to the end ({100 * mean_err:.1f} cm mean joint error, residual {judged_res:.3f} m g {stat}); {JUDGED_SCOPE}"
+        over = f" (median of {len(runs)} MPC runs)" if len(runs) > 1 else ""
+        ok = f"tracked to the end{over} ({100 * err_c:.1f} cm mean joint error, residual {res_c:.3f} m g {stat}); {JUDGED_SCOPE}"
+        if fail and len(runs) > 1:
+            fail += f" (median of {len(runs)} MPC runs)"
         verdict = Verdict.judge("tracking", criteria, fail, ok)
     else:
+        fell = f"the simulated body falls at {fall:.2f} s ({res.fall_reason})" if fall is not None else ""
         verdict = Verdict("tracking", "not judged", criteria, NOT_JUDGED + ("; " + fell if fell else ""))
     summary: dict[str, float | int | bool | None] = {
         "mean_tracking_error_m": mean_err,
@@ -108,10 +133,14 @@ def evaluate(model: mujoco.MjModel, qpos: np.ndarray, fps: float, cfg: CheckConf
         "judged_residual_force_m_g": judged_res,
         "time_to_fall_s": fall,
         "tracking_fell": bool(res.fell),
-        "seconds_tracking": float(res.seconds),
+        "seconds_tracking": float(sum(r.seconds for r in runs)),
+        "tracking_runs": len(runs),
     }
     details = {"tracking": {"fell": bool(res.fell), "fall_frame": res.fall_frame, "time_to_fall_s": fall, "fall_reason": res.fall_reason,
                             "per_part_torque": res.per_part(), "config": tc.to_json(),
-                            "controller": "mpc" if isinstance(tc, MpcTrackingConfig) else "feedforward"},
+                            "controller": "mpc" if isinstance(tc, MpcTrackingConfig) else "feedforward",
+                            "runs": [{"seed": getattr(getattr(r, "mpc_config", None), "seed", None), "fell": bool(r.fell),
+                                      "mean_joint_error_m": r.summary()["mean_joint_error_m"]} for r in runs] if len(runs) > 1 else None,
+                            "judged_on_run": dict(zip((c.label for c in criteria), which)) if len(runs) > 1 else None},
                "_simulation": res}  # fmt: skip
     return CheckOutput(verdict, {"tracking_error_m": err, "tracking_residual_force_m_g": resid}, summary, details)  # type: ignore[arg-type]

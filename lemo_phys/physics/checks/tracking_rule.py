@@ -24,7 +24,15 @@ cost. From a tracking summary (:meth:`lemo_phys.physics.tracking.TrackingResult.
   from the simulated planted ones over each stance (duration-weighted mean,
   :meth:`lemo_phys.physics.tracking.TrackingResult.stance_gap_rate_m_per_s`), m/s; limit
   ``CheckConfig.max_tracking_stance_gap`` plus ``tracking_stance_gap_allowance_m`` over the
-  summary's ``stance_seconds``.
+  summary's ``stance_seconds``;
+* **stance glide**: ``stance_glide_m_per_s``, how fast the reference's planted soles glide in one
+  direction over the simulated planted ones (the stances' gap changes summed as vectors, over
+  their summed duration, :meth:`lemo_phys.physics.tracking.TrackingResult.stance_glide_m_per_s`),
+  m/s; limit ``CheckConfig.max_tracking_stance_glide`` plus ``tracking_stance_glide_allowance_m``
+  over ``stance_seconds``.
+
+Over several MPC runs of one motion (``CheckConfig.tracking_seeds``), :func:`median_criteria`
+judges each criterion on its median run.
 
 A limit of ``inf`` leaves its criterion out. The limits and their calibration: ``CheckConfig``
 and ``docs/tracking.md``.
@@ -33,6 +41,7 @@ and ``docs/tracking.md``.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 from lemo_phys.physics.checks.config import CheckConfig
 from lemo_phys.physics.checks.result import Criterion
@@ -55,6 +64,9 @@ MPC_RULE_LIMITS: dict[str, float | str] = {
     "tracking_stance_gap_allowance_m": 0.095,
 }
 
+#: the criteria whose limit grows by an allowance (m) over the summary's ``stance_seconds``
+_ALLOWANCES = {"max_tracking_stance_gap": "tracking_stance_gap_allowance_m", "max_tracking_stance_glide": "tracking_stance_glide_allowance_m"}
+
 #: summary key, criterion label, limit field, display scale, display unit, failure text
 _RULES = (
     ("mean_support_height_error_m", "simulated support foot below the motion's (mean)", "max_tracking_support_sink", -1000.0, "mm",
@@ -71,25 +83,27 @@ _RULES = (
      "the simulated body needs a root force of {v:.2f} body weights over 0.3 s that no contact supplies"),
     ("stance_gap_rate_m_per_s", "speed of the motion's planted soles away from the planted simulated ones (mean over stances)",
      "max_tracking_stance_gap", 100.0, "cm/s", "the motion's planted foot glides at {v:.0f} cm/s where the simulated one holds"),
+    ("stance_glide_m_per_s", "speed of the motion's planted soles in one direction over the planted simulated ones (over all stances)",
+     "max_tracking_stance_glide", 100.0, "cm/s", "the motion's planted feet glide at {v:.0f} cm/s in one direction where the simulated ones hold"),
 )  # fmt: skip
 
 
 def support_criteria(summary: dict, cfg: CheckConfig) -> tuple[Criterion, ...]:
     """The criteria of ``summary`` whose limits in ``cfg`` are finite (display units; a missing
-    statistic is NaN and fails); the stance gap only where the simulated soles stood planted (else
-    it is left out), against ``max_tracking_stance_gap + tracking_stance_gap_allowance_m /
-    stance_seconds``."""
+    statistic is NaN and fails); the stance gap and the stance glide only where the simulated soles
+    stood planted (else they are left out), against ``max_tracking_stance_gap +
+    tracking_stance_gap_allowance_m / stance_seconds`` (the glide's likewise)."""
     out = []
     for key, label, limit_field, scale, unit, _ in _RULES:
         limit = float(getattr(cfg, limit_field))
         if not math.isfinite(limit):
             continue
         v = summary.get(key)
-        if limit_field == "max_tracking_stance_gap":
+        if limit_field in _ALLOWANCES:
             stance_s = float(summary.get("stance_seconds") or 0.0)
             if v is None or stance_s <= 0.0:
                 continue  # no stance to compare
-            limit += cfg.tracking_stance_gap_allowance_m / stance_s
+            limit += float(getattr(cfg, _ALLOWANCES[limit_field])) / stance_s
         out.append(Criterion(label, float("nan") if v is None else scale * float(v), abs(scale) * limit, unit))
     return tuple(out)
 
@@ -101,3 +115,38 @@ def failure_reason(criteria: tuple[Criterion, ...]) -> str | None:
         if c.label in texts and not c.passed:
             return texts[c.label].format(v=c.value) if math.isfinite(c.value) else f"{c.label}: not measured"
     return None
+
+
+def median_criteria(runs: Sequence[tuple[Criterion, ...]]) -> tuple[tuple[Criterion, ...], list[int]]:
+    """Judge each criterion on its median run of several trackings of one motion.
+
+    ``runs``: per run (e.g. the MPC with sampling seeds ``seed``, ``seed + 1``, ...), its criteria.
+    Per label (in the order of first appearance), the runs that have that criterion are ranked by
+    how far the value lies beyond the limit (``value - limit``, NaN last); the criterion of the run
+    at rank ``(n - 1) // 2`` (the median for odd ``n``, the lower of the two middle ones for even
+    ``n``) is taken, value and limit as that run had them. A criterion therefore passes when more
+    than half of the runs pass it (odd ``n``), at least half for even ``n``; with one run it is that
+    run's criterion. A criterion some runs lack (a stance-gap limit without a stance) is judged
+    over the runs that have it.
+
+    Returns:
+        ``(criteria, runs)``: the chosen criteria and, per criterion, the index of the run it came from.
+    """
+    if not runs:
+        raise ValueError("median_criteria needs at least one run")
+    labels: list[str] = []
+    by_label: dict[str, list[tuple[float, int, Criterion]]] = {}
+    for i, crits in enumerate(runs):
+        for c in crits:
+            if c.label not in by_label:
+                labels.append(c.label)
+                by_label[c.label] = []
+            excess = c.value - c.limit if math.isfinite(c.value) else math.inf
+            by_label[c.label].append((excess, i, c))
+    out, which = [], []
+    for label in labels:
+        ranked = sorted(by_label[label], key=lambda x: (x[0], x[1]))
+        _, i, c = ranked[(len(ranked) - 1) // 2]
+        out.append(c)
+        which.append(i)
+    return tuple(out), which
