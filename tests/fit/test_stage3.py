@@ -279,3 +279,46 @@ def test_complete_legs_triggers_on_the_rstbeef_foot_marker_and_not_on_partial_le
         complete_legs(np.zeros((10, 5), bool), "side")
     with pytest.raises(ConfigError, match="leg_completion"):
         Stage3InfillConfig(leg_completion="all")
+
+
+def test_infill_provider_feeds_the_completed_mask_and_keeps_the_l1_set(tiny_rec, anny_model, monkeypatch):
+    import lemo_phys.fit.stage3 as s3
+    from lemo_phys.body.markers import SSM2_81
+    from lemo_phys.body.model import BodyParams
+    from lemo_phys.fit.observations import load_observations
+    from lemo_phys.fit.problem import FitProblem, Priors
+    from lemo_phys.fit.scene_field import GroundPlane
+    from lemo_phys.fit.windows import Window
+    from lemo_phys.io.gt import load_gt
+
+    obs = load_observations(tiny_rec)
+    problem = FitProblem(anny_model, obs, GroundPlane(0.0), Priors())
+    T = obs.num_frames
+    trans = torch.as_tensor(load_gt(tiny_rec)["trans"], dtype=torch.float32)
+    params = BodyParams(torch.zeros(T, 3), trans, torch.zeros(T, anny_model.num_joints, 3), torch.zeros(1, anny_model.num_betas))
+
+    def occlusion(problem, points, frames=slice(None), margin_m=0.1):  # the left toe hidden in every frame
+        occ = np.zeros(points.shape[:2], bool)
+        occ[:, SSM2_81.index("LTOE")] = True
+        return occ
+
+    monkeypatch.setattr(s3, "marker_occlusion", occlusion)
+    seen = []
+
+    class _Recorder:
+        def infill(self, markers67, visible, finetune_steps=0, finetune_lr=0.0, given=None):
+            seen.append(np.asarray(visible).copy())
+            return SimpleNamespace(markers=np.asarray(markers67, np.float32), contacts=np.zeros((len(markers67), 4), bool))
+
+    results = {}
+    for mode in (None, "both"):
+        prov = s3.InfillProvider(problem, s3.Stage3InfillConfig(occluded_keypoint_weight=1.0, leg_completion=mode))
+        prov.infiller = _Recorder()
+        results[mode] = prov(Window(0, 0, T, 0), params)
+    l1_set = np.zeros((T, 67), bool)
+    l1_set[:, SSM2_67.index("LTOE")] = True
+    for mode, out in results.items():
+        np.testing.assert_array_equal(out.occluded.numpy(), l1_set)  # E_infill's L1 set is the depth test's
+    np.testing.assert_array_equal(~seen[0], l1_set)
+    assert (~seen[1])[:, np.concatenate([LEG_MARKERS["L"], LEG_MARKERS["R"]])].all()  # the infiller sees no leg
+    assert (~seen[1]).sum() == T * 16
