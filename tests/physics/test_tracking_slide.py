@@ -102,16 +102,17 @@ def test_standing_body_stays_up_for_1s_with_the_defaults_and_its_stance_gap_is_z
     assert s["stance_seconds"] > 3.0  # six sole points planted most of the second
 
 
-def test_reference_gliding_at_015_m_per_s_is_flagged_by_the_stance_gap(runs):
+def test_reference_gliding_at_015_m_per_s_is_flagged_by_the_stance_glide(runs):
     from lemo_phys.physics.checks import CheckConfig
     from lemo_phys.physics.checks.tracking_rule import MPC_RULE_LIMITS, failure_reason, support_criteria
 
     s, stand = runs["slide"].summary(), runs["stand"].summary()
     assert not runs["slide"].fell
     assert s["stance_gap_rate_m_per_s"] > 0.1 > 0.04 > stand["stance_gap_rate_m_per_s"], (s, stand)
+    assert s["stance_glide_m_per_s"] > 0.1 > 0.04 > stand["stance_glide_m_per_s"], (s, stand)  # the rule's glide criterion
     cfg = CheckConfig(judge_tracking=True, tracking_controller="mpc", **MPC_RULE_LIMITS)
     crit = {c.label: c for c in support_criteria(s, cfg)}
     gap = [c for label, c in crit.items() if "planted soles" in label]
-    assert len(gap) == 1 and not gap[0].passed, gap
+    assert len(gap) == 1 and "one direction" in gap[0].label and not gap[0].passed, gap
     assert "glides" in failure_reason(tuple(crit.values()))
     assert all(c.passed for c in support_criteria(stand, cfg))

@@ -47,12 +47,14 @@ from lemo_phys.physics.checks.config import CheckConfig
 from lemo_phys.physics.checks.result import Criterion
 
 #: The limits of the MPC tracker's rule chosen on the tuning set of ``scripts/bench_tracking.py``
-#: (train + val walks and idles, ``docs/tracking.md`` "Round 5" and "Round 6"): mean joint error
-#: <= 9 cm, median residual <= 0.062 m g, support-foot sink <= 0.5 cm, root jump <= 6 cm (1.2 x the
-#: largest clean tuning value; the sink halfway to the smallest walk float), stance gap <= 0.07
-#: m/s + 0.095 m / stance time (0.07: twice the largest clean idle, below the slid idles' 0.11;
-#: 0.095 m: the least allowance that passes every clean tuning walk with a 1.2 x margin). It is
-#: not the default (``docs/tracking.md`` "Round 6" says why);
+#: (train + val walks and idles, MPC seeds 0-3; ``docs/tracking.md`` "Round 5" to "Round 7"): mean
+#: joint error <= 9 cm, median residual <= 0.062 m g, support-foot sink <= 0.5 cm, root jump <= 6 cm
+#: (1.2 x the largest clean tuning value; the sink halfway to the smallest walk float), stance glide
+#: <= 0.04 m/s + 0.095 m / stance time (0.04: twice the largest clean idle over the four seeds, 0.020,
+#: below the slid idles' 0.068-0.124; 0.095 m: the least allowance that passes every clean tuning walk
+#: of the four seeds with a 1.2 x margin). The stance glide replaces round 6's stance gap, whose sum of
+#: per-stance lengths grows with the number of stances the simulated feet's chatter cuts, which moves
+#: with the MPC's seed. It is not the default (``docs/tracking.md`` "Round 7" says why);
 #: ``CheckConfig(judge_tracking=True, tracking_controller="mpc", **MPC_RULE_LIMITS)`` applies it.
 MPC_RULE_LIMITS: dict[str, float | str] = {
     "max_tracking_error": 0.09,
@@ -60,8 +62,8 @@ MPC_RULE_LIMITS: dict[str, float | str] = {
     "tracking_residual_statistic": "median",
     "max_tracking_support_sink": 0.005,
     "max_tracking_root_jump": 0.06,
-    "max_tracking_stance_gap": 0.07,
-    "tracking_stance_gap_allowance_m": 0.095,
+    "max_tracking_stance_glide": 0.04,
+    "tracking_stance_glide_allowance_m": 0.095,
 }
 
 #: the criteria whose limit grows by an allowance (m) over the summary's ``stance_seconds``
@@ -84,7 +86,7 @@ _RULES = (
     ("stance_gap_rate_m_per_s", "speed of the motion's planted soles away from the planted simulated ones (mean over stances)",
      "max_tracking_stance_gap", 100.0, "cm/s", "the motion's planted foot glides at {v:.0f} cm/s where the simulated one holds"),
     ("stance_glide_m_per_s", "speed of the motion's planted soles in one direction over the planted simulated ones (over all stances)",
-     "max_tracking_stance_glide", 100.0, "cm/s", "the motion's planted feet glide at {v:.0f} cm/s in one direction where the simulated ones hold"),
+     "max_tracking_stance_glide", 100.0, "cm/s", "the motion's planted foot glides at {v:.0f} cm/s in one direction where the simulated one holds"),
 )  # fmt: skip
 
 
