@@ -39,6 +39,13 @@
                          spread +-3 frames; off by default, ``w_ghost`` 0)
    ``sole_slide``        where the skating check puts a foot on the surface (previous        5 cm/s
                          round's motion): horizontal speed of its slower sole patch
+   ``flat_foot``         with ``flat_foot_speed_m_per_s``: a still foot with a patch         1 cm
+                         enforced (or a closed contact gap) gets heel and toe enforced, and
+                         both patches' lowest vertices held on the surface
+                         (:mod:`lemo_phys.physics.refine_stance`)
+   ``com_support``       with ``w_com_support``: in the previous round's quasi-static (or     2 cm
+                         slow) frames, the centre of mass outside the hull of the enforced
+                         patches (:mod:`lemo_phys.physics.refine_stance`)
    ====================  ================================================================  ======
 
 3. **Judge** every round with MuJoCo: the kinematic checks (:func:`lemo_phys.physics.human.check_human_motion`:
@@ -163,6 +170,8 @@ class SimRefineConfig:
             ``flat_foot_smooth_s``) and one of its patches is enforced, both are enforced and the
             ``flat_foot`` term holds both on the surface, m/s (0: off).
         flat_foot_smooth_s: the window of that speed, s.
+        flat_foot_closed_gaps: the frames of a foot whose patch had a contact gap closed
+            (``contact_gap_max_s``: the foot neither travelled nor rose) are flat-foot stance too.
         w_flat_foot: weight of the ``flat_foot`` term (:mod:`lemo_phys.physics.refine_stance`:
             squared height of those patches' lowest vertices above the contact clearance, scale
             1 cm), on top of the ``contact`` term the frames join.
@@ -216,6 +225,7 @@ class SimRefineConfig:
     contact_gap_rise_m: float = 0.05
     flat_foot_speed_m_per_s: float = 0.0
     flat_foot_smooth_s: float = 0.3
+    flat_foot_closed_gaps: bool = False
     w_flat_foot: float = 10.0
     w_com_support: float = 0.0
     com_support_margin_m: float = 0.03
@@ -251,6 +261,8 @@ class SimRefineConfig:
             raise ConfigError(f"SimRefineConfig.com_support_frames must be one of {', '.join(COM_SUPPORT_FRAMES)}, got {self.com_support_frames!r}")
         if self.round_tie_break not in ROUND_TIE_BREAKS:
             raise ConfigError(f"SimRefineConfig.round_tie_break must be one of {', '.join(ROUND_TIE_BREAKS)}, got {self.round_tie_break!r}")
+        if not isinstance(self.flat_foot_closed_gaps, bool):
+            raise ConfigError(f"SimRefineConfig.flat_foot_closed_gaps must be a bool, got {self.flat_foot_closed_gaps!r}")
         if not isinstance(self.fall_counts_as_check, bool):
             raise ConfigError(f"SimRefineConfig.fall_counts_as_check must be a bool, got {self.fall_counts_as_check!r}")
         if not (isinstance(self.ghost_spread_frames, int) and self.ghost_spread_frames >= 0):
@@ -264,8 +276,8 @@ class SimRefineConfig:
                                                           "ghost_accel_scale_m_per_s2", "ghost_onset", "ghost_spread_frames",
                                                           "w_sole_slide", "sole_slide_scale_m_per_s", "contact_gap_max_s",
                                                           "contact_gap_travel_m", "contact_gap_rise_m", "flat_foot_speed_m_per_s",
-                                                          "flat_foot_smooth_s", "w_flat_foot", "w_com_support", "com_support_margin_m",
-                                                          "com_support_frames", "fall_counts_as_check", "round_tie_break")}  # fmt: skip
+                                                          "flat_foot_smooth_s", "flat_foot_closed_gaps", "w_flat_foot", "w_com_support",
+                                                          "com_support_margin_m", "com_support_frames", "fall_counts_as_check", "round_tie_break")}  # fmt: skip
         d["dynamics_joints"] = list(self.dynamics_joints)
         d["fit"] = dataclasses.asdict(self.fit)
         d["tracker"] = self.mpc.to_json() if self.controller == "mpc" else self.feedforward.to_json()
@@ -567,11 +579,11 @@ def refine_against_simulation(
     rows = [evaluate(motion, 0, sim, t_round, None)]
     candidates: list[tuple[AmassMotion, TrackingResult]] = [(motion, sim)]
     current = motion
-    need_patches = (cfg.contact_gap_max_s > 0 or cfg.flat_foot_speed_m_per_s > 0) and cfg.rounds > 0
+    need_patches = (cfg.contact_gap_max_s > 0 or cfg.flat_foot_speed_m_per_s > 0 or cfg.flat_foot_closed_gaps) and cfg.rounds > 0
     in_patches = _input_patches(motion, body, scene_mesh, cfg) if need_patches else None
     n_sample = len(range(0, body.num_vertices, max(1, fit.vertex_stride)))
     patch_sizes = [len(p) for p in _patches(body)]
-    dist_fn = scene_distance(scene_mesh, fit).distance if (cfg.flat_foot_speed_m_per_s > 0 and cfg.w_flat_foot > 0) else None
+    dist_fn = scene_distance(scene_mesh, fit).distance if ((cfg.flat_foot_speed_m_per_s > 0 or cfg.flat_foot_closed_gaps) and cfg.w_flat_foot > 0) else None
     for r in range(1, cfg.rounds + 1):
         t_round = time.perf_counter()
         sim_j, sim_c, n = _simulated_joints_contacts(world, sim, body, scene_mesh, cfg, fps)
@@ -592,9 +604,12 @@ def refine_against_simulation(
                                       max_travel_m=cfg.contact_gap_travel_m, max_rise_m=cfg.contact_gap_rise_m)  # fmt: skip
             closed, c = c_gap & ~c, c_gap
         flat_term = None
-        if in_patches is not None and cfg.flat_foot_speed_m_per_s > 0:
-            feet = flat_foot_frames(c, in_patches[0], fps, max_speed_m_per_s=cfg.flat_foot_speed_m_per_s, smooth_s=cfg.flat_foot_smooth_s)
-            feet |= closed[:, :2] | closed[:, 2:]  # a closed gap is a planted foot (it neither travelled nor rose)
+        if in_patches is not None and (cfg.flat_foot_speed_m_per_s > 0 or cfg.flat_foot_closed_gaps):
+            feet = np.zeros((T, 2), dtype=bool)
+            if cfg.flat_foot_speed_m_per_s > 0:
+                feet = flat_foot_frames(c, in_patches[0], fps, max_speed_m_per_s=cfg.flat_foot_speed_m_per_s, smooth_s=cfg.flat_foot_smooth_s)
+            if cfg.flat_foot_closed_gaps:
+                feet |= closed[:, :2] | closed[:, 2:]  # a closed gap is a planted foot (it neither travelled nor rose)
             flat = flat_patch_mask(feet)
             c = c | flat
             if cfg.w_flat_foot > 0 and dist_fn is not None:

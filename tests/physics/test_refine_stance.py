@@ -107,3 +107,16 @@ def test_a_body_standing_on_its_toes_gets_its_heels_down_with_the_flat_foot_term
         heels[label] = float(np.median(lo[:, :2]))
     assert heels["flat foot"] < 0.6 * heels["toes only"], heels  # measured 1.0 vs 2.6 cm
     assert heels["flat foot"] < 0.015, heels  # within the checks' contact height (2 cm)
+
+
+def test_the_stance_options_are_validated_and_recorded():
+    import pytest
+
+    from lemo_phys.errors import ConfigError
+    from lemo_phys.physics.refine_sim import SimRefineConfig
+
+    d = SimRefineConfig(flat_foot_speed_m_per_s=0.15, w_com_support=1.0).to_json()
+    assert d["flat_foot_speed_m_per_s"] == 0.15 and d["w_com_support"] == 1.0 and d["com_support_frames"] == "slow"
+    for bad in ({"com_support_frames": "all"}, {"w_flat_foot": -1.0}, {"flat_foot_smooth_s": 0.0}, {"com_support_margin_m": float("nan")}):
+        with pytest.raises(ConfigError):
+            SimRefineConfig(**bad)
