@@ -34,11 +34,15 @@ or a mean retarget-site error above ``lost_error_m`` (the rules of
 Outputs (:class:`RobotTrackingResult`): time-to-fall (or None), joint angle error (rad), the
 retarget sites' position error (m), applied torques and the share of physics steps each joint
 spends at its limit (torque saturation), MuJoCo's contact force, the feed-forward's unsupplied
-root force, and the simulated qpos (:func:`write_tracked_npz`: root xyz, root quaternion
-**WXYZ**, joint angles in ``joint_names`` order). :meth:`RobotTrackingResult.verdict` states
-"the robot performs the motion" (no fall, mean site error within ``max_site_error_m``, joints
-at their limit in at most ``max_saturated_frames_ratio`` of frames); it is "not judged" unless
-``RobotTrackingConfig.judge``, because clean walks fall too.
+root force, the reference's own demand (:mod:`lemo_phys.retarget.tracking_demand`: the torque
+each joint needs against its limit, the root wrench no contact supplies) and the simulated qpos
+(:func:`write_tracked_npz`: root xyz, root quaternion **WXYZ**, joint angles in ``joint_names``
+order). :meth:`RobotTrackingResult.verdict` states "the robot performs the motion" (no fall, mean
+site error within ``max_site_error_m``, the reference over a motor's limit in at most
+``max_reference_over_limit_frames_ratio`` of frames and needing at most
+``max_reference_root_force_m_g`` of unsupplied root force); the controller's torque saturation is
+reported, not judged. With ``RobotTrackingConfig(judge=False)`` it is "not judged" (the
+measurement only).
 
 World z up, metres, seconds, radians, newtons.
 """

@@ -78,10 +78,13 @@ class RobotTrackingConfig:
         max_reference_root_force_m_g: verdict: the largest per-frame root force the reference
             needs that no friction-cone contact supplies, body weights (default 0.1; tuning
             ground truth: at most 0.02; a reference floated 3 cm: about 1; a 10 cm teleport: 0.21-0.26).
-        judge: turn the measurement into a pass/fail verdict (default False: "not judged").
-            The verdict is no fall, mean site error, and the reference's torque and root-force
-            demand; the controller's own torque saturation is reported, not judged (it measures
-            the MPC's balance effort on G1's small soles: clean walks 12-29 % of frames).
+        judge: turn the measurement into a pass/fail verdict (default True; False: "not
+            judged", the measurement only). The verdict is no fall, mean site error, and the
+            reference's torque and root-force demand; the controller's own torque saturation is
+            reported, not judged (it measures the MPC's balance effort on G1's small soles: clean
+            walks 12-29 % of frames). On the test suite (G1, run once after the choice on
+            tuning) it passes 8/8 clean ground truths and fails 8/8 of each floated (3, 10 cm)
+            and teleported (10, 30 cm) reference (docs/retarget.md round 5).
     """
 
     kp_per_limit_per_rad: float = 5.0
@@ -107,7 +110,7 @@ class RobotTrackingConfig:
     max_site_error_m: float = 0.10
     max_reference_over_limit_frames_ratio: float = 0.02
     max_reference_root_force_m_g: float = 0.1
-    judge: bool = False
+    judge: bool = True
 
     def __post_init__(self) -> None:
         for name in ("kp_per_limit_per_rad", "default_kp_n_m_per_rad", "kd_s", "kp_root_per_s2", "kd_root_per_s", "mu", "qp_reg", "contact_margin_m", "smooth_window_s",

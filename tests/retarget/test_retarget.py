@@ -170,13 +170,15 @@ def test_cli_end_to_end_cmu(tmp_path: Path, demo_motion):
         assert f"<th>{c}</th>" in checks_table, c  # the robot's own checks are columns of the checks table
     assert f'<source src="{checks["video"]}"' in page  # the side-by-side video plays in the report
     # the robot tracked in simulation with its own motors (on by default): verdict, numbers, trajectory
-    assert v["robot_tracking"]["status"] == "not judged" and "<th>robot_tracking</th>" in checks_table
+    assert v["robot_tracking"]["status"] in ("pass", "fail") and "<th>robot_tracking</th>" in checks_table  # judged by default
+    assert any(c["unit"] == "m g" for c in v["robot_tracking"]["criteria"])  # the reference's unsupplied root force is a criterion
     t = checks["tracking"]["summary"]
     assert t["frames"] == 24 and t["mean_site_error_m"] is not None and checks["tracking"]["per_joint"]
     sim = np.load(out / "robot_tracked.npz")
     assert sim["qpos"].shape[1] == npz["qpos"].shape[1] and len(sim["qpos"]) == t["frames_simulated"]
     report = json.loads((out / "report.json").read_text())
     assert report["extra"]["robot_tracking"]["summary"]["frames"] == 24
+    assert checks["tracking"]["reference_demand"]["per_joint"]  # what the reference needs, per joint
 
 
 def test_missing_robot_file_is_clear_error(tmp_path: Path, monkeypatch):

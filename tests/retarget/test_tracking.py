@@ -77,9 +77,11 @@ def test_teleported_robot_is_flagged(g1_world):
     q[30:, 1] += 0.30
     res = _track(robot, world, q, judge=True)
     assert res.verdict().status == "fail"
-    # by default the measurement is reported, not judged (clean walks saturate a motor beyond the rule)
+    # judged by default; judge=False reports the measurement only
     default = _track(robot, world, q).verdict()
-    assert default.status == "not judged" and default.passed is None and "falls" in default.reason
+    assert default.status == "fail" and default.passed is False
+    off = _track(robot, world, q, judge=False).verdict()
+    assert off.status == "not judged" and off.passed is None and "falls" in off.reason
     assert res.fell or res.summary()["mean_site_error_m"] > 0.1
 
 

@@ -97,7 +97,7 @@ def _result(demand, fell: bool, site_m: float, judge: bool = True) -> RobotTrack
 def test_verdict_judges_the_reference_not_the_controllers_saturation():
     """The verdict passes a performed motion whose controller is saturated in every frame (a
     measurement, not a criterion), and fails a reference over a torque limit or needing a root
-    force, a fall, or a site error over the limit; off by default it is "not judged"."""
+    force, a fall, or a site error over the limit; with ``judge=False`` it is "not judged"."""
     T = 50
     tau = np.zeros((T, 7))
     tau[:, 6] = 10.0
@@ -113,8 +113,9 @@ def test_verdict_judges_the_reference_not_the_controllers_saturation():
     assert v.status == "fail" and "beyond the robot" in v.reason
     assert _result(ok, True, 0.05).verdict().status == "fail"
     assert _result(ok, False, 0.15).verdict().status == "fail"
-    default = _result(ok, False, 0.05, judge=False).verdict()
-    assert default.status == "not judged" and default.passed is None
+    off = _result(ok, False, 0.05, judge=False).verdict()
+    assert off.status == "not judged" and off.passed is None
+    assert RobotTrackingConfig().judge  # judged by default
     j = _result(ok, False, 0.05).to_json()
     assert j["reference_demand"]["summary"]["over_limit_frames_ratio"] == 0.0 and "a" in j["reference_demand"]["per_joint"]
 
