@@ -168,15 +168,19 @@ class SimRefineConfig:
             (:func:`lemo_phys.physics.refine_contacts.flat_foot_contacts`): where a foot of the
             input is slower than this (the faster of its heel and toe centroids, smoothed over
             ``flat_foot_smooth_s``) and one of its patches is enforced, both are enforced and the
-            ``flat_foot`` term holds both on the surface, m/s (0: off).
+            ``flat_foot`` term holds both on the surface, m/s (0: off, the default: round 5 of
+            ``docs/physics_refine.md``, with contact gaps, ``flat_foot_closed_gaps`` and
+            ``com_support``, met all targets on 3 of 8 tuning recordings like the default, gaining
+            the idle SynRoom09 and losing the walk SynRoom02).
         flat_foot_smooth_s: the window of that speed, s.
         flat_foot_closed_gaps: the frames of a foot whose patch had a contact gap closed
-            (``contact_gap_max_s``: the foot neither travelled nor rose) are flat-foot stance too.
+            (``contact_gap_max_s``: the foot neither travelled nor rose) are flat-foot stance too
+            (off: on a tuning walk it puts a heel down in a short toe gap of a rolling foot).
         w_flat_foot: weight of the ``flat_foot`` term (:mod:`lemo_phys.physics.refine_stance`:
             squared height of those patches' lowest vertices above the contact clearance, scale
             1 cm), on top of the ``contact`` term the frames join.
         w_com_support: weight of the ``com_support`` term (:mod:`lemo_phys.physics.refine_stance`;
-            0: off): in the previous round's quasi-static frames of the balance check, the centre
+            0: off, the default, round 5): in the previous round's quasi-static frames of the balance check, the centre
             of mass (the fit's vertex-mean proxy corrected to MuJoCo's on the previous round's
             motion) outside the hull of the enforced patches' centroids by more than
             ``com_support_margin_m``, squared, scale 2 cm.
