@@ -176,6 +176,9 @@ class SimRefineConfig:
         flat_foot_closed_gaps: the frames of a foot whose patch had a contact gap closed
             (``contact_gap_max_s``: the foot neither travelled nor rose) are flat-foot stance too
             (off: on a tuning walk it puts a heel down in a short toe gap of a rolling foot).
+        flat_foot_slow_com: flat-foot stance only in frames where the previous round's centre of
+            mass is slower horizontally than the balance check's ``quasi_static_speed`` (standing,
+            not walking).
         w_flat_foot: weight of the ``flat_foot`` term (:mod:`lemo_phys.physics.refine_stance`:
             squared height of those patches' lowest vertices above the contact clearance, scale
             1 cm), on top of the ``contact`` term the frames join.
@@ -230,6 +233,7 @@ class SimRefineConfig:
     flat_foot_speed_m_per_s: float = 0.0
     flat_foot_smooth_s: float = 0.3
     flat_foot_closed_gaps: bool = False
+    flat_foot_slow_com: bool = False
     w_flat_foot: float = 10.0
     w_com_support: float = 0.0
     com_support_margin_m: float = 0.03
@@ -265,8 +269,9 @@ class SimRefineConfig:
             raise ConfigError(f"SimRefineConfig.com_support_frames must be one of {', '.join(COM_SUPPORT_FRAMES)}, got {self.com_support_frames!r}")
         if self.round_tie_break not in ROUND_TIE_BREAKS:
             raise ConfigError(f"SimRefineConfig.round_tie_break must be one of {', '.join(ROUND_TIE_BREAKS)}, got {self.round_tie_break!r}")
-        if not isinstance(self.flat_foot_closed_gaps, bool):
-            raise ConfigError(f"SimRefineConfig.flat_foot_closed_gaps must be a bool, got {self.flat_foot_closed_gaps!r}")
+        for name in ("flat_foot_closed_gaps", "flat_foot_slow_com"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"SimRefineConfig.{name} must be a bool, got {getattr(self, name)!r}")
         if not isinstance(self.fall_counts_as_check, bool):
             raise ConfigError(f"SimRefineConfig.fall_counts_as_check must be a bool, got {self.fall_counts_as_check!r}")
         if not (isinstance(self.ghost_spread_frames, int) and self.ghost_spread_frames >= 0):
@@ -280,7 +285,7 @@ class SimRefineConfig:
                                                           "ghost_accel_scale_m_per_s2", "ghost_onset", "ghost_spread_frames",
                                                           "w_sole_slide", "sole_slide_scale_m_per_s", "contact_gap_max_s",
                                                           "contact_gap_travel_m", "contact_gap_rise_m", "flat_foot_speed_m_per_s",
-                                                          "flat_foot_smooth_s", "flat_foot_closed_gaps", "w_flat_foot", "w_com_support",
+                                                          "flat_foot_smooth_s", "flat_foot_closed_gaps", "flat_foot_slow_com", "w_flat_foot", "w_com_support",
                                                           "com_support_margin_m", "com_support_frames", "fall_counts_as_check", "round_tie_break")}  # fmt: skip
         d["dynamics_joints"] = list(self.dynamics_joints)
         d["fit"] = dataclasses.asdict(self.fit)
@@ -393,6 +398,19 @@ def _input_patches(motion: AmassMotion, body: BodyModel, scene, cfg: SimRefineCo
     dist = scene_distance(scene, dataclasses.replace(cfg.fit, floor_z=cfg.floor_z_m)).distance
     cent, low = _patch_stats(body, motion_params(motion, body), dist)
     return cent.astype(np.float64), low.astype(np.float64)
+
+
+def _slow_frames(checks: CheckResult, pcfg: PipelineConfig, fps: float) -> np.ndarray | None:
+    """``(T,)`` bool: frames where the checked motion's centre of mass (the balance check's
+    ``com_m``) is slower horizontally than the check's ``quasi_static_speed`` (its Savitzky-Golay
+    velocity over ``smooth_window_s``); None without that series."""
+    from lemo_phys.physics.checks.replay import smooth_derivative
+
+    com = checks.series.get("com_m")
+    if com is None:
+        return None
+    vel = smooth_derivative(np.asarray(com, np.float64), fps, pcfg.checks.smooth_window_s, 1)
+    return np.linalg.norm(vel[:, :2], axis=1) < pcfg.checks.quasi_static_speed
 
 
 def _com_proxy(motion: AmassMotion, body: BodyModel, n_sample: int, stride: int) -> np.ndarray:
@@ -614,6 +632,9 @@ def refine_against_simulation(
                 feet = flat_foot_frames(c, in_patches[0], fps, max_speed_m_per_s=cfg.flat_foot_speed_m_per_s, smooth_s=cfg.flat_foot_smooth_s)
             if cfg.flat_foot_closed_gaps:
                 feet |= closed[:, :2] | closed[:, 2:]  # a closed gap is a planted foot (it neither travelled nor rose)
+            if cfg.flat_foot_slow_com:
+                slow = _slow_frames(rows[-1]["_checks"], pcfg, fps)
+                feet &= (slow if slow is not None else np.zeros(T, bool))[:, None]
             flat = flat_patch_mask(feet)
             c = c | flat
             if cfg.w_flat_foot > 0 and dist_fn is not None:
@@ -626,10 +647,7 @@ def refine_against_simulation(
                 com_mj = np.asarray(com_mj, np.float64)
                 frames = np.asarray(quasi, bool)
                 if cfg.com_support_frames == "slow":
-                    from lemo_phys.physics.checks.replay import smooth_derivative
-
-                    vel = smooth_derivative(com_mj, fps, pcfg.checks.smooth_window_s, 1)
-                    frames = frames | (np.linalg.norm(vel[:, :2], axis=1) < pcfg.checks.quasi_static_speed)
+                    frames = frames | _slow_frames(prev, pcfg, fps)
                 offset = com_mj - _com_proxy(current, body, n_sample, fit.vertex_stride)
                 support_term = balance_term(frames, c, offset, cfg.w_com_support, n_sample, patch_sizes, cfg.com_support_margin_m)
         fit_input = dataclasses.replace(motion, contacts=c, contact_names=tuple(FOOT_CONTACT_MARKERS))

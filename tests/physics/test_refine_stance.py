@@ -117,6 +117,6 @@ def test_the_stance_options_are_validated_and_recorded():
 
     d = SimRefineConfig(flat_foot_speed_m_per_s=0.15, w_com_support=1.0).to_json()
     assert d["flat_foot_speed_m_per_s"] == 0.15 and d["w_com_support"] == 1.0 and d["com_support_frames"] == "slow"
-    for bad in ({"com_support_frames": "all"}, {"w_flat_foot": -1.0}, {"flat_foot_smooth_s": 0.0}, {"com_support_margin_m": float("nan")}):
+    for bad in ({"com_support_frames": "all"}, {"w_flat_foot": -1.0}, {"flat_foot_smooth_s": 0.0}, {"com_support_margin_m": float("nan")}, {"flat_foot_slow_com": 1}):
         with pytest.raises(ConfigError):
             SimRefineConfig(**bad)
