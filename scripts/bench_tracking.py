@@ -10,7 +10,7 @@ that benchmark that need a force no contact gives (:func:`bench_checks.corrupt`)
 | --- | --- | --- |
 | float +3 cm | whole body 3 cm up | residual above threshold, or a fall |
 | teleport 10 cm | from the middle frame on, 10 cm further along the heading | residual or fall |
-| slide 0.15 m/s | the body drifts sideways at 0.15 m/s (stance feet slide) | residual, fall, or the stance gap (planted reference soles glide over planted simulated ones) |
+| slide 0.15 m/s | the body drifts sideways at 0.15 m/s (stance feet slide) | residual, fall, or the stance glide (planted reference soles glide in one direction over planted simulated ones) |
 | speed 1.5x | the same frames played 1.5 times faster | none needed: performable (``docs/tracking.md`` "Round 6", ``scripts/tracking_speed_feasibility.py``) |
 
 Per window and motion it records the tracking summary (fall, mean joint error, median residual
@@ -25,6 +25,8 @@ Choose thresholds on the tuning split(s) (``--split train,val``); report ``--spl
 (``--config`` then overrides ``MpcTrackingConfig`` fields; ``--kinds`` limits the motions).
 ``--only`` picks clips by name, ``--statistic median|mean|p90`` judges another residual statistic
 over the frames, ``--series`` also stores each motion's per-frame joint error and residual force.
+MPC seeds: ``--config '{"seed": S}'``, one output file per seed; ``scripts/tracking_rule_search.py
+--seeds`` judges the files as ``CheckConfig.tracking_seeds`` would (median run per criterion).
 """
 
 from __future__ import annotations

@@ -152,8 +152,8 @@ def read(paths: list[Path]) -> list[dict]:
 
 def table(recs: list[dict], rule: dict) -> None:
     print("| motion | windows | fell % | mean joint error (cm) | residual (m g, " + rule.get("residual", "median")
-          + ") | sink (cm) | slip (m/s) | max root error (cm) | root jump (cm) | contact drift (m/s) | residual peak (m g) | planted-sole slip (m/s) | stance gap beyond the allowance (m/s) | pass % | s per 100 frames |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+          + ") | sink (cm) | slip (m/s) | max root error (cm) | root jump (cm) | contact drift (m/s) | residual peak (m g) | planted-sole slip (m/s) | stance gap beyond the allowance (m/s) | stance glide beyond the allowance (m/s) | pass % | s per 100 frames |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for row in ROWS:
         ss = [r["results"][row] for r in recs if row in r["results"]]
         if not ss:
@@ -164,11 +164,11 @@ def table(recs: list[dict], rule: dict) -> None:
         ok = 100.0 * np.mean([passes(s, rule) for s in ss])
         spd = float(np.median([s["seconds_per_100_frames"] for s in ss]))
         print(f"| {row} | {len(ss)} | {fell:.0f} | {100 * med['err']:.1f} | {med['res']:.3f} | {100 * med['sink']:.1f} | {med['slip']:.3f} | "
-              f"{100 * med['root']:.1f} | {100 * med['jump']:.1f} | {med['drift']:.3f} | {med['peak']:.3f} | {med['sole']:.3f} | {med['gap']:.3f} | {ok:.0f} | {spd:.1f} |")
+              f"{100 * med['root']:.1f} | {100 * med['jump']:.1f} | {med['drift']:.3f} | {med['peak']:.3f} | {med['sole']:.3f} | {med['gap']:.3f} | {med['glide']:.3f} | {ok:.0f} | {spd:.1f} |")
 
 
 def per_window(recs: list[dict], rule: dict) -> None:
-    print("\nper window: mean joint error cm / residual m g / sink cm / root jump cm / contact drift m/s / residual peak m g / planted-sole slip m/s / stance gap beyond the allowance m/s (-: no stance) (F: fell, x: flagged)\n")
+    print("\nper window: mean joint error cm / residual m g / sink cm / root jump cm / contact drift m/s / residual peak m g / planted-sole slip m/s / stance gap beyond the allowance m/s / stance glide beyond the allowance m/s (-: no stance) (F: fell, x: flagged)\n")
     print("| window | " + " | ".join(ROWS) + " |")
     print("|---" * (len(ROWS) + 1) + "|")
     for r in recs:
@@ -180,6 +180,7 @@ def per_window(recs: list[dict], rule: dict) -> None:
                 continue
             st = _stats(s, rule)
             gap = "-" if st["gap"] == -math.inf else f"{st['gap']:.3f}"
+            gap += " / " + ("-" if st["glide"] == -math.inf else f"{st['glide']:.3f}")
             mark = "F " if s["fell"] else ""
             cells.append(f"{mark}{100 * st['err']:.1f} / {st['res']:.3f} / {100 * st['sink']:.1f} / {100 * st['jump']:.1f} / {st['drift']:.3f} / {st['peak']:.3f} / {st['sole']:.3f} / {gap}"
                          + ("" if passes(s, rule) else " x"))
