@@ -159,7 +159,7 @@ class SimRefineConfig:
         contact_gap_max_s: contact-set continuity (:func:`lemo_phys.physics.refine_contacts.fill_contact_gaps`):
             a gap in a foot patch's enforced contacts (simulation and input labels) that lasts at
             most this long is closed when the input's patch neither travels nor rises during it,
-            s (0: off).
+            s (0: off; default 1, with the flat-foot stance, round 5).
         contact_gap_travel_m: the largest horizontal travel of the input's patch centroid over
             such a gap, m.
         contact_gap_rise_m: the largest rise of the input's patch (its lowest point) during the
@@ -168,14 +168,16 @@ class SimRefineConfig:
             (:func:`lemo_phys.physics.refine_contacts.flat_foot_contacts`): where a foot of the
             input is slower than this (the faster of its heel and toe centroids, smoothed over
             ``flat_foot_smooth_s``) and one of its patches is enforced, both are enforced and the
-            ``flat_foot`` term holds both on the surface, m/s (0: off, the default: round 5 of
-            ``docs/physics_refine.md``, with contact gaps, ``flat_foot_closed_gaps`` and
-            ``com_support``, met all targets on 3 of 8 tuning recordings like the default, gaining
-            the idle SynRoom09 and losing the walk SynRoom02).
+            ``flat_foot`` term holds both on the surface, m/s (0: off). Default 0.15 with contact
+            gaps 1 s, ``flat_foot_closed_gaps``, ``flat_foot_slow_com`` and ``com_support`` 1
+            (round 5 of ``docs/physics_refine.md``: all targets on 4 of 8 tuning recordings
+            against 3 of 8, none lost; without ``flat_foot_slow_com`` 3 of 8, the walk SynRoom02
+            lost).
         flat_foot_smooth_s: the window of that speed, s.
         flat_foot_closed_gaps: the frames of a foot whose patch had a contact gap closed
             (``contact_gap_max_s``: the foot neither travelled nor rose) are flat-foot stance too
-            (off: on a tuning walk it puts a heel down in a short toe gap of a rolling foot).
+            (on a tuning walk it puts a heel down in a short toe gap of a rolling foot unless
+            ``flat_foot_slow_com`` limits it to standing frames).
         flat_foot_slow_com: flat-foot stance only in frames where the previous round's centre of
             mass is slower horizontally than the balance check's ``quasi_static_speed`` (standing,
             not walking).
@@ -183,7 +185,7 @@ class SimRefineConfig:
             squared height of those patches' lowest vertices above the contact clearance, scale
             1 cm), on top of the ``contact`` term the frames join.
         w_com_support: weight of the ``com_support`` term (:mod:`lemo_phys.physics.refine_stance`;
-            0: off, the default, round 5): in the previous round's quasi-static frames of the balance check, the centre
+            0: off; default 1, round 5): in the previous round's quasi-static frames of the balance check, the centre
             of mass (the fit's vertex-mean proxy corrected to MuJoCo's on the previous round's
             motion) outside the hull of the enforced patches' centroids by more than
             ``com_support_margin_m``, squared, scale 2 cm.
@@ -227,15 +229,15 @@ class SimRefineConfig:
     ghost_spread_frames: int = 3
     w_sole_slide: float = 1.0
     sole_slide_scale_m_per_s: float = 0.05
-    contact_gap_max_s: float = 0.0
+    contact_gap_max_s: float = 1.0
     contact_gap_travel_m: float = 0.2
     contact_gap_rise_m: float = 0.05
-    flat_foot_speed_m_per_s: float = 0.0
+    flat_foot_speed_m_per_s: float = 0.15
     flat_foot_smooth_s: float = 0.3
-    flat_foot_closed_gaps: bool = False
-    flat_foot_slow_com: bool = False
+    flat_foot_closed_gaps: bool = True
+    flat_foot_slow_com: bool = True
     w_flat_foot: float = 10.0
-    w_com_support: float = 0.0
+    w_com_support: float = 1.0
     com_support_margin_m: float = 0.03
     com_support_frames: str = "slow"
     fall_counts_as_check: bool = True

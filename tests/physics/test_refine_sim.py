@@ -259,7 +259,9 @@ def test_contact_gap_closing_reaches_the_fit(anny_model, floor):
     labels = np.ones((T, 4), bool)
     labels[5:11] = False
     motion = dataclasses.replace(motion, contacts=labels, contact_names=tuple(FOOT_CONTACT_MARKERS))
-    off = refine_against_simulation(motion, anny_model, floor, None, smoothness_prior=None, config=_cfg(contacts="both"), progress=False)
+    off = refine_against_simulation(motion, anny_model, floor, None, smoothness_prior=None,
+                                    config=_cfg(contacts="both", contact_gap_max_s=0.0, flat_foot_speed_m_per_s=0.0, flat_foot_closed_gaps=False),
+                                    progress=False)  # fmt: skip
     on = refine_against_simulation(motion, anny_model, floor, None, smoothness_prior=None,
                                    config=_cfg(contacts="both", contact_gap_max_s=1.0), progress=False)  # fmt: skip
     c_off, c_on = np.asarray(off.round_motions[1].contacts, bool), np.asarray(on.round_motions[1].contacts, bool)
