@@ -82,7 +82,7 @@ from lemo_phys.physics.human import HumanWorld, PipelineConfig, check_human_moti
 from lemo_phys.physics.qpos import motion_to_qpos, qpos_to_motion, qpos_to_params
 from lemo_phys.physics.refine import RefineConfig, _contact_labels, _patches, refine_motion, scene_distance
 from lemo_phys.physics.refine_contacts import fill_contact_gaps, flat_foot_frames, flat_patch_mask
-from lemo_phys.physics.refine_stance import balance_term, flat_foot_term
+from lemo_phys.physics.refine_stance import balance_term, flat_foot_term, patch_lows_centroids
 from lemo_phys.physics.tracking import TrackingControlConfig, TrackingResult, track_motion, write_simulated_npz
 from lemo_phys.physics.tracking_mpc import MpcTrackingConfig, track_motion_mpc
 
@@ -383,13 +383,8 @@ def _patch_stats(body: BodyModel, params: BodyParams, dist: Callable[[torch.Tens
     patches = _patches(body)
     with torch.no_grad():
         v = body(params, vertex_ids=np.concatenate(patches)).vertices
-        low, cent, off = [], [], 0
-        for p in patches:
-            sl = slice(off, off + len(p))
-            low.append(dist(v[:, sl]).min(dim=1).values)
-            cent.append(v[:, sl].mean(dim=1))
-            off += len(p)
-    return torch.stack(cent, 1).numpy(), torch.stack(low, 1).numpy()
+        low, cent = patch_lows_centroids(v, 0, [len(p) for p in patches], dist)
+    return cent.numpy(), low.numpy()
 
 
 def _input_patches(motion: AmassMotion, body: BodyModel, scene, cfg: SimRefineConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -603,11 +598,11 @@ def refine_against_simulation(
     rows = [evaluate(motion, 0, sim, t_round, None)]
     candidates: list[tuple[AmassMotion, TrackingResult]] = [(motion, sim)]
     current = motion
-    need_patches = (cfg.contact_gap_max_s > 0 or cfg.flat_foot_speed_m_per_s > 0 or cfg.flat_foot_closed_gaps) and cfg.rounds > 0
-    in_patches = _input_patches(motion, body, scene_mesh, cfg) if need_patches else None
+    flat_on = cfg.flat_foot_speed_m_per_s > 0 or cfg.flat_foot_closed_gaps
+    in_patches = _input_patches(motion, body, scene_mesh, cfg) if (cfg.contact_gap_max_s > 0 or flat_on) and cfg.rounds > 0 else None
     n_sample = len(range(0, body.num_vertices, max(1, fit.vertex_stride)))
     patch_sizes = [len(p) for p in _patches(body)]
-    dist_fn = scene_distance(scene_mesh, fit).distance if ((cfg.flat_foot_speed_m_per_s > 0 or cfg.flat_foot_closed_gaps) and cfg.w_flat_foot > 0) else None
+    dist_fn = scene_distance(scene_mesh, fit).distance if flat_on and cfg.w_flat_foot > 0 else None
     for r in range(1, cfg.rounds + 1):
         t_round = time.perf_counter()
         sim_j, sim_c, n = _simulated_joints_contacts(world, sim, body, scene_mesh, cfg, fps)
@@ -627,15 +622,17 @@ def refine_against_simulation(
             c_gap = fill_contact_gaps(c, in_patches[0], in_patches[1], fps, max_gap_s=cfg.contact_gap_max_s,
                                       max_travel_m=cfg.contact_gap_travel_m, max_rise_m=cfg.contact_gap_rise_m)  # fmt: skip
             closed, c = c_gap & ~c, c_gap
+        prev = rows[-1]["_checks"]  # the previous round's checks
+        need_slow = (flat_on and cfg.flat_foot_slow_com) or (cfg.w_com_support > 0 and cfg.com_support_frames == "slow")
+        slow = _slow_frames(prev, pcfg, fps) if need_slow else None
         flat_term = None
-        if in_patches is not None and (cfg.flat_foot_speed_m_per_s > 0 or cfg.flat_foot_closed_gaps):
+        if in_patches is not None and flat_on:
             feet = np.zeros((T, 2), dtype=bool)
             if cfg.flat_foot_speed_m_per_s > 0:
                 feet = flat_foot_frames(c, in_patches[0], fps, max_speed_m_per_s=cfg.flat_foot_speed_m_per_s, smooth_s=cfg.flat_foot_smooth_s)
             if cfg.flat_foot_closed_gaps:
                 feet |= closed[:, :2] | closed[:, 2:]  # a closed gap is a planted foot (it neither travelled nor rose)
             if cfg.flat_foot_slow_com:
-                slow = _slow_frames(rows[-1]["_checks"], pcfg, fps)
                 feet &= (slow if slow is not None else np.zeros(T, bool))[:, None]
             flat = flat_patch_mask(feet)
             c = c | flat
@@ -643,25 +640,23 @@ def refine_against_simulation(
                 flat_term = flat_foot_term(flat, cfg.w_flat_foot, n_sample, patch_sizes, dist_fn, fit.contact_clearance)
         support_term = None
         if cfg.w_com_support > 0:
-            prev = rows[-1]["_checks"]
             quasi, com_mj = prev.series.get("quasi_static"), prev.series.get("com_m")
             if quasi is not None and com_mj is not None and len(quasi) == T:
                 com_mj = np.asarray(com_mj, np.float64)
                 frames = np.asarray(quasi, bool)
-                if cfg.com_support_frames == "slow":
-                    frames = frames | _slow_frames(prev, pcfg, fps)
+                if cfg.com_support_frames == "slow" and slow is not None:
+                    frames = frames | slow
                 offset = com_mj - _com_proxy(current, body, n_sample, fit.vertex_stride)
                 support_term = balance_term(frames, c, offset, cfg.w_com_support, n_sample, patch_sizes, cfg.com_support_margin_m)
         fit_input = dataclasses.replace(motion, contacts=c, contact_names=tuple(FOOT_CONTACT_MARKERS))
         ghost = None
         if cfg.w_ghost > 0:
-            series = rows[-1]["_checks"].series.get("ghost_force_raw")
+            series = prev.series.get("ghost_force_raw")
             if series is not None and len(series) == T:
                 gw = ghost_frame_weights(series, pcfg.checks.max_peak_ghost_force, cfg.ghost_onset, cfg.ghost_spread_frames)
                 ghost = _ghost_term(gw, cfg, fps) if gw.sum() > 0 else None
         sole, extra_ids = None, [] if observations is None else [np.asarray(observations.vertex_ids, np.int64).reshape(-1)]
         if cfg.w_sole_slide > 0:
-            prev = rows[-1]["_checks"]
             fic = prev.series.get("foot_in_contact")
             if fic is not None and len(fic) == T:
                 pairs = sole_contact_pairs(fic, list(prev.details.get("feet") or []))
