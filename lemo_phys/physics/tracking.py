@@ -376,7 +376,7 @@ class TrackingResult:
         absmax = np.nanmax(np.abs(self.joint_torques_n_m), axis=0) if self.valid_frames() else np.zeros(len(self.dof_names))
         sole_slip = self.planted_sole_slip_m_per_s()
         drift_1s = self.contact_drift_m_per_s(1.0)
-        gap_rate, gap_s = self.stance_gap_rates()
+        gap_change, gap_s = stance_gap_changes(self.sole_pos_m, self.ref_sole_pos_m, self.fps, float(self.config.floor_z_m))
         return {
             "frames": self.n_frames,
             "frames_simulated": self.valid_frames(),
@@ -411,9 +411,9 @@ class TrackingResult:
                                          if self.contact_slip_m_per_s.size else None),
             "max_contact_slip_03s_m_per_s": self.contact_slip_peak_m_per_s(0.3) if self.contact_slip_m_per_s.size else None,
             "median_planted_sole_slip_m_per_s": stat(sole_slip, np.median),
-            "stance_gap_rate_m_per_s": _duration_weighted_mean(gap_rate, gap_s),
+            "stance_gap_rate_m_per_s": _duration_weighted_mean(_gap_rates(gap_change, gap_s), gap_s),
             "stance_seconds": float(np.sum(gap_s)),
-            "stance_glide_m_per_s": self.stance_glide_m_per_s(),
+            "stance_glide_m_per_s": _glide(gap_change, gap_s),
             "mean_planted_sole_slip_m_per_s": stat(sole_slip, np.mean),
             "planted_sole_share": float(np.isfinite(sole_slip).mean()) if len(sole_slip) else None,
             "median_contact_drift_1s_m_per_s": stat(drift_1s, np.median),
@@ -479,7 +479,7 @@ def stance_gap_rates(sim: np.ndarray, ref: np.ndarray, fps: float, floor_z_m: fl
     foot that holds under a reference foot that holds gives ~0 (the frame-to-frame jitter cancels
     over the stance), one under a reference foot that glides at ``v`` gives ``v``."""
     change, dur = stance_gap_changes(sim, ref, fps, floor_z_m, height_m, speed_m_per_s, min_s)
-    return np.linalg.norm(change, axis=-1) / np.maximum(dur, 1e-12), dur
+    return _gap_rates(change, dur), dur
 
 
 def stance_glide_m_per_s(sim: np.ndarray, ref: np.ndarray, fps: float, floor_z_m: float = 0.0, height_m: float = 0.03,
@@ -491,8 +491,18 @@ def stance_glide_m_per_s(sim: np.ndarray, ref: np.ndarray, fps: float, floor_z_m
     ways from stance to stance (the simulated feet creeping and chattering under a reference that
     holds) cancel, where the stance-gap rate adds their lengths."""
     change, dur = stance_gap_changes(sim, ref, fps, floor_z_m, height_m, speed_m_per_s, min_s)
-    total_s = float(np.sum(dur))
-    return (float(np.linalg.norm(change.sum(axis=0)) / total_s) if len(dur) else None), total_s
+    return _glide(change, dur), float(np.sum(dur))
+
+
+def _gap_rates(change: np.ndarray, dur: np.ndarray) -> np.ndarray:
+    """``(R,)`` m/s: each stance's gap-change length over its duration (:func:`stance_gap_rates`)."""
+    return np.linalg.norm(change, axis=-1) / np.maximum(dur, 1e-12)
+
+
+def _glide(change: np.ndarray, dur: np.ndarray) -> float | None:
+    """The stances' summed gap change's length over their summed duration, m/s; None without a
+    stance (:func:`stance_glide_m_per_s`)."""
+    return float(np.linalg.norm(change.sum(axis=0)) / np.sum(dur)) if len(dur) else None
 
 
 def _duration_weighted_mean(rate: np.ndarray, dur: np.ndarray) -> float | None:
