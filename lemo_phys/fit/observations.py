@@ -21,7 +21,6 @@ from collections.abc import Sequence
 
 import hashlib
 import logging
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -55,11 +54,6 @@ class ObservationConfig:
             at confidence 1 had shown none (> 0).
         blazepose_bias_order: DCT terms of each offset over a window (1 = a constant; more =
             an offset that varies slowly over the window).
-        blazepose_temporal_depth_weight: for BlazePose keypoints, the weight of E_D (the person's
-            point cloud) in Stages 2 and 3, whose weights have none (0 = none; Stage 1 weighs
-            E_D at 2e5). BlazePose's 2D error is correlated over frames, so the temporal stages
-            cannot average it out while the depth is measured; chosen on the tuning suite
-            (docs/prepare.md, round 7). Never applied to OpenPose keypoints.
     """
 
     max_points: int = 250
@@ -69,7 +63,6 @@ class ObservationConfig:
     blazepose_bias_keypoints: tuple[str, ...] = ()
     blazepose_bias_prior_frames: float = 20.0
     blazepose_bias_order: int = 1
-    blazepose_temporal_depth_weight: float = 5e6
 
     def __post_init__(self) -> None:
         unknown = [n for n in self.blazepose_bias_keypoints if n not in BODY25_NAMES]
@@ -79,9 +72,6 @@ class ObservationConfig:
             raise ConfigError(f"blazepose_bias_prior_frames must be > 0, got {self.blazepose_bias_prior_frames}")
         if not (isinstance(self.blazepose_bias_order, int) and self.blazepose_bias_order >= 1):
             raise ConfigError(f"blazepose_bias_order must be an integer >= 1, got {self.blazepose_bias_order!r}")
-        w = self.blazepose_temporal_depth_weight
-        if not (isinstance(w, (int, float)) and math.isfinite(w) and w >= 0.0):
-            raise ConfigError(f"blazepose_temporal_depth_weight must be a finite number >= 0, got {w!r}")
 
 
 #: frame blocks a streaming :class:`FrameImages` source keeps (the last window's; one more is
@@ -298,9 +288,6 @@ class Observations:
         keypoint_bias_prior_frames: the offsets' prior, in frames
             (:attr:`ObservationConfig.blazepose_bias_prior_frames`).
         keypoint_bias_order: DCT terms per offset (:attr:`ObservationConfig.blazepose_bias_order`).
-        temporal_depth_weight: E_D's weight in Stages 2 and 3 where their own weights have none
-            (:attr:`ObservationConfig.blazepose_temporal_depth_weight` for BlazePose keypoints,
-            0 for OpenPose ones).
     """
 
     name: str
@@ -320,7 +307,6 @@ class Observations:
     keypoint_bias: tuple[int, ...] = ()
     keypoint_bias_prior_frames: float = 20.0
     keypoint_bias_order: int = 1
-    temporal_depth_weight: float = 0.0
 
     @property
     def num_frames(self) -> int:
@@ -376,7 +362,6 @@ class Observations:
             part(self.masks), part(self.depth),
             self.calibration, self.T_world_camera, self.valid[idx], tuple(self.frame_names[i] for i in idx), self.mask_downsample,
             self.keypoints_source, self.keypoint_bias, self.keypoint_bias_prior_frames, self.keypoint_bias_order,
-            self.temporal_depth_weight,
         )  # fmt: skip
 
     def slice(self, start: int, stop: int) -> "Observations":
@@ -393,7 +378,6 @@ class Observations:
             part(self.masks), part(self.depth),
             self.calibration, self.T_world_camera, self.valid[sl], self.frame_names[sl], self.mask_downsample,
             self.keypoints_source, self.keypoint_bias, self.keypoint_bias_prior_frames, self.keypoint_bias_order,
-            self.temporal_depth_weight,
         )  # fmt: skip
 
 
@@ -490,5 +474,4 @@ def load_observations(
         keypoints_source=keypoints_source,
         keypoint_bias=tuple(BODY25_NAMES.index(n) for n in config.blazepose_bias_keypoints) if keypoints_source == "blazepose" else (),
         keypoint_bias_prior_frames=config.blazepose_bias_prior_frames, keypoint_bias_order=config.blazepose_bias_order,
-        temporal_depth_weight=float(config.blazepose_temporal_depth_weight) if keypoints_source == "blazepose" else 0.0,
     )  # fmt: skip

@@ -40,6 +40,10 @@ LATENT_ACCELERATION_FLOOR = 4.0
 #: weight of the DCT high-frequency floor added to the smoothness term (see docs/fit.md)
 HIGH_FREQUENCY_FLOOR = 2e5
 
+#: E_D's weight in Stages 2 and 3 for BlazePose keypoints (:attr:`TemporalConfig.blazepose_depth_weight`;
+#: chosen on the tuning suite, docs/prepare.md round 7)
+BLAZEPOSE_DEPTH_WEIGHT = 5e6
+
 
 def _stage2_weights() -> Weights:
     return Weights(joints=1.0, pose=1.0, bend=10.0, collision=1000.0, fric_normal=2000.0, fric_tangent=2000.0, anchor=1e5, depth_anchor=3e5)
@@ -72,11 +76,14 @@ class TemporalConfig:
             instead of from the starting motion, so a foot that Stage 1 put on the floor in the
             wrong place is not held there (0 = contacts from the start, then ``iterations``).
         weights: the other weights (the smoothness and friction entries are set from above).
-        openpose_depth_weight: for OpenPose keypoints, the weight of E_D (the person's point
-            cloud) where ``weights`` has none (0 = none, LEMO). BlazePose keypoints take
-            :attr:`lemo_phys.fit.observations.ObservationConfig.blazepose_temporal_depth_weight`
-            instead. :class:`lemo_phys.fit.pipeline.FitConfig` sets it for Stage 2 only
-            (docs/fit.md, issue 20 seventh round).
+        openpose_depth_weight, blazepose_depth_weight: the weight of E_D (the person's point
+            cloud) where ``weights`` has none, for keypoints from OpenPose and from BlazePose
+            (``lemo-phys prepare``; :data:`lemo_phys.io.body25.KEYPOINT_SOURCES`); 0 = none.
+            OpenPose's default 0 is LEMO's; :class:`lemo_phys.fit.pipeline.FitConfig` sets it
+            for Stage 2 (:data:`lemo_phys.fit.pipeline.STAGE2_OPENPOSE_DEPTH_WEIGHT`).
+            BlazePose's 2D error is correlated over frames, so the temporal stages cannot
+            average it out while the depth is measured (:data:`BLAZEPOSE_DEPTH_WEIGHT`, both
+            stages). Choices: docs/fit.md (issue 20, seventh round), docs/prepare.md (round 7).
     """
 
     window: int = 100
@@ -92,11 +99,22 @@ class TemporalConfig:
     friction_warmup_iterations: int = 15
     weights: Weights = field(default_factory=_stage2_weights)
     openpose_depth_weight: float = 0.0
+    blazepose_depth_weight: float = BLAZEPOSE_DEPTH_WEIGHT
 
     def __post_init__(self) -> None:
-        w = self.openpose_depth_weight
-        if not (isinstance(w, (int, float)) and math.isfinite(w) and w >= 0.0):
-            raise ConfigError(f"openpose_depth_weight must be a finite number >= 0, got {w!r}")
+        for name in ("openpose_depth_weight", "blazepose_depth_weight"):
+            w = getattr(self, name)
+            if not (isinstance(w, (int, float)) and not isinstance(w, bool) and math.isfinite(w) and w >= 0.0):
+                raise ConfigError(f"{name} must be a finite number >= 0, got {w!r}")
+
+    def depth_weight(self, keypoints_source: str) -> float:
+        """E_D's weight where ``weights`` has none, for keypoints from ``keypoints_source``
+        (one of :data:`lemo_phys.io.body25.KEYPOINT_SOURCES`)."""
+        if keypoints_source == "openpose":
+            return float(self.openpose_depth_weight)
+        if keypoints_source == "blazepose":
+            return float(self.blazepose_depth_weight)
+        raise ValueError(f"no E_D weight for keypoint source {keypoints_source!r}")
 
     def resolved_weights(self) -> Weights:
         ws = self.smooth_weight if self.smooth_weight is not None else SMOOTH_WEIGHTS[self.smooth]
@@ -229,8 +247,8 @@ def fit_temporal(
             are taken from their neighbours (:func:`fill_frames`) before the low-pass; None = none.
     """
     weights = config.resolved_weights()
-    # E_D where the stage's own weights have none: BlazePose keypoints take ObservationConfig's weight
-    extra_depth = problem.obs.temporal_depth_weight if problem.obs.keypoints_source == "blazepose" else config.openpose_depth_weight
+    # E_D where the stage's own weights have none, by the keypoints' source
+    extra_depth = config.depth_weight(problem.obs.keypoints_source)
     if extra_depth and not weights.depth:
         weights = weights.scaled(depth=extra_depth)
     if exclude_frames is not None:

@@ -1,6 +1,6 @@
-"""E_D in Stages 2 and 3 for BlazePose keypoints (ObservationConfig.blazepose_temporal_depth_weight):
-checked, carried to the recording's observations for BlazePose keypoints only, and the weight
-the temporal stages fit with."""
+"""E_D in Stages 2 and 3 by keypoint source (TemporalConfig.openpose_depth_weight,
+blazepose_depth_weight): checked, chosen by the recording's keypoint source, and the weight the
+temporal stages fit with."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import torch
 from lemo_phys.errors import ConfigError
 from lemo_phys.fit import temporal
 from lemo_phys.fit.observations import ObservationConfig, load_observations
-from lemo_phys.fit.temporal import TemporalConfig
+from lemo_phys.fit.temporal import BLAZEPOSE_DEPTH_WEIGHT, TemporalConfig
 from lemo_phys.io.body25 import write_keypoints_source
 
 
@@ -24,16 +24,17 @@ def _blazepose_copy(tiny_rec, tmp_path):
     return rec
 
 
-def test_weight_is_checked_and_reaches_blazepose_recordings_only(tiny_rec, tmp_path):
-    for bad in (-1.0, float("nan"), float("inf"), "2e5"):
-        with pytest.raises(ConfigError):
-            ObservationConfig(blazepose_temporal_depth_weight=bad)
-    config = ObservationConfig(blazepose_temporal_depth_weight=2e5)
-    assert load_observations(tiny_rec, config).temporal_depth_weight == 0.0  # OpenPose
-    obs = load_observations(_blazepose_copy(tiny_rec, tmp_path), config)
-    assert obs.temporal_depth_weight == 2e5
-    assert obs.slice(2, 6).temporal_depth_weight == 2e5 and obs.take([3, 1]).temporal_depth_weight == 2e5
-    assert load_observations(_blazepose_copy(tiny_rec, tmp_path / "b"), ObservationConfig()).temporal_depth_weight == ObservationConfig().blazepose_temporal_depth_weight
+def test_weights_are_checked_and_chosen_by_source():
+    for name in ("openpose_depth_weight", "blazepose_depth_weight"):
+        for bad in (-1.0, float("nan"), float("inf"), "2e5", True):
+            with pytest.raises(ConfigError, match=name):
+                TemporalConfig(**{name: bad})
+    config = TemporalConfig(openpose_depth_weight=7.0, blazepose_depth_weight=2e5)
+    assert config.depth_weight("openpose") == 7.0 and config.depth_weight("blazepose") == 2e5
+    assert TemporalConfig().depth_weight("openpose") == 0.0  # LEMO
+    assert TemporalConfig().depth_weight("blazepose") == BLAZEPOSE_DEPTH_WEIGHT > 0.0
+    with pytest.raises(ValueError, match="kinect"):
+        config.depth_weight("kinect")
 
 
 @pytest.mark.parametrize("blazepose", [False, True])
@@ -47,7 +48,7 @@ def test_temporal_stages_fit_with_the_depth_weight_on_blazepose_inputs(tiny_rec,
     from lemo_phys.priors.pose_prior import PosePrior
 
     rec = _blazepose_copy(tiny_rec, tmp_path) if blazepose else tiny_rec
-    obs = load_observations(rec, ObservationConfig(blazepose_temporal_depth_weight=3e4))
+    obs = load_observations(rec, ObservationConfig())
     problem = FitProblem(anny_model, obs, GroundPlane(0.0), Priors(pose=PosePrior.load()))
     truth = motion_params(read_amass(tiny_rec / "gt.npz"), anny_model)
     seen, refreshed = [], []
@@ -60,7 +61,7 @@ def test_temporal_stages_fit_with_the_depth_weight_on_blazepose_inputs(tiny_rec,
     refresh = problem.refresh_visibility
     monkeypatch.setattr(temporal, "_fit_windows", spy)
     monkeypatch.setattr(problem, "refresh_visibility", lambda *a, **k: (refreshed.append(1), refresh(*a, **k))[1])
-    cfg = TemporalConfig(window=8, stride=4, iterations=1, init_sigma_frames=0.0, friction=False)
+    cfg = TemporalConfig(window=8, stride=4, iterations=1, init_sigma_frames=0.0, friction=False, blazepose_depth_weight=3e4)
     out = temporal.fit_temporal(problem, truth, cfg, "test")
     assert torch.isfinite(out.body_pose).all()
     assert seen[0].depth == (3e4 if blazepose else 0.0)
@@ -75,11 +76,11 @@ def test_a_stage_that_has_its_own_depth_weight_keeps_it(tiny_rec, tmp_path, anny
     from lemo_phys.io.motion import motion_params
     from lemo_phys.priors.pose_prior import PosePrior
 
-    obs = load_observations(_blazepose_copy(tiny_rec, tmp_path), ObservationConfig(blazepose_temporal_depth_weight=3e4))
+    obs = load_observations(_blazepose_copy(tiny_rec, tmp_path), ObservationConfig())
     problem = FitProblem(anny_model, obs, GroundPlane(0.0), Priors(pose=PosePrior.load()))
     truth = motion_params(read_amass(tiny_rec / "gt.npz"), anny_model)
     seen = []
     monkeypatch.setattr(temporal, "_fit_windows", lambda problem, init, config, weights, *a, **k: seen.append(weights))
-    cfg = TemporalConfig(window=8, stride=4, iterations=1, init_sigma_frames=0.0, friction=False)
+    cfg = TemporalConfig(window=8, stride=4, iterations=1, init_sigma_frames=0.0, friction=False, blazepose_depth_weight=3e4)
     temporal.fit_temporal(problem, truth, cfg.__class__(**{**cfg.__dict__, "weights": cfg.weights.scaled(depth=5.0)}), "test")
     assert seen[0].depth == 5.0

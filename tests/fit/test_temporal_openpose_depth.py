@@ -1,6 +1,6 @@
-"""E_D in Stage 2 for OpenPose keypoints (TemporalConfig.openpose_depth_weight): checked, set by
-FitConfig's Stage 2 default only, and the weight the temporal stages fit with -- OpenPose
-keypoints take it, BlazePose keypoints keep ObservationConfig.blazepose_temporal_depth_weight."""
+"""E_D in Stage 2 for OpenPose keypoints (TemporalConfig.openpose_depth_weight): set by FitConfig's
+Stage 2 default only, and the weight the temporal stages fit with -- OpenPose keypoints take it,
+BlazePose keypoints take TemporalConfig.blazepose_depth_weight in both stages."""
 
 from __future__ import annotations
 
@@ -9,19 +9,11 @@ from dataclasses import replace
 
 import pytest
 
-from lemo_phys.errors import ConfigError
 from lemo_phys.fit import temporal
 from lemo_phys.fit.observations import ObservationConfig, load_observations
 from lemo_phys.fit.pipeline import STAGE2_OPENPOSE_DEPTH_WEIGHT, FitConfig
-from lemo_phys.fit.temporal import TemporalConfig
+from lemo_phys.fit.temporal import BLAZEPOSE_DEPTH_WEIGHT, TemporalConfig
 from lemo_phys.io.body25 import write_keypoints_source
-
-
-def test_weight_is_checked():
-    for bad in (-1.0, float("nan"), float("inf"), "1e6"):
-        with pytest.raises(ConfigError):
-            TemporalConfig(openpose_depth_weight=bad)
-    assert TemporalConfig().openpose_depth_weight == 0.0
 
 
 def test_fit_config_sets_it_for_stage_2_only():
@@ -29,17 +21,18 @@ def test_fit_config_sets_it_for_stage_2_only():
     assert STAGE2_OPENPOSE_DEPTH_WEIGHT > 0.0
     assert cfg.temporal(2).openpose_depth_weight == STAGE2_OPENPOSE_DEPTH_WEIGHT
     assert cfg.temporal(3).openpose_depth_weight == 0.0
+    assert cfg.temporal(2).blazepose_depth_weight == cfg.temporal(3).blazepose_depth_weight == BLAZEPOSE_DEPTH_WEIGHT
     assert cfg.temporal(2).weights.depth == 0.0 and cfg.temporal(3).weights.depth == 0.0
 
 
-def _weights_seen(rec, anny_model, monkeypatch, config: TemporalConfig, obs_config: ObservationConfig):
+def _weights_seen(rec, anny_model, monkeypatch, config: TemporalConfig):
     from lemo_phys.fit.problem import FitProblem, Priors
     from lemo_phys.fit.scene_field import GroundPlane
     from lemo_phys.io.amass import read_amass
     from lemo_phys.io.motion import motion_params
     from lemo_phys.priors.pose_prior import PosePrior
 
-    obs = load_observations(rec, obs_config)
+    obs = load_observations(rec, ObservationConfig())
     problem = FitProblem(anny_model, obs, GroundPlane(0.0), Priors(pose=PosePrior.load()))
     truth = motion_params(read_amass(rec / "gt.npz"), anny_model)
     seen = []
@@ -56,19 +49,18 @@ def test_fit_configs_stages_reach_the_weights(tiny_rec, tmp_path, anny_model, mo
         shutil.copytree(tiny_rec.parent.parent, root)
         rec = root / "recordings" / tiny_rec.name
         write_keypoints_source(rec, "blazepose", "test")
-    obs_config = ObservationConfig(blazepose_temporal_depth_weight=3e4)
-    small = dict(window=8, stride=4, iterations=1, init_sigma_frames=0.0, friction=False)
+    small = dict(window=8, stride=4, iterations=1, init_sigma_frames=0.0, friction=False, blazepose_depth_weight=3e4)
     cfg = FitConfig()
-    stage2 = _weights_seen(rec, anny_model, monkeypatch, replace(cfg.temporal(2), **small), obs_config)
-    stage3 = _weights_seen(rec, anny_model, monkeypatch, replace(cfg.temporal(3), **small), obs_config)
+    stage2 = _weights_seen(rec, anny_model, monkeypatch, replace(cfg.temporal(2), **small))
+    stage3 = _weights_seen(rec, anny_model, monkeypatch, replace(cfg.temporal(3), **small))
     if blazepose:
         assert stage2.depth == 3e4 and stage3.depth == 3e4
     else:
         assert stage2.depth == STAGE2_OPENPOSE_DEPTH_WEIGHT and stage3.depth == 0.0
     assert stage2.scaled(depth=0.0) == replace(cfg.temporal(2), **small).resolved_weights()
     # a stage's own depth weight still wins over either source's
-    own = _weights_seen(rec, anny_model, monkeypatch, replace(cfg.temporal(2), **small, weights=cfg.stage2.weights.scaled(depth=5.0)), obs_config)
+    own = _weights_seen(rec, anny_model, monkeypatch, replace(cfg.temporal(2), **small, weights=cfg.stage2.weights.scaled(depth=5.0)))
     assert own.depth == 5.0
     # no OpenPose weight: none (LEMO)
-    lemo = _weights_seen(rec, anny_model, monkeypatch, replace(cfg.temporal(2), **small, openpose_depth_weight=0.0), obs_config)
+    lemo = _weights_seen(rec, anny_model, monkeypatch, replace(cfg.temporal(2), **small, openpose_depth_weight=0.0))
     assert lemo.depth == (3e4 if blazepose else 0.0)

@@ -11,9 +11,8 @@ from lemo_phys.fit.terms.context import EvalContext
 class DepthAnchor(Term):
     """Mean squared difference of the pelvis' camera depth from ``FitProblem.depth_reference``
     (:meth:`FitProblem.set_depth_reference`). Stages 2 and 3 have no depth term by their own
-    weights (for BlazePose keypoints they get one:
-    :attr:`lemo_phys.fit.observations.ObservationConfig.blazepose_temporal_depth_weight`), and 2D
-    keypoints alone let the body drift along the camera rays."""
+    weights (they get one by keypoint source: :meth:`lemo_phys.fit.temporal.TemporalConfig.depth_weight`),
+    and 2D keypoints alone let the body drift along the camera rays."""
 
     name = "depth_anchor"
     symbol = "E_z"
