@@ -53,6 +53,11 @@ def main() -> None:
     ap.add_argument("--infill", type=float, default=w3.infill)
     ap.add_argument("--infill-contact", type=float, default=w3.infill_contact)
     ap.add_argument("--fric-tangent", type=float, default=w3.fric_tangent)
+    ap.add_argument("--fric-normal", type=float, default=w3.fric_normal)
+    ap.add_argument("--depth-anchor", type=float, default=w3.depth_anchor, help="Stage 3's depth_anchor weight (pelvis camera depth)")
+    ap.add_argument("--smooth-weight", type=float, default=None,
+                    help="Stage 3's E_smooth weight (TemporalConfig.smooth_weight; default: the latent prior's, 2e3)")
+    ap.add_argument("--joints-weight", type=float, default=w3.joints, help="Stage 3's E_J weight (all keypoints)")
     ap.add_argument("--contact-speed", type=float, default=base.stage3_infill.contact_speed_m_per_s, help="m/s")
     ap.add_argument("--window-hidden-fraction", type=float, default=base.stage3_infill.window_hidden_fraction)
     ap.add_argument("--per-frame-visibility", action="store_true", help="window_hidden_fraction = None (LEMO)")
@@ -122,8 +127,10 @@ def main() -> None:
                        openpose_depth_weight=0.0 if 2 in depth_stages else base.stage2.openpose_depth_weight),
         stage3=replace(base.stage3, high_frequency_floor=args.dct_floor, latent_acceleration=args.acceleration_floor,
                        openpose_depth_weight=0.0 if 3 in depth_stages else base.stage3.openpose_depth_weight,
+                       smooth_weight=args.smooth_weight if args.smooth_weight is not None else base.stage3.smooth_weight,
                        weights=w3.scaled(infill=args.infill, infill_contact=args.infill_contact, fric_tangent=args.fric_tangent,
-                                                        clearance=args.clearance_weight, depth=depth3)),
+                                         fric_normal=args.fric_normal, depth_anchor=args.depth_anchor, joints=args.joints_weight,
+                                         clearance=args.clearance_weight, depth=depth3)),
         stage3_infill=replace(base.stage3_infill, hold_distance_m=None if args.no_hold else args.hold_distance,
                               contact_speed_m_per_s=args.contact_speed, occluded_keypoint_weight=args.occluded_keypoint_weight,
                               window_hidden_fraction=None if args.per_frame_visibility else args.window_hidden_fraction,
