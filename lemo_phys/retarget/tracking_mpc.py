@@ -46,6 +46,16 @@ The sampling noise follows the reference: ``sigma_offset_rad`` while the referen
 down to ``static_sigma_fraction`` of it when the reference's retarget sites move slower than
 ``static_speed_m_per_s`` over the horizon (linear in between), so a standing clip is not pushed around.
 
+**Root drift feedback** (``kp_root_xy_per_s2``, ``kd_root_xy_per_s``; 0 = off): at each replan the
+root's horizontal position and velocity error against the reference give a horizontal force on the
+root, ``F_xy = mass (kp e_xy + kd de_xy)``, produced through the legs of the feet in contact now
+(the PD tracker's stance-leg map, :class:`lemo_phys.physics.tracking_balance.StanceLegs`: joint
+torques ``-B^T A^-T F`` shared by the feet in proportion to their contact force; no force acts on
+the root itself). The torques enter the PD targets as ``tau / kp`` over the replan interval, in the
+executed step and in the first interval of every rollout (after it the rollouts see the nominal
+targets, as the feedback is recomputed at the next replan). It corrects the drift that the sampled
+offsets alone leave to chance, so the result depends less on the sampling seed.
+
 A rollout whose robot falls (pelvis below ``fall_height_fraction`` of the reference's) costs
 ``fall_cost`` more. The executed step applies the plan's first replan interval. Saturation is
 counted per physics step from the requested (unclipped) servo torque, as in the PD tracker, so the
@@ -69,6 +79,7 @@ import numpy as np
 
 from lemo_phys.errors import ConfigError
 from lemo_phys.physics.tracking import body_tilt_deg, contact_force_on_body, fall_reason
+from lemo_phys.physics.tracking_balance import StanceLegs
 from lemo_phys.retarget.tracking_support import FootSupport, capture_point_m, support_margin_m
 from lemo_phys.retarget.tracking_result import (
     SCALAR_JOINTS, RobotTrackingConfig, RobotTrackingResult, check_robot_inputs, motor_limits, named_ids, torso_body_id, tracking_setup,
@@ -127,6 +138,10 @@ class RobotMpcConfig:
             (default 0.25; 1: no schedule).
         static_speed_m_per_s: the reference counts as moving (full sigma) from this mean retarget-site
             speed over the horizon on, m/s (default 0.3).
+        kp_root_xy_per_s2: root drift feedback stiffness on the root's horizontal position error,
+            1/s^2 (the force per kg of robot per m of error; 0: off).
+        kd_root_xy_per_s: root drift feedback damping on the root's horizontal velocity error,
+            1/s (0: off).
         cost_past_end: near the clip's end, where the horizon reaches past the last frame, cost
             those frames against the last frame held (its pose, its root velocity, its contacts;
             True, the default), or cost only the horizon's frames within the clip (False;
@@ -162,6 +177,8 @@ class RobotMpcConfig:
     support_tol_m: float = 0.01
     static_sigma_fraction: float = 0.25
     static_speed_m_per_s: float = 0.3
+    kp_root_xy_per_s2: float = 0.0
+    kd_root_xy_per_s: float = 0.0
     cost_past_end: bool = True
     threads: int = 2
     seed: int = 0
@@ -169,7 +186,7 @@ class RobotMpcConfig:
     def __post_init__(self) -> None:
         for name in ("horizon_s", "temperature", "sigma_offset_rad", "w_joint", "w_root", "w_com", "w_upright", "w_root_rot", "w_root_vel", "w_foot", "w_foot_rot",
                      "foot_contact_m", "w_torque", "torque_margin", "w_offset", "fall_cost", "w_capture", "capture_margin_m", "support_tol_m",
-                     "static_sigma_fraction", "static_speed_m_per_s"):  # fmt: skip
+                     "static_sigma_fraction", "static_speed_m_per_s", "kp_root_xy_per_s2", "kd_root_xy_per_s"):  # fmt: skip
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise ConfigError(f"RobotMpcConfig.{name} must be a finite number >= 0, got {v!r}")
@@ -283,6 +300,24 @@ def horizon_frames(frames_h: np.ndarray, k0: int, substeps: int, n_frames: int, 
     t_land = (k0 + np.asarray(frames_h) + 1) // substeps
     keep = np.ones(len(t_land), bool) if past_end else t_land <= n_frames - 1
     return np.asarray(frames_h)[keep], np.minimum(t_land[keep], n_frames - 1)
+
+
+def root_drift_torques(legs: StanceLegs, m: mujoco.MjModel, d: mujoco.MjData, e_xy_m: np.ndarray, de_xy_m_per_s: np.ndarray, mass_kg: float,
+                       kp_per_s2: float, kd_per_s: float, n_motor: int) -> np.ndarray:  # fmt: skip
+    """``(n_motor,)`` motor torques (N m, in the order of ``legs``' actuated dofs) by which the feet in
+    contact now push the root with the horizontal force ``mass (kp e_xy + kd de_xy)`` (N; ``e_xy``
+    the reference's root position minus the robot's, m, ``de_xy`` the same for the velocity, m/s);
+    zeros when no foot touches. ``d`` must hold the contacts and the kinematics (with ``mj_comPos``)
+    of the current state."""
+    tau = np.zeros(n_motor)
+    stance = legs.gains(m, d, columns=True)
+    if not stance:
+        return tau
+    wrench = np.zeros(6)
+    wrench[:2] = mass_kg * (kp_per_s2 * np.asarray(e_xy_m, float) + kd_per_s * np.asarray(de_xy_m_per_s, float))
+    for cols, G in stance:
+        tau[cols] += G @ wrench
+    return tau
 
 
 def _quat_angle(qa: np.ndarray, qb: np.ndarray) -> np.ndarray:
@@ -432,6 +467,8 @@ def track_robot_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, site_na
     datas = [mujoco.MjData(m) for _ in range(mc.threads)]
     sigma = mc.sigma_offset_rad
     kp_c, kd_c, lim_c = kp[ctl], kd[ctl], lim[ctl]
+    drift = mc.kp_root_xy_per_s2 > 0 or mc.kd_root_xy_per_s > 0
+    legs = StanceLegs(m, info.env_geom, foot_bodies, actuated_dofs=md) if (drift and len(feet)) else None
 
     def costs(states: np.ndarray, ctrl: np.ndarray, z_knots: np.ndarray, k0: int, com0: np.ndarray) -> np.ndarray:
         """Cost per rollout (module doc); ``com0`` the CoM at the rollouts' start."""
@@ -519,7 +556,12 @@ def track_robot_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, site_na
             k0 = t * S
             if t % R == 0:
                 tp = time.perf_counter()
-                u_nom = u_step[k0 : k0 + H]  # (H, Jc) over motor joints
+                u_nom = u_step[k0 : k0 + H].copy()  # (H, J) over motor joints
+                if legs is not None:  # root drift feedback over the replan interval (module doc)
+                    mujoco.mj_comPos(m, data)
+                    tau_d = root_drift_torques(legs, m, data, qpos[t, :2] - data.qpos[:2], v_ref[t, :2] - data.qvel[:2], info.mass_kg,
+                                               mc.kp_root_xy_per_s2, mc.kd_root_xy_per_s, len(md))  # fmt: skip
+                    u_nom[: R * S] += tau_d / kp
                 if support is not None:
                     mujoco.mj_comPos(m, data)
                     com0 = data.subtree_com[root].copy()
@@ -605,5 +647,5 @@ def with_nominal(config: RobotMpcConfig, **nominal_overrides) -> RobotMpcConfig:
     return replace(config, nominal=replace(config.nominal, **nominal_overrides))
 
 
-__all__ = ["DEFAULT_OFFSET_JOINTS", "RobotMpcConfig", "RobotMpcResult", "default_config", "horizon_frames", "servo_model", "servo_saturation",
-           "track_robot_mpc", "with_nominal"]  # fmt: skip
+__all__ = ["DEFAULT_OFFSET_JOINTS", "RobotMpcConfig", "RobotMpcResult", "default_config", "horizon_frames", "root_drift_torques", "servo_model",
+           "servo_saturation", "track_robot_mpc", "with_nominal"]  # fmt: skip
