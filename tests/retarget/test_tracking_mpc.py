@@ -11,7 +11,8 @@ import pytest
 from lemo_phys.errors import ConfigError
 from lemo_phys.retarget.robots import load_robot
 from lemo_phys.retarget.tracking import RobotTrackingConfig, motor_limits
-from lemo_phys.retarget.tracking_mpc import RobotMpcConfig, horizon_frames, servo_model, servo_saturation, track_robot_mpc
+from lemo_phys.physics.tracking_balance import StanceLegs
+from lemo_phys.retarget.tracking_mpc import RobotMpcConfig, horizon_frames, root_drift_torques, servo_model, servo_saturation, track_robot_mpc
 from lemo_phys.retarget.world import build_world
 from tests.retarget.test_tracking import FPS, standing_qpos
 
@@ -159,3 +160,45 @@ def test_cost_past_end_changes_only_the_last_horizon_of_the_clip(g1_world):
     last = T - 1 - n_h  # the last frame planned from whose horizon stays in the clip
     np.testing.assert_array_equal(held.qpos[: last + 2], dropped.qpos[: last + 2])  # up to the state that plan leads to
     assert not np.array_equal(held.qpos[last + 2 :], dropped.qpos[last + 2 :])
+
+
+def test_root_drift_torques_need_a_foot_on_the_ground(g1_world):
+    """Known answer: standing G1 (both feet on the floor) gets leg torques for a horizontal root
+    force, and twice the force gives twice the torques; lifted 0.5 m off the floor it gets none."""
+    robot, world = g1_world
+    m = world.model
+    dofs, motor, _ = motor_limits(m)
+    md = dofs[motor]
+    env = np.zeros(m.ngeom, dtype=bool)
+    env[world.scene_geoms] = True  # the floor
+    legs = StanceLegs(m, env, tuple(ft.body for ft in robot.config.feet), actuated_dofs=md)
+    d = mujoco.MjData(m)
+    d.qpos[:] = standing_qpos(world, 1)[0]
+    d.qpos[2] -= 0.002  # the soles just in contact
+    mujoco.mj_forward(m, d)
+    assert d.ncon > 0
+    one = root_drift_torques(legs, m, d, np.array([0.05, 0.0]), np.zeros(2), 30.0, 10.0, 0.0, len(md))
+    two = root_drift_torques(legs, m, d, np.array([0.10, 0.0]), np.zeros(2), 30.0, 10.0, 0.0, len(md))
+    assert np.abs(one).max() > 0.1
+    np.testing.assert_allclose(two, 2.0 * one, rtol=1e-9)
+    d.qpos[2] += 0.5
+    mujoco.mj_forward(m, d)
+    assert not root_drift_torques(legs, m, d, np.array([0.05, 0.0]), np.zeros(2), 30.0, 10.0, 0.0, len(md)).any()
+
+
+def test_root_drift_feedback_moves_the_root_towards_a_drifting_reference(g1_world):
+    """Known answer: a standing reference whose root (feet and all) slides 3 cm forward over 1 s.
+    The nominal servo alone (no sampling) leaves the root where it was; with the root drift feedback
+    the robot leans the root towards the reference, so its root moves forward and the site error is smaller."""
+    robot, world = g1_world
+    T = 31
+    q = standing_qpos(world, T)
+    q[:, 0] += np.linspace(0.0, 0.03, T)
+    off = _track(robot, world, q, iterations=0)
+    on = _track(robot, world, q, iterations=0, kp_root_xy_per_s2=10.0, kd_root_xy_per_s=3.0)
+    assert not off.fell and not on.fell
+    dx_off, dx_on = off.qpos[-1, 0] - off.qpos[0, 0], on.qpos[-1, 0] - on.qpos[0, 0]
+    assert abs(dx_off) < 0.005 and dx_on > 0.01
+    assert np.nanmean(on.site_error_m) < 0.8 * np.nanmean(off.site_error_m)
+    with pytest.raises(ConfigError):
+        RobotMpcConfig(kp_root_xy_per_s2=-1.0)
