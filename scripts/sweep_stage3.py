@@ -80,6 +80,9 @@ def main() -> None:
     ap.add_argument("--no-foot-gate", action="store_true", help="foot_gate_speed_m_per_s = None (no per-foot gate)")
     ap.add_argument("--foot-gate-weight", type=float, default=base.stage3_infill.foot_gate_weight)
     ap.add_argument("--foot-gate-markers", default=base.stage3_infill.foot_gate_markers, choices=("leg", "foot"))
+    ap.add_argument("--depth-exclude-radius", type=float, default=base.stage3_infill.depth_exclude_radius_m,
+                    help="m: Stage3InfillConfig.depth_exclude_radius_m (E_D leaves the vertices near E_infill's markers; default: the config's)")
+    ap.add_argument("--no-depth-exclude", action="store_true", help="depth_exclude_radius_m = None")
     ap.add_argument("--infiller", default=base.stage3_infill.infiller, help="infiller weights (default: the shipped)")
     ap.add_argument("--swing-speed", type=float, default=base.stage3_infill.swing_speed_m_per_s, help="m/s")
     ap.add_argument("--from-stage1", action="store_true", help="take only Stage 1 from BENCH_DIR; rerun the flip repair and Stages 2-3")
@@ -141,6 +144,7 @@ def main() -> None:
                               leg_completion=None if args.no_leg_completion else args.leg_completion,
                               foot_gate_speed_m_per_s=None if args.no_foot_gate else args.foot_gate_speed,
                               foot_gate_weight=args.foot_gate_weight, foot_gate_markers=args.foot_gate_markers,
+                              depth_exclude_radius_m=None if args.no_depth_exclude else args.depth_exclude_radius,
                               infiller=args.infiller),
         flips=replace(base.flips, sign_by=args.flip_sign_by, energy_tolerance=args.flip_energy_tolerance,
                       fill_temporal_start=not args.no_fill_start),

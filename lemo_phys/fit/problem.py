@@ -103,6 +103,9 @@ class InfillTargets:
         entry_weight: optional ``(T, 67)`` factors on E_infill's L1 per (frame, marker) entry; the
             mean is still over all ``occluded`` entries (Stage 3's per-foot gate sets those of a
             walking foot's leg to ``Stage3InfillConfig.foot_gate_weight``; None = 1).
+        depth_exclude: optional ``(T, S)`` bool over the surface vertices (``FitPoints.surface``):
+            vertices left out of E_D's visible set in this window (Stage 3 drops those near the
+            markers E_infill fills, ``Stage3InfillConfig.depth_exclude_radius_m``; None = none).
     """
 
     markers67: torch.Tensor
@@ -115,6 +118,7 @@ class InfillTargets:
     swing: torch.Tensor | None = None
     clearance_m: float | None = None
     entry_weight: torch.Tensor | None = None
+    depth_exclude: torch.Tensor | None = None
 
 
 @dataclass
@@ -255,6 +259,12 @@ class FitProblem:
             return
         self.vis_idx[frames] = torch.argsort((~self.visible[frames]).to(torch.int8), dim=1, stable=True)[:, :m]
         self.vis_valid[frames] = torch.arange(m)[None, :] < counts_fr[:, None]
+
+    def drop_visible(self, drop: torch.Tensor, frames: slice = slice(None)) -> None:
+        """Leave the surface vertices ``drop (n, S)`` (bool, the rows of ``frames``) out of E_D's
+        visible set until the next :meth:`refresh_visibility`."""
+        self.visible[frames] &= ~torch.as_tensor(drop, dtype=torch.bool)
+        self._compact_visible(frames)
 
     def points_tree(self, frames: slice = slice(None)) -> FrameTree:
         """The k-d tree of the person point clouds of ``frames`` (E_D's point side; the points

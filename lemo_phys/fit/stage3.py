@@ -114,6 +114,13 @@ class Stage3InfillConfig:
             contact terms hold the leg).
         foot_gate_markers: which of a walking leg's markers are gated: ``"leg"`` its shank and foot
             markers, ``"foot"`` its foot markers and ankle (:func:`foot_gate_weights`).
+        depth_exclude_radius_m: in a window, the surface vertices within this distance (m) of a
+            marker E_infill fills (its L1 set, per frame, in the window's starting estimate) leave
+            E_D's visible set (:func:`depth_exclusion`; not in LEMO, whose Stage 3 has no E_D). E_D
+            (``FitConfig.stage3``'s depth weight by keypoint source) then holds the parts the camera
+            sees, and the infiller alone speaks for the hidden ones; the depth test's per-frame
+            visibility otherwise lets E_D pull a hidden part the estimate has put beside its occluder
+            towards the person's point cloud. None = E_D's visible set as the depth test finds it.
         end_travel_m: with ``end_stretch`` set, only the end stretches along which the window's
             starting estimate of the marker moves more than this (m) along the floor from its
             nearest observed frame are treated so (:func:`end_stretches`); the others stay as with
@@ -141,8 +148,11 @@ class Stage3InfillConfig:
     foot_gate_speed_m_per_s: float | None = None
     foot_gate_weight: float = 0.0
     foot_gate_markers: str = "leg"
+    depth_exclude_radius_m: float | None = None
 
     def __post_init__(self) -> None:
+        if self.depth_exclude_radius_m is not None and not self.depth_exclude_radius_m > 0:
+            raise ConfigError(f"depth_exclude_radius_m must be > 0 m or None, got {self.depth_exclude_radius_m}")
         if self.foot_gate_speed_m_per_s is not None and not self.foot_gate_speed_m_per_s >= 0:
             raise ConfigError(f"foot_gate_speed_m_per_s must be >= 0 m/s or None, got {self.foot_gate_speed_m_per_s}")
         if self.foot_gate_markers not in FOOT_GATE_MARKERS:
@@ -341,6 +351,25 @@ def walking_feet(markers67: np.ndarray, fps: float, speed_m_per_s: float) -> np.
     return np.array(net) / duration_s > speed_m_per_s
 
 
+def depth_exclusion(surface: np.ndarray, markers67: np.ndarray, filled: np.ndarray, radius_m: float) -> np.ndarray:
+    """``(T, S)`` bool: the surface vertices ``surface (T, S, 3)`` within ``radius_m`` (m) of a
+    marker of ``markers67 (T, 67, 3)`` (world metres) that ``filled (T, 67)`` marks in the same
+    frame (the entries E_infill fills): the vertices E_D leaves to the infiller
+    (``Stage3InfillConfig.depth_exclude_radius_m``). All False where a frame fills nothing."""
+    v = torch.as_tensor(np.asarray(surface), dtype=torch.float32)
+    m = torch.as_tensor(np.asarray(markers67), dtype=torch.float32)
+    f = torch.as_tensor(np.asarray(filled, bool))
+    if v.ndim != 3 or m.ndim != 3 or f.shape != m.shape[:2] or v.shape[0] != m.shape[0]:
+        raise ValueError(f"surface (T, S, 3), markers67 (T, 67, 3) and filled (T, 67) must agree, got {tuple(v.shape)}, {tuple(m.shape)}, {tuple(f.shape)}")
+    out = torch.zeros(v.shape[:2], dtype=torch.bool)
+    rows = torch.nonzero(f.any(1)).flatten()
+    if len(rows):
+        d = torch.cdist(v[rows], m[rows])  # (n, S, 67)
+        d = torch.where(f[rows][:, None, :], d, torch.full_like(d, float("inf")))
+        out[rows] = d.min(-1).values < radius_m
+    return out.numpy()
+
+
 #: the values of ``Stage3InfillConfig.foot_gate_markers``
 FOOT_GATE_MARKERS = ("leg", "foot")
 
@@ -417,10 +446,16 @@ class InfillProvider:
         if self.config.foot_gate_speed_m_per_s is not None:
             gated = walking_feet(m67, self.problem.obs.fps, self.config.foot_gate_speed_m_per_s)
             entry_weight = foot_gate_weights(gated, len(m67), self.config.foot_gate_weight, self.config.foot_gate_markers)
+        depth_exclude = None
+        if self.config.depth_exclude_radius_m is not None and unobserved.any():
+            with torch.no_grad():
+                surface = self.problem.forward(params).vertices[:, self.problem.points.surface].double().numpy()
+            depth_exclude = torch.as_tensor(depth_exclusion(surface, m67, unobserved, self.config.depth_exclude_radius_m))
         self.stats.append({"window": w.index, "occluded_fraction": float(occ67.mean()), "infilled_fraction": float(unobserved.mean()),
                            "probe_error_m": error_m, "marker_weight": weight, "end_fraction": float(ends.mean()),
                            "infiller_hidden_fraction": float(hidden_in.mean()),
-                           "gated_feet": [bool(g) for g in gated]})  # fmt: skip
+                           "gated_feet": [bool(g) for g in gated],
+                           "depth_excluded_fraction": 0.0 if depth_exclude is None else float(depth_exclude.float().mean())})  # fmt: skip
         log.info("%s stage 3 window %d: %.1f%% of markers occluded, %.1f%% infilled, E_infill factor %.2f", self.problem.obs.name, w.index,
                  100 * occ67.mean(), 100 * unobserved.mean(), weight)  # fmt: skip
         return InfillTargets(
@@ -434,4 +469,5 @@ class InfillProvider:
             swing=swing,
             clearance_m=self.config.clearance_m,
             entry_weight=None if entry_weight is None else torch.as_tensor(entry_weight),
+            depth_exclude=depth_exclude,
         )

@@ -297,6 +297,8 @@ def _fit_windows(problem, init, config, weights, windows, result, betas, infill,
         targets = infill(w, current().detach()) if infill is not None else None
         if weights.depth or weights.contact:
             problem.refresh_visibility(current().detach(), sl)
+            if targets is not None and targets.depth_exclude is not None:
+                problem.drop_visible(targets.depth_exclude, sl)
         label = f"{problem.obs.name} {what} window {w.index}"
         phase = f"window {w.index} ({w.start}-{w.stop - 1})"
         if weights.fric_normal or weights.fric_tangent:

@@ -437,3 +437,97 @@ def test_infill_provider_gates_the_walking_leg(tiny_rec, anny_model, monkeypatch
     assert outs[0.5][1] == [True, True]
     assert (w[:, SSM2_67.index("LTOE")] == 0).all() and (w[:, SSM2_67.index("C7")] == 1).all()
     np.testing.assert_array_equal(outs[0.5][0].occluded.numpy(), outs[None][0].occluded.numpy())
+
+
+from lemo_phys.fit.stage3 import depth_exclusion  # noqa: E402
+
+
+def test_depth_exclusion_is_the_vertices_near_the_filled_markers_per_frame():
+    T = 3
+    markers = np.zeros((T, 67, 3))
+    markers[:, :, 0] = np.arange(67)[None] * 10.0  # markers 10 m apart along x
+    surface = np.array([[[0.05, 0, 0], [10.02, 0, 0], [5.0, 0, 0]]] * T)  # near marker 0, near marker 1, near none
+    filled = np.zeros((T, 67), bool)
+    filled[0, 0] = True  # frame 0 fills marker 0
+    filled[1, 1] = True  # frame 1 fills marker 1; frame 2 fills nothing
+    out = depth_exclusion(surface, markers, filled, 0.1)
+    np.testing.assert_array_equal(out, [[True, False, False], [False, True, False], [False, False, False]])
+    assert not depth_exclusion(surface, markers, filled, 0.01).any()  # both vertices farther than 1 cm
+    with pytest.raises(ValueError):
+        depth_exclusion(surface[:2], markers, filled, 0.1)
+    with pytest.raises(ConfigError):
+        Stage3InfillConfig(depth_exclude_radius_m=0.0)
+
+
+def test_drop_visible_leaves_e_d_without_the_dropped_vertices(tiny_rec, anny_model):
+    from lemo_phys.fit.observations import load_observations
+    from lemo_phys.fit.problem import FitProblem, Priors
+    from lemo_phys.fit.scene_field import GroundPlane
+    from lemo_phys.io.amass import read_amass
+    from lemo_phys.io.motion import motion_params
+
+    obs = load_observations(tiny_rec)
+    problem = FitProblem(anny_model, obs, GroundPlane(0.0), Priors())
+    truth = motion_params(read_amass(tiny_rec / "gt.npz"), anny_model)
+    sl = slice(2, 6)
+    problem.refresh_visibility(_frames(truth, sl), sl)
+    before = problem.visible.clone()
+    assert before[sl].any()
+    drop = torch.zeros(4, before.shape[1], dtype=torch.bool)
+    seen = torch.nonzero(before[2]).flatten()
+    drop[0, seen[: len(seen) // 2]] = True  # frame 2 loses half its visible vertices
+    problem.drop_visible(drop, sl)
+    assert problem.visible[2].sum() == before[2].sum() - len(seen) // 2
+    assert torch.equal(problem.visible[3:6], before[3:6]) and torch.equal(problem.visible[:2], before[:2])
+    # E_D's compact index holds exactly the remaining visible vertices
+    kept = problem.vis_idx[2][problem.vis_valid[2]]
+    assert set(kept.tolist()) == set(torch.nonzero(problem.visible[2]).flatten().tolist())
+
+
+def _frames(p, sl):
+    from lemo_phys.body.model import BodyParams
+
+    return BodyParams(p.global_orient[sl], p.transl[sl], p.body_pose[sl], p.betas)
+
+
+def test_infill_provider_excludes_the_filled_leg_from_e_d(tiny_rec, anny_model, monkeypatch):
+    import lemo_phys.fit.stage3 as s3
+    from lemo_phys.body.markers import SSM2_81
+    from lemo_phys.fit.observations import load_observations
+    from lemo_phys.fit.problem import FitProblem, Priors
+    from lemo_phys.fit.scene_field import GroundPlane
+    from lemo_phys.fit.windows import Window
+    from lemo_phys.io.amass import read_amass
+    from lemo_phys.io.motion import motion_params
+
+    obs = load_observations(tiny_rec)
+    problem = FitProblem(anny_model, obs, GroundPlane(0.0), Priors())
+    params = motion_params(read_amass(tiny_rec / "gt.npz"), anny_model)
+    T = obs.num_frames
+
+    def occlusion(problem, points, frames=slice(None), margin_m=0.1):
+        occ = np.zeros(points.shape[:2], bool)
+        if points.shape[1] == len(SSM2_81):
+            occ[:, SSM2_81.index("LTOE")] = True
+        return occ
+
+    monkeypatch.setattr(s3, "marker_occlusion", occlusion)
+
+    class _Copy:
+        def infill(self, markers67, visible, finetune_steps=0, finetune_lr=0.0, given=None):
+            return SimpleNamespace(markers=np.asarray(markers67, np.float32), contacts=np.zeros((len(markers67), 4), bool))
+
+    outs = {}
+    for radius in (None, 0.08):
+        prov = s3.InfillProvider(problem, s3.Stage3InfillConfig(occluded_keypoint_weight=1.0, depth_exclude_radius_m=radius))
+        prov.infiller = _Copy()
+        outs[radius] = prov(Window(0, 0, T, 0), params)
+    assert outs[None].depth_exclude is None
+    excl = outs[0.08].depth_exclude.numpy()
+    with torch.no_grad():
+        out = problem.forward(params)
+    surface = out.vertices[:, problem.points.surface].numpy()
+    toe = out.vertices[:, problem.points.markers[SSM2_81.index("LTOE")]].numpy()
+    near = np.linalg.norm(surface - toe[:, None], axis=-1) < 0.08
+    np.testing.assert_array_equal(excl, near)  # the left toe's neighbourhood, in every frame
+    assert excl.any() and excl.mean() < 0.1
