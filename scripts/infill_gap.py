@@ -3,8 +3,8 @@
 
 No fit is run. Two parts, each printing a markdown table of mean errors (mm):
 
-``--suite SUITE --fits DIR``: per recording with hidden markers, per Stage-3 window (100 frames, stride 70), the
-infiller fed ground-truth or Stage 2's markers (``DIR/REC[/ours]/stage2.npz``) under the fit's mask (Stage 3's
+``--suite SUITE --fits DIR``: per recording with hidden markers, per Stage-3 window (100 frames, stride 70), Stage 2's
+and Stage 3's markers and the infiller fed ground-truth or Stage 2's markers (``DIR/REC[/ours]/stage2.npz``) under the fit's mask (Stage 3's
 depth test, ``stage3.npz``'s ``marker_occluded``, after the window rule) or the learning curve's mask, scored on the
 entries both the ground truth and the fit hide (E) or on a mask's own entries; then the steps from the offline
 score's setting to the fit's.
@@ -44,9 +44,11 @@ def _err_mm(pred: np.ndarray, truth: np.ndarray, entries: np.ndarray) -> np.ndar
     return 1000.0 * np.linalg.norm(np.asarray(pred) - truth, axis=-1)[entries]
 
 
-def window_conditions(infiller, gt: np.ndarray, s2: np.ndarray, unobserved: np.ndarray, gt_hidden: np.ndarray) -> dict[str, np.ndarray]:
+def window_conditions(infiller, gt: np.ndarray, s2: np.ndarray, unobserved: np.ndarray, gt_hidden: np.ndarray,
+                      s3: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Per-entry errors (mm) of one window: ``gt``, ``s2`` ``(T, 67, 3)`` world metres (truth, Stage 2),
-    ``unobserved`` ``(T, 67)`` the fit's mask after the window rule, ``gt_hidden`` the truth's occlusion.
+    ``unobserved`` ``(T, 67)`` the fit's mask after the window rule, ``gt_hidden`` the truth's occlusion;
+    ``s3`` (optional, the same layout): Stage 3's markers, scored on E last.
     ``infiller.infill(markers, visible, finetune_steps=0).markers`` is the prediction."""
     g = marker_groups()
     e_fit = unobserved & gt_hidden
@@ -59,6 +61,7 @@ def window_conditions(infiller, gt: np.ndarray, s2: np.ndarray, unobserved: np.n
 
     p_lc, p_beef = run(gt, legs_lc), run(gt, legs_beef)
     p_fit_gt, p_fit_s2 = run(gt, unobserved), run(s2, unobserved)
+    extra = {} if s3 is None else {"Stage 3 on E": _err_mm(s3, gt, e_fit)}
     return {
         "Stage 2 on E": _err_mm(s2, gt, e_fit),
         "LC mask, its entries": _err_mm(p_lc, gt, legs_lc),
@@ -67,7 +70,7 @@ def window_conditions(infiller, gt: np.ndarray, s2: np.ndarray, unobserved: np.n
         "+ scored on E": _err_mm(p_beef, gt, e_fit),
         "fit mask, GT input, on E": _err_mm(p_fit_gt, gt, e_fit),
         "fit mask, S2 input, on E (the fit)": _err_mm(p_fit_s2, gt, e_fit),
-    }
+    } | extra
 
 
 def clip_conditions(infiller, gt: np.ndarray) -> dict[str, float]:
@@ -114,13 +117,14 @@ def suite_part(suite: Path, fits: Path, infiller) -> str:
         g = np.load(suite / "recordings" / name / "gt.npz")
         gt, gt_hidden = g["markers"][:, idx].astype(np.float32), g["marker_occluded"][:, idx]
         s2 = np.load(s3.parent / "stage2.npz")["markers"][:, idx].astype(np.float32)
+        s3_markers = np.load(s3)["markers"][:, idx].astype(np.float32)
         occ = np.load(s3)["marker_occluded"][:, idx]
         if not (gt_hidden & occ).any():
             continue
         acc: dict[str, list] = {}
         for w in make_windows(len(gt)):
             sl = slice(w.start, w.stop)
-            for k, v in window_conditions(infiller, gt[sl], s2[sl], window_unobserved(occ[sl], 0.1), gt_hidden[sl]).items():
+            for k, v in window_conditions(infiller, gt[sl], s2[sl], window_unobserved(occ[sl], 0.1), gt_hidden[sl], s3_markers[sl]).items():
                 acc.setdefault(k, []).append(v)
         rows[name] = {k: float(np.concatenate(v).mean()) if sum(map(len, v)) else float("nan") for k, v in acc.items()}
     return _table(rows)

@@ -97,6 +97,10 @@ def main() -> None:
                          "there for OpenPose inputs (BlazePose inputs then add TemporalConfig.blazepose_depth_weight)")
     ap.add_argument("--temporal-depth-stages", default="2,3", choices=("2", "3", "2,3"),
                     help="the stages --temporal-depth sets (the others keep FitConfig's)")
+    ap.add_argument("--rekey-saved", action="store_true",
+                    help="the copied Stages 1-2 count as this code's (their fit_key is rewritten to today's), so only Stage 3 "
+                         "is fitted: for a BENCH_DIR fitted before a change that left the fits unchanged but changed the "
+                         "configuration keys (check once that a default run reproduces BENCH_DIR's Stage 3)")
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
@@ -151,6 +155,23 @@ def main() -> None:
     )  # fmt: skip
     model = load_body_model("anny")
     reference = PSKLReference.load()
+
+    def rekey(path: Path, rec: Path, scene: Path, stage: int) -> None:
+        from lemo_phys.fit.observations import load_observations
+        from lemo_phys.fit.pipeline import _input_key, observation_digest
+        from lemo_phys.utils.atomic import write_npz
+
+        inputs = observation_digest(load_observations(rec, cfg.observations))
+        if args.stage1_from is not None:
+            from lemo_phys.fit.pipeline import _file_digest
+            from lemo_phys.utils.hashing import hash_arrays
+
+            inputs = hash_arrays([], inputs, "stage1_from", _file_digest(saved(rec.name, "stage1.npz", args.stage1_from)))
+        with np.load(path) as data:
+            arrays = {k: data[k] for k in data.files}
+        arrays["fit_key"] = np.array(_input_key(cfg.key(stage, model.name, str(scene.resolve())), inputs))
+        write_npz(path, arrays)
+
     per, joints = {}, []
     for name in names:
         rec = args.suite / "recordings" / name
@@ -166,6 +187,8 @@ def main() -> None:
             for s in (1, 2):
                 if not (out / f"stage{s}.npz").exists():
                     shutil.copy(saved(name, f"stage{s}.npz"), out / f"stage{s}.npz")
+                    if args.rekey_saved:
+                        rekey(out / f"stage{s}.npz", rec, scene, s)
         sdf = load_scene_field(scene)
         try:
             fit_recording(rec, out, scene, config=cfg, model=model, scene_field=sdf, stage1_from=start)
