@@ -156,6 +156,12 @@ class RefineConfig:
     pose_anchor_joints: tuple[str, ...] = UPPER_BODY_JOINTS
     #: its scale, rad
     pose_anchor_scale_rad: float = 0.05
+    #: Adam's step of the root translation as a fraction of ``lr`` (1: the same step, in metres,
+    #: as the rotations' in radians). Adam moves every parameter by about its step per iteration
+    #: whatever its gradient, so at 1 the root (2 mm per iteration at lr 0.002) outruns the legs
+    #: (a joint's 0.002 rad moves the foot about 1 mm): within the fit's iterations a hovering
+    #: foot is brought down by lowering the whole body rather than by the legs
+    transl_lr_scale: float = 1.0
 
 
 @dataclass
@@ -421,7 +427,7 @@ def _optimise_chunk(body, p_in, refined, s, e, ids, n_s, patch_slices, dist_fn, 
     extra_w: dict[str, float] = {}
     names = tuple(getattr(body, "joint_names", ()))
     anchor = [names.index(n) for n in cfg.pose_anchor_joints if n in names] if cfg.w_pose_anchor > 0 else []
-    opt = torch.optim.Adam(free, lr=cfg.lr)
+    opt = torch.optim.Adam([{"params": [free[0], free[2]]}, {"params": [free[1]], "lr": cfg.lr * cfg.transl_lr_scale}], lr=cfg.lr)
     j_in = targets.joints[s:e]
     claimed = targets.claimed[s:e]
     quasi = targets.quasi[s:e]

@@ -90,7 +90,7 @@ from lemo_phys.physics.qpos import motion_to_qpos, qpos_to_motion, qpos_to_param
 from lemo_phys.physics.refine import RefineConfig, _contact_labels, _patches, refine_motion, scene_distance
 from lemo_phys.physics.refine_contacts import fill_contact_gaps, flat_foot_frames, flat_patch_mask
 from lemo_phys.physics.refine_height import float_offset_m, lower_motion
-from lemo_phys.physics.refine_stance import balance_term, flat_foot_term, patch_lows_centroids, still_accel_term
+from lemo_phys.physics.refine_stance import balance_term, flat_foot_term, patch_lows_centroids, STILL_ANCHOR_JOINTS, still_accel_term, still_anchor_term
 from lemo_phys.physics.tracking import TrackingControlConfig, TrackingResult, track_motion, write_simulated_npz
 from lemo_phys.physics.tracking_mpc import MpcTrackingConfig, track_motion_mpc
 
@@ -212,6 +212,14 @@ class SimRefineConfig:
         still_accel_update: the ``still_accel`` term on the accelerations of the update (the
             difference to the data terms' input) instead of the motion's own: where the body
             stands the fit may move it only smoothly, and the input's own accelerations are left.
+        w_still_anchor: weight of the ``still_anchor`` term (:mod:`lemo_phys.physics.refine_stance`;
+            0: off): at the same standing frames as ``still_accel``, squared world displacement of
+            the ``still_anchor_joints`` from the data terms' input, mean over those joints and
+            frames, scale ``still_anchor_scale_m``: a hovering standing body is brought down by
+            its legs and pelvis while the upper body stays where the input has it.
+        still_anchor_joints: body-model joint names of that term (names the model lacks are
+            skipped; default the head and the arms, ``refine_stance.STILL_ANCHOR_JOINTS``).
+        still_anchor_scale_m: its scale, m.
         float_lower_max_m: a floating input lowered as a whole before the first fit
             (:mod:`lemo_phys.physics.refine_height`): the input -- the data terms' target and the
             fit's start -- is moved down by the median height of its enforced foot patches
@@ -260,6 +268,9 @@ class SimRefineConfig:
     w_still_accel: float = 30.0
     still_accel_scale_m_per_s2: float = 1.0
     still_accel_update: bool = True
+    w_still_anchor: float = 0.0
+    still_anchor_joints: tuple[str, ...] = STILL_ANCHOR_JOINTS
+    still_anchor_scale_m: float = 0.01
     float_lower_max_m: float = 0.0
     fall_counts_as_check: bool = True
     round_tie_break: str = "input-if-plausible"
@@ -277,16 +288,17 @@ class SimRefineConfig:
         for name in ("w_dynamics", "dynamics_scale_m", "highpass_sigma_s", "floor_z_m", "sim_contact_height_m", "w_ghost",
                      "ghost_accel_scale_m_per_s2", "ghost_onset", "w_sole_slide", "sole_slide_scale_m_per_s",
                      "contact_gap_max_s", "contact_gap_travel_m", "contact_gap_rise_m", "flat_foot_speed_m_per_s", "flat_foot_smooth_s",
-                     "w_flat_foot", "w_com_support", "com_support_margin_m", "float_lower_max_m", "w_still_accel", "still_accel_scale_m_per_s2"):  # fmt: skip
+                     "w_flat_foot", "w_com_support", "com_support_margin_m", "float_lower_max_m", "w_still_accel", "still_accel_scale_m_per_s2",
+                     "w_still_anchor", "still_anchor_scale_m"):  # fmt: skip
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v)):
                 raise ConfigError(f"SimRefineConfig.{name} must be a finite number, got {v!r}")
         for name in ("w_dynamics", "dynamics_scale_m", "highpass_sigma_s", "w_ghost", "ghost_accel_scale_m_per_s2", "ghost_onset",
                      "w_sole_slide", "sole_slide_scale_m_per_s", "contact_gap_max_s", "contact_gap_travel_m", "contact_gap_rise_m",
                      "flat_foot_speed_m_per_s", "flat_foot_smooth_s", "w_flat_foot", "w_com_support", "com_support_margin_m",
-                     "float_lower_max_m", "w_still_accel", "still_accel_scale_m_per_s2"):  # fmt: skip
+                     "float_lower_max_m", "w_still_accel", "still_accel_scale_m_per_s2", "w_still_anchor", "still_anchor_scale_m"):  # fmt: skip
             if getattr(self, name) < 0 or (name in ("dynamics_scale_m", "highpass_sigma_s", "ghost_accel_scale_m_per_s2", "sole_slide_scale_m_per_s",
-                                                    "flat_foot_smooth_s", "still_accel_scale_m_per_s2")
+                                                    "flat_foot_smooth_s", "still_accel_scale_m_per_s2", "still_anchor_scale_m")
                                            and getattr(self, name) == 0):  # fmt: skip
                 raise ConfigError(f"SimRefineConfig.{name} must be > 0 (weights and ghost_onset >= 0), got {getattr(self, name)!r}")
         if self.com_support_frames not in COM_SUPPORT_FRAMES:
@@ -311,9 +323,11 @@ class SimRefineConfig:
                                                           "contact_gap_travel_m", "contact_gap_rise_m", "flat_foot_speed_m_per_s",
                                                           "flat_foot_smooth_s", "flat_foot_closed_gaps", "flat_foot_slow_com", "w_flat_foot", "w_com_support",
                                                           "com_support_margin_m", "com_support_frames", "float_lower_max_m", "w_still_accel",
-                                                          "still_accel_scale_m_per_s2", "still_accel_update", "fall_counts_as_check",
+                                                          "still_accel_scale_m_per_s2", "still_accel_update", "w_still_anchor", "still_anchor_scale_m",
+                                                          "fall_counts_as_check",
                                                           "round_tie_break")}  # fmt: skip
         d["dynamics_joints"] = list(self.dynamics_joints)
+        d["still_anchor_joints"] = list(self.still_anchor_joints)
         d["fit"] = dataclasses.asdict(self.fit)
         d["tracker"] = self.mpc.to_json() if self.controller == "mpc" else self.feedforward.to_json()
         return d
@@ -650,7 +664,7 @@ def refine_against_simulation(
                                       max_travel_m=cfg.contact_gap_travel_m, max_rise_m=cfg.contact_gap_rise_m)  # fmt: skip
             closed, c = c_gap & ~c, c_gap
         prev = rows[-1]["_checks"]  # the previous round's checks
-        need_slow = (flat_on and cfg.flat_foot_slow_com) or (cfg.w_com_support > 0 and cfg.com_support_frames == "slow") or cfg.w_still_accel > 0
+        need_slow = (flat_on and cfg.flat_foot_slow_com) or (cfg.w_com_support > 0 and cfg.com_support_frames == "slow") or cfg.w_still_accel > 0 or cfg.w_still_anchor > 0
         slow = _slow_frames(prev, pcfg, fps) if need_slow else None
         flat_term = None
         if in_patches is not None and flat_on:
@@ -684,6 +698,12 @@ def refine_against_simulation(
         if cfg.w_still_accel > 0 and slow is not None:
             ref_j = np.asarray(data.joints, np.float64) if cfg.still_accel_update else None
             still = still_accel_term(slow, cfg.w_still_accel, fps, cfg.still_accel_scale_m_per_s2, ref_j)
+        anchor = None
+        if cfg.w_still_anchor > 0 and slow is not None and slow.any():
+            names_j = tuple(getattr(body, "joint_names", ()))
+            ids = [names_j.index(n) + 1 for n in cfg.still_anchor_joints if n in names_j]  # body output joints: pelvis first
+            if ids:
+                anchor = still_anchor_term(slow, cfg.w_still_anchor, ids, np.asarray(data.joints, np.float64), cfg.still_anchor_scale_m)
         fit_input = dataclasses.replace(data, contacts=c, contact_names=tuple(FOOT_CONTACT_MARKERS))
         ghost = None
         if cfg.w_ghost > 0:
@@ -700,7 +720,7 @@ def refine_against_simulation(
                     patches = _patches(body)
                     sole = _sole_term(pairs, [len(p) for p in patches], sum(len(x) for x in extra_ids), cfg, fps)
                     extra_ids = [np.concatenate(patches)] + extra_ids  # observations read the last vertices
-        extra = _combine([_dynamics_term(target, valid, cfg, fps) if cfg.w_dynamics > 0 else None, ghost, sole, flat_term, support_term, still, observations])
+        extra = _combine([_dynamics_term(target, valid, cfg, fps) if cfg.w_dynamics > 0 else None, ghost, sole, flat_term, support_term, still, anchor, observations])
         refined, info = refine_motion(fit_input, body, scene_mesh, smoothness_prior=smoothness_prior if fit.w_smooth > 0 else False,
                                       infilled=infilled, keypoints=keypoints, cfg=fit, progress=progress, init=current,
                                       extra_terms=extra, extra_vertex_ids=np.concatenate(extra_ids) if extra_ids else None)  # fmt: skip

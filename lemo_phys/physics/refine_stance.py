@@ -18,6 +18,10 @@ term            definition                                                      
 ``still_accel`` at the frames ``frames (T,)`` where the previous round's centre of mass is slow   1 m/s^2
                 (the body stands): squared joint accelerations, mean over joints and those
                 frames (``SimRefineConfig.w_still_accel``)
+``still_anchor`` at the same frames: squared world displacement of the upper-body joints        1 cm
+                (``SimRefineConfig.still_anchor_joints``) from the input's, mean over those joints
+                and frames: where the body stands, the feet are brought to the surface by the legs
+                and the pelvis, not by moving the whole body (``SimRefineConfig.w_still_anchor``)
 ==============  =================================================================================  =====
 
 The centre of mass is the fit's vertex-mean proxy plus, per frame, the offset to MuJoCo's
@@ -42,6 +46,11 @@ if TYPE_CHECKING:
     from lemo_phys.body.model import BodyOutput
 
 Term = Callable[["BodyOutput", int, int], dict[str, tuple[float, torch.Tensor]]]
+
+#: the joints of the ``still_anchor`` term: the head and the arms (the spine and the pelvis are left
+#: free, so that a standing torso can straighten while the feet come down)
+STILL_ANCHOR_JOINTS: tuple[str, ...] = ("neck", "left_collar", "right_collar", "head", "left_shoulder", "right_shoulder", "left_elbow",
+                                        "right_elbow", "left_wrist", "right_wrist")  # fmt: skip
 
 
 def patch_lows_centroids(vertices: torch.Tensor, n_sample: int, patch_sizes: list[int], dist: Callable[[torch.Tensor], torch.Tensor] | None) -> tuple[torch.Tensor | None, torch.Tensor]:
@@ -139,5 +148,30 @@ def still_accel_term(frames: np.ndarray, weight: float, fps: float, scale_m_per_
             x = x - torch.as_tensor(ref[s:e], dtype=x.dtype)
         acc = (x[2:] - 2 * x[1:-1] + x[:-2]) * fps**2  # (T-2, J, 3), centred at s+1..e-2
         return {"still_accel": (weight, (acc[m] ** 2).sum(-1).mean(-1).sum() / total / scale_m_per_s2**2)}
+
+    return term
+
+
+def still_anchor_term(frames: np.ndarray, weight: float, joint_ids: list[int], reference_joints: np.ndarray, scale_m: float = 0.01) -> Term:
+    """The ``still_anchor`` term: squared world displacement of the joints ``joint_ids`` (indices
+    into the body output's joints, 0 = pelvis) from ``reference_joints (T, J, 3)`` (m, the input's)
+    at the ``frames (T,)`` bool where the body stands, mean over those joints and frames,
+    / ``scale_m``^2; whole-motion frame indices."""
+    fr = np.asarray(frames, bool)
+    total = max(int(fr.sum()), 1)
+    ref = np.asarray(reference_joints, np.float64)
+    ids = list(joint_ids)
+    if ref.ndim != 3 or ref.shape[0] != fr.shape[0]:
+        raise ValueError(f"reference_joints {ref.shape} must be (T, J, 3) with T = {fr.shape[0]}")
+    if not ids or min(ids) < 0 or max(ids) >= ref.shape[1]:
+        raise ValueError(f"joint_ids {ids} must index the {ref.shape[1]} reference joints")
+
+    def term(out: BodyOutput, s: int, e: int) -> dict[str, tuple[float, torch.Tensor]]:
+        x = out.joints[:, ids]
+        m = torch.as_tensor(fr[s:e])
+        if not bool(m.any()):
+            return {"still_anchor": (weight, x.new_zeros(()))}
+        d = x - torch.as_tensor(ref[s:e][:, ids], dtype=x.dtype)
+        return {"still_anchor": (weight, (d[m] ** 2).sum(-1).mean(-1).sum() / total / scale_m**2)}
 
     return term

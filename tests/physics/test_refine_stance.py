@@ -164,3 +164,64 @@ def test_the_still_accel_term_on_the_update_leaves_the_inputs_own_accelerations(
     # against zero (no reference) the input's bump counts
     _, v0 = still_accel_term(frames, 1.0, FPS)(SimpleNamespace(joints=x_in), 0, T)["still_accel"]
     assert float(v0) > 1.0
+
+
+def test_the_still_anchor_term_counts_the_named_joints_at_the_standing_frames_only():
+    import pytest
+
+    from lemo_phys.physics.refine_stance import still_anchor_term
+
+    T = 5
+    ref = np.zeros((T, 3, 3))
+    x = torch.zeros(T, 3, 3)
+    x[:, 0, 2] = -0.05  # joint 0 (the pelvis) 5 cm down in every frame
+    x[1, 2, 2] = -0.02  # joint 2 2 cm down at frame 1
+    frames = np.zeros(T, bool)
+    frames[[1, 3]] = True
+    _, v = still_anchor_term(frames, 3.0, [2], ref)(SimpleNamespace(joints=x), 0, T)["still_anchor"]
+    np.testing.assert_allclose(float(v), 2.0**2 / 2, rtol=1e-5)  # (2 cm)^2 at one of the two frames, joint 2 only
+    w, v = still_anchor_term(frames, 3.0, [0, 2], ref)(SimpleNamespace(joints=x), 0, T)["still_anchor"]
+    np.testing.assert_allclose(float(v), (5.0**2 * 2 + 2.0**2) / 2 / 2, rtol=1e-5)  # mean over 2 joints and 2 frames
+    assert w == 3.0
+    frames[:] = False
+    assert float(still_anchor_term(frames, 1.0, [0], ref)(SimpleNamespace(joints=x), 0, T)["still_anchor"][1]) == 0.0
+    # a chunk sees its own frames: frames 2..4 hold one standing frame (3), where joint 2 did not move
+    frames[[1, 3]] = True
+    _, v = still_anchor_term(frames, 1.0, [2], ref)(SimpleNamespace(joints=x[2:]), 2, T)["still_anchor"]
+    assert float(v) == 0.0
+    with pytest.raises(ValueError):
+        still_anchor_term(frames, 1.0, [3], ref)
+    with pytest.raises(ValueError):
+        still_anchor_term(frames[:4], 1.0, [0], ref)
+
+
+def test_the_still_anchor_option_is_validated_and_recorded():
+    import pytest
+
+    from lemo_phys.errors import ConfigError
+    from lemo_phys.physics.refine_sim import SimRefineConfig
+
+    d = SimRefineConfig(w_still_anchor=2.0).to_json()
+    assert d["w_still_anchor"] == 2.0 and d["still_anchor_scale_m"] == 0.01 and "head" in d["still_anchor_joints"] and "spine1" not in d["still_anchor_joints"]
+    for bad in ({"w_still_anchor": -1.0}, {"still_anchor_scale_m": 0.0}, {"w_still_anchor": float("inf")}):
+        with pytest.raises(ConfigError):
+            SimRefineConfig(**bad)
+
+
+def test_the_root_step_scale_sets_how_far_the_root_translation_moves(anny_model):
+    """``transl_lr_scale`` scales Adam's step of the root translation only: at 0 the root stays
+    where the input has it and the hovering feet come down by the legs alone; at 1 the root comes
+    down too."""
+    T = 6
+    p = anny_model.empty_params(T)
+    ground_params(anny_model, p, FPS)
+    p.transl[:, 2] += 0.04
+    motion = body_motion(anny_model, p, FPS)
+    motion = dataclasses.replace(motion, contacts=np.ones((T, 4), bool), contact_names=tuple(FOOT_CONTACT_MARKERS))
+    drop = {}
+    for scale in (0.0, 1.0):
+        cfg = RefineConfig(iterations=30, lr=0.01, vertex_stride=25, w_flight=0.0, w_balance=0.0, floor_z=0.0, transl_lr_scale=scale)
+        m, _ = refine_motion(motion, anny_model, None, smoothness_prior=False, cfg=cfg, progress=False)
+        drop[scale] = (float(np.abs(np.asarray(m.trans) - np.asarray(motion.trans)).max()), float(np.mean(np.asarray(motion.joints)[:, 0, 2] - np.asarray(m.joints)[:, 0, 2])))
+    assert drop[0.0][0] < 1e-6, drop  # the root translation did not move
+    assert drop[1.0][1] > 0.01, drop  # the pelvis came down with the root
