@@ -54,6 +54,13 @@ class ObservationConfig:
             at confidence 1 had shown none (> 0).
         blazepose_bias_order: DCT terms of each offset over a window (1 = a constant; more =
             an offset that varies slowly over the window).
+        blazepose_off_mask_px: for BlazePose keypoints, a reported keypoint inside the image
+            with no pixel of its frame's person mask within this distance (colour pixels) has
+            its confidence multiplied by ``blazepose_off_mask_weight`` in every stage
+            (:func:`off_mask_keypoints`); None = off. Off the mask, the pixel shows something
+            else than the person -- mostly the furniture in front of a hidden joint, whose place
+            BlazePose guesses with a high visibility score. Never applied to OpenPose keypoints.
+        blazepose_off_mask_weight: that factor (in [0, 1]; 0 = such keypoints are dropped).
     """
 
     max_points: int = 250
@@ -63,8 +70,14 @@ class ObservationConfig:
     blazepose_bias_keypoints: tuple[str, ...] = ()
     blazepose_bias_prior_frames: float = 20.0
     blazepose_bias_order: int = 1
+    blazepose_off_mask_px: float | None = None
+    blazepose_off_mask_weight: float = 0.25
 
     def __post_init__(self) -> None:
+        if self.blazepose_off_mask_px is not None and not self.blazepose_off_mask_px >= 0.0:
+            raise ConfigError(f"blazepose_off_mask_px must be >= 0 px or None, got {self.blazepose_off_mask_px}")
+        if not 0.0 <= self.blazepose_off_mask_weight <= 1.0:
+            raise ConfigError(f"blazepose_off_mask_weight must be in [0, 1], got {self.blazepose_off_mask_weight}")
         unknown = [n for n in self.blazepose_bias_keypoints if n not in BODY25_NAMES]
         if unknown:
             raise ConfigError(f"blazepose_bias_keypoints: not BODY_25 keypoints: {unknown}")
@@ -193,6 +206,26 @@ class _ImageSource:
         self._blocks.append((start, stop, masks, depth))
         del self._blocks[: -self.cache_blocks]
         return masks, depth
+
+
+def off_mask_keypoints(keypoints: np.ndarray, mask: np.ndarray, radius_px: float) -> np.ndarray:
+    """``(K,)`` bool: the keypoints of ``keypoints (K, 3)`` (u, v pixels, confidence) that are
+    reported (confidence > 0), lie inside the image of ``mask (H, W)`` (bool person mask at
+    colour resolution) and have no mask pixel within ``radius_px`` (Euclidean, pixel centres)."""
+    kp = np.asarray(keypoints, dtype=np.float64)
+    h, w = mask.shape
+    out = np.zeros(len(kp), bool)
+    r = int(np.floor(radius_px))
+    for k, (u, v, c) in enumerate(kp):
+        if not (c > 0 and np.isfinite(u) and np.isfinite(v)):
+            continue
+        iu, iv = int(np.round(u)), int(np.round(v))
+        if not (0 <= iu < w and 0 <= iv < h):
+            continue
+        u0, u1, v0, v1 = max(0, iu - r), min(w, iu + r + 1), max(0, iv - r), min(h, iv + r + 1)
+        vv, uu = np.nonzero(mask[v0:v1, u0:u1])
+        out[k] = not ((uu + u0 - iu) ** 2 + (vv + v0 - iv) ** 2 <= radius_px**2).any()
+    return out
 
 
 def downsample_mask(mask: np.ndarray, ds: int, shape: tuple[int, int]) -> np.ndarray:
@@ -420,7 +453,9 @@ def load_observations(
     if step != 1 or stop <= start:
         raise OptionError(f"frames must be a non-empty contiguous range of 0..{T_all}, got {frames}")
     idx = np.arange(start, stop)
-    keypoints = recording.load_all_keypoints()[idx]
+    keypoints = recording.load_all_keypoints()[idx].astype(np.float64)
+    off_mask_px = config.blazepose_off_mask_px if keypoints_source == "blazepose" and recording.has_masks else None
+    off_mask = np.zeros(keypoints.shape[:2], bool)
     valid = recording.valid[idx]
     if not valid.any():
         raise InputFileError(f"{recording.rec_dir}: no usable frame ({'; '.join(list(recording.problems.values())[:3])})")
@@ -450,6 +485,8 @@ def load_observations(
             mask = recording.read_mask(i)
             d = recording.read_depth(i)
             mask_ds = downsample_mask(mask, ds, mask_shape)
+            if off_mask_px is not None:
+                off_mask[k] = off_mask_keypoints(keypoints[k], mask, off_mask_px)
             digests[k] = _frame_digest(mask_ds, d)
             files[k] = (recording.files[i].mask, recording.files[i].depth)
             if k < held:
@@ -461,13 +498,17 @@ def load_observations(
                     cloud = cloud[rng.choice(len(cloud), N, replace=False)]
                 points[k, : len(cloud)] = cloud
                 points_valid[k, : len(cloud)] = True
+        if off_mask.any():
+            log.info("%s: %d of %d reported keypoints lie more than %.0f px off the person mask (confidence x %.2f)", name,
+                     int(off_mask.sum()), int((keypoints[..., 2] > 0).sum()), off_mask_px, config.blazepose_off_mask_weight)  # fmt: skip
+            keypoints[..., 2] = np.where(off_mask, keypoints[..., 2] * config.blazepose_off_mask_weight, keypoints[..., 2])
         if stream:
             source = _ImageSource(files, cal, ds, digests, cache_blocks)
             if held:
                 source.hold(0, masks, depth)
             masks, depth = FrameImages(source, "masks"), FrameImages(source, "depth")
     return Observations(
-        name=name, rec_dir=recording.rec_dir, fps=recording.fps, keypoints=keypoints.astype(np.float64),
+        name=name, rec_dir=recording.rec_dir, fps=recording.fps, keypoints=keypoints,
         points=points, points_valid=points_valid, masks=masks, depth=depth, calibration=recording.calibration,
         T_world_camera=np.asarray(recording.T_world_camera, dtype=np.float64), valid=valid,
         frame_names=tuple(recording.frames[i] for i in idx), mask_downsample=config.mask_downsample,

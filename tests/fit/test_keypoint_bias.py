@@ -131,24 +131,26 @@ def test_only_blazepose_recordings_get_the_offsets(tiny_rec, tmp_path):
 
 def test_openpose_recording_is_fitted_exactly_as_before(tiny_rec, tmp_path, anny_model):
     """Stages 1-3 of an OpenPose recording with the BlazePose-only options set (the offsets, slowly
-    varying offsets, E_D in Stages 2-3): the same arrays, bit for bit, as with them off (only the
+    varying offsets, E_D in Stages 2-3, keypoints off the mask scaled): the same arrays, bit for bit, as with them off (only the
     settings' record and key differ)."""
     from lemo_phys.fit.pipeline import FitConfig, fit_recording
     from lemo_phys.fit.stage1 import Stage1Config
     from lemo_phys.fit.temporal import BLAZEPOSE_DEPTH_WEIGHT, TemporalConfig
 
-    def config(keypoints, order=1, depth=0.0):
+    def config(keypoints, order=1, depth=0.0, off_mask_px=None):
         return FitConfig(
             stages=(1, 2, 3),
-            observations=ObservationConfig(blazepose_bias_keypoints=keypoints, blazepose_bias_order=order),
+            observations=ObservationConfig(blazepose_bias_keypoints=keypoints, blazepose_bias_order=order,
+                                           blazepose_off_mask_px=off_mask_px, blazepose_off_mask_weight=0.25),
             stage1=Stage1Config(root_iterations=4, iterations=4),
             stage2=TemporalConfig(window=10, stride=6, iterations=3, blazepose_depth_weight=depth),
             stage3=TemporalConfig(window=16, stride=8, iterations=2, init_sigma_frames=0.0, blazepose_depth_weight=depth),
         )  # fmt: skip
 
     scene = tiny_rec.parent.parent / "scenes" / "SynDemo.ply"
-    fit_recording(tiny_rec, tmp_path / "off", scene, config=config(()), model=anny_model)
-    fit_recording(tiny_rec, tmp_path / "on", scene, config=config(tuple(BODY25_NAMES), depth=BLAZEPOSE_DEPTH_WEIGHT), model=anny_model)
+    fit_recording(tiny_rec, tmp_path / "off", scene, config=config((), off_mask_px=None), model=anny_model)
+    fit_recording(tiny_rec, tmp_path / "on", scene, config=config(tuple(BODY25_NAMES), depth=BLAZEPOSE_DEPTH_WEIGHT, off_mask_px=0.0),
+                  model=anny_model)
     fit_recording(tiny_rec, tmp_path / "curve", scene, config=config(tuple(BODY25_NAMES), order=4, depth=2e5), model=anny_model)
     for s, other in ((s, o) for s in (1, 2, 3) for o in ("on", "curve")):
         with np.load(tmp_path / "off" / f"stage{s}.npz") as a, np.load(tmp_path / other / f"stage{s}.npz") as b:
