@@ -82,6 +82,7 @@ from lemo_phys.physics.tracking import (
     prepare_tracking,
 )
 from lemo_phys.physics.tracking_balance import StanceLegs
+from lemo_phys.physics.tracking_stance import StanceFootConfig, StanceFootTask
 
 log = logging.getLogger(__name__)
 
@@ -107,6 +108,10 @@ class MpcTrackingConfig:
         antithetic: draw the perturbations in mirrored pairs (``+eps``, ``-eps``): the same
             rollouts cover the plan's neighbourhood symmetrically (less sampling noise in the
             weighted mean).
+        continuous_plan: the first knot (now) is not perturbed: every rollout starts from the
+            offsets being executed (the previous plan's continuation), so the applied torques are
+            continuous from frame to frame instead of jumping by a fresh perturbation's mean at
+            each replan (the jumps make the body bounce on its feet); the later knots are sampled.
         sigma_offset_rad: sampling std of the PD-target offsets, rad (torque ``kp * delta``).
         sigma_residual_m_g: sampling std of the residual force offset, body weights.
         sigma_residual_torque_m_g_m: ... of the residual torque offset, body weight x m.
@@ -159,6 +164,29 @@ class MpcTrackingConfig:
         elliptic_cone: simulate with MuJoCo's elliptic friction cones (False: the model's cone).
         impratio: MuJoCo's ``opt.impratio`` for the simulation (ratio of frictional to normal
             constraint impedance; > 1 makes friction harder, less creep; 0: the model's).
+        foot_hold_kp_per_s2: stance-foot hold (:mod:`lemo_phys.physics.tracking_stance`): anchor
+            stiffness, 1/s^2 (times the body mass over the held sole points); the legs of the feet
+            the reference has in stance and whose simulated sole is down get the joint torques
+            ``J_leg^T f`` of the operational-space PD that keeps the heel and ball where they
+            stood at touchdown, every physics step; the rollouts get them held over their first
+            frame. 0 with the two dampings 0: off.
+        foot_hold_kd_per_s: ... horizontal sole-velocity damping, 1/s.
+        foot_hold_kd_vertical_per_s: ... vertical sole-velocity damping, 1/s.
+        foot_hold_max_force_m_g: ... per foot, the task force's norm at most this, body weights.
+        foot_hold_max_offset_m: ... an anchor stays within this of its sole point, m.
+        foot_hold_ik: ... fraction of the joint-space correction of the held legs' PD targets
+            (:meth:`~lemo_phys.physics.tracking_stance.StanceFootTask.leg_targets`: the heel and
+            ball on their anchors from the simulated root), applied to the joint springs every
+            frame, so the rollouts see it; 0: off.
+        foot_hold_flat: ... share of the foot-flat ankle target while the reference's foot is in
+            stance (:meth:`~lemo_phys.physics.tracking_stance.StanceFootTask.flat_targets`: the
+            reference's world foot orientation from the simulated shank), on the joint springs
+            every frame (the rollouts see it); 0: off.
+        foot_hold_ref_speed_m_per_s: ... a reference sole point within 3 cm of the floor is in
+            stance while horizontally slower than this, m/s.
+        noslip_iterations: MuJoCo's ``opt.noslip_iterations`` for the simulation and the rollouts
+            (the no-slip post-pass that removes the soft friction constraints' creep: a loaded
+            sole within its friction cone stays put); 0: the model's.
         support_tolerance_m: a side is support while its lowest body (ankle or foot) is within
             this height of the reference's lowest foot body, m (both sides in double support).
         timestep_s: physics step, s (rounded to whole steps per frame; 0: the model's).
@@ -175,6 +203,7 @@ class MpcTrackingConfig:
     temperature: float = 0.3
     offset_parts: tuple[str, ...] = DEFAULT_OFFSET_PARTS
     antithetic: bool = False
+    continuous_plan: bool = False
     sigma_offset_rad: float = 0.1
     sigma_residual_m_g: float = 0.05
     sigma_residual_torque_m_g_m: float = 0.01
@@ -198,6 +227,15 @@ class MpcTrackingConfig:
     w_sole_slip: float = 0.0
     sole_contact_height_m: float = 0.03
     sole_contact_speed_m_per_s: float = 0.3
+    foot_hold_kp_per_s2: float = 0.0
+    foot_hold_kd_per_s: float = 0.0
+    foot_hold_kd_vertical_per_s: float = 0.0
+    foot_hold_max_force_m_g: float = 0.5
+    foot_hold_max_offset_m: float = 0.05
+    foot_hold_ref_speed_m_per_s: float = 0.1
+    foot_hold_ik: float = 0.0
+    foot_hold_flat: float = 0.0
+    noslip_iterations: int = 0
     elliptic_cone: bool = False
     impratio: float = 0.0
     timestep_s: float = 1.0 / 150.0
@@ -208,18 +246,28 @@ class MpcTrackingConfig:
         for name in ("horizon_s", "temperature", "sigma_offset_rad", "sigma_residual_m_g", "sigma_residual_torque_m_g_m", "w_body",
                      "w_root", "w_root_rot", "w_root_vel", "w_residual", "w_residual_torque", "w_offset", "timestep_s",
                      "root_tolerance_m", "root_tolerance_rad", "balance_gain", "w_support", "support_tolerance_m",
-                     "w_foot_height", "w_sole_slip", "sole_contact_height_m", "sole_contact_speed_m_per_s", "impratio"):  # fmt: skip
+                     "w_foot_height", "w_sole_slip", "sole_contact_height_m", "sole_contact_speed_m_per_s", "impratio",
+                     "foot_hold_kp_per_s2", "foot_hold_kd_per_s", "foot_hold_kd_vertical_per_s", "foot_hold_max_force_m_g",
+                     "foot_hold_max_offset_m", "foot_hold_ref_speed_m_per_s", "foot_hold_ik", "foot_hold_flat"):  # fmt: skip
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ConfigError(f"MpcTrackingConfig.{name} must be a finite number >= 0, got {v!r}")
         if self.horizon_s <= 0:
             raise ConfigError(f"MpcTrackingConfig.horizon_s must be > 0, got {self.horizon_s}")
-        for name, lo in (("knots", 2), ("samples", 1), ("iterations", 0), ("replan_every_frames", 1), ("threads", 1)):
+        for name, lo in (("knots", 2), ("samples", 1), ("iterations", 0), ("replan_every_frames", 1), ("threads", 1),
+                        ("noslip_iterations", 0)):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= lo):
                 raise ConfigError(f"MpcTrackingConfig.{name} must be an integer >= {lo}, got {v!r}")
         if self.residual_nominal not in ("feedforward", "zero"):
             raise ConfigError(f"MpcTrackingConfig.residual_nominal must be 'feedforward' or 'zero', got {self.residual_nominal!r}")
+
+    def stance_foot(self) -> StanceFootConfig:
+        """The stance-foot hold's configuration (the ``foot_hold_*`` fields)."""
+        return StanceFootConfig(kp_per_s2=self.foot_hold_kp_per_s2, kd_per_s=self.foot_hold_kd_per_s,
+                                kd_vertical_per_s=self.foot_hold_kd_vertical_per_s, max_force_m_g=self.foot_hold_max_force_m_g,
+                                max_offset_m=self.foot_hold_max_offset_m, ref_speed_m_per_s=self.foot_hold_ref_speed_m_per_s,
+                                ik_gain=self.foot_hold_ik, flat_gain=self.foot_hold_flat)  # fmt: skip
 
     def with_floor_z(self, floor_z_m: float) -> MpcTrackingConfig:
         """The same options with the nominal controller's floor height set."""
@@ -383,6 +431,8 @@ def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config
         m.opt.cone = int(mujoco.mjtCone.mjCONE_ELLIPTIC)
     if mc.impratio > 0:
         m.opt.impratio = float(mc.impratio)
+    if mc.noslip_iterations > 0:
+        m.opt.noslip_iterations = int(mc.noslip_iterations)
 
     # the simulated model (joint damping kd, implicit) plus joint springs kp towards qpos_spring
     kp_dof = np.zeros(nv)
@@ -543,6 +593,12 @@ def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config
         W = mc.balance_gain * (M_root @ (cfg.kp_root_per_s2 * e_root[:6] + cfg.kd_root_per_s * (v_root_step[k] - data.qvel[:6])))
         return StanceLegs.torques(stance, W, nv)
 
+    sf = mc.stance_foot()
+    hold = StanceFootTask(m, setup.ref_sole_pos, soles, fps, cfg.floor_z_m, setup.info.mass_kg, setup.info.gravity_m_per_s2, sf) if sf.active else None
+    hold_tau = np.zeros(nv)
+    if hold is not None and sf.flat_gain > 0:
+        hold.set_reference(m, ref)
+
     rec.record(0, data)
     with mujoco.rollout.Rollout(nthread=mc.threads) as roller:
         for t in tqdm(range(T - 1), desc="MPC tracking", unit="frame", leave=False, disable=None):  # a bar on a terminal only
@@ -553,7 +609,12 @@ def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config
             if legs is not None:
                 stance = legs.gains(m, data)
             qs = ref[t].copy()
-            m.qpos_spring[jnt_q] = qs[jnt_q]
+            # the springs' target: the reference, or with the held legs' correction (total target
+            # q_tgt + (qs_spring - qs): the open-loop terms stay differences from qs)
+            qs_spring = hold.leg_targets(m, data, qs, t, d_k) if hold is not None and sf.ik_gain > 0 else qs
+            if hold is not None and sf.flat_gain > 0:
+                qs_spring = hold.flat_targets(m, data, qs_spring, t)
+            m.qpos_spring[jnt_q] = qs_spring[jnt_q]
             if t % mc.replan_every_frames == 0:
                 tp = time.perf_counter()
                 u_nom = nominal_controls(k0, qs)
@@ -562,6 +623,9 @@ def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config
                 if legs is not None and stance:  # the balance torques of now, held over the first frame
                     u_roll = u_nom.copy()
                     u_roll[:S] += balance_torques(k0)
+                if hold is not None:  # the stance-foot hold of now, held over the first frame
+                    u_roll = u_roll.copy()
+                    u_roll[:S] += hold.torques(m, data, t, update=False)
                 if mc.root_feedback and mc.predict_root_feedback:
                     # the rollouts get the dead-band residual along the previous best rollout's
                     # states (the first step's from the simulated state): open-loop, so predicted
@@ -580,6 +644,8 @@ def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config
                 best_cost = np.nan
                 for _ in range(mc.iterations if nz else 0):
                     eps = perturbations(rng, N, K, sigma, mc.antithetic)
+                    if mc.continuous_plan:
+                        eps[:, 0] = 0.0
                     z_knots = plan[None] + eps
                     z_steps = np.einsum("hk,nkz->nhz", W, z_knots)
                     ctrl = np.repeat(u_roll[None], N, axis=0)
@@ -619,12 +685,14 @@ def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config
                 h = k0 + s - exec_k0
                 u = exec_u[min(h, H - 1)] if h < H else nominal_controls(k0 + s, qs)[0]
                 # joints: the total torque (explicit spring + applied) within the limits
-                mujoco.mj_differentiatePos(m, spring, 1.0, data.qpos, qs)
+                mujoco.mj_differentiatePos(m, spring, 1.0, data.qpos, qs_spring)
                 sp = kp_j * spring[act.dofs]
                 step_sat = np.zeros(len(act.part_names))
                 if legs is not None:
                     bal = balance_torques(k0 + s)
-                tj = act.clip(sp + u[act.dofs] + bal[act.dofs], step_sat)
+                if hold is not None:
+                    hold_tau = hold.torques(m, data, t)
+                tj = act.clip(sp + u[act.dofs] + bal[act.dofs] + hold_tau[act.dofs], step_sat)
                 w = u[:6]
                 if mc.root_feedback:
                     mujoco.mj_differentiatePos(m, e_root, 1.0, data.qpos, q_tgt[k0 + s])
