@@ -93,7 +93,7 @@ def main() -> None:
     ap.add_argument("--flip-energy-tolerance", type=float, default=base.flips.energy_tolerance)
     ap.add_argument("--temporal-depth", type=float, default=None,
                     help="E_D's weight (the point-cloud depth term) in the own weights of the stages --temporal-depth-stages names, "
-                         "replacing FitConfig's (TemporalConfig.openpose_depth_weight: Stage 2 1e6, Stage 3 0); 0 = no E_D "
+                         "replacing FitConfig's (TemporalConfig.openpose_depth_weight: Stage 2 1e6, Stage 3 1e6); 0 = no E_D "
                          "there for OpenPose inputs (BlazePose inputs then add TemporalConfig.blazepose_depth_weight)")
     ap.add_argument("--temporal-depth-stages", default="2,3", choices=("2", "3", "2,3"),
                     help="the stages --temporal-depth sets (the others keep FitConfig's)")

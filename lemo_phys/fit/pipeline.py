@@ -57,12 +57,16 @@ from lemo_phys.utils.hashing import hash_arrays
 
 log = logging.getLogger(__name__)
 
-#: E_D's weight in Stage 2 for OpenPose keypoints (TemporalConfig.openpose_depth_weight; Stage 3: none):
+#: E_D's weight in Stage 2 for OpenPose keypoints (TemporalConfig.openpose_depth_weight):
 #: chosen on the tuning suite (docs/fit.md, issue 20 seventh round)
 STAGE2_OPENPOSE_DEPTH_WEIGHT = 1e6
 
+#: E_D's weight in Stage 3 for OpenPose keypoints, on the vertices away from the markers E_infill fills
+#: (Stage3InfillConfig.depth_exclude_radius_m): chosen on the tuning suite (docs/fit.md, issue 20 eighth round)
+STAGE3_OPENPOSE_DEPTH_WEIGHT = 1e6
+
 #: bumped when the fitting code changes results, so older stage files are not resumed
-FIT_ALGO_VERSION = 10
+FIT_ALGO_VERSION = 11
 
 
 def _stage3_weights():
@@ -104,7 +108,8 @@ class FitConfig:
     stage1: Stage1Config = field(default_factory=Stage1Config)
     flips: FlipConfig = field(default_factory=FlipConfig)
     stage2: TemporalConfig = field(default_factory=lambda: TemporalConfig(openpose_depth_weight=STAGE2_OPENPOSE_DEPTH_WEIGHT))
-    stage3: TemporalConfig = field(default_factory=lambda: TemporalConfig(iterations=30, init_sigma_frames=0.0, high_frequency_floor=STAGE3_HIGH_FREQUENCY_FLOOR, weights=_stage3_weights()))
+    stage3: TemporalConfig = field(default_factory=lambda: TemporalConfig(iterations=30, init_sigma_frames=0.0, high_frequency_floor=STAGE3_HIGH_FREQUENCY_FLOOR, weights=_stage3_weights(),
+                                                                                openpose_depth_weight=STAGE3_OPENPOSE_DEPTH_WEIGHT))
     stage3_infill: Stage3InfillConfig = field(default_factory=Stage3InfillConfig)
     smooth: SmoothTerm = "latent"
     friction: bool = True

@@ -121,6 +121,8 @@ class Stage3InfillConfig:
             sees, and the infiller alone speaks for the hidden ones; the depth test's per-frame
             visibility otherwise lets E_D pull a hidden part the estimate has put beside its occluder
             towards the person's point cloud. None = E_D's visible set as the depth test finds it.
+            The default 0.1 m goes with Stage 3's E_D for OpenPose keypoints
+            (:data:`lemo_phys.fit.pipeline.STAGE3_OPENPOSE_DEPTH_WEIGHT`); docs/fit.md, eighth round.
         end_travel_m: with ``end_stretch`` set, only the end stretches along which the window's
             starting estimate of the marker moves more than this (m) along the floor from its
             nearest observed frame are treated so (:func:`end_stretches`); the others stay as with
@@ -148,7 +150,7 @@ class Stage3InfillConfig:
     foot_gate_speed_m_per_s: float | None = None
     foot_gate_weight: float = 0.0
     foot_gate_markers: str = "leg"
-    depth_exclude_radius_m: float | None = None
+    depth_exclude_radius_m: float | None = 0.1
 
     def __post_init__(self) -> None:
         if self.depth_exclude_radius_m is not None and not self.depth_exclude_radius_m > 0:

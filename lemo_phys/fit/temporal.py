@@ -80,7 +80,9 @@ class TemporalConfig:
             cloud) where ``weights`` has none, for keypoints from OpenPose and from BlazePose
             (``lemo-phys prepare``; :data:`lemo_phys.io.body25.KEYPOINT_SOURCES`); 0 = none.
             OpenPose's default 0 is LEMO's; :class:`lemo_phys.fit.pipeline.FitConfig` sets it
-            for Stage 2 (:data:`lemo_phys.fit.pipeline.STAGE2_OPENPOSE_DEPTH_WEIGHT`).
+            for Stage 2 (:data:`lemo_phys.fit.pipeline.STAGE2_OPENPOSE_DEPTH_WEIGHT`) and Stage 3
+            (:data:`lemo_phys.fit.pipeline.STAGE3_OPENPOSE_DEPTH_WEIGHT`, away from the parts the infiller
+            fills: ``Stage3InfillConfig.depth_exclude_radius_m``).
             BlazePose's 2D error is correlated over frames, so the temporal stages cannot
             average it out while the depth is measured (:data:`BLAZEPOSE_DEPTH_WEIGHT`, both
             stages). Choices: docs/fit.md (issue 20, seventh round), docs/prepare.md (round 7).
