@@ -64,7 +64,9 @@ def test_lowpass_keeps_constants_and_highpass_removes_them():
 def test_a_floating_motion_comes_down_to_the_floor(anny_model, floor):
     motion = _standing(anny_model, T=12, dz=0.06)  # hovering 6 cm
     # the contact terms alone: the default still_accel term (the update kept smooth where the body
-    # stands) slows this 12-frame, 25-iteration descent to 1.2 cm (docs/physics_refine.md round 6)
+    # stands) slows this 12-frame, 25-iteration descent to 1.2 cm. The objective does not resist it
+    # (the full descent scores lower with the term than where Adam stops); Adam's per-parameter steps
+    # are scaled down by the stiff term's gradients (docs/physics_refine.md round 7)
     res = refine_against_simulation(motion, anny_model, floor, None, smoothness_prior=None, config=_cfg(w_still_accel=0.0), progress=False)
     assert [r["round"] for r in res.rounds] == [0, 1]
     assert "floating" in res.rounds[0]["failed"] or "ghost_force" in res.rounds[0]["failed"]
