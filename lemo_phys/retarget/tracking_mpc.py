@@ -53,8 +53,9 @@ root, ``F_xy = mass (kp e_xy + kd de_xy)``, produced through the legs of the fee
 torques ``-B^T A^-T F`` shared by the feet in proportion to their contact force; no force acts on
 the root itself). The torques enter the PD targets as ``tau / kp`` over the replan interval, in the
 executed step and in the first interval of every rollout (after it the rollouts see the nominal
-targets, as the feedback is recomputed at the next replan). It corrects the drift that the sampled
-offsets alone leave to chance, so the result depends less on the sampling seed.
+targets, as the feedback is recomputed at the next replan). Off by default: on the tuning walks it
+made the robot run ahead of the reference and be lost more often than without it (``docs/retarget.md``,
+round 7).
 
 A rollout whose robot falls (pelvis below ``fall_height_fraction`` of the reference's) costs
 ``fall_cost`` more. The executed step applies the plan's first replan interval. Saturation is
@@ -139,9 +140,9 @@ class RobotMpcConfig:
         static_speed_m_per_s: the reference counts as moving (full sigma) from this mean retarget-site
             speed over the horizon on, m/s (default 0.3).
         kp_root_xy_per_s2: root drift feedback stiffness on the root's horizontal position error,
-            1/s^2 (the force per kg of robot per m of error; 0: off).
+            1/s^2 (the force per kg of robot per m of error; default 0: off, see the module doc).
         kd_root_xy_per_s: root drift feedback damping on the root's horizontal velocity error,
-            1/s (0: off).
+            1/s (default 0: off).
         cost_past_end: near the clip's end, where the horizon reaches past the last frame, cost
             those frames against the last frame held (its pose, its root velocity, its contacts;
             True, the default), or cost only the horizon's frames within the clip (False;
