@@ -49,6 +49,8 @@
    ``still_accel``       the update's joint accelerations (``still_accel_update``) where the    1 m/s^2
                          previous round's centre of mass is slow
                          (:mod:`lemo_phys.physics.refine_stance`; weight 30)
+   ``still_anchor``      the head's and the arms' world positions held at the input's where     1 cm
+                         the previous round's centre of mass is slow (weight 10)
    ====================  ================================================================  ======
 
    With ``float_lower_max_m`` the input is first lowered as a whole by its enforced foot patches'
@@ -213,7 +215,7 @@ class SimRefineConfig:
             difference to the data terms' input) instead of the motion's own: where the body
             stands the fit may move it only smoothly, and the input's own accelerations are left.
         w_still_anchor: weight of the ``still_anchor`` term (:mod:`lemo_phys.physics.refine_stance`;
-            0: off): at the same standing frames as ``still_accel``, squared world displacement of
+            0: off; default 10, chosen in round 7 of ``docs/physics_refine.md``): at the same standing frames as ``still_accel``, squared world displacement of
             the ``still_anchor_joints`` from the data terms' input, mean over those joints and
             frames, scale ``still_anchor_scale_m``: a hovering standing body is brought down by
             its legs and pelvis while the upper body stays where the input has it.
@@ -268,7 +270,7 @@ class SimRefineConfig:
     w_still_accel: float = 30.0
     still_accel_scale_m_per_s2: float = 1.0
     still_accel_update: bool = True
-    w_still_anchor: float = 0.0
+    w_still_anchor: float = 10.0
     still_anchor_joints: tuple[str, ...] = STILL_ANCHOR_JOINTS
     still_anchor_scale_m: float = 0.01
     float_lower_max_m: float = 0.0
