@@ -27,6 +27,14 @@ legs of the feet in contact add the joint torques that make the ground push the 
 ``balance_gain x M_root (kp_r e + kd_r de)`` (the root's whole error), every physics step, inside
 the torque limits; the rollouts get the torques of the replan's state over their first frame.
 
+Optional stance-foot hold (``foot_hold_*``, :mod:`lemo_phys.physics.tracking_stance`; off by
+default: on the tuning walks it did not plant the simulated feet, ``docs/tracking.md`` "Round 9"):
+the legs of the feet the reference has in stance get the task-space PD torques ``J_leg^T f`` that
+hold the heel and ball where they touched down, and/or their PD targets are corrected (IK onto the
+anchors, a foot-flat ankle target); ``bounce_kd_per_s`` damps the root's vertical velocity error
+through the stance legs; ``continuous_plan`` keeps the executed offsets continuous across replans;
+``noslip_iterations`` turns on MuJoCo's no-slip pass.
+
 MPC (every ``replan_every_frames`` frames): decision variables are offsets on ``knots`` knots
 spanning ``horizon_s`` (linearly interpolated per physics step): joint torque offsets
 ``kp * delta`` (``delta`` in rad, on the ``offset_parts``) and, with ``plan_residual``, a
@@ -82,7 +90,7 @@ from lemo_phys.physics.tracking import (
     prepare_tracking,
 )
 from lemo_phys.physics.tracking_balance import StanceLegs
-from lemo_phys.physics.tracking_stance import StanceFootConfig, StanceFootTask
+from lemo_phys.physics.tracking_stance import StanceFootConfig, StanceFootTask, level_stance_feet
 
 log = logging.getLogger(__name__)
 
@@ -134,6 +142,10 @@ class MpcTrackingConfig:
             root with ``balance_gain x M_root (kp_r e + kd_r de)`` (the nominal config's root
             gains, the root's whole error to the reference), every physics step, within the
             torque limits; the rollouts get it held over their first frame. 0: off.
+        bounce_kd_per_s: vertical bounce damping by the stance legs, 1/s: the legs of the feet in
+            contact get the joint torques that make the ground push the root with
+            ``m kd (vz_ref - vz)`` (body mass, the root's vertical velocity error), every physics
+            step, like ``balance_gain`` (with which it adds up); 0: off.
         w_body: weight of the mean squared body-origin distance, 1/m^2.
         w_root: weight of the squared root position error, 1/m^2.
         w_root_rot: weight of the squared root orientation error, 1/rad^2.
@@ -182,8 +194,14 @@ class MpcTrackingConfig:
             stance (:meth:`~lemo_phys.physics.tracking_stance.StanceFootTask.flat_targets`: the
             reference's world foot orientation from the simulated shank), on the joint springs
             every frame (the rollouts see it); 0: off.
+        foot_hold_flat_floor: ... the foot-flat target keeps only the reference foot's heading
+            (the sole box flat on the floor); False: its whole orientation.
         foot_hold_ref_speed_m_per_s: ... a reference sole point within 3 cm of the floor is in
             stance while horizontally slower than this, m/s.
+        level_reference_feet: track the reference with its stance feet levelled against the
+            sole boxes (:func:`~lemo_phys.physics.tracking_stance.level_stance_feet`: the legs
+            moved so that each stance foot's box lies level on the floor), the feed-forward, the
+            targets and the joint error included; False: the reference as given.
         noslip_iterations: MuJoCo's ``opt.noslip_iterations`` for the simulation and the rollouts
             (the no-slip post-pass that removes the soft friction constraints' creep: a loaded
             sole within its friction cone stays put); 0: the model's.
@@ -214,6 +232,7 @@ class MpcTrackingConfig:
     root_tolerance_rad: float = 0.2
     predict_root_feedback: bool = False
     balance_gain: float = 0.0
+    bounce_kd_per_s: float = 0.0
     w_body: float = 1000.0
     w_root: float = 1000.0
     w_root_rot: float = 10.0
@@ -235,6 +254,8 @@ class MpcTrackingConfig:
     foot_hold_ref_speed_m_per_s: float = 0.1
     foot_hold_ik: float = 0.0
     foot_hold_flat: float = 0.0
+    foot_hold_flat_floor: bool = False
+    level_reference_feet: bool = False
     noslip_iterations: int = 0
     elliptic_cone: bool = False
     impratio: float = 0.0
@@ -245,7 +266,7 @@ class MpcTrackingConfig:
     def __post_init__(self) -> None:
         for name in ("horizon_s", "temperature", "sigma_offset_rad", "sigma_residual_m_g", "sigma_residual_torque_m_g_m", "w_body",
                      "w_root", "w_root_rot", "w_root_vel", "w_residual", "w_residual_torque", "w_offset", "timestep_s",
-                     "root_tolerance_m", "root_tolerance_rad", "balance_gain", "w_support", "support_tolerance_m",
+                     "root_tolerance_m", "root_tolerance_rad", "balance_gain", "bounce_kd_per_s", "w_support", "support_tolerance_m",
                      "w_foot_height", "w_sole_slip", "sole_contact_height_m", "sole_contact_speed_m_per_s", "impratio",
                      "foot_hold_kp_per_s2", "foot_hold_kd_per_s", "foot_hold_kd_vertical_per_s", "foot_hold_max_force_m_g",
                      "foot_hold_max_offset_m", "foot_hold_ref_speed_m_per_s", "foot_hold_ik", "foot_hold_flat"):  # fmt: skip
@@ -267,7 +288,8 @@ class MpcTrackingConfig:
         return StanceFootConfig(kp_per_s2=self.foot_hold_kp_per_s2, kd_per_s=self.foot_hold_kd_per_s,
                                 kd_vertical_per_s=self.foot_hold_kd_vertical_per_s, max_force_m_g=self.foot_hold_max_force_m_g,
                                 max_offset_m=self.foot_hold_max_offset_m, ref_speed_m_per_s=self.foot_hold_ref_speed_m_per_s,
-                                ik_gain=self.foot_hold_ik, flat_gain=self.foot_hold_flat)  # fmt: skip
+                                ik_gain=self.foot_hold_ik, flat_gain=self.foot_hold_flat,
+                                flat_floor=self.foot_hold_flat_floor)  # fmt: skip
 
     def with_floor_z(self, floor_z_m: float) -> MpcTrackingConfig:
         """The same options with the nominal controller's floor height set."""
@@ -421,6 +443,8 @@ def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config
     cfg = mc.nominal
     qpos = check_tracking_inputs(model, qpos, fps)
     t_start = time.perf_counter()
+    if mc.level_reference_feet:
+        qpos = level_stance_feet(model, qpos, fps, cfg.floor_z_m)[0]
     setup = prepare_tracking(model, qpos, fps, cfg, mc.timestep_s)
     m, act, weight, S = setup.m, setup.act, setup.weight, setup.substeps  # S: physics steps per frame
     ref, v_ref, tau_ff, v_mid, kp_j, kd_j = setup.ref, setup.v_ref, setup.tau_ff, setup.v_mid, setup.kp_j, setup.kd_j
@@ -581,7 +605,7 @@ def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config
     pred: np.ndarray | None = None  # (H, nq + nv) the previous replan's best rollout states
     pred_k0 = 0
 
-    legs = StanceLegs(m, setup.info.env_geom) if mc.balance_gain > 0 else None
+    legs = StanceLegs(m, setup.info.env_geom) if mc.balance_gain > 0 or mc.bounce_kd_per_s > 0 else None
     stance: list = []
     bal = np.zeros(nv)
 
@@ -591,6 +615,8 @@ def track_motion_mpc(model: mujoco.MjModel, qpos: np.ndarray, fps: float, config
             return np.zeros(nv)
         mujoco.mj_differentiatePos(m, e_root, 1.0, data.qpos, q_tgt[k])
         W = mc.balance_gain * (M_root @ (cfg.kp_root_per_s2 * e_root[:6] + cfg.kd_root_per_s * (v_root_step[k] - data.qvel[:6])))
+        if mc.bounce_kd_per_s > 0:  # the vertical bounce damped: m kd (vz_ref - vz), made by the stance legs
+            W[2] += setup.info.mass_kg * mc.bounce_kd_per_s * (v_root_step[k, 2] - data.qvel[2])
         return StanceLegs.torques(stance, W, nv)
 
     sf = mc.stance_foot()

@@ -81,6 +81,9 @@ class StanceFootConfig:
         ik_damping_m: damping of the least-squares step, m.
         flat_gain: share of the foot-flat ankle target (0: the reference's ankle angle, 1: the
             reference's world foot orientation from the simulated shank).
+        flat_floor: the foot-flat target is the reference foot's heading only (its rotation
+            from the rest pose reduced to the turn about the vertical): the sole box, flat at
+            rest, lies flat on the floor; False: the reference foot's whole orientation.
     """
 
     kp_per_s2: float = 0.0
@@ -95,6 +98,7 @@ class StanceFootConfig:
     ik_max_rad: float = 0.3
     ik_damping_m: float = 0.01
     flat_gain: float = 0.0
+    flat_floor: bool = False
 
     def __post_init__(self) -> None:
         for name in ("kp_per_s2", "kd_per_s", "kd_vertical_per_s", "max_force_m_g", "max_offset_m", "ref_height_m", "ref_speed_m_per_s",
@@ -197,13 +201,25 @@ class StanceFootTask:
         """Store the reference's world foot orientations ``(T, 2, 4)`` (wxyz) from its ``(T, nq)``
         qpos, for :meth:`flat_targets`."""
         d = mujoco.MjData(m)
+        mujoco.mj_kinematics(m, d)
+        rest = [d.xquat[a[0]].copy() if a is not None else None for a in self.ankles]
         out = np.zeros((ref_qpos.shape[0], 2, 4))
+        rel, inv, yaw = np.zeros(4), np.zeros(4), np.zeros(4)
+        R = np.zeros(9)
         for t, q in enumerate(ref_qpos):
             d.qpos[:] = q
             mujoco.mj_kinematics(m, d)
             for i, a in enumerate(self.ankles):
-                if a is not None:
-                    out[t, i] = d.xquat[a[0]]
+                if a is None:
+                    continue
+                out[t, i] = d.xquat[a[0]]
+                if self.cfg.flat_floor:  # the heading of the rotation from rest, applied to the rest orientation
+                    mujoco.mju_negQuat(inv, rest[i])
+                    mujoco.mju_mulQuat(rel, d.xquat[a[0]], inv)
+                    mujoco.mju_quat2Mat(R, rel)
+                    h = math.atan2(R[3], R[0])
+                    yaw[:] = [math.cos(h / 2), 0.0, 0.0, math.sin(h / 2)]
+                    mujoco.mju_mulQuat(out[t, i], yaw, rest[i])
         self.ref_foot_quat = out
 
     def held(self, t: int, d: mujoco.MjData) -> list[bool]:
@@ -330,3 +346,83 @@ def _slerp(qa: np.ndarray, qb: np.ndarray, u: float) -> np.ndarray:
     mujoco.mju_quatIntegrate(out, v, u)
     mujoco.mju_normalize4(out)
     return out
+
+
+def level_stance_feet(m: mujoco.MjModel, qpos: np.ndarray, fps: float, floor_z_m: float, ref_height_m: float = 0.03,
+                      ref_speed_m_per_s: float = 0.1, iterations: int = 10, damping: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """The reference with its stance feet levelled against the humanoid's sole boxes.
+
+    For every frame where a foot stands flat (:func:`reference_stance` true for its heel and its
+    ball site, so not a heel strike or a heel-off) the leg
+    (hip, knee, ankle) is moved by damped least squares so that the foot body keeps only the
+    heading of its rotation from the rest pose (the sole box, level at rest, lies level) and the
+    heel and ball sites' midpoint stands on the floor where the reference's is horizontally. The
+    root and the other joints are unchanged.
+
+    Args:
+        m: the humanoid's model (world), its sole sites named ``contact/...``.
+        qpos: ``(T, nq_h)`` reference qpos (root quaternion wxyz).
+        fps: frames per second; floor_z_m: floor height, m.
+        ref_height_m, ref_speed_m_per_s: the stance test of :func:`reference_stance`.
+        iterations: least-squares iterations per foot and frame; damping: their damping.
+
+    Returns:
+        ``(qpos_levelled (T, nq_h), levelled (T, 2) bool)``.
+    """
+    qpos = np.asarray(qpos, dtype=float)
+    T, nqh = qpos.shape
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)
+    site_ids = np.array([i for i in range(m.nsite) if m.site(i).name.startswith("contact/")], dtype=int)
+    names = [m.site(int(s)).name for s in site_ids]
+    sides = []
+    for side in ("left", "right"):
+        body_name, held = FOOT_SITES[side]
+        b = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, body_name)
+        if b < 0 or any(s not in names for s in held + SOLE_SITES[side]):
+            raise InputError(f"the model lacks the {side} foot ({body_name!r}) or its sole sites")
+        mid_local = np.mean([m.site_pos[int(site_ids[names.index(s)])] for s in held], axis=0)
+        sides.append((b, _leg_dofs(m, b), [names.index(s) for s in SOLE_SITES[side]], [names.index(s) for s in held], mid_local,
+                      d.xquat[b].copy()))  # fmt: skip
+    full = np.tile(m.qpos0, (T, 1))
+    full[:, :nqh] = qpos
+    sole = np.empty((T, len(site_ids), 3))
+    for t in range(T):
+        d.qpos[:] = full[t]
+        mujoco.mj_kinematics(m, d)
+        sole[t] = d.site_xpos[site_ids]
+    stance = reference_stance(sole, fps, floor_z_m, ref_height_m, ref_speed_m_per_s)
+    out = full.copy()
+    done = np.zeros((T, 2), dtype=bool)
+    jacp, jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+    inv, rel, want, err_q = np.zeros(4), np.zeros(4), np.zeros(4), np.zeros(3)
+    R = np.zeros(9)
+    for t in range(T):
+        for i, (b, dofs, cols, held_cols, mid_local, rest) in enumerate(sides):
+            if not stance[t, held_cols].all():  # heel and ball down: flat-foot stance (not a heel-off)
+                continue
+            d.qpos[:] = out[t]
+            mujoco.mj_kinematics(m, d)
+            mujoco.mju_negQuat(inv, rest)
+            mujoco.mju_mulQuat(rel, d.xquat[b], inv)
+            mujoco.mju_quat2Mat(R, rel)
+            h = math.atan2(R[3], R[0])
+            mujoco.mju_mulQuat(want, np.array([math.cos(h / 2), 0.0, 0.0, math.sin(h / 2)]), rest)
+            goal = np.append(sole[t, held_cols, :2].mean(axis=0), floor_z_m)  # the held sites' midpoint on the floor
+            Rw = np.zeros(9)
+            mujoco.mju_quat2Mat(Rw, want)
+            p_goal = goal - Rw.reshape(3, 3) @ mid_local  # the foot body's origin for that
+            for _ in range(iterations):
+                mujoco.mj_kinematics(m, d)
+                mujoco.mj_comPos(m, d)
+                mujoco.mj_jacBody(m, d, jacp, jacr, b)
+                mujoco.mju_subQuat(err_q, want, d.xquat[b])  # in the foot's frame
+                e = np.concatenate([p_goal - d.xpos[b], d.xmat[b].reshape(3, 3) @ err_q])
+                J = np.vstack([jacp[:, dofs], jacr[:, dofs]])
+                step = J.T @ np.linalg.solve(J @ J.T + damping * np.eye(6), e)
+                dq = np.zeros(m.nv)
+                dq[dofs] = step
+                mujoco.mj_integratePos(m, d.qpos, dq, 1.0)
+            out[t, 7:] = d.qpos[7:]
+            done[t, i] = True
+    return out[:, :nqh], done

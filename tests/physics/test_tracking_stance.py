@@ -17,7 +17,7 @@ import pytest
 
 from lemo_phys.errors import ConfigError
 from lemo_phys.physics.tracking_mpc import default_config as mpc_default, track_motion_mpc
-from lemo_phys.physics.tracking_stance import StanceFootConfig, StanceFootTask, reference_stance
+from lemo_phys.physics.tracking_stance import StanceFootConfig, StanceFootTask, level_stance_feet, reference_stance
 from tests.physics.floor_world import standing_qpos
 
 HOLD = StanceFootConfig(kp_per_s2=3000.0, kd_per_s=150.0, max_force_m_g=1.0)
@@ -162,6 +162,38 @@ def test_flat_target_gives_the_foot_the_reference_orientation_from_the_simulated
     assert np.array_equal(task.flat_targets(model, d, full[0], 0), full[0])
 
 
+def test_levelled_reference_stands_its_sole_boxes_flat_on_the_floor(world):
+    hum, model = world
+    q = standing_qpos(hum, model, 6)
+    ankle = model.jnt_qposadr[model.body_jntadr[model.body("left_ankle").id]]
+    q[:, ankle : ankle + 4] = [np.cos(0.09), 0.0, np.sin(0.09), 0.0]  # the left foot turned 0.18 rad about y
+    d = mujoco.MjData(model)
+    box = model.geom("body/left_ankle/box").id
+
+    def tilt_and_corners(qq):
+        d.qpos[: qq.shape[0]] = qq
+        mujoco.mj_kinematics(model, d)
+        R = d.geom_xmat[box].reshape(3, 3)
+        z = [(d.geom_xpos[box] + R @ (model.geom_size[box] * np.array([sx, sy, -1.0])))[2] for sx in (-1, 1) for sy in (-1, 1)]
+        return float(np.degrees(np.arccos(min(1.0, R[2, 2])))), np.array(z)
+
+    # lower the turned reference until its heel and ball sites touch the floor (it stands on them)
+    d.qpos[: q.shape[1]] = q[0]
+    mujoco.mj_kinematics(model, d)
+    q[:, 2] -= min(d.site_xpos[model.site(n).id][2] for n in ("contact/l_heel", "contact/l_ball", "contact/r_heel", "contact/r_ball"))
+    before, _ = tilt_and_corners(q[0])
+    lv, done = level_stance_feet(model, q, 30.0, 0.0)
+    after, corners = tilt_and_corners(lv[0])
+    assert done[:, 0].all() and before > 5.0
+    assert after < 0.5 and np.abs(corners).max() < 0.005, (after, corners)
+    assert np.array_equal(lv[:, :7], q[:, :7])  # the root is left alone
+    # a reference in the air is not touched
+    up = q.copy()
+    up[:, 2] += 0.2
+    lv_up, done_up = level_stance_feet(model, up, 30.0, 0.0)
+    assert not done_up.any() and np.array_equal(lv_up, up)
+
+
 def _angle(qa: np.ndarray, qb: np.ndarray) -> float:
     return float(2.0 * np.arccos(min(1.0, abs(float(np.dot(qa, qb))))))
 
@@ -175,3 +207,12 @@ def test_mpc_runs_with_the_hold(world):
     assert not res.fell and s["mean_joint_error_m"] < 0.03, s
     assert s["median_residual_force_m_g"] < 0.05, s
     assert fast.to_json()["foot_hold_kd_per_s"] == 40.0
+    # the other round-9 options of the nominal controller run too (bounce damping, continuous plan, no-slip)
+    other = replace(mpc_default(), samples=6, horizon_s=0.1, sigma_offset_rad=0.05, bounce_kd_per_s=10.0, continuous_plan=True,
+                    noslip_iterations=5, foot_hold_flat=1.0, foot_hold_flat_floor=True, level_reference_feet=True)
+    s2 = track_motion_mpc(model, standing_qpos(hum, model, 20), 30.0, other).summary()
+    assert not s2["fell"] and s2["mean_joint_error_m"] < 0.03, s2
+    with pytest.raises(ConfigError):
+        replace(mpc_default(), noslip_iterations=-1)
+    with pytest.raises(ConfigError):
+        replace(mpc_default(), bounce_kd_per_s=-1.0)
