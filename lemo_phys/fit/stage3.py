@@ -13,8 +13,9 @@ set also holds the soles of feet predicted in contact (``Stage3InfillConfig.hold
 marker hidden in more than a tenth of a window is hidden in all of it
 (``Stage3InfillConfig.window_hidden_fraction``), optionally a hidden stretch that reaches a window's
 end while the body walks on is fed to the infiller from the current estimate instead of the held
-world position (``Stage3InfillConfig.end_stretch``, off), and Stage 3 has a stiffer high-frequency
-floor than Stage 2 (docs/fit.md).
+world position (``Stage3InfillConfig.end_stretch``, off), E_D (LEMO has none in Stage 3) leaves the
+surface vertices near the markers E_infill fills (``Stage3InfillConfig.depth_exclude_radius_m``), and
+Stage 3 has a stiffer high-frequency floor than Stage 2 (docs/fit.md).
 
 Stage 3's settings are in two parts: its temporal fit (windows, iterations, weights) is a
 :class:`lemo_phys.fit.temporal.TemporalConfig` (``FitConfig.stage3``), and the occlusion test

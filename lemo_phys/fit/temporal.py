@@ -1,8 +1,9 @@
 """LEMO Stages 2 and 3: the temporal fit over sliding windows (Alg. 1 and 2).
 
-Stage 2 minimises E_J + E_prior + E_coll (E_contact and E_D removed) + E_smooth (the frozen
-smoothness encoder) + E_fric per window, shape fixed. Stage 3 adds E_infill (Eq. 8) from
-:mod:`lemo_phys.fit.stage3`. Baselines swap E_smooth for an L2 velocity, L2 acceleration
+Stage 2 minimises E_J + E_prior + E_coll (E_contact removed; E_D by keypoint source,
+:meth:`TemporalConfig.depth_weight`) + E_smooth (the frozen smoothness encoder) + E_fric per
+window, shape fixed. Stage 3 adds E_infill (Eq. 8) from :mod:`lemo_phys.fit.stage3`, and E_D
+leaves the vertices near the markers E_infill fills (``InfillTargets.depth_exclude``). Baselines swap E_smooth for an L2 velocity, L2 acceleration
 or DCT term (``smooth=``), or drop E_fric (``friction=False``).
 """
 

@@ -58,6 +58,11 @@ def test_window_conditions_hide_and_score_what_they_name(gap):
     assert beef[:, g["rstbeef"]].all()
     np.testing.assert_array_equal(fit_gt, unobs)
     np.testing.assert_array_equal(fit_s2, unobs)
+    assert "Stage 3 on E" not in res
+    s3 = gt + np.array([0.03, 0, 0], np.float32)  # Stage 3 3 cm off everywhere
+    res3 = gap.window_conditions(_Recorder(gt, 0.02), gt, s2, unobs, gt_hidden, s3)
+    np.testing.assert_allclose(res3["Stage 3 on E"], 30.0, rtol=1e-4)
+    assert len(res3["Stage 3 on E"]) == 10 * g["feet"].sum()
 
 
 def test_clip_conditions_window_rule_and_stretches(gap):
