@@ -215,10 +215,11 @@ class SimRefineConfig:
             difference to the data terms' input) instead of the motion's own: where the body
             stands the fit may move it only smoothly, and the input's own accelerations are left.
         w_still_anchor: weight of the ``still_anchor`` term (:mod:`lemo_phys.physics.refine_stance`;
-            0: off; default 10, chosen in round 7 of ``docs/physics_refine.md``): at the same standing frames as ``still_accel``, squared world displacement of
-            the ``still_anchor_joints`` from the data terms' input, mean over those joints and
-            frames, scale ``still_anchor_scale_m``: a hovering standing body is brought down by
-            its legs and pelvis while the upper body stays where the input has it.
+            0: off; the default's choice: ``docs/physics_refine.md``): at the same standing frames
+            as ``still_accel``, squared world displacement of the ``still_anchor_joints`` from the
+            data terms' input, mean over those joints and frames, scale ``still_anchor_scale_m``:
+            a hovering standing body is brought down by its legs and pelvis while the upper body
+            stays where the input has it.
         still_anchor_joints: body-model joint names of that term (names the model lacks are
             skipped; default the head and the arms, ``refine_stance.STILL_ANCHOR_JOINTS``).
         still_anchor_scale_m: its scale, m.
