@@ -18,6 +18,10 @@ joint error, the stance glide and stance time. One JSON line per tracking (``--o
 
     OMP_NUM_THREADS=1 .venv/bin/python scripts/tracking_planted_feet.py --clips /tmp/h4/ingest_tune --split train,val \\
         --only 02_01,02_02,humanoid3d_walk --kinds "clean,slide 0.15 m/s" --variant '{"mpc": {"samples": 256, "seed": 1}}' --out /tmp/x.jsonl
+
+``"kd_s_parts": {"ankle": 0.01, "foot": 0.01}`` in the variant (top level) gives those body parts
+(names without ``left_``/``right_``) their own joint damping ratio, s x kp, in place of the nominal
+``joint_kd_s`` (a scratch lever: it wraps the tracker's gain table in this process only).
 """
 
 from __future__ import annotations
@@ -65,6 +69,25 @@ def plant_stats(sim: np.ndarray, ref: np.ndarray, floor_z: float, fps: float) ->
     return out
 
 
+def _per_part_damping(kd_s: dict[str, float]) -> None:
+    """Wrap the tracker's per-dof gains so that the parts in ``kd_s`` (``ankle``, ``foot``, ...; both
+    sides) get ``kd = kd_s[part] * kp`` instead of ``joint_kd_s * kp`` (this process only)."""
+    from lemo_phys.physics import tracking
+
+    orig = tracking._Actuated.gains
+
+    def gains(self, model, cfg):  # type: ignore[no-untyped-def]
+        kp, kd = orig(self, model, cfg)
+        kd = kd.copy()
+        for cols, part, _ in self.groups:
+            base = self.part_names[part].removeprefix("left_").removeprefix("right_")
+            if base in kd_s:
+                kd[cols] = kd_s[base] * kp[cols]
+        return kp, kd
+
+    tracking._Actuated.gains = gains  # type: ignore[method-assign]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--clips", type=Path, required=True, nargs="+", help="ingested clip folder(s) (manifest.json)")
@@ -95,6 +118,8 @@ def main() -> None:
     if "offset_parts" in over:
         over["offset_parts"] = tuple(over["offset_parts"])
     mcfg = replace(MpcTrackingConfig(nominal=nominal), **over)
+    if var.get("kd_s_parts"):
+        _per_part_damping({str(k): float(v) for k, v in var["kd_s_parts"].items()})
     kinds = args.kinds.split(",")
     wanted = set(args.only.split(",")) if args.only else None
     model = load_body_model("anny")
