@@ -330,6 +330,13 @@ from lemo_phys.fit.stage3 import foot_gate_weights, walking_feet  # noqa: E402
 from lemo_phys.priors.infill import FOOT_MARKERS  # noqa: E402
 
 
+class _CopyInfiller:
+    """An infiller that returns its input markers and no contacts (the fit's own estimate)."""
+
+    def infill(self, markers67, visible, finetune_steps=0, finetune_lr=0.0, given=None):
+        return SimpleNamespace(markers=np.asarray(markers67, np.float32), contacts=np.zeros((len(markers67), 4), bool))
+
+
 def _feet_moving(left_m_per_s: float, right_m_per_s: float, t: int = 30, fps: float = 30.0) -> np.ndarray:
     m = np.zeros((t, 67, 3))
     m[..., 2] = 0.5
@@ -423,14 +430,10 @@ def test_infill_provider_gates_the_walking_leg(tiny_rec, anny_model, monkeypatch
 
     monkeypatch.setattr(s3, "marker_occlusion", occlusion)
 
-    class _Copy:
-        def infill(self, markers67, visible, finetune_steps=0, finetune_lr=0.0, given=None):
-            return SimpleNamespace(markers=np.asarray(markers67, np.float32), contacts=np.zeros((len(markers67), 4), bool))
-
     outs = {}
     for speed in (None, 0.5, 2.0):
         prov = s3.InfillProvider(problem, s3.Stage3InfillConfig(occluded_keypoint_weight=1.0, foot_gate_speed_m_per_s=speed))
-        prov.infiller = _Copy()
+        prov.infiller = _CopyInfiller()
         outs[speed] = (prov(Window(0, 0, T, 0), params), prov.stats[-1]["gated_feet"])
     assert outs[None][0].entry_weight is None and outs[2.0][0].entry_weight is None
     w = outs[0.5][0].entry_weight.numpy()
@@ -513,14 +516,10 @@ def test_infill_provider_excludes_the_filled_leg_from_e_d(tiny_rec, anny_model, 
 
     monkeypatch.setattr(s3, "marker_occlusion", occlusion)
 
-    class _Copy:
-        def infill(self, markers67, visible, finetune_steps=0, finetune_lr=0.0, given=None):
-            return SimpleNamespace(markers=np.asarray(markers67, np.float32), contacts=np.zeros((len(markers67), 4), bool))
-
     outs = {}
     for radius in (None, 0.08):
         prov = s3.InfillProvider(problem, s3.Stage3InfillConfig(occluded_keypoint_weight=1.0, depth_exclude_radius_m=radius))
-        prov.infiller = _Copy()
+        prov.infiller = _CopyInfiller()
         outs[radius] = prov(Window(0, 0, T, 0), params)
     assert outs[None].depth_exclude is None
     excl = outs[0.08].depth_exclude.numpy()
