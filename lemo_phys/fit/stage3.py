@@ -429,10 +429,19 @@ class InfillProvider:
             m67, ~hidden_in, finetune_steps=self.config.finetune_steps, finetune_lr=self.config.finetune_lr, given=given
         )
         self.contacts_all[sl] = np.asarray(res.contacts, bool)
+        fit_out = None  # the fit's own forward of ``params`` (vertex subset), made once if a test below needs it
+
+        def fit_forward():
+            nonlocal fit_out
+            if fit_out is None:
+                with torch.no_grad():
+                    fit_out = self.problem.forward(params)
+            return fit_out
+
         kp_scale = None
         if self.config.occluded_keypoint_weight != 1.0:
             with torch.no_grad():
-                kp = body25_points(self.problem.forward(params), self.problem.points).double().numpy()
+                kp = body25_points(fit_forward(), self.problem.points).double().numpy()
             kp_occ = marker_occlusion(self.problem, kp, sl, self.config.margin_m)
             kp_scale = torch.as_tensor(np.where(kp_occ, self.config.occluded_keypoint_weight, 1.0), dtype=torch.float32)
         error_m = None
@@ -451,8 +460,7 @@ class InfillProvider:
             entry_weight = foot_gate_weights(gated, len(m67), self.config.foot_gate_weight, self.config.foot_gate_markers)
         depth_exclude = None
         if self.config.depth_exclude_radius_m is not None and unobserved.any():
-            with torch.no_grad():
-                surface = self.problem.forward(params).vertices[:, self.problem.points.surface].double().numpy()
+            surface = fit_forward().vertices[:, self.problem.points.surface].double().numpy()
             depth_exclude = torch.as_tensor(depth_exclusion(surface, m67, unobserved, self.config.depth_exclude_radius_m))
         self.stats.append({"window": w.index, "occluded_fraction": float(occ67.mean()), "infilled_fraction": float(unobserved.mean()),
                            "probe_error_m": error_m, "marker_weight": weight, "end_fraction": float(ends.mean()),
